@@ -1,0 +1,63 @@
+"""The ``hazviz`` command: one thin subcommand per job.
+
+Each subcommand lives in its own module, which exposes ``configure(parser)`` and ``main(args)``.
+Modules are imported only when their subcommand runs, so ``hazviz --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "info": ("hazviz.data.info", "validate a dataset and print what it holds"),
+    "synth": ("hazviz.data.synth.cli", "generate a synthetic RGB-D hazmat dataset"),
+    "run": ("hazviz.viz.run", "run the pipeline over frames and record every stage to rerun"),
+    "demo": ("hazviz.viz.run", "record the bundled sample with the shipped model to recordings/demo.rrd"),
+    "app": ("hazviz.viz.app", "live tuning app: viser panel + rerun viewer"),
+    "eval": ("hazviz.eval.cli", "COCO evaluation: baseline vs. baseline-tiled vs. rectified"),
+    "sweep": ("hazviz.eval.cli", "evaluate a parameter grid"),
+    "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
+    "train": ("hazviz.detect.train", "train the canonical-view detector (needs the [train] extra)"),
+}
+
+
+def _load(name: str):
+    module = importlib.import_module(COMMANDS[name][0])
+    configure = getattr(module, f"configure_{name}", None) or module.configure
+    main = getattr(module, f"main_{name}", None) or module.main
+    return configure, main
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hazviz", description="Plane-rectified hazmat sign detection, visualised.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == only:
+            _load(name)[0](p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in COMMANDS:
+        build_parser().parse_args(argv or ["--help"])
+        return 2
+    args = build_parser(only=command).parse_args(argv)
+    from hazviz.errors import USER_ERRORS
+
+    try:
+        return int(_load(command)[1](args) or 0)
+    except USER_ERRORS as exc:
+        print(f"hazviz {command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

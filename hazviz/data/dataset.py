@@ -1,0 +1,259 @@
+"""Lazy loading and validation of a dataset in the layout of ``shared/dataset-format.md``.
+
+Opening a :class:`Dataset` validates the structure (intrinsics, colour/depth pairing,
+annotations) at once; pixels are read only when frame ``i`` is asked for, because users step
+through hundreds of frames. Every problem raises :class:`DatasetError` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+
+COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
+SAMPLE_DIR = Path(__file__).resolve().parent.parent / "samples" / "hazmat_sample"
+
+# The class table of shared/dataset-format.md: id -> (name, artwork file).
+CATEGORIES: dict[int, tuple[str, str]] = {
+    1: ("explosive", "division11.svg"),
+    2: ("flammable", "class3.svg"),
+    3: ("non-flammable-gas", "division22.svg"),
+    4: ("inhalation-hazard", "division23.svg"),
+    5: ("flammable-solid", "division41.svg"),
+    6: ("spontaneously-combustible", "division42.svg"),
+    7: ("dangerous-when-wet", "division43.svg"),
+    8: ("oxidizer", "division51.svg"),
+    9: ("organic-peroxide", "division52.svg"),
+    10: ("poison", "division61.svg"),
+    11: ("infectious-substance", "class62.svg"),
+    12: ("radioactive", "class7a.svg"),
+    13: ("corrosive", "class8.svg"),
+}
+CLASS_NAMES: dict[int, str] = {cid: name for cid, (name, _) in CATEGORIES.items()}
+
+
+class DatasetError(ValueError):
+    """The dataset on disk is invalid. The message names the file and the problem."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    K: np.ndarray  # (3, 3) float64
+    depth_scale: float  # depth units per metre
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One RGB-D frame with its ground truth.
+
+    Attributes:
+        index: position in the dataset (sorted by stem).
+        stem: file stem shared by ``color/`` and ``depth/``.
+        rgb: (H, W, 3) uint8, RGB order.
+        depth: (H, W) float32 metres; 0 means no measurement.
+        K: (3, 3) float64 intrinsics.
+        gt_boxes: (M, 4) float64 boxes, ``x0, y0, x1, y1`` in pixels.
+        gt_classes: (M,) int64 category ids (1..13 for the hazmat set).
+        gt_polygons: M arrays of (P, 2) float64 projected outlines (tips); may be empty per box.
+        meta: per-image metadata from the annotations (``angle_deg``, ``distance_m``, ...).
+        image_id: the COCO image id, or None without annotations.
+    """
+
+    index: int
+    stem: str
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    gt_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    gt_classes: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
+    gt_polygons: tuple[np.ndarray, ...] = ()
+    meta: dict[str, Any] = field(default_factory=dict)
+    image_id: int | None = None
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height)"""
+        return self.rgb.shape[1], self.rgb.shape[0]
+
+    @property
+    def key(self) -> str:
+        """Identity of the frame's content for caches: stem plus index."""
+        return f"{self.index}:{self.stem}"
+
+
+def read_intrinsics(path: Path) -> Intrinsics:
+    """Read an Open3D ``PinholeCameraIntrinsic`` JSON (column-major matrix) plus ``depth_scale``."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing intrinsics file (expected Open3D camera_intrinsic.json)")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        width, height = int(data["width"]), int(data["height"])
+        m = np.asarray(data["intrinsic_matrix"], dtype=np.float64)
+        depth_scale = float(data.get("depth_scale", 1000.0))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+    except KeyError as exc:
+        raise DatasetError(f"{path}: missing key {exc.args[0]!r} (needs width, height, intrinsic_matrix)") from None
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: malformed value ({exc})") from None
+    if m.shape != (9,):
+        raise DatasetError(f"{path}: intrinsic_matrix must hold 9 numbers, got shape {m.shape}")
+    K = m.reshape(3, 3).T  # Open3D writes column-major
+    if width <= 0 or height <= 0 or K[0, 0] <= 0 or K[1, 1] <= 0 or depth_scale <= 0 or K[2, 2] != 1:
+        raise DatasetError(f"{path}: implausible intrinsics (width={width}, height={height}, K={K.tolist()}, depth_scale={depth_scale})")
+    return Intrinsics(width, height, K, depth_scale)
+
+
+def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_scale: float = 1000.0) -> None:
+    """Write ``camera_intrinsic.json`` in the Open3D layout (column-major)."""
+    data = {"width": int(width), "height": int(height),
+            "intrinsic_matrix": [float(v) for v in np.asarray(K, np.float64).T.reshape(-1)],
+            "depth_scale": float(depth_scale)}
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+
+
+class Dataset:
+    """A dataset folder, validated on open and loaded lazily per frame.
+
+    ``dataset[i]`` returns a :class:`Frame`; ``len(dataset)`` is the frame count.
+    """
+
+    def __init__(self, root: str | Path | None = None):
+        self.root = Path(root) if root is not None else SAMPLE_DIR
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: dataset folder does not exist")
+        self.intrinsics = read_intrinsics(self.root / "camera_intrinsic.json")
+        self.stems, self._color_paths = self._pair_frames()
+        self.coco: dict[str, Any] | None = None
+        self.categories: dict[int, str] = dict(CLASS_NAMES)
+        self._gt: dict[str, tuple[int, dict[str, Any], list[dict[str, Any]]]] = {}
+        ann_path = self.root / "annotations.json"
+        if ann_path.exists():
+            self._read_annotations(ann_path)
+
+    def _pair_frames(self) -> tuple[list[str], dict[str, Path]]:
+        color_dir, depth_dir = self.root / "color", self.root / "depth"
+        for d in (color_dir, depth_dir):
+            if not d.is_dir():
+                raise DatasetError(f"{d}: missing folder (a dataset needs color/ and depth/)")
+        colors: dict[str, Path] = {}
+        for p in sorted(color_dir.iterdir()):
+            if p.suffix.lower() in COLOR_SUFFIXES:
+                if p.stem in colors:
+                    raise DatasetError(f"{p}: two colour files share the stem {p.stem!r} ({colors[p.stem].name})")
+                colors[p.stem] = p
+        if not colors:
+            raise DatasetError(f"{color_dir}: no colour frames (.png/.jpg)")
+        missing = [p for s, p in colors.items() if not (depth_dir / f"{s}.png").is_file()]
+        if missing:
+            more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+            raise DatasetError(f"{missing[0]}: colour frame has no depth {depth_dir / (missing[0].stem + '.png')}{more}")
+        stems = sorted(colors)
+        return stems, colors
+
+    def _read_annotations(self, path: Path) -> None:
+        try:
+            coco = json.loads(path.read_text(encoding="utf-8"))
+            images, annotations = coco["images"], coco.get("annotations", [])
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        except (KeyError, TypeError):
+            raise DatasetError(f"{path}: not a COCO detection file (needs an images list)") from None
+        if coco.get("categories"):
+            self.categories = {int(c["id"]): str(c["name"]) for c in coco["categories"]}
+        by_id: dict[int, str] = {}
+        for img in images:
+            stem = Path(img.get("file_name", "")).stem
+            rel = img.get("file_name", "")
+            if stem not in self._color_paths or not (self.root / rel).is_file():
+                raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
+            by_id[int(img["id"])] = stem
+            self._gt[stem] = (int(img["id"]), img, [])
+        for ann in annotations:
+            image_id = int(ann.get("image_id", -1))
+            if image_id not in by_id:
+                raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
+            cid = int(ann.get("category_id", -1))
+            if cid not in self.categories:
+                raise DatasetError(f"{path}: annotation id {ann.get('id')} has unknown category_id {cid}")
+            self._gt[by_id[image_id]][2].append(ann)
+        self.coco = coco
+
+    def __len__(self) -> int:
+        return len(self.stems)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def color_path(self, i: int) -> Path:
+        return self._color_paths[self.stems[i]]
+
+    def depth_path(self, i: int) -> Path:
+        return self.root / "depth" / f"{self.stems[i]}.png"
+
+    def image_meta(self, i: int) -> dict[str, Any]:
+        """The COCO image record's extra keys (metadata), without reading pixels."""
+        entry = self._gt.get(self.stems[i])
+        if entry is None:
+            return {}
+        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height")}
+
+    def image_id(self, i: int) -> int | None:
+        entry = self._gt.get(self.stems[i])
+        return entry[0] if entry else None
+
+    def __getitem__(self, i: int) -> Frame:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"frame {i} out of range: {self.root} has {len(self)} frames")
+        i %= len(self)
+        stem = self.stems[i]
+        rgb = self._read_color(self.color_path(i))
+        depth = self._read_depth(self.depth_path(i), rgb.shape[:2])
+        boxes, classes, polys = np.zeros((0, 4)), np.zeros((0,), np.int64), []
+        entry = self._gt.get(stem)
+        if entry is not None:
+            anns = entry[2]
+            if anns:
+                xywh = np.array([a["bbox"] for a in anns], np.float64).reshape(-1, 4)
+                boxes = np.concatenate([xywh[:, :2], xywh[:, :2] + xywh[:, 2:]], axis=1)
+                classes = np.array([a["category_id"] for a in anns], np.int64)
+            for a in anns:
+                seg = a.get("segmentation")
+                polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
+        return Frame(index=i, stem=stem, rgb=rgb, depth=depth, K=self.intrinsics.K.copy(), gt_boxes=boxes,
+                     gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(i), image_id=self.image_id(i))
+
+    def _read_color(self, path: Path) -> np.ndarray:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DatasetError(f"{path}: cannot decode the colour image (corrupt or not an image)")
+        if img.dtype != np.uint8:
+            raise DatasetError(f"{path}: colour must be 8-bit, got {img.dtype}")
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+        elif img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+        else:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        w, h = self.intrinsics.width, self.intrinsics.height
+        if img.shape[:2] != (h, w):
+            raise DatasetError(f"{path}: colour is {img.shape[1]}x{img.shape[0]}, but camera_intrinsic.json says {w}x{h}")
+        return img
+
+    def _read_depth(self, path: Path, shape: tuple[int, int]) -> np.ndarray:
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")
+        if raw.dtype != np.uint16 or raw.ndim != 2:
+            raise DatasetError(f"{path}: depth must be a single-channel uint16 PNG, got {raw.dtype} with shape {raw.shape}")
+        if raw.shape != shape:
+            raise DatasetError(f"{path}: depth is {raw.shape[1]}x{raw.shape[0]}, but its colour frame is {shape[1]}x{shape[0]}")
+        return raw.astype(np.float32) / np.float32(self.intrinsics.depth_scale)

@@ -1,0 +1,346 @@
+"""Every tunable value of the pipeline, declared once.
+
+A parameter is a field of one stage block (a frozen dataclass) declared with :func:`param`:
+its default, range, step, unit and one-line help live in that one line. From these
+declarations come the viser panel (one folder per stage), the CLI flags (``--set``), the
+TOML/JSON params files and the markdown document logged to rerun. Adding a parameter means
+adding one line to a block below.
+
+Keys are ``stage.name``, e.g. ``planes.distance_threshold``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+PRESET_DIR = Path(__file__).parent / "presets"
+
+
+class ParamError(ValueError):
+    """A parameter value, key or params file is invalid. The message names it."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """The declaration of one parameter."""
+
+    stage: str
+    name: str
+    type: type
+    default: Any
+    min: float | None
+    max: float | None
+    step: float | None
+    unit: str
+    help: str
+    choices: tuple[str, ...] | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.stage}.{self.name}"
+
+    def validate(self, value: Any) -> Any:
+        """Coerce ``value`` to this parameter's type and check its range."""
+        try:
+            if self.type is bool:
+                if isinstance(value, str):
+                    if value.lower() not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+                        raise ValueError(value)
+                    value = value.lower() in ("true", "1", "yes", "on")
+                elif not isinstance(value, (bool, int)):
+                    raise ValueError(value)
+                value = bool(value)
+            elif self.type is int:
+                if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                    raise ValueError(value)
+                value = int(value)
+            elif self.type is float:
+                if isinstance(value, bool):
+                    raise ValueError(value)
+                value = float(value)
+                if not math.isfinite(value):
+                    raise ValueError(value)
+            else:
+                value = str(value)
+        except (TypeError, ValueError):
+            raise ParamError(
+                f"parameter {self.key}: {value!r} is not a valid {self.type.__name__}"
+            ) from None
+        if self.choices is not None and value not in self.choices:
+            raise ParamError(f"parameter {self.key}: {value!r} is not one of {', '.join(self.choices)}")
+        if self.type in (int, float):
+            if self.min is not None and value < self.min:
+                raise ParamError(f"parameter {self.key}: {value} is below the minimum {self.min}")
+            if self.max is not None and value > self.max:
+                raise ParamError(f"parameter {self.key}: {value} is above the maximum {self.max}")
+        return value
+
+
+def param(
+    default: Any,
+    help: str,
+    *,
+    min: float | None = None,
+    max: float | None = None,
+    step: float | None = None,
+    unit: str = "",
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """Declare one parameter as a dataclass field (see the module docstring)."""
+    return field(
+        default=default,
+        metadata={"min": min, "max": max, "step": step, "unit": unit, "help": help, "choices": choices},
+    )
+
+
+@dataclass(frozen=True)
+class CloudParams:
+    """Back-projection of depth to a point cloud."""
+
+    stride: int = param(4, "pixel stride of the back-projected cloud (1 = full resolution)", min=1, max=16, step=1, unit="px")
+    voxel_size: float = param(0.0, "voxel down-sampling size after the stride; 0 turns it off", min=0.0, max=0.1, step=0.005, unit="m")
+    depth_min: float = param(0.2, "nearest depth kept", min=0.0, max=5.0, step=0.05, unit="m")
+    depth_max: float = param(4.0, "farthest depth kept", min=0.1, max=10.0, step=0.1, unit="m")
+
+
+@dataclass(frozen=True)
+class PlaneParams:
+    """Iterative RANSAC plane extraction."""
+
+    distance_threshold: float = param(0.02, "RANSAC inlier distance (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
+    iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
+    preserve_ratio: float = param(0.9, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
+    max_planes: int = param(4, "most planes peeled off the cloud", min=1, max=12, step=1)
+    min_inliers: int = param(300, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
+    outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")
+    sor_neighbors: int = param(100, "neighbours of the statistical outlier removal", min=4, max=200, step=1)
+    sor_sigma: float = param(3.0, "std-ratio of the statistical outlier removal", min=0.5, max=10.0, step=0.5)
+    ground_threshold: float = param(0.8, "drop a plane as ground/ceiling when |n . up| reaches this", min=0.0, max=1.0, step=0.05)
+    split_regions: bool = param(True, "split each plane's inliers into connected regions in the image")
+    seed: int = param(0, "RANSAC random seed: the same frame and parameters give the same planes", min=0, max=2**31 - 1, step=1)
+
+
+@dataclass(frozen=True)
+class ViewParams:
+    """The virtual fronto-parallel camera placed in front of each plane."""
+
+    virtual_distance: float = param(1.2, "distance of the virtual camera from the plane centroid (paper: 1.2)", min=0.3, max=4.0, step=0.05, unit="m")
+    focal_scale: float = param(1.0, "virtual focal length as a multiple of the camera's (sets px per metre)", min=0.25, max=4.0, step=0.05, unit="x")
+    homography: str = param("closed_form", "how H is built: closed form, or the paper's 4-point DLT", choices=("closed_form", "dlt"))
+
+
+@dataclass(frozen=True)
+class TileParams:
+    """Sliding tiles over the plane's box in the virtual view."""
+
+    tile_size: int = param(320, "tile side in virtual px (the paper uses the detector input size)", min=64, max=1280, step=32, unit="px")
+    overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
+    max_tiles: int = param(48, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
+    min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera", min=0.0, max=1.0, step=0.05)
+    cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """The CNN detector."""
+
+    model: str = param("", "ONNX model file; empty = the shipped model")
+    confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
+    nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
+    baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
+    baseline_size: int = param(640, "long side the raw image is resized to for the baseline", min=160, max=1920, step=32, unit="px")
+
+
+@dataclass(frozen=True)
+class MergeParams:
+    """Back-projection of tile boxes and the cross-tile merge ("extended NMS")."""
+
+    iou: float = param(0.4, "IoU above which back-projected boxes of one class are merged", min=0.05, max=1.0, step=0.05)
+    edge_margin: float = param(8.0, "a box closer than this to a tile edge counts as cut by it", min=0.0, max=64.0, step=1.0, unit="px")
+    inside_plane: bool = param(True, "drop detections whose centre falls outside the plane's outline")
+
+
+STAGES: dict[str, type] = {
+    "cloud": CloudParams,
+    "planes": PlaneParams,
+    "view": ViewParams,
+    "tiles": TileParams,
+    "detector": DetectorParams,
+    "merge": MergeParams,
+}
+
+
+@dataclass(frozen=True)
+class Params:
+    """All parameter blocks. Frozen: derive changed copies with :meth:`replace`."""
+
+    cloud: CloudParams = field(default_factory=CloudParams)
+    planes: PlaneParams = field(default_factory=PlaneParams)
+    view: ViewParams = field(default_factory=ViewParams)
+    tiles: TileParams = field(default_factory=TileParams)
+    detector: DetectorParams = field(default_factory=DetectorParams)
+    merge: MergeParams = field(default_factory=MergeParams)
+
+    def get(self, key: str) -> Any:
+        spec = spec_for(key)
+        return getattr(getattr(self, spec.stage), spec.name)
+
+    def replace(self, **changes: Any) -> Params:
+        """A copy with ``{"stage.name": value}``-style changes, each validated.
+
+        Keys use a double underscore in place of the dot when passed as keywords:
+        ``params.replace(tiles__overlap=0.25)``; ``params.update({"tiles.overlap": 0.25})``
+        takes dotted keys.
+        """
+        return self.update({k.replace("__", "."): v for k, v in changes.items()})
+
+    def update(self, changes: dict[str, Any]) -> Params:
+        by_stage: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            spec = spec_for(key)
+            by_stage.setdefault(spec.stage, {})[spec.name] = spec.validate(value)
+        blocks = {s: dataclasses.replace(getattr(self, s), **v) for s, v in by_stage.items()}
+        result = dataclasses.replace(self, **blocks)
+        result.check()
+        return result
+
+    def check(self) -> None:
+        """Cross-parameter constraints that one range cannot express."""
+        if self.cloud.depth_min >= self.cloud.depth_max:
+            raise ParamError(
+                f"parameter cloud.depth_min ({self.cloud.depth_min}) must be below cloud.depth_max ({self.cloud.depth_max})"
+            )
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {stage: dataclasses.asdict(getattr(self, stage)) for stage in STAGES}
+
+    def flat(self) -> dict[str, Any]:
+        return {spec.key: self.get(spec.key) for spec in declarations()}
+
+    def diff(self, other: Params | None = None) -> dict[str, Any]:
+        """The values that differ from ``other`` (the defaults when omitted)."""
+        base = (other or Params()).flat()
+        return {k: v for k, v in self.flat().items() if base[k] != v}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "params") -> Params:
+        """Build from nested ``{stage: {name: value}}`` or flat ``{"stage.name": value}`` data.
+
+        Missing values keep their defaults; unknown keys are errors that name ``source``.
+        """
+        flat: dict[str, Any] = {}
+        for key, value in data.items():
+            if isinstance(value, dict):
+                if key not in STAGES:
+                    raise ParamError(f"{source}: unknown stage [{key}]; stages are {', '.join(STAGES)}")
+                flat.update({f"{key}.{name}": v for name, v in value.items()})
+            else:
+                flat[key] = value
+        try:
+            return cls().update(flat)
+        except ParamError as exc:
+            raise ParamError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> Params:
+        """Read a ``.toml`` or ``.json`` params file, or a preset name (``paper``, ``default``)."""
+        path = Path(path)
+        if not path.exists() and (PRESET_DIR / f"{path.name}.toml").exists():
+            path = PRESET_DIR / f"{path.name}.toml"
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ParamError(f"params file {path}: cannot read it ({exc.strerror or exc})") from None
+        try:
+            data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ParamError(f"params file {path}: not valid {path.suffix.lstrip('.') or 'TOML'}: {exc}") from None
+        return cls.from_dict(data, source=f"params file {path}")
+
+    def save(self, path: str | Path) -> Path:
+        """Write every value to ``path`` as TOML, or JSON when it ends in ``.json``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix.lower() == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        else:
+            path.write_text(self.to_toml(), encoding="utf-8")
+        return path
+
+    def to_toml(self) -> str:
+        lines = ["# hazviz parameters: load with --params FILE"]
+        for stage, values in self.to_dict().items():
+            lines.append(f"\n[{stage}]")
+            for spec in declarations(stage):
+                lines.append(f"{spec.name} = {_toml_value(values[spec.name])}  # {spec.help}")
+        return "\n".join(lines) + "\n"
+
+    def markdown(self) -> str:
+        """The parameters as a markdown table, marking values changed from the defaults."""
+        changed = self.diff()
+        lines = ["# Parameters", "", "| parameter | value | unit | |", "|---|---|---|---|"]
+        for spec in declarations():
+            mark = "**changed**" if spec.key in changed else ""
+            lines.append(f"| `{spec.key}` | {self.get(spec.key)!r} | {spec.unit} | {mark} |")
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(value)
+
+
+def declarations(stage: str | None = None) -> Iterator[ParamSpec]:
+    """Every declared parameter, in declaration order, optionally of one stage only."""
+    for stage_name, block in STAGES.items():
+        if stage is not None and stage != stage_name:
+            continue
+        for f in dataclasses.fields(block):
+            m = f.metadata
+            yield ParamSpec(
+                stage=stage_name, name=f.name, type=_field_type(f), default=f.default,
+                min=m["min"], max=m["max"], step=m["step"], unit=m["unit"], help=m["help"], choices=m["choices"],
+            )
+
+
+def _field_type(f: dataclasses.Field) -> type:
+    return {"int": int, "float": float, "bool": bool, "str": str}[str(f.type)]
+
+
+def spec_for(key: str) -> ParamSpec:
+    for spec in declarations():
+        if spec.key == key:
+            return spec
+    raise ParamError(f"unknown parameter {key!r}; known: {', '.join(s.key for s in declarations())}")
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """Parse a CLI ``stage.name=value`` assignment (the value is validated by :meth:`Params.update`)."""
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise ParamError(f"--set {text!r}: expected stage.name=value")
+    return key.strip(), value.strip()
+
+
+def add_cli_arguments(parser: Any) -> None:
+    """Add ``--params FILE`` and repeatable ``--set stage.name=value`` to an argparse parser."""
+    keys = ", ".join(s.key for s in declarations())
+    parser.add_argument("--params", metavar="FILE", help="params file (.toml/.json) or preset name: paper, default")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set_params",
+                        help=f"override one parameter, repeatable. Keys: {keys}")
+
+
+def from_cli(args: Any) -> Params:
+    """The :class:`Params` that ``--params`` and ``--set`` describe."""
+    params = Params.load(args.params) if getattr(args, "params", None) else Params()
+    overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
+    return params.update(overrides) if overrides else params

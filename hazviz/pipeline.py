@@ -1,0 +1,182 @@
+"""The cached pipeline: one frame in, one :class:`FrameResult` holding every stage's output out.
+
+Each stage is a pure function of its upstream results and its own parameter block. The
+pipeline memoises every stage by (frame, the parameter blocks it depends on), so moving a tile
+slider re-runs tiles -> warps -> detect -> merge and never RANSAC.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from hazviz.data.dataset import Frame
+from hazviz.detect import Detections, Detector
+from hazviz.geometry.cloud import Cloud, backproject
+from hazviz.geometry.planes import PlaneSet, find_planes
+from hazviz.geometry.tiles import TileSet, make_tiles, warp_tiles
+from hazviz.geometry.viewpoint import VirtualView, virtual_view
+from hazviz.params import Params
+
+# Stage name -> the parameter blocks it depends on, upstream ones included. This table is the
+# whole cache-invalidation rule.
+STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
+    "cloud": ("cloud",),
+    "planes": ("cloud", "planes"),
+    "views": ("cloud", "planes", "view"),
+    "tiles": ("cloud", "planes", "view", "tiles"),
+    "warps": ("cloud", "planes", "view", "tiles"),
+    "detect": ("cloud", "planes", "view", "tiles", "detector"),
+    "merge": ("cloud", "planes", "view", "tiles", "detector", "merge"),
+    "baseline": ("detector",),
+}
+STAGES = tuple(STAGE_DEPENDENCIES)
+RECTIFY_STAGES = ("cloud", "planes", "views", "tiles", "warps")
+
+
+@dataclass(eq=False)
+class FrameResult:
+    """Everything the pipeline produced for one frame with one parameter set.
+
+    ``detections`` are in original-image pixels after the cross-tile merge; ``tile_detections[t]``
+    are in tile ``t``'s pixels. Detector-dependent fields are None when no detector was given.
+    """
+
+    frame: Frame
+    params: Params
+    cloud: Cloud
+    planes: PlaneSet
+    views: tuple[VirtualView, ...]
+    tiles: TileSet
+    tile_images: np.ndarray  # (T, h, w, 3) uint8
+    tile_detections: list[Detections] | None = None
+    detections: Detections | None = None
+    baseline: Detections | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)  # time spent in this run; 0 when cached
+    cached: frozenset[str] = frozenset()  # stages served from the cache
+    model: str | None = None  # the detector's model path
+
+    @property
+    def rectify_ms(self) -> float:
+        return sum(self.timings_ms.get(s, 0.0) for s in RECTIFY_STAGES)
+
+    def summary(self) -> str:
+        """One line on what happened, e.g. for a status bar or a text log."""
+        planes = self.planes.planes
+        rejected = [p.rejected for p in planes if p.rejected]
+        parts = [f"{len(planes) - len(rejected)} plane{'s' if len(planes) - len(rejected) != 1 else ''}"]
+        if rejected:
+            parts[0] += f" ({len(rejected)} rejected: {', '.join(sorted(set(rejected)))})"
+        if self.planes.reason:
+            parts.append(f"no plane: {self.planes.reason}")
+        parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
+        if self.detections is not None:
+            parts.append(f"{len(self.detections)} detections")
+        if self.baseline is not None:
+            parts.append(f"{len(self.baseline)} baseline")
+        return ", ".join(parts)
+
+
+class _StageCache:
+    """A small LRU per stage; the key is (frame key, dependent parameter blocks)."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.entries: OrderedDict[Any, Any] = OrderedDict()
+
+    def get(self, key: Any) -> Any:
+        if key in self.entries:
+            self.entries.move_to_end(key)
+            return self.entries[key]
+        return _MISS
+
+    def put(self, key: Any, value: Any) -> None:
+        self.entries[key] = value
+        self.entries.move_to_end(key)
+        while len(self.entries) > self.size:
+            self.entries.popitem(last=False)
+
+
+_MISS = object()
+
+
+class Pipeline:
+    """Runs and caches the stages for frames.
+
+    Args:
+        params: default parameters for :meth:`run`.
+        detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
+            model named by ``detector.model``; None runs the geometry only.
+        cache_size: results kept per stage (a few frames back and forth while stepping).
+    """
+
+    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str], Detector] | None = None,
+                 cache_size: int = 4):
+        self.params = params or Params()
+        self._detector_source = detector
+        self._detectors: dict[str, Detector] = {}
+        self._caches = {stage: _StageCache(cache_size) for stage in STAGES}
+        self.stage_runs: dict[str, int] = {stage: 0 for stage in STAGES}  # how often each stage really ran
+
+    def detector(self, params: Params) -> Detector | None:
+        src = self._detector_source
+        if src is None:
+            return None
+        if not callable(src) or hasattr(src, "detect"):
+            return src  # a ready Detector
+        model = params.detector.model
+        if model not in self._detectors:
+            self._detectors.clear()  # keep one model in memory
+            self._detectors[model] = src(model)
+        return self._detectors[model]
+
+    def clear(self) -> None:
+        for cache in self._caches.values():
+            cache.entries.clear()
+
+    def run(self, frame: Frame, params: Params | None = None) -> FrameResult:
+        params = params or self.params
+        timings: dict[str, float] = {}
+        cached: set[str] = set()
+
+        def stage(name: str, fn: Callable[[], Any]) -> Any:
+            key = (frame.key, tuple(getattr(params, block) for block in STAGE_DEPENDENCIES[name]))
+            hit = self._caches[name].get(key)
+            if hit is not _MISS:
+                timings[name] = 0.0
+                cached.add(name)
+                return hit
+            t0 = time.perf_counter()
+            value = fn()
+            timings[name] = (time.perf_counter() - t0) * 1e3
+            self.stage_runs[name] += 1
+            self._caches[name].put(key, value)
+            return value
+
+        cloud = stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
+        planes = stage("planes", lambda: find_planes(cloud, params.planes))
+        views = stage("views", lambda: tuple(
+            virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
+        tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
+        tile_images = stage("warps", lambda: warp_tiles(frame.rgb, tiles))
+        result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
+                             tile_images=tile_images, timings_ms=timings)
+
+        detector = self.detector(params)
+        if detector is not None:
+            from hazviz.detect.merge import back_project_and_merge, detect_baseline
+
+            det = params.detector
+            result.model = getattr(detector, "path", None)
+            result.tile_detections = stage("detect", lambda: detector.detect(
+                list(tile_images), det.confidence, det.nms_iou))
+            result.detections = stage("merge", lambda: back_project_and_merge(
+                result.tile_detections, tiles, views, frame.size, params.merge))
+            if det.baseline:
+                result.baseline = stage("baseline", lambda: detect_baseline(detector, frame.rgb, det))
+        result.cached = frozenset(cached)
+        return result
