@@ -1,0 +1,99 @@
+"""Parameter declarations: validation, files, CLI overrides, presets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+
+
+def test_every_declaration_is_complete_and_its_default_valid():
+    specs = list(declarations())
+    assert len({s.key for s in specs}) == len(specs)
+    for spec in specs:
+        assert spec.help, spec.key
+        assert spec.validate(spec.default) == spec.default
+        if spec.type in (int, float) and spec.min is not None:
+            assert spec.min <= spec.default <= spec.max, spec.key
+            assert spec.step is not None and spec.step > 0, spec.key
+
+
+def test_update_validates_and_names_the_parameter():
+    p = Params().update({"tiles.overlap": "0.25", "planes.max_planes": 2.0, "detector.baseline": "false"})
+    assert (p.tiles.overlap, p.planes.max_planes, p.detector.baseline) == (0.25, 2, False)
+    with pytest.raises(ParamError, match="tiles.overlap.*maximum"):
+        Params().update({"tiles.overlap": 0.95})
+    with pytest.raises(ParamError, match="planes.max_planes"):
+        Params().update({"planes.max_planes": 1.5})
+    with pytest.raises(ParamError, match="unknown parameter 'tiles.nope'"):
+        Params().update({"tiles.nope": 1})
+    with pytest.raises(ParamError, match="view.homography"):
+        Params().update({"view.homography": "magic"})
+    with pytest.raises(ParamError, match="depth_min"):
+        Params().update({"cloud.depth_min": 5.0, "cloud.depth_max": 1.0})
+
+
+def test_params_are_hashable_values_so_the_cache_can_key_on_them():
+    a = Params().replace(tiles__overlap=0.3)
+    b = Params().update({"tiles.overlap": 0.3})
+    assert a == b and hash(a.tiles) == hash(b.tiles)
+    assert a.planes is not None and a.planes == Params().planes
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+def test_save_load_round_trip(tmp_path, suffix):
+    p = Params().update({"view.virtual_distance": 1.6, "tiles.cover": "original", "detector.model": "m.onnx"})
+    path = p.save(tmp_path / f"tuned{suffix}")
+    assert Params.load(path) == p
+
+
+def test_bad_params_files_name_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[tiles]\noverlap = 2.0\n")
+    with pytest.raises(ParamError, match=r"bad\.toml.*tiles\.overlap"):
+        Params.load(bad)
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    with pytest.raises(ParamError, match=r"broken\.json.*not valid json"):
+        Params.load(broken)
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[ransac]\nx = 1\n")
+    with pytest.raises(ParamError, match=r"unknown stage \[ransac\]"):
+        Params.load(unknown)
+    with pytest.raises(ParamError, match="cannot read"):
+        Params.load(tmp_path / "missing.toml")
+
+
+def test_presets_load_and_paper_matches_the_original_code():
+    assert Params.load("default") == Params()
+    paper = Params.load("paper")
+    assert paper.planes.distance_threshold == 0.08
+    assert paper.planes.iterations == 1000
+    assert paper.planes.max_planes == 1
+    assert (paper.planes.outlier_removal, paper.planes.sor_neighbors, paper.planes.sor_sigma) == (True, 100, 3.0)
+    assert paper.view.virtual_distance == 1.2
+    assert paper.tiles.overlap == 0.5 and paper.tiles.cover == "original"
+    assert paper.cloud.stride == 1
+
+
+def test_cli_overrides_apply_on_top_of_a_file(tmp_path):
+    path = Params().update({"tiles.overlap": 0.25}).save(tmp_path / "p.toml")
+    parser = argparse.ArgumentParser()
+    add_cli_arguments(parser)
+    args = parser.parse_args(["--params", str(path), "--set", "view.virtual_distance=0.8"])
+    p = from_cli(args)
+    assert p.tiles.overlap == 0.25 and p.view.virtual_distance == 0.8
+    with pytest.raises(ParamError, match="expected stage.name=value"):
+        from_cli(parser.parse_args(["--set", "tiles.overlap"]))
+
+
+def test_markdown_marks_changed_values():
+    md = Params().update({"tiles.overlap": 0.25}).markdown()
+    line = next(l for l in md.splitlines() if "`tiles.overlap`" in l)
+    assert "0.25" in line and "changed" in line
+    assert "changed" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
+    assert spec_for("tiles.overlap").unit == ""
+    json.dumps(Params().to_dict())  # serialisable
