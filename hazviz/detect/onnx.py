@@ -1,0 +1,363 @@
+"""The onnxruntime detector: the project's own CenterNet model and Ultralytics YOLO exports.
+
+Three output layouts are read, told apart by the output's shape and the model's metadata:
+
+- ``xyxy_score_class`` ``[B, K, 6]``: ``x0, y0, x1, y1, score, class index`` in input pixels, already
+  decoded in the graph (the shipped ``hazmat_centernet.onnx``; Ultralytics end-to-end exports
+  such as YOLOv10 use the same layout);
+- Ultralytics YOLOv5 ``[B, N, 5 + nc]``: ``cx, cy, w, h, objectness, class scores``;
+- Ultralytics YOLOv8/v11 ``[B, 4 + nc, N]``: ``cx, cy, w, h, class scores``.
+
+Class names come from the ONNX metadata ``names`` (Ultralytics writes a python-dict string,
+``"{0: 'explosive', 1: 'flammable', ...}"``). They map to dataset category ids by name
+(:data:`hazviz.data.dataset.CATEGORIES`) when every name is a hazmat class, else index + 1.
+
+A model with dynamic height and width (the shipped one) runs every image at its own scale,
+padded up to a multiple of the stride: rectification has already fixed the sign's pixel size,
+and resizing would undo it. A model with a fixed input size gets each image letterboxed to it.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from hazviz.data.dataset import CATEGORIES
+from hazviz.detect import Detections
+from hazviz.errors import ModelError
+
+MODEL_DIR = Path(__file__).resolve().parent / "models"
+DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"
+LAYOUT_E2E = "xyxy_score_class"
+LAYOUT_V5 = "yolov5"
+LAYOUT_V8 = "yolov8"
+EXPECTED_LAYOUTS = ("[B, K, 6] (x0, y0, x1, y1, score, class), Ultralytics YOLOv5 [B, N, 5+nc] "
+                    "or YOLOv8/v11 [B, 4+nc, N]")
+PAD_VALUE = 114  # Ultralytics' letterbox grey
+MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
+THREADS = 2  # the target machine has two cores
+
+
+# --------------------------------------------------------------------------- NMS
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of (N, 4) and (M, 4) ``x0, y0, x1, y1`` boxes -> (N, M)."""
+    inter = _intersection(a, b)
+    area_a = _area(a)
+    area_b = _area(b)
+    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
+
+
+def _area(b: np.ndarray) -> np.ndarray:
+    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+
+
+def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    wh = np.clip(rb - lt, 0, None)
+    return wh[..., 0] * wh[..., 1]
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou_threshold: float,
+        order: np.ndarray | None = None, containment: np.ndarray | None = None) -> np.ndarray:
+    """Greedy class-aware NMS; returns the kept indices in processing order.
+
+    Args:
+        boxes: (D, 4) ``x0, y0, x1, y1``.
+        scores: (D,) used for the order when ``order`` is None (best first).
+        classes: (D,) a box only suppresses boxes of its own class.
+        iou_threshold: a box is suppressed by an earlier kept box whose overlap exceeds this.
+        order: (D,) processing order (a priority other than the score, e.g. inner boxes first).
+        containment: (D,) bool; for these boxes the overlap is ``max(IoU, intersection / own area)``,
+            so a box that is mostly inside an earlier kept box is suppressed even when the IoU is
+            small (a sign cut by a tile edge inside the whole sign from the neighbouring tile).
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    n = len(boxes)
+    if n == 0:
+        return np.zeros((0,), np.int64)
+    if order is None:
+        order = np.argsort(-np.asarray(scores), kind="stable")
+    order = np.asarray(order, np.int64)
+    b = boxes[order]
+    inter = _intersection(b, b)
+    area = _area(b)
+    overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
+    if containment is not None:
+        contained = np.asarray(containment, bool)[order]
+        own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
+        overlap = np.where(contained[:, None], np.maximum(overlap, own), overlap)
+    cls = np.asarray(classes)[order]
+    suppresses = (overlap > iou_threshold) & (cls[:, None] == cls[None, :])  # [i, j]: j would suppress i
+    keep = np.ones(n, bool)
+    for j in range(n):  # the loop is over kept boxes only; each step is one vector operation
+        if keep[j]:
+            keep[j + 1:] &= ~suppresses[j + 1:, j]
+    return order[keep]
+
+
+# --------------------------------------------------------------------------- letterbox
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """How an image was placed on the model input: ``input = image * scale + pad``."""
+
+    scale: float
+    pad: tuple[float, float]  # (x, y)
+    size: tuple[int, int]     # input (width, height)
+
+    def to_image(self, boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+        """(D, 4) input-pixel boxes -> image pixels, clipped to the (width, height) image."""
+        out = (boxes - np.array(self.pad * 2, np.float32)) / self.scale
+        w, h = image_size
+        return np.clip(out, 0, [w, h, w, h]).astype(np.float32)
+
+
+def letterbox(image: np.ndarray, size: tuple[int, int], scale: float | None = None) -> tuple[np.ndarray, Letterbox]:
+    """Place ``image`` (H, W, 3) centred on a ``size`` = (width, height) grey canvas.
+
+    ``scale`` defaults to the largest that fits; the image is resized only when it differs from 1.
+    """
+    h, w = image.shape[:2]
+    tw, th = size
+    if scale is None:
+        scale = min(tw / w, th / h)
+    nw, nh = min(tw, round(w * scale)), min(th, round(h * scale))
+    if (nw, nh) != (w, h):
+        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        image = cv2.resize(image, (nw, nh), interpolation=interp)
+    px, py = (tw - nw) // 2, (th - nh) // 2
+    if (nw, nh) == (tw, th):
+        return image, Letterbox(scale, (0.0, 0.0), size)
+    canvas = np.full((th, tw, 3), PAD_VALUE, np.uint8)
+    canvas[py:py + nh, px:px + nw] = image
+    return canvas, Letterbox(scale, (float(px), float(py)), size)
+
+
+# --------------------------------------------------------------------------- metadata
+
+
+def parse_names(text: str) -> list[str]:
+    """Class names from an Ultralytics ``names`` string (dict or list literal) or JSON."""
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        raise ValueError(f"names metadata {text[:80]!r} is not a dict or list literal") from None
+    if isinstance(value, dict):
+        return [str(value[k]) for k in sorted(value, key=int)]
+    if isinstance(value, (list, tuple)):
+        return [str(v) for v in value]
+    raise ValueError(f"names metadata {text[:80]!r} is not a dict or list literal")
+
+
+def _normalise(name: str) -> str:
+    return name.strip().lower().replace("_", "-").replace(" ", "-")
+
+
+def category_ids(names: Sequence[str]) -> np.ndarray:
+    """Model class index -> dataset category id: by name when all are hazmat classes, else index + 1."""
+    by_name = {_normalise(n): cid for cid, (n, _) in CATEGORIES.items()}
+    if names and all(_normalise(n) in by_name for n in names):
+        return np.array([by_name[_normalise(n)] for n in names], np.int64)
+    return np.arange(1, len(names) + 1, dtype=np.int64)
+
+
+# --------------------------------------------------------------------------- detector
+
+
+class OnnxDetector:
+    """An ONNX detection model run by onnxruntime on 2 threads (see the module docstring).
+
+    Attributes:
+        path: the model file.
+        input_size: (width, height) the model was trained at (metadata ``imgsz``, else the input shape).
+        class_names: dataset category id -> name.
+        layout: which output layout the model has (``xyxy_score_class``, ``yolov5``, ``yolov8``).
+        dynamic: True when the model takes any H, W (multiples of ``stride``).
+        stride: the H, W multiple a dynamic model needs.
+        batch_size: most images per ``run`` (1 for fixed-batch exports).
+    """
+
+    def __init__(self, path: str | Path, batch_size: int = 8):
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
+                             f"{EXPECTED_LAYOUTS})")
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = THREADS
+        so.inter_op_num_threads = 1
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Spinning threads would burn the other core between tiles, which the UI thread needs.
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+        so.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.path), sess_options=so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own untyped errors for corrupt files
+            raise ModelError(f"model {self.path}: onnxruntime cannot load it ({str(exc).splitlines()[0][:200]})") from None
+        meta = self.session.get_modelmeta().custom_metadata_map
+        inputs = self.session.get_inputs()
+        if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] not in (3, "3"):
+            raise ModelError(f"model {self.path}: input {[(i.name, i.shape) for i in inputs]} is not one "
+                             f"[B, 3, H, W] image tensor")
+        self.input_name = inputs[0].name
+        shape = inputs[0].shape
+        fixed_hw = [d if isinstance(d, int) and d > 0 else None for d in shape[2:]]
+        self.dynamic = None in fixed_hw
+        self.stride = int(meta.get("stride", 32))
+        imgsz = _parse_imgsz(meta.get("imgsz"))
+        if not self.dynamic:
+            self.input_size = (int(fixed_hw[1]), int(fixed_hw[0]))
+        else:
+            self.input_size = imgsz or (640, 640)
+        self.batch_size = batch_size if not (isinstance(shape[0], int) and shape[0] > 0) else int(shape[0])
+        self.fixed_batch = isinstance(shape[0], int) and shape[0] > 0
+        try:
+            names = parse_names(meta["names"]) if "names" in meta else []
+        except ValueError as exc:
+            raise ModelError(f"model {self.path}: {exc}") from None
+        self.layout, nc = self._warm_up(meta, len(names))
+        if not names:
+            names = [f"class{i}" for i in range(nc)]
+        if len(names) != nc:
+            raise ModelError(f"model {self.path}: {len(names)} class names in its metadata but {nc} classes in its output")
+        self.category_ids = category_ids(names)
+        self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
+
+    # The warm-up run also tells the layout: with dynamic axes the output shape is known only then.
+    def _warm_up(self, meta: dict[str, str], n_names: int) -> tuple[str, int]:
+        w, h = self.input_size
+        x = np.zeros((self.batch_size if self.fixed_batch else 1, 3, h, w), np.float32)
+        try:
+            outputs = self.session.run(None, {self.input_name: x})
+        except Exception as exc:
+            raise ModelError(f"model {self.path}: a test run on a {list(x.shape)} input failed "
+                             f"({str(exc).splitlines()[0][:200]})") from None
+        out = outputs[0]
+        layout = _layout(out.shape, meta, n_names)
+        if layout is None:
+            raise ModelError(f"model {self.path}: output shape {list(out.shape)} matches none of the expected "
+                             f"layouts {EXPECTED_LAYOUTS}" + (f" with nc={n_names} from its names" if n_names else ""))
+        if layout == LAYOUT_E2E:
+            nc = n_names or int(out[..., 5].max()) + 1
+        elif layout == LAYOUT_V5:
+            nc = out.shape[2] - 5
+        else:
+            nc = out.shape[1] - 4
+        return layout, nc
+
+    def input_shape_for(self, image_size: tuple[int, int]) -> tuple[int, int]:
+        """The (width, height) an image of ``image_size`` runs at: itself padded to the stride, or the fixed input."""
+        if not self.dynamic:
+            return self.input_size
+        s = self.stride
+        return (max(s, math.ceil(image_size[0] / s) * s), max(s, math.ceil(image_size[1] / s) * s))
+
+    def detect(self, images: Sequence[np.ndarray], confidence: float, nms_iou: float) -> list[Detections]:
+        """Detect in each (H, W, 3) uint8 RGB image -> one :class:`Detections` per image in its pixels.
+
+        Images that share an input shape are batched into one ``run`` (up to ``batch_size``).
+        """
+        results: list[Detections | None] = [None] * len(images)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, img in enumerate(images):
+            if img.ndim != 3 or img.shape[2] != 3:
+                raise ValueError(f"image {i}: expected (H, W, 3) RGB, got {img.shape}")
+            groups.setdefault(self.input_shape_for((img.shape[1], img.shape[0])), []).append(i)
+        for size, idx in groups.items():
+            for start in range(0, len(idx), self.batch_size):
+                chunk = idx[start:start + self.batch_size]
+                boxes_lb = [letterbox(images[i], size, None if not self.dynamic else 1.0) for i in chunk]
+                batch = np.stack([b[0] for b in boxes_lb])
+                if self.fixed_batch and len(chunk) < self.batch_size:
+                    batch = np.concatenate([batch, np.repeat(batch[:1], self.batch_size - len(chunk), 0)])
+                x = np.ascontiguousarray(batch.transpose(0, 3, 1, 2), np.float32) * (1 / 255.0)
+                out = self.session.run(None, {self.input_name: x})[0]
+                for k, i in enumerate(chunk):
+                    boxes, scores, cls = self.decode(out[k], confidence)
+                    keep = nms(boxes, scores, cls, nms_iou)
+                    lb = boxes_lb[k][1]
+                    boxes = lb.to_image(boxes[keep], (images[i].shape[1], images[i].shape[0]))
+                    results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]])
+        return results  # type: ignore[return-value]
+
+    def decode(self, out: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One image's raw output -> (D, 4) input-pixel boxes, (D,) scores, (D,) class indices, best first."""
+        if self.layout == LAYOUT_E2E:
+            boxes, scores, cls = out[:, :4], out[:, 4], out[:, 5].astype(np.int64)
+        else:
+            pred = out if self.layout == LAYOUT_V5 else out.T  # -> (N, 4 + [obj] + nc)
+            cls_scores = pred[:, 5:] * pred[:, 4:5] if self.layout == LAYOUT_V5 else pred[:, 4:]
+            cls = cls_scores.argmax(1)
+            scores = cls_scores[np.arange(len(cls)), cls]
+            cxcy, wh = pred[:, :2], pred[:, 2:4]
+            boxes = np.concatenate([cxcy - wh / 2, cxcy + wh / 2], 1)
+        sel = np.flatnonzero(scores >= confidence)
+        sel = sel[np.argsort(-scores[sel], kind="stable")[:MAX_CANDIDATES]]
+        return boxes[sel].astype(np.float32), scores[sel].astype(np.float32), cls[sel]
+
+
+def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, tiles: np.ndarray | None = None) -> Detections:
+    """:class:`Detections` of axis-aligned (D, 4) boxes, whose quads are the boxes' corners (TL, TR, BR, BL)."""
+    boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
+    return Detections(boxes=boxes, scores=np.asarray(scores, np.float32).reshape(-1),
+                      classes=np.asarray(classes, np.int64).reshape(-1), quads=box_corners(boxes),
+                      tiles=np.full(len(boxes), -1, np.int64) if tiles is None else np.asarray(tiles, np.int64))
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(D, 4) ``x0, y0, x1, y1`` -> (D, 4, 2) corners TL, TR, BR, BL."""
+    x0, y0, x1, y1 = (boxes[:, i] for i in range(4))
+    return np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1)],
+                    1).astype(np.float32)
+
+
+def _parse_imgsz(text: str | None) -> tuple[int, int] | None:
+    if not text:
+        return None
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return None
+    if isinstance(value, int):
+        return (value, value)
+    if isinstance(value, (list, tuple)) and len(value) == 2:
+        return (int(value[1]), int(value[0]))  # Ultralytics stores [h, w]
+    return None
+
+
+def _layout(shape: tuple[int, ...], meta: dict[str, str], nc: int) -> str | None:
+    if len(shape) != 3:
+        return None
+    _, a, b = shape
+    if meta.get("layout") == LAYOUT_E2E or str(meta.get("end2end", "")).lower() == "true":
+        return LAYOUT_E2E if b == 6 else None
+    if nc:
+        if b == 5 + nc:
+            return LAYOUT_V5
+        if a == 4 + nc:
+            return LAYOUT_V8
+        return None
+    if b == 6:
+        return LAYOUT_E2E
+    if a > 4 and a < b:
+        return LAYOUT_V8
+    if b > 5:
+        return LAYOUT_V5
+    return None
+
+
+def load_detector(model: str | Path = "") -> OnnxDetector:
+    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``); raises ModelError."""
+    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL)

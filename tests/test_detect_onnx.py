@@ -1,0 +1,173 @@
+"""The onnxruntime detector on tiny ONNX models built here with known outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from hazviz.data.dataset import CATEGORIES
+from hazviz.detect.onnx import category_ids, load_detector, nms, parse_names
+from hazviz.errors import ModelError
+
+HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}
+
+
+def constant_model(path, output: np.ndarray, input_shape=(1, 3, 640, 640), names: dict | None = None,
+                   extra_meta: dict | None = None):
+    """An ONNX model whose output is ``output`` whatever the image (the image still flows through it)."""
+    const = numpy_helper.from_array(output.astype(np.float32), "const")
+    nodes = [
+        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
+        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
+        helper.make_node("Add", ["const", "nothing"], ["output0"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "constant_detector",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(input_shape))],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
+        [const, numpy_helper.from_array(np.zeros((), np.float32), "zero")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 9
+    meta = {"names": repr(names if names is not None else HAZMAT_NAMES), "stride": "32", **(extra_meta or {})}
+    for k, v in meta.items():
+        model.metadata_props.add(key=k, value=v)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
+
+
+# Three predictions in 640² input pixels: (cx, cy, w, h, class index, score).
+PREDICTIONS = [
+    (200.0, 300.0, 80.0, 120.0, 1, 0.9),   # flammable
+    (202.0, 301.0, 80.0, 118.0, 1, 0.8),   # its duplicate: the NMS removes it
+    (500.0, 320.0, 60.0, 60.0, 9, 0.7),    # poison
+    (400.0, 400.0, 50.0, 50.0, 4, 0.1),    # below the confidence threshold
+]
+# A 1280x720 image letterboxes into 640² at scale 0.5 with 140 px of padding at the top.
+EXPECTED = {  # category id -> box in image pixels
+    2: [(200 - 40) * 2, (300 - 60 - 140) * 2, (200 + 40) * 2, (300 + 60 - 140) * 2],
+    10: [(500 - 30) * 2, (320 - 30 - 140) * 2, (500 + 30) * 2, (320 + 30 - 140) * 2],
+}
+
+
+def v8_output(nc=13, n=32):
+    out = np.zeros((1, 4 + nc, n), np.float32)
+    for j, (cx, cy, w, h, c, s) in enumerate(PREDICTIONS):
+        out[0, :4, j] = (cx, cy, w, h)
+        out[0, 4 + c, j] = s
+    out[0, 4:, len(PREDICTIONS):] = 0.01  # background anchors
+    return out
+
+
+def v5_output(nc=13, n=32):
+    out = np.zeros((1, n, 5 + nc), np.float32)
+    for j, (cx, cy, w, h, c, s) in enumerate(PREDICTIONS):
+        out[0, j, :4] = (cx, cy, w, h)
+        out[0, j, 4] = 1.0 if s > 0.5 else 0.5      # objectness ...
+        out[0, j, 5 + c] = s if s > 0.5 else s * 2   # ... times class score = s
+    return out
+
+
+def check_expected(det):
+    assert sorted(det.classes.tolist()) == [2, 10]
+    for cid, box in EXPECTED.items():
+        got = det.boxes[det.classes == cid]
+        assert len(got) == 1
+        np.testing.assert_allclose(got[0], box, atol=1e-3)
+    assert det.scores.tolist() == pytest.approx([0.9, 0.7], abs=1e-6)
+    # quads are the boxes' corners, TL TR BR BL
+    np.testing.assert_allclose(det.quads[:, 0], det.boxes[:, :2])
+    np.testing.assert_allclose(det.quads[:, 2], det.boxes[:, 2:])
+
+
+@pytest.mark.parametrize("make_output,layout", [(v8_output, "yolov8"), (v5_output, "yolov5")])
+def test_ultralytics_layouts_decode_to_image_boxes(tmp_path, make_output, layout):
+    path = constant_model(tmp_path / f"{layout}.onnx", make_output())
+    det = load_detector(path)
+    assert det.layout == layout
+    assert det.input_size == (640, 640) and not det.dynamic
+    assert det.class_names[1] == "explosive" and det.class_names[13] == "corrosive"
+    image = np.zeros((720, 1280, 3), np.uint8)
+    results = det.detect([image, image], confidence=0.3, nms_iou=0.5)
+    assert len(results) == 2
+    for r in results:
+        check_expected(r)
+
+
+def test_end_to_end_layout_with_dynamic_input(tmp_path):
+    out = np.zeros((1, 5, 6), np.float32)
+    out[0, 0] = (10, 20, 50, 80, 0.95, 12)   # corrosive, in input pixels
+    out[0, 1] = (11, 21, 50, 80, 0.5, 12)    # duplicate
+    out[0, 2] = (100, 100, 150, 150, 0.6, 0)  # explosive
+    path = constant_model(tmp_path / "e2e.onnx", out, input_shape=(1, 3, "height", "width"),
+                          extra_meta={"layout": "xyxy_score_class", "imgsz": "[320, 320]", "stride": "8"})
+    det = load_detector(path)
+    assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320)
+    # a 320x200 image runs at its own scale, padded to 320x200 (a multiple of 8): boxes are unchanged
+    r = det.detect([np.zeros((200, 320, 3), np.uint8)], confidence=0.3, nms_iou=0.5)[0]
+    assert r.classes.tolist() == [13, 1]
+    np.testing.assert_allclose(r.boxes[0], (10, 20, 50, 80))
+    # an odd-sized image is padded centred: 196 -> 200 shifts y by 2
+    r = det.detect([np.zeros((196, 320, 3), np.uint8)], confidence=0.3, nms_iou=0.5)[0]
+    np.testing.assert_allclose(r.boxes[0], (10, 18, 50, 78))
+
+
+def test_names_map_to_category_ids_by_name_else_index():
+    assert parse_names("{0: 'poison', 1: 'explosive'}") == ["poison", "explosive"]
+    assert category_ids(["poison", "Explosive", "non_flammable gas"]).tolist() == [10, 1, 3]
+    assert category_ids(["person", "poison"]).tolist() == [1, 2]
+
+
+def test_class_names_from_metadata_reorder_classes(tmp_path):
+    out = np.zeros((1, 6, 8), np.float32)
+    out[0, :4, 0] = (100, 100, 50, 50)
+    out[0, 4 + 1, 0] = 0.9  # class index 1 = 'explosive' -> category 1
+    path = constant_model(tmp_path / "two.onnx", out, names={0: "poison", 1: "explosive"})
+    det = load_detector(path)
+    assert det.class_names == {10: "poison", 1: "explosive"}
+    r = det.detect([np.zeros((640, 640, 3), np.uint8)], 0.3, 0.5)[0]
+    assert r.classes.tolist() == [1]
+
+
+def test_missing_model_names_the_file(tmp_path):
+    with pytest.raises(ModelError, match=r"nothere\.onnx.*no such file"):
+        load_detector(tmp_path / "nothere.onnx")
+
+
+def test_unreadable_model_names_the_file(tmp_path):
+    path = tmp_path / "garbage.onnx"
+    path.write_bytes(b"not a model")
+    with pytest.raises(ModelError, match=r"garbage\.onnx"):
+        load_detector(path)
+
+
+@pytest.mark.parametrize("shape", [(1, 17, 8, 8), (1, 9, 40), (1, 40, 9)])
+def test_wrong_output_shape_names_file_and_expected_layouts(tmp_path, shape):
+    path = constant_model(tmp_path / "wrong.onnx", np.zeros(shape, np.float32))
+    with pytest.raises(ModelError, match=r"wrong\.onnx.*output shape.*\[B, K, 6\].*\[B, N, 5\+nc\].*\[B, 4\+nc, N\]"):
+        load_detector(path)
+
+
+def test_wrong_input_shape_names_the_file(tmp_path):
+    path = constant_model(tmp_path / "gray.onnx", v8_output(), input_shape=(1, 1, 640, 640))
+    with pytest.raises(ModelError, match=r"gray\.onnx.*\[B, 3, H, W\]"):
+        load_detector(path)
+
+
+def test_nms_is_class_aware_and_greedy():
+    boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [0, 0, 10, 10], [20, 20, 30, 30], [2, 0, 12, 10]], float)
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.95])
+    classes = np.array([1, 1, 2, 1, 1])
+    keep = nms(boxes, scores, classes, 0.5)
+    # box 4 (best) suppresses 0 and 1 of its class; box 2 has another class; box 3 overlaps nothing
+    assert keep.tolist() == [4, 2, 3]
+
+
+def test_nms_containment_suppresses_a_part_inside_a_kept_box():
+    boxes = np.array([[0, 0, 100, 100], [50, 0, 100, 100]], float)  # IoU 0.5, the second lies inside
+    scores = np.array([0.5, 0.9])
+    order = np.array([0, 1])
+    assert nms(boxes, scores, [1, 1], 0.6, order=order).tolist() == [0, 1]
+    assert nms(boxes, scores, [1, 1], 0.6, order=order, containment=np.array([False, True])).tolist() == [0]
