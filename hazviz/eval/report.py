@@ -1,0 +1,292 @@
+"""Tables, CSV and plots of an evaluation report, in the paper's layout.
+
+A *report* is the JSON document ``hazviz eval`` writes::
+
+    {"dataset": ..., "frames": N, "model": ..., "params": {...},
+     "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms}, ...}}
+
+with mode keys ``baseline``, ``baseline_tiled`` and ``rectified`` (see :mod:`hazviz.eval.coco`
+for the metrics).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+
+MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
+MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
+EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
+
+# The paper's Table 2 (mAP@0.5), as quoted in issue 7; keyed by |angle| in degrees. Only these
+# cells are known to us: the table never shows a number we did not read there.
+PAPER_AP50: dict[int, dict[str, float]] = {
+    0: {"baseline": 0.538, "rectified": 0.665},
+    60: {"baseline": 0.116, "rectified": 0.586},
+    75: {"baseline": 0.132, "rectified": 0.53},
+}
+
+
+def fmt(value: float | None, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _modes(report: Mapping[str, Any]) -> list[str]:
+    return [m for m in MODE_KEYS if m in report["modes"]]
+
+
+def group_values(report: Mapping[str, Any], key: str) -> list[str]:
+    """Every value of metadata ``key`` that any mode reports, sorted numerically where possible."""
+    values: set[str] = set()
+    for mode in report["modes"].values():
+        values.update(mode["by"].get(key, {}))
+    return sorted(values, key=value_sort_key)
+
+
+def _header(first: str, metrics: Sequence[str]) -> list[str]:
+    return [f"| {first} | method | " + " | ".join(metrics) + " |",
+            "|---|---|" + "---:|" * len(metrics)]
+
+
+def _row(label: str, mode: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
+    return f"| {label} | {MODE_LABELS.get(mode, mode)} | " + " | ".join(fmt(metrics.get(m)) for m in names) + " |"
+
+
+def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
+                  metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS, overall: bool = True) -> str:
+    """Markdown table in the layout of the paper's Table 2: per value of ``key``, one row per mode.
+
+    Columns are AP50, AP75, AP, AR (the paper's) then R50 and R30. A final block gives all frames.
+    """
+    label = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
+    lines = _header(label, metrics)
+    for value in group_values(report, key):
+        for mode in _modes(report):
+            cell = report["modes"][mode]["by"].get(key, {}).get(value)
+            if cell is not None:
+                lines.append(_row(value, mode, cell, metrics))
+    if overall:
+        for mode in _modes(report):
+            lines.append(_row("all", mode, report["modes"][mode]["overall"], metrics))
+    return "\n".join(lines) + "\n"
+
+
+def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS) -> str:
+    """One row per mode over all frames, with the time per frame."""
+    lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
+    for mode in _modes(report):
+        m = report["modes"][mode]
+        lines.append(f"| {MODE_LABELS[mode]} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
+                     + f" | {m.get('ms_per_frame', 0.0):.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _ap50_at(report: Mapping[str, Any], mode: str, angle: str) -> float | None:
+    cell = report["modes"].get(mode, {}).get("by", {}).get("angle_deg", {}).get(angle)
+    return None if cell is None else cell.get("AP50")
+
+
+def paper_comparison(report: Mapping[str, Any]) -> str:
+    """AP50 per angle beside the paper's Table 2 cells that we know (blank where unknown)."""
+    modes = _modes(report)
+    cols = [MODE_LABELS[m] for m in modes] + ["paper baseline", "paper ours"]
+    lines = ["| angle (°) | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for angle in group_values(report, "angle_deg"):
+        try:
+            paper = PAPER_AP50.get(abs(int(float(angle))), {})
+        except ValueError:
+            paper = {}
+        cells = [fmt(_ap50_at(report, m, angle)) for m in modes]
+        cells += [fmt(paper["baseline"]) if "baseline" in paper else "", fmt(paper["rectified"]) if "rectified" in paper else ""]
+        lines.append(f"| {angle} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def check_targets(report: Mapping[str, Any]) -> list[tuple[str, bool | None, str]]:
+    """The issue's targets on AP50 per angle: ``(target, passed or None when not measurable, detail)``.
+
+    - rectified ≥ baseline at every angle;
+    - at |angle| ≥ 60°: rectified ≥ 3 × baseline, and above baseline-tiled;
+    - at ±75°: rectified ≥ 0.6.
+    """
+    angles = group_values(report, "angle_deg")
+    out: list[tuple[str, bool | None, str]] = []
+
+    def val(mode: str, a: str) -> float:
+        v = _ap50_at(report, mode, a)
+        return float("nan") if v is None else v
+
+    if "rectified" in report["modes"] and "baseline" in report["modes"]:
+        bad = [a for a in angles if not val("rectified", a) >= val("baseline", a)]
+        out.append(("rectified AP50 ≥ baseline at every angle", not bad,
+                    "all angles" if not bad else "missed at " + ", ".join(f"{a}° ({val('rectified', a):.3f} < {val('baseline', a):.3f})" for a in bad)))
+    steep = [a for a in angles if abs(float(a)) >= 60]
+    if steep and "rectified" in report["modes"] and "baseline" in report["modes"]:
+        bad = [a for a in steep if not val("rectified", a) >= 3 * val("baseline", a)]
+        out.append(("|angle| ≥ 60°: rectified ≥ 3 × baseline", not bad,
+                    ", ".join(f"{a}°: {val('rectified', a):.3f} vs 3×{val('baseline', a):.3f}" for a in steep)))
+    if steep and "rectified" in report["modes"] and "baseline_tiled" in report["modes"]:
+        bad = [a for a in steep if not val("rectified", a) > val("baseline_tiled", a)]
+        out.append(("|angle| ≥ 60°: rectified > baseline-tiled", not bad,
+                    ", ".join(f"{a}°: {val('rectified', a):.3f} vs {val('baseline_tiled', a):.3f}" for a in steep)))
+    at75 = [a for a in angles if abs(float(a)) == 75]
+    if at75 and "rectified" in report["modes"]:
+        bad = [a for a in at75 if not val("rectified", a) >= 0.6]
+        out.append(("rectified AP50 ≥ 0.6 at ±75°", not bad, ", ".join(f"{a}°: {val('rectified', a):.3f}" for a in at75)))
+    return out
+
+
+def targets_markdown(report: Mapping[str, Any]) -> str:
+    rows = check_targets(report)
+    if not rows:
+        return ""
+    lines = ["| target | met | detail |", "|---|---|---|"]
+    for name, ok, detail in rows:
+        lines.append(f"| {name} | {'yes' if ok else 'no'} | {detail} |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown_report(report: Mapping[str, Any]) -> str:
+    """Everything a reader needs: overall, Table 2 by angle, the other groupings, paper, targets."""
+    parts = [f"**{report['frames']} frames** of `{report['dataset']}`, model `{report['model']}`\n",
+             overall_table(report)]
+    keys: list[str] = []
+    for mode in report["modes"].values():
+        keys += [k for k in mode["by"] if k not in keys]
+    for key in keys:
+        parts.append(f"By `{key}`:\n\n" + grouped_table(report, key, overall=False))
+    if "angle_deg" in keys:
+        parts.append("AP50 beside the paper's Table 2:\n\n" + paper_comparison(report))
+        targets = targets_markdown(report)
+        if targets:
+            parts.append("Targets:\n\n" + targets)
+    return "\n".join(parts)
+
+
+def csv_rows(report: Mapping[str, Any]) -> Iterable[dict[str, Any]]:
+    """Long-format rows: mode, group key, group value, every metric, ms per frame."""
+    for mode in _modes(report):
+        m = report["modes"][mode]
+        yield {"mode": mode, "group": "all", "value": "", **{k: m["overall"].get(k) for k in METRICS},
+               "ms_per_frame": m.get("ms_per_frame")}
+        for key, values in m["by"].items():
+            for value, cell in values.items():
+                yield {"mode": mode, "group": key, "value": value, **{k: cell.get(k) for k in METRICS},
+                       "ms_per_frame": ""}
+
+
+def write_csv(rows: Iterable[Mapping[str, Any]], path: str | Path | None = None) -> str:
+    """Write dict rows as CSV (to ``path`` when given); returns the text. Empty cells for None."""
+    rows = list(rows)
+    buf = io.StringIO()
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
+    text = buf.getvalue()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text, encoding="utf-8")
+    return text
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, never a window
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
+                  title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None) -> Path:
+    """One line per series of ``{angle: value}``; ``reference`` adds dotted markers (the paper's cells).
+
+    Returns the written PNG path.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    for label, values in series.items():
+        pts = sorted(((float(a), v) for a, v in values.items() if v is not None), key=lambda p: p[0])
+        if pts:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=label)
+    for label, values in (reference or {}).items():
+        pts = sorted(values.items())
+        xs = [a for a, _ in pts] + [-a for a, _ in pts if a]
+        ys = [v for _, v in pts] + [v for a, v in pts if a]
+        ax.scatter(xs, ys, marker="x", s=50, label=label, zorder=3)
+    ax.set_xlabel("board angle (°)")
+    ax.set_ylabel(metric)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", paper: bool = True) -> Path:
+    """``metric`` against angle, one line per mode, with the paper's known AP50 cells as markers."""
+    series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
+              for m in _modes(report)}
+    reference = None
+    if paper and metric == "AP50":
+        reference = {f"paper {'ours' if k == 'rectified' else k}": {a: v[k] for a, v in PAPER_AP50.items()}
+                     for k in ("baseline", "rectified")}
+    return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
+                         reference=reference)
+
+
+def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """One row per (grid point, mode): the varied parameters, overall metrics, AP50 per angle."""
+    rows = []
+    for run in runs:
+        for mode, m in run["modes"].items():
+            row: dict[str, Any] = {k: run["point"][k] for k in keys}
+            row["mode"] = mode
+            row.update({k: m["overall"].get(k) for k in PAPER_METRICS + EXTRA_METRICS})
+            for angle, cell in m["by"].get("angle_deg", {}).items():
+                row[f"AP50@{angle}°"] = cell.get("AP50")
+            row["ms_per_frame"] = round(m.get("ms_per_frame", 0.0), 1)
+            rows.append(row)
+    return rows
+
+
+def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Dict rows as a markdown table (floats to 3 digits)."""
+    if not rows:
+        return ""
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+
+    def cell(v: Any) -> str:
+        return fmt(v) if isinstance(v, float) or v is None else str(v)
+
+    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
+    lines += ["| " + " | ".join(cell(r.get(k)) for k in fields) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50") -> Path:
+    """``metric`` against angle, one line per grid point (and mode when several)."""
+    series: dict[str, dict[str, float | None]] = {}
+    for run in runs:
+        point = ", ".join(f"{k.split('.')[-1]}={run['point'][k]}" for k in keys)
+        for mode, m in run["modes"].items():
+            label = point if len(run["modes"]) == 1 else f"{MODE_LABELS.get(mode, mode)}: {point}"
+            series[label] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
+    return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle")
