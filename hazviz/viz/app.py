@@ -1,0 +1,203 @@
+"""``hazviz app [DATASET]``: the live tuning app, a viser panel beside a rerun viewer.
+
+Move a slider in the panel and the worker re-runs only the stages that parameter affects, then logs
+the new result to rerun at (``frame``, ``revision``). Both servers bind 127.0.0.1 unless ``--host``
+says otherwise. Where a display exists the native rerun viewer is spawned; elsewhere rerun's web
+viewer is served on localhost (:mod:`hazviz.viz.server`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from hazviz.data.dataset import Dataset
+from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.viz.worker import AppWorker
+
+LOCALHOST = "127.0.0.1"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
+    add_cli_arguments(parser)
+    parser.add_argument("--frame", type=int, default=0, help="frame to start on")
+    parser.add_argument("--host", default=LOCALHOST,
+                        help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
+    parser.add_argument("--port", type=int, default=8080, help="viser port (the next free one is taken if busy)")
+    parser.add_argument("--rerun-port", type=int, default=9876, help="rerun gRPC port")
+    parser.add_argument("--web-port", type=int, default=9090, help="rerun web viewer port (when no display)")
+    parser.add_argument("--viewer", choices=("auto", "native", "web", "none"), default="auto",
+                        help="rerun viewer: native where a display exists (auto), web, or none")
+    parser.add_argument("--record", metavar="FILE.rrd", help="also save everything logged to this .rrd file")
+    parser.add_argument("--params-file", default="hazviz_params.toml",
+                        help="default path of the panel's save/load params box")
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+
+
+@dataclass
+class App:
+    """A running app: viser server, panel, worker and rerun viewer. :meth:`close` stops them all."""
+
+    worker: AppWorker
+    server: Any = None
+    panel: Any = None
+    sink: Any = None
+    viewer: Any = None
+    urls: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def viser_port(self) -> int:
+        return int(self.server.get_port())
+
+    def close(self) -> None:
+        if self.panel is not None:
+            self.panel.close()
+        self.worker.stop()
+        if self.sink is not None:
+            self.sink.close()
+        if self.server is not None:
+            self.server.stop()
+        if self.viewer is not None:
+            stop = getattr(self.viewer, "stop", None)
+            if stop:
+                stop()
+
+    def __enter__(self) -> App:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web_port: int,
+                record: str | Path | None = None) -> tuple[Any, Any, dict[str, str]]:
+    """Connect a :class:`RerunSink` to a viewer; returns (sink, viewer process or None, urls)."""
+    import rerun as rr
+
+    from hazviz.viz.rerun_sink import RerunSink, app_blueprint
+
+    rec = RerunSink.new_stream()
+    sinks: list[Any] = []
+    urls: dict[str, str] = {}
+    proc = None
+    mode = viewer
+    if mode == "auto":
+        mode = "native" if has_display() else "web"
+    if mode == "native":
+        rec.spawn(port=grpc_port, connect=False, memory_limit="25%", hide_welcome_screen=True)
+        url = f"rerun+http://{LOCALHOST}:{grpc_port}/proxy"
+        sinks.append(rr.GrpcSink(url))
+        urls["rerun"] = f"native viewer on {url}"
+    elif mode == "web":
+        from hazviz.viz import server as rerun_server
+
+        proc = rerun_server.start(host=host, grpc_port=grpc_port, web_port=web_port)
+        sinks.append(rr.GrpcSink(proc.grpc_url))
+        urls["rerun"] = proc.web_url
+    if record:
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(record)))
+        urls["recording"] = str(record)
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=app_blueprint())
+    else:
+        rec.memory_recording()  # --viewer none and no --record: log into memory only
+    return RerunSink(rec, dataset.categories), proc, urls
+
+
+def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,
+              host: str = LOCALHOST, port: int = 8080, rerun_port: int = 9876, web_port: int = 9090,
+              viewer: str = "auto", record: str | Path | None = None, sinks: Iterable[Any] = (),
+              params_file: str | Path = "hazviz_params.toml", gui: bool = True) -> App:
+    """Start the worker, the rerun side and (with ``gui``) the viser server and panel.
+
+    Extra ``sinks`` receive every result too (tests read results from them).
+    """
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    worker = AppWorker(ds, params, frame=frame)
+    app = App(worker=worker)
+    try:
+        if viewer != "none" or record:
+            app.sink, app.viewer, urls = start_rerun(ds, viewer=viewer, host=host, grpc_port=rerun_port,
+                                                     web_port=web_port, record=record)
+            app.urls.update(urls)
+            worker.add_sink(app.sink)
+        for sink in sinks:
+            worker.add_sink(sink)
+        if gui:
+            import viser
+
+            from hazviz.viz.panel import Panel
+
+            app.server = viser.ViserServer(host=host, port=port, label="hazviz", verbose=False)
+            app.panel = Panel(app.server, worker, params_file=params_file)
+            # viser silently takes the next port when this one is busy: report the real one
+            app.urls["viser"] = f"http://{LOCALHOST if host in ('0.0.0.0', LOCALHOST) else host}:{app.viser_port}"
+        worker.start()
+    except BaseException:
+        app.close()
+        raise
+    return app
+
+
+def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:
+    """Run the worker's current parameters over ``frames`` into a new .rrd at ``path``.
+
+    Runs on the worker thread (the panel submits it as a job), so it shares the pipeline cache and
+    rerun's per-thread time context stays with the thread that owns it. Frames that fail are logged
+    as errors in the recording and skipped. Returns a summary like ``"12 frames (1 failed)"``.
+    """
+    from hazviz.viz.rerun_sink import RerunSink
+
+    path = Path(path).expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    params, revision = worker.params, worker.status.requested.revision
+    sink = RerunSink.to_file(path, worker.dataset)
+    done = failed = 0
+    try:
+        for index in frames:
+            try:
+                result = worker.pipeline.run(worker.dataset[index], params)
+            except Exception as exc:  # one bad frame must not lose the export
+                sink.log_error(f"frame {index}: {exc}", index, revision)
+                failed += 1
+                continue
+            sink.log_result(result, revision)
+            done += 1
+    finally:
+        sink.close()
+    return f"{done} frames" + (f" ({failed} failed)" if failed else "")
+
+
+def main(args: argparse.Namespace) -> int:
+    params = from_cli(args)
+    if args.host != LOCALHOST:
+        print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
+              file=sys.stderr)
+    app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
+                    rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
+                    params_file=args.params_file)
+    with app:
+        print(f"hazviz app: {len(app.worker.dataset)} frames from {app.worker.dataset.root}")
+        print(f"  panel (viser): {app.urls['viser']}")
+        if app.viser_port != args.port:
+            print(f"  (port {args.port} was busy; viser took {app.viser_port})")
+        for name in ("rerun", "recording"):
+            if name in app.urls:
+                print(f"  {name}: {app.urls[name]}")
+        print("Ctrl-C to quit.", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            print("\nhazviz app: stopping")
+    return 0

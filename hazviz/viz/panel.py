@@ -1,0 +1,355 @@
+"""The viser tuning panel, generated from the parameter declarations, and the viser 3D scene.
+
+Every control comes from :func:`hazviz.params.declarations`, one folder per stage, so the panel
+never drifts from the pipeline: ranged numbers become sliders (number boxes when the range has
+too many steps for a slider), bools checkboxes, choices dropdowns, free strings text boxes; the
+hint is the declaration's help and unit.
+
+Callbacks never compute. Each one validates its value and hands it to the
+:class:`~hazviz.viz.worker.AppWorker` (latest wins); the worker thread runs the pipeline and calls
+:meth:`Panel.show` with the outcome.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from hazviz.params import ParamError, Params, ParamSpec, declarations
+from hazviz.pipeline import FrameResult
+from hazviz.viz.worker import AppWorker, Status
+
+log = logging.getLogger(__name__)
+
+# Stage block -> folder title, in the order the pipeline runs them.
+STAGE_FOLDERS: dict[str, str] = {
+    "cloud": "Point cloud",
+    "planes": "RANSAC (planes)",
+    "view": "Virtual camera",
+    "tiles": "Tiles",
+    "detector": "Detector",
+    "merge": "Merge",
+}
+MAX_SLIDER_STEPS = 1000  # above this a slider cannot hit single steps: use a number box
+PLANE_COLORS = np.array([(230, 60, 60), (60, 160, 230), (90, 200, 90), (240, 180, 40), (180, 90, 220),
+                         (40, 200, 190), (240, 120, 180), (150, 150, 60)], np.uint8)
+UNASSIGNED_COLOR = (150, 150, 150)
+MAX_SCENE_POINTS = 60_000  # the viser cloud is an overview; the full cloud goes to rerun
+
+
+def control_label(spec: ParamSpec) -> str:
+    """The GUI label of a parameter, e.g. ``virtual distance (m)``; unique across the panel."""
+    return spec.name.replace("_", " ") + (f" ({spec.unit})" if spec.unit else "")
+
+
+def control_hint(spec: ParamSpec) -> str:
+    rng = ""
+    if spec.min is not None and spec.max is not None:
+        rng = f" Range {spec.min:g}–{spec.max:g}{' ' + spec.unit if spec.unit else ''}."
+    return f"{spec.help}.{rng} [{spec.key}]"
+
+
+def _decimals(step: float | None) -> int:
+    if not step:
+        return 6
+    text = f"{step:.10g}"
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+def gui_value(spec: ParamSpec, value: Any) -> Any:
+    """A GUI value coerced to the parameter's type, floats rounded to its step's precision.
+
+    A browser slider reports 0.30000000000000004 for 0.3; without rounding, the params file and the
+    cache key would carry that noise.
+    """
+    if spec.type is float:
+        return round(float(value), _decimals(spec.step) + 2)
+    if spec.type is int:
+        return int(round(float(value)))
+    return spec.validate(value)
+
+
+def uses_slider(spec: ParamSpec) -> bool:
+    if spec.type not in (int, float) or spec.min is None or spec.max is None or not spec.step:
+        return False
+    return (spec.max - spec.min) / spec.step <= MAX_SLIDER_STEPS
+
+
+def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
+    """Add the control a declaration asks for, showing ``value``."""
+    label, hint = control_label(spec), control_hint(spec)
+    if spec.type is bool:
+        return gui.add_checkbox(label, bool(value), hint=hint)
+    if spec.choices:
+        return gui.add_dropdown(label, spec.choices, initial_value=value, hint=hint)
+    if spec.type is str:
+        return gui.add_text(label, str(value), hint=hint)
+    cast = int if spec.type is int else float
+    if uses_slider(spec):
+        return gui.add_slider(label, min=cast(spec.min), max=cast(spec.max), step=cast(spec.step),
+                              initial_value=cast(value), hint=hint)
+    return gui.add_number(label, cast(value), min=None if spec.min is None else cast(spec.min),
+                          max=None if spec.max is None else cast(spec.max),
+                          step=None if spec.step is None else cast(spec.step), hint=hint)
+
+
+class SceneView:
+    """The viser 3D scene: cloud coloured by plane, plane outlines, camera and virtual cameras.
+
+    World = the camera frame (OpenCV: x right, y down, z forward), so the scene's up is -y.
+    """
+
+    def __init__(self, scene: Any):
+        self.scene = scene
+        scene.set_up_direction("-y")
+        scene.add_frame("/camera_axes", axes_length=0.15, axes_radius=0.005)
+        self.camera = None
+        self.cloud = None
+        self.outlines = None
+        self.virtual: list[Any] = []
+        self._shown: FrameResult | None = None
+
+    def show(self, result: FrameResult) -> None:
+        if result is self._shown:
+            return
+        self._shown = result
+        frame, cloud, planes = result.frame, result.cloud, result.planes
+        w, h = frame.size
+        fov = 2 * math.atan(h / (2 * frame.K[1, 1]))
+        if self.camera is None:
+            self.camera = self.scene.add_camera_frustum("/camera", fov=fov, aspect=w / h, scale=0.25,
+                                                        color=(30, 30, 30))
+        pts, labels = cloud.points, planes.labels
+        if len(pts) > MAX_SCENE_POINTS:
+            keep = np.linspace(0, len(pts) - 1, MAX_SCENE_POINTS).astype(np.int64)
+            pts, labels = pts[keep], labels[keep]
+        colors = np.empty((len(pts), 3), np.uint8)
+        colors[:] = UNASSIGNED_COLOR
+        assigned = labels >= 0
+        colors[assigned] = PLANE_COLORS[labels[assigned] % len(PLANE_COLORS)]
+        if self.cloud is None:
+            self.cloud = self.scene.add_point_cloud("/cloud", points=pts.astype(np.float32), colors=colors,
+                                                    point_size=0.008)
+        else:
+            self.cloud.points, self.cloud.colors = pts.astype(np.float32), colors
+        segments, seg_colors = [], []
+        for k, plane in enumerate(planes.planes):
+            poly = np.asarray(plane.polygon, np.float32).reshape(-1, 3)
+            if len(poly) < 2:
+                continue
+            seg = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
+            segments.append(seg)
+            color = UNASSIGNED_COLOR if plane.rejected else tuple(int(c) for c in PLANE_COLORS[k % len(PLANE_COLORS)])
+            seg_colors.append(np.broadcast_to(np.array(color, np.uint8), seg.shape).copy())
+        if self.outlines is not None:
+            self.outlines.remove()
+            self.outlines = None
+        if segments:
+            self.outlines = self.scene.add_line_segments("/planes", np.concatenate(segments),
+                                                         np.concatenate(seg_colors), thickness=0.01)
+        for handle in self.virtual:
+            handle.remove()
+        self.virtual = []
+        for i, view in enumerate(result.views):
+            x0, y0, x1, y1 = (float(v) for v in view.box)
+            vw, vh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+            color = tuple(int(c) for c in PLANE_COLORS[view.plane % len(PLANE_COLORS)])
+            self.virtual.append(self.scene.add_camera_frustum(
+                f"/virtual/{i}", fov=2 * math.atan(vh / (2 * view.K[1, 1])), aspect=vw / vh, scale=0.2,
+                color=color, wxyz=vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz,
+                position=np.asarray(view.center, np.float64)))
+
+
+class Panel:
+    """The tuning panel on a :class:`viser.ViserServer`, driving an :class:`AppWorker`.
+
+    Args:
+        server: the viser server (its ``gui`` and ``scene`` are used).
+        worker: the app state; the panel registers itself as a listener.
+        params_file: default path shown in the "params file" box.
+        export_file: default path of "export recording".
+        scene: also draw the 3D scene.
+    """
+
+    def __init__(self, server: viser.ViserServer, worker: AppWorker, *, params_file: str | Path = "hazviz_params.toml",
+                 export_file: str | Path = "recordings/app_export.rrd", scene: bool = True):
+        self.server, self.worker = server, worker
+        self.controls: dict[str, Any] = {}
+        self.specs = {spec.key: spec for spec in declarations()}
+        self._syncing = threading.local()  # set while the panel itself writes handle values
+        self._player: threading.Thread | None = None
+        self._play_stop = threading.Event()
+        gui = server.gui
+        n = max(worker.n_frames, 1)
+        self.status = gui.add_markdown("**status:** starting…")
+        self.message = gui.add_markdown("")
+        with gui.add_folder("Frame"):
+            self.frame_slider = gui.add_slider("frame", min=0, max=max(n - 1, 1), step=1, initial_value=worker.frame,
+                                               hint=f"frame index, 0–{n - 1}", disabled=n < 2)
+            self.prev_button = gui.add_button("prev frame", icon=viser.Icon.ARROW_LEFT)
+            self.next_button = gui.add_button("next frame", icon=viser.Icon.ARROW_RIGHT)
+            self.play = gui.add_checkbox("play", False, hint="step through the frames at the fps below")
+            self.fps = gui.add_slider("fps", min=0.5, max=30.0, step=0.5, initial_value=2.0,
+                                      hint="playback speed; a frame is never skipped, so slow stages slow it down")
+            self.jump = gui.add_number("jump to frame", worker.frame, min=0, max=n - 1, step=1,
+                                       hint="type a frame index and press Enter")
+        for stage, title in STAGE_FOLDERS.items():
+            with gui.add_folder(title, expand_by_default=stage in ("planes", "view", "tiles")):
+                for spec in declarations(stage):
+                    handle = add_control(gui, spec, worker.params.get(spec.key))
+                    handle.on_update(self._on_param(spec))
+                    self.controls[spec.key] = handle
+        with gui.add_folder("Params & recording"):
+            self.revision = gui.add_markdown("")
+            self.params_path = gui.add_text("params file", str(params_file),
+                                            hint="TOML or JSON; every hazviz command reads it with --params FILE")
+            self.save_button = gui.add_button("save params", icon=viser.Icon.DEVICE_FLOPPY)
+            self.load_button = gui.add_button("load params", icon=viser.Icon.FOLDER_OPEN)
+            self.reset_button = gui.add_button("reset to defaults", color="red", icon=viser.Icon.RESTORE)
+            self.export_path = gui.add_text("recording file", str(export_file), hint="where the .rrd export goes")
+            self.export_first = gui.add_number("export from frame", 0, min=0, max=n - 1, step=1)
+            self.export_last = gui.add_number("export to frame", n - 1, min=0, max=n - 1, step=1)
+            self.export_button = gui.add_button("export recording", icon=viser.Icon.DOWNLOAD,
+                                                hint="run the current parameters over the frame range into one .rrd")
+        self.frame_slider.on_update(self._on_frame)
+        self.jump.on_update(lambda _: self._set_frame_control(int(self.jump.value)))
+        self.prev_button.on_click(lambda _: self._set_frame_control(self.worker.frame - 1))
+        self.next_button.on_click(lambda _: self._set_frame_control(self.worker.frame + 1))
+        self.play.on_update(self._on_play)
+        self.save_button.on_click(lambda _: self.save(self.params_path.value))
+        self.load_button.on_click(lambda _: self.load(self.params_path.value))
+        self.reset_button.on_click(lambda _: self.apply(Params()))
+        self.export_button.on_click(lambda _: self.export(self.export_path.value, int(self.export_first.value),
+                                                          int(self.export_last.value)))
+        self.scene = SceneView(server.scene) if scene else None
+        self._show_revision()
+        worker.add_listener(self.show)
+
+    # ---- callbacks: validate, write the request, return ---------------------------------------
+    def _quiet(self) -> bool:
+        return getattr(self._syncing, "on", False)
+
+    def _on_param(self, spec: ParamSpec):
+        def callback(event: Any) -> None:
+            if self._quiet():
+                return
+            handle = self.controls[spec.key]
+            try:
+                self.worker.update({spec.key: gui_value(spec, handle.value)})
+            except ParamError as exc:
+                self.say(f"**not applied:** {exc}")
+                self._write(handle, self.worker.params.get(spec.key))  # show the value in force
+                return
+            self._show_revision()
+        return callback
+
+    def _on_frame(self, event: Any) -> None:
+        if self._quiet():
+            return
+        index = self.worker.set_frame(int(round(self.frame_slider.value)))
+        self._write(self.jump, index)
+
+    def _set_frame_control(self, index: int) -> None:
+        n = max(self.worker.n_frames, 1)
+        self.frame_slider.value = int(index) % n  # fires _on_frame
+
+    def _write(self, handle: Any, value: Any) -> None:
+        """Set a handle without its callbacks requesting anything (the panel is echoing state)."""
+        self._syncing.on = True
+        try:
+            handle.value = value
+        finally:
+            self._syncing.on = False
+
+    # ---- buttons -------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        self.message.content = text
+
+    def sync_controls(self, params: Params) -> None:
+        for key, handle in self.controls.items():
+            self._write(handle, params.get(key))
+
+    def apply(self, params: Params) -> None:
+        """Show ``params`` in every control and request them as one change (one revision)."""
+        self.sync_controls(params)
+        self.worker.set_params(params)
+        self._show_revision()
+
+    def save(self, path: str | Path) -> Path | None:
+        try:
+            written = self.worker.params.save(Path(path).expanduser())
+        except OSError as exc:
+            self.say(f"**save failed:** {path}: {exc.strerror or exc}")
+            return None
+        self.say(f"saved to `{written}`; batch-run with `hazviz run --params {written}`")
+        return written
+
+    def load(self, path: str | Path) -> Params | None:
+        try:
+            params = Params.load(Path(path).expanduser())
+        except ParamError as exc:
+            self.say(f"**load failed:** {exc}")
+            return None
+        self.apply(params)
+        self.say(f"loaded `{path}`")
+        return params
+
+    def export(self, path: str | Path, first: int, last: int) -> Any:
+        from hazviz.viz.app import export_recording
+
+        first, last = sorted((first, last))
+        self.say(f"exporting frames {first}–{last} to `{path}`…")
+        future = self.worker.submit(lambda: export_recording(self.worker, path, range(first, last + 1)))
+
+        def done(f: Any) -> None:
+            exc = f.exception()
+            self.say(f"**export failed:** {exc}" if exc else f"exported {f.result()} to `{path}`")
+        future.add_done_callback(done)
+        return future
+
+    def _on_play(self, event: Any) -> None:
+        if self.play.value and (self._player is None or not self._player.is_alive()):
+            self._play_stop.clear()
+            self._player = threading.Thread(target=self._play_loop, name="hazviz-app-player", daemon=True)
+            self._player.start()
+        elif not self.play.value:
+            self._play_stop.set()
+
+    def _play_loop(self) -> None:
+        while not self._play_stop.is_set():
+            t0 = time.monotonic()
+            self._set_frame_control(self.worker.frame + 1)
+            self.worker.wait_idle(timeout=60)  # show every frame rather than skip
+            period = 1.0 / max(float(self.fps.value), 0.1)
+            self._play_stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def close(self) -> None:
+        self._play_stop.set()
+
+    # ---- worker -> GUI -------------------------------------------------------------------------
+    def _show_revision(self) -> None:
+        params, req = self.worker.params, self.worker.status.requested
+        changed = params.diff()
+        listed = ", ".join(f"`{k}`={v!r}" for k, v in list(changed.items())[:6]) + (" …" if len(changed) > 6 else "")
+        self.revision.content = (f"**parameter revision {req.revision}** · {len(changed)} changed from defaults"
+                                 + (f": {listed}" if changed else ""))
+
+    def show(self, status: Status) -> None:
+        """Worker listener: the status line, the frame controls and the scene."""
+        self.status.content = status.markdown()
+        if status.requested.frame != int(self.frame_slider.value):
+            self._write(self.frame_slider, status.requested.frame)
+            self._write(self.jump, status.requested.frame)
+        if self.scene is not None and status.result is not None:
+            try:
+                self.scene.show(status.result)
+            except Exception:  # the scene is a view; never let it stop the worker
+                log.exception("viser scene update failed")

@@ -1,0 +1,173 @@
+"""The app worker without any GUI: cached re-runs, latest-wins coalescing, bad input, recordings."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from rerun.chunk import RrdReader
+
+from app_scene import write_dataset
+from hazviz.data.dataset import Dataset
+from hazviz.params import ParamError, Params
+from hazviz.viz.app import export_recording
+from hazviz.viz.rerun_sink import APP_LOG, RerunSink
+from hazviz.viz.worker import AppWorker, measure_latency
+
+
+class Recorder:
+    """A sink that keeps what it was given (optionally slow, like a viewer under load)."""
+
+    def __init__(self, delay: float = 0.0):
+        self.results, self.errors, self.delay = [], [], delay
+        self.threads: set[str] = set()
+
+    def log_result(self, result, revision):
+        self.threads.add(threading.current_thread().name)
+        time.sleep(self.delay)
+        self.results.append((result, revision))
+
+    def log_error(self, message, frame, revision):
+        self.threads.add(threading.current_thread().name)
+        self.errors.append((message, frame, revision))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return Dataset(write_dataset(tmp_path_factory.mktemp("app_ds"), no_depth=(2,)))
+
+
+def test_a_change_reruns_only_the_stages_it_affects(dataset):
+    rec = Recorder()
+    worker = AppWorker(dataset, sinks=(rec,))
+    assert worker.process_pending()
+    first = worker.status.result
+    assert first is not None and first.planes.accepted, worker.status.error
+    planes_runs = worker.pipeline.stage_runs["planes"]
+
+    worker.update({"tiles.overlap": 0.25})
+    worker.process_pending()
+    res = worker.status.result
+    assert res.params.tiles.overlap == 0.25
+    assert {"cloud", "planes", "views"} <= res.cached and "tiles" not in res.cached
+    assert worker.pipeline.stage_runs["planes"] == planes_runs
+    assert [r for _, r in rec.results] == [0, 1]  # the revision grows with each parameter change
+
+    worker.update({"view.virtual_distance": 2.0})
+    worker.process_pending()
+    res = worker.status.result
+    assert {"cloud", "planes"} <= res.cached and "views" not in res.cached
+    assert res.views[0].center is not first.views[0].center
+
+    worker.set_frame(1)  # a frame step keeps the revision
+    worker.process_pending()
+    assert (worker.status.shown.frame, worker.status.shown.revision) == (1, 2)
+    assert "planes" not in worker.status.result.cached
+
+
+def test_invalid_values_are_refused_and_the_state_kept(dataset):
+    worker = AppWorker(dataset)
+    with pytest.raises(ParamError, match="cloud.depth_min"):
+        worker.update({"cloud.depth_min": 9.0})
+    with pytest.raises(ParamError, match="tiles.overlap"):
+        worker.update({"tiles.overlap": 2.0})
+    assert worker.params == Params() and worker.status.requested.revision == 0
+
+
+def test_latest_wins_while_the_worker_is_busy(dataset):
+    rec = Recorder(delay=0.05)
+    with AppWorker(dataset, sinks=(rec,)) as worker:
+        assert worker.wait_idle(60)
+        values = [round(0.05 * (i % 18), 2) for i in range(1, 61)]
+
+        def drag(part):  # viser calls back from several pool threads at once
+            for v in part:
+                worker.update({"tiles.overlap": v})
+
+        threads = [threading.Thread(target=drag, args=(values[i::3],)) for i in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        last = worker.params.tiles.overlap
+        worker.update({"tiles.overlap": 0.35})
+        assert worker.wait_idle(60)
+        st = worker.status
+    assert last in values
+    assert st.shown == st.requested and st.result.params.tiles.overlap == 0.35
+    assert len(rec.results) < 30, "requests piled up instead of being coalesced"
+    assert st.skipped > 0
+    assert rec.threads == {"hazviz-app-worker"}  # sinks never run on a callback thread
+
+
+def test_bad_input_never_kills_the_worker_and_keeps_the_last_good_result(dataset):
+    rec = Recorder()
+    with AppWorker(dataset, sinks=(rec,)) as worker:
+        assert worker.wait_idle(60)
+        good = worker.status.result
+        assert good is not None
+
+        worker.set_frame(2)  # its depth file is not a PNG
+        assert worker.wait_idle(60)
+        st = worker.status
+        assert "depth" in st.error and "000002.png" in st.error
+        assert st.result is good and st.shown.frame == 0
+        assert "error" in st.markdown() and "requested frame 2" in st.markdown()
+
+        worker.set_frame(0)
+        worker.update({"planes.min_inliers": 100000})  # no plane can have that many points
+        assert worker.wait_idle(60)
+        st = worker.status
+        assert "no plane" in st.error and st.result is good
+
+        worker.update({"planes.min_inliers": 300, "detector.model": "/nonexistent/model.onnx"})
+        assert worker.wait_idle(60)
+        st = worker.status
+        assert st.error is None and st.result is not good  # geometry still runs
+        assert st.result.detections is None and "no model" in st.note and "nonexistent" in st.note
+        assert "no model" in st.markdown()
+    assert len(rec.errors) == 2  # and each reached the sink (rerun's log) with its frame
+    assert "000002.png" in rec.errors[0][0] and rec.errors[0][1] == 2
+    assert "no plane" in rec.errors[1][0] and rec.errors[1][1] == 0
+
+
+def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset, tmp_path):
+    path = tmp_path / "app.rrd"
+    sink = RerunSink.to_file(path, dataset)
+    worker = AppWorker(dataset, sinks=(sink,))
+    worker.process_pending()
+    worker.update({"tiles.overlap": 0.25})
+    worker.process_pending()
+    worker.set_frame(2)
+    worker.process_pending()
+    sink.close()
+
+    rows = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path == APP_LOG and not chunk.is_static:
+            rb = chunk.to_record_batch()
+            rows += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
+                        [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
+    rows.sort(key=lambda r: (r[1], r[0]))
+    assert [(f, r) for f, r, _ in rows] == [(0, 0), (0, 1), (2, 1)]
+    assert "tiles" in rows[1][2] and "000002.png" in rows[2][2]
+
+
+def test_export_writes_the_frame_range_with_the_current_parameters(dataset, tmp_path):
+    worker = AppWorker(dataset, Params().update({"view.virtual_distance": 1.5}))
+    summary = export_recording(worker, tmp_path / "export.rrd", range(0, 3))
+    assert summary == "2 frames (1 failed)"
+    reader = RrdReader(str(tmp_path / "export.rrd"))
+    frames = set()
+    for chunk in reader.stream():
+        if not chunk.is_static and "frame" in chunk.to_record_batch().column_names:
+            frames |= set(chunk.to_record_batch().column("frame").to_pylist())
+    assert frames == {0, 1, 2}  # frame 2 holds the error
+
+
+def test_measure_latency_reports_percentiles(dataset):
+    out = measure_latency(dataset, {"tiles.overlap": [0.25, 0.5]}, repeats=2)
+    stats = out["tiles.overlap"]
+    assert stats["n"] == 2 and 0 < stats["p50"] <= stats["p95"]
+    assert "tiles" in stats["stages"] and "planes" not in stats["stages"]
