@@ -1,0 +1,273 @@
+"""``hazviz eval`` and ``hazviz sweep``: COCO evaluation of baseline vs. rectified detection.
+
+``hazviz eval [DATASET] --mode all --json OUT.json --csv OUT.csv --plot OUT.png`` prints the
+paper's Table 2 layout (per angle: baseline, baseline-tiled, ours) and writes the JSON report, the
+COCO results file of each mode beside it (``OUT.<mode>.results.json``), a CSV and the AP50-vs-angle
+plot. ``hazviz sweep DATASET --grid "view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"``
+evaluates every point of a grid and writes one table and one plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.eval import report as rep
+from hazviz.eval.runner import (MODES, default_workers, evaluate_frames, mode_key, mode_report, parse_frames,
+                                parse_modes, results_of)
+from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+
+
+def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
+    parser.add_argument("--mode", default=modes_default,
+                        help=f"all, or a comma list of {', '.join(MODES)} (default: {modes_default})")
+    add_cli_arguments(parser)
+    parser.add_argument("--model", metavar="FILE", default=None,
+                        help="ONNX detector (default: detector.model, i.e. the shipped model)")
+    parser.add_argument("--workers", type=int, default=0, metavar="N",
+                        help="frames evaluated in parallel processes (default: one per core)")
+    parser.add_argument("--frames", metavar="A:B", help="evaluate only frames A..B-1 (a Python slice)")
+    parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
+    parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
+    parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def configure_eval(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
+                        help="dataset folder with annotations.json (default: the bundled sample)")
+    _common_arguments(parser, "all")
+    parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
+    parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
+                        help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
+
+
+def _params(args: argparse.Namespace) -> Params:
+    params = from_cli(args)
+    if args.model is not None:
+        params = params.update({"detector.model": args.model})
+    return params
+
+
+def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
+    ds = Dataset(dataset)
+    if ds.coco is None:
+        raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
+    return ds, ds.coco
+
+
+def _workers(args: argparse.Namespace) -> int:
+    if args.workers < 0:
+        raise ParamError(f"--workers {args.workers}: must be 0 (one per core) or more")
+    return args.workers or default_workers()
+
+
+def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
+                     workers: int = 1, progress: bool = True, detector: Any = None,
+                     on_outcome: Any = None) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+    """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`)."""
+    ds, gt = _open(str(dataset))
+    frames = list(range(len(ds))) if frames is None else list(frames)
+    per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
+                                detector=detector, on_outcome=on_outcome)
+    outcomes = [o[0] for o in per_frame]
+    model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
+    report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
+              "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
+    return report, {mode_key(m): results_of(outcomes, m) for m in modes}
+
+
+def _model_path(model: str) -> str:
+    from hazviz.detect.onnx import DEFAULT_MODEL
+
+    return str(Path(model) if model else DEFAULT_MODEL)
+
+
+def results_path(json_path: str | Path, key: str) -> Path:
+    """``OUT.json`` -> ``OUT.<mode key>.results.json``: the COCO results file beside the report."""
+    p = Path(json_path)
+    return p.with_name(f"{p.stem}.{key}.results.json")
+
+
+def _write(path: str | Path, text: str) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def main_eval(args: argparse.Namespace) -> int:
+    params = _params(args)
+    modes = parse_modes(args.mode)
+    ds, _ = _open(args.dataset)
+    frames = parse_frames(args.frames, len(ds))
+    logger = _EvalLogger(args.log, ds) if args.log else None
+    report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
+                                       on_outcome=logger.frame if logger else None)
+    text = rep.markdown_report(report)
+    print(text)
+    written = []
+    if args.json:
+        written.append(_write(args.json, json.dumps(report, indent=2) + "\n"))
+        for key, res in results.items():
+            written.append(_write(results_path(args.json, key), json.dumps(res) + "\n"))
+    if args.csv:
+        written.append(Path(args.csv))
+        rep.write_csv(rep.csv_rows(report), args.csv)
+    if args.markdown:
+        written.append(_write(args.markdown, text))
+    plot = args.plot
+    if plot or logger:
+        plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"))
+        written.append(plot)
+    if logger:
+        written.append(logger.finish(report, plot))
+    for p in written:
+        print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
+class _EvalLogger:
+    """``--log``: per-frame detections of each mode and the final plot, to a rerun recording."""
+
+    def __init__(self, path: str, dataset: Dataset):
+        import rerun as rr
+
+        self.rr, self.dataset, self.path = rr, dataset, Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream("hazviz_eval")
+        self.rec.save(str(self.path))
+
+    def frame(self, outcomes: list) -> None:
+        rr, o = self.rr, outcomes[0]
+        frame = self.dataset[o.index]
+        self.rec.set_time("frame", sequence=o.index)
+        self.rec.log("eval/image", rr.Image(frame.rgb).compress(jpeg_quality=80))
+        self.rec.log("eval/image/gt", rr.Boxes2D(array=frame.gt_boxes, array_format=rr.Box2DFormat.XYXY,
+                                                   class_ids=frame.gt_classes))
+        for key, res in o.results.items():
+            self.rec.log(f"eval/image/{key}", rr.Boxes2D(
+                array=[r["bbox"] for r in res], array_format=rr.Box2DFormat.XYWH,
+                class_ids=[r["category_id"] for r in res], labels=[f"{r['score']:.2f}" for r in res]))
+            self.rec.log(f"eval/ms/{key}", rr.Scalars(o.ms[key]))
+        if o.summary:
+            self.rec.log("eval/summary", rr.TextLog(f"{frame.stem}: {o.summary}"))
+
+    def finish(self, report: dict[str, Any], plot: Path) -> Path:
+        import cv2
+
+        rr = self.rr
+        self.rec.reset_time()
+        img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
+        self.rec.log("eval/plot", rr.Image(img), static=True)
+        self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type="text/markdown"), static=True)
+        self.rec.flush()
+        return self.path
+
+
+# ----------------------------------------------------------------------------- sweep
+
+def configure_sweep(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", help="dataset folder with annotations.json")
+    parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
+                        help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
+                             "or a unique bare name such as virtual_distance); repeatable")
+    _common_arguments(parser, "rectified")
+    parser.add_argument("--markdown", metavar="OUT.md", help="write the table as markdown")
+
+
+def resolve_key(name: str) -> str:
+    """A parameter key from a dotted key, a unique bare name (``virtual_distance``) or
+    ``<stage>_<name>`` (``tile_overlap``, ``view_virtual_distance``)."""
+    if "." in name:
+        return spec_for(name).key
+    specs = list(declarations())
+    matches = [s for s in specs if s.name == name]
+    if not matches:
+        matches = [s for s in specs if name in (f"{s.stage}_{s.name}", f"{s.stage.rstrip('s')}_{s.name}")]
+    if len(matches) == 1:
+        return matches[0].key
+    if matches:
+        raise ParamError(f"--grid: {name!r} is ambiguous: {', '.join(s.key for s in matches)}")
+    raise ParamError(f"--grid: unknown parameter {name!r}; known: {', '.join(s.key for s in specs)}")
+
+
+def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict[str, Any]]]:
+    """``["view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"]`` -> (keys, every grid point).
+
+    Each point is ``{key: validated value}``; the points are the Cartesian product in the order given.
+    """
+    axes: dict[str, list[Any]] = {}
+    for text in texts:
+        for item in text.split():
+            name, sep, values = item.partition("=")
+            if not sep or not values:
+                raise ParamError(f"--grid {item!r}: expected KEY=V1,V2,...")
+            key = resolve_key(name.strip())
+            if key == "detector.model":
+                raise ParamError("--grid: sweep one model at a time (use --model)")
+            if key in axes:
+                raise ParamError(f"--grid: {key} is given twice")
+            spec = spec_for(key)
+            axes[key] = [spec.validate(v) for v in values.split(",") if v.strip()]
+    if not axes:
+        raise ParamError("--grid: no parameter given")
+    keys = list(axes)
+    points = [dict(zip(keys, combo)) for combo in itertools.product(*axes.values())]
+    for point in points:
+        base.update(point)  # cross-parameter checks, e.g. depth_min < depth_max
+    return keys, points
+
+
+def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
+          modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
+          detector: Any = None) -> list[dict[str, Any]]:
+    """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
+
+    Frames go to the workers; each worker runs all points on its frame, so RANSAC results are
+    shared between points that change only view, tile, detector or merge parameters.
+    """
+    ds, gt = _open(str(dataset))
+    frames = list(range(len(ds))) if frames is None else list(frames)
+    param_sets = [base.update(p) for p in points]
+    per_frame = evaluate_frames(ds.root, frames, param_sets, modes, base.detector.model, workers, progress,
+                                detector=detector)
+    runs = []
+    for j, point in enumerate(points):
+        outcomes = [o[j] for o in per_frame]
+        runs.append({"point": {k: point[k] for k in keys},
+                     "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}})
+    return runs
+
+
+def main_sweep(args: argparse.Namespace) -> int:
+    base = _params(args)
+    keys, points = parse_grid(args.grid, base)
+    modes = parse_modes(args.mode)
+    ds, _ = _open(args.dataset)
+    frames = parse_frames(args.frames, len(ds))
+    print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
+    runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
+    rows = rep.sweep_rows(runs, keys)
+    text = rep.markdown_rows(rows)
+    print(text)
+    written = []
+    if args.csv:
+        written.append(Path(args.csv))
+        rep.write_csv(rows, args.csv)
+    if args.markdown:
+        written.append(_write(args.markdown, text))
+    if args.plot:
+        written.append(rep.plot_sweep(runs, keys, args.plot))
+    if args.json:
+        doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
+               "params": base.to_dict(), "grid": keys, "runs": runs}
+        written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
+    for p in written:
+        print(f"wrote {p}", file=sys.stderr)
+    return 0

@@ -1,0 +1,241 @@
+"""Run the evaluation modes over a dataset's frames, in parallel, with one detector per worker.
+
+Modes (all three reuse the project's stage functions; none is re-implemented here):
+
+- ``baseline``: :func:`hazviz.detect.merge.detect_baseline` on the raw image, as in the paper;
+- ``baseline-tiled``: :func:`hazviz.geometry.tiles.grid_tiles` over the raw image at native
+  resolution, :func:`~hazviz.geometry.tiles.warp_tiles`, the detector, and
+  :func:`~hazviz.detect.merge.back_project_and_merge` with no views: the tiling and scale of the
+  rectified mode without its warp;
+- ``rectified``: :meth:`hazviz.pipeline.Pipeline.run`, the full pipeline.
+
+Each worker process opens the dataset and loads the detector once; onnxruntime gets one
+thread per worker when several workers share the cores.
+"""
+
+from __future__ import annotations
+
+import inspect
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from hazviz.data.dataset import Dataset, DatasetError, Frame
+from hazviz.detect import Detections
+from hazviz.eval.coco import detections_to_results
+from hazviz.params import ParamError, Params
+
+MODES = ("baseline", "baseline-tiled", "rectified")
+
+
+def mode_key(mode: str) -> str:
+    """CLI mode name -> JSON key: ``baseline-tiled`` -> ``baseline_tiled``."""
+    return mode.replace("-", "_")
+
+
+def parse_modes(text: str) -> list[str]:
+    """``all`` or a comma list of :data:`MODES` -> mode names in :data:`MODES` order."""
+    wanted = {m.strip() for m in text.split(",") if m.strip()}
+    if "all" in wanted:
+        return list(MODES)
+    unknown = wanted - set(MODES)
+    if unknown or not wanted:
+        raise ParamError(f"--mode {text!r}: choose all or a comma list of {', '.join(MODES)}")
+    return [m for m in MODES if m in wanted]
+
+
+def parse_frames(text: str | None, count: int) -> list[int]:
+    """``A:B`` (or ``A:B:S``, Python slice rules) over ``count`` frames; None = all."""
+    if not text:
+        return list(range(count))
+    try:
+        parts = [int(p) if p.strip() else None for p in text.split(":")]
+        if len(parts) == 1:
+            parts = [parts[0], parts[0] + 1 if parts[0] is not None else None]
+        if len(parts) > 3:
+            raise ValueError(text)
+        sl = slice(*parts)
+    except (TypeError, ValueError):
+        raise ParamError(f"--frames {text!r}: expected A:B (a Python slice of frame indices)") from None
+    frames = list(range(count))[sl]
+    if not frames:
+        raise ParamError(f"--frames {text!r} selects no frame of {count}")
+    return frames
+
+
+def run_baseline(frame: Frame, detector: Any, params: Params) -> Detections:
+    from hazviz.detect.merge import detect_baseline
+
+    return detect_baseline(detector, frame.rgb, params.detector)
+
+
+def run_baseline_tiled(frame: Frame, detector: Any, params: Params) -> Detections:
+    """The rectified mode's tiles, detector and merge on the raw image: no plane, no warp."""
+    from hazviz.detect.merge import back_project_and_merge
+    from hazviz.geometry.tiles import grid_tiles, warp_tiles
+
+    tiles = grid_tiles(frame.size, params.tiles)
+    images = warp_tiles(frame.rgb, tiles)
+    det = params.detector
+    tile_dets = detector.detect(list(images), det.confidence, det.nms_iou)
+    return back_project_and_merge(tile_dets, tiles, (), frame.size, params.merge)
+
+
+@dataclass
+class FrameOutcome:
+    """One frame evaluated in every requested mode for one parameter set."""
+
+    index: int
+    image_id: int
+    results: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # mode key -> COCO results
+    ms: dict[str, float] = field(default_factory=dict)                       # mode key -> wall time
+    summary: str = ""                                                        # the pipeline's one-liner
+
+
+class FrameEvaluator:
+    """Holds a dataset, a detector and one pipeline per parameter set; evaluates frames.
+
+    Args:
+        dataset: the dataset root.
+        param_sets: the parameter sets to evaluate (one for ``eval``, the grid for ``sweep``).
+        modes: names from :data:`MODES`.
+        model: ONNX model file ("" = the shipped model).
+        threads: onnxruntime intra-op threads (0 = its default).
+        detector: an already loaded detector (tests, or the in-process run); loaded when None.
+    """
+
+    def __init__(self, dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str],
+                 model: str = "", threads: int = 0, detector: Any = None):
+        from hazviz.pipeline import Pipeline
+
+        self.dataset = Dataset(dataset)
+        self.param_sets = list(param_sets)
+        self.modes = list(modes)
+        self.detector = detector if detector is not None else load_detector(model, threads)
+        # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
+        # points on the same frame, because its keys are the dependent parameter blocks.
+        self.pipeline = Pipeline(detector=self.detector, cache_size=max(4, len(self.param_sets) + 1))
+
+    def evaluate(self, index: int) -> list[FrameOutcome]:
+        """Frame ``index`` in every mode, once per parameter set."""
+        frame = self.dataset[index]
+        if frame.image_id is None:
+            raise DatasetError(f"{self.dataset.root / 'annotations.json'}: frame {frame.stem} has no image record")
+        outcomes = []
+        for params in self.param_sets:
+            out = FrameOutcome(index=index, image_id=frame.image_id)
+            for mode in self.modes:
+                t0 = time.perf_counter()
+                if mode == "baseline":
+                    dets = run_baseline(frame, self.detector, params)
+                elif mode == "baseline-tiled":
+                    dets = run_baseline_tiled(frame, self.detector, params)
+                else:
+                    # The pipeline's own baseline stage is off: the baseline mode times it alone.
+                    result = self.pipeline.run(frame, params.replace(detector__baseline=False))
+                    dets = result.detections if result.detections is not None else Detections.empty()
+                    out.summary = result.summary()
+                out.ms[mode_key(mode)] = (time.perf_counter() - t0) * 1e3
+                out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
+            outcomes.append(out)
+        return outcomes
+
+
+def load_detector(model: str = "", threads: int = 0) -> Any:
+    """:func:`hazviz.detect.onnx.load_detector`, with ``threads`` passed when it takes a thread count."""
+    from hazviz.detect import onnx
+
+    accepted = inspect.signature(onnx.load_detector).parameters
+    for name in ("threads", "intra_op_num_threads", "num_threads"):
+        if threads and name in accepted:
+            return onnx.load_detector(model, **{name: threads})
+    if threads and hasattr(onnx, "THREADS"):
+        # The session reads the module's thread count when it is built; this only runs inside a
+        # worker process, so the change stays in that process.
+        onnx.THREADS = threads
+    return onnx.load_detector(model)
+
+
+# Worker-process state: one FrameEvaluator per process, built by the pool initializer.
+_WORKER: FrameEvaluator | None = None
+
+
+def _init_worker(dataset: str, param_dicts: list[dict], modes: list[str], model: str, threads: int) -> None:
+    global _WORKER
+    _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads)
+
+
+def _evaluate_in_worker(index: int) -> list[FrameOutcome]:
+    assert _WORKER is not None
+    return _WORKER.evaluate(index)
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
+                    model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
+                    on_outcome: Callable[[list[FrameOutcome]], None] | None = None) -> list[list[FrameOutcome]]:
+    """Evaluate ``frames``; returns, per frame in order, one :class:`FrameOutcome` per parameter set.
+
+    ``workers > 1`` runs frames in that many spawned processes, each with its own detector and
+    one onnxruntime thread (and one OpenMP thread, so RANSAC stays reproducible).
+    ``on_outcome`` sees each frame's outcomes as they arrive (for logging).
+    """
+    from tqdm import tqdm
+
+    workers = max(1, min(int(workers), len(frames)))
+    bar = tqdm(total=len(frames), desc="eval", unit="frame", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    by_index: dict[int, list[FrameOutcome]] = {}
+
+    def collect(outcomes: list[FrameOutcome]) -> None:
+        by_index[outcomes[0].index] = outcomes
+        if on_outcome is not None:
+            on_outcome(outcomes)
+        bar.update(1)
+
+    try:
+        if workers == 1:
+            evaluator = FrameEvaluator(dataset, param_sets, modes, model, detector=detector)
+            for i in frames:
+                collect(evaluator.evaluate(i))
+        else:
+            ctx = mp.get_context("spawn")  # fork after onnxruntime/OpenMP threads started can deadlock
+            saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS",)}
+            os.environ["OMP_NUM_THREADS"] = "1"  # read by the children at start-up
+            try:
+                pool = ctx.Pool(workers, initializer=_init_worker,
+                                initargs=(str(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1))
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+            with pool:
+                for outcomes in pool.imap_unordered(_evaluate_in_worker, list(frames)):
+                    collect(outcomes)
+    finally:
+        bar.close()
+    return [by_index[i] for i in frames]
+
+
+
+def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], mode: str) -> dict[str, Any]:
+    """``{"overall", "by", "ms_per_frame"}`` of one mode over the evaluated frames."""
+    from hazviz.eval.coco import evaluate_grouped
+
+    grouped = evaluate_grouped(gt, results_of(outcomes, mode), image_ids=[o.image_id for o in outcomes])
+    ms = [o.ms[mode_key(mode)] for o in outcomes]
+    return {"overall": grouped["overall"], "by": grouped["by"],
+            "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
+
+
+def results_of(outcomes: Sequence[FrameOutcome], mode: str) -> list[dict[str, Any]]:
+    """The COCO results list of one mode over all frames."""
+    return [r for o in outcomes for r in o.results[mode_key(mode)]]

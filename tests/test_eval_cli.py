@@ -1,0 +1,190 @@
+"""The eval and sweep runners end to end: a synthetic RGB-D dataset with a colour-threshold
+detector (known answers through every mode), the JSON schema, and ``hazviz eval`` on the bundled
+sample with the shipped model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
+from hazviz.detect import Detections
+from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
+from hazviz.eval.coco import METRICS
+from hazviz.eval.runner import MODES, parse_frames, parse_modes
+from hazviz.params import ParamError, Params
+
+W, H, F = 320, 240, 300.0
+ANGLES = (-60, 0, 60)
+
+
+class RedBoxDetector:
+    """Finds saturated red blobs: a real (if trivial) detector whose right answers are known."""
+
+    input_size = (320, 320)
+    class_names = {1: "explosive"}
+    path = "red-box-detector"
+
+    def __init__(self):
+        self.calls = 0
+
+    def detect(self, images, confidence, nms_iou):
+        self.calls += 1
+        out = []
+        for img in images:
+            mask = ((img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] < 90)).astype(np.uint8)
+            n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+            boxes = [[x, y, x + w, y + h] for x, y, w, h, area in stats[1:] if area >= 30]
+            k = len(boxes)
+            b = np.array(boxes, np.float32).reshape(-1, 4)
+            out.append(Detections(boxes=b, scores=np.full(k, 0.9, np.float32), classes=np.ones(k, np.int64),
+                                  quads=np.zeros((k, 4, 2), np.float32), tiles=np.full(k, -1, np.int64)))
+        return out
+
+
+def wall_depth(yaw_deg: float, distance: float = 1.4) -> np.ndarray:
+    """(H, W) metres of a wall through (0, 0, distance) whose normal is yawed by ``yaw_deg``."""
+    a = np.deg2rad(yaw_deg)
+    n = np.array([np.sin(a), 0.0, np.cos(a)])
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    rays = np.stack([(u - W / 2) / F, (v - H / 2) / F, np.ones_like(u, float)], -1)
+    return (distance * n[2]) / (rays @ n)
+
+
+@pytest.fixture(scope="module")
+def red_dataset(tmp_path_factory) -> Path:
+    return make_red_dataset(tmp_path_factory.mktemp("red"))
+
+
+def make_red_dataset(root: Path) -> Path:
+    """Six frames (three angles, two distances), one or two red boxes each; frame 5 has none found."""
+    (root / "color").mkdir()
+    (root / "depth").mkdir()
+    write_intrinsics(root / "camera_intrinsic.json", W, H, np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]]))
+    images, anns = [], []
+    for i, (angle, dist) in enumerate([(a, d) for a in ANGLES for d in (1.25, 2.0)]):
+        rgb = np.full((H, W, 3), 200, np.uint8)
+        rgb[::8] = 150  # some texture
+        boxes = [(60 + 10 * i, 70, 26, 26)] + ([(200, 130, 22, 22)] if i % 2 else [])
+        for j, (x, y, w, h) in enumerate(boxes):
+            if i != 5:
+                rgb[y:y + h, x:x + w] = (230, 20, 20)
+            anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": 1, "bbox": [x, y, w, h],
+                         "area": w * h, "iscrowd": 0})
+        cv2.imwrite(str(root / "color" / f"{i:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(root / "depth" / f"{i:06d}.png"), (wall_depth(angle) * 1000).astype(np.uint16))
+        images.append({"id": i + 1, "file_name": f"color/{i:06d}.png", "width": W, "height": H,
+                       "angle_deg": angle, "distance_m": dist, "background": "plain", "layout": "grid", "seed": i})
+    cats = [{"id": 1, "name": "explosive", "supercategory": "hazmat"}]
+    (root / "annotations.json").write_text(json.dumps({"images": images, "annotations": anns, "categories": cats}))
+    return root
+
+
+def check_schema(report: dict, modes: list[str]) -> None:
+    """The JSON schema of issue 7 (plus R50/R30 beside the four metrics)."""
+    assert set(report) == {"dataset", "frames", "model", "params", "modes"}
+    assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
+    assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()
+    assert set(report["params"]) == {"cloud", "planes", "view", "tiles", "detector", "merge"}
+    assert list(report["modes"]) == [m.replace("-", "_") for m in modes]
+    for mode in report["modes"].values():
+        assert set(mode) == {"overall", "by", "ms_per_frame"}
+        assert set(mode["overall"]) == set(METRICS) >= {"AP", "AP50", "AP75", "AR"}
+        assert isinstance(mode["ms_per_frame"], float) and mode["ms_per_frame"] > 0
+        for key, values in mode["by"].items():
+            assert isinstance(key, str)
+            for value, metrics in values.items():
+                assert isinstance(value, str) and set(metrics) == set(METRICS)
+    json.dumps(report)  # serialisable as is
+
+
+def test_every_mode_scores_the_red_boxes(red_dataset):
+    report, results = evaluate_dataset(red_dataset, Params(), MODES, frames=range(5), progress=False,
+                                       detector=RedBoxDetector())
+    check_schema(report, list(MODES))
+    assert report["frames"] == 5 and report["model"] == "red-box-detector"
+    for key in ("baseline", "baseline_tiled", "rectified"):
+        m = report["modes"][key]
+        assert m["overall"]["AP50"] == pytest.approx(1.0), key
+        assert list(m["by"]["angle_deg"]) == ["-60", "0", "60"]
+        assert list(m["by"]["distance_m"]) == ["1.25", "2.0"]
+        assert {r["image_id"] for r in results[key]} == {1, 2, 3, 4, 5}
+
+
+def test_missed_frame_lowers_its_groups_only(red_dataset):
+    report, _ = evaluate_dataset(red_dataset, Params(), ["baseline"], progress=False, detector=RedBoxDetector())
+    by = report["modes"]["baseline"]["by"]
+    assert report["frames"] == 6
+    assert by["angle_deg"]["-60"]["AP50"] == pytest.approx(1.0) and by["angle_deg"]["0"]["AP50"] == pytest.approx(1.0)
+    # frame 5 (angle 60, 2.0 m) has two signs and no red pixels: 1 of 3 found at 60 degrees
+    assert by["angle_deg"]["60"]["AR"] == pytest.approx(1 / 3, abs=1e-6)
+    assert by["distance_m"]["1.25"]["AP50"] == pytest.approx(1.0)
+    assert by["distance_m"]["2.0"]["AP50"] < 1.0
+
+
+def test_sweep_runs_every_point(red_dataset):
+    keys, points = parse_grid(["view.virtual_distance=0.8,1.2 tile_overlap=0.25,0.5"], Params())
+    assert keys == ["view.virtual_distance", "tiles.overlap"] and len(points) == 4
+    det = RedBoxDetector()
+    runs = sweep(red_dataset, Params(), keys, points, ["rectified"], frames=[0, 2], progress=False, detector=det)
+    assert [r["point"] for r in runs] == points
+    for run in runs:
+        assert run["modes"]["rectified"]["overall"]["AP50"] == pytest.approx(1.0)
+
+
+def test_grid_and_argument_parsing():
+    assert resolve_key("virtual_distance") == "view.virtual_distance"
+    assert resolve_key("tiles.overlap") == "tiles.overlap" == resolve_key("tile_overlap")
+    assert resolve_key("merge.iou") == "merge.iou" == resolve_key("iou")
+    with pytest.raises(ParamError, match="unknown parameter"):
+        resolve_key("no_such_thing")
+    with pytest.raises(ParamError, match="above the maximum"):
+        parse_grid(["tiles.overlap=0.5,0.95"], Params())
+    with pytest.raises(ParamError, match="one model"):
+        parse_grid(["detector.model=a.onnx,b.onnx"], Params())
+    assert parse_modes("all") == list(MODES) and parse_modes("rectified,baseline") == ["baseline", "rectified"]
+    with pytest.raises(ParamError):
+        parse_modes("warped")
+    assert parse_frames("2:5", 10) == [2, 3, 4] and parse_frames(None, 3) == [0, 1, 2] and parse_frames("-2:", 5) == [3, 4]
+    with pytest.raises(ParamError):
+        parse_frames("7:9", 5)
+    assert results_path("out/paper.json", "rectified") == Path("out/paper.rectified.results.json")
+
+
+def test_dataset_without_annotations_is_a_clear_error(red_dataset, tmp_path):
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(red_dataset, bare)
+    (bare / "annotations.json").unlink()
+    with pytest.raises(DatasetError, match="annotations.json"):
+        evaluate_dataset(bare, Params(), ["baseline"], progress=False, detector=RedBoxDetector())
+
+
+SAMPLE_READY = (SAMPLE_DIR / "annotations.json").is_file() and (
+    Path(__file__).resolve().parent.parent / "hazviz" / "detect" / "models" / "hazmat_centernet.onnx").is_file()
+
+
+@pytest.mark.skipif(not SAMPLE_READY, reason="bundled sample or shipped model not built yet")
+def test_hazviz_eval_on_the_bundled_sample(tmp_path, capsys):
+    """The README's command on a few frames, two workers: JSON, results files, CSV and plot."""
+    from hazviz.cli import main
+
+    out = tmp_path / "sample.json"
+    rc = main(["eval", str(SAMPLE_DIR), "--frames", "0:4", "--workers", "2", "--quiet", "--json", str(out),
+               "--csv", str(tmp_path / "sample.csv"), "--plot", str(tmp_path / "sample.png")])
+    assert rc == 0
+    report = json.loads(out.read_text())
+    check_schema(report, list(MODES))
+    assert report["frames"] == 4 and report["model"].endswith("hazmat_centernet.onnx")
+    for key in ("baseline", "baseline_tiled", "rectified"):
+        res = json.loads(results_path(out, key).read_text())
+        assert isinstance(res, list) and all(set(r) == {"image_id", "category_id", "bbox", "score"} for r in res)
+    assert (tmp_path / "sample.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "sample.csv").read_text().startswith("mode,group,value,AP")
+    printed = capsys.readouterr().out
+    assert "ours (rectified)" in printed and "baseline-tiled" in printed
