@@ -1,0 +1,399 @@
+"""Map a :class:`~hazviz.pipeline.FrameResult` onto rerun entities, one batch per entity.
+
+The world frame is the camera frame (OpenCV: x right, y down, z forward); the camera is static.
+Entity paths live in the constants below and nowhere else. :func:`log_static` writes what never
+changes (coordinates, class colours, series styles, the method description); :func:`log_frame`
+writes one frame on the ``frame`` timeline. Entities whose number varies from frame to frame
+(planes, virtual views, tiles, detections) are cleared before each frame is written, so a frame
+re-logged with other parameters (the live app) never shows stale planes.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+import time
+from importlib.resources import files
+from typing import Mapping
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from hazviz.detect import Detections
+from hazviz.pipeline import STAGES, FrameResult
+from hazviz.viz.match import match_to_ground_truth
+
+TIMELINE = "frame"
+
+# --- entity paths -----------------------------------------------------------------------------
+WORLD = "/world"
+CAMERA = "/world/camera"
+IMAGE = "/world/camera/image"                 # Pinhole(K): 2D views of the original image start here
+RGB = f"{IMAGE}/rgb"
+GT = f"{IMAGE}/gt"
+DETECTIONS = f"{IMAGE}/detections"            # merged, back-projected: boxes + quads below
+DETECTION_BOXES = f"{DETECTIONS}/boxes"
+DETECTION_QUADS = f"{DETECTIONS}/quads"
+MISSED = f"{IMAGE}/missed"                    # ground truth no detection matched (FN)
+BASELINE = f"{IMAGE}/baseline"
+TILE_FOOTPRINTS = f"{IMAGE}/tile_footprints"
+DEPTH_CAMERA = "/world/camera/depth"          # Pinhole at the depth's (reduced) resolution
+DEPTH = f"{DEPTH_CAMERA}/image"
+CLOUD = "/world/cloud"                        # points of no plane; plane points live under PLANES
+PLANES = "/world/planes"
+VIRTUAL = "/world/virtual"
+TILES = "/tiles"                              # every tile image in one mosaic
+TILE_MOSAIC = f"{TILES}/images"
+TILE_GRID = f"{TILES}/grid"
+TILE_DETECTIONS = f"{TILES}/detections"
+TIMINGS = "/timings"
+METRICS = "/metrics"
+LOG = "/log"
+PARAMS = "/params"
+PLANE_TABLE = "/plane_table"
+DESCRIPTION = "/description"
+
+# Entities cleared before each frame because their number or presence varies.
+PER_FRAME_GROUPS = (PLANES, VIRTUAL, TILES, DETECTIONS, MISSED, BASELINE)
+
+
+def plane_path(k: int) -> str:
+    """``/world/planes/{k}`` with ``inliers`` (Points3D), ``polygon`` (LineStrips3D), ``normal`` (Arrows3D)."""
+    return f"{PLANES}/{k}"
+
+
+def view_path(k: int) -> str:
+    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``detections``."""
+    return f"{VIRTUAL}/{k}"
+
+
+def timing_path(stage: str) -> str:
+    return f"{TIMINGS}/{stage}"
+
+
+# --- colours ------------------------------------------------------------------------------------
+# Placard background colours of the 13 DOT classes, by dataset category name.
+PLACARD_COLORS: dict[str, tuple[int, int, int]] = {
+    "explosive": (255, 130, 0),                 # orange
+    "flammable": (225, 30, 30),                 # red
+    "non-flammable-gas": (0, 160, 80),          # green
+    "inhalation-hazard": (245, 245, 245),       # white
+    "flammable-solid": (255, 140, 140),         # red and white stripes
+    "spontaneously-combustible": (190, 0, 70),  # white over red
+    "dangerous-when-wet": (30, 100, 230),       # blue
+    "oxidizer": (255, 225, 0),                  # yellow
+    "organic-peroxide": (255, 170, 60),         # red over yellow
+    "poison": (185, 185, 200),                  # white, skull
+    "infectious-substance": (210, 180, 255),    # white, biohazard
+    "radioactive": (250, 245, 150),             # yellow over white
+    "corrosive": (110, 110, 130),               # white over black
+}
+TP_COLOR = (40, 230, 90)
+FP_COLOR = (255, 40, 40)
+FN_COLOR = (255, 230, 0)
+BASELINE_COLOR = (0, 200, 255)
+UNASSIGNED_COLOR = (140, 140, 140)
+REJECTED_COLOR = (120, 30, 30)
+CAMERA_COLOR = (200, 200, 200)
+VIEW_COLOR = (255, 140, 0)
+
+
+def _palette(i: int) -> tuple[int, int, int]:
+    """Distinct bright colours for planes and views (golden-ratio hues)."""
+    r, g, b = colorsys.hsv_to_rgb((0.13 + 0.618034 * i) % 1.0, 0.75, 1.0)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def class_color(name: str, cid: int) -> tuple[int, int, int]:
+    return PLACARD_COLORS.get(name, _palette(cid))
+
+
+def _names(categories: Mapping[int, str | tuple[str, str]]) -> dict[int, str]:
+    return {int(c): (v if isinstance(v, str) else v[0]) for c, v in categories.items()}
+
+
+# --- static ---------------------------------------------------------------------------------------
+def description() -> str:
+    """The method description shipped as ``hazviz/viz/description.md``."""
+    return files("hazviz.viz").joinpath("description.md").read_text(encoding="utf-8")
+
+
+def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str, str]], *,
+               description_md: str | None = None) -> None:
+    """Log what holds for the whole recording.
+
+    Args:
+        rec: the recording.
+        categories: category id -> name (or ``(name, artwork)`` as in ``dataset.CATEGORIES``).
+        description_md: markdown for the description document; default the shipped one.
+    """
+    rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
+    names = _names(categories)
+    rec.log("/", rr.AnnotationContext(
+        [rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="background", color=UNASSIGNED_COLOR))]
+        + [rr.ClassDescription(info=rr.AnnotationInfo(id=cid, label=name, color=class_color(name, cid)))
+           for cid, name in sorted(names.items())]), static=True)
+    rec.log(DESCRIPTION, rr.TextDocument(description_md or description(), media_type=rr.MediaType.MARKDOWN),
+            static=True)
+    for i, stage in enumerate((*STAGES, "total", "logging")):
+        rec.log(timing_path(stage), rr.SeriesLines(colors=_palette(i), names=f"{stage} ms", widths=2), static=True)
+    rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=(255, 255, 255), names="tiles", widths=2), static=True)
+    rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(180, 180, 180), names="accepted planes", widths=1), static=True)
+    for name, color in (("precision", TP_COLOR), ("recall", FN_COLOR)):
+        rec.log(f"{METRICS}/{name}", rr.SeriesPoints(colors=color, names=f"rectified {name}", markers="circle",
+                                                     marker_sizes=4), static=True)
+        rec.log(f"{METRICS}/baseline_{name}", rr.SeriesPoints(colors=BASELINE_COLOR, names=f"baseline {name}",
+                                                              markers="cross", marker_sizes=4), static=True)
+
+
+# --- per frame -------------------------------------------------------------------------------------
+def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int | None = None,
+              class_names: Mapping[int, str] | None = None, depth_step: int = 2, max_cloud_points: int = 25_000,
+              max_view_side: int = 800, jpeg_quality: int = 80) -> float:
+    """Log every stage of ``result`` at ``frame_time`` (default: the frame's dataset index).
+
+    Args:
+        rec: the recording.
+        result: one pipeline run.
+        class_names: category id -> name for labels; default the detector's/dataset's 13 classes.
+        depth_step: log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB).
+        max_cloud_points: show at most this many cloud points (evenly strided, display only).
+        max_view_side: downscale rectified views whose long side is larger.
+        jpeg_quality: JPEG quality of the colour, rectified and tile images.
+
+    Returns:
+        the time this call took, in ms (also logged as ``/timings/logging``).
+    """
+    t0 = time.perf_counter()
+    frame = result.frame
+    names = dict(class_names) if class_names is not None else _default_names()
+    rec.set_time(TIMELINE, sequence=frame.index if frame_time is None else frame_time)
+    for group in PER_FRAME_GROUPS:
+        rec.log(group, rr.Clear(recursive=True))
+
+    _log_camera(rec, result, depth_step, jpeg_quality, names)
+    _log_cloud_and_planes(rec, result, max_cloud_points)
+    _log_views(rec, result, max_view_side, jpeg_quality, names)
+    _log_tiles(rec, result, jpeg_quality, names)
+    _log_detections(rec, result, names)
+    _log_numbers(rec, result)
+
+    ms = (time.perf_counter() - t0) * 1e3
+    rec.log(timing_path("logging"), rr.Scalars(ms))
+    return ms
+
+
+def _default_names() -> dict[int, str]:
+    from hazviz.data.dataset import CLASS_NAMES
+
+    return dict(CLASS_NAMES)
+
+
+def _jpeg(rgb: np.ndarray, quality: int) -> rr.EncodedImage:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.JPEG)
+
+
+def _det_labels(dets: Detections, names: Mapping[int, str], prefix: str = "") -> list[str]:
+    return [f"{prefix}{names.get(int(c), str(int(c)))} {s:.2f}" for c, s in zip(dets.classes, dets.scores)]
+
+
+def _boxes(boxes: np.ndarray, **kwargs) -> rr.Boxes2D:
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    return rr.Boxes2D(array=b, array_format=rr.Box2DFormat.XYXY, **kwargs)
+
+
+def _closed(quads: np.ndarray) -> np.ndarray:
+    """(N, P, 2|3) polygons -> (N, P + 1, 2|3) closed strips."""
+    quads = np.asarray(quads, np.float32)
+    return np.concatenate([quads, quads[:, :1]], axis=1) if len(quads) else quads
+
+
+def _log_camera(rec: rr.RecordingStream, result: FrameResult, depth_step: int, jpeg_quality: int,
+                names: Mapping[int, str]) -> None:
+    frame = result.frame
+    w, h = frame.size
+    rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
+                              color=CAMERA_COLOR))
+    rec.log(RGB, _jpeg(frame.rgb, jpeg_quality))
+    # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
+    s = max(1, int(depth_step))
+    depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
+    K_depth = np.diag([1.0 / s, 1.0 / s, 1.0]) @ frame.K
+    rec.log(DEPTH_CAMERA, rr.Pinhole(image_from_camera=K_depth, width=depth_mm.shape[1], height=depth_mm.shape[0],
+                                     image_plane_distance=0.4, color=CAMERA_COLOR))
+    rec.log(DEPTH, rr.DepthImage(depth_mm, meter=1000.0, colormap="turbo", point_fill_ratio=0.5))
+    gt_names = [names.get(int(c), str(int(c))) for c in frame.gt_classes]
+    rec.log(GT, _boxes(frame.gt_boxes, class_ids=np.asarray(frame.gt_classes, np.uint16), labels=gt_names,
+                       show_labels=False, radii=1.0))
+
+
+def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_points: int) -> None:
+    cloud, planeset = result.cloud, result.planes
+    n = len(cloud)
+    step = max(1, math.ceil(n / max(1, max_points)))
+    shown = np.zeros(n, bool)
+    shown[::step] = True
+    labels = np.asarray(planeset.labels)
+    free = shown & (labels < 0)
+    rec.log(CLOUD, rr.Points3D(cloud.points[free], colors=UNASSIGNED_COLOR, radii=0.004))
+    rows = ["# Planes", "", "| plane | normal n | d (m) | inliers | status |", "|---|---|---|---|---|"]
+    for k, plane in enumerate(planeset.planes):
+        color = REJECTED_COLOR if plane.rejected else _palette(k)
+        status = f"rejected: {plane.rejected}" if plane.rejected else "accepted"
+        nx, ny, nz = (float(v) for v in plane.normal)
+        text = f"plane {k}: n=({nx:+.2f}, {ny:+.2f}, {nz:+.2f}) d={plane.offset:+.3f} m, {len(plane.inliers)} pts, {status}"
+        rows.append(f"| {k} | ({nx:+.3f}, {ny:+.3f}, {nz:+.3f}) | {plane.offset:+.3f} | {len(plane.inliers)} | {status} |")
+        path = plane_path(k)
+        members = np.asarray(plane.inliers, np.int64)
+        members = members[shown[members]]
+        rec.log(f"{path}/inliers", rr.Points3D(cloud.points[members], colors=color,
+                                               radii=0.004 if plane.rejected else 0.006))
+        if len(plane.polygon):
+            rec.log(f"{path}/polygon", rr.LineStrips3D(_closed(plane.polygon[None]), colors=color, radii=0.006,
+                                                       labels=f"plane {k}"))
+        rec.log(f"{path}/normal", rr.Arrows3D(origins=[plane.centroid], vectors=[np.asarray(plane.normal) * -0.25],
+                                              colors=color, radii=0.008, labels=text, show_labels=True))
+    if not planeset.planes:
+        rows.append(f"| - | | | | {planeset.reason or 'no plane'} |")
+    rec.log(PLANE_TABLE, rr.TextDocument("\n".join(rows) + "\n", media_type=rr.MediaType.MARKDOWN))
+
+
+def view_image_transform(view_box: np.ndarray, max_side: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """The affine (3, 3) virtual px -> displayed rectified px (crop to the box, then downscale),
+    and the displayed (width, height)."""
+    x0, y0, x1, y1 = (float(v) for v in view_box)
+    w, h = max(1.0, x1 - x0), max(1.0, y1 - y0)
+    s = min(1.0, max_side / max(w, h))
+    A = np.array([[s, 0, -s * x0], [0, s, -s * y0], [0, 0, 1]], np.float64)
+    return A, (max(1, int(round(w * s))), max(1, int(round(h * s))))
+
+
+def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Axis-aligned rectangles (origin, size) mapped by the affine A -> (N, 5, 2) closed strips."""
+    o, sz = np.asarray(origins, np.float64).reshape(-1, 2), np.asarray(sizes, np.float64).reshape(-1, 2)
+    corners = np.stack([o, o + [1, 0] * sz, o + sz, o + [0, 1] * sz], axis=1)  # TL, TR, BR, BL
+    mapped = corners * A[0, 0] + A[:2, 2]
+    return _closed(mapped)
+
+
+def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg_quality: int,
+               names: Mapping[int, str]) -> None:
+    frame = result.frame
+    for k, view in enumerate(result.views):
+        path = view_path(k)
+        plane = result.planes.planes[view.plane]
+        A, (w, h) = view_image_transform(view.box, max_side)
+        distance = abs(float(np.dot(plane.normal, view.center) + plane.offset))
+        rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
+        # The image plane sits on the sign's plane, so the rectified image lies on it in 3D.
+        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=w, height=h,
+                                            image_plane_distance=max(distance, 0.05), color=VIEW_COLOR))
+        rectified = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h), flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
+        rec.log(f"{path}/image/rectified", _jpeg(rectified, jpeg_quality))
+        tiles = [t for t in result.tiles.tiles if t.view == k]
+        if tiles:
+            strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
+            rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
+                                                           labels=[f"t{t.id}" for t in tiles], show_labels=True))
+        if result.tile_detections is not None and tiles:
+            boxes, classes, labels = [], [], []
+            for t in tiles:
+                d = result.tile_detections[t.id]
+                if len(d):
+                    shift = np.tile(np.asarray(t.origin, np.float64), 2)
+                    boxes.append((np.asarray(d.boxes, np.float64) + shift) * A[0, 0] + np.tile(A[:2, 2], 2))
+                    classes.append(d.classes)
+                    labels += _det_labels(d, names, prefix=f"t{t.id} ")
+            if boxes:
+                rec.log(f"{path}/image/detections", _boxes(np.concatenate(boxes), labels=labels, show_labels=False,
+                                                           class_ids=np.concatenate(classes).astype(np.uint16)))
+
+
+def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
+    """Columns and (count, 2) top-left offsets of ``count`` cells of size (w, h) in a near-square grid."""
+    cols = max(1, math.ceil(math.sqrt(count)))
+    i = np.arange(count)
+    return cols, np.stack([(i % cols) * cell[0], (i // cols) * cell[1]], axis=1)
+
+
+def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str]) -> None:
+    tiles = result.tiles.tiles
+    footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
+    rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
+                                             colors=[_palette(t.view) for t in tiles],
+                                             labels=[f"t{t.id}" for t in tiles], show_labels=False))
+    images = result.tile_images
+    if not len(tiles) or images is None or not len(images):
+        return
+    th, tw = images.shape[1:3]
+    cols, offsets = mosaic_layout(len(images), (tw, th))
+    rows = math.ceil(len(images) / cols)
+    mosaic = np.zeros((rows * th, cols * tw, 3), np.uint8)
+    for img, (x, y) in zip(images, offsets):
+        mosaic[y:y + th, x:x + tw] = img
+    rec.log(TILE_MOSAIC, _jpeg(mosaic, jpeg_quality))
+    rec.log(TILE_GRID, rr.LineStrips2D(
+        _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=1.0,
+        colors=[_palette(t.view) for t in tiles], show_labels=True,
+        labels=[f"t{t.id} view {t.view} ({t.valid_fraction:.0%} seen)" for t in tiles]))
+    if result.tile_detections is None:
+        return
+    boxes, classes, labels = [], [], []
+    for t, offset in zip(tiles, offsets):
+        d = result.tile_detections[t.id]
+        if len(d):
+            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
+            classes.append(d.classes)
+            labels += _det_labels(d, names)
+    if boxes:
+        rec.log(TILE_DETECTIONS, _boxes(np.concatenate(boxes), class_ids=np.concatenate(classes).astype(np.uint16),
+                                        labels=labels, show_labels=True))
+
+
+def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
+    frame = result.frame
+    has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
+    missed = np.zeros(len(frame.gt_boxes), bool)
+    for dets, path, is_baseline in ((result.detections, DETECTION_BOXES, False), (result.baseline, BASELINE, True)):
+        if dets is None:
+            continue
+        match = match_to_ground_truth(dets.boxes, dets.scores, dets.classes, frame.gt_boxes, frame.gt_classes)
+        labels = _det_labels(dets, names, prefix="baseline " if is_baseline else "")
+        if is_baseline:
+            colors = BASELINE_COLOR
+        elif has_gt:
+            colors = np.where(match.tp[:, None], TP_COLOR, FP_COLOR).astype(np.uint8)
+            labels = [f"{lab} {'TP' if tp else 'FP'}" for lab, tp in zip(labels, match.tp)]
+            missed = ~match.gt_matched
+        else:
+            colors = None
+        rec.log(path, _boxes(dets.boxes, class_ids=dets.classes.astype(np.uint16), colors=colors, labels=labels,
+                             show_labels=not is_baseline, radii=2.0 if not is_baseline else 1.0))
+        prefix = "baseline_" if is_baseline else ""
+        if match.precision is not None and has_gt:
+            rec.log(f"{METRICS}/{prefix}precision", rr.Scalars(match.precision))
+        if match.recall is not None:
+            rec.log(f"{METRICS}/{prefix}recall", rr.Scalars(match.recall))
+        if not is_baseline and len(dets):
+            rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(dets.quads), class_ids=dets.classes.astype(np.uint16),
+                                                     radii=1.0))
+    if result.detections is not None and missed.any():
+        gt_names = [f"missed {names.get(int(c), str(int(c)))}" for c in frame.gt_classes[missed]]
+        rec.log(MISSED, _boxes(frame.gt_boxes[missed], colors=FN_COLOR, labels=gt_names, show_labels=True, radii=2.0))
+
+
+def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
+    for stage in STAGES:
+        if stage in result.timings_ms:
+            rec.log(timing_path(stage), rr.Scalars(result.timings_ms[stage]))
+    rec.log(timing_path("total"), rr.Scalars(sum(result.timings_ms.values())))
+    rec.log(f"{METRICS}/tiles", rr.Scalars(len(result.tiles)))
+    rec.log(f"{METRICS}/planes", rr.Scalars(len(result.planes.accepted)))
+    warn = result.tiles.capped or not result.planes.accepted
+    level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
+    rec.log(LOG, rr.TextLog(f"frame {result.frame.index} ({result.frame.stem}): {result.summary()}", level=level))
+    rec.log(PARAMS, rr.TextDocument(result.params.markdown(), media_type=rr.MediaType.MARKDOWN))
