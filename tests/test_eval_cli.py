@@ -188,3 +188,51 @@ def test_hazviz_eval_on_the_bundled_sample(tmp_path, capsys):
     assert (tmp_path / "sample.csv").read_text().startswith("mode,group,value,AP")
     printed = capsys.readouterr().out
     assert "ours (rectified)" in printed and "baseline-tiled" in printed
+
+
+def constant_onnx(path: Path) -> Path:
+    """A real ONNX model (onnxruntime runs it) that reports one fixed box in every 320² input."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    out = np.array([[[100, 100, 180, 180, 0.8, 0]]], np.float32)  # x0, y0, x1, y1, score, class index
+    nodes = [helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
+             helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
+             helper.make_node("Add", ["const", "nothing"], ["output0"])]
+    graph = helper.make_graph(nodes, "constant", [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 320, 320])],
+                              [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(out.shape))],
+                              [numpy_helper.from_array(out, "const"), numpy_helper.from_array(np.zeros((), np.float32), "zero")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 9
+    model.metadata_props.add(key="names", value=repr({0: "explosive"}))
+    model.metadata_props.add(key="layout", value="xyxy_score_class")
+    onnx.save(model, str(path))
+    return path
+
+
+def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_path, capsys):
+    """Two spawned workers with the model loaded from disk give the same results as one process;
+    --log writes a recording that rerun's own reader opens."""
+    from rerun.chunk import RrdReader
+
+    from hazviz.cli import main
+
+    model = constant_onnx(tmp_path / "constant.onnx")
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}.json"
+        args = ["eval", str(red_dataset), "--model", str(model), "--workers", str(workers), "--quiet", "--json", str(out)]
+        if workers == 1:
+            args += ["--log", str(tmp_path / "eval.rrd")]
+        assert main(args) == 0
+        outs[workers] = out
+    for key in ("baseline", "baseline_tiled", "rectified"):
+        one = json.loads(results_path(outs[1], key).read_text())
+        two = json.loads(results_path(outs[2], key).read_text())
+        assert one == two and len(one) >= 6, key
+    r1, r2 = (json.loads(outs[w].read_text()) for w in (1, 2))
+    assert r1["model"] == str(model)
+    assert {k: v["by"] for k, v in r1["modes"].items()} == {k: v["by"] for k, v in r2["modes"].items()}
+    paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
+    assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
+    assert (tmp_path / "eval.png").is_file()

@@ -162,11 +162,11 @@ class _EvalLogger:
         import cv2
 
         rr = self.rr
-        self.rec.reset_time()
         img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
         self.rec.log("eval/plot", rr.Image(img), static=True)
-        self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type="text/markdown"), static=True)
-        self.rec.flush()
+        self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type=rr.MediaType.MARKDOWN),
+                     static=True)
+        self.rec.disconnect()  # flushes and closes the file
         return self.path
 
 
