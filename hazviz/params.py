@@ -113,11 +113,11 @@ class CloudParams:
 class PlaneParams:
     """Iterative RANSAC plane extraction."""
 
-    distance_threshold: float = param(0.02, "RANSAC inlier distance (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
+    distance_threshold: float = param(0.04, "RANSAC inlier distance (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
     iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
-    preserve_ratio: float = param(0.9, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
+    preserve_ratio: float = param(0.99, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
     max_planes: int = param(4, "most planes peeled off the cloud", min=1, max=12, step=1)
-    min_inliers: int = param(300, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
+    min_inliers: int = param(200, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
     outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")
     sor_neighbors: int = param(100, "neighbours of the statistical outlier removal", min=4, max=200, step=1)
     sor_sigma: float = param(3.0, "std-ratio of the statistical outlier removal", min=0.5, max=10.0, step=0.5)
@@ -141,7 +141,7 @@ class TileParams:
 
     tile_size: int = param(320, "tile side in virtual px (the paper uses the detector input size)", min=64, max=1280, step=32, unit="px")
     overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
-    max_tiles: int = param(48, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
+    max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
 

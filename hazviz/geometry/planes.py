@@ -1,13 +1,34 @@
-"""Iterative RANSAC plane extraction with the paper's loop semantics."""
+"""Iterative RANSAC plane extraction with the paper's loop semantics.
+
+The loop peels the best plane off the remaining points while more than ``(1 - preserve_ratio)``
+of the cloud remains and fewer than ``max_planes`` planes were accepted. A peeled plane that is
+ground or ceiling (``|n . up| >= ground_threshold``, up = the camera's -y) is kept as rejected;
+the others are split into connected regions of the image, so two boards at the same depth stay
+two planes, and each region large enough becomes a plane of its own.
+
+RANSAC is our own vectorised numpy version: every hypothesis is scored at once on a fixed
+random subsample, the few best are re-scored on all points, and the winner is refitted by least
+squares. It runs from ``numpy.random.default_rng(seed)``, so it is deterministic, unlike
+Open3D's legacy ``segment_plane`` under two OpenMP threads (``examples/bench_geometry.py``
+compares the two).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from hazviz.geometry.cloud import Cloud
 from hazviz.params import PlaneParams
+
+UP = np.array([0.0, -1.0, 0.0])  # the camera's -y axis (OpenCV frame: y points down)
+SCORE_SAMPLE = 1024  # points on which all hypotheses are scored
+FIT_SAMPLE = 8192  # most points a least-squares refit uses (an even subsample beyond)
+RESCORE_TOP = 4  # best hypotheses re-scored on every point
+RESIDUE_BAND = 2.5  # points this many thresholds off a peeled plane, inside its region, are its noise
+SOR_OFFSETS = 24  # image-neighbour offsets used by the statistical outlier removal
 
 
 @dataclass(frozen=True, eq=False)
@@ -19,7 +40,7 @@ class Plane:
         offset: d in ``normal . x + d = 0`` (negative for a plane in front of the camera).
         centroid: (3,) inlier centroid, metres.
         inliers: (M,) int64 indices into the cloud.
-        polygon: (P, 3) boundary polygon on the plane, metres (convex hull or tighter).
+        polygon: (P, 3) boundary polygon on the plane, metres (convex hull of the inliers projected on it).
         rejected: None for an accepted plane, else why it was dropped (e.g. "ground").
     """
 
@@ -51,4 +72,236 @@ class PlaneSet:
 
 
 def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
-    raise NotImplementedError  # implemented in the foundation issue
+    """Peel planes off ``cloud`` (N points) by iterative RANSAC.
+
+    Never raises on degenerate input: an empty cloud, fewer than 3 points, no plane with
+    ``min_inliers`` points, or every plane rejected all give a PlaneSet whose ``reason`` says why.
+
+    Returns:
+        PlaneSet with ``labels`` (N,) int32.
+    """
+    n_points = len(cloud)
+    labels = np.full(n_points, -1, np.int32)
+    if n_points == 0:
+        return PlaneSet((), labels, "no valid depth in range")
+    if n_points < 3:
+        return PlaneSet((), labels, f"only {n_points} point{'s' if n_points != 1 else ''} with valid depth")
+    points = np.ascontiguousarray(cloud.points, np.float32)
+    rng = np.random.default_rng(params.seed)
+    remaining = np.arange(n_points)
+    planes: list[Plane] = []
+    n_accepted, stop = 0, None
+    # Rejected planes do not count towards max_planes; every peel removes >= min_inliers points,
+    # and the peel count is bounded too, so the loop always ends.
+    for _ in range(params.max_planes + 8):
+        if not (len(remaining) > (1 - params.preserve_ratio) * n_points and n_accepted < params.max_planes):
+            break
+        if len(remaining) < max(3, params.min_inliers):
+            stop = f"{len(remaining)} points left, fewer than min_inliers={params.min_inliers}"
+            break
+        rest = points[remaining]
+        model = _ransac(rest, params.distance_threshold, params.iterations, rng)
+        if model is None:
+            stop = "the remaining points are degenerate (collinear)"
+            break
+        # One least-squares refit on the inlier set tightens the 3-point hypothesis.
+        normal, offset = _fit_plane(rest[_distances(rest, *model) <= params.distance_threshold])
+        dist = _distances(rest, normal, offset)
+        on_plane = dist <= params.distance_threshold
+        inliers = remaining[on_plane]
+        if len(inliers) < params.min_inliers:
+            stop = f"the best remaining plane has {len(inliers)} inliers, fewer than min_inliers={params.min_inliers}"
+            break
+        remaining = remaining[~(on_plane | _noise_residue(cloud, inliers, remaining, dist, params.distance_threshold))]
+        if abs(normal @ UP) >= params.ground_threshold:
+            labels[inliers] = len(planes)
+            planes.append(_make_plane(cloud, inliers, normal, rejected="ground"))
+            continue
+        regions = _split_regions(cloud, inliers) if params.split_regions else [inliers]
+        for region in regions:
+            if n_accepted >= params.max_planes:
+                break
+            if params.outlier_removal:
+                region = _statistical_outliers_removed(cloud, region, params.sor_neighbors, params.sor_sigma)
+            if len(region) < params.min_inliers:
+                continue
+            normal, _ = _fit_plane(points[region])
+            # A region's own fit can turn out ground where the peeled plane as a whole was not.
+            ground = abs(normal @ UP) >= params.ground_threshold
+            labels[region] = len(planes)
+            planes.append(_make_plane(cloud, region, normal, rejected="ground" if ground else None))
+            n_accepted += not ground
+    reason = None
+    if n_accepted == 0:
+        if planes:
+            reason = f"all {len(planes)} planes rejected ({', '.join(sorted({p.rejected or '' for p in planes}))})"
+        else:
+            reason = stop or "no plane found"
+    return PlaneSet(tuple(planes), labels, reason)
+
+
+def _distances(points: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
+    """Unsigned distances (M,) float32 of (M, 3) float32 points to a plane."""
+    return np.abs(points @ np.asarray(normal, np.float32) + np.float32(offset))
+
+
+def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+    """Best plane ``(normal (3,), offset)`` through (M, 3) float32 points, or None if all samples are degenerate."""
+    m = len(points)
+    triples = points[rng.integers(0, m, size=(iterations, 3))].astype(np.float64)
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-12
+    if not ok.any():
+        return None
+    normals = (normals[ok] / norms[ok, None]).astype(np.float32)
+    offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0].astype(np.float32))
+    sample = points[rng.choice(m, SCORE_SAMPLE, replace=False)] if m > SCORE_SAMPLE else points
+    counts = np.zeros(len(normals), np.int64)
+    chunk = max(1, 2_000_000 // len(sample))  # bounds the (sample, hypotheses) matrix to ~16 MB
+    for i in range(0, len(normals), chunk):
+        counts[i:i + chunk] = (np.abs(sample @ normals[i:i + chunk].T + offsets[i:i + chunk]) <= threshold).sum(axis=0)
+    top = np.argsort(-counts, kind="stable")[:RESCORE_TOP]
+    if m > SCORE_SAMPLE:
+        full = (np.abs(points @ normals[top].T + offsets[top]) <= threshold).sum(axis=0)
+        best = top[int(np.argmax(full))]
+    else:
+        best = top[0]
+    return normals[best], float(offsets[best])
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane through (M, 3) points, oriented away from the camera: (normal (3,) float64, offset)."""
+    if len(points) > FIT_SAMPLE:
+        points = points[:: len(points) // FIT_SAMPLE]
+    points = points.astype(np.float64)
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    normal = vecs[:, 0]
+    if normal @ centroid < 0:
+        normal = -normal
+    return normal, float(-normal @ centroid)
+
+
+def _make_plane(cloud: Cloud, inliers: np.ndarray, normal: np.ndarray, rejected: str | None = None) -> Plane:
+    centroid = cloud.points[inliers].mean(axis=0, dtype=np.float64)
+    # The hull's vertices lie on the region's outline in the image, so only those points are hulled.
+    outline = cloud.points[_on_outline(cloud, inliers)].astype(np.float64)
+    return Plane(normal=normal, offset=float(-normal @ centroid), centroid=centroid, inliers=inliers,
+                 polygon=_hull_polygon(outline, normal, centroid), rejected=rejected)
+
+
+def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) spanning the plane: e1 = camera x projected on it (or z when n ~ x), e2 = n x e1."""
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    e1 = ref - (ref @ normal) * normal
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(normal, e1)
+
+
+def _hull_polygon(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+    """Convex hull (P, 3) of (M, 3) points projected onto the plane through ``centroid``."""
+    e1, e2 = plane_basis(normal)
+    uv = (points - centroid) @ np.stack([e1, e2], axis=1)
+    hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    return centroid + hull[:, :1] * e1 + hull[:, 1:] * e2
+
+
+def _grid_mask(cloud: Cloud, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cloud points ``idx`` marked on the stride grid: (mask (rows, cols) uint8, rows (M,), cols (M,))."""
+    rows = cloud.pixels[idx, 1] // cloud.stride
+    cols = cloud.pixels[idx, 0] // cloud.stride
+    if cloud.grid_shape[0]:
+        shape = cloud.grid_shape
+    else:  # a Cloud built by hand: the grid spanned by all its pixels
+        shape = (int(cloud.pixels[:, 1].max()) // cloud.stride + 1, int(cloud.pixels[:, 0].max()) // cloud.stride + 1)
+    mask = np.zeros(shape, np.uint8)
+    mask[rows, cols] = 1
+    return mask, rows, cols
+
+
+def _on_outline(cloud: Cloud, idx: np.ndarray) -> np.ndarray:
+    """The points of ``idx`` (M,) whose grid cell has an empty 8-neighbour: the region's outline."""
+    mask, rows, cols = _grid_mask(cloud, idx)
+    kernel = np.ones((3, 3), np.uint8)
+    # Closing first, so the holes that dropouts and noise leave inside do not count as outline.
+    closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel) | mask
+    inner = cv2.erode(closed, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    edge = inner[rows, cols] == 0
+    return idx[edge] if edge.sum() >= 3 else idx
+
+
+def _noise_residue(cloud: Cloud, inliers: np.ndarray, candidates: np.ndarray, dist: np.ndarray,
+                   threshold: float) -> np.ndarray:
+    """Mask (K,) of the ``candidates`` (K,) that are depth noise of the plane just peeled.
+
+    Noise puts a share of a surface's points just beyond the threshold, scattered among its
+    inliers; left in the pool they come back as a ghost plane. They are the points within
+    RESIDUE_BAND thresholds whose grid cell lies inside the closed inlier mask. A board in front
+    of a wall sits in a hole of the wall's mask too big to close, so it stays.
+    """
+    near = (dist > threshold) & (dist <= RESIDUE_BAND * threshold)
+    if not near.any():
+        return near
+    mask, _, _ = _grid_mask(cloud, inliers)
+    closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    idx = candidates[near]
+    near[near] = closed[cloud.pixels[idx, 1] // cloud.stride, cloud.pixels[idx, 0] // cloud.stride] > 0
+    return near
+
+
+def _split_regions(cloud: Cloud, inliers: np.ndarray) -> list[np.ndarray]:
+    """Connected regions of the inliers in the image, largest first; each (M_i,) int64 indices.
+
+    A 3x3 closing bridges the holes that noise and dropouts leave; voxel-thinned clouds are
+    sparser on the grid, so the closing grows with their local density on it.
+    """
+    mask, rows, cols = _grid_mask(cloud, inliers)
+    # Local density: the share of occupied cells around each occupied cell (about 1 on a full grid).
+    density = float(cv2.boxFilter(mask.astype(np.float32), -1, (5, 5))[rows, cols].mean())
+    gap = int(np.clip(round(1 / np.sqrt(max(density, 1e-3))), 1, 8))
+    kernel = np.ones((2 * gap + 1, 2 * gap + 1), np.uint8)
+    closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel) | mask
+    n_labels, grid_labels = cv2.connectedComponents(closed, connectivity=8)
+    point_labels = grid_labels[rows, cols]
+    order = np.argsort(point_labels, kind="stable")
+    bounds = np.searchsorted(point_labels[order], np.arange(1, n_labels + 1))
+    regions = [inliers[order[a:b]] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    regions.sort(key=len, reverse=True)
+    return regions
+
+
+def _statistical_outliers_removed(cloud: Cloud, idx: np.ndarray, neighbors: int, sigma: float) -> np.ndarray:
+    """Statistical outlier removal on the points ``idx`` (M,) -> the kept subset, sorted.
+
+    As Open3D's ``remove_statistical_outlier``: drop points whose mean distance to their
+    neighbours exceeds the mean of that statistic by ``sigma`` standard deviations. The
+    neighbours are taken on the image grid (a window holding about ``neighbors`` cells, sampled
+    at SOR_OFFSETS offsets) instead of by a k-d tree, which makes it cost milliseconds.
+    """
+    if len(idx) < 3:
+        return idx
+    mask, rows, cols = _grid_mask(cloud, idx)
+    grid = np.full(mask.shape + (3,), np.nan, np.float32)
+    grid[rows, cols] = cloud.points[idx]
+    radius = max(1, int(round(np.sqrt(neighbors + 1) / 2)))
+    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1) if dy or dx]
+    step = max(1, len(offsets) // SOR_OFFSETS)
+    pad = np.pad(grid, ((radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
+    total = np.zeros(len(idx), np.float64)
+    count = np.zeros(len(idx), np.int64)
+    for dy, dx in offsets[::step]:
+        other = pad[rows + radius + dy, cols + radius + dx]
+        dist = np.linalg.norm(other - cloud.points[idx], axis=1)
+        ok = np.isfinite(dist)
+        total[ok] += dist[ok]
+        count += ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_dist = total / count
+    has = count > 0
+    if has.sum() < 3:
+        return idx
+    mu, sd = mean_dist[has].mean(), mean_dist[has].std()
+    keep = has & (mean_dist <= mu + sigma * sd)
+    return idx[keep]

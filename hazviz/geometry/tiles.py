@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
+from hazviz.geometry.homography import apply_homography, image_rectangle, translation
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
+
+VALID_SAMPLES = 12  # samples per tile side used to measure the share of a tile the camera sees
 
 
 @dataclass(frozen=True, eq=False)
@@ -16,8 +21,8 @@ class Tile:
 
     Attributes:
         id: index in ``TileSet.tiles``.
-        view: index of its view in ``FrameResult.views``.
-        origin: (2,) top-left corner in virtual pixels.
+        view: index of its view in ``FrameResult.views``; -1 for a tile of the raw image (:func:`grid_tiles`).
+        origin: (2,) top-left corner in virtual pixels (integers).
         size: (width, height) in pixels.
         H: (3, 3) original pixel -> tile pixel, ``T(-origin) @ view.H``.
         footprint: (4, 2) the tile's corners mapped into the original image (TL, TR, BR, BL).
@@ -35,18 +40,159 @@ class Tile:
 
 @dataclass(frozen=True, eq=False)
 class TileSet:
+    """The tiles of one frame.
+
+    Attributes:
+        tiles: the kept tiles, ordered by view, then row, then column.
+        requested: tiles the cover asked for (with enough valid area) before the cap.
+        capped: True when ``max_tiles`` cut the cover (the most-seen tiles were kept).
+        size: (width, height) of every tile, also when there is none.
+    """
+
     tiles: tuple[Tile, ...]
-    requested: int  # tiles the cover asked for before the cap
-    capped: bool    # True when max_tiles cut the cover
+    requested: int
+    capped: bool
+    size: tuple[int, int] = (0, 0)
 
     def __len__(self) -> int:
         return len(self.tiles)
 
 
+def tile_stride(params: TileParams) -> int:
+    """Pixels between neighbouring tile origins: ``(1 - overlap) * tile_size``, at least 1."""
+    return max(1, int(round((1 - params.overlap) * params.tile_size)))
+
+
+def axis_starts(lo: float, hi: float, params: TileParams) -> np.ndarray:
+    """Tile origins (n,) covering ``[lo, hi]`` along one axis.
+
+    ``cover="minimal"``: the fewest tiles at the stride that cover the interval, centred on it.
+    ``cover="original"``: the original code's ``floor(L / stride) + 1`` tiles from ``lo``, which is
+    its ``floor(2W/w) + 1`` at 50 % overlap.
+    """
+    size, stride, length = params.tile_size, tile_stride(params), hi - lo
+    if params.cover == "original":
+        n = int(math.floor(length / stride)) + 1
+        start = lo
+    else:
+        n = 1 if length <= size else int(math.ceil((length - size) / stride - 1e-9)) + 1
+        start = lo - (size + (n - 1) * stride - length) / 2
+    return np.round(start + stride * np.arange(n))
+
+
 def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], params: TileParams) -> TileSet:
-    raise NotImplementedError  # implemented in the foundation issue
+    """Cover each view's clipped box with tiles, drop the ones the camera hardly sees, cap the count.
+
+    Args:
+        views: the virtual views, each with its clipped ``box``.
+        image_size: (W, H) of the original image.
+        params: tile size, overlap, cover rule, ``min_valid_fraction`` and ``max_tiles``.
+    """
+    size = params.tile_size
+    candidates: list[tuple[int, np.ndarray, float]] = []
+    for vi, view in enumerate(views):
+        x0, y0, x1, y1 = view.box
+        if x1 <= x0 or y1 <= y0:
+            continue
+        xs, ys = axis_starts(x0, x1, params), axis_starts(y0, y1, params)
+        origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        valid = _seen_fractions(view.H, origins, size, image_size)
+        for origin, frac in zip(origins, valid):
+            if frac > 0 and frac >= params.min_valid_fraction:
+                candidates.append((vi, origin, float(frac)))
+    centres = [views[vi].outline.mean(axis=0) if len(views[vi].outline) else np.zeros(2) for vi in range(len(views))]
+    return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi])
+
+
+def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
+    """Tiles over the raw image (no rectification), for the eval's "baseline-tiled" mode.
+
+    Same cover, overlap, validity and cap rules as :func:`make_tiles`; each tile's H is a pure
+    translation and ``view`` is -1.
+    """
+    w, h = image_size
+    xs, ys = axis_starts(-0.5, w - 0.5, params), axis_starts(-0.5, h - 0.5, params)
+    origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    s = params.tile_size
+    # Exact overlap of each tile [o - 0.5, o + s - 0.5] with the image area.
+    ox = np.clip(origins[:, 0] + s - 0.5, -0.5, w - 0.5) - np.clip(origins[:, 0] - 0.5, -0.5, w - 0.5)
+    oy = np.clip(origins[:, 1] + s - 0.5, -0.5, h - 0.5) - np.clip(origins[:, 1] - 0.5, -0.5, h - 0.5)
+    valid = ox * oy / (s * s)
+    candidates = [(-1, o, float(f)) for o, f in zip(origins, valid) if f > 0 and f >= params.min_valid_fraction]
+    centre = np.array([(w - 1) / 2, (h - 1) / 2])
+    return _build(candidates, params, lambda vi: np.eye(3), lambda vi: centre)
+
+
+def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, view_H, view_centre) -> TileSet:
+    """Apply the cap and make the Tile records.
+
+    The cap shares the tiles out between the views round-robin, so a small plane (a board) keeps
+    its few tiles next to a wall that asks for a hundred; within a view it keeps the most-seen
+    tiles, and of equally seen ones those nearest the plane's centre. Kept tiles stay in cover order.
+    """
+    size = params.tile_size
+    requested = len(candidates)
+    capped = requested > params.max_tiles
+    if capped:
+        centre_dist = [float(np.linalg.norm(o + size / 2 - view_centre(vi))) for vi, o, _ in candidates]
+        within = sorted(range(requested), key=lambda i: (candidates[i][0], -candidates[i][2], centre_dist[i]))
+        rank, previous_view, r = [0] * requested, None, 0
+        for i in within:
+            r = 0 if candidates[i][0] != previous_view else r + 1
+            rank[i], previous_view = r, candidates[i][0]
+        keep = sorted(range(requested), key=lambda i: (rank[i], candidates[i][0]))[:params.max_tiles]
+        candidates = [candidates[i] for i in sorted(keep)]
+    corners = image_rectangle((size, size))
+    tiles = []
+    for tid, (vi, origin, frac) in enumerate(candidates):
+        H = translation(-origin[0], -origin[1]) @ view_H(vi)
+        tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
+                          footprint=apply_homography(np.linalg.inv(H), corners), valid_fraction=frac))
+    return TileSet(tiles=tuple(tiles), requested=requested, capped=capped, size=(size, size))
+
+
+def _seen_fractions(H: np.ndarray, origins: np.ndarray, size: int, image_size: tuple[int, int]) -> np.ndarray:
+    """Share (T,) of each tile (origins (T, 2) in virtual px) whose pixels the original image sees.
+
+    Sampled on a VALID_SAMPLES^2 grid per tile: a sample is seen when it maps back in front of
+    the camera (w > 0, see :func:`~hazviz.geometry.viewpoint.virtual_view`) and inside the image.
+    """
+    g = (np.arange(VALID_SAMPLES) + 0.5) * size / VALID_SAMPLES - 0.5
+    offsets = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    pts = (origins[:, None, :] + offsets[None]).reshape(-1, 2)
+    back = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ np.linalg.inv(H).T
+    w, h = image_size
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = back[:, 0] / back[:, 2], back[:, 1] / back[:, 2]
+        seen = (back[:, 2] > 0) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    return seen.reshape(len(origins), -1).mean(axis=1)
 
 
 def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
-    """Warp every tile out of ``rgb`` (H, W, 3) -> (T, h, w, 3) uint8."""
-    raise NotImplementedError  # implemented in the foundation issue
+    """Warp every tile out of ``rgb`` (H, W, 3) -> (T, h, w, 3) uint8, bilinear, black border.
+
+    Overlapping tiles of one view share pixels, so when their union is no larger than their
+    summed area the view is warped once over that union and the tiles are cut out of it.
+    """
+    w, h = tiles.size
+    out = np.zeros((len(tiles), h, w, 3), np.uint8)
+    by_view: dict[int, list[Tile]] = {}
+    for t in tiles.tiles:
+        by_view.setdefault(t.view, []).append(t)
+    for group in by_view.values():
+        origins = np.array([t.origin for t in group], np.int64)
+        lo, hi = origins.min(axis=0), origins.max(axis=0) + (w, h)
+        union_w, union_h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        if union_w * union_h <= len(group) * w * h:
+            view_H = translation(-lo[0], -lo[1]) @ translation(*group[0].origin) @ group[0].H
+            canvas = _warp(rgb, view_H, (union_w, union_h))
+            for t, o in zip(group, origins - lo):
+                out[t.id] = canvas[o[1]:o[1] + h, o[0]:o[0] + w]
+        else:
+            for t in group:
+                out[t.id] = _warp(rgb, t.H, (w, h))
+    return out
+
+
+def _warp(rgb: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    return cv2.warpPerspective(rgb, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
