@@ -115,13 +115,13 @@ class PlaneParams:
 
     distance_threshold: float = param(0.04, "RANSAC inlier distance (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
     iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
-    preserve_ratio: float = param(0.99, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
+    preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
     max_planes: int = param(4, "most planes peeled off the cloud", min=1, max=12, step=1)
     min_inliers: int = param(200, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
     outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")
     sor_neighbors: int = param(100, "neighbours of the statistical outlier removal", min=4, max=200, step=1)
     sor_sigma: float = param(3.0, "std-ratio of the statistical outlier removal", min=0.5, max=10.0, step=0.5)
-    ground_threshold: float = param(0.8, "drop a plane as ground/ceiling when |n . up| reaches this", min=0.0, max=1.0, step=0.05)
+    ground_threshold: float = param(0.8, "drop a plane as ground/ceiling when |n . up| reaches this; 1 turns it off", min=0.0, max=1.0, step=0.05)
     split_regions: bool = param(True, "split each plane's inliers into connected regions in the image")
     seed: int = param(0, "RANSAC random seed: the same frame and parameters give the same planes", min=0, max=2**31 - 1, step=1)
 

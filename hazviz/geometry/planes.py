@@ -113,7 +113,7 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
             stop = f"the best remaining plane has {len(inliers)} inliers, fewer than min_inliers={params.min_inliers}"
             break
         remaining = remaining[~(on_plane | _noise_residue(cloud, inliers, remaining, dist, params.distance_threshold))]
-        if abs(normal @ UP) >= params.ground_threshold:
+        if _is_ground(normal, params.ground_threshold):
             labels[inliers] = len(planes)
             planes.append(_make_plane(cloud, inliers, normal, rejected="ground"))
             continue
@@ -127,7 +127,7 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
                 continue
             normal, _ = _fit_plane(points[region])
             # A region's own fit can turn out ground where the peeled plane as a whole was not.
-            ground = abs(normal @ UP) >= params.ground_threshold
+            ground = _is_ground(normal, params.ground_threshold)
             labels[region] = len(planes)
             planes.append(_make_plane(cloud, region, normal, rejected="ground" if ground else None))
             n_accepted += not ground
@@ -138,6 +138,10 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
         else:
             reason = stop or "no plane found"
     return PlaneSet(tuple(planes), labels, reason)
+
+
+def _is_ground(normal: np.ndarray, threshold: float) -> bool:
+    return threshold < 1 and abs(float(normal @ UP)) >= threshold
 
 
 def _distances(points: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:

@@ -1,0 +1,168 @@
+"""Tiles: cover of the clipped box, overlap, cap, visibility, footprints and warps."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+import scenes
+from hazviz.geometry.cloud import backproject
+from hazviz.geometry.homography import apply_homography, box_lines_through, clip_polygon, image_rectangle, polygon_area
+from hazviz.geometry.planes import find_planes
+from hazviz.geometry.tiles import grid_tiles, make_tiles, tile_stride, warp_tiles
+from hazviz.geometry.viewpoint import virtual_view, visible_box
+from hazviz.params import Params, TileParams
+
+SIZE = (640, 360)
+K = scenes.intrinsics(*SIZE, f=460.0)
+ALL = dict(max_tiles=1000, min_valid_fraction=0.0)
+
+
+def views_of(specs, params=Params()):
+    rgb, depth, _ = scenes.render(specs, K, SIZE)
+    planes = find_planes(backproject(depth, K, rgb, params.cloud), params.planes)
+    return rgb, tuple(virtual_view(i, planes.planes[i], K, SIZE, params.view) for i in planes.accepted)
+
+
+@pytest.fixture(scope="module")
+def wall():
+    """A wall seen straight on, larger than the image: its box is clipped to what the camera sees."""
+    return views_of([scenes.PlaneSpec(np.array([0, 0, 1.5]), scenes.yawed_axes(0))])
+
+
+@pytest.fixture(scope="module")
+def slanted():
+    """A wall at 60 degrees: its visible region in the virtual view is not a rectangle."""
+    return views_of([scenes.PlaneSpec(np.array([0, 0, 1.5]), scenes.yawed_axes(60))])
+
+
+def test_the_box_is_clipped_to_what_the_camera_sees(wall):
+    _, (view,) = wall
+    # Fronto-parallel at 1.5 m, virtual camera at 1.2 m: the image grows by 1.5 / 1.2. The
+    # outline spans the stride-4 sample pixels 0..636 x 0..356.
+    assert np.allclose(view.box, [0, 0, 636 * 1.25, 356 * 1.25], atol=0.5)
+    everything = np.array([-1e5, -1e5, 1e5, 1e5])
+    expected = apply_homography(view.H, image_rectangle(SIZE))
+    assert np.allclose(visible_box(view.H, SIZE, everything), [*expected.min(0), *expected.max(0)])
+
+
+def test_clipping_stops_at_the_horizon(slanted):
+    """At 60 degrees part of the image plane's rays miss the wall's visible half; nothing maps to infinity."""
+    _, (view,) = slanted
+    everything = np.array([-1e7, -1e7, 1e7, 1e7])
+    box = visible_box(view.H, SIZE, everything)
+    assert np.all(np.isfinite(box)) and box[2] - box[0] > view.box[2] - view.box[0]
+    inside = visible_box(view.H, SIZE, view.box)
+    assert np.all(inside[:2] >= view.box[:2] - 1e-6) and np.all(inside[2:] <= view.box[2:] + 1e-6)
+
+
+@pytest.mark.parametrize("tile_size, overlap", [(128, 0.0), (128, 0.3), (128, 0.5), (128, 0.75), (320, 0.0),
+                                                (320, 0.25), (320, 0.5), (320, 0.9), (1280, 0.5)])
+def test_tiles_are_a_minimal_cover_of_the_box_at_the_requested_overlap(wall, overlap, tile_size):
+    _, views = wall
+    params = TileParams(tile_size=tile_size, overlap=overlap, **ALL)
+    tiles = make_tiles(views, SIZE, params)
+    assert not tiles.capped and tiles.requested == len(tiles)
+    x0, y0, x1, y1 = views[0].box
+    stride = tile_stride(params)
+    assert stride == round((1 - overlap) * tile_size)
+    origins = np.array([t.origin for t in tiles.tiles])
+    for axis, (lo, hi) in enumerate([(x0, x1), (y0, y1)]):
+        starts = np.unique(origins[:, axis])
+        assert np.all(np.diff(starts) == stride)  # neighbours overlap by exactly size - stride
+        n, length = len(starts), hi - lo
+        assert starts[0] <= lo and starts[-1] + tile_size >= hi  # covered
+        assert n == 1 or (n - 2) * stride + tile_size < length  # one fewer would not cover
+    assert len(tiles) == len(np.unique(origins[:, 0])) * len(np.unique(origins[:, 1]))
+    for t in tiles.tiles:
+        assert np.allclose(t.H, np.array([[1, 0, -t.origin[0]], [0, 1, -t.origin[1]], [0, 0, 1]]) @ views[0].H)
+        corners = image_rectangle(t.size)
+        assert np.allclose(apply_homography(t.H, t.footprint), corners, atol=1e-6)
+
+
+def test_original_cover_count(wall):
+    _, views = wall
+    tiles = make_tiles(views, SIZE, TileParams(tile_size=320, overlap=0.5, cover="original", **ALL))
+    w, h = views[0].box[2:]
+    assert len(tiles) == (math.floor(2 * w / 320) + 1) * (math.floor(2 * h / 320) + 1)
+    assert np.allclose(np.array([t.origin for t in tiles.tiles]).min(axis=0), 0)
+
+
+def test_valid_fraction_is_the_share_of_the_tile_the_camera_sees(slanted):
+    _, views = slanted
+    tiles = make_tiles(views, SIZE, TileParams(tile_size=160, overlap=0.0, **ALL))
+    fractions = []
+    for t in tiles.tiles:
+        tile_box = np.array([-0.5, -0.5, t.size[0] - 0.5, t.size[1] - 0.5])
+        seen = clip_polygon(image_rectangle(SIZE), box_lines_through(t.H, tile_box))
+        exact = polygon_area(apply_homography(t.H, seen)) / (t.size[0] * t.size[1]) if len(seen) >= 3 else 0.0
+        assert abs(t.valid_fraction - exact) < 0.1
+        fractions.append(exact)
+    assert min(fractions) < 0.6 and max(fractions) > 0.99  # the test does see partial tiles
+    strict = make_tiles(views, SIZE, TileParams(tile_size=160, overlap=0.0, max_tiles=1000, min_valid_fraction=0.6))
+    assert 0 < len(strict) < len(tiles) and all(t.valid_fraction >= 0.6 for t in strict.tiles)
+
+
+def test_the_cap_keeps_the_small_plane_and_says_so():
+    rgb, views = views_of(scenes.board_wall_floor(45, 1.5, 0.5, camera_height=0.5))
+    assert len(views) == 2
+    full = make_tiles(views, SIZE, TileParams(tile_size=128, **ALL))
+    per_view = np.bincount([t.view for t in full.tiles])
+    small = int(np.argmin(per_view))
+    cap = 2 * per_view[small] + 1
+    capped = make_tiles(views, SIZE, TileParams(tile_size=128, max_tiles=cap, min_valid_fraction=0.0))
+    assert capped.capped and capped.requested == len(full) > cap == len(capped)
+    assert np.bincount([t.view for t in capped.tiles])[small] == per_view[small]
+    assert [t.id for t in capped.tiles] == list(range(cap))
+    images = warp_tiles(rgb, capped)
+    assert images.shape == (cap, 128, 128, 3)
+
+
+def test_warps_match_a_direct_warp_per_tile(slanted):
+    rgb, views = slanted
+    tiles = make_tiles(views, SIZE, TileParams(tile_size=128, overlap=0.5, **ALL))
+    images = warp_tiles(rgb, tiles)
+    assert images.dtype == np.uint8 and images.shape == (len(tiles), 128, 128, 3)
+    for t, img in zip(tiles.tiles, images):
+        direct = cv2.warpPerspective(rgb, t.H, t.size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        assert np.abs(direct.astype(int) - img).max() <= 1
+
+
+def test_rectified_tile_shows_the_checkerboard_square():
+    """A 60-degree checkerboard comes out with square cells of f / virtual_distance px per metre."""
+    cell = 0.1
+    spec = scenes.board(60, 1.5, 0.6, texture=scenes.checker(cell))
+    rgb, views = views_of([spec])
+    tiles = make_tiles(views, SIZE, TileParams(tile_size=320, overlap=0.5, **ALL))
+    img = cv2.cvtColor(warp_tiles(rgb, tiles)[0], cv2.COLOR_RGB2GRAY)
+    dark = img < 128
+    inside = np.array([t.valid_fraction for t in tiles.tiles])[0] > 0
+    assert inside
+    # Runs of equal colour along a row and a column have the same length: cells are square.
+    row = dark[160, 20:300].astype(int)
+    col = dark[20:300, 160].astype(int)
+    run = lambda a: np.median(np.diff(np.flatnonzero(np.diff(a))))
+    expected = cell * K[0, 0] / 1.2
+    assert abs(run(row) - expected) < 3 and abs(run(col) - expected) < 3
+
+
+def test_grid_tiles_cover_the_raw_image():
+    params = TileParams(tile_size=320, overlap=0.5, max_tiles=1000, min_valid_fraction=0.0)
+    tiles = grid_tiles((1280, 720), params)
+    assert len(tiles) == 7 * 4 and all(t.view == -1 for t in tiles.tiles)
+    for t in tiles.tiles:
+        assert np.allclose(t.H[:2, :2], np.eye(2)) and np.allclose(t.H[2], [0, 0, 1])
+        assert np.allclose(t.footprint[0], t.origin - 0.5)
+    origins = np.array([t.origin for t in tiles.tiles])
+    assert origins[:, 1].min() < 0 and origins[:, 1].max() + 320 > 720  # centred, overhanging equally
+    edge = [t for t in tiles.tiles if t.origin[1] < 0][0]
+    assert np.isclose(edge.valid_fraction, (320 + edge.origin[1]) / 320)
+    images = warp_tiles(np.full((720, 1280, 3), 200, np.uint8), tiles)
+    assert images.shape == (28, 320, 320, 3) and images[0, -1, 0, 0] == 200
+
+
+def test_no_views_no_tiles():
+    tiles = make_tiles((), SIZE, TileParams())
+    assert len(tiles) == 0 and not tiles.capped and tiles.requested == 0
+    assert warp_tiles(np.zeros((360, 640, 3), np.uint8), tiles).shape == (0, 320, 320, 3)
