@@ -1,0 +1,64 @@
+"""``hazviz synth OUT --protocol paper|canonical``: generate a synthetic RGB-D hazmat dataset.
+
+The same seed gives byte-identical output, whatever ``--workers``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from hazviz.data.dataset import DatasetError
+from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
+from hazviz.data.synth.textures import BACKGROUNDS
+from hazviz.data.synth.writer import default_workers, write_dataset
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", type=Path, help="output dataset folder (created)")
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="paper",
+                        help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help=f"number of RGB-D frames (default {DEFAULT_FRAMES['paper']} for paper, {DEFAULT_FRAMES['canonical']} for canonical)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bytes)")
+    parser.add_argument("--backgrounds", nargs="+", choices=BACKGROUNDS, default=None, metavar="BG",
+                        help=f"board backgrounds, cycled over the frames; from {', '.join(BACKGROUNDS)} "
+                             "(default: plain plywood for paper, all for canonical)")
+    parser.add_argument("--floor-wall-share", type=float, default=None,
+                        help="probability of a floor, and independently of a back wall, per frame (default 0.6 paper, 0.3 canonical)")
+    parser.add_argument("--yolo-train", type=int, default=3000,
+                        help="canonical only: 320x320 YOLO training crops written to OUT/yolo (0 = none)")
+    parser.add_argument("--yolo-val", type=int, default=300, help="canonical only: YOLO validation crops")
+    parser.add_argument("--workers", type=int, default=default_workers(), help="processes (default: all cores)")
+
+
+def main(args: argparse.Namespace) -> int:
+    frames = DEFAULT_FRAMES[args.protocol] if args.frames is None else args.frames
+    if args.workers < 1:
+        raise DatasetError(f"--workers must be at least 1, got {args.workers}")
+    if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:
+        raise DatasetError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
+    try:
+        specs = frame_specs(args.protocol, frames, args.seed, tuple(args.backgrounds) if args.backgrounds else None)
+    except ValueError as exc:
+        raise DatasetError(str(exc)) from None
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: exists and is not a folder")
+    t0 = time.perf_counter()
+    coco = write_dataset(out, specs, args.workers, args.floor_wall_share)
+    dt = time.perf_counter() - t0
+    print(f"{out}: {len(coco['images'])} frames, {len(coco['annotations'])} signs "
+          f"in {dt:.1f} s ({len(specs) / dt:.2f} frames/s with {args.workers} workers)")
+    if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
+        from hazviz.data.synth.yolo import write_yolo
+
+        t0 = time.perf_counter()
+        stats = write_yolo(out / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers)
+        dt = time.perf_counter() - t0
+        n = args.yolo_train + args.yolo_val
+        print(f"{out / 'yolo'}: {args.yolo_train} train + {args.yolo_val} val crops in {dt:.1f} s ({n / dt:.1f} crops/s)")
+        print(json.dumps(stats["train"], indent=None))
+    return 0

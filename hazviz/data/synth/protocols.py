@@ -1,0 +1,132 @@
+"""The two capture protocols and the per-frame ground truth.
+
+* ``paper``: the test protocol of Cai, Hou et al. (SSRR 2020): yaw in +-75, +-60, +-45, +-30, 0 degrees
+  x distance 1.25, 1.50, 1.75 m, small pitch/roll jitter and a lateral offset; 130 single-sign and 230
+  13-sign frames in the full 360-frame set; floor and back wall in a good share of frames.
+* ``canonical``: fronto-parallel boards at 0.8-1.5 m (the paper's training distances), small jitter.
+
+A frame is fully determined by its :class:`FrameSpec` (the design cell) and its seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, clipped_area, d435, floor_plane, layout_signs,
+                                     rotation, sign_tips_image, visible_fraction, wall_plane)
+from hazviz.data.synth.textures import BACKGROUNDS
+
+PROTOCOLS = ("paper", "canonical")
+PAPER_ANGLES = (-75, -60, -45, -30, 0, 30, 45, 60, 75)
+PAPER_DISTANCES = (1.25, 1.50, 1.75)
+PAPER_SINGLE_SHARE = 130 / 360
+PAPER_BACKGROUNDS = ("plain", "plywood")
+DEFAULT_FRAMES = {"paper": 360, "canonical": 100}
+MIN_VISIBLE = 0.5  # a sign less than half inside the image is dropped from the ground truth
+CATEGORY_IDS = list(range(1, 14))
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    index: int
+    seed: int
+    protocol: str
+    angle_deg: int
+    distance_m: float
+    background: str
+    layout: str
+    category_id: int  # the sign of a single-sign layout (0 for all13)
+
+    def meta(self) -> dict:
+        d = asdict(self)
+        return {k: d[k] for k in ("angle_deg", "distance_m", "background", "layout", "seed")}
+
+
+def frame_seed(seed: int, index: int) -> int:
+    """The seed of frame ``index`` of a dataset generated with ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, ...] | None = None) -> list[FrameSpec]:
+    """The balanced design of a dataset.
+
+    ``paper``: single-sign frames first (share 130/360), then 13-sign frames; within each block the
+    angle varies fastest, then the distance, so any 27 consecutive frames of a block cover every
+    (angle, distance) cell; backgrounds alternate per full sweep of the nine angles, positions and
+    classes cycle. ``canonical``: half single-sign, half 13-sign, distances drawn per frame.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
+    if frames < 1:
+        raise ValueError(f"--frames must be at least 1, got {frames}")
+    bgs = tuple(backgrounds or (PAPER_BACKGROUNDS if protocol == "paper" else BACKGROUNDS))
+    unknown = [b for b in bgs if b not in BACKGROUNDS]
+    if unknown:
+        raise ValueError(f"unknown background {unknown[0]!r}; choose from {BACKGROUNDS}")
+    specs = []
+    if protocol == "paper":
+        n_single = int(round(frames * PAPER_SINGLE_SHARE)) if frames > 1 else 1
+        for i in range(frames):
+            single = i < n_single
+            j = i if single else i - n_single
+            cell = j if single else j + n_single  # the 13-sign block continues the sweep of the single block
+            angle = PAPER_ANGLES[cell % 9]
+            dist = PAPER_DISTANCES[(cell // 9) % 3]
+            bg = bgs[(cell // 9 + cell // 27) % len(bgs)]
+            layout = f"single-{POSITIONS[j % 5]}" if single else "all13"
+            cid = CATEGORY_IDS[(j * 7) % 13] if single else 0  # stride 7 is coprime to 13 and to 5 positions
+            specs.append(FrameSpec(i, frame_seed(seed, i), protocol, angle, dist, bg, layout, cid))
+    else:
+        for i in range(frames):
+            rng = np.random.default_rng(frame_seed(seed, i))
+            single = i % 2 == 0
+            layout = f"single-{POSITIONS[(i // 2) % 5]}" if single else "all13"
+            cid = CATEGORY_IDS[(i // 2) % 13] if single else 0
+            dist = round(float(rng.uniform(0.8, 1.5)), 2)
+            specs.append(FrameSpec(i, frame_seed(seed, i), protocol, 0, dist, bgs[i % len(bgs)], layout, cid))
+    return specs
+
+
+def build_scene(spec: FrameSpec, rng: np.random.Generator, floor_wall_share: float | None = None) -> Scene:
+    """The 3D scene of one frame: board pose from the protocol cell plus jitter, optional floor and wall."""
+    ids = [spec.category_id] if spec.layout != "all13" else list(rng.permutation(CATEGORY_IDS))
+    size, signs = layout_signs(spec.layout, ids, rng)
+    if spec.protocol == "paper":
+        yaw = spec.angle_deg + rng.uniform(-1.0, 1.0)
+        R = rotation(yaw, rng.uniform(-5, 5), rng.uniform(-3, 3))
+        center = np.array([rng.uniform(-0.10, 0.10), rng.uniform(-0.06, 0.06), spec.distance_m + rng.uniform(-0.02, 0.02)])
+        share = 0.6 if floor_wall_share is None else floor_wall_share
+    else:
+        R = rotation(rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-2, 2))
+        center = np.array([rng.uniform(-0.06, 0.06), rng.uniform(-0.04, 0.04), spec.distance_m])
+        share = 0.3 if floor_wall_share is None else floor_wall_share
+    board = board_plane(size, center, R, spec.background)
+    tilt = rotation(0, rng.uniform(-4, 4), rng.uniform(-2, 2))
+    floor = floor_plane(board, rng, tilt) if rng.random() < share else None
+    wall = wall_plane(board, rng) if rng.random() < share else None
+    return Scene(d435(), board, signs, floor, wall, spec.meta())
+
+
+def ground_truth(scene: Scene) -> list[dict]:
+    """COCO-style annotations (without ids) of the signs at least half inside the image.
+
+    Each: ``category_id``, ``bbox`` [x, y, w, h] = the axis-aligned box of the projected diamond tips
+    clipped to the image, ``area`` (the clipped diamond's area) and ``segmentation`` [[tips clockwise
+    from the top]].
+    """
+    W, H = scene.camera.width, scene.camera.height
+    out = []
+    for sign in scene.signs:
+        tips = sign_tips_image(scene, sign)
+        if visible_fraction(tips, W, H) < MIN_VISIBLE:
+            continue
+        x0, y0 = np.clip(tips.min(axis=0), 0, [W - 1, H - 1])  # pixel centres span [0, W-1] x [0, H-1]
+        x1, y1 = np.clip(tips.max(axis=0), 0, [W - 1, H - 1])
+        out.append({"category_id": int(sign.category_id),
+                    "bbox": [round(float(x0), 2), round(float(y0), 2), round(float(x1 - x0), 2), round(float(y1 - y0), 2)],
+                    "area": round(clipped_area(tips, W, H), 2),
+                    "segmentation": [[round(float(c), 2) for c in tips.reshape(-1)]],
+                    "iscrowd": 0})
+    return out

@@ -1,0 +1,117 @@
+"""Writing frames in the layout of shared/dataset-format.md: colour JPEG, uint16 depth PNG, COCO.
+
+Frames are rendered in worker processes; each worker writes its own image files, and the parent
+assembles ``annotations.json`` in frame order, so the output is byte-identical for a seed whatever
+the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, TypeVar
+
+import cv2
+import numpy as np
+
+from hazviz.data.dataset import CATEGORIES, write_intrinsics
+from hazviz.data.synth.depth import DepthModel, sensor_depth
+from hazviz.data.synth.protocols import FrameSpec, build_scene, ground_truth
+from hazviz.data.synth.render import render
+from hazviz.data.synth.scene import d435
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def coco_categories() -> list[dict]:
+    return [{"id": cid, "name": name, "supercategory": "hazmat"} for cid, (name, _) in CATEGORIES.items()]
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def encode_depth_png(depth: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    spec: FrameSpec
+    root: str
+    floor_wall_share: float | None = None
+
+
+def render_frame(spec: FrameSpec, floor_wall_share: float | None = None):
+    """Render one frame from its spec: returns (rgb uint8 (H, W, 3), depth uint16 (H, W), annotations,
+    jpeg quality, scene, rendered)."""
+    rng = np.random.default_rng(spec.seed)
+    scene = build_scene(spec, rng, floor_wall_share)
+    rendered = render(scene, rng)
+    depth = sensor_depth(rendered, float(scene.camera.K[0, 0]), rng)
+    quality = int(rng.integers(88, 96))  # mild compression, as a USB colour stream
+    return rendered.rgb, depth, ground_truth(scene), quality, scene, rendered
+
+
+def write_frame(job: FrameJob) -> tuple[dict, list[dict]]:
+    """Render and write one frame; return its COCO image record and annotations (ids filled later)."""
+    spec = job.spec
+    rgb, depth, anns, quality, scene, _ = render_frame(spec, job.floor_wall_share)
+    stem = f"{spec.index:06d}"
+    root = Path(job.root)
+    (root / "color" / f"{stem}.jpg").write_bytes(encode_jpeg(rgb, quality))
+    (root / "depth" / f"{stem}.png").write_bytes(encode_depth_png(depth))
+    image = {"id": spec.index + 1, "file_name": f"color/{stem}.jpg", "width": scene.camera.width,
+             "height": scene.camera.height, **spec.meta(),
+             "floor": scene.floor is not None, "wall": scene.wall is not None}
+    return image, anns
+
+
+def _init_worker() -> None:
+    cv2.setNumThreads(1)  # one process per core instead
+
+
+def parallel_map(fn: Callable[[T], R], items: Iterable[T], workers: int, total: int, desc: str) -> list[R]:
+    """Ordered ``map`` over ``workers`` processes (1 = in-process) with a tqdm progress bar."""
+    from tqdm import tqdm
+
+    items = list(items)
+    if workers <= 1:
+        return [fn(x) for x in tqdm(items, total=total, desc=desc, unit="frame")]
+    ctx = mp.get_context("spawn")  # no fork of a parent that may hold threads (OpenCV, torch)
+    with ctx.Pool(workers, initializer=_init_worker) as pool:
+        return list(tqdm(pool.imap(fn, items, chunksize=1), total=total, desc=desc, unit="frame"))
+
+
+def write_dataset(root: Path, specs: list[FrameSpec], workers: int, floor_wall_share: float | None = None) -> dict:
+    """Write a whole dataset (intrinsics, colour, depth, annotations) and return the COCO dict."""
+    root = Path(root)
+    for sub in ("color", "depth"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    cam = d435()
+    write_intrinsics(root / "camera_intrinsic.json", cam.width, cam.height, cam.K, DepthModel().depth_scale)
+    jobs = [FrameJob(s, str(root), floor_wall_share) for s in specs]
+    results = parallel_map(write_frame, jobs, workers, len(jobs), f"synth {root.name}")
+    images, annotations = [], []
+    for image, anns in results:
+        images.append(image)
+        for a in anns:
+            annotations.append({"id": len(annotations) + 1, "image_id": image["id"], **a})
+    coco = {"info": {"description": "hazviz synthetic RGB-D hazmat signs", "protocol": specs[0].protocol if specs else ""},
+            "images": images, "annotations": annotations, "categories": coco_categories()}
+    (root / "annotations.json").write_text(json.dumps(coco, indent=1) + "\n", encoding="utf-8")
+    return coco
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
