@@ -162,28 +162,44 @@ class Dataset:
         try:
             coco = json.loads(path.read_text(encoding="utf-8"))
             images, annotations = coco["images"], coco.get("annotations", [])
+            if not isinstance(images, list) or not isinstance(annotations, list):
+                raise TypeError
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{path}: not valid JSON ({exc})") from None
-        except (KeyError, TypeError):
+        except (KeyError, TypeError, AttributeError):
             raise DatasetError(f"{path}: not a COCO detection file (needs an images list)") from None
-        if coco.get("categories"):
-            self.categories = {int(c["id"]): str(c["name"]) for c in coco["categories"]}
-        by_id: dict[int, str] = {}
-        for img in images:
-            stem = Path(img.get("file_name", "")).stem
-            rel = img.get("file_name", "")
-            if stem not in self._color_paths or not (self.root / rel).is_file():
-                raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
-            by_id[int(img["id"])] = stem
-            self._gt[stem] = (int(img["id"]), img, [])
-        for ann in annotations:
-            image_id = int(ann.get("image_id", -1))
-            if image_id not in by_id:
-                raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
-            cid = int(ann.get("category_id", -1))
-            if cid not in self.categories:
-                raise DatasetError(f"{path}: annotation id {ann.get('id')} has unknown category_id {cid}")
-            self._gt[by_id[image_id]][2].append(ann)
+        record = "categories"
+        try:
+            if coco.get("categories"):
+                self.categories = {int(c["id"]): str(c["name"]) for c in coco["categories"]}
+            by_id: dict[int, str] = {}
+            for img in images:
+                record = f"image {img.get('id')!r}" if isinstance(img, dict) else f"image record {img!r}"
+                rel = str(img["file_name"])
+                stem = Path(rel).stem
+                if stem not in self._color_paths or not (self.root / rel).is_file():
+                    raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
+                by_id[int(img["id"])] = stem
+                self._gt[stem] = (int(img["id"]), img, [])
+            for ann in annotations:
+                record = f"annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"annotation record {ann!r}"
+                image_id = int(ann.get("image_id", -1))
+                if image_id not in by_id:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
+                cid = int(ann.get("category_id", -1))
+                if cid not in self.categories:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has unknown category_id {cid}")
+                bbox = np.asarray(ann["bbox"], np.float64)
+                if bbox.shape != (4,) or not np.all(np.isfinite(bbox)) or np.any(bbox[2:] < 0):
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a malformed bbox {ann['bbox']!r} (needs [x, y, w, h])")
+                seg = ann.get("segmentation")
+                if isinstance(seg, list) and seg and np.asarray(seg[0], np.float64).size % 2:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a segmentation with an odd number of coordinates")
+                self._gt[by_id[image_id]][2].append(ann)
+        except KeyError as exc:
+            raise DatasetError(f"{path}: {record} lacks the key {exc.args[0]!r}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise DatasetError(f"{path}: {record} is malformed ({exc})") from None
         self.coco = coco
 
     def __len__(self) -> int:

@@ -1,0 +1,54 @@
+"""The cached pipeline run end to end without a detector."""
+
+import numpy as np
+import pytest
+
+import scenes
+from hazviz.params import Params
+from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+
+SIZE = (640, 360)
+K = scenes.intrinsics(*SIZE, f=460.0)
+
+
+@pytest.fixture(scope="module")
+def board_frame():
+    specs = scenes.board_wall_floor(60, distance=1.5, side=0.5, camera_height=0.5)
+    rgb, depth, _ = scenes.render(specs, K, SIZE, noise=0.0025, dropout=0.05)
+    return specs, scenes.frame(rgb, depth, K)
+
+
+def test_run_gives_every_geometry_stage_and_rectifies_the_board(board_frame):
+    specs, frame = board_frame
+    result = Pipeline(Params()).run(frame)
+    assert set(RECTIFY_STAGES) <= set(result.timings_ms) and result.rectify_ms > 0
+    assert result.detections is None and result.tile_detections is None
+    assert len(result.views) == len(result.planes.accepted) == 2
+    board = [v for v in result.views if np.linalg.norm(result.planes.planes[v.plane].centroid - specs[0].center) < 0.2]
+    assert len(board) == 1
+    board_view = result.views.index(board[0])
+    board_tiles = [t for t in result.tiles.tiles if t.view == board_view]
+    assert board_tiles and result.tile_images.shape == (len(result.tiles), 320, 320, 3)
+    assert result.tile_images[board_tiles[0].id].mean() > 20  # real pixels, not the black border
+    assert "2 planes" in result.summary()
+
+
+def test_changing_only_the_overlap_does_not_rerun_ransac(board_frame):
+    _, frame = board_frame
+    pipe = Pipeline(Params())
+    first = pipe.run(frame)
+    second = pipe.run(frame, Params().replace(tiles__overlap=0.25))
+    assert pipe.stage_runs["cloud"] == pipe.stage_runs["planes"] == pipe.stage_runs["views"] == 1
+    assert pipe.stage_runs["tiles"] == pipe.stage_runs["warps"] == 2
+    assert {"cloud", "planes", "views"} <= second.cached and "tiles" not in second.cached
+    assert second.planes is first.planes and second.tiles is not first.tiles
+    pipe.run(frame, Params().replace(planes__distance_threshold=0.03))
+    assert pipe.stage_runs["planes"] == 2 and pipe.stage_runs["cloud"] == 1
+
+
+def test_degenerate_frames_run_through(board_frame):
+    _, frame = board_frame
+    empty = scenes.frame(frame.rgb, np.zeros_like(frame.depth), K)
+    result = Pipeline().run(empty)
+    assert len(result.views) == 0 and len(result.tiles) == 0 and result.tile_images.shape[0] == 0
+    assert "no valid depth" in result.summary()
