@@ -79,15 +79,17 @@ def apply_homography(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """
     pts = np.asarray(pts, np.float64).reshape(-1, 2)
     H = np.asarray(H, np.float64)
-    x = pts @ H[:, :2].T + H[:, 2]
+    u, v = pts[:, 0], pts[:, 1]  # written out: a BLAS matmul is slower here and thrashes on a busy machine
+    w = H[2, 0] * u + H[2, 1] * v + H[2, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return x[:, :2] / x[:, 2:3]
+        return np.stack([(H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w], axis=1)
 
 
 def homogeneous_w(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """The w (third coordinate) of ``H (u, v, 1)`` for (N, 2) points -> (N,)."""
     pts = np.asarray(pts, np.float64).reshape(-1, 2)
-    return pts @ np.asarray(H, np.float64)[2, :2] + H[2, 2]
+    H = np.asarray(H, np.float64)
+    return H[2, 0] * pts[:, 0] + H[2, 1] * pts[:, 1] + H[2, 2]
 
 
 def translation(dx: float, dy: float) -> np.ndarray:

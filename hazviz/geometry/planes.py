@@ -146,7 +146,15 @@ def _is_ground(normal: np.ndarray, threshold: float) -> bool:
 
 def _distances(points: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
     """Unsigned distances (M,) float32 of (M, 3) float32 points to a plane."""
-    return np.abs(points @ np.asarray(normal, np.float32) + np.float32(offset))
+    # Written out instead of ``points @ normal``: BLAS threads thrash on a busy machine (10x slower).
+    n = np.asarray(normal, np.float32)
+    return np.abs(points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2] + np.float32(offset))
+
+
+def _plane_distances(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Unsigned distances (M, P) of (M, 3) points to P planes, without BLAS (see :func:`_distances`)."""
+    n = normals.T
+    return np.abs(points[:, 0:1] * n[0] + points[:, 1:2] * n[1] + points[:, 2:3] * n[2] + offsets)
 
 
 def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
@@ -164,10 +172,10 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
     counts = np.zeros(len(normals), np.int64)
     chunk = max(1, 2_000_000 // len(sample))  # bounds the (sample, hypotheses) matrix to ~16 MB
     for i in range(0, len(normals), chunk):
-        counts[i:i + chunk] = (np.abs(sample @ normals[i:i + chunk].T + offsets[i:i + chunk]) <= threshold).sum(axis=0)
+        counts[i:i + chunk] = (_plane_distances(sample, normals[i:i + chunk], offsets[i:i + chunk]) <= threshold).sum(axis=0)
     top = np.argsort(-counts, kind="stable")[:RESCORE_TOP]
     if m > SCORE_SAMPLE:
-        full = (np.abs(points @ normals[top].T + offsets[top]) <= threshold).sum(axis=0)
+        full = (_plane_distances(points, normals[top], offsets[top]) <= threshold).sum(axis=0)
         best = top[int(np.argmax(full))]
     else:
         best = top[0]
@@ -181,7 +189,7 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     points = points.astype(np.float64)
     centroid = points.mean(axis=0)
     centred = points - centroid
-    _, vecs = np.linalg.eigh(centred.T @ centred)
+    _, vecs = np.linalg.eigh(np.einsum("ij,ik->jk", centred, centred))
     normal = vecs[:, 0]
     if normal @ centroid < 0:
         normal = -normal
@@ -189,7 +197,7 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _make_plane(cloud: Cloud, inliers: np.ndarray, normal: np.ndarray, rejected: str | None = None) -> Plane:
-    centroid = cloud.points[inliers].mean(axis=0, dtype=np.float64)
+    centroid = cloud.points[inliers].mean(axis=0).astype(np.float64)  # float32 pairwise sums are exact enough
     # The hull's vertices lie on the region's outline in the image, so only those points are hulled.
     outline = cloud.points[_on_outline(cloud, inliers)].astype(np.float64)
     return Plane(normal=normal, offset=float(-normal @ centroid), centroid=centroid, inliers=inliers,
@@ -201,13 +209,18 @@ def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
     e1 = ref - (ref @ normal) * normal
     e1 /= np.linalg.norm(e1)
-    return e1, np.cross(normal, e1)
+    return e1, _cross(normal, e1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for two (3,) vectors (np.cross costs ~20 us of overhead per call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _hull_polygon(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) -> np.ndarray:
     """Convex hull (P, 3) of (M, 3) points projected onto the plane through ``centroid``."""
     e1, e2 = plane_basis(normal)
-    uv = (points - centroid) @ np.stack([e1, e2], axis=1)
+    uv = np.einsum("ij,kj->ik", points - centroid, np.stack([e1, e2]))
     hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
     return centroid + hull[:, :1] * e1 + hull[:, 1:] * e2
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hazviz.geometry.homography import apply_homography, image_rectangle, translation
+from hazviz.geometry.homography import apply_homography, homogeneous_w, image_rectangle, translation
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
 
@@ -160,11 +160,12 @@ def _seen_fractions(H: np.ndarray, origins: np.ndarray, size: int, image_size: t
     g = (np.arange(VALID_SAMPLES) + 0.5) * size / VALID_SAMPLES - 0.5
     offsets = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
     pts = (origins[:, None, :] + offsets[None]).reshape(-1, 2)
-    back = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ np.linalg.inv(H).T
+    G = np.linalg.inv(H)
+    back_w = homogeneous_w(G, pts)
+    u, v = apply_homography(G, pts).T
     w, h = image_size
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u, v = back[:, 0] / back[:, 2], back[:, 1] / back[:, 2]
-        seen = (back[:, 2] > 0) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    with np.errstate(invalid="ignore"):
+        seen = (back_w > 0) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
     return seen.reshape(len(origins), -1).mean(axis=1)
 
 

@@ -1,0 +1,110 @@
+"""Median milliseconds per geometry stage on a 1280x720 frame (a benchmark, not a test).
+
+    .venv/bin/python examples/bench_geometry.py                 # rendered board + wall + floor, default params
+    .venv/bin/python examples/bench_geometry.py --params paper  # the paper-faithful settings
+    .venv/bin/python examples/bench_geometry.py --dataset hazviz/samples/hazmat_sample --frame 3
+    .venv/bin/python examples/bench_geometry.py --open3d        # also time Open3D's RANSAC on the same cloud
+
+Each stage is timed on its own (the pipeline's cache is bypassed), repeated ``--repeat`` times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the tests' tiny renderer
+
+from hazviz.data.dataset import Dataset  # noqa: E402
+from hazviz.geometry.cloud import backproject  # noqa: E402
+from hazviz.geometry.planes import find_planes  # noqa: E402
+from hazviz.geometry.tiles import make_tiles, warp_tiles  # noqa: E402
+from hazviz.geometry.viewpoint import virtual_view  # noqa: E402
+from hazviz.params import Params  # noqa: E402
+
+
+def rendered_frame(yaw: float):
+    import scenes
+
+    K = scenes.intrinsics(1280, 720)
+    rgb, depth, _ = scenes.render(scenes.board_wall_floor(yaw, 1.5, 0.5, camera_height=0.6), K, (1280, 720),
+                                  noise=0.0025, dropout=0.05)
+    return scenes.frame(rgb, depth, K)
+
+
+def timed(fn, repeat: int):
+    times, value = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        value = fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return value, float(np.median(times))
+
+
+def bench(frame, params: Params, repeat: int) -> dict[str, float]:
+    ms: dict[str, float] = {}
+    cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat)
+    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes), repeat)
+    views, ms["views"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view)
+                                             for i in planes.accepted), repeat)
+    tiles, ms["tiles"] = timed(lambda: make_tiles(views, frame.size, params.tiles), repeat)
+    _, ms["warps"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat)
+    print(f"cloud {len(cloud)} points; {len(planes.accepted)} planes accepted of {len(planes.planes)}"
+          f"{' (' + planes.reason + ')' if planes.reason else ''}; {len(tiles)} tiles"
+          f"{f' (capped from {tiles.requested})' if tiles.capped else ''}")
+    return ms
+
+
+def compare_open3d(frame, params: Params, repeat: int) -> None:
+    """Our RANSAC against Open3D's on the same cloud: time and agreement of the first plane."""
+    import open3d as o3d
+
+    from hazviz.geometry.planes import _fit_plane, _ransac
+
+    cloud = backproject(frame.depth, frame.K, frame.rgb, params.cloud)
+    pts = np.ascontiguousarray(cloud.points, np.float32)
+    thr, it = params.planes.distance_threshold, params.planes.iterations
+    rng = np.random.default_rng(0)
+    ours, t_ours = timed(lambda: _ransac(pts, thr, it, rng), repeat)
+    legacy = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    tensor = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
+    (m_legacy, _), t_legacy = timed(lambda: legacy.segment_plane(thr, 3, it), repeat)
+    (m_tensor, _), t_tensor = timed(lambda: tensor.segment_plane(thr, 3, it), repeat)
+    m_tensor = m_tensor.numpy()
+
+    def inliers(n, d):
+        return int((np.abs(pts @ np.asarray(n, np.float32) + np.float32(d)) <= thr).sum())
+
+    print(f"RANSAC on {len(pts)} points, {it} iterations, threshold {thr} m (first plane; inliers found):")
+    print(f"  hazviz numpy        {t_ours:7.2f} ms  {inliers(*ours)}")
+    print(f"  open3d legacy       {t_legacy:7.2f} ms  {inliers(m_legacy[:3], m_legacy[3])}")
+    print(f"  open3d tensor (t.)  {t_tensor:7.2f} ms  {inliers(m_tensor[:3], m_tensor[3])}")
+    del _fit_plane
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--dataset", help="dataset folder; default: a rendered 1280x720 board + wall + floor")
+    parser.add_argument("--frame", type=int, default=0)
+    parser.add_argument("--yaw", type=float, default=45.0, help="yaw of the rendered board and wall")
+    parser.add_argument("--params", default=None, help="params file or preset (paper, default)")
+    parser.add_argument("--repeat", type=int, default=15)
+    parser.add_argument("--open3d", action="store_true", help="also compare with Open3D's segment_plane")
+    args = parser.parse_args()
+    params = Params.load(args.params) if args.params else Params()
+    frame = Dataset(args.dataset)[args.frame] if args.dataset else rendered_frame(args.yaw)
+    print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'}, median of {args.repeat}")
+    ms = bench(frame, params, args.repeat)
+    for stage, value in ms.items():
+        print(f"  {stage:<7} {value:8.2f} ms")
+    print(f"  {'total':<7} {sum(ms.values()):8.2f} ms  (cloud + planes + views + tiles + warps)")
+    if args.open3d:
+        compare_open3d(frame, params, args.repeat)
+
+
+if __name__ == "__main__":
+    main()
