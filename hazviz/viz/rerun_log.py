@@ -11,10 +11,12 @@ re-logged with other parameters (the live app) never shows stale planes.
 from __future__ import annotations
 
 import colorsys
+import functools
 import math
 import time
+import weakref
 from importlib.resources import files
-from typing import Mapping
+from typing import Callable, Mapping
 
 import cv2
 import numpy as np
@@ -54,8 +56,11 @@ PARAMS = "/params"
 PLANE_TABLE = "/plane_table"
 DESCRIPTION = "/description"
 
-# Entities cleared before each frame because their number or presence varies.
-PER_FRAME_GROUPS = (PLANES, VIRTUAL, TILES, DETECTIONS, MISSED, BASELINE)
+# Per recording: how many planes and views were ever logged, so that those beyond this frame's
+# count get cleared. Everything else is re-logged every frame, as an empty batch when absent:
+# clearing an entity and re-logging it at the same time makes rerun's transform tree drop a
+# Pinhole ("does not form the root of a 2D subspace").
+_LOGGED_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def plane_path(k: int) -> str:
@@ -150,7 +155,7 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
 # --- per frame -------------------------------------------------------------------------------------
 def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int | None = None,
               class_names: Mapping[int, str] | None = None, depth_step: int = 2, max_cloud_points: int = 25_000,
-              max_view_side: int = 800, jpeg_quality: int = 80) -> float:
+              max_view_side: int = 800, max_mosaic_tiles: int = 64, jpeg_quality: int = 80) -> float:
     """Log every stage of ``result`` at ``frame_time`` (default: the frame's dataset index).
 
     Args:
@@ -159,7 +164,8 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
         class_names: category id -> name for labels; default the detector's/dataset's 13 classes.
         depth_step: log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB).
         max_cloud_points: show at most this many cloud points (evenly strided, display only).
-        max_view_side: downscale rectified views whose long side is larger.
+        max_view_side: side of the square canvas of each rectified view; larger views are downscaled.
+        max_mosaic_tiles: the tile mosaic holds at most this many tiles (the footprints show all).
         jpeg_quality: JPEG quality of the colour, rectified and tile images.
 
     Returns:
@@ -169,19 +175,47 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     frame = result.frame
     names = dict(class_names) if class_names is not None else _default_names()
     rec.set_time(TIMELINE, sequence=frame.index if frame_time is None else frame_time)
-    for group in PER_FRAME_GROUPS:
-        rec.log(group, rr.Clear(recursive=True))
+    _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
+    _clear_vanished(rec, "views", len(result.views), _park_view(rec, max_view_side, jpeg_quality))
 
     _log_camera(rec, result, depth_step, jpeg_quality, names)
     _log_cloud_and_planes(rec, result, max_cloud_points)
     _log_views(rec, result, max_view_side, jpeg_quality, names)
-    _log_tiles(rec, result, jpeg_quality, names)
+    _log_tiles(rec, result, jpeg_quality, names, max_mosaic_tiles)
     _log_detections(rec, result, names)
     _log_numbers(rec, result)
 
     ms = (time.perf_counter() - t0) * 1e3
     rec.log(timing_path("logging"), rr.Scalars(ms))
     return ms
+
+
+def _clear_vanished(rec: rr.RecordingStream, kind: str, count: int,
+                    clear: Callable[[int], str | None]) -> None:
+    """Clear index k for every k >= ``count`` that any earlier frame of ``rec`` logged: ``clear(k)``
+    returns the path to clear recursively, or None when it hid the entity itself."""
+    counts = _LOGGED_COUNTS.setdefault(rec, {})
+    for k in range(count, counts.get(kind, 0)):
+        path = clear(k)
+        if path is not None:
+            rec.log(path, rr.Clear(recursive=True))
+    counts[kind] = max(count, counts.get(kind, 0))
+
+
+def _park_view(rec: rr.RecordingStream, side: int, jpeg_quality: int):
+    """A vanished virtual view keeps an invisible Pinhole and empty children: with its Pinhole
+    cleared, the 3D view reports "2D visualizers require a pinhole ancestor" for the children."""
+
+    def park(k: int) -> None:
+        path = view_path(k)
+        rec.log(f"{path}/image", rr.Pinhole(focal_length=float(side), width=side, height=side,
+                                            image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
+        rec.log(f"{path}/image/rectified", _black_jpeg(side, side, jpeg_quality))
+        rec.log(f"{path}/image/tiles", rr.LineStrips2D([]))
+        rec.log(f"{path}/image/detections", _boxes(np.zeros((0, 4))))
+        return None
+
+    return park
 
 
 def _default_names() -> dict[int, str]:
@@ -195,6 +229,13 @@ def _jpeg(rgb: np.ndarray, quality: int) -> rr.EncodedImage:
     if not ok:
         raise ValueError("JPEG encoding failed")
     return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.JPEG)
+
+
+@functools.lru_cache(maxsize=8)
+def _black_jpeg(width: int, height: int, quality: int) -> rr.EncodedImage:
+    """A black image of a stream's size: rerun shows JPEG entities as a video stream, which
+    ignores Clear (the last frame would stay) and warns when the size changes."""
+    return _jpeg(np.zeros((height, width, 3), np.uint8), quality)
 
 
 def _det_labels(dets: Detections, names: Mapping[int, str], prefix: str = "") -> list[str]:
@@ -252,11 +293,11 @@ def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_poin
         members = members[shown[members]]
         rec.log(f"{path}/inliers", rr.Points3D(cloud.points[members], colors=color,
                                                radii=0.004 if plane.rejected else 0.006))
-        if len(plane.polygon):
-            rec.log(f"{path}/polygon", rr.LineStrips3D(_closed(plane.polygon[None]), colors=color, radii=0.006,
-                                                       labels=f"plane {k}"))
+        polygon = _closed(np.asarray(plane.polygon, np.float32).reshape(1, -1, 3)) if len(plane.polygon) else []
+        rec.log(f"{path}/polygon", rr.LineStrips3D(polygon, colors=color, radii=0.006))
         rec.log(f"{path}/normal", rr.Arrows3D(origins=[plane.centroid], vectors=[np.asarray(plane.normal) * -0.25],
-                                              colors=color, radii=0.008, labels=text, show_labels=True))
+                                              colors=color, radii=0.008, labels=text,
+                                              show_labels=plane.rejected is None))
     if not planeset.planes:
         rows.append(f"| - | | | | {planeset.reason or 'no plane'} |")
     rec.log(PLANE_TABLE, rr.TextDocument("\n".join(rows) + "\n", media_type=rr.MediaType.MARKDOWN))
@@ -269,7 +310,7 @@ def view_image_transform(view_box: np.ndarray, max_side: int) -> tuple[np.ndarra
     w, h = max(1.0, x1 - x0), max(1.0, y1 - y0)
     s = min(1.0, max_side / max(w, h))
     A = np.array([[s, 0, -s * x0], [0, s, -s * y0], [0, 0, 1]], np.float64)
-    return A, (max(1, int(round(w * s))), max(1, int(round(h * s))))
+    return A, (min(max_side, max(1, int(round(w * s)))), min(max_side, max(1, int(round(h * s)))))
 
 
 def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -289,28 +330,22 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg
         A, (w, h) = view_image_transform(view.box, max_side)
         distance = abs(float(np.dot(plane.normal, view.center) + plane.offset))
         rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
+        # A fixed square canvas: rerun's JPEG stream warns when an entity's image size changes.
         # The image plane sits on the sign's plane, so the rectified image lies on it in 3D.
-        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=w, height=h,
+        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=max_side, height=max_side,
                                             image_plane_distance=max(distance, 0.05), color=VIEW_COLOR))
-        rectified = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h), flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-        rec.log(f"{path}/image/rectified", _jpeg(rectified, jpeg_quality))
+        canvas = np.zeros((max_side, max_side, 3), np.uint8)
+        canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
+                                             flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
+        rec.log(f"{path}/image/rectified", _jpeg(canvas, jpeg_quality))
         tiles = [t for t in result.tiles.tiles if t.view == k]
-        if tiles:
-            strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
-            rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
-                                                           labels=[f"t{t.id}" for t in tiles], show_labels=True))
-        if result.tile_detections is not None and tiles:
-            boxes, classes, labels = [], [], []
-            for t in tiles:
-                d = result.tile_detections[t.id]
-                if len(d):
-                    shift = np.tile(np.asarray(t.origin, np.float64), 2)
-                    boxes.append((np.asarray(d.boxes, np.float64) + shift) * A[0, 0] + np.tile(A[:2, 2], 2))
-                    classes.append(d.classes)
-                    labels += _det_labels(d, names, prefix=f"t{t.id} ")
-            if boxes:
-                rec.log(f"{path}/image/detections", _boxes(np.concatenate(boxes), labels=labels, show_labels=False,
-                                                           class_ids=np.concatenate(classes).astype(np.uint16)))
+        strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
+        rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
+                                                       labels=[f"t{t.id}" for t in tiles], show_labels=True))
+        # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
+        dets = _gather(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names, label_tile=True)
+        rec.log(f"{path}/image/detections", _boxes(dets[0] * A[0, 0] + np.tile(A[:2, 2], 2), class_ids=dets[1],
+                                                   labels=dets[2], show_labels=False))
 
 
 def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
@@ -320,19 +355,29 @@ def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
     return cols, np.stack([(i % cols) * cell[0], (i // cols) * cell[1]], axis=1)
 
 
-def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str]) -> None:
+def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str],
+               max_mosaic_tiles: int) -> None:
     tiles = result.tiles.tiles
     footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
     rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
                                              colors=[_palette(t.view) for t in tiles],
                                              labels=[f"t{t.id}" for t in tiles], show_labels=False))
     images = result.tile_images
-    if not len(tiles) or images is None or not len(images):
+    have_images = images is not None and len(images) > 0
+    th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
+    # The mosaic's size depends on the parameters only, not on this frame's tile count: rerun
+    # shows JPEG entities as a video stream, which warns when the size changes and ignores Clear.
+    cells = max(1, min(result.params.tiles.max_tiles, max_mosaic_tiles))
+    cols, offsets = mosaic_layout(cells, (tw, th))
+    mosaic_size = (cols * tw, math.ceil(cells / cols) * th)
+    if not have_images or not len(tiles):
+        rec.log(TILE_MOSAIC, _black_jpeg(*mosaic_size, jpeg_quality))
+        rec.log(TILE_GRID, rr.LineStrips2D([]))
+        rec.log(TILE_DETECTIONS, _boxes(np.zeros((0, 4))))
         return
-    th, tw = images.shape[1:3]
-    cols, offsets = mosaic_layout(len(images), (tw, th))
-    rows = math.ceil(len(images) / cols)
-    mosaic = np.zeros((rows * th, cols * tw, 3), np.uint8)
+    tiles, images = tiles[:cells], images[:cells]
+    offsets = offsets[:len(tiles)]
+    mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
     for img, (x, y) in zip(images, offsets):
         mosaic[y:y + th, x:x + tw] = img
     rec.log(TILE_MOSAIC, _jpeg(mosaic, jpeg_quality))
@@ -340,18 +385,21 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
         _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=1.0,
         colors=[_palette(t.view) for t in tiles], show_labels=True,
         labels=[f"t{t.id} view {t.view} ({t.valid_fraction:.0%} seen)" for t in tiles]))
-    if result.tile_detections is None:
-        return
-    boxes, classes, labels = [], [], []
+    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False)
+    rec.log(TILE_DETECTIONS, _boxes(boxes, class_ids=classes, labels=labels, show_labels=True))
+
+
+def _gather(result: FrameResult, tiles, offsets, names: Mapping[int, str],
+            label_tile: bool) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
+    boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
     for t, offset in zip(tiles, offsets):
-        d = result.tile_detections[t.id]
-        if len(d):
+        d = result.tile_detections[t.id] if result.tile_detections is not None else None
+        if d is not None and len(d):
             boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
-            classes.append(d.classes)
-            labels += _det_labels(d, names)
-    if boxes:
-        rec.log(TILE_DETECTIONS, _boxes(np.concatenate(boxes), class_ids=np.concatenate(classes).astype(np.uint16),
-                                        labels=labels, show_labels=True))
+            classes.append(np.asarray(d.classes, np.uint16))
+            labels += _det_labels(d, names, prefix=f"t{t.id} " if label_tile else "")
+    return np.concatenate(boxes), np.concatenate(classes), labels
 
 
 def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
@@ -359,7 +407,8 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
     has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
     missed = np.zeros(len(frame.gt_boxes), bool)
     for dets, path, is_baseline in ((result.detections, DETECTION_BOXES, False), (result.baseline, BASELINE, True)):
-        if dets is None:
+        if dets is None:  # no detector (or no baseline): an empty layer
+            rec.log(path, _boxes(np.zeros((0, 4))))
             continue
         match = match_to_ground_truth(dets.boxes, dets.scores, dets.classes, frame.gt_boxes, frame.gt_classes)
         labels = _det_labels(dets, names, prefix="baseline " if is_baseline else "")
@@ -378,12 +427,12 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
             rec.log(f"{METRICS}/{prefix}precision", rr.Scalars(match.precision))
         if match.recall is not None:
             rec.log(f"{METRICS}/{prefix}recall", rr.Scalars(match.recall))
-        if not is_baseline and len(dets):
-            rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(dets.quads), class_ids=dets.classes.astype(np.uint16),
-                                                     radii=1.0))
-    if result.detections is not None and missed.any():
-        gt_names = [f"missed {names.get(int(c), str(int(c)))}" for c in frame.gt_classes[missed]]
-        rec.log(MISSED, _boxes(frame.gt_boxes[missed], colors=FN_COLOR, labels=gt_names, show_labels=True, radii=2.0))
+    quads = result.detections.quads if result.detections is not None else np.zeros((0, 4, 2))
+    rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(quads), radii=1.0,
+                                             class_ids=result.detections.classes.astype(np.uint16)
+                                             if result.detections is not None else None))
+    gt_names = [f"missed {names.get(int(c), str(int(c)))}" for c in frame.gt_classes[missed]]
+    rec.log(MISSED, _boxes(frame.gt_boxes[missed], colors=FN_COLOR, labels=gt_names, show_labels=True, radii=2.0))
 
 
 def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
