@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -93,14 +94,13 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     if mode == "auto":
         mode = "native" if has_display() else "web"
     if mode == "native":
-        rec.spawn(port=grpc_port, connect=False, memory_limit="25%", hide_welcome_screen=True)
-        url = f"rerun+http://{LOCALHOST}:{grpc_port}/proxy"
-        sinks.append(rr.GrpcSink(url))
-        urls["rerun"] = f"native viewer on {url}"
+        proc = spawn_native_viewer(host, grpc_port)
+        sinks.append(rr.GrpcSink(proc.grpc_url))
+        urls["rerun"] = f"native viewer, listening on {proc.grpc_url}"
     elif mode == "web":
         from hazviz.viz import server as rerun_server
 
-        proc = rerun_server.start(host=host, grpc_port=grpc_port, web_port=web_port)
+        proc = rerun_server.start(host=host, grpc_port=grpc_port, web_port=web_port, memory_limit="25%")
         sinks.append(rr.GrpcSink(proc.grpc_url))
         urls["rerun"] = proc.web_url
     if record:
@@ -112,6 +112,43 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     else:
         rec.memory_recording()  # --viewer none and no --record: log into memory only
     return RerunSink(rec, dataset.categories), proc, urls
+
+
+@dataclass
+class NativeViewer:
+    """The native rerun viewer, started from rerun's own binary bound to ``host``."""
+
+    process: Any
+    grpc_url: str
+
+    def stop(self, timeout: float = 5.0) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout)
+            except Exception:
+                self.process.kill()
+
+
+def spawn_native_viewer(host: str, port: int) -> NativeViewer:
+    """Spawn the native viewer (needs a display). ``rr.spawn`` would bind every interface."""
+    import subprocess
+
+    from hazviz.viz.server import _free_port, _listening, rerun_binary
+
+    port = _free_port(host, port, True, "rerun gRPC", set())
+    cmd = [str(rerun_binary()), "--bind", host, "--port", str(port), "--memory-limit", "25%", "--hide-welcome-screen"]
+    process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20
+    while not _listening(host, port) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    viewer = NativeViewer(process, f"rerun+http://{host}:{port}/proxy")
+    if process.poll() is not None or not _listening(host, port):
+        viewer.stop()
+        from hazviz.viz.server import ServerError
+
+        raise ServerError(f"the native rerun viewer did not start ({' '.join(cmd)}); try --viewer web")
+    return viewer
 
 
 def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,
@@ -178,14 +215,24 @@ def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int])
     return f"{done} frames" + (f" ({failed} failed)" if failed else "")
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.host != LOCALHOST:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)
-    app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
-                    rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
-                    params_file=args.params_file)
+    from hazviz.viz.server import ServerError
+
+    try:
+        app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
+                        rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
+                        params_file=args.params_file)
+    except ServerError as exc:
+        print(f"hazviz app: error: {exc}", file=sys.stderr)
+        return 2
     with app:
         print(f"hazviz app: {len(app.worker.dataset)} frames from {app.worker.dataset.root}")
         print(f"  panel (viser): {app.urls['viser']}")
@@ -195,6 +242,7 @@ def main(args: argparse.Namespace) -> int:
             if name in app.urls:
                 print(f"  {name}: {app.urls[name]}")
         print("Ctrl-C to quit.", flush=True)
+        signal.signal(signal.SIGTERM, _interrupt)  # a plain kill still stops the viewer and the server
         try:
             while True:
                 time.sleep(1.0)

@@ -54,7 +54,7 @@ def control_hint(spec: ParamSpec) -> str:
     rng = ""
     if spec.min is not None and spec.max is not None:
         rng = f" Range {spec.min:g}–{spec.max:g}{' ' + spec.unit if spec.unit else ''}."
-    return f"{spec.help}.{rng} [{spec.key}]"
+    return f"{spec.help.rstrip('.')}.{rng} [{spec.key}]"
 
 
 def _decimals(step: float | None) -> int:

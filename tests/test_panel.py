@@ -1,0 +1,204 @@
+"""The viser panel driven from Python (no browser): generated controls, callbacks, buttons, load."""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import random
+import threading
+import time
+import tracemalloc
+
+import pytest
+import viser
+
+from app_scene import write_dataset
+from hazviz.data.dataset import Dataset
+from hazviz.params import Params, declarations
+from hazviz.viz.panel import STAGE_FOLDERS, Panel, control_label, gui_value, uses_slider
+from hazviz.viz.worker import AppWorker
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return Dataset(write_dataset(tmp_path_factory.mktemp("panel_ds")))
+
+
+@pytest.fixture
+def server():
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
+
+
+def rss_mb() -> float:
+    """Resident memory after handing freed heap pages back (glibc keeps them per thread arena)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except OSError:
+        pass
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmRSS")
+
+
+def test_controls_are_generated_from_the_declarations(server, dataset):
+    worker = AppWorker(dataset)
+    panel = Panel(server, worker, scene=False)
+    specs = list(declarations())
+    assert set(panel.controls) == {s.key for s in specs}
+    assert set(STAGE_FOLDERS) == {s.stage for s in specs}
+    assert len({control_label(s) for s in specs}) == len(specs)  # labels are unique: get_by_label works
+    kinds = {key: type(h).__name__ for key, h in panel.controls.items()}
+    assert kinds["tiles.overlap"] == "GuiSliderHandle" and uses_slider(next(s for s in specs if s.key == "tiles.overlap"))
+    assert kinds["planes.seed"] == "GuiNumberHandle"  # 2**31 steps are no slider
+    assert kinds["detector.baseline"] == "GuiCheckboxHandle"
+    assert kinds["view.homography"] == "GuiDropdownHandle"
+    assert kinds["detector.model"] == "GuiTextHandle"
+    for spec in specs:  # every control shows its default and carries the declaration's help
+        h = panel.controls[spec.key]
+        assert h.value == spec.default
+        assert spec.help in h.hint and spec.key in h.hint
+
+
+def test_setting_a_handle_value_fires_its_callback_into_the_worker(server, dataset):
+    worker = AppWorker(dataset)
+    panel = Panel(server, worker)
+    worker.process_pending()
+    panel.controls["view.virtual_distance"].value = 2.05
+    panel.controls["tiles.overlap"].value = 0.30000000000000004  # what a browser slider sends
+    panel.controls["detector.baseline"].value = False
+    panel.controls["view.homography"].value = "dlt"
+    assert worker.params.view.virtual_distance == 2.05 and worker.params.tiles.overlap == 0.3
+    assert worker.params.detector.baseline is False and worker.params.view.homography == "dlt"
+    assert worker.status.requested.revision == 4
+    assert "parameter revision 4" in panel.revision.content
+
+    panel.next_button.value = True  # a button's value setter fires on_click
+    assert worker.frame == 1 and panel.frame_slider.value == 1 and panel.jump.value == 1
+    panel.prev_button.value = True
+    panel.prev_button.value = True  # wraps around
+    assert worker.frame == len(dataset) - 1
+    panel.jump.value = 0
+    assert worker.frame == 0 and panel.frame_slider.value == 0
+
+    worker.process_pending()  # the panel listens: status line and scene follow the result
+    res = worker.status.result
+    assert res.params.view.virtual_distance == 2.05
+    assert f"{len(res.tiles)} tiles" in panel.status.content and "rev 4" in panel.status.content
+    assert len(panel.scene.virtual) == len(res.views) > 0
+
+
+def test_an_invalid_value_is_refused_and_the_control_reset(server, dataset):
+    worker = AppWorker(dataset)
+    panel = Panel(server, worker, scene=False)
+    panel.controls["cloud.depth_min"].value = 4.5  # above depth_max
+    assert worker.params.cloud.depth_min == Params().cloud.depth_min
+    assert panel.controls["cloud.depth_min"].value == Params().cloud.depth_min
+    assert "cloud.depth_min" in panel.message.content and worker.status.requested.revision == 0
+
+
+def test_save_load_and_reset_buttons(server, dataset, tmp_path):
+    worker = AppWorker(dataset)
+    panel = Panel(server, worker, scene=False, params_file=tmp_path / "tuned.toml")
+    panel.controls["planes.distance_threshold"].value = 0.03 if Params().planes.distance_threshold != 0.03 else 0.05
+    panel.controls["tiles.cover"].value = "original"
+    panel.save_button.value = True
+    assert Params.load(tmp_path / "tuned.toml") == worker.params  # what every --params reads
+    rev = worker.status.requested.revision
+
+    panel.reset_button.value = True
+    assert worker.params == Params() and panel.controls["planes.distance_threshold"].value == Params().planes.distance_threshold
+    assert worker.status.requested.revision == rev + 1  # one revision for the whole reset
+
+    panel.params_path.value = str(tmp_path / "tuned.json")
+    Params().update({"tiles.overlap": 0.75}).save(tmp_path / "tuned.json")
+    panel.load_button.value = True
+    assert worker.params.tiles.overlap == 0.75 and panel.controls["tiles.overlap"].value == 0.75
+    assert worker.status.requested.revision == rev + 2
+
+    (tmp_path / "bad.toml").write_text("[tiles]\noverlap = 7\n")
+    panel.params_path.value = str(tmp_path / "bad.toml")
+    panel.load_button.value = True
+    assert "tiles.overlap" in panel.message.content and worker.params.tiles.overlap == 0.75
+
+
+def test_export_button_writes_a_recording(server, dataset, tmp_path):
+    with AppWorker(dataset) as worker:
+        panel = Panel(server, worker, scene=False, export_file=tmp_path / "range.rrd")
+        panel.export_first.value, panel.export_last.value = 1, 2
+        future = panel.export(panel.export_path.value, 1, 2)
+        assert future.result(timeout=60) == "2 frames"
+        assert worker.wait_idle(30)
+    assert (tmp_path / "range.rrd").stat().st_size > 0 and "exported 2 frames" in panel.message.content
+
+
+def random_value(spec, rng: random.Random):
+    if spec.type is bool:
+        return rng.random() < 0.5
+    if spec.choices:
+        return rng.choice(spec.choices)
+    steps = int(round((spec.max - spec.min) / spec.step))
+    return gui_value(spec, spec.min + spec.step * rng.randint(0, steps))
+
+
+# Cheap-to-recompute, always-valid knobs: what a user drags most. Plane and cloud knobs are in too,
+# at ranges that keep each run fast.
+LOAD_KEYS = ("tiles.overlap", "tiles.tile_size", "tiles.max_tiles", "tiles.cover", "view.virtual_distance",
+             "view.focal_scale", "planes.distance_threshold", "planes.max_planes", "detector.confidence",
+             "merge.iou", "tiles.min_valid_fraction", "view.homography")
+
+
+def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset):
+    specs = {s.key: s for s in declarations()}
+    with AppWorker(dataset) as worker:
+        panel = Panel(server, worker)
+        rng = random.Random(6)
+
+        def burst(n: int, seed: int) -> None:
+            r = random.Random(seed)
+            for _ in range(n):
+                key = r.choice(LOAD_KEYS)
+                panel.controls[key].value = random_value(specs[key], r)
+                time.sleep(r.uniform(0.0, 0.04))  # ~3 s for 500 changes: a user dragging four sliders
+
+        def fire(n: int) -> None:  # four threads, like viser's callback pool
+            threads = [threading.Thread(target=burst, args=(n // 4, rng.random())) for _ in range(4)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+
+        # The pipeline cache legitimately holds a few results per stage (with 1280 px tiles that is
+        # hundreds of MB), so it is emptied before each reading: what remains would be a leak.
+        def settle() -> float:
+            """RSS once the app shows the defaults again and the cache is empty: what remains is kept."""
+            panel.reset_button.value = True
+            assert worker.wait_idle(120)
+            worker.submit(worker.pipeline.clear).result(timeout=60)
+            return rss_mb(), tracemalloc.get_traced_memory()[0] / 2**20
+
+        tracemalloc.start()  # numpy arrays report to it: a kept result per change would show at once
+        fire(200)  # warm-up: allocator pools, viser's message buffers
+        assert worker.wait_idle(120)
+        before = settle()
+        runs = worker.status.processed
+        fire(500)
+        assert worker.wait_idle(120)
+        st = worker.status
+        runs = st.processed - runs
+        assert worker._thread.is_alive()
+        expected = {k: panel.controls[k].value for k in LOAD_KEYS}
+        assert {k: st.requested.params.get(k) for k in LOAD_KEYS} == expected  # the controls and the state agree
+        assert st.shown == st.requested  # the last request is what was computed and shown
+        assert st.result.params == worker.params and st.error is None
+        assert st.skipped > 0 and runs < 500  # coalesced, not queued
+        after = settle()
+    tracemalloc.stop()
+    print(f"RSS {before[0]:.0f} -> {after[0]:.0f} MB, traced heap {before[1]:.1f} -> {after[1]:.1f} MB "
+          f"over 500 changes ({runs} pipeline runs)")
+    assert after[1] - before[1] < 8, "Python/numpy memory grew: something keeps results"
+    assert after[0] - before[0] < 100, "RSS grew"  # loose: the allocator keeps freed pages per thread
