@@ -1,0 +1,200 @@
+"""The rerun recording: every stage's entities, read back with rerun's own RrdReader."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+import scenes
+from test_detect_onnx import constant_model
+from hazviz.data.dataset import CATEGORIES, Frame
+from hazviz.detect.onnx import load_detector
+from hazviz.pipeline import Pipeline
+from hazviz.viz import rerun_log as E
+from hazviz.viz.blueprint import blueprint
+from hazviz.viz.match import match_to_ground_truth
+
+SIZE = (640, 360)
+
+
+def project(K: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    uvw = pts @ K.T
+    return uvw[:, :2] / uvw[:, 2:]
+
+
+def board_frame(index: int, yaw: float, K: np.ndarray, with_board: bool = True) -> Frame:
+    specs = scenes.board_wall_floor(yaw)
+    if not with_board:  # the floor alone: its one plane is rejected, so no view and no tile
+        specs = specs[2:]
+    rgb, depth, _ = scenes.render(specs, K, SIZE, noise=0.0025, seed=index)
+    gt_boxes, gt_classes = np.zeros((0, 4)), np.zeros((0,), np.int64)
+    if with_board:
+        b = specs[0]
+        corners = b.center + np.array([[sa * b.half[0], sb * b.half[1], 0] for sa, sb in
+                                       ((-1, -1), (1, -1), (1, 1), (-1, 1))]) @ b.axes.T
+        uv = project(K, corners)
+        gt_boxes = np.array([[*uv.min(0), *uv.max(0)]])
+        gt_classes = np.array([2])
+    return Frame(index=index, stem=f"{index:06d}", rgb=rgb, depth=depth, K=K, gt_boxes=gt_boxes,
+                 gt_classes=gt_classes, image_id=index + 1)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """Three frames (board at 0 deg and 45 deg, then the floor only) with a constant ONNX detector."""
+    tmp = tmp_path_factory.mktemp("rerun")
+    out = np.zeros((1, 2, 6), np.float32)
+    out[0, 0] = (110, 110, 210, 210, 0.9, 1)  # a flammable box in every tile's middle
+    out[0, 1] = (10, 10, 40, 40, 0.6, 9)      # and a small poison box in its corner
+    model = constant_model(tmp / "constant.onnx", out, input_shape=(1, 3, 320, 320),
+                           extra_meta={"layout": "xyxy_score_class"})
+    pipeline = Pipeline(detector=load_detector(model))
+    K = scenes.intrinsics(*SIZE)
+    frames = [board_frame(0, 0.0, K), board_frame(1, 45.0, K), board_frame(2, 0.0, K, with_board=False)]
+    path = tmp / "three.rrd"
+    rec = rr.RecordingStream("hazviz_test", recording_id="test-three")
+    rec.save(path, default_blueprint=blueprint())
+    E.log_static(rec, CATEGORIES)
+    results, ms = [], []
+    for f in frames:
+        results.append(pipeline.run(f))
+        ms.append(E.log_frame(rec, results[-1]))
+    rec.disconnect()
+    print(f"logging {np.mean(ms):.1f} ms/frame, {path.stat().st_size / 1e3 / len(frames):.0f} kB/frame at {SIZE}")
+    return path, results
+
+
+def read(path):
+    """entity -> list of (frame or None for static, {column: value of the row}) in log order."""
+    rows: dict[str, list] = defaultdict(list)
+    archetypes: dict[str, set] = defaultdict(set)
+    for chunk in RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        names = [n for n in rb.schema.names if ":" in n]
+        frames = rb.column("frame").to_pylist() if "frame" in rb.schema.names else [None] * rb.num_rows
+        for r in range(rb.num_rows):
+            row = {n: rb.column(n)[r].as_py() for n in names}
+            rows[chunk.entity_path].append((frames[r], row))
+            archetypes[chunk.entity_path] |= {n.split(":")[0] for n in names}
+    return rows, archetypes
+
+
+def at(rows, path, frame, column):
+    """The last value of ``column`` logged to ``path`` at ``frame`` (None when absent)."""
+    values = [row[column] for f, row in rows.get(path, []) if f == frame and column in row]
+    return values[-1] if values else None
+
+
+def test_every_entity_family_is_recorded_with_its_archetype(recording):
+    path, results = recording
+    rows, arch = read(path)
+    expected = {
+        E.IMAGE: "Pinhole", E.RGB: "EncodedImage", E.DEPTH_CAMERA: "Pinhole", E.DEPTH: "DepthImage",
+        E.GT: "Boxes2D", E.CLOUD: "Points3D", E.TILE_FOOTPRINTS: "LineStrips2D", E.TILE_MOSAIC: "EncodedImage",
+        E.TILE_GRID: "LineStrips2D", E.TILE_DETECTIONS: "Boxes2D", E.DETECTION_BOXES: "Boxes2D",
+        E.DETECTION_QUADS: "LineStrips2D", E.BASELINE: "Boxes2D", E.LOG: "TextLog", E.PARAMS: "TextDocument",
+        E.PLANE_TABLE: "TextDocument", E.DESCRIPTION: "TextDocument", E.WORLD: "ViewCoordinates",
+        "/": "AnnotationContext", f"{E.plane_path(0)}/inliers": "Points3D", f"{E.plane_path(0)}/polygon": "LineStrips3D",
+        f"{E.plane_path(0)}/normal": "Arrows3D", E.view_path(0): "Transform3D", f"{E.view_path(0)}/image": "Pinhole",
+        f"{E.view_path(0)}/image/rectified": "EncodedImage", f"{E.view_path(0)}/image/tiles": "LineStrips2D",
+        f"{E.view_path(0)}/image/detections": "Boxes2D", E.timing_path("planes"): "Scalars",
+        E.timing_path("logging"): "Scalars", f"{E.METRICS}/tiles": "Scalars", f"{E.METRICS}/precision": "Scalars",
+        f"{E.METRICS}/recall": "Scalars",
+    }
+    for entity, archetype in expected.items():
+        assert archetype in arch.get(entity, set()), f"{entity}: expected {archetype}, got {arch.get(entity)}"
+    # a few batches, never one entity per box or tile
+    assert len(rows) < 80, sorted(rows)
+    assert RrdReader(path).blueprints(), "the default blueprint is stored in the recording"
+
+
+def test_counts_match_the_pipeline_results(recording):
+    path, results = recording
+    rows, _ = read(path)
+    for r in results:
+        i = r.frame.index
+        strips = at(rows, E.TILE_FOOTPRINTS, i, "LineStrips2D:strips")
+        assert len(strips) == len(r.tiles)
+        if len(r.tiles):
+            assert len(at(rows, E.TILE_GRID, i, "LineStrips2D:strips")) == len(r.tiles)
+            tile_dets = sum(len(d) for d in r.tile_detections)
+            assert len(at(rows, E.TILE_DETECTIONS, i, "Boxes2D:half_sizes")) == tile_dets > 0
+        assert len(at(rows, E.DETECTION_BOXES, i, "Boxes2D:half_sizes") or []) == len(r.detections)
+        assert len(at(rows, E.BASELINE, i, "Boxes2D:half_sizes") or []) == len(r.baseline)
+        assert at(rows, E.GT, i, "Boxes2D:class_ids") == r.frame.gt_classes.tolist()
+        # the cloud is split into unassigned points and each plane's inliers, with nothing twice
+        shown = len(at(rows, E.CLOUD, i, "Points3D:positions"))
+        for k in range(len(r.planes.planes)):
+            shown += len(at(rows, f"{E.plane_path(k)}/inliers", i, "Points3D:positions"))
+        assert shown == len(r.cloud)
+        for k in range(len(r.views)):
+            assert len(at(rows, f"{E.view_path(k)}/image/tiles", i, "LineStrips2D:strips")) == \
+                sum(t.view == k for t in r.tiles.tiles)
+        assert at(rows, E.LOG, i, "TextLog:text") == [f"frame {i} ({r.frame.stem}): {r.summary()}"]
+        assert at(rows, f"{E.METRICS}/tiles", i, "Scalars:scalars") == [len(r.tiles)]
+        assert at(rows, E.timing_path("planes"), i, "Scalars:scalars") == pytest.approx([r.timings_ms["planes"]])
+    assert len(results[0].views) >= 1 and len(results[2].views) == 0
+
+
+def test_vanished_planes_and_views_are_cleared(recording):
+    """Frame 2 has fewer planes and no view: their entities are cleared, not left over from frame 1."""
+    path, results = recording
+    rows, _ = read(path)
+    n1, n2 = len(results[1].planes.planes), len(results[2].planes.planes)
+    assert n1 > n2 and len(results[1].views) >= 1 and not results[2].views
+    for k in range(n2, n1):
+        assert at(rows, E.plane_path(k), 2, "Clear:is_recursive") == [True]
+        assert at(rows, f"{E.plane_path(k)}/inliers", 2, "Points3D:positions") is None
+    for k in range(len(results[1].views)):  # a vanished view is parked: invisible frustum, black, empty
+        view = f"{E.view_path(k)}/image"
+        assert at(rows, view, 2, "Pinhole:line_width") == [0.0] and at(rows, view, 2, "Pinhole:color") == [0]
+        assert at(rows, f"{view}/tiles", 2, "LineStrips2D:strips") == []
+        assert at(rows, f"{view}/detections", 2, "Boxes2D:half_sizes") == []
+    # entities that exist every frame are re-logged (empty when absent), never cleared: clearing
+    # and re-logging a Pinhole at one time breaks rerun's transform tree
+    for entity in (E.IMAGE, E.TILE_FOOTPRINTS, E.DETECTION_BOXES, E.BASELINE, E.MISSED):
+        assert all("Clear:is_recursive" not in row for _, row in rows[entity]), entity
+    assert at(rows, E.TILE_FOOTPRINTS, 2, "LineStrips2D:strips") == []
+    assert at(rows, E.TILE_DETECTIONS, 2, "Boxes2D:half_sizes") == []
+    assert at(rows, E.TILE_MOSAIC, 2, "EncodedImage:blob") is not None  # a black mosaic: JPEG streams ignore Clear
+
+
+def test_detections_are_coloured_tp_fp_against_ground_truth(recording):
+    path, results = recording
+    rows, _ = read(path)
+    r = results[1]
+    match = match_to_ground_truth(r.detections.boxes, r.detections.scores, r.detections.classes,
+                                  r.frame.gt_boxes, r.frame.gt_classes)
+    colors = at(rows, E.DETECTION_BOXES, 1, "Boxes2D:colors")
+    tp, fp = (int.from_bytes(bytes((*c, 255)), "big") for c in (E.TP_COLOR, E.FP_COLOR))
+    assert colors == [tp if t else fp for t in match.tp]
+    if match.precision is not None:
+        assert at(rows, f"{E.METRICS}/precision", 1, "Scalars:scalars") == pytest.approx([match.precision])
+
+
+def test_matching_is_one_to_one_same_class_and_best_score_first():
+    gt = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], float)
+    dets = np.array([[0, 0, 10, 9], [0, 0, 10, 10], [20, 20, 30, 30], [50, 50, 60, 60]], float)
+    m = match_to_ground_truth(dets, np.array([0.5, 0.9, 0.8, 0.7]), np.array([1, 1, 3, 1]), gt, np.array([1, 2]))
+    # the 0.9 box takes GT 0; the 0.5 duplicate is then a false positive; class 3 != 2 is one too
+    assert m.tp.tolist() == [False, True, False, False]
+    assert m.gt_matched.tolist() == [True, False]
+    assert m.precision == 0.25 and m.recall == 0.5
+    empty = match_to_ground_truth(np.zeros((0, 4)), np.zeros(0), np.zeros(0), gt, np.array([1, 2]))
+    assert empty.precision is None and empty.recall == 0.0
+
+
+def test_annotation_context_gives_each_category_its_placard_colour(recording):
+    path, _ = recording
+    rows, _ = read(path)
+    ctx = rows["/"][0][1]["AnnotationContext:context"][0]
+    by_id = {c["class_id"]: c["class_description"]["info"] for c in ctx}
+    assert set(by_id) == {0, *CATEGORIES}
+    assert by_id[2]["label"] == "flammable"
+    assert by_id[2]["color"] == int.from_bytes(bytes((*E.PLACARD_COLORS["flammable"], 255)), "big")
+    colours = {by_id[c]["color"] for c in CATEGORIES}
+    assert len(colours) == len(CATEGORIES), "every class has its own colour"
