@@ -1,0 +1,107 @@
+"""End to end in a real headless browser: Debian's Chromium drives the viser panel of a running app.
+
+It moves the virtual-distance and tile-overlap sliders with the keyboard (one step per key, as a
+user does), steps to the next frame with the button, and checks that the pipeline re-ran with
+exactly those values, that the status line in the page shows the new result, and that the new
+data reached rerun (read back from the app's recording with rerun's own reader).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+from rerun.chunk import RrdReader
+
+from app_scene import write_dataset
+from hazviz.params import Params
+from hazviz.viz.app import start_app
+from hazviz.viz.panel import control_label
+from hazviz.params import spec_for
+from hazviz.viz.rerun_sink import APP_LOG
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian's chromium (apt-get install chromium)")]
+
+
+def slider_row(page, label: str):
+    return page.locator("div.mantine-Flex-root", has=page.locator("label", has_text=label)).last
+
+
+def press(page, label: str, key: str, times: int) -> None:
+    thumb = slider_row(page, label).get_by_role("slider")
+    thumb.focus()
+    for _ in range(times):
+        thumb.press(key)
+
+
+def wait_for(predicate, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("timed out waiting for the app")
+        time.sleep(0.05)
+
+
+def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(tmp_path: Path):
+    from playwright.sync_api import sync_playwright
+
+    record = tmp_path / "app.rrd"
+    app = start_app(write_dataset(tmp_path / "ds"), port=0, viewer="none", record=record)
+    try:
+        worker = app.worker
+        assert worker.wait_idle(60)
+        defaults = Params()
+        distance_label = control_label(spec_for("view.virtual_distance"))
+        overlap_label = control_label(spec_for("tiles.overlap"))
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(app.urls["viser"])
+                page.get_by_text(distance_label).first.wait_for(timeout=60_000)
+
+                press(page, distance_label, "ArrowRight", 3)
+                press(page, overlap_label, "ArrowLeft", 2)
+                want_distance = round(defaults.view.virtual_distance + 3 * spec_for("view.virtual_distance").step, 6)
+                want_overlap = round(defaults.tiles.overlap - 2 * spec_for("tiles.overlap").step, 6)
+                wait_for(lambda: worker.params.view.virtual_distance == want_distance
+                         and worker.params.tiles.overlap == want_overlap)
+
+                page.get_by_role("button", name="next frame").click()
+                wait_for(lambda: worker.status.shown is not None and worker.status.shown.frame == 1)
+                assert worker.wait_idle(60)
+                st = worker.status
+                res = st.result
+                # exactly those values, and nothing else changed
+                assert res.frame.index == 1
+                assert res.params.diff() == {"view.virtual_distance": want_distance, "tiles.overlap": want_overlap}
+                assert st.shown == st.requested and st.requested.revision == 5  # one revision per key press
+                assert "tiles" not in res.cached and "views" not in res.cached
+
+                # the status line in the page shows the new result
+                status = f"{len(res.tiles)} tiles"
+                page.get_by_text("frame 1").first.wait_for(timeout=30_000)
+                page.get_by_text(status).first.wait_for(timeout=30_000)
+                assert "rev 5" in page.locator("body").inner_text()
+            finally:
+                browser.close()
+    finally:
+        app.close()
+
+    # the new result reached rerun: frame 1, revision 5, with the tile count the pipeline produced
+    logged = []
+    for chunk in RrdReader(str(record)).stream():
+        if chunk.entity_path == APP_LOG and not chunk.is_static:
+            rb = chunk.to_record_batch()
+            logged += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
+                          [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
+    final = [text for frame, rev, text in logged if (frame, rev) == (1, 5)]
+    assert len(final) == 1 and status in final[0]
+    assert any(rev == 0 and frame == 0 for frame, rev, _ in logged)  # the starting result is kept beside it
