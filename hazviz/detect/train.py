@@ -1,0 +1,501 @@
+"""``hazviz train``: the canonical-view CenterNet detector, trained on fronto-parallel crops only.
+
+The model is small and fully convolutional: a plain conv backbone down to stride 32, a two-step
+top-down path back to stride 8, and two heads at stride 8, a class heatmap (13 channels) and a
+box regression ``(dx, dy, log w, log h)`` (4 channels). One scale suffices because rectification
+fixes the sign's pixel size. The ONNX export decodes in the graph (sigmoid, 3x3 max-pool peaks,
+top-K) to ``[B, K, 6]`` rows ``x0, y0, x1, y1, score, class index`` in input pixels, with dynamic
+H and W (multiples of 8).
+
+Training data are the synthetic generator's canonical 320² crops in YOLO format
+(``data/canonical/yolo/``). Augmentation jitters scale, position, brightness, contrast, colour,
+blur, noise and JPEG quality. It never flips (placards carry digits and text) and never warps
+perspective: the method's premise is that the detector never has to learn it.
+
+torch is imported only inside the functions here (the ``[train]`` extra); nothing at run time
+imports this module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hazviz.data.dataset import CATEGORIES
+
+NUM_CLASSES = len(CATEGORIES)
+STRIDE = 8
+INPUT = 320
+TOP_K = 100
+DEFAULT_DATA = Path("data/canonical/yolo")
+DEFAULT_OUT = Path(__file__).resolve().parent / "models" / "hazmat_centernet.onnx"
+
+
+# --------------------------------------------------------------------------- data
+
+
+def read_yolo_split(root: Path, split: str) -> list[tuple[Path, np.ndarray]]:
+    """(image path, (M, 5) rows ``category_id, x0, y0, x1, y1`` in pixels) for ``root/images/split``.
+
+    YOLO class ``c`` is category ``c + 1`` (the export writes classes in category-id order).
+    """
+    image_dir = root / "images" / split
+    label_dir = root / "labels" / split
+    if not image_dir.is_dir():
+        raise FileNotFoundError(f"{image_dir}: no YOLO image folder (expected {root}/images/{{train,val}})")
+    items = []
+    for img in sorted(p for p in image_dir.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")):
+        label = label_dir / f"{img.stem}.txt"
+        rows = np.loadtxt(label, ndmin=2, dtype=np.float64) if label.exists() and label.stat().st_size else np.zeros((0, 5))
+        items.append((img, rows))
+    return items
+
+
+def to_pixel_boxes(rows: np.ndarray, w: int, h: int) -> np.ndarray:
+    """YOLO rows ``c, cx, cy, bw, bh`` (normalised) -> (M, 5) ``category_id, x0, y0, x1, y1`` pixels."""
+    if len(rows) == 0:
+        return np.zeros((0, 5), np.float32)
+    c, cx, cy, bw, bh = rows.T
+    return np.stack([c + 1, (cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h], 1).astype(np.float32)
+
+
+class CanonicalSet:
+    """The images of one split, decoded once and kept in memory (uint8), with pixel boxes."""
+
+    def __init__(self, items: list[tuple[Path, np.ndarray]]):
+        self.paths = [p for p, _ in items]
+        self.images = []
+        self.boxes = []
+        for path, rows in items:
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise FileNotFoundError(f"{path}: unreadable image")
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            self.images.append(rgb)
+            self.boxes.append(to_pixel_boxes(rows, rgb.shape[1], rgb.shape[0]))
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: int = INPUT,
+            scale_range: tuple[float, float] = (0.8, 1.25)) -> tuple[np.ndarray, np.ndarray]:
+    """Photometric and scale/position jitter; no flips, no rotation, no perspective.
+
+    Args:
+        rgb: (H, W, 3) uint8.
+        boxes: (M, 5) ``category_id, x0, y0, x1, y1``.
+
+    Returns:
+        (size, size, 3) uint8 and the boxes that stay at least 60 % visible, clipped.
+    """
+    h, w = rgb.shape[:2]
+    s = math.exp(rng.uniform(math.log(scale_range[0]), math.log(scale_range[1])))
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    img = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    # place the scaled image on a size² canvas at a random offset (crop when larger, pad when smaller)
+    ox = int(rng.integers(min(0, size - nw), max(0, size - nw) + 1))
+    oy = int(rng.integers(min(0, size - nh), max(0, size - nh) + 1))
+    fill = img.reshape(-1, 3).mean(0) if rng.random() < 0.5 else rng.integers(0, 256, 3)
+    canvas = np.empty((size, size, 3), np.uint8)
+    canvas[:] = np.asarray(fill, np.uint8)
+    sx0, sy0 = max(0, -ox), max(0, -oy)
+    dx0, dy0 = max(0, ox), max(0, oy)
+    cw, ch = min(nw - sx0, size - dx0), min(nh - sy0, size - dy0)
+    canvas[dy0:dy0 + ch, dx0:dx0 + cw] = img[sy0:sy0 + ch, sx0:sx0 + cw]
+    out_boxes = boxes.copy()
+    out_boxes[:, 1:] = boxes[:, 1:] * s + np.array([ox, oy, ox, oy], np.float32)
+    clipped = out_boxes.copy()
+    clipped[:, 1:] = np.clip(out_boxes[:, 1:], 0, size)
+    area = lambda b: np.clip(b[:, 3] - b[:, 1], 0, None) * np.clip(b[:, 4] - b[:, 2], 0, None)  # noqa: E731
+    visible = area(clipped) >= 0.6 * np.maximum(area(out_boxes), 1e-6)
+    out_boxes = clipped[visible]
+
+    x = canvas.astype(np.float32)
+    x = x * rng.uniform(0.65, 1.35) + rng.uniform(-35, 35)            # contrast, brightness
+    x = x * rng.uniform(0.88, 1.12, size=3)                           # colour cast
+    if rng.random() < 0.35:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.4))
+    if rng.random() < 0.4:
+        x = x + rng.normal(0, rng.uniform(1, 9), x.shape).astype(np.float32)
+    x = np.clip(x, 0, 255).astype(np.uint8)
+    if rng.random() < 0.3:
+        ok, enc = cv2.imencode(".jpg", x, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(35, 95))])
+        x = cv2.imdecode(enc, cv2.IMREAD_UNCHANGED)
+    return x, out_boxes
+
+
+def make_targets(boxes: np.ndarray, size: int = INPUT, stride: int = STRIDE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Targets of one image at stride ``stride``.
+
+    Returns:
+        heatmap (C, h, w) float32: an elliptical Gaussian per sign, 1 at its centre cell;
+        reg (4, h, w) float32: ``dx, dy, log(w / stride), log(h / stride)`` where the centre is
+        ``((ix + dx) * stride, (iy + dy) * stride)``;
+        weight (h, w) float32: where ``reg`` is supervised (the Gaussian > 0.3), weighted by it.
+    """
+    fh = fw = size // stride
+    heat = np.zeros((NUM_CLASSES, fh, fw), np.float32)
+    reg = np.zeros((4, fh, fw), np.float32)
+    weight = np.zeros((fh, fw), np.float32)
+    ys, xs = np.mgrid[0:fh, 0:fw].astype(np.float32)
+    # larger boxes first, so that a small sign on top of a large one keeps its own regression target
+    for cid, x0, y0, x1, y1 in sorted(boxes.tolist(), key=lambda b: -(b[3] - b[1]) * (b[4] - b[2])):
+        bw, bh = x1 - x0, y1 - y0
+        if bw < 2 or bh < 2:
+            continue
+        cx, cy = (x0 + x1) / 2 / stride, (y0 + y1) / 2 / stride
+        icx, icy = min(int(cx), fw - 1), min(int(cy), fh - 1)
+        sx, sy = max(0.54 * bw / 6 / stride, 0.5), max(0.54 * bh / 6 / stride, 0.5)
+        g = np.exp(-((xs - icx) ** 2) / (2 * sx * sx) - ((ys - icy) ** 2) / (2 * sy * sy))
+        c = int(cid) - 1
+        heat[c] = np.maximum(heat[c], g)
+        heat[c, icy, icx] = 1.0
+        m = g > 0.3
+        reg[0][m] = cx - xs[m]
+        reg[1][m] = cy - ys[m]
+        reg[2][m] = math.log(bw / stride)
+        reg[3][m] = math.log(bh / stride)
+        weight[m] = g[m]
+    return heat, reg, weight
+
+
+# --------------------------------------------------------------------------- model
+
+
+def build_model(decode: bool = True, width: int = 48):
+    """The CenterNet; ``decode`` adds the in-graph top-K decoding (for export and validation).
+
+    About 0.5 M parameters and 0.28 GMAC per 320² image: two stride-2 convs bring the image to
+    stride 4 cheaply (full-resolution layers dominate the cost on a CPU), then stride 8, 16 and 32
+    stages, a top-down path back to stride 8 for the receptive field a 200 px sign needs, and a
+    shared 3x3 head conv before the 1x1 heatmap and box outputs.
+    """
+    import torch
+    from torch import nn
+    import torch.nn.functional as F
+
+    def conv(cin, cout, stride=1):
+        return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+    class CenterNet(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.decode = decode
+            self.s4 = nn.Sequential(conv(3, 16, 2), conv(16, 24, 2))
+            self.s8 = nn.Sequential(conv(24, 48, 2), conv(48, 48))
+            self.s16 = nn.Sequential(conv(48, 96, 2), conv(96, 96))
+            self.s32 = nn.Sequential(conv(96, 128, 2), conv(128, 128))
+            self.lat32 = nn.Conv2d(128, width, 1)
+            self.lat16 = nn.Conv2d(96, width, 1)
+            self.lat8 = nn.Conv2d(48, width, 1)
+            self.smooth16 = conv(width, width)
+            self.smooth8 = conv(width, width)
+            self.head = conv(width, 64)
+            self.heat = nn.Conv2d(64, NUM_CLASSES, 1)
+            self.box = nn.Conv2d(64, 4, 1)
+            nn.init.constant_(self.heat.bias, -2.19)  # prior 0.1: the focal loss starts calm
+
+        def heads(self, x):
+            c8 = self.s8(self.s4(x))
+            c16 = self.s16(c8)
+            c32 = self.s32(c16)
+            p16 = self.smooth16(self.lat16(c16) + F.interpolate(self.lat32(c32), size=c16.shape[2:], mode="nearest"))
+            p8 = self.smooth8(self.lat8(c8) + F.interpolate(p16, size=c8.shape[2:], mode="nearest"))
+            h = self.head(p8)
+            return self.heat(h), self.box(h)
+
+        def forward(self, x):
+            heat, box = self.heads(x)
+            if not self.decode:
+                return heat, box
+            return decode_topk(heat, box)
+
+    return CenterNet()
+
+
+def decode_topk(heat_logits, box):
+    """(B, C, h, w) heatmap logits and (B, 4, h, w) box regression -> (B, TOP_K, 6) rows
+    ``x0, y0, x1, y1, score, class index`` in input pixels (the decoding the ONNX graph holds)."""
+    import torch
+    import torch.nn.functional as F
+
+    heat = torch.sigmoid(heat_logits)
+    peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat).to(heat.dtype)
+    b, c, h, w = heat.shape
+    scores, idx = torch.topk(peaks.reshape(b, -1), TOP_K, dim=1)
+    hw = h * w
+    cls = torch.div(idx, hw, rounding_mode="floor")
+    pos = idx - cls * hw
+    iy = torch.div(pos, w, rounding_mode="floor")
+    ix = pos - iy * w
+    r = torch.gather(box.reshape(b, 4, -1), 2, pos.unsqueeze(1).expand(b, 4, TOP_K))
+    cx = (ix.to(heat.dtype) + r[:, 0]) * STRIDE
+    cy = (iy.to(heat.dtype) + r[:, 1]) * STRIDE
+    bw = torch.exp(r[:, 2].clamp(max=6.0)) * STRIDE
+    bh = torch.exp(r[:, 3].clamp(max=6.0)) * STRIDE
+    return torch.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2, scores, cls.to(heat.dtype)], 2)
+
+
+def focal_loss(logits, target):
+    """CenterNet's penalty-reduced focal loss, normalised by the number of centres."""
+    import torch
+    import torch.nn.functional as F
+
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = target.eq(1).float()
+    neg = 1 - pos
+    pos_loss = -F.logsigmoid(logits) * (1 - p) ** 2 * pos
+    neg_loss = -F.logsigmoid(-logits) * p ** 2 * (1 - target) ** 4 * neg
+    return (pos_loss.sum() + neg_loss.sum()) / pos.sum().clamp(min=1)
+
+
+# --------------------------------------------------------------------------- export and validation
+
+
+def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray | None = None) -> dict[str, float]:
+    """Export ``model`` (decode on) to ``path`` atomically and check onnxruntime against torch.
+
+    The check runs at 320² and at 384x640 (dynamic H, W): heatmap-head logits and box-head
+    outputs of a second, heads-only export must agree within 1e-4; the decoded rows above 0.2
+    (real detections) in score within 1e-4 and in box within 1e-3 px (exp of the size head
+    amplifies float32 rounding).
+    Raises AssertionError otherwise.
+    """
+    import onnx
+    import onnxruntime as ort
+    import torch
+
+    model = model.eval()
+    path = Path(path)
+    tmp = path.with_suffix(".tmp.onnx")
+    dummy = torch.zeros(1, 3, INPUT, INPUT)
+    with torch.no_grad():
+        torch.onnx.export(model, (dummy,), str(tmp), input_names=["images"], output_names=["output0"],
+                          dynamic_axes={"images": {0: "batch", 2: "height", 3: "width"}, "output0": {0: "batch"}},
+                          opset_version=17, dynamo=False)
+    proto = onnx.load(str(tmp))
+    for k, v in meta.items():
+        proto.metadata_props.add(key=k, value=v)
+    onnx.save(proto, str(tmp))
+
+    diffs = {"heads": 0.0, "scores": 0.0, "boxes": 0.0}
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    sess = ort.InferenceSession(str(tmp), so, providers=["CPUExecutionProvider"])
+    heads_path = path.with_suffix(".heads.tmp.onnx")
+    model.decode = False
+    try:
+        with torch.no_grad():
+            torch.onnx.export(model, (dummy,), str(heads_path), input_names=["images"], output_names=["heat", "box"],
+                              dynamic_axes={"images": {0: "batch", 2: "height", 3: "width"}}, opset_version=17, dynamo=False)
+        heads_sess = ort.InferenceSession(str(heads_path), so, providers=["CPUExecutionProvider"])
+        rng = np.random.default_rng(0)
+        for h, w in ((INPUT, INPUT), (384, 640)):
+            if check_image is not None:
+                x = cv2.resize(check_image, (w, h)).transpose(2, 0, 1)[None].astype(np.float32) / 255
+            else:
+                x = rng.random((1, 3, h, w), np.float32)
+            with torch.no_grad():
+                t_heat, t_box = (a.numpy() for a in model(torch.from_numpy(x)))
+                model.decode = True
+                t_out = model(torch.from_numpy(x)).numpy()
+                model.decode = False
+            o_heat, o_box = heads_sess.run(None, {"images": x})
+            o_out = sess.run(None, {"images": x})[0]
+            diffs["heads"] = max(diffs["heads"], float(np.abs(t_heat - o_heat).max()), float(np.abs(t_box - o_box).max()))
+            # Peaks with nearly equal scores may leave top-K in another order, and near-flat heatmap
+            # regions (an untrained model) give different peak sets: compare the sorted scores of
+            # real detections (> 0.2), and each onnxruntime box with the nearest torch box of its class.
+            ref = t_out[0]
+            n = int((ref[:, 4] > 0.2).sum())
+            top_t, top_o = np.sort(ref[:, 4])[::-1][:n], np.sort(o_out[0, :, 4])[::-1][:n]
+            diffs["scores"] = max(diffs["scores"], float(np.abs(top_t - top_o).max(initial=0)))
+            for row in o_out[0, o_out[0, :, 4] > 0.2]:
+                same = ref[ref[:, 5] == row[5]]
+                assert len(same), "classes differ"
+                diffs["boxes"] = max(diffs["boxes"], float(np.abs(same[:, :4] - row[:4]).max(1).min()))
+    finally:
+        model.decode = True
+        heads_path.unlink(missing_ok=True)
+    assert diffs["heads"] <= 1e-4, f"onnxruntime differs from torch by {diffs['heads']:.2e} on the heads"
+    assert diffs["scores"] <= 1e-4, f"onnxruntime scores differ from torch by {diffs['scores']:.2e}"
+    assert diffs["boxes"] <= 1e-3, f"onnxruntime boxes differ from torch by {diffs['boxes']:.2e} px"
+    os.replace(tmp, path)  # readers never see a half-written model
+    return diffs
+
+
+def val_ground_truth(val: "CanonicalSet") -> dict[str, Any]:
+    """The validation crops' boxes as a COCO ground-truth dict (image ids 1..N)."""
+    images, anns = [], []
+    for i, (img, gt) in enumerate(zip(val.images, val.boxes)):
+        images.append({"id": i + 1, "width": img.shape[1], "height": img.shape[0], "file_name": val.paths[i].name})
+        for c, x0, y0, x1, y1 in gt.tolist():
+            anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": int(c),
+                         "bbox": [x0, y0, x1 - x0, y1 - y0], "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
+    cats = [{"id": cid, "name": name, "supercategory": "hazmat"} for cid, (name, _) in CATEGORIES.items()]
+    return {"images": images, "annotations": anns, "categories": cats}
+
+
+def validate_onnx(path: Path, val: "CanonicalSet", confidence: float = 0.05) -> tuple[float, dict[int, float]]:
+    """mAP50 (and AP50 per category) of the exported model on the validation crops, run by
+    :class:`hazviz.detect.onnx.OnnxDetector` and scored by :mod:`hazviz.eval.coco` (faster-coco-eval)."""
+    from hazviz.detect.onnx import load_detector
+    from hazviz.eval.coco import detections_to_results, evaluate
+
+    det = load_detector(path)
+    results = [r for i, d in enumerate(det.detect(val.images, confidence, 0.5)) for r in detections_to_results(i + 1, d)]
+    gt = val_ground_truth(val)
+    overall = evaluate(gt, results)["AP50"] or 0.0
+    per_class = {}
+    for cid in CATEGORIES:  # one class's GT and results at a time: COCO's mean is then that class's AP
+        gt_c = {**gt, "annotations": [a for a in gt["annotations"] if a["category_id"] == cid]}
+        if gt_c["annotations"]:
+            per_class[cid] = evaluate(gt_c, [r for r in results if r["category_id"] == cid])["AP50"] or 0.0
+    return float(overall), per_class
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="YOLO export of canonical crops (images/{train,val})")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="ONNX file written with the best validation mAP50")
+    parser.add_argument("--minutes", type=float, default=40.0, help="wall-clock budget; the learning rate anneals over it")
+    parser.add_argument("--export-every", type=float, default=5.0, help="minutes between checkpoint + ONNX export + validation")
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--crop", type=int, default=256,
+                        help="training crop side (px, multiple of 8) cut from the jittered image; the scale is unchanged")
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (the CPU is shared)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pt) to continue from")
+    parser.add_argument("--workdir", type=Path, default=Path("data/train"), help="checkpoints and the history")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        import torch
+    except ImportError:
+        raise SystemExit("hazviz train needs torch: pip install 'hazviz[train]'") from None
+
+    torch.set_num_threads(args.threads)
+    torch.set_num_interop_threads(1)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    t_load = time.time()
+    train = CanonicalSet(read_yolo_split(args.data, "train"))
+    val = CanonicalSet(read_yolo_split(args.data, "val"))
+    n_boxes = sum(len(b) for b in train.boxes)
+    print(f"data {args.data}: {len(train)} train images ({n_boxes} signs), {len(val)} val images, "
+          f"loaded in {time.time() - t_load:.0f} s", flush=True)
+
+    model = build_model(decode=False).to(memory_format=torch.channels_last)  # oneDNN trains faster this way
+    n_params = sum(p.numel() for p in model.parameters())
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    elapsed0, step, best = 0.0, 0, -1.0
+    history: list[dict[str, Any]] = []
+    if args.resume:
+        ck = torch.load(args.resume, map_location="cpu")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        elapsed0, step, best, history = ck["elapsed_s"], ck["step"], ck["best"], ck["history"]
+    print(f"model: {n_params / 1e6:.3f} M parameters, {args.minutes:.0f} min budget, torch threads {args.threads}", flush=True)
+
+    budget = args.minutes * 60
+    start = time.time() - elapsed0
+    next_export = elapsed0 + args.export_every * 60
+    meta = {"names": repr({cid - 1: name for cid, (name, _) in CATEGORIES.items()}), "imgsz": f"[{INPUT}, {INPUT}]",
+            "stride": str(STRIDE), "layout": "xyxy_score_class", "task": "detect",
+            "description": "hazviz canonical-view CenterNet (trained on fronto-parallel synthetic crops only)",
+            "license": "MIT", "author": "hazviz"}
+    losses = []
+    epoch = 0
+    while True:
+        order = rng.permutation(len(train))
+        for b0 in range(0, len(order) - args.batch + 1, args.batch):
+            elapsed = time.time() - start
+            frac = min(elapsed / budget, 1.0)
+            warm = min(1.0, (step + 1) / 150)
+            for g in opt.param_groups:
+                g["lr"] = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+            imgs, heats, regs, weights = [], [], [], []
+            for i in order[b0:b0 + args.batch]:
+                img, boxes = augment(train.images[i], train.boxes[i], rng, size=args.crop)
+                heat, reg, weight = make_targets(boxes, size=args.crop)
+                imgs.append(img)
+                heats.append(heat)
+                regs.append(reg)
+                weights.append(weight)
+            x = torch.from_numpy(np.stack(imgs).transpose(0, 3, 1, 2).astype(np.float32) / 255)
+            x = x.contiguous(memory_format=torch.channels_last)
+            heat_t, reg_t, w_t = (torch.from_numpy(np.stack(a)) for a in (heats, regs, weights))
+            model.train()
+            heat_p, reg_p = model(x)
+            l_heat = focal_loss(heat_p, heat_t)
+            l_box = (torch.nn.functional.smooth_l1_loss(reg_p, reg_t, reduction="none", beta=0.1).sum(1) * w_t).sum() \
+                / w_t.sum().clamp(min=1)
+            loss = l_heat + 2.0 * l_box
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            step += 1
+            losses.append((l_heat.item(), l_box.item()))
+            if step % 25 == 0:
+                lh, lb = np.mean(losses, 0)
+                losses = []
+                print(f"step {step} epoch {epoch} {elapsed / 60:.1f} min lr {opt.param_groups[0]['lr']:.2e} "
+                      f"heat {lh:.3f} box {lb:.3f}", flush=True)
+            done = elapsed >= budget
+            if elapsed >= next_export or done:
+                next_export += args.export_every * 60
+                best = checkpoint_and_export(model, opt, args, val, meta, elapsed, step, best, history, n_params)
+            if done:
+                print(f"done: {step} steps, {elapsed / 60:.1f} min, best val mAP50 {best:.4f} -> {args.out}", flush=True)
+                return 0
+        epoch += 1
+
+
+def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, str], elapsed: float, step: int,
+                          best: float, history: list[dict[str, Any]], n_params: int) -> float:
+    """Save a checkpoint, export ONNX, validate it; keep it at ``args.out`` when it is the best so far."""
+    import torch
+
+    latest = args.workdir / "latest.onnx"
+    diffs = export_onnx(build_decoding_copy(model), latest, meta, check_image=val.images[0] if len(val) else None)
+    t0 = time.time()
+    map50, per_class = validate_onnx(latest, val) if len(val) else (0.0, {})
+    record = {"step": step, "minutes": round(elapsed / 60, 2), "val_map50": round(map50, 4),
+              "per_class_ap50": {CATEGORIES[c][0]: round(v, 4) for c, v in per_class.items()},
+              "ort_vs_torch": diffs, "val_seconds": round(time.time() - t0, 1), "params": n_params}
+    history.append(record)
+    if map50 > best:
+        best = map50
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".copy.tmp")
+        tmp.write_bytes(latest.read_bytes())
+        os.replace(tmp, args.out)
+        record["shipped"] = True
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "elapsed_s": elapsed, "step": step,
+                "best": best, "history": history}, args.workdir / "checkpoint.pt")
+    (args.workdir / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+    print(f"export at {elapsed / 60:.1f} min: val mAP50 {map50:.4f} (best {best:.4f}); ort-torch {diffs}; "
+          f"per class {record['per_class_ap50']}", flush=True)
+    return best
+
+
+def build_decoding_copy(model):
+    """A copy of the training model with in-graph decoding on, in eval mode."""
+    copy = build_model(decode=True)
+    copy.load_state_dict(model.state_dict())
+    return copy.eval()

@@ -1,0 +1,60 @@
+"""Training targets, the in-graph decoding and the ONNX export of the canonical CenterNet (needs torch)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hazviz.detect import train as T  # noqa: E402
+from hazviz.detect.onnx import load_detector  # noqa: E402
+
+BOXES = np.array([[4, 40, 60, 130, 150], [10, 200, 180, 300, 290], [7, 230, 30, 290, 90]], np.float32)
+
+
+def perfect_outputs(boxes, size=T.INPUT):
+    heat, reg, _ = T.make_targets(boxes, size)
+    logits = np.log(np.clip(heat, 1e-6, 1 - 1e-6) / np.clip(1 - heat, 1e-6, 1))
+    return torch.from_numpy(logits[None]), torch.from_numpy(reg[None])
+
+
+def test_targets_decode_back_to_the_boxes():
+    out = T.decode_topk(*perfect_outputs(BOXES))[0].numpy()
+    found = out[out[:, 4] > 0.5]
+    assert len(found) == len(BOXES)
+    for cid, x0, y0, x1, y1 in BOXES:
+        row = found[found[:, 5] == cid - 1]
+        assert len(row) == 1
+        np.testing.assert_allclose(row[0, :4], [x0, y0, x1, y1], atol=1e-3)
+
+
+def test_augment_keeps_boxes_on_the_signs_and_never_flips():
+    rng = np.random.default_rng(1)
+    img = np.zeros((320, 320, 3), np.uint8)
+    img[130:150, 40:60] = 255  # a bright block in the left half of the first box
+    box = np.array([[1, 40, 130, 80, 150]], np.float32)
+    for _ in range(20):
+        out, boxes = T.augment(img, box, rng, size=256)
+        assert out.shape == (256, 256, 3)
+        if len(boxes):
+            _, x0, y0, x1, y1 = boxes[0]
+            xm = int((x0 + x1) / 2)
+            inner = out[int(y0) + 2:int(y1) - 2]
+            # the bright half stays left of the box centre: no horizontal flip
+            assert inner[:, int(x0) + 1:xm - 1].mean() > inner[:, xm + 1:int(x1) - 1].mean() + 40
+
+
+def test_export_matches_torch_and_loads_in_the_detector(tmp_path):
+    torch.manual_seed(0)
+    model = T.build_model(decode=True).eval()
+    meta = {"names": repr({c - 1: n for c, (n, _) in T.CATEGORIES.items()}), "imgsz": "[320, 320]",
+            "stride": "8", "layout": "xyxy_score_class"}
+    diffs = T.export_onnx(model, tmp_path / "m.onnx", meta)
+    assert diffs["heads"] <= 1e-4
+    det = load_detector(tmp_path / "m.onnx")
+    assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320) and det.stride == 8
+    assert det.class_names[4] == "inhalation-hazard"
+    # dynamic H, W: a 640x360 image runs at 640x360 (padded to 640x368), boxes in its pixels
+    r = det.detect([np.zeros((360, 640, 3), np.uint8)], 0.0, 0.5)[0]
+    assert len(r) > 0 and (r.boxes[:, 2] <= 640).all() and (r.boxes[:, 3] <= 360).all()
