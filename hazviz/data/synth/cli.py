@@ -47,11 +47,7 @@ def main(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out}: exists and is not a folder")
-    t0 = time.perf_counter()
-    coco = write_dataset(out, specs, args.workers, args.floor_wall_share)
-    dt = time.perf_counter() - t0
-    print(f"{out}: {len(coco['images'])} frames, {len(coco['annotations'])} signs "
-          f"in {dt:.1f} s ({len(specs) / dt:.2f} frames/s with {args.workers} workers)")
+    # the detector's training crops first: they are what a canonical run is usually for
     if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
         from hazviz.data.synth.yolo import write_yolo
 
@@ -61,4 +57,9 @@ def main(args: argparse.Namespace) -> int:
         n = args.yolo_train + args.yolo_val
         print(f"{out / 'yolo'}: {args.yolo_train} train + {args.yolo_val} val crops in {dt:.1f} s ({n / dt:.1f} crops/s)")
         print(json.dumps(stats["train"], indent=None))
+    t0 = time.perf_counter()
+    coco = write_dataset(out, specs, args.workers, args.floor_wall_share)
+    dt = time.perf_counter() - t0
+    print(f"{out}: {len(coco['images'])} frames, {len(coco['annotations'])} signs "
+          f"in {dt:.1f} s ({len(specs) / dt:.2f} frames/s with {args.workers} workers)")
     return 0

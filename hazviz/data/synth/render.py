@@ -146,7 +146,7 @@ def board_texture(board: Plane, signs: list[Sign], texels: tuple[int, int], rng:
         sl = (slice(cj0 - j0, cj1 - j0), slice(ci0 - i0, ci1 - i0))
         region = tex[cj0:cj1, ci0:ci1]
         tex[cj0:cj1, ci0:ci1] = a[sl] * rgb[sl] + (1 - a[sl]) * region
-        labels[cj0:cj1, ci0:ci1][a[sl][..., 0] > 0.5] = k + 1
+        labels[cj0:cj1, ci0:ci1][a[sl][..., 0] > 0.05] = k + 1  # any ink or paper of the sign
     return tex, labels
 
 
