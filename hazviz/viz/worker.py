@@ -378,14 +378,15 @@ class AppWorker:
 
 
 def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]] | None = None, *,
-                    repeats: int = 15, frame: int = 0, params: Params | None = None,
+                    repeats: int = 24, frame: int = 0, params: Params | None = None,
                     sinks: tuple[Any, ...] | None = None) -> dict[str, dict[str, float]]:
     """Latency from a parameter change to its result having been logged, per parameter.
 
-    For each key in ``changes`` it cycles through the listed values ``repeats`` times and times
-    :meth:`AppWorker.update` -> the worker finished the pipeline and every sink (by default an
-    in-memory rerun recording with the app's own logging). The caches are warm from the previous
-    value, exactly as while a user drags a slider.
+    For each key in ``changes`` it steps through the listed values ``repeats`` times in all and
+    times :meth:`AppWorker.update` -> the worker finished the pipeline and every sink (by default an
+    in-memory rerun recording with the app's own logging). Upstream stages are cached, exactly as
+    while a user drags that slider; give more values than the pipeline caches per stage, or the
+    changed stages hit the cache too.
 
     Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran"}}``.
     """
@@ -401,7 +402,7 @@ def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]
     for key, values in changes.items():
         times: list[float] = []
         reran: set[str] = set()
-        for i in range(repeats * len(values)):
+        for i in range(repeats):
             t0 = time.perf_counter()
             worker.update({key: values[i % len(values)]})
             worker.process_pending()
@@ -409,7 +410,7 @@ def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]
             res = worker.status.result
             if res is not None:
                 reran |= set(res.timings_ms) - set(res.cached)
-        a = np.asarray(times[len(values):] or times)  # the first cycle may fill the caches
+        a = np.asarray(times)
         out[key] = {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
                     "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran)}
     for sink in sinks:
@@ -421,8 +422,9 @@ def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]
 
 # Slider moves that the latency targets name: tile/detector parameters (p50 <= 150 ms) and
 # plane parameters (p50 <= 300 ms).
+# Each list is longer than the pipeline's per-stage cache, so cycling through it never hits the cache.
 LATENCY_CHANGES: dict[str, list[Any]] = {
-    "tiles.overlap": [0.25, 0.5],
-    "detector.confidence": [0.25, 0.3],
-    "planes.distance_threshold": [0.018, 0.02],
+    "tiles.overlap": [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65],
+    "detector.confidence": [0.22, 0.24, 0.26, 0.28, 0.3, 0.32, 0.34, 0.36],
+    "planes.distance_threshold": [0.032, 0.034, 0.036, 0.038, 0.04, 0.042, 0.044, 0.046],
 }
