@@ -236,3 +236,11 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
     assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
     assert (tmp_path / "eval.png").is_file()
+
+
+def test_a_bad_model_stops_the_workers_with_one_line(red_dataset, tmp_path, capsys):
+    from hazviz.cli import main
+
+    assert main(["eval", str(red_dataset), "--model", str(tmp_path / "missing.onnx"), "--workers", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("hazviz eval: error: model ") and "missing.onnx" in err[-1]

@@ -119,6 +119,7 @@ class FrameEvaluator:
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.
         self.pipeline = Pipeline(detector=self.detector, cache_size=max(4, len(self.param_sets) + 1))
+        self._stage_ms: dict[str, float] = {}  # the last uncached time of each pipeline stage
 
     def evaluate(self, index: int) -> list[FrameOutcome]:
         """Frame ``index`` in every mode, once per parameter set."""
@@ -139,6 +140,10 @@ class FrameEvaluator:
                     result = self.pipeline.run(frame, params.replace(detector__baseline=False))
                     dets = result.detections if result.detections is not None else Detections.empty()
                     out.summary = result.summary()
+                    # A sweep's later points get cloud and planes from the cache; charge every point
+                    # what those stages cost when they ran, so the times compare.
+                    self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
+                    t0 -= sum(self._stage_ms.get(s, 0.0) for s in result.cached) / 1e3
                 out.ms[mode_key(mode)] = (time.perf_counter() - t0) * 1e3
                 out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
             outcomes.append(out)
@@ -162,14 +167,20 @@ def load_detector(model: str = "", threads: int = 0) -> Any:
 
 # Worker-process state: one FrameEvaluator per process, built by the pool initializer.
 _WORKER: FrameEvaluator | None = None
+_INIT_ERROR: BaseException | None = None
 
 
 def _init_worker(dataset: str, param_dicts: list[dict], modes: list[str], model: str, threads: int) -> None:
-    global _WORKER
-    _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads)
+    global _WORKER, _INIT_ERROR
+    try:
+        _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads)
+    except Exception as exc:  # raised from an initializer, the pool would respawn the worker forever
+        _INIT_ERROR = exc
 
 
 def _evaluate_in_worker(index: int) -> list[FrameOutcome]:
+    if _INIT_ERROR is not None:
+        raise _INIT_ERROR  # reaches the parent, which prints it in one line (e.g. a ModelError)
     assert _WORKER is not None
     return _WORKER.evaluate(index)
 
