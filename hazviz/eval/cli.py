@@ -138,15 +138,19 @@ class _EvalLogger:
     def __init__(self, path: str, dataset: Dataset):
         import rerun as rr
 
+        from hazviz.viz import rerun_log
+
         self.rr, self.dataset, self.path = rr, dataset, Path(path)
+        self.timeline = rerun_log.TIMELINE
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream("hazviz_eval")
         self.rec.save(str(self.path))
+        rerun_log.log_static(self.rec, dataset.categories)  # class names and colours for the boxes
 
     def frame(self, outcomes: list) -> None:
         rr, o = self.rr, outcomes[0]
         frame = self.dataset[o.index]
-        self.rec.set_time("frame", sequence=o.index)
+        self.rec.set_time(self.timeline, sequence=o.index)
         self.rec.log("eval/image", rr.Image(frame.rgb).compress(jpeg_quality=80))
         self.rec.log("eval/image/gt", rr.Boxes2D(array=frame.gt_boxes, array_format=rr.Box2DFormat.XYXY,
                                                    class_ids=frame.gt_classes))
