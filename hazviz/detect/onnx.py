@@ -60,10 +60,11 @@ def _area(b: np.ndarray) -> np.ndarray:
 
 
 def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    wh = np.clip(rb - lt, 0, None)
-    return wh[..., 0] * wh[..., 1]
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    np.clip(iw, 0, None, out=iw)
+    np.clip(ih, 0, None, out=ih)
+    return np.multiply(iw, ih, out=iw)
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou_threshold: float,
@@ -80,27 +81,32 @@ def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou_threshol
             so a box that is mostly inside an earlier kept box is suppressed even when the IoU is
             small (a sign cut by a tile edge inside the whole sign from the neighbouring tile).
     """
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
     n = len(boxes)
     if n == 0:
         return np.zeros((0,), np.int64)
     if order is None:
         order = np.argsort(-np.asarray(scores), kind="stable")
     order = np.asarray(order, np.int64)
-    b = boxes[order]
-    inter = _intersection(b, b)
-    area = _area(b)
-    overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
-    if containment is not None:
-        contained = np.asarray(containment, bool)[order]
-        own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
-        overlap = np.where(contained[:, None], np.maximum(overlap, own), overlap)
     cls = np.asarray(classes)[order]
-    suppresses = (overlap > iou_threshold) & (cls[:, None] == cls[None, :])  # [i, j]: j would suppress i
-    keep = np.ones(n, bool)
-    for j in range(n):  # the loop is over kept boxes only; each step is one vector operation
-        if keep[j]:
-            keep[j + 1:] &= ~suppresses[j + 1:, j]
+    contained = None if containment is None else np.asarray(containment, bool)[order]
+    keep = np.zeros(n, bool)
+    # class-aware: classes never interact, so each class is its own (smaller) problem
+    for c in np.unique(cls):
+        members = np.flatnonzero(cls == c)  # positions in processing order
+        b = boxes[order[members]]
+        inter = _intersection(b, b)
+        area = _area(b)
+        overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
+        if contained is not None:
+            own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
+            overlap = np.where(contained[members][:, None], np.maximum(overlap, own), overlap)
+        suppressed = overlap > iou_threshold  # [i, j]: j would suppress i
+        alive = np.ones(len(members), bool)
+        for j in range(len(members)):  # one vector operation per kept box
+            if alive[j]:
+                alive[j + 1:] &= ~suppressed[j + 1:, j]
+        keep[members[alive]] = True
     return order[keep]
 
 
