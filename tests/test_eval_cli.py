@@ -244,3 +244,21 @@ def test_a_bad_model_stops_the_workers_with_one_line(red_dataset, tmp_path, caps
     assert main(["eval", str(red_dataset), "--model", str(tmp_path / "missing.onnx"), "--workers", "2", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("hazviz eval: error: model ") and "missing.onnx" in err[-1]
+
+
+def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
+    from hazviz.eval.diagnose import summarize
+
+    _, results = evaluate_dataset(red_dataset, Params(), ["rectified"], progress=False, detector=RedBoxDetector(),
+                                  diagnose=True)
+    records = results["diagnosis"]
+    assert len(records) == 9  # every GT sign of the six frames
+    for r in records:
+        assert r["plane"] is not None and r["yaw_error_deg"] < 3 and r["virtual_width_px"] > 20
+        assert r["whole_tiles"] >= 1
+    found = [r for r in records if r["image_id"] != 6]
+    assert all(r["cause"] == "found" and r["tile_iou"] >= 0.5 for r in found)
+    lost = [r for r in records if r["image_id"] == 6]  # painted over: the detector sees nothing
+    assert len(lost) == 2 and all(r["cause"] in ("detector", "scale") and r["tile_iou"] == 0 for r in lost)
+    rows = {row["angle_deg"]: row for row in summarize(records)}
+    assert rows[0]["R50"] == 1.0 and rows[60]["signs"] == 3 and rows[60]["R50"] == pytest.approx(1 / 3, abs=1e-3)

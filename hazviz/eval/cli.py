@@ -43,6 +43,9 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="dataset folder with annotations.json (default: the bundled sample)")
     _common_arguments(parser, "all")
     parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
+    parser.add_argument("--diagnose", action="store_true",
+                        help="follow every GT sign through plane, scale, tiles, detector and merge (rectified mode); "
+                             "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
 
@@ -68,18 +71,24 @@ def _workers(args: argparse.Namespace) -> int:
 
 
 def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
-                     workers: int = 1, progress: bool = True, detector: Any = None,
-                     on_outcome: Any = None) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
-    """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`)."""
+                     workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
+                     diagnose: bool = False) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+    """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
+
+    With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
+    """
     ds, gt = _open(str(dataset))
     frames = list(range(len(ds))) if frames is None else list(frames)
     per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
-                                detector=detector, on_outcome=on_outcome)
+                                detector=detector, on_outcome=on_outcome, diagnose=diagnose)
     outcomes = [o[0] for o in per_frame]
     model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
-    return report, {mode_key(m): results_of(outcomes, m) for m in modes}
+    results = {mode_key(m): results_of(outcomes, m) for m in modes}
+    if diagnose:
+        results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
+    return report, results
 
 
 def _model_path(model: str) -> str:
@@ -107,15 +116,24 @@ def main_eval(args: argparse.Namespace) -> int:
     ds, _ = _open(args.dataset)
     frames = parse_frames(args.frames, len(ds))
     logger = _EvalLogger(args.log, ds) if args.log else None
+    diagnose = args.diagnose and "rectified" in modes
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=logger.frame if logger else None)
+                                       on_outcome=logger.frame if logger else None, diagnose=diagnose)
+    diagnosis = results.pop("diagnosis", None)
     text = rep.markdown_report(report)
+    if diagnosis is not None:
+        from hazviz.eval.diagnose import summarize
+
+        text += "\nWhere the rectified pipeline loses each sign:\n\n" + rep.markdown_rows(summarize(diagnosis))
     print(text)
     written = []
     if args.json:
         written.append(_write(args.json, json.dumps(report, indent=2) + "\n"))
         for key, res in results.items():
             written.append(_write(results_path(args.json, key), json.dumps(res) + "\n"))
+        if diagnosis is not None:
+            p = Path(args.json)
+            written.append(_write(p.with_name(f"{p.stem}.diagnosis.json"), json.dumps(diagnosis) + "\n"))
     if args.csv:
         written.append(Path(args.csv))
         rep.write_csv(rep.csv_rows(report), args.csv)

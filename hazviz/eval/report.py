@@ -274,6 +274,8 @@ def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
         fields += [k for k in r if k not in fields]
 
     def cell(v: Any) -> str:
+        if isinstance(v, float) and abs(v) >= 10:
+            return f"{v:.1f}"  # pixels, milliseconds
         return fmt(v) if isinstance(v, float) or v is None else str(v)
 
     lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]

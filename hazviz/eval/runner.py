@@ -94,6 +94,7 @@ class FrameOutcome:
     results: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # mode key -> COCO results
     ms: dict[str, float] = field(default_factory=dict)                       # mode key -> wall time
     summary: str = ""                                                        # the pipeline's one-liner
+    diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
 
 
 class FrameEvaluator:
@@ -106,15 +107,17 @@ class FrameEvaluator:
         model: ONNX model file ("" = the shipped model).
         threads: onnxruntime intra-op threads (0 = its default).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
+        diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.eval.diagnose`).
     """
 
     def __init__(self, dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str],
-                 model: str = "", threads: int = 0, detector: Any = None):
+                 model: str = "", threads: int = 0, detector: Any = None, diagnose: bool = False):
         from hazviz.pipeline import Pipeline
 
         self.dataset = Dataset(dataset)
         self.param_sets = list(param_sets)
         self.modes = list(modes)
+        self.diagnose = diagnose
         self.detector = detector if detector is not None else load_detector(model, threads)
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.
@@ -140,6 +143,10 @@ class FrameEvaluator:
                     result = self.pipeline.run(frame, params.replace(detector__baseline=False))
                     dets = result.detections if result.detections is not None else Detections.empty()
                     out.summary = result.summary()
+                    if self.diagnose:
+                        from hazviz.eval.diagnose import diagnose_result
+
+                        out.diagnosis = diagnose_result(result)
                     # A sweep's later points get cloud and planes from the cache; charge every point
                     # what those stages cost when they ran, so the times compare.
                     self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
@@ -170,10 +177,12 @@ _WORKER: FrameEvaluator | None = None
 _INIT_ERROR: BaseException | None = None
 
 
-def _init_worker(dataset: str, param_dicts: list[dict], modes: list[str], model: str, threads: int) -> None:
+def _init_worker(dataset: str, param_dicts: list[dict], modes: list[str], model: str, threads: int,
+                 diagnose: bool) -> None:
     global _WORKER, _INIT_ERROR
     try:
-        _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads)
+        _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads,
+                                 diagnose=diagnose)
     except Exception as exc:  # raised from an initializer, the pool would respawn the worker forever
         _INIT_ERROR = exc
 
@@ -191,7 +200,8 @@ def default_workers() -> int:
 
 def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
                     model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
-                    on_outcome: Callable[[list[FrameOutcome]], None] | None = None) -> list[list[FrameOutcome]]:
+                    on_outcome: Callable[[list[FrameOutcome]], None] | None = None,
+                    diagnose: bool = False) -> list[list[FrameOutcome]]:
     """Evaluate ``frames``; returns, per frame in order, one :class:`FrameOutcome` per parameter set.
 
     ``workers > 1`` runs frames in that many spawned processes, each with its own detector and
@@ -212,7 +222,7 @@ def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequ
 
     try:
         if workers == 1:
-            evaluator = FrameEvaluator(dataset, param_sets, modes, model, detector=detector)
+            evaluator = FrameEvaluator(dataset, param_sets, modes, model, detector=detector, diagnose=diagnose)
             for i in frames:
                 collect(evaluator.evaluate(i))
         else:
@@ -221,7 +231,7 @@ def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequ
             os.environ["OMP_NUM_THREADS"] = "1"  # read by the children at start-up
             try:
                 pool = ctx.Pool(workers, initializer=_init_worker,
-                                initargs=(str(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1))
+                                initargs=(str(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
             finally:
                 for k, v in saved.items():
                     if v is None:

@@ -1,0 +1,134 @@
+"""Why a ground-truth sign was missed by the rectified pipeline: plane, tiles, scale or detector.
+
+For each GT sign of a :class:`~hazviz.pipeline.FrameResult`, follow it through the stages:
+
+1. **plane**: is its centre inside an accepted plane's outline, and how far is that plane's yaw
+   from the board's (``angle_deg``)?
+2. **scale**: how wide is the sign (tip to tip) in that virtual view, against the detector's
+   training range of 60-200 px?
+3. **tiles**: does one tile hold the whole sign?
+4. **detector**: in such a tile, does the detector find it (IoU ≥ 0.5 in tile pixels, right class)?
+5. **merge**: after back-projection and the cross-tile merge, does a detection of its class
+   overlap the GT box by IoU ≥ 0.5 (≥ 0.3)?
+
+The first stage that fails is the sign's ``cause``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from hazviz.detect.merge import inside_polygon
+from hazviz.detect.onnx import box_iou
+from hazviz.geometry.homography import apply_homography
+
+TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
+CAUSES = ("no plane", "scale", "no whole tile", "detector", "merge", "found")
+
+
+def _box_of(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([points.min(0), points.max(0)])
+
+
+def _best_iou(box: np.ndarray, boxes: np.ndarray, classes: np.ndarray, cls: int) -> float:
+    same = np.asarray(classes) == cls
+    if not same.any():
+        return 0.0
+    return float(box_iou(box[None].astype(np.float64), np.asarray(boxes, np.float64)[same]).max())
+
+
+def diagnose_result(result: Any) -> list[dict[str, Any]]:
+    """One record per GT sign of the frame of ``result`` (a FrameResult with detections)."""
+    frame = result.frame
+    angle = frame.meta.get("angle_deg")
+    records = []
+    for k in range(len(frame.gt_boxes)):
+        gt_box = np.asarray(frame.gt_boxes[k], np.float64)
+        cls = int(frame.gt_classes[k])
+        poly = frame.gt_polygons[k] if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]) else None
+        outline = poly if poly is not None else np.array([gt_box[:2], [gt_box[2], gt_box[1]], gt_box[2:], [gt_box[0], gt_box[3]]])
+        centre = outline.mean(0)
+        rec: dict[str, Any] = {"image_id": frame.image_id, "angle_deg": angle, "category_id": cls,
+                               "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
+                               "virtual_width_px": None, "whole_tiles": 0, "tile_iou": 0.0}
+        # the view whose plane outline holds the sign's centre
+        for j, view in enumerate(result.views):
+            c_v = apply_homography(view.H, centre[None])
+            if np.isfinite(c_v).all() and inside_polygon(c_v, view.outline)[0]:
+                rec["plane"] = int(view.plane)
+                n = result.planes.planes[view.plane].normal
+                yaw = float(np.degrees(np.arctan2(n[0], n[2])))
+                if angle is not None:
+                    rec["yaw_error_deg"] = round(abs(abs(yaw) - abs(float(angle))), 2)
+                v_poly = apply_homography(view.H, outline)
+                rec["virtual_width_px"] = round(float(np.ptp(v_poly[:, 0])), 1)
+                # tiles of this view that hold the whole sign, and the detector's best match there
+                for t, tile in enumerate(result.tiles.tiles):
+                    if tile.view != j:
+                        continue
+                    t_poly = apply_homography(tile.H, outline)
+                    w, h = tile.size
+                    if np.isfinite(t_poly).all() and t_poly.min() >= 0 and (t_poly[:, 0] <= w).all() and (t_poly[:, 1] <= h).all():
+                        rec["whole_tiles"] += 1
+                        dets = result.tile_detections[t] if result.tile_detections is not None else None
+                        if dets is not None and len(dets):
+                            rec["tile_iou"] = max(rec["tile_iou"], _best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
+                break
+        dets = result.detections
+        rec["iou"] = _best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
+        rec["iou_any_class"] = (float(box_iou(gt_box[None], np.asarray(dets.boxes, np.float64)).max())
+                                if dets is not None and len(dets) else 0.0)
+        rec["cause"] = cause_of(rec)
+        rec["tile_iou"] = round(rec["tile_iou"], 3)
+        rec["iou"] = round(rec["iou"], 3)
+        rec["iou_any_class"] = round(rec["iou_any_class"], 3)
+        records.append(rec)
+    return records
+
+
+def cause_of(rec: dict[str, Any]) -> str:
+    """The first stage that lost the sign (see the module docstring), or ``found``."""
+    if rec["iou"] >= 0.5:
+        return "found"
+    if rec["plane"] is None:
+        return "no plane"
+    width = rec["virtual_width_px"] or 0.0
+    if not TRAINED_WIDTH_PX[0] <= width <= TRAINED_WIDTH_PX[1] * 1.25:
+        return "scale"
+    if rec["whole_tiles"] == 0:
+        return "no whole tile"
+    if rec["tile_iou"] < 0.5:
+        return "detector"
+    return "merge"
+
+
+def summarize(records: Sequence[dict[str, Any]], key: str = "angle_deg") -> list[dict[str, Any]]:
+    """Per value of ``key``: sign count, share on a found plane, median |yaw error| and virtual
+    width, share in a whole tile, detector hits in tiles, recall at IoU 0.5 / 0.3, and causes."""
+    groups: dict[Any, list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault(r.get(key), []).append(r)
+    rows = []
+    for value in sorted(groups, key=lambda v: (v is None, v if isinstance(v, (int, float)) else str(v))):
+        rs = groups[value]
+        n = len(rs)
+        yaw = [r["yaw_error_deg"] for r in rs if r["yaw_error_deg"] is not None]
+        width = [r["virtual_width_px"] for r in rs if r["virtual_width_px"] is not None]
+        row: dict[str, Any] = {
+            key: value, "signs": n,
+            "on plane": round(sum(r["plane"] is not None for r in rs) / n, 3),
+            "yaw err (°)": round(float(np.median(yaw)), 1) if yaw else None,
+            "raw width (px)": round(float(np.median([r["gt_width_px"] for r in rs])), 1),
+            "virtual width (px)": round(float(np.median(width)), 1) if width else None,
+            "whole in a tile": round(sum(r["whole_tiles"] > 0 for r in rs) / n, 3),
+            "tile hit": round(sum(r["tile_iou"] >= 0.5 for r in rs) / n, 3),
+            "R50": round(sum(r["iou"] >= 0.5 for r in rs) / n, 3),
+            "R30": round(sum(r["iou"] >= 0.3 for r in rs) / n, 3),
+            "wrong class": round(sum(r["iou"] < 0.5 <= r["iou_any_class"] for r in rs) / n, 3),
+        }
+        for c in CAUSES[:-1]:
+            row[f"lost: {c}"] = sum(r["cause"] == c for r in rs)
+        rows.append(row)
+    return rows
