@@ -107,9 +107,15 @@ class SceneView:
     World = the camera frame (OpenCV: x right, y down, z forward), so the scene's up is -y.
     """
 
-    def __init__(self, scene: Any):
+    def __init__(self, scene: Any, server: Any = None):
         self.scene = scene
         scene.set_up_direction("-y")
+        if server is not None:
+            @server.on_client_connect
+            def _(client: Any) -> None:  # start behind and above the camera, looking into the scene
+                client.camera.up_direction = (0.0, -1.0, 0.0)
+                client.camera.position = (0.8, -1.0, -1.6)
+                client.camera.look_at = (0.0, 0.0, 1.8)
         scene.add_frame("/camera_axes", axes_length=0.15, axes_radius=0.005)
         self.camera = None
         self.cloud = None
@@ -229,7 +235,7 @@ class Panel:
         self.reset_button.on_click(lambda _: self.apply(Params()))
         self.export_button.on_click(lambda _: self.export(self.export_path.value, int(self.export_first.value),
                                                           int(self.export_last.value)))
-        self.scene = SceneView(server.scene) if scene else None
+        self.scene = SceneView(server.scene, server) if scene else None
         self._show_revision()
         worker.add_listener(self.show)
 

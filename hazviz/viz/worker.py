@@ -354,7 +354,7 @@ class AppWorker:
             error = f"frame {request.frame}: no plane: {result.planes.reason}"
             result = None
         model_error = self.loader.errors.get(request.params.detector.model)
-        note = f"no model: {model_error}" if model_error else None
+        note = f"no model, geometry only: {_first_clause(model_error)}" if model_error else None
         if result is not None:
             for sink in self.sinks:
                 try:
@@ -375,6 +375,12 @@ class AppWorker:
                 st.result, st.shown = result, request
             st.processed += 1
             st.last_ms = (time.perf_counter() - t0) * 1e3
+
+
+def _first_clause(text: str, limit: int = 100) -> str:
+    """The head of an error message, for a one-line status (the full text goes to the log)."""
+    head = text.split(" (", 1)[0]
+    return head if len(head) <= limit else head[: limit - 1] + "…"
 
 
 def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]] | None = None, *,
