@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from hazviz.params import spec_for
 from hazviz.viz import rerun_log as E
 
 SHOWN_VIEWS = 3  # rectified-view tabs; further views are one click away in the blueprint panel
+MAX_VIEWS = int(spec_for("planes.max_planes").max)  # one view per accepted plane at most
 
 
 def blueprint(views: int = SHOWN_VIEWS) -> rrb.Blueprint:
@@ -22,8 +24,10 @@ def blueprint(views: int = SHOWN_VIEWS) -> rrb.Blueprint:
     scene = rrb.Spatial3DView(
         origin=E.WORLD, name="3D: cloud, planes, camera + virtual cameras",
         # The half-resolution depth back-projects to ~200k points: off by default (the cloud is shown).
-        contents=["+ $origin/**", f"- {E.DEPTH}"],
-        eye_controls=rrb.EyeControls3D(position=(1.6, -1.4, -1.6), look_target=(0.0, 0.0, 1.6), eye_up=(0, -1, 0)),
+        # The rectified images are padded canvases: shown in 2D, their frustums only in 3D.
+        contents=["+ $origin/**", f"- {E.DEPTH}",
+                  *(f"- {E.view_path(k)}/image/{child}" for k in range(MAX_VIEWS) for child in E.VIEW_IMAGE_CHILDREN)],
+        eye_controls=rrb.EyeControls3D(position=(1.3, -0.9, -0.9), look_target=(0.0, 0.1, 1.5), eye_up=(0, -1, 0)),
     )
     original = rrb.Spatial2DView(
         origin=E.IMAGE, name="Original: GT, detections (TP/FP/missed), tile footprints",

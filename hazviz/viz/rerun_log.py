@@ -73,6 +73,9 @@ def view_path(k: int) -> str:
     return f"{VIRTUAL}/{k}"
 
 
+VIEW_IMAGE_CHILDREN = ("rectified", "tiles", "detections")  # under view_path(k)/image
+
+
 def timing_path(stage: str) -> str:
     return f"{TIMINGS}/{stage}"
 
@@ -102,6 +105,7 @@ UNASSIGNED_COLOR = (140, 140, 140)
 REJECTED_COLOR = (120, 30, 30)
 CAMERA_COLOR = (200, 200, 200)
 VIEW_COLOR = (255, 140, 0)
+VIEW_FRUSTUM_DEPTH = 0.3  # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
 
 def _palette(i: int) -> tuple[int, int, int]:
@@ -164,7 +168,8 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
         class_names: category id -> name for labels; default the detector's/dataset's 13 classes.
         depth_step: log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB).
         max_cloud_points: show at most this many cloud points (evenly strided, display only).
-        max_view_side: side of the square canvas of each rectified view; larger views are downscaled.
+        max_view_side: long side of the fixed canvas (the original image's aspect) of every rectified
+            view; larger views are downscaled.
         max_mosaic_tiles: the tile mosaic holds at most this many tiles (the footprints show all).
         jpeg_quality: JPEG quality of the colour, rectified and tile images.
 
@@ -176,7 +181,7 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     names = dict(class_names) if class_names is not None else _default_names()
     rec.set_time(TIMELINE, sequence=frame.index if frame_time is None else frame_time)
     _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
-    _clear_vanished(rec, "views", len(result.views), _park_view(rec, max_view_side, jpeg_quality))
+    _clear_vanished(rec, "views", len(result.views), _park_view(rec, view_canvas(frame.size, max_view_side), jpeg_quality))
 
     _log_camera(rec, result, depth_step, jpeg_quality, names)
     _log_cloud_and_planes(rec, result, max_cloud_points)
@@ -202,15 +207,15 @@ def _clear_vanished(rec: rr.RecordingStream, kind: str, count: int,
     counts[kind] = max(count, counts.get(kind, 0))
 
 
-def _park_view(rec: rr.RecordingStream, side: int, jpeg_quality: int):
+def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], jpeg_quality: int):
     """A vanished virtual view keeps an invisible Pinhole and empty children: with its Pinhole
     cleared, the 3D view reports "2D visualizers require a pinhole ancestor" for the children."""
 
     def park(k: int) -> None:
         path = view_path(k)
-        rec.log(f"{path}/image", rr.Pinhole(focal_length=float(side), width=side, height=side,
+        rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
-        rec.log(f"{path}/image/rectified", _black_jpeg(side, side, jpeg_quality))
+        rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, jpeg_quality))
         rec.log(f"{path}/image/tiles", rr.LineStrips2D([]))
         rec.log(f"{path}/image/detections", _boxes(np.zeros((0, 4))))
         return None
@@ -286,7 +291,8 @@ def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_poin
         color = REJECTED_COLOR if plane.rejected else _palette(k)
         status = f"rejected: {plane.rejected}" if plane.rejected else "accepted"
         nx, ny, nz = (float(v) for v in plane.normal)
-        text = f"plane {k}: n=({nx:+.2f}, {ny:+.2f}, {nz:+.2f}) d={plane.offset:+.3f} m, {len(plane.inliers)} pts, {status}"
+        # short in 3D (labels overlap); n and d are in the plane table
+        text = f"plane {k}: {len(plane.inliers)} pts" + (f", {status}" if plane.rejected else "")
         rows.append(f"| {k} | ({nx:+.3f}, {ny:+.3f}, {nz:+.3f}) | {plane.offset:+.3f} | {len(plane.inliers)} | {status} |")
         path = plane_path(k)
         members = np.asarray(plane.inliers, np.int64)
@@ -303,14 +309,22 @@ def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_poin
     rec.log(PLANE_TABLE, rr.TextDocument("\n".join(rows) + "\n", media_type=rr.MediaType.MARKDOWN))
 
 
-def view_image_transform(view_box: np.ndarray, max_side: int) -> tuple[np.ndarray, tuple[int, int]]:
-    """The affine (3, 3) virtual px -> displayed rectified px (crop to the box, then downscale),
-    and the displayed (width, height)."""
+def view_canvas(image_size: tuple[int, int], max_side: int) -> tuple[int, int]:
+    """(width, height) of the fixed canvas every rectified view is drawn on: the original image's
+    aspect with its long side ``max_side``."""
+    w, h = image_size
+    s = max_side / max(w, h)
+    return max(1, int(round(w * s))), max(1, int(round(h * s)))
+
+
+def view_image_transform(view_box: np.ndarray, canvas: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
+    """The affine (3, 3) virtual px -> canvas px (crop to the box, then downscale to fit the canvas),
+    and the (width, height) the box covers on the canvas."""
     x0, y0, x1, y1 = (float(v) for v in view_box)
     w, h = max(1.0, x1 - x0), max(1.0, y1 - y0)
-    s = min(1.0, max_side / max(w, h))
+    s = min(1.0, canvas[0] / w, canvas[1] / h)
     A = np.array([[s, 0, -s * x0], [0, s, -s * y0], [0, 0, 1]], np.float64)
-    return A, (min(max_side, max(1, int(round(w * s)))), min(max_side, max(1, int(round(h * s)))))
+    return A, (min(canvas[0], max(1, int(round(w * s)))), min(canvas[1], max(1, int(round(h * s)))))
 
 
 def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -324,17 +338,15 @@ def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.nd
 def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg_quality: int,
                names: Mapping[int, str]) -> None:
     frame = result.frame
+    cw, ch = view_canvas(frame.size, max_side)
     for k, view in enumerate(result.views):
         path = view_path(k)
-        plane = result.planes.planes[view.plane]
-        A, (w, h) = view_image_transform(view.box, max_side)
-        distance = abs(float(np.dot(plane.normal, view.center) + plane.offset))
+        A, (w, h) = view_image_transform(view.box, (cw, ch))
         rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
-        # A fixed square canvas: rerun's JPEG stream warns when an entity's image size changes.
-        # The image plane sits on the sign's plane, so the rectified image lies on it in 3D.
-        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=max_side, height=max_side,
-                                            image_plane_distance=max(distance, 0.05), color=VIEW_COLOR))
-        canvas = np.zeros((max_side, max_side, 3), np.uint8)
+        # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
+        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
+                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
+        canvas = np.zeros((ch, cw, 3), np.uint8)
         canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
                                              flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
         rec.log(f"{path}/image/rectified", _jpeg(canvas, jpeg_quality))

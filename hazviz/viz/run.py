@@ -116,8 +116,10 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     sink.add_argument("--serve", action="store_true",
                       help="serve rerun's web viewer on --bind (127.0.0.1) and keep serving until Ctrl-C")
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    parser.add_argument("--bind", default=rerun_server.DEFAULT_HOST, help="--serve: bind address (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=rerun_server.DEFAULT_GRPC_PORT, help="--serve: gRPC port (next free one if busy)")
+    parser.add_argument("--bind", default=rerun_server.DEFAULT_HOST,
+                        help="--serve / native viewer: bind address (default 127.0.0.1; anything else exposes it)")
+    parser.add_argument("--port", type=int, default=rerun_server.DEFAULT_GRPC_PORT,
+                        help="--serve / native viewer: gRPC port (the next free one if busy)")
     parser.add_argument("--web-port", type=int, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
     parser.add_argument("--memory-limit", metavar="SIZE", default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
@@ -147,7 +149,8 @@ def main_run(args: argparse.Namespace) -> int:
     elif args.connect:
         rec.connect_grpc(args.connect, default_blueprint=bp)
     elif has_display():
-        rec.spawn(memory_limit=args.memory_limit or "75%", default_blueprint=bp)
+        viewer = rerun_server.start_native_viewer(args.bind, args.port, memory_limit=args.memory_limit)
+        rec.connect_grpc(viewer.grpc_url, default_blueprint=bp)
     else:
         saved = RECORDINGS_DIR / f"{name}.rrd"
         print(f"hazviz run: no display; saving to {saved}", file=sys.stderr)

@@ -75,7 +75,7 @@ class RerunServer:
 
     host: str
     grpc_port: int
-    web_port: int
+    web_port: int | None  # None for the native viewer
     process: subprocess.Popen
     log_path: Path | None = None
     command: list[str] = field(default_factory=list)
@@ -86,8 +86,10 @@ class RerunServer:
         return f"rerun+http://{self.host}:{self.grpc_port}/proxy"
 
     @property
-    def web_url(self) -> str:
-        """The web viewer, already pointed at the gRPC proxy."""
+    def web_url(self) -> str | None:
+        """The web viewer, already pointed at the gRPC proxy (None for the native viewer)."""
+        if self.web_port is None:
+            return None
         return f"http://{self.host}:{self.web_port}/?url={quote(self.grpc_url, safe='')}"
 
     @property
@@ -147,12 +149,41 @@ def start(host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT, web_port
             out.close()
     server = RerunServer(host, grpc, web, process, Path(log_path) if log_path else None, cmd)
     atexit.register(server.stop)  # never leave a server behind when the caller forgets or crashes
+    _wait_listening(server, (grpc, web), timeout)
+    return server
+
+
+def start_native_viewer(host: str = DEFAULT_HOST, port: int = 9876, *, memory_limit: str | None = None,
+                        pick_free: bool = True, detach: bool = True, timeout: float = 20.0) -> RerunServer:
+    """Start rerun's native viewer (needs a display) with its gRPC server bound to ``host``
+    (``rr.spawn`` binds every interface) and wait until it listens.
+
+    Args:
+        memory_limit: ``--memory-limit`` of the viewer, e.g. ``"4GB"`` or ``"25%"``; oldest data is dropped.
+        detach: leave the viewer open when this process exits (it is the user's window); else
+            stop it at exit.
+    """
+    grpc = _free_port(host, port, pick_free, "rerun viewer", set())
+    cmd = [str(rerun_binary()), "--bind", host, "--port", str(grpc), "--hide-welcome-screen"]
+    if memory_limit:
+        cmd += ["--memory-limit", str(memory_limit)]
+    process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=detach)
+    viewer = RerunServer(host, grpc, None, process, None, cmd)
+    if not detach:
+        atexit.register(viewer.stop)
+    _wait_listening(viewer, (grpc,), timeout)
+    return viewer
+
+
+def _wait_listening(server: RerunServer, ports: tuple[int, ...], timeout: float) -> None:
     deadline = time.monotonic() + timeout
-    while not (_listening(host, grpc) and _listening(host, web)):
-        if process.poll() is not None:
-            raise ServerError(f"rerun server exited with code {process.returncode} before listening: {' '.join(cmd)}")
+    while not all(_listening(server.host, p) for p in ports):
+        if server.process.poll() is not None:
+            raise ServerError(f"rerun exited with code {server.process.returncode} before listening: "
+                              f"{' '.join(server.command)}")
         if time.monotonic() > deadline:
             server.stop()
-            raise ServerError(f"rerun server did not listen on {host}:{grpc} and :{web} within {timeout:.0f} s")
+            raise ServerError(f"rerun did not listen on {server.host} port(s) {', '.join(map(str, ports))} "
+                              f"within {timeout:.0f} s: {' '.join(server.command)}")
         time.sleep(0.1)
-    return server
