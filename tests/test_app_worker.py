@@ -66,6 +66,33 @@ def test_a_change_reruns_only_the_stages_it_affects(dataset):
     assert "planes" not in worker.status.result.cached
 
 
+def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_path):
+    import numpy as np
+
+    from test_detect_onnx import constant_model
+
+    out = np.zeros((1, 3, 6), np.float32)
+    out[0, 0] = (40, 40, 160, 160, 0.9, 1)   # flammable, in detector-input pixels
+    out[0, 1] = (200, 60, 280, 140, 0.5, 12)  # corrosive
+    model = constant_model(tmp_path / "tiny.onnx", out, input_shape=(1, 3, 320, 320),
+                           extra_meta={"layout": "xyxy_score_class", "imgsz": "[320, 320]"})
+    worker = AppWorker(dataset, Params().update({"detector.model": str(model), "detector.confidence": 0.3}))
+    worker.process_pending()
+    st = worker.status
+    assert st.note is None and str(st.result.model) == str(model)
+    n_tiles = len(st.result.tiles)
+    assert n_tiles > 0 and sum(map(len, st.result.tile_detections)) == 2 * n_tiles
+    geometry_runs = dict(worker.pipeline.stage_runs)
+
+    worker.update({"detector.confidence": 0.7})
+    worker.process_pending()
+    res = worker.status.result
+    assert {"cloud", "planes", "views", "tiles", "warps"} <= res.cached and "detect" not in res.cached
+    assert sum(map(len, res.tile_detections)) == n_tiles  # only the 0.9 box passes 0.7
+    assert all(worker.pipeline.stage_runs[s] == geometry_runs[s] for s in ("cloud", "planes", "tiles", "warps"))
+    assert "detections" in worker.status.markdown()
+
+
 def test_invalid_values_are_refused_and_the_state_kept(dataset):
     worker = AppWorker(dataset)
     with pytest.raises(ParamError, match="cloud.depth_min"):

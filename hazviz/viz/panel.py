@@ -192,6 +192,7 @@ class Panel:
         self.specs = {spec.key: spec for spec in declarations()}
         self._syncing = threading.local()  # set while the panel itself writes handle values
         self._player: threading.Thread | None = None
+        self._frame_seen = worker.frame  # the frame the panel last requested or showed
         self._play_stop = threading.Event()
         gui = server.gui
         n = max(worker.n_frames, 1)
@@ -261,6 +262,7 @@ class Panel:
         if self._quiet():
             return
         index = self.worker.set_frame(int(round(self.frame_slider.value)))
+        self._frame_seen = index
         self._write(self.jump, index)
 
     def _set_frame_control(self, index: int) -> None:
@@ -351,9 +353,11 @@ class Panel:
     def show(self, status: Status) -> None:
         """Worker listener: the status line, the frame controls and the scene."""
         self.status.content = status.markdown()
-        if status.requested.frame != int(self.frame_slider.value):
-            self._write(self.frame_slider, status.requested.frame)
-            self._write(self.jump, status.requested.frame)
+        frame = status.requested.frame
+        if frame != self._frame_seen:  # moved by code, not by the frame controls: follow it
+            self._frame_seen = frame
+            self._write(self.frame_slider, frame)
+            self._write(self.jump, frame)
         if self.scene is not None and status.result is not None:
             try:
                 self.scene.show(status.result)
