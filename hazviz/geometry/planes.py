@@ -6,9 +6,9 @@ ground or ceiling (``|n . up| >= ground_threshold``, up = the camera's -y) is ke
 the others are split into connected regions of the image, so two boards at the same depth stay
 two planes, and each region large enough becomes a plane of its own.
 
-RANSAC is our own vectorised numpy version: every hypothesis is scored at once on a fixed
-random subsample, the few best are re-scored on all points, and the winner is refitted by least
-squares. It runs from ``numpy.random.default_rng(seed)``, so it is deterministic, unlike
+RANSAC is our own vectorised numpy version: every hypothesis is scored at once on a small
+random subsample, the best ones on a larger one, the last few on (nearly) all points, and the
+winner is refitted by least squares. It runs from ``numpy.random.default_rng(seed)``, so it is deterministic, unlike
 Open3D's legacy ``segment_plane`` under two OpenMP threads (``examples/bench_geometry.py``
 compares the two).
 """
@@ -24,9 +24,9 @@ from hazviz.geometry.cloud import Cloud
 from hazviz.params import PlaneParams
 
 UP = np.array([0.0, -1.0, 0.0])  # the camera's -y axis (OpenCV frame: y points down)
-SCORE_SAMPLE = 1024  # points on which all hypotheses are scored
+# Preemptive RANSAC scoring rounds: (points sampled, hypotheses that survive the round).
+SCORE_ROUNDS = ((192, 40), (1536, 4), (16384, 1))
 FIT_SAMPLE = 8192  # most points a least-squares refit uses (an even subsample beyond)
-RESCORE_TOP = 4  # best hypotheses re-scored on every point
 RESIDUE_BAND = 2.5  # points this many thresholds off a peeled plane, inside its region, are its noise
 SOR_OFFSETS = 24  # image-neighbour offsets used by the statistical outlier removal
 
@@ -168,17 +168,20 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
         return None
     normals = (normals[ok] / norms[ok, None]).astype(np.float32)
     offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0].astype(np.float32))
-    sample = points[rng.choice(m, SCORE_SAMPLE, replace=False)] if m > SCORE_SAMPLE else points
-    counts = np.zeros(len(normals), np.int64)
-    chunk = max(1, 2_000_000 // len(sample))  # bounds the (sample, hypotheses) matrix to ~16 MB
-    for i in range(0, len(normals), chunk):
-        counts[i:i + chunk] = (_plane_distances(sample, normals[i:i + chunk], offsets[i:i + chunk]) <= threshold).sum(axis=0)
-    top = np.argsort(-counts, kind="stable")[:RESCORE_TOP]
-    if m > SCORE_SAMPLE:
-        full = (_plane_distances(points, normals[top], offsets[top]) <= threshold).sum(axis=0)
-        best = top[int(np.argmax(full))]
-    else:
-        best = top[0]
+    # Preemptive scoring: every hypothesis on a few points, the best ones on more, the last few on
+    # (up to FULL_SCORE of) all. Each round's sample is drawn from the generator, so it is deterministic.
+    keep = np.arange(len(normals))
+    for size, survivors in SCORE_ROUNDS:
+        sample = points[rng.choice(m, size, replace=False)] if m > size else points
+        counts = np.zeros(len(keep), np.int64)
+        chunk = max(1, 2_000_000 // len(sample))  # bounds the (sample, hypotheses) matrix to ~16 MB
+        for i in range(0, len(keep), chunk):
+            part = keep[i:i + chunk]
+            counts[i:i + chunk] = (_plane_distances(sample, normals[part], offsets[part]) <= threshold).sum(axis=0)
+        keep = keep[np.argsort(-counts, kind="stable")[:survivors]]
+        if m <= size:
+            break
+    best = keep[0]
     return normals[best], float(offsets[best])
 
 
