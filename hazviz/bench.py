@@ -1,0 +1,233 @@
+"""``hazviz bench``: per-stage timings at default parameters beside the paper-faithful configuration.
+
+Both configurations run on the same frames in one process, interleaved frame by frame, so the
+ratio is measured under the same machine load. Every measurement clears the pipeline cache first:
+these are cold per-frame costs, not cache hits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+
+# JSON stage name -> pipeline stage name. "logging" is timed here, not in the pipeline.
+BENCH_STAGES = {"cloud": "cloud", "planes": "planes", "views": "views", "tiles": "tiles", "warps": "warps",
+                "detector": "detect", "merge": "merge"}
+END_TO_END_STAGES = tuple(BENCH_STAGES.values())
+
+
+def percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": float("nan"), "p95": float("nan")}
+    a = np.asarray(values, np.float64)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3)}
+
+
+@dataclass
+class ConfigTimings:
+    """Timings of one parameter configuration over all measured frames."""
+
+    stages: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in BENCH_STAGES})
+    rectify: list[float] = field(default_factory=list)
+    end_to_end: list[float] = field(default_factory=list)
+    tiles: list[int] = field(default_factory=list)
+
+    def add(self, timings_ms: dict[str, float], n_tiles: int) -> None:
+        for name, stage in BENCH_STAGES.items():
+            if stage in timings_ms:
+                self.stages[name].append(timings_ms[stage])
+        self.rectify.append(sum(timings_ms[s] for s in RECTIFY_STAGES))
+        self.end_to_end.append(sum(timings_ms.get(s, 0.0) for s in END_TO_END_STAGES))
+        self.tiles.append(n_tiles)
+
+
+def _measure(pipeline: Pipeline, frame: Any, params: Params, out: ConfigTimings) -> Any:
+    pipeline.clear()
+    result = pipeline.run(frame, params)
+    out.add(result.timings_ms, len(result.tiles))
+    return result
+
+
+def _time_logging(results: list[Any], categories: dict[int, str]) -> tuple[list[float], float]:
+    """ms per frame to log a FrameResult into an in-memory rerun recording, and its MB per frame."""
+    import rerun as rr
+
+    from hazviz.viz.rerun_log import log_frame, log_static
+
+    rec = rr.RecordingStream("hazviz-bench", recording_id="bench")
+    sink = rec.memory_recording()  # keep a reference: a dropped MemorySink discards what is logged
+    log_static(rec, categories)
+    times = []
+    for i, result in enumerate(results):
+        rec.set_time("frame", sequence=i)
+        t0 = time.perf_counter()
+        log_frame(rec, result)
+        times.append((time.perf_counter() - t0) * 1e3)
+    rec.flush()
+    return times, len(sink.drain_as_bytes()) / 1e6 / max(len(results), 1)
+
+
+def _time_detector(detector: Any, result: Any, repeat: int) -> dict[str, Any]:
+    """Detector alone: one tile, a batch of the frame's tiles, and the raw image for the baseline."""
+    p = result.params.detector
+    tiles = list(result.tile_images) or [np.zeros((320, 320, 3), np.uint8)]
+    out: dict[str, Any] = {}
+
+    def timed(fn) -> list[float]:
+        fn()  # warm
+        ts = []
+        for _ in range(max(repeat, 5)):
+            t0 = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t0) * 1e3)
+        return ts
+
+    from hazviz.detect.merge import detect_baseline
+
+    out["per_tile_single_ms"] = percentiles(timed(lambda: detector.detect(tiles[:1], p.confidence, p.nms_iou)))
+    batch = timed(lambda: detector.detect(tiles, p.confidence, p.nms_iou))
+    out["per_tile_batched_ms"] = percentiles([t / len(tiles) for t in batch])
+    out["batch_tiles"] = len(tiles)
+    out["raw_image_ms"] = percentiles(timed(lambda: detect_baseline(detector, result.frame.rgb, p)))
+    out["raw_image_size"] = p.baseline_size
+    return out
+
+
+def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_loader: Any = None,
+              app_latency: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Benchmark ``frames`` frames ``repeat`` times each; returns the JSON report (see the module docstring)."""
+    from tqdm import tqdm
+
+    paper = Params.load("paper").update({"detector.model": params.detector.model,
+                                         "detector.confidence": params.detector.confidence,
+                                         "detector.nms_iou": params.detector.nms_iou})
+    # The baseline is not part of either configuration's end-to-end time; bench times it alone.
+    params = params.update({"detector.baseline": False})
+    paper = paper.update({"detector.baseline": False})
+    pipeline = Pipeline(params, detector=detector_loader)
+    default_t, paper_t = ConfigTimings(), ConfigTimings()
+    n = min(frames, len(dataset))
+    indices = np.linspace(0, len(dataset) - 1, n).round().astype(int) if n else []
+    results = []
+    loaded = [dataset[int(i)] for i in indices]
+    if loaded:
+        pipeline.run(loaded[0], params)  # warm-up: model load, first-session costs, allocator
+    for frame in tqdm(loaded, desc="bench", unit="frame", disable=not progress, file=sys.stderr):
+        for _ in range(repeat):
+            result = _measure(pipeline, frame, params, default_t)
+            _measure(pipeline, frame, paper, paper_t)
+        results.append(result)
+
+    stages_ms = {name: percentiles(v) for name, v in default_t.stages.items() if v}
+    report: dict[str, Any] = {
+        "frames": n,
+        "repeat": repeat,
+        "image_size": list(loaded[0].size) if loaded else None,
+        "stages_ms": stages_ms,
+        "rectify_ms_p50": percentiles(default_t.rectify)["p50"],
+        "end_to_end_ms_p50": percentiles(default_t.end_to_end)["p50"],
+        "tiles_p50": float(np.median(default_t.tiles)) if default_t.tiles else 0.0,
+        "peak_rss_mb": 0.0,
+        "paper_faithful": {
+            "rectify_ms_p50": percentiles(paper_t.rectify)["p50"],
+            "end_to_end_ms_p50": percentiles(paper_t.end_to_end)["p50"],
+            "stages_ms": {name: percentiles(v) for name, v in paper_t.stages.items() if v},
+            "tiles_p50": float(np.median(paper_t.tiles)) if paper_t.tiles else 0.0,
+        },
+    }
+    report["speedup_rectify"] = _ratio(report["paper_faithful"]["rectify_ms_p50"], report["rectify_ms_p50"])
+    report["speedup_end_to_end"] = _ratio(report["paper_faithful"]["end_to_end_ms_p50"], report["end_to_end_ms_p50"])
+    if results:
+        log_ms, mb_per_frame = _time_logging(results, dataset.categories)
+        report["stages_ms"]["logging"] = percentiles(log_ms)
+        report["recording_mb_per_frame"] = round(mb_per_frame, 3)
+        detector = pipeline.detector(params)
+        if detector is not None:
+            report["detector"] = _time_detector(detector, results[len(results) // 2], repeat)
+    if app_latency and loaded:
+        from hazviz.viz.worker import measure_latency
+
+        report["app_latency_ms"] = measure_latency(dataset, params, detector_loader=detector_loader)
+    report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    return report
+
+
+def _ratio(slow: float, fast: float) -> float:
+    return round(slow / fast, 2) if fast and np.isfinite(fast) and np.isfinite(slow) else float("nan")
+
+
+def format_report(report: dict[str, Any]) -> str:
+    pf = report["paper_faithful"]
+    lines = [f"hazviz bench: {report['frames']} frames x {report['repeat']} repeats at "
+             f"{'x'.join(map(str, report['image_size'] or []))}, cold cache, median (p95) ms",
+             "", f"{'stage':<10} {'default':>18} {'paper-faithful':>18}"]
+    for name in list(BENCH_STAGES) + ["logging"]:
+        d = report["stages_ms"].get(name)
+        p = pf["stages_ms"].get(name)
+        fmt = lambda s: f"{s['p50']:8.2f} ({s['p95']:7.2f})" if s else f"{'-':>18}"
+        lines.append(f"{name:<10} {fmt(d):>18} {fmt(p):>18}")
+    lines += ["",
+              f"rectify (cloud..warps)  {report['rectify_ms_p50']:8.2f} ms   paper-faithful {pf['rectify_ms_p50']:9.2f} ms"
+              f"   speed-up {report['speedup_rectify']}x",
+              f"end to end (+det+merge) {report['end_to_end_ms_p50']:8.2f} ms   paper-faithful {pf['end_to_end_ms_p50']:9.2f} ms"
+              f"   speed-up {report['speedup_end_to_end']}x",
+              f"tiles per frame (p50)   {report['tiles_p50']:g} (paper-faithful {pf['tiles_p50']:g})",
+              f"peak RSS                {report['peak_rss_mb']} MB"]
+    if "recording_mb_per_frame" in report:
+        lines.append(f"recording size          {report['recording_mb_per_frame']} MB per frame")
+    det = report.get("detector")
+    if det:
+        lines.append(f"detector alone          {det['per_tile_single_ms']['p50']:.2f} ms/tile single, "
+                     f"{det['per_tile_batched_ms']['p50']:.2f} ms/tile in a batch of {det['batch_tiles']}, "
+                     f"{det['raw_image_ms']['p50']:.2f} ms per raw image at {det['raw_image_size']} px")
+    lat = report.get("app_latency_ms")
+    if lat:
+        for kind, v in lat.items():
+            if isinstance(v, dict) and "p50" in v:
+                lines.append(f"app latency ({kind}){'':<4} p50 {v['p50']:.1f} ms, p95 {v['p95']:.1f} ms")
+    return "\n".join(lines)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
+    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
+    parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
+    parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
+    parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    parser.add_argument("--no-detector", action="store_true", help="geometry only")
+    parser.add_argument("--no-app-latency", action="store_true", help="skip the app latency measurement")
+    add_cli_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hazviz.data.dataset import Dataset
+
+    params = from_cli(args)
+    if args.model:
+        params = params.update({"detector.model": args.model})
+    dataset = Dataset(args.dataset)
+    loader = None
+    if not args.no_detector:
+        from hazviz.detect.onnx import load_detector
+
+        load_detector(params.detector.model)  # fail early, naming the file, before minutes of timing
+        loader = load_detector
+    report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=loader,
+                       app_latency=not args.no_app_latency)
+    print(format_report(report))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
+    return 0
