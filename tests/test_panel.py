@@ -14,7 +14,8 @@ import viser
 
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
-from hazviz.params import Params, declarations
+from hazviz.cli import build_parser
+from hazviz.params import Params, declarations, from_cli
 from hazviz.viz.panel import STAGE_FOLDERS, Panel, control_label, gui_value, uses_slider
 from hazviz.viz.worker import AppWorker
 
@@ -107,7 +108,12 @@ def test_save_load_and_reset_buttons(server, dataset, tmp_path):
     panel.controls["planes.distance_threshold"].value = 0.03 if Params().planes.distance_threshold != 0.03 else 0.05
     panel.controls["tiles.cover"].value = "original"
     panel.save_button.value = True
-    assert Params.load(tmp_path / "tuned.toml") == worker.params  # what every --params reads
+    assert Params.load(tmp_path / "tuned.toml") == worker.params
+    for command in ("run", "eval", "sweep", "bench", "app"):  # every command's --params reads it
+        argv = [command, str(dataset.root), "--params", str(tmp_path / "tuned.toml")]
+        argv += ["--grid", "tiles.overlap=0.25"] if command == "sweep" else []
+        args, _ = build_parser(only=command).parse_known_args(argv)
+        assert from_cli(args) == worker.params, command
     rev = worker.status.requested.revision
 
     panel.reset_button.value = True
@@ -124,6 +130,24 @@ def test_save_load_and_reset_buttons(server, dataset, tmp_path):
     panel.params_path.value = str(tmp_path / "bad.toml")
     panel.load_button.value = True
     assert "tiles.overlap" in panel.message.content and worker.params.tiles.overlap == 0.75
+
+
+def test_play_steps_through_the_frames_and_stops(server, dataset):
+    with AppWorker(dataset) as worker:
+        panel = Panel(server, worker, scene=False)
+        seen = set()
+        worker.add_listener(lambda st: seen.add(st.shown.frame) if st.shown else None)
+        panel.fps.value = 30.0
+        panel.play.value = True
+        deadline = time.monotonic() + 60
+        while len(seen) < len(dataset) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        panel.play.value = False
+        panel._player.join(10)
+        assert seen == set(range(len(dataset))) and not panel._player.is_alive()
+        frame = worker.frame
+        time.sleep(0.3)
+        assert worker.frame == frame and panel.frame_slider.value == frame
 
 
 def test_export_button_writes_a_recording(server, dataset, tmp_path):

@@ -293,11 +293,11 @@ class Panel:
 
     def save(self, path: str | Path) -> Path | None:
         try:
-            written = self.worker.params.save(Path(path).expanduser())
+            written = self.worker.params.save(Path(path).expanduser()).resolve()
         except OSError as exc:
             self.say(f"**save failed:** {path}: {exc.strerror or exc}")
             return None
-        self.say(f"saved to `{written}`; batch-run with `hazviz run --params {written}`")
+        self.say(f"saved to `{written}`; batch-run with `hazviz run {self.worker.dataset.root} --params {written}`")
         return written
 
     def load(self, path: str | Path) -> Params | None:
