@@ -91,6 +91,7 @@ def test_setting_a_handle_value_fires_its_callback_into_the_worker(server, datas
     assert res.params.view.virtual_distance == 2.05
     assert f"{len(res.tiles)} tiles" in panel.status.content and "rev 4" in panel.status.content
     assert len(panel.scene.virtual) == len(res.views) > 0
+    assert panel.tiles_preview.image.shape[0] == 80 * -(-min(len(res.tiles), 12) // 4)
 
 
 def test_an_invalid_value_is_refused_and_the_control_reset(server, dataset):
@@ -206,7 +207,7 @@ def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset):
             return rss_mb(), tracemalloc.get_traced_memory()[0] / 2**20
 
         tracemalloc.start()  # numpy arrays report to it: a kept result per change would show at once
-        fire(200)  # warm-up: allocator pools, viser's message buffers
+        fire(100)  # warm-up: allocator pools, viser's message buffers
         assert worker.wait_idle(120)
         before = settle()
         runs = worker.status.processed

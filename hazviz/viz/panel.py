@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import viser
 import viser.transforms as vtf
@@ -42,7 +43,9 @@ MAX_SLIDER_STEPS = 1000  # above this a slider cannot hit single steps: use a nu
 PLANE_COLORS = np.array([(230, 60, 60), (60, 160, 230), (90, 200, 90), (240, 180, 40), (180, 90, 220),
                          (40, 200, 190), (240, 120, 180), (150, 150, 60)], np.uint8)
 UNASSIGNED_COLOR = (150, 150, 150)
-MAX_SCENE_POINTS = 60_000  # the viser cloud is an overview; the full cloud goes to rerun
+MAX_SCENE_POINTS = 60_000
+TILE_THUMB = 80  # px per tile in the panel's tile preview
+MAX_PREVIEW_TILES = 12  # the viser cloud is an overview; the full cloud goes to rerun
 
 
 def control_label(spec: ParamSpec) -> str:
@@ -101,6 +104,20 @@ def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
                           step=None if spec.step is None else cast(spec.step), hint=hint)
 
 
+def tile_mosaic(tile_images: np.ndarray, cols: int = 4) -> np.ndarray:
+    """(T, h, w, 3) tiles -> one small RGB mosaic for the panel (first MAX_PREVIEW_TILES tiles)."""
+    tiles = [cv2.resize(t, (TILE_THUMB, TILE_THUMB), interpolation=cv2.INTER_AREA)
+             for t in np.asarray(tile_images)[:MAX_PREVIEW_TILES]]
+    if not tiles:
+        return np.zeros((TILE_THUMB, TILE_THUMB, 3), np.uint8)
+    rows = -(-len(tiles) // cols)
+    mosaic = np.full((rows * TILE_THUMB, min(cols, len(tiles)) * TILE_THUMB, 3), 40, np.uint8)
+    for i, t in enumerate(tiles):
+        r, c = divmod(i, cols)
+        mosaic[r * TILE_THUMB:(r + 1) * TILE_THUMB, c * TILE_THUMB:(c + 1) * TILE_THUMB] = t
+    return mosaic
+
+
 class SceneView:
     """The viser 3D scene: cloud coloured by plane, plane outlines, camera and virtual cameras.
 
@@ -118,6 +135,7 @@ class SceneView:
                 client.camera.look_at = (0.0, 0.0, 1.8)
         scene.add_frame("/camera_axes", axes_length=0.15, axes_radius=0.005)
         self.camera = None
+        self._camera_frame: str | None = None
         self.cloud = None
         self.outlines = None
         self.virtual: list[Any] = []
@@ -130,9 +148,13 @@ class SceneView:
         frame, cloud, planes = result.frame, result.cloud, result.planes
         w, h = frame.size
         fov = 2 * math.atan(h / (2 * frame.K[1, 1]))
-        if self.camera is None:
+        if self._camera_frame != frame.key:  # the frustum carries a thumbnail of the frame
+            self._camera_frame = frame.key
+            thumb = cv2.resize(frame.rgb, (160, max(1, round(160 * h / w))), interpolation=cv2.INTER_AREA)
+            if self.camera is not None:
+                self.camera.remove()
             self.camera = self.scene.add_camera_frustum("/camera", fov=fov, aspect=w / h, scale=0.25,
-                                                        color=(30, 30, 30))
+                                                        color=(30, 30, 30), image=thumb, format="jpeg")
         pts, labels = cloud.points, planes.labels
         if len(pts) > MAX_SCENE_POINTS:
             keep = np.linspace(0, len(pts) - 1, MAX_SCENE_POINTS).astype(np.int64)
@@ -193,11 +215,14 @@ class Panel:
         self._syncing = threading.local()  # set while the panel itself writes handle values
         self._player: threading.Thread | None = None
         self._frame_seen = worker.frame  # the frame the panel last requested or showed
+        self._previewed: FrameResult | None = None
         self._play_stop = threading.Event()
         gui = server.gui
         n = max(worker.n_frames, 1)
         self.status = gui.add_markdown("**status:** starting…")
         self.message = gui.add_markdown("")
+        self.tiles_preview = gui.add_image(np.zeros((TILE_THUMB, TILE_THUMB, 3), np.uint8), label="tiles",
+                                           format="jpeg")
         with gui.add_folder("Frame"):
             self.frame_slider = gui.add_slider("frame", min=0, max=max(n - 1, 1), step=1, initial_value=worker.frame,
                                                hint=f"frame index, 0–{n - 1}", disabled=n < 2)
@@ -358,6 +383,9 @@ class Panel:
             self._frame_seen = frame
             self._write(self.frame_slider, frame)
             self._write(self.jump, frame)
+        if status.result is not None and status.result is not self._previewed:
+            self._previewed = status.result
+            self.tiles_preview.image = tile_mosaic(status.result.tile_images)
         if self.scene is not None and status.result is not None:
             try:
                 self.scene.show(status.result)
