@@ -11,6 +11,7 @@ Each stage is timed on its own (the pipeline's cache is bypassed), repeated ``--
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,23 +37,31 @@ def rendered_frame(yaw: float):
     return scenes.frame(rgb, depth, K)
 
 
-def timed(fn, repeat: int):
-    times, value = [], None
+CPU_MS: dict[str, float] = {}  # per stage: median CPU ms of this process (all its threads)
+MIN_MS: dict[str, float] = {}  # per stage: fastest wall ms (what an idle machine would give)
+
+
+def timed(fn, repeat: int, name: str = ""):
+    """(value, median wall ms); the median CPU ms goes to CPU_MS[name]."""
+    times, cpu, value = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         value = fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    if name:
+        CPU_MS[name], MIN_MS[name] = float(np.median(cpu)), float(np.min(times))
     return value, float(np.median(times))
 
 
 def bench(frame, params: Params, repeat: int) -> dict[str, float]:
     ms: dict[str, float] = {}
-    cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat)
-    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes), repeat)
+    cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat, "cloud")
+    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes), repeat, "planes")
     views, ms["views"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view)
-                                             for i in planes.accepted), repeat)
-    tiles, ms["tiles"] = timed(lambda: make_tiles(views, frame.size, params.tiles), repeat)
-    _, ms["warps"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat)
+                                             for i in planes.accepted), repeat, "views")
+    tiles, ms["tiles"] = timed(lambda: make_tiles(views, frame.size, params.tiles), repeat, "tiles")
+    _, ms["warps"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat, "warps")
     print(f"cloud {len(cloud)} points; {len(planes.accepted)} planes accepted of {len(planes.planes)}"
           f"{' (' + planes.reason + ')' if planes.reason else ''}; {len(tiles)} tiles"
           f"{f' (capped from {tiles.requested})' if tiles.capped else ''}")
@@ -97,11 +106,14 @@ def main() -> None:
     args = parser.parse_args()
     params = Params.load(args.params) if args.params else Params()
     frame = Dataset(args.dataset)[args.frame] if args.dataset else rendered_frame(args.yaw)
-    print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'}, median of {args.repeat}")
+    print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'}, median of {args.repeat}; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ms = bench(frame, params, args.repeat)
+    print(f"  {'stage':<7} {'median':>9} {'min':>9} {'cpu':>9}   (ms; median and min wall, median CPU)")
     for stage, value in ms.items():
-        print(f"  {stage:<7} {value:8.2f} ms")
-    print(f"  {'total':<7} {sum(ms.values()):8.2f} ms  (cloud + planes + views + tiles + warps)")
+        print(f"  {stage:<7} {value:9.2f} {MIN_MS[stage]:9.2f} {CPU_MS[stage]:9.2f}")
+    print(f"  {'total':<7} {sum(ms.values()):9.2f} {sum(MIN_MS.values()):9.2f} {sum(CPU_MS.values()):9.2f}"
+          "   cloud + planes + views + tiles + warps")
     if args.open3d:
         compare_open3d(frame, params, args.repeat)
 

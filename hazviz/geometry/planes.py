@@ -87,6 +87,7 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
     if n_points < 3:
         return PlaneSet((), labels, f"only {n_points} point{'s' if n_points != 1 else ''} with valid depth")
     points = np.ascontiguousarray(cloud.points, np.float32)
+    grid = _Grid(cloud)
     rng = np.random.default_rng(params.seed)
     remaining = np.arange(n_points)
     planes: list[Plane] = []
@@ -112,24 +113,24 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
         if len(inliers) < params.min_inliers:
             stop = f"the best remaining plane has {len(inliers)} inliers, fewer than min_inliers={params.min_inliers}"
             break
-        remaining = remaining[~(on_plane | _noise_residue(cloud, inliers, remaining, dist, params.distance_threshold))]
+        remaining = remaining[~(on_plane | _noise_residue(grid, inliers, remaining, dist, params.distance_threshold))]
         if _is_ground(normal, params.ground_threshold):
             labels[inliers] = len(planes)
-            planes.append(_make_plane(cloud, inliers, normal, rejected="ground"))
+            planes.append(_make_plane(cloud, grid, inliers, normal, rejected="ground"))
             continue
-        regions = _split_regions(cloud, inliers) if params.split_regions else [inliers]
+        regions = _split_regions(grid, inliers, params.min_inliers) if params.split_regions else [inliers]
         for region in regions:
             if n_accepted >= params.max_planes:
                 break
             if params.outlier_removal:
-                region = _statistical_outliers_removed(cloud, region, params.sor_neighbors, params.sor_sigma)
+                region = _statistical_outliers_removed(cloud, grid, region, params.sor_neighbors, params.sor_sigma)
             if len(region) < params.min_inliers:
                 continue
             normal, _ = _fit_plane(points[region])
             # A region's own fit can turn out ground where the peeled plane as a whole was not.
             ground = _is_ground(normal, params.ground_threshold)
             labels[region] = len(planes)
-            planes.append(_make_plane(cloud, region, normal, rejected="ground" if ground else None))
+            planes.append(_make_plane(cloud, grid, region, normal, rejected="ground" if ground else None))
             n_accepted += not ground
     reason = None
     if n_accepted == 0:
@@ -199,10 +200,10 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(-normal @ centroid)
 
 
-def _make_plane(cloud: Cloud, inliers: np.ndarray, normal: np.ndarray, rejected: str | None = None) -> Plane:
+def _make_plane(cloud: Cloud, grid: _Grid, inliers: np.ndarray, normal: np.ndarray, rejected: str | None = None) -> Plane:
     centroid = cloud.points[inliers].mean(axis=0).astype(np.float64)  # float32 pairwise sums are exact enough
     # The hull's vertices lie on the region's outline in the image, so only those points are hulled.
-    outline = cloud.points[_on_outline(cloud, inliers)].astype(np.float64)
+    outline = cloud.points[_on_outline(grid, inliers)].astype(np.float64)
     return Plane(normal=normal, offset=float(-normal @ centroid), centroid=centroid, inliers=inliers,
                  polygon=_hull_polygon(outline, normal, centroid), rejected=rejected)
 
@@ -228,22 +229,28 @@ def _hull_polygon(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) 
     return centroid + hull[:, :1] * e1 + hull[:, 1:] * e2
 
 
-def _grid_mask(cloud: Cloud, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cloud points ``idx`` marked on the stride grid: (mask (rows, cols) uint8, rows (M,), cols (M,))."""
-    rows = cloud.pixels[idx, 1] // cloud.stride
-    cols = cloud.pixels[idx, 0] // cloud.stride
-    if cloud.grid_shape[0]:
-        shape = cloud.grid_shape
-    else:  # a Cloud built by hand: the grid spanned by all its pixels
-        shape = (int(cloud.pixels[:, 1].max()) // cloud.stride + 1, int(cloud.pixels[:, 0].max()) // cloud.stride + 1)
-    mask = np.zeros(shape, np.uint8)
-    mask[rows, cols] = 1
-    return mask, rows, cols
+class _Grid:
+    """Each cloud point's cell on the stride grid, computed once per :func:`find_planes`."""
+
+    def __init__(self, cloud: Cloud):
+        self.rows = (cloud.pixels[:, 1] // cloud.stride).astype(np.intp)
+        self.cols = (cloud.pixels[:, 0] // cloud.stride).astype(np.intp)
+        if cloud.grid_shape[0]:
+            self.shape = tuple(cloud.grid_shape)
+        else:  # a Cloud built by hand: the grid its pixels span
+            self.shape = (int(self.rows.max()) + 1, int(self.cols.max()) + 1) if len(self.rows) else (1, 1)
+
+    def mask(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points ``idx`` (M,) marked on the grid: (mask (rows, cols) uint8, rows (M,), cols (M,))."""
+        rows, cols = self.rows[idx], self.cols[idx]
+        mask = np.zeros(self.shape, np.uint8)
+        mask[rows, cols] = 1
+        return mask, rows, cols
 
 
-def _on_outline(cloud: Cloud, idx: np.ndarray) -> np.ndarray:
+def _on_outline(grid: _Grid, idx: np.ndarray) -> np.ndarray:
     """The points of ``idx`` (M,) whose grid cell has an empty 8-neighbour: the region's outline."""
-    mask, rows, cols = _grid_mask(cloud, idx)
+    mask, rows, cols = grid.mask(idx)
     kernel = np.ones((3, 3), np.uint8)
     # Closing first, so the holes that dropouts and noise leave inside do not count as outline.
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel) | mask
@@ -252,7 +259,7 @@ def _on_outline(cloud: Cloud, idx: np.ndarray) -> np.ndarray:
     return idx[edge] if edge.sum() >= 3 else idx
 
 
-def _noise_residue(cloud: Cloud, inliers: np.ndarray, candidates: np.ndarray, dist: np.ndarray,
+def _noise_residue(grid: _Grid, inliers: np.ndarray, candidates: np.ndarray, dist: np.ndarray,
                    threshold: float) -> np.ndarray:
     """Mask (K,) of the ``candidates`` (K,) that are depth noise of the plane just peeled.
 
@@ -264,20 +271,20 @@ def _noise_residue(cloud: Cloud, inliers: np.ndarray, candidates: np.ndarray, di
     near = (dist > threshold) & (dist <= RESIDUE_BAND * threshold)
     if not near.any():
         return near
-    mask, _, _ = _grid_mask(cloud, inliers)
+    mask, _, _ = grid.mask(inliers)
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     idx = candidates[near]
-    near[near] = closed[cloud.pixels[idx, 1] // cloud.stride, cloud.pixels[idx, 0] // cloud.stride] > 0
+    near[near] = closed[grid.rows[idx], grid.cols[idx]] > 0
     return near
 
 
-def _split_regions(cloud: Cloud, inliers: np.ndarray) -> list[np.ndarray]:
-    """Connected regions of the inliers in the image, largest first; each (M_i,) int64 indices.
+def _split_regions(grid: _Grid, inliers: np.ndarray, min_size: int = 1) -> list[np.ndarray]:
+    """Connected regions of at least ``min_size`` inliers in the image, largest first; each (M_i,) indices.
 
     A 3x3 closing bridges the holes that noise and dropouts leave; voxel-thinned clouds are
     sparser on the grid, so the closing grows with their local density on it.
     """
-    mask, rows, cols = _grid_mask(cloud, inliers)
+    mask, rows, cols = grid.mask(inliers)
     # Local density: the share of occupied cells around each occupied cell (about 1 on a full grid).
     density = float(cv2.boxFilter(mask.astype(np.float32), -1, (5, 5))[rows, cols].mean())
     gap = int(np.clip(round(1 / np.sqrt(max(density, 1e-3))), 1, 8))
@@ -285,14 +292,13 @@ def _split_regions(cloud: Cloud, inliers: np.ndarray) -> list[np.ndarray]:
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel) | mask
     n_labels, grid_labels = cv2.connectedComponents(closed, connectivity=8)
     point_labels = grid_labels[rows, cols]
-    order = np.argsort(point_labels, kind="stable")
-    bounds = np.searchsorted(point_labels[order], np.arange(1, n_labels + 1))
-    regions = [inliers[order[a:b]] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-    regions.sort(key=len, reverse=True)
-    return regions
+    sizes = np.bincount(point_labels, minlength=n_labels)
+    # Noise leaves many specks; only the regions that can become planes are gathered.
+    big = [int(label) for label in np.argsort(-sizes, kind="stable") if sizes[label] >= max(1, min_size)]
+    return [inliers[point_labels == label] for label in big]
 
 
-def _statistical_outliers_removed(cloud: Cloud, idx: np.ndarray, neighbors: int, sigma: float) -> np.ndarray:
+def _statistical_outliers_removed(cloud: Cloud, grid: _Grid, idx: np.ndarray, neighbors: int, sigma: float) -> np.ndarray:
     """Statistical outlier removal on the points ``idx`` (M,) -> the kept subset, sorted.
 
     As Open3D's ``remove_statistical_outlier``: drop points whose mean distance to their
@@ -302,13 +308,13 @@ def _statistical_outliers_removed(cloud: Cloud, idx: np.ndarray, neighbors: int,
     """
     if len(idx) < 3:
         return idx
-    mask, rows, cols = _grid_mask(cloud, idx)
-    grid = np.full(mask.shape + (3,), np.nan, np.float32)
-    grid[rows, cols] = cloud.points[idx]
+    rows, cols = grid.rows[idx], grid.cols[idx]
+    xyz = np.full(grid.shape + (3,), np.nan, np.float32)
+    xyz[rows, cols] = cloud.points[idx]
     radius = max(1, int(round(np.sqrt(neighbors + 1) / 2)))
     offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1) if dy or dx]
     step = max(1, len(offsets) // SOR_OFFSETS)
-    pad = np.pad(grid, ((radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
+    pad = np.pad(xyz, ((radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
     total = np.zeros(len(idx), np.float64)
     count = np.zeros(len(idx), np.int64)
     for dy, dx in offsets[::step]:

@@ -176,7 +176,7 @@ def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
     summed area the view is warped once over that union and the tiles are cut out of it.
     """
     w, h = tiles.size
-    out = np.zeros((len(tiles), h, w, 3), np.uint8)
+    out = np.empty((len(tiles), h, w, 3), np.uint8)  # every tile is written below
     by_view: dict[int, list[Tile]] = {}
     for t in tiles.tiles:
         by_view.setdefault(t.view, []).append(t)
