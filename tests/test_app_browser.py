@@ -16,10 +16,10 @@ import pytest
 from rerun.chunk import RrdReader
 
 from app_scene import write_dataset
-from hazviz.params import Params
+from hazviz.params import Params, spec_for
 from hazviz.viz.app import start_app
 from hazviz.viz.panel import control_label
-from hazviz.params import spec_for
+from hazviz.viz.rerun_log import METRICS
 from hazviz.viz.rerun_sink import APP_LOG
 
 CHROMIUM = "/usr/bin/chromium"
@@ -96,12 +96,19 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
         app.close()
 
     # the new result reached rerun: frame 1, revision 5, with the tile count the pipeline produced
-    logged = []
+    logged, tile_counts = [], {}
     for chunk in RrdReader(str(record)).stream():
-        if chunk.entity_path == APP_LOG and not chunk.is_static:
-            rb = chunk.to_record_batch()
+        if chunk.is_static:
+            continue
+        rb = chunk.to_record_batch()
+        if chunk.entity_path == APP_LOG:
             logged += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
                           [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
+        elif chunk.entity_path == f"{METRICS}/tiles":  # written by the rerun logger for each result
+            for f, r, v in zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
+                               rb.column("Scalars:scalars").to_pylist()):
+                tile_counts[(f, r)] = v[0]
+    assert tile_counts[(1, 5)] == len(res.tiles)
     final = [text for frame, rev, text in logged if (frame, rev) == (1, 5)]
     assert len(final) == 1 and status in final[0]
     assert any(rev == 0 and frame == 0 for frame, rev, _ in logged)  # the starting result is kept beside it
