@@ -28,7 +28,7 @@ def main() -> None:
     dataset = Dataset(args.dataset)
     w, h = dataset.intrinsics.width, dataset.intrinsics.height
     print(f"{dataset.root}: frame {args.frame}, {w}x{h}")
-    out = measure_latency(dataset, LATENCY_CHANGES, repeats=args.repeats, frame=args.frame)
+    out = measure_latency(dataset, changes=LATENCY_CHANGES, repeats=args.repeats, frame=args.frame)
     print(f"{'parameter':28s} {'p50 ms':>8s} {'p95 ms':>8s} {'target':>7s}  re-ran")
     for key, s in out.items():
         target = TARGETS_MS[key.split(".")[0]]

@@ -194,7 +194,7 @@ def test_export_writes_the_frame_range_with_the_current_parameters(dataset, tmp_
 
 
 def test_measure_latency_reports_percentiles(dataset):
-    out = measure_latency(dataset, {"tiles.overlap": [0.25, 0.5]}, repeats=3)
+    out = measure_latency(dataset, changes={"tiles.overlap": [0.25, 0.5]}, repeats=3)
     stats = out["tiles.overlap"]
     assert stats["n"] == 3 and 0 < stats["p50"] <= stats["p95"]
     assert "tiles" in stats["stages"] and "planes" not in stats["stages"]

@@ -383,9 +383,9 @@ def _first_clause(text: str, limit: int = 100) -> str:
     return head if len(head) <= limit else head[: limit - 1] + "…"
 
 
-def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]] | None = None, *,
-                    repeats: int = 24, frame: int = 0, params: Params | None = None,
-                    sinks: tuple[Any, ...] | None = None) -> dict[str, dict[str, float]]:
+def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
+                    changes: dict[str, list[Any]] | None = None, repeats: int = 24, frame: int = 0,
+                    sinks: tuple[Any, ...] | None = None, detector_loader: Any = None) -> dict[str, dict[str, Any]]:
     """Latency from a parameter change to its result having been logged, per parameter.
 
     For each key in ``changes`` it steps through the listed values ``repeats`` times in all and
@@ -393,6 +393,13 @@ def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]
     in-memory rerun recording with the app's own logging). Upstream stages are cached, exactly as
     while a user drags that slider; give more values than the pipeline caches per stage, or the
     changed stages hit the cache too.
+
+    Args:
+        dataset: default the bundled sample.
+        params: the starting parameters (default: the defaults).
+        changes: ``{key: values}``; default :data:`LATENCY_CHANGES` (tile, detector and plane knobs).
+        detector_loader: a Detector or ``model path -> Detector`` for the pipeline; default the app's
+            :class:`DetectorLoader` (geometry only when the model is missing).
 
     Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran"}}``.
     """
@@ -402,7 +409,8 @@ def measure_latency(dataset: Dataset | None = None, changes: dict[str, list[Any]
         from hazviz.viz.rerun_sink import RerunSink
 
         sinks = (RerunSink.in_memory(dataset),)
-    worker = AppWorker(dataset, params, sinks=sinks, frame=frame)
+    pipeline = Pipeline(params, detector=detector_loader) if detector_loader is not None else None
+    worker = AppWorker(dataset, params, pipeline=pipeline, sinks=sinks, frame=frame)
     worker.process_pending()  # the cold first run is not what a slider costs
     out: dict[str, dict[str, Any]] = {}
     for key, values in changes.items():
