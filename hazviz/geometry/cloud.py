@@ -18,7 +18,9 @@ class Cloud:
         pixels: (N, 2) int32 ``(u, v)`` pixel each point was back-projected from.
         colors: (N, 3) uint8 RGB of that pixel.
         stride: pixel stride of the sampling grid: ``pixels // stride`` indexes a
-            ``grid_shape`` image in which every point has its own cell (used to find connected regions).
+            ``grid_shape`` image in which every point has its own cell (used to find connected
+            regions). With voxel thinning it is about one voxel's footprint in pixels, and
+            points may share a cell.
         grid_shape: (rows, cols) of that grid.
     """
 
@@ -55,24 +57,39 @@ def backproject(depth: np.ndarray, K: np.ndarray, rgb: np.ndarray, params: Cloud
     u = (cols * s).astype(np.int32)
     v = (rows * s).astype(np.int32)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    points = np.empty((len(z), 3), np.float32)
-    points[:, 0] = (u - cx) * (z / fx)
-    points[:, 1] = (v - cy) * (z / fy)
-    points[:, 2] = z
+    x = (u - np.float32(cx)) * (z / np.float32(fx))
+    y = (v - np.float32(cy)) * (z / np.float32(fy))
+    grid_stride = s
+    if params.voxel_size > 0 and len(z):
+        keep = _one_per_voxel(x, y, z, params.voxel_size)
+        x, y, z, u, v = x[keep], y[keep], z[keep], u[keep], v[keep]
+        # Voxel thinning spreads the points over the pixel grid; a grid of about one voxel's
+        # footprint keeps neighbouring points in neighbouring cells (for the region split).
+        footprint = fx * params.voxel_size / float(np.median(z))
+        grid_stride = max(s, int(round(footprint)))
+        grid_shape = ((h - 1) // grid_stride + 1, (w - 1) // grid_stride + 1)
+    points = np.stack([x, y, z], axis=1)
     pixels = np.stack([u, v], axis=1)
-    if params.voxel_size > 0 and len(points):
-        keep = _one_per_voxel(points, params.voxel_size)
-        points, pixels = points[keep], pixels[keep]
     colors = rgb[pixels[:, 1], pixels[:, 0]] if len(pixels) else np.zeros((0, 3), np.uint8)
     return Cloud(points=points, pixels=pixels, colors=np.ascontiguousarray(colors, np.uint8),
-                 stride=s, grid_shape=(int(grid_shape[0]), int(grid_shape[1])))
+                 stride=grid_stride, grid_shape=(int(grid_shape[0]), int(grid_shape[1])))
 
 
-def _one_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Indices (sorted) of the first point in each occupied voxel of side ``voxel``; points (N, 3)."""
-    cells = np.floor(points / voxel).astype(np.int64)
-    cells -= cells.min(axis=0)
-    dims = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-    _, first = np.unique(keys, return_index=True)
-    return np.sort(first)
+def _one_per_voxel(x: np.ndarray, y: np.ndarray, z: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices (sorted) of the first point in each occupied voxel of side ``voxel``; x, y, z (N,)."""
+    cells = [np.floor(c / np.float32(voxel)).astype(np.int64) for c in (x, y, z)]
+    cells = [c - c.min() for c in cells]  # 1-D reductions: far faster than along axis 0 of (N, 3)
+    dims = np.array([int(c.max()) + 1 for c in cells], np.int64)
+    keys = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
+    if dims.prod() >= 2**31:
+        _, first = np.unique(keys, return_index=True)
+        return np.sort(first)
+    # Voxel key in the high 32 bits, point index in the low: one plain (SIMD) sort of int64 puts
+    # each voxel's first point at the start of its run. Four times faster than np.unique's argsort.
+    packed = (keys << 32) | np.arange(len(keys), dtype=np.int64)
+    packed.sort()
+    voxel_of = packed >> 32
+    starts = np.empty(len(packed), bool)
+    starts[0] = True
+    np.not_equal(voxel_of[1:], voxel_of[:-1], out=starts[1:])
+    return np.sort(packed[starts] & 0xFFFFFFFF)
