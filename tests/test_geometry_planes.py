@@ -152,3 +152,21 @@ def test_all_planes_rejected_as_ground():
     assert all(p.rejected == "ground" for p in planes.planes) and "rejected" in planes.reason
     kept = find_planes(cloud, DEFAULTS.replace(planes__ground_threshold=1.0).planes)
     assert len(kept.accepted) == 2
+
+
+def test_voxel_thinned_cloud_still_finds_the_board():
+    specs = scenes.board_wall_floor(50, distance=1.5, side=0.5, camera_height=0.5)
+    params = DEFAULTS.replace(cloud__stride=1, cloud__voxel_size=0.02)
+    cloud, _ = cloud_of(specs, params, noise=0.0025, dropout=0.05)
+    assert cloud.stride > 1  # the region grid follows the voxel footprint
+    planes = find_planes(cloud, params.planes)
+    board = specs[0]
+    assert any(np.linalg.norm(planes.planes[i].centroid - board.center) < 0.2 for i in planes.accepted)
+
+
+def test_paper_preset_runs_at_full_resolution_and_keeps_one_plane():
+    params = Params.load("paper")
+    specs = scenes.board_wall_floor(0, distance=1.5, side=0.5, camera_height=0.5)
+    cloud, _ = cloud_of(specs, params, noise=0.0025, dropout=0.05)
+    planes = find_planes(cloud, params.planes)
+    assert len(cloud) > 150_000 and len(planes.accepted) == 1
