@@ -175,3 +175,17 @@ def test_hazviz_info_errors_are_one_line_naming_the_file(dataset_dir, capsys):
     assert cli_main(["info", str(dataset_dir), "--sample", "1"]) == 2  # found by the header check
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "depth/000002.png" in err and "uint16" in err
+
+
+def test_hazviz_info_without_annotations_and_without_the_sample(dataset_dir, tmp_path, capsys, monkeypatch):
+    (dataset_dir / "annotations.json").unlink()
+    assert cli_main(["info", str(dataset_dir), "--sample", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "annotations none" in out and "over 2 sampled frames" in out
+    import hazviz.data.info as info
+
+    monkeypatch.setattr(info, "SAMPLE_DIR", tmp_path / "no_sample_here")
+    assert cli_main(["info"]) == 2
+    assert "bundled sample dataset is not there" in capsys.readouterr().err
+    monkeypatch.setattr(info, "SAMPLE_DIR", dataset_dir)
+    assert cli_main(["info"]) == 0 and "frames      3" in capsys.readouterr().out
