@@ -11,7 +11,6 @@ The rerun web viewer renders in software here, so its screenshot takes tens of s
 from __future__ import annotations
 
 import argparse
-import base64
 import time
 from pathlib import Path
 
@@ -19,9 +18,7 @@ import cv2
 import numpy as np
 
 from hazviz.viz.app import start_app
-
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+from hazviz.viz.browser import cdp_screenshot, launch
 
 
 def decode(png: bytes) -> np.ndarray:
@@ -46,7 +43,7 @@ def main() -> None:
         panel.controls["tiles.overlap"].value = 0.25
         assert worker.wait_idle(120)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=FLAGS)
+            browser = launch(p)
             page = browser.new_page(viewport={"width": 1100, "height": 1000})
             page.goto(app.urls["viser"])
             page.get_by_text("parameter revision").first.wait_for(timeout=60_000)
@@ -58,8 +55,7 @@ def main() -> None:
             viewer = browser.new_page(viewport={"width": 1600, "height": 1000})
             viewer.goto(app.urls["rerun"])
             time.sleep(args.settle)
-            cdp = viewer.context.new_cdp_session(viewer)
-            right = decode(base64.b64decode(cdp.send("Page.captureScreenshot", {"format": "png"})["data"]))
+            right = decode(cdp_screenshot(viewer))
             browser.close()
     finally:
         app.close()

@@ -18,13 +18,11 @@ from rerun.chunk import RrdReader
 from app_scene import write_dataset
 from hazviz.params import Params, spec_for
 from hazviz.viz.app import start_app
+from hazviz.viz.browser import CHROMIUM, launch
 from hazviz.viz.panel import control_label
 from hazviz.viz.rerun_log import METRICS
 from hazviz.viz.rerun_sink import APP_LOG
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian's chromium (apt-get install chromium)")]
@@ -61,7 +59,7 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
         distance_label = control_label(spec_for("view.virtual_distance"))
         overlap_label = control_label(spec_for("tiles.overlap"))
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            browser = launch(p)
             try:
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
                 page.goto(app.urls["viser"])
