@@ -166,3 +166,13 @@ def test_no_views_no_tiles():
     tiles = make_tiles((), SIZE, TileParams())
     assert len(tiles) == 0 and not tiles.capped and tiles.requested == 0
     assert warp_tiles(np.zeros((360, 640, 3), np.uint8), tiles).shape == (0, 320, 320, 3)
+
+
+def test_an_absurd_cover_is_capped_without_measuring_every_tile():
+    params = Params().replace(view__focal_scale=4.0)
+    _, views = views_of([scenes.PlaneSpec(np.array([0, 0, 1.5]), scenes.yawed_axes(0))], params)
+    tiny = TileParams(tile_size=64, overlap=0.9, max_tiles=50, min_valid_fraction=0.0)
+    tiles = make_tiles(views, SIZE, tiny)
+    w, h = views[0].box[2:]
+    assert tiles.capped and len(tiles) == 50
+    assert tiles.requested >= (w - 64) // 6 * ((h - 64) // 6) > 10_000

@@ -13,6 +13,7 @@ from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
 
 VALID_SAMPLES = 12  # samples per tile side used to measure the share of a tile the camera sees
+MAX_CANDIDATES = 10_000  # most tiles per view whose visibility is measured
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,18 +91,31 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     """
     size = params.tile_size
     candidates: list[tuple[int, np.ndarray, float]] = []
+    unchecked = 0  # tiles of absurdly large covers that were never looked at (they count as requested)
     for vi, view in enumerate(views):
         x0, y0, x1, y1 = view.box
         if x1 <= x0 or y1 <= y0:
             continue
         xs, ys = axis_starts(x0, x1, params), axis_starts(y0, y1, params)
+        if len(xs) * len(ys) > MAX_CANDIDATES:
+            # A grazing plane at a high focal scale and a tiny stride: keep the central window.
+            side = int(np.sqrt(MAX_CANDIDATES))
+            unchecked += len(xs) * len(ys)
+            xs, ys = _central(xs, side), _central(ys, side)
+            unchecked -= len(xs) * len(ys)
         origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
         valid = _seen_fractions(view.H, origins, size, image_size)
         for origin, frac in zip(origins, valid):
             if frac > 0 and frac >= params.min_valid_fraction:
                 candidates.append((vi, origin, float(frac)))
     centres = [views[vi].outline.mean(axis=0) if len(views[vi].outline) else np.zeros(2) for vi in range(len(views))]
-    return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi])
+    return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
+
+
+def _central(starts: np.ndarray, n: int) -> np.ndarray:
+    """The ``n`` middle entries of ``starts``."""
+    first = max(0, (len(starts) - n) // 2)
+    return starts[first:first + n]
 
 
 def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
@@ -123,7 +137,8 @@ def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
     return _build(candidates, params, lambda vi: np.eye(3), lambda vi: centre)
 
 
-def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, view_H, view_centre) -> TileSet:
+def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, view_H, view_centre,
+           unchecked: int = 0) -> TileSet:
     """Apply the cap and make the Tile records.
 
     The cap shares the tiles out between the views round-robin, so a small plane (a board) keeps
@@ -132,23 +147,26 @@ def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, 
     """
     size = params.tile_size
     requested = len(candidates)
-    capped = requested > params.max_tiles
-    if capped:
-        centre_dist = [float(np.linalg.norm(o + size / 2 - view_centre(vi))) for vi, o, _ in candidates]
-        within = sorted(range(requested), key=lambda i: (candidates[i][0], -candidates[i][2], centre_dist[i]))
-        rank, previous_view, r = [0] * requested, None, 0
-        for i in within:
-            r = 0 if candidates[i][0] != previous_view else r + 1
-            rank[i], previous_view = r, candidates[i][0]
-        keep = sorted(range(requested), key=lambda i: (rank[i], candidates[i][0]))[:params.max_tiles]
-        candidates = [candidates[i] for i in sorted(keep)]
+    capped = requested + unchecked > params.max_tiles
+    if requested > params.max_tiles:
+        view_ids = np.array([c[0] for c in candidates])
+        seen = np.array([c[2] for c in candidates])
+        origins = np.array([c[1] for c in candidates])
+        centres = np.array([view_centre(vi) for vi in view_ids]).reshape(-1, 2)
+        centre_dist = np.linalg.norm(origins + size / 2 - centres, axis=1)
+        within = np.lexsort((centre_dist, -seen, view_ids))  # by view, then most seen, then central
+        rank = np.empty(requested, np.int64)
+        first_of_view = np.searchsorted(view_ids[within], view_ids[within])
+        rank[within] = np.arange(requested) - first_of_view
+        keep = np.sort(np.lexsort((view_ids, rank))[:params.max_tiles])
+        candidates = [candidates[i] for i in keep]
     corners = image_rectangle((size, size))
     tiles = []
     for tid, (vi, origin, frac) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
                           footprint=apply_homography(np.linalg.inv(H), corners), valid_fraction=frac))
-    return TileSet(tiles=tuple(tiles), requested=requested, capped=capped, size=(size, size))
+    return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
 def _seen_fractions(H: np.ndarray, origins: np.ndarray, size: int, image_size: tuple[int, int]) -> np.ndarray:
