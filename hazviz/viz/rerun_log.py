@@ -23,6 +23,7 @@ import numpy as np
 import rerun as rr
 
 from hazviz.detect import Detections
+from hazviz.params import Params
 from hazviz.pipeline import STAGES, FrameResult
 from hazviz.viz.match import match_to_ground_truth
 
@@ -457,4 +458,9 @@ def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
     warn = result.tiles.capped or not result.planes.accepted
     level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
     rec.log(LOG, rr.TextLog(f"frame {result.frame.index} ({result.frame.stem}): {result.summary()}", level=level))
-    rec.log(PARAMS, rr.TextDocument(result.params.markdown(), media_type=rr.MediaType.MARKDOWN))
+    rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+
+
+@functools.lru_cache(maxsize=16)
+def _params_markdown(params: Params) -> str:
+    return params.markdown()  # ~25 ms (it walks every declaration per key); params repeat frame after frame
