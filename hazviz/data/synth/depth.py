@@ -33,9 +33,9 @@ class DepthModel:
     dropout: tuple[float, float] = (0.002, 0.008)
     hole_area: tuple[float, float] = (0.002, 0.008)
     hole_px: tuple[float, float] = (5.0, 12.0)
-    grazing_start_deg: float = 60.0
-    grazing_full_deg: float = 88.0
-    grazing_max_drop: float = 0.75
+    grazing_start_deg: float = 62.0
+    grazing_full_deg: float = 89.0
+    grazing_max_drop: float = 0.65
     depth_scale: float = 1000.0
 
 

@@ -56,7 +56,7 @@ def surface(kind: str, rng: np.random.Generator, size_m: tuple[float, float], px
         light = _tint((0.80, 0.64, 0.44), rng, 0.06)
         dark = _tint((0.60, 0.42, 0.25), rng, 0.06)
         v = np.arange(h, dtype=np.float32)[:, None] / px_per_m  # grain runs along the board's width
-        warp = 0.012 * fbm(rng, h, w, 150 * mm, octaves=3)
+        warp = 0.004 * fbm(rng, h, w, 300 * mm, octaves=3) + 0.0015 * smooth_noise(rng, h, w, 60 * mm, 12 * mm)
         period = rng.uniform(0.010, 0.022)
         rings = 0.5 + 0.5 * np.sin(2 * np.pi * (v + warp) / period)
         rings = rings**4  # narrow late-wood bands
