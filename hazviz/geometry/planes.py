@@ -162,9 +162,11 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
     """Best plane ``(normal (3,), offset)`` through (M, 3) float32 points, or None if all samples are degenerate."""
     m = len(points)
     triples = points[rng.integers(0, m, size=(iterations, 3))].astype(np.float64)
-    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    ab, ac = triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0]
+    normals = np.cross(ab, ac)
     norms = np.linalg.norm(normals, axis=1)
-    ok = norms > 1e-12
+    # Degenerate samples: repeated or (nearly) collinear points, sin(angle at a) < 1e-3.
+    ok = norms > 1e-3 * np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) + 1e-15
     if not ok.any():
         return None
     normals = (normals[ok] / norms[ok, None]).astype(np.float32)
