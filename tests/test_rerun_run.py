@@ -18,6 +18,8 @@ from rerun.chunk import RrdReader
 import scenes
 from test_detect_onnx import constant_model
 from hazviz.cli import main as cli_main
+from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
 from hazviz.viz import rerun_log as E
 from hazviz.viz import server as rerun_server
@@ -145,3 +147,32 @@ def test_server_takes_the_next_free_port_or_says_the_port_is_busy():
         assert not srv.running
     finally:
         busy.close()
+
+
+@pytest.mark.skipif(not (SAMPLE_DIR.is_dir() and DEFAULT_MODEL.is_file()), reason="needs the bundled sample and shipped model")
+def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
+    out = tmp_path / "demo.rrd"
+    assert cli_main(["demo", "--out", str(out), "--frames", "0:2", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert f"rerun {out}" in printed and "matching rerun versions" in printed
+    reader = RrdReader(out)
+    assert reader.blueprints()
+    paths = {chunk.entity_path for chunk in reader.stream()}
+    assert {E.DETECTION_BOXES, E.BASELINE, E.GT, E.TILE_FOOTPRINTS} <= paths
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, monkeypatch):
+    """The footer index grows in memory with every frame, so runs above FOOTER_MAX_FRAMES skip it."""
+    import hazviz.viz.run as run
+
+    monkeypatch.setattr(run, "FOOTER_MAX_FRAMES", 1)
+    short, long = tmp_path / "short.rrd", tmp_path / "long.rrd"
+    assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--no-progress"]) == 0
+    assert cli_main(["run", str(dataset), "--frames", "0:2", "--save", str(long), "--no-progress"]) == 0
+    RrdReader(short).store()  # needs the footer
+    with pytest.raises(RuntimeError, match="without footer"):
+        RrdReader(long).store()
+    frames = {f for chunk in RrdReader(long).stream() if chunk.entity_path == E.LOG
+              for f in chunk.to_record_batch().column("frame").to_pylist()}
+    assert frames == {0, 1}

@@ -30,6 +30,7 @@ from hazviz.viz.rerun_log import log_frame, log_static
 APPLICATION_ID = "hazviz"
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
+FOOTER_MAX_FRAMES = 300  # longer runs are saved without the footer index (see _save)
 
 
 @dataclass
@@ -101,6 +102,17 @@ def _new_stream(name: str) -> rr.RecordingStream:
     return rr.RecordingStream(APPLICATION_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
 
 
+def _save(rec: rr.RecordingStream, path: Path, bp, frames: int) -> None:
+    """Record to ``path``. The file sink keeps its footer (the chunk index that makes random access
+    fast) in memory until the end, about 0.3 MB per 720p frame: long runs go without it, so that
+    memory stays flat (rerun's viewer and ``RrdReader.stream()`` read such files all the same)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    footer = frames <= FOOTER_MAX_FRAMES
+    if not footer:
+        print(f"hazviz: {frames} frames: writing {path} without its index footer to keep memory flat", file=sys.stderr)
+    rec.save(path, default_blueprint=bp, write_footer=footer)
+
+
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
@@ -155,8 +167,7 @@ def main_run(args: argparse.Namespace) -> int:
         saved = RECORDINGS_DIR / f"{name}.rrd"
         print(f"hazviz run: no display; saving to {saved}", file=sys.stderr)
     if saved is not None:
-        saved.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(saved, default_blueprint=bp)
+        _save(rec, saved, bp, len(frames))
     try:
         stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
@@ -190,9 +201,10 @@ def main_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = _new_stream("demo")
-    rec.save(out, default_blueprint=blueprint())
+    frames = parse_frames(args.frames, len(dataset))
+    _save(rec, out, blueprint(), len(frames))
     try:
-        stats = record(rec, dataset, parse_frames(args.frames, len(dataset)), pipeline, progress=not args.no_progress)
+        stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
     finally:
         rec.disconnect()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
