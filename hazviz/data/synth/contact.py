@@ -50,16 +50,16 @@ def contact_sheet(root: Path, out: Path, angles: tuple[int, ...] = (-75, -45, 0,
         rgb = f.rgb.copy()
         for poly in f.gt_polygons:
             if len(poly):
-                cv2.polylines(rgb, [np.round(poly).astype(np.int32)], True, (0, 255, 0), 2, cv2.LINE_AA)
+                cv2.polylines(rgb, [np.round(poly).astype(np.int32)], True, (0, 255, 0), 1, cv2.LINE_AA)
         h = int(round(rgb.shape[0] * width / rgb.shape[1]))
         left = cv2.resize(rgb, (width, h), interpolation=cv2.INTER_AREA)
         right = cv2.resize(colourise_depth(f.depth), (width, h), interpolation=cv2.INTER_NEAREST)
         m = f.meta
         extras = "+".join(k for k in ("floor", "wall") if m.get(k)) or "board only"
         text = f"yaw {m.get('angle_deg')} deg, {m.get('distance_m')} m, {m.get('layout')}, {m.get('background')}, {extras}"
-        for img in (left,):
-            cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+        left[:th + 12, :tw + 12] //= 3  # a dark plate keeps the caption legible on any background
+        cv2.putText(left, text, (6, th + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         rows.append(np.hstack([left, np.full((h, 4, 3), 255, np.uint8), right]))
     sheet = np.vstack([np.vstack([r, np.full((4, r.shape[1], 3), 255, np.uint8)]) for r in rows])
     out.parent.mkdir(parents=True, exist_ok=True)

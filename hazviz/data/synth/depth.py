@@ -26,7 +26,7 @@ from hazviz.data.synth.textures import smooth_noise
 class DepthModel:
     sigma_at_1m: tuple[float, float] = (0.0025, 0.0040)  # metres at 1 m, so 5.6-9 mm at 1.5 m
     correlation_px: float = 4.0
-    white_fraction: float = 0.45  # share of the noise std that is per-pixel
+    white_fraction: float = 0.35  # share of the noise std that is per-pixel (the matcher correlates the rest)
     min_range_m: float = 0.28
     max_range_m: float = 6.0
     baseline_m: float = 0.050

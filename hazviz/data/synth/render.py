@@ -230,7 +230,7 @@ def render(scene: Scene, rng: np.random.Generator, *, ss: int = 2, with_labels: 
         labels[~on_board] = 0
 
     if photometric:
-        colour = _camera_response(colour, z, normals, rx, ry, scene, rng)
+        colour = _camera_response(colour, z, normals, rx, ry, scene, rng, behind_board=~on_board & np.isfinite(z))
     rgb = np.clip(colour * 255 + 0.5, 0, 255).astype(np.uint8)
     return Rendered(rgb, z, z_board, z_bg, alpha, plane_id, cos_inc, labels)
 
@@ -241,10 +241,27 @@ def _towards_camera(n: np.ndarray) -> np.ndarray:
     return -n if n[2] > 0 else n
 
 
+def _board_shadow(X: np.ndarray, light: np.ndarray, board: Plane, mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 1 where the segment from point X (H, W, 3) to the light crosses the board
+    (floor and wall pixels in ``mask`` only), else 0."""
+    n, d = board.normal, board.offset
+    P = X[mask].astype(np.float64)
+    seg = light - P
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (d - P @ n) / (seg @ n)
+    hit = P + t[:, None] * seg
+    uv = (hit - board.origin) @ np.column_stack([board.ex, board.ey])
+    inside = (t > 1e-3) & (t < 1) & (uv[:, 0] >= 0) & (uv[:, 0] <= board.size[0]) & (uv[:, 1] >= 0) & (uv[:, 1] <= board.size[1])
+    out = np.zeros(mask.shape, np.float32)
+    out[mask] = inside
+    return out
+
+
 def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-                     scene: Scene, rng: np.random.Generator) -> np.ndarray:
-    """Lighting and the camera: point-light Lambert shading with ambient, uneven room light, exposure
-    and white balance jitter, vignetting, lens blur and shot + read noise. (H, W, 3) float32 in/out."""
+                     scene: Scene, rng: np.random.Generator, behind_board: np.ndarray | None = None) -> np.ndarray:
+    """Lighting and the camera: point-light Lambert shading with ambient and the board's soft shadow
+    on floor and wall, uneven room light, exposure and white balance jitter, vignetting, lens blur and
+    shot + read noise. (H, W, 3) float32 in/out."""
     H, W = z.shape
     lin = np.power(np.clip(srgb, 0, 1), 2.2)
     zc = np.where(np.isfinite(z), z, 6.0)
@@ -256,7 +273,11 @@ def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: n
     centre = scene.board.points(np.array([[scene.board.size[0] / 2, scene.board.size[1] / 2]]))[0].astype(np.float32)
     ref2 = float(np.sum((light - centre) ** 2))
     ambient = rng.uniform(0.35, 0.6)
-    shading = ambient + (1 - ambient) * lam * np.minimum(ref2 / dist2, 3.0)
+    direct = lam * np.minimum(ref2 / dist2, 3.0)
+    if behind_board is not None and behind_board.any():
+        shadow = cv2.GaussianBlur(_board_shadow(X, light, scene.board, behind_board), (0, 0), 4.0)
+        direct *= 1 - 0.85 * shadow
+    shading = ambient + (1 - ambient) * direct
     shading[~np.isfinite(z)] = rng.uniform(0.5, 1.0)  # the far scene is lit by the room, not the lamp
     room = 1 + 0.08 * smooth_noise(rng, H, W, W / 3)
     exposure = np.exp(rng.uniform(np.log(0.8), np.log(1.3)))

@@ -56,7 +56,7 @@ def surface(kind: str, rng: np.random.Generator, size_m: tuple[float, float], px
         light = _tint((0.80, 0.64, 0.44), rng, 0.06)
         dark = _tint((0.60, 0.42, 0.25), rng, 0.06)
         v = np.arange(h, dtype=np.float32)[:, None] / px_per_m  # grain runs along the board's width
-        warp = 0.004 * fbm(rng, h, w, 300 * mm, octaves=3) + 0.0015 * smooth_noise(rng, h, w, 60 * mm, 12 * mm)
+        warp = 0.008 * fbm(rng, h, w, 400 * mm, octaves=3) + 0.002 * smooth_noise(rng, h, w, 60 * mm, 12 * mm)
         period = rng.uniform(0.010, 0.022)
         rings = 0.5 + 0.5 * np.sin(2 * np.pi * (v + warp) / period)
         rings = rings**4  # narrow late-wood bands
@@ -76,7 +76,7 @@ def surface(kind: str, rng: np.random.Generator, size_m: tuple[float, float], px
         img = base * (1 + (0.04 * fbm(rng, h, w, 100 * mm, 3) + flutes + fibres)[..., None])
     elif kind == "concrete":
         base = _tint((0.60, 0.60, 0.58), rng, 0.05)
-        tone = 0.07 * fbm(rng, h, w, 180 * mm, octaves=5)
+        tone = 0.04 * fbm(rng, h, w, 180 * mm, octaves=5)
         speck = 0.05 * smooth_noise(rng, h, w, 1.5 * mm)
         pores = (smooth_noise(rng, h, w, 2.5 * mm) > 2.3).astype(np.float32) * -0.25
         img = base * (1 + (tone + speck + pores)[..., None])
