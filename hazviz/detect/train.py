@@ -42,21 +42,21 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "models" / "hazmat_centernet.onn
 # --------------------------------------------------------------------------- data
 
 
-def read_yolo_split(root: Path, split: str) -> list[tuple[Path, np.ndarray]]:
-    """(image path, (M, 5) rows ``category_id, x0, y0, x1, y1`` in pixels) for ``root/images/split``.
+def yolo_items(root: Path, split: str) -> list[tuple[Path, Path]]:
+    """(image, label) paths of ``root/images/split`` whose label file exists (sorted by stem).
 
     YOLO class ``c`` is category ``c + 1`` (the export writes classes in category-id order).
     """
     image_dir = root / "images" / split
     label_dir = root / "labels" / split
     if not image_dir.is_dir():
-        raise FileNotFoundError(f"{image_dir}: no YOLO image folder (expected {root}/images/{{train,val}})")
-    items = []
+        return []
+    out = []
     for img in sorted(p for p in image_dir.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")):
         label = label_dir / f"{img.stem}.txt"
-        rows = np.loadtxt(label, ndmin=2, dtype=np.float64) if label.exists() and label.stat().st_size else np.zeros((0, 5))
-        items.append((img, rows))
-    return items
+        if label.exists():
+            out.append((img, label))
+    return out
 
 
 def to_pixel_boxes(rows: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -68,19 +68,38 @@ def to_pixel_boxes(rows: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 class CanonicalSet:
-    """The images of one split, decoded once and kept in memory (uint8), with pixel boxes."""
+    """The crops of one split, decoded once and kept in memory (uint8) with their pixel boxes.
 
-    def __init__(self, items: list[tuple[Path, np.ndarray]]):
-        self.paths = [p for p, _ in items]
-        self.images = []
-        self.boxes = []
-        for path, rows in items:
-            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise FileNotFoundError(f"{path}: unreadable image")
+    :meth:`refresh` picks up crops written since the last call, so training can start while the
+    synthetic export is still running; a crop that does not decode yet (being written) waits.
+    """
+
+    def __init__(self, root: Path, split: str):
+        self.root, self.split = root, split
+        self.paths: list[Path] = []
+        self.images: list[np.ndarray] = []
+        self.boxes: list[np.ndarray] = []
+        self._known: set[Path] = set()
+        self.refresh()
+
+    def refresh(self) -> int:
+        """Load crops not seen before; returns how many were added."""
+        added = 0
+        for img_path, label in yolo_items(self.root, self.split):
+            if img_path in self._known:
+                continue
+            bgr = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+            text = label.read_text()
+            if bgr is None or (text and not text.endswith("\n") and len(text.split()) % 5):
+                continue  # still being written
+            rows = np.array(text.split(), np.float64).reshape(-1, 5)
             rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            self._known.add(img_path)
+            self.paths.append(img_path)
             self.images.append(rgb)
             self.boxes.append(to_pixel_boxes(rows, rgb.shape[1], rgb.shape[0]))
+            added += 1
+        return added
 
     def __len__(self) -> int:
         return len(self.images)
@@ -393,8 +412,11 @@ def main(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     args.workdir.mkdir(parents=True, exist_ok=True)
     t_load = time.time()
-    train = CanonicalSet(read_yolo_split(args.data, "train"))
-    val = CanonicalSet(read_yolo_split(args.data, "val"))
+    train = CanonicalSet(args.data, "train")
+    val = CanonicalSet(args.data, "val")
+    if not len(train):
+        raise FileNotFoundError(f"{args.data}: no YOLO training crops (expected {args.data}/images/train/*.jpg "
+                                f"with labels/train/*.txt; write them with hazviz synth --protocol canonical)")
     n_boxes = sum(len(b) for b in train.boxes)
     print(f"data {args.data}: {len(train)} train images ({n_boxes} signs), {len(val)} val images, "
           f"loaded in {time.time() - t_load:.0f} s", flush=True)
@@ -421,11 +443,15 @@ def main(args: argparse.Namespace) -> int:
     losses = []
     epoch = 0
     while True:
+        if epoch:
+            added = train.refresh()  # the export may still be writing crops
+            if added:
+                print(f"epoch {epoch}: {added} new training crops, {len(train)} in all", flush=True)
         order = rng.permutation(len(train))
         for b0 in range(0, len(order) - args.batch + 1, args.batch):
             elapsed = time.time() - start
             frac = min(elapsed / budget, 1.0)
-            warm = min(1.0, (step + 1) / 150)
+            warm = min(1.0, (step + 1) / 30)
             for g in opt.param_groups:
                 g["lr"] = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
             imgs, heats, regs, weights = [], [], [], []
@@ -471,6 +497,8 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
     """Save a checkpoint, export ONNX, validate it; keep it at ``args.out`` when it is the best so far."""
     import torch
 
+    if val.refresh():
+        print(f"{len(val)} validation crops", flush=True)
     latest = args.workdir / "latest.onnx"
     diffs = export_onnx(build_decoding_copy(model), latest, meta, check_image=val.images[0] if len(val) else None)
     t0 = time.time()
