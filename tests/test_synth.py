@@ -251,3 +251,30 @@ def test_yolo_crops_are_canonical_balanced_and_labelled(tmp_path):
 
     img = cv2.imread(str(tmp_path / f"images/train/{job.index:06d}.jpg"))
     assert img.shape == (CROP, CROP, 3)
+
+
+# ------------------------------------------------------------------------------ sample and CLI
+def test_bundled_sample_covers_the_protocol_and_fits_the_budget():
+    from hazviz.data.dataset import SAMPLE_DIR
+
+    ds = Dataset(SAMPLE_DIR)
+    assert 18 <= len(ds) <= 27
+    metas = [ds.image_meta(i) for i in range(len(ds))]
+    assert sorted({m["angle_deg"] for m in metas}) == sorted(PAPER_ANGLES)
+    assert {m["background"] for m in metas} >= {"plain", "plywood"}
+    assert {m["layout"] == "all13" for m in metas} == {True, False}
+    assert any(m["floor"] for m in metas) and any(m["wall"] for m in metas)
+    assert {a["category_id"] for a in ds.coco["annotations"]} == set(range(1, 14))
+    assert sum(p.stat().st_size for p in SAMPLE_DIR.rglob("*") if p.is_file()) <= 15_000_000
+    frame = ds[0]
+    assert frame.depth.shape == (720, 1280) and frame.gt_boxes.shape[1] == 4
+
+
+def test_cli_reports_bad_arguments_in_one_line(tmp_path, capsys):
+    from hazviz.cli import main
+
+    assert main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 2
+    assert "--frames must be at least 1" in capsys.readouterr().err
+    (tmp_path / "file").write_text("")
+    assert main(["synth", str(tmp_path / "file"), "--frames", "1"]) == 2
+    assert "not a folder" in capsys.readouterr().err
