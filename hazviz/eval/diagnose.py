@@ -2,8 +2,8 @@
 
 For each GT sign of a :class:`~hazviz.pipeline.FrameResult`, follow it through the stages:
 
-1. **plane**: is its centre inside an accepted plane's outline, and how far is that plane's yaw
-   from the board's (``angle_deg``)?
+1. **plane**: did RANSAC put most of the sign's cloud points on one accepted plane, and how far
+   is that plane's yaw from the board's (``angle_deg``)?
 2. **scale**: how wide is the sign (tip to tip) in that virtual view, against the detector's
    training range of 60-200 px?
 3. **tiles**: does one tile hold the whole sign?
@@ -53,10 +53,10 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
         rec: dict[str, Any] = {"image_id": frame.image_id, "angle_deg": angle, "category_id": cls,
                                "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
                                "virtual_width_px": None, "whole_tiles": 0, "tile_iou": 0.0}
-        # the view whose plane outline holds the sign's centre
+        label = sign_plane(result, outline)
+        rec["plane_rejected"] = result.planes.planes[label].rejected if label is not None else None
         for j, view in enumerate(result.views):
-            c_v = apply_homography(view.H, centre[None])
-            if np.isfinite(c_v).all() and inside_polygon(c_v, view.outline)[0]:
+            if view.plane == label:
                 rec["plane"] = int(view.plane)
                 n = result.planes.planes[view.plane].normal
                 yaw = float(np.degrees(np.arctan2(n[0], n[2])))
@@ -88,12 +88,33 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
     return records
 
 
+def sign_plane(result: Any, outline: np.ndarray) -> int | None:
+    """The plane RANSAC gave most of the sign's cloud points (accepted or not), or None.
+
+    ``outline`` is the sign's (P, 2) polygon in image pixels.
+    """
+    cloud, labels = result.cloud, result.planes.labels
+    px = np.asarray(cloud.pixels, np.float64)
+    x0, y0 = outline.min(0)
+    x1, y1 = outline.max(0)
+    near = np.flatnonzero((px[:, 0] >= x0) & (px[:, 0] <= x1) & (px[:, 1] >= y0) & (px[:, 1] <= y1))
+    if len(near) == 0:
+        return None
+    near = near[inside_polygon(px[near], outline)]
+    assigned = labels[near][labels[near] >= 0]
+    # a sign is flat on its board: a plane that holds under half its points is another surface
+    if len(assigned) == 0 or len(assigned) < 0.5 * len(near):
+        return None
+    values, counts = np.unique(assigned, return_counts=True)
+    return int(values[np.argmax(counts)])
+
+
 def cause_of(rec: dict[str, Any]) -> str:
     """The first stage that lost the sign (see the module docstring), or ``found``."""
     if rec["iou"] >= 0.5:
         return "found"
     if rec["plane"] is None:
-        return "no plane"
+        return "no plane"  # ``plane_rejected`` says when RANSAC found it but dropped it
     width = rec["virtual_width_px"] or 0.0
     if not TRAINED_WIDTH_PX[0] <= width <= TRAINED_WIDTH_PX[1] * 1.25:
         return "scale"
