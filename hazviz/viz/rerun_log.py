@@ -419,6 +419,7 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
     frame = result.frame
     has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
     missed = np.zeros(len(frame.gt_boxes), bool)
+    merged_labels: list[str] = []
     for dets, path, is_baseline in ((result.detections, DETECTION_BOXES, False), (result.baseline, BASELINE, True)):
         if dets is None:  # no detector (or no baseline): an empty layer
             rec.log(path, _boxes(np.zeros((0, 4))))
@@ -433,15 +434,18 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
             missed = ~match.gt_matched
         else:
             colors = None
+        if not is_baseline:
+            merged_labels = labels
+        # rerun wraps a box's label to the box's width; the quads (below) show the merged labels unwrapped
         rec.log(path, _boxes(dets.boxes, class_ids=dets.classes.astype(np.uint16), colors=colors, labels=labels,
-                             show_labels=not is_baseline, radii=2.0 if not is_baseline else 1.0))
+                             show_labels=is_baseline, radii=2.0 if not is_baseline else 1.0))
         prefix = "baseline_" if is_baseline else ""
         if match.precision is not None and has_gt:
             rec.log(f"{METRICS}/{prefix}precision", rr.Scalars(match.precision))
         if match.recall is not None:
             rec.log(f"{METRICS}/{prefix}recall", rr.Scalars(match.recall))
     quads = result.detections.quads if result.detections is not None else np.zeros((0, 4, 2))
-    rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(quads), radii=1.0,
+    rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(quads), radii=1.0, labels=merged_labels, show_labels=True,
                                              class_ids=result.detections.classes.astype(np.uint16)
                                              if result.detections is not None else None))
     gt_names = [f"missed {names.get(int(c), str(int(c)))}" for c in frame.gt_classes[missed]]
