@@ -23,6 +23,7 @@ from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz.blueprint import blueprint
 from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.run import save_recording
 
 
 def main() -> None:
@@ -43,7 +44,7 @@ def main() -> None:
     pipeline = Pipeline(Params(), detector=detector)
     out = args.out or Path(tempfile.mkdtemp()) / "budget.rrd"
     rec = rr.RecordingStream("hazviz_budget", recording_id="budget")
-    rec.save(out, default_blueprint=blueprint())
+    save_recording(rec, out, blueprint(), args.frames)  # as hazviz run does: no footer index above 300 frames
     log_static(rec, dataset.categories)
     process = psutil.Process()
     log_ms, rss = [], []

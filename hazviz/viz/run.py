@@ -30,7 +30,7 @@ from hazviz.viz.rerun_log import log_frame, log_static
 APPLICATION_ID = "hazviz"
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
-FOOTER_MAX_FRAMES = 300  # longer runs are saved without the footer index (see _save)
+FOOTER_MAX_FRAMES = 300  # longer runs are saved without the footer index (see save_recording)
 
 
 @dataclass
@@ -102,7 +102,7 @@ def _new_stream(name: str) -> rr.RecordingStream:
     return rr.RecordingStream(APPLICATION_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
 
 
-def _save(rec: rr.RecordingStream, path: Path, bp, frames: int) -> None:
+def save_recording(rec: rr.RecordingStream, path: Path, bp, frames: int) -> None:
     """Record to ``path``. The file sink keeps its footer (the chunk index that makes random access
     fast) in memory until the end, about 0.3 MB per 720p frame: long runs go without it, so that
     memory stays flat (rerun's viewer and ``RrdReader.stream()`` read such files all the same)."""
@@ -167,7 +167,7 @@ def main_run(args: argparse.Namespace) -> int:
         saved = RECORDINGS_DIR / f"{name}.rrd"
         print(f"hazviz run: no display; saving to {saved}", file=sys.stderr)
     if saved is not None:
-        _save(rec, saved, bp, len(frames))
+        save_recording(rec, saved, bp, len(frames))
     try:
         stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
@@ -202,7 +202,7 @@ def main_demo(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = _new_stream("demo")
     frames = parse_frames(args.frames, len(dataset))
-    _save(rec, out, blueprint(), len(frames))
+    save_recording(rec, out, blueprint(), len(frames))
     try:
         stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
     finally:
