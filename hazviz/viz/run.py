@@ -147,6 +147,8 @@ def main_run(args: argparse.Namespace) -> int:
     dataset = Dataset(args.dataset) if args.dataset else Dataset()
     frames = parse_frames(args.frames, len(dataset))
     pipeline = Pipeline(params, detector=detector_source(params, required=False))
+    if args.bind not in ("127.0.0.1", "localhost", "::1"):
+        print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
     name = dataset.root.name
     rec = _new_stream(name)
     bp = blueprint()
