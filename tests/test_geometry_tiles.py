@@ -1,5 +1,6 @@
 """Tiles: cover of the clipped box, overlap, cap, visibility, footprints and warps."""
 
+import dataclasses
 import math
 
 import cv2
@@ -110,7 +111,7 @@ def test_the_cap_keeps_the_small_plane_and_says_so():
     full = make_tiles(views, SIZE, TileParams(tile_size=128, **ALL))
     per_view = np.bincount([t.view for t in full.tiles])
     small = int(np.argmin(per_view))
-    cap = 2 * per_view[small] + 1
+    cap = per_view[small] + 1  # the small plane is served first, whole
     capped = make_tiles(views, SIZE, TileParams(tile_size=128, max_tiles=cap, min_valid_fraction=0.0))
     assert capped.capped and capped.requested == len(full) > cap == len(capped)
     assert np.bincount([t.view for t in capped.tiles])[small] == per_view[small]
@@ -176,3 +177,20 @@ def test_an_absurd_cover_is_capped_without_measuring_every_tile():
     w, h = views[0].box[2:]
     assert tiles.capped and len(tiles) == 50
     assert tiles.requested >= (w - 64) // 6 * ((h - 64) // 6) > 10_000
+
+
+def test_tiles_that_see_none_of_their_plane_are_skipped():
+    """A wall behind a big board: the wall's convex outline covers the board, its support does not."""
+    specs = [scenes.board(0, 1.2, 0.8), scenes.PlaneSpec(np.array([0, 0, 1.5]), scenes.yawed_axes(0))]
+    _, views = views_of(specs)
+    wall = max(views, key=lambda v: v.box[2])
+    params = TileParams(tile_size=96, overlap=0.0, **ALL)
+    with_support = make_tiles((wall,), SIZE, params)
+    without = make_tiles((dataclasses.replace(wall, support=None),), SIZE, params)
+    assert len(with_support) < len(without)
+    assert all(t.plane_fraction > 0 for t in with_support.tiles)
+    assert min(t.plane_fraction for t in with_support.tiles) < 0.5 < max(t.plane_fraction for t in with_support.tiles)
+    # Capped, the wall keeps the tiles that see the most wall.
+    capped = make_tiles((wall,), SIZE, TileParams(tile_size=96, overlap=0.0, max_tiles=5, min_valid_fraction=0.0))
+    kept = sorted(t.plane_fraction for t in capped.tiles)
+    assert kept[0] >= sorted((t.plane_fraction for t in with_support.tiles), reverse=True)[4] - 1e-9

@@ -42,6 +42,10 @@ class Plane:
         inliers: (M,) int64 indices into the cloud.
         polygon: (P, 3) boundary polygon on the plane, metres (convex hull of the inliers projected on it).
         rejected: None for an accepted plane, else why it was dropped (e.g. "ground").
+        support: (rows, cols) bool, where the plane is seen in the image: its inliers on the cloud's
+            stride grid, small holes closed (pixel (u, v) is cell (v // support_stride, u // support_stride));
+            None when unknown. The convex polygon also covers what stands in front of the plane; this does not.
+        support_stride: pixels per support cell.
     """
 
     normal: np.ndarray
@@ -50,6 +54,8 @@ class Plane:
     inliers: np.ndarray
     polygon: np.ndarray
     rejected: str | None = None
+    support: np.ndarray | None = None
+    support_stride: int = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,10 +210,12 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 def _make_plane(cloud: Cloud, grid: _Grid, inliers: np.ndarray, normal: np.ndarray, rejected: str | None = None) -> Plane:
     centroid = cloud.points[inliers].mean(axis=0).astype(np.float64)  # float32 pairwise sums are exact enough
+    support, on_outline = _support(grid, inliers)
     # The hull's vertices lie on the region's outline in the image, so only those points are hulled.
-    outline = cloud.points[_on_outline(grid, inliers)].astype(np.float64)
+    outline = cloud.points[on_outline].astype(np.float64)
     return Plane(normal=normal, offset=float(-normal @ centroid), centroid=centroid, inliers=inliers,
-                 polygon=_hull_polygon(outline, normal, centroid), rejected=rejected)
+                 polygon=_hull_polygon(outline, normal, centroid), rejected=rejected,
+                 support=support, support_stride=cloud.stride)
 
 
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -250,15 +258,16 @@ class _Grid:
         return mask, rows, cols
 
 
-def _on_outline(grid: _Grid, idx: np.ndarray) -> np.ndarray:
-    """The points of ``idx`` (M,) whose grid cell has an empty 8-neighbour: the region's outline."""
+def _support(grid: _Grid, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the points ``idx`` (M,) are on the grid, holes closed: (support (rows, cols) bool,
+    the points of ``idx`` on its outline, i.e. whose cell has an empty 8-neighbour)."""
     mask, rows, cols = grid.mask(idx)
     kernel = np.ones((3, 3), np.uint8)
     # Closing first, so the holes that dropouts and noise leave inside do not count as outline.
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel) | mask
     inner = cv2.erode(closed, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
     edge = inner[rows, cols] == 0
-    return idx[edge] if edge.sum() >= 3 else idx
+    return closed.astype(bool), (idx[edge] if edge.sum() >= 3 else idx)
 
 
 def _noise_residue(grid: _Grid, inliers: np.ndarray, candidates: np.ndarray, dist: np.ndarray,

@@ -28,6 +28,8 @@ class Tile:
         H: (3, 3) original pixel -> tile pixel, ``T(-origin) @ view.H``.
         footprint: (4, 2) the tile's corners mapped into the original image (TL, TR, BR, BL).
         valid_fraction: share of the tile's area that the original image actually sees.
+        plane_fraction: share of the tile's area that sees its plane (not what stands in front of
+            it, not beyond its region); 1 for tiles of the raw image.
     """
 
     id: int
@@ -37,6 +39,7 @@ class Tile:
     H: np.ndarray
     footprint: np.ndarray
     valid_fraction: float
+    plane_fraction: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,7 +93,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
         params: tile size, overlap, cover rule, ``min_valid_fraction`` and ``max_tiles``.
     """
     size = params.tile_size
-    candidates: list[tuple[int, np.ndarray, float]] = []
+    candidates: list[tuple[int, np.ndarray, float, float]] = []
     unchecked = 0  # tiles of absurdly large covers that were never looked at (they count as requested)
     for vi, view in enumerate(views):
         x0, y0, x1, y1 = view.box
@@ -104,10 +107,11 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
             xs, ys = _central(xs, side), _central(ys, side)
             unchecked -= len(xs) * len(ys)
         origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-        valid = _seen_fractions(view.H, origins, size, image_size)
-        for origin, frac in zip(origins, valid):
-            if frac > 0 and frac >= params.min_valid_fraction:
-                candidates.append((vi, origin, float(frac)))
+        valid, on_plane = _seen_fractions(view, origins, size, image_size)
+        for origin, frac, on in zip(origins, valid, on_plane):
+            # A tile that sees none of its plane only shows what stands in front of it, or nothing.
+            if frac > 0 and frac >= params.min_valid_fraction and on > 0:
+                candidates.append((vi, origin, float(frac), float(on)))
     centres = [views[vi].outline.mean(axis=0) if len(views[vi].outline) else np.zeros(2) for vi in range(len(views))]
     return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
 
@@ -132,18 +136,20 @@ def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
     ox = np.clip(origins[:, 0] + s - 0.5, -0.5, w - 0.5) - np.clip(origins[:, 0] - 0.5, -0.5, w - 0.5)
     oy = np.clip(origins[:, 1] + s - 0.5, -0.5, h - 0.5) - np.clip(origins[:, 1] - 0.5, -0.5, h - 0.5)
     valid = ox * oy / (s * s)
-    candidates = [(-1, o, float(f)) for o, f in zip(origins, valid) if f > 0 and f >= params.min_valid_fraction]
+    candidates = [(-1, o, float(f), 1.0) for o, f in zip(origins, valid) if f > 0 and f >= params.min_valid_fraction]
     centre = np.array([(w - 1) / 2, (h - 1) / 2])
     return _build(candidates, params, lambda vi: np.eye(3), lambda vi: centre)
 
 
-def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, view_H, view_centre,
+def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, view_centre,
            unchecked: int = 0) -> TileSet:
     """Apply the cap and make the Tile records.
 
-    The cap shares the tiles out between the views round-robin, so a small plane (a board) keeps
-    its few tiles next to a wall that asks for a hundred; within a view it keeps the most-seen
-    tiles, and of equally seen ones those nearest the plane's centre. Kept tiles stay in cover order.
+    The cap serves the views that ask for the fewest tiles first, whole: a board keeps all its
+    tiles next to a wall that asks for a hundred, and the wall gets what is left (signs hang on
+    boards, doors and boxes more often than a wall is covered in them). Within a view it keeps
+    the tiles that see the most of the plane, then the most-seen, then those nearest the plane's
+    centre. Kept tiles stay in cover order.
     """
     size = params.tile_size
     requested = len(candidates)
@@ -151,26 +157,33 @@ def _build(candidates: list[tuple[int, np.ndarray, float]], params: TileParams, 
     if requested > params.max_tiles:
         view_ids = np.array([c[0] for c in candidates])
         seen = np.array([c[2] for c in candidates])
+        on_plane = np.array([c[3] for c in candidates])
         origins = np.array([c[1] for c in candidates])
         centres = np.array([view_centre(vi) for vi in view_ids]).reshape(-1, 2)
         centre_dist = np.linalg.norm(origins + size / 2 - centres, axis=1)
-        within = np.lexsort((centre_dist, -seen, view_ids))  # by view, then most seen, then central
+        within = np.lexsort((centre_dist, -seen, -on_plane, view_ids))  # by view, most on the plane, seen, central
         rank = np.empty(requested, np.int64)
         first_of_view = np.searchsorted(view_ids[within], view_ids[within])
         rank[within] = np.arange(requested) - first_of_view
-        keep = np.sort(np.lexsort((view_ids, rank))[:params.max_tiles])
+        asked = np.unique(view_ids, return_counts=True)
+        view_asked = dict(zip(asked[0].tolist(), asked[1].tolist()))
+        per_view = np.array([view_asked[v] for v in view_ids.tolist()])
+        keep = np.sort(np.lexsort((rank, view_ids, per_view))[:params.max_tiles])
         candidates = [candidates[i] for i in keep]
     corners = image_rectangle((size, size))
     tiles = []
-    for tid, (vi, origin, frac) in enumerate(candidates):
+    for tid, (vi, origin, frac, on) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
-                          footprint=apply_homography(np.linalg.inv(H), corners), valid_fraction=frac))
+                          footprint=apply_homography(np.linalg.inv(H), corners), valid_fraction=frac,
+                          plane_fraction=on))
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
-def _seen_fractions(H: np.ndarray, origins: np.ndarray, size: int, image_size: tuple[int, int]) -> np.ndarray:
-    """Share (T,) of each tile (origins (T, 2) in virtual px) whose pixels the original image sees.
+def _seen_fractions(view: VirtualView, origins: np.ndarray, size: int,
+                    image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Shares (T,) of each tile (origins (T, 2) in virtual px) that the original image sees, and
+    that see the view's plane (its support; the seen share when the support is unknown).
 
     Sampled on a VALID_SAMPLES^2 grid per tile: a sample is seen when it maps back in front of
     the camera (w > 0, see :func:`~hazviz.geometry.viewpoint.virtual_view`) and inside the image.
@@ -178,13 +191,19 @@ def _seen_fractions(H: np.ndarray, origins: np.ndarray, size: int, image_size: t
     g = (np.arange(VALID_SAMPLES) + 0.5) * size / VALID_SAMPLES - 0.5
     offsets = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
     pts = (origins[:, None, :] + offsets[None]).reshape(-1, 2)
-    G = np.linalg.inv(H)
+    G = np.linalg.inv(view.H)
     back_w = homogeneous_w(G, pts)
     u, v = apply_homography(G, pts).T
     w, h = image_size
     with np.errstate(invalid="ignore"):
         seen = (back_w > 0) & (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
-    return seen.reshape(len(origins), -1).mean(axis=1)
+    on_plane = seen.copy()
+    if view.support is not None:
+        s = view.support_stride
+        rows = np.clip(np.round(v[seen]).astype(np.int64) // s, 0, view.support.shape[0] - 1)
+        cols = np.clip(np.round(u[seen]).astype(np.int64) // s, 0, view.support.shape[1] - 1)
+        on_plane[seen] = view.support[rows, cols]
+    return seen.reshape(len(origins), -1).mean(axis=1), on_plane.reshape(len(origins), -1).mean(axis=1)
 
 
 def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:

@@ -31,6 +31,8 @@ class VirtualView:
         outline: (P, 2) the plane polygon in virtual pixels.
         box: (4,) ``x0, y0, x1, y1`` virtual-pixel box of the plane, clipped to what the camera sees
             (all zeros when the camera sees none of it).
+        support, support_stride: the plane's :attr:`~hazviz.geometry.planes.Plane.support` in the
+            original image (tiles that see none of it are skipped).
     """
 
     plane: int
@@ -40,6 +42,8 @@ class VirtualView:
     H: np.ndarray
     outline: np.ndarray
     box: np.ndarray
+    support: np.ndarray | None = None
+    support_stride: int = 1
 
     @property
     def size(self) -> tuple[int, int]:
@@ -94,7 +98,8 @@ def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tupl
     box = visible_box(H, image_size, _bbox(outline))
     shift = translation(-box[0], -box[1])
     return VirtualView(plane=plane_index, R=R, center=center, K=shift @ K_v, H=shift @ H,
-                       outline=outline - box[:2], box=box - np.tile(box[:2], 2))
+                       outline=outline - box[:2], box=box - np.tile(box[:2], 2),
+                       support=plane.support, support_stride=plane.support_stride)
 
 
 def visible_box(H: np.ndarray, image_size: tuple[int, int], box: np.ndarray) -> np.ndarray:
