@@ -69,7 +69,8 @@ images = warp_tiles(frame.rgb, tiles)
 capped = f", capped from {tiles.requested}" if tiles.capped else ""
 print(f"tiles: {len(tiles)} of {params.tiles.tile_size} px at {params.tiles.overlap:.0%} overlap{capped}")
 for t in tiles.tiles:
-    print(f"  tile {t.id}: view {t.view}, origin {t.origin.astype(int)}, {t.valid_fraction:.0%} seen by the camera")
+    print(f"  tile {t.id}: view {t.view}, origin {t.origin.astype(int)}, {t.valid_fraction:.0%} seen by the camera, "
+          f"{t.plane_fraction:.0%} on its plane")
 
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
