@@ -23,6 +23,8 @@ PLANE_IDS = {"board": 0, "floor": 1, "wall": 2}
 FLOOR_WALL_PX_PER_M = {"floor": 100.0, "wall": 80.0}
 BOARD_MAX_PX_PER_M = 800.0  # background grain; the placards get their own full-resolution texels
 MAX_TEXELS = 4096
+_TO_LINEAR = np.power(np.linspace(0, 1, 4096, dtype=np.float32), np.float32(2.2))
+_TO_SRGB = np.power(np.linspace(0, 1, 4096, dtype=np.float32), np.float32(1 / 2.2))
 
 
 @dataclass
@@ -241,20 +243,19 @@ def _towards_camera(n: np.ndarray) -> np.ndarray:
     return -n if n[2] > 0 else n
 
 
-def _board_shadow(X: np.ndarray, light: np.ndarray, board: Plane, mask: np.ndarray) -> np.ndarray:
-    """(H, W) float32 1 where the segment from point X (H, W, 3) to the light crosses the board
-    (floor and wall pixels in ``mask`` only), else 0."""
-    n, d = board.normal, board.offset
-    P = X[mask].astype(np.float64)
-    seg = light - P
+def _board_shadow(X: tuple[np.ndarray, np.ndarray, np.ndarray], light: np.ndarray, board: Plane) -> np.ndarray:
+    """(H, W) float32 1 where the segment from the point X = (x, y, z) arrays, each (H, W), to the
+    light crosses the board, else 0."""
+    n = board.normal.astype(np.float32)
+    ex, ey = board.ex.astype(np.float32), board.ey.astype(np.float32)
+    sx, sy, sz = light[0] - X[0], light[1] - X[1], light[2] - X[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (d - P @ n) / (seg @ n)
-    hit = P + t[:, None] * seg
-    uv = (hit - board.origin) @ np.column_stack([board.ex, board.ey])
-    inside = (t > 1e-3) & (t < 1) & (uv[:, 0] >= 0) & (uv[:, 0] <= board.size[0]) & (uv[:, 1] >= 0) & (uv[:, 1] <= board.size[1])
-    out = np.zeros(mask.shape, np.float32)
-    out[mask] = inside
-    return out
+        t = (np.float32(board.offset) - (n[0] * X[0] + n[1] * X[1] + n[2] * X[2])) / (n[0] * sx + n[1] * sy + n[2] * sz)
+    hx, hy, hz = X[0] + t * sx - board.origin[0], X[1] + t * sy - board.origin[1], X[2] + t * sz - board.origin[2]
+    u = ex[0] * hx + ex[1] * hy + ex[2] * hz
+    v = ey[0] * hx + ey[1] * hy + ey[2] * hz
+    inside = (t > 1e-3) & (t < 1) & (u >= 0) & (u <= board.size[0]) & (v >= 0) & (v <= board.size[1])
+    return inside.astype(np.float32)
 
 
 def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: np.ndarray, ry: np.ndarray,
@@ -263,20 +264,20 @@ def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: n
     on floor and wall, uneven room light, exposure and white balance jitter, vignetting, lens blur and
     shot + read noise. (H, W, 3) float32 in/out."""
     H, W = z.shape
-    lin = np.power(np.clip(srgb, 0, 1), 2.2)
-    zc = np.where(np.isfinite(z), z, 6.0)
-    X = np.stack([rx * zc, ry * zc, zc], axis=-1)
+    lin = _TO_LINEAR[np.clip(srgb * 4095 + 0.5, 0, 4095).astype(np.uint16)]  # LUTs: 10x faster than power
+    zc = np.where(np.isfinite(z), z, np.float32(6.0))
+    X = (rx * zc, ry * zc, zc)
     light = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-2.5, -0.8), rng.uniform(-0.5, 1.5)], np.float32)
-    to_light = light - X
-    dist2 = np.sum(to_light * to_light, axis=-1)
-    lam = np.clip(np.sum(normals * to_light, axis=-1) / np.sqrt(dist2), 0, 1)
+    lx, ly, lz = light[0] - X[0], light[1] - X[1], light[2] - X[2]
+    dist2 = lx * lx + ly * ly + lz * lz
+    lam = np.clip((normals[..., 0] * lx + normals[..., 1] * ly + normals[..., 2] * lz) / np.sqrt(dist2), 0, 1)
     centre = scene.board.points(np.array([[scene.board.size[0] / 2, scene.board.size[1] / 2]]))[0].astype(np.float32)
-    ref2 = float(np.sum((light - centre) ** 2))
-    ambient = rng.uniform(0.35, 0.6)
-    direct = lam * np.minimum(ref2 / dist2, 3.0)
+    ref2 = np.float32(np.sum((light - centre) ** 2))
+    ambient = np.float32(rng.uniform(0.35, 0.6))
+    direct = lam * np.minimum(ref2 / dist2, np.float32(3.0))
     if behind_board is not None and behind_board.any():
-        shadow = cv2.GaussianBlur(_board_shadow(X, light, scene.board, behind_board), (0, 0), 4.0)
-        direct *= 1 - 0.85 * shadow
+        shadow = cv2.GaussianBlur(_board_shadow(X, light, scene.board) * behind_board, (0, 0), 4.0)
+        direct *= 1 - np.float32(0.85) * shadow
     shading = ambient + (1 - ambient) * direct
     shading[~np.isfinite(z)] = rng.uniform(0.5, 1.0)  # the far scene is lit by the room, not the lamp
     room = 1 + 0.08 * smooth_noise(rng, H, W, W / 3)
@@ -291,4 +292,4 @@ def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: n
     lin = cv2.GaussianBlur(lin, (0, 0), rng.uniform(0.45, 0.8))
     sigma = np.sqrt(rng.uniform(0.0003, 0.0008) * np.clip(lin, 0, None) + rng.uniform(1e-5, 4e-5))
     lin = lin + sigma * rng.standard_normal(lin.shape, dtype=np.float32)
-    return np.power(np.clip(lin, 0, 1), 1 / 2.2).astype(np.float32)
+    return _TO_SRGB[np.clip(lin * 4095 + 0.5, 0, 4095).astype(np.uint16)]

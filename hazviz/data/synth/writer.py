@@ -39,7 +39,8 @@ def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
 
 
 def encode_depth_png(depth: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    # level 3: noisy depth barely compresses further (-2.5 % at level 9) but level 9 costs 7x the time
+    ok, buf = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
