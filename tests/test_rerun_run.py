@@ -83,9 +83,11 @@ def test_parse_frames_uses_slice_semantics():
     assert list(parse_frames("0:3", 10)) == [0, 1, 2]
     assert list(parse_frames("-2:", 10)) == [8, 9]
     assert list(parse_frames("4", 10)) == [4]
+    assert list(parse_frames("1:8:3", 10)) == [1, 4, 7]
     assert list(parse_frames(None, 3)) == [0, 1, 2]
-    with pytest.raises(ParamError):
-        parse_frames("12", 10)
+    for bad in ("12", "0:4:0", "1:2:3:4", "a:"):
+        with pytest.raises(ParamError):
+            parse_frames(bad, 10)
 
 
 def listeners(pid: int) -> set[tuple[str, int]]:

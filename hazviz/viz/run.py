@@ -45,16 +45,18 @@ class RunStats:
 
 
 def parse_frames(spec: str | None, count: int) -> range:
-    """``A:B`` (Python slice semantics, either side optional, negatives from the end) or ``N`` -> indices."""
+    """``A:B[:STEP]`` (Python slice semantics: parts optional, negatives from the end) or ``N`` -> indices."""
     if not spec:
         return range(count)
     try:
         if ":" in spec:
-            a, _, b = spec.partition(":")
-            return range(count)[slice(int(a) if a.strip() else None, int(b) if b.strip() else None)]
+            parts = [int(p) if p.strip() else None for p in spec.split(":")]
+            if len(parts) > 3 or parts[2:] == [0]:
+                raise ValueError(spec)
+            return range(count)[slice(*parts)]
         i = int(spec)
     except ValueError:
-        raise ParamError(f"--frames {spec!r}: expected A:B or N (frame indices)") from None
+        raise ParamError(f"--frames {spec!r}: expected A:B, A:B:STEP or N (frame indices)") from None
     if not -count <= i < count:
         raise ParamError(f"--frames {spec!r}: the dataset has {count} frames")
     return range(i % count, i % count + 1)
@@ -120,7 +122,7 @@ def has_display() -> bool:
 # --------------------------------------------------------------------------- hazviz run
 def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
-    parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 3)")
+    parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 0:18:3, 3)")
     add_cli_arguments(parser)
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
     sink = parser.add_mutually_exclusive_group()
