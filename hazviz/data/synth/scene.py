@@ -115,16 +115,12 @@ def sign_tips_image(scene: Scene, sign: Sign) -> np.ndarray:
 
 def visible_fraction(polygon: np.ndarray, width: int, height: int) -> float:
     """Fraction of a convex polygon's area inside the image [-0.5, W-0.5] x [-0.5, H-0.5]."""
-    poly = np.asarray(polygon, np.float32).reshape(-1, 2)
-    area = abs(cv2.contourArea(poly))
-    if area <= 0:
-        return 0.0
-    rect = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]], np.float32)
-    inter, _ = cv2.intersectConvexConvex(poly, rect)
-    return float(inter) / area
+    area = abs(cv2.contourArea(np.asarray(polygon, np.float32).reshape(-1, 2)))
+    return clipped_area(polygon, width, height) / area if area > 0 else 0.0
 
 
 def clipped_area(polygon: np.ndarray, width: int, height: int) -> float:
+    """Area of a convex (N, 2) polygon inside the image [-0.5, W-0.5] x [-0.5, H-0.5]."""
     poly = np.asarray(polygon, np.float32).reshape(-1, 2)
     rect = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]], np.float32)
     inter, _ = cv2.intersectConvexConvex(poly, rect)
