@@ -170,3 +170,11 @@ def test_paper_preset_runs_at_full_resolution_and_keeps_one_plane():
     cloud, _ = cloud_of(specs, params, noise=0.0025, dropout=0.05)
     planes = find_planes(cloud, params.planes)
     assert len(cloud) > 150_000 and len(planes.accepted) == 1
+
+
+def test_cloud_arrays_have_the_documented_types():
+    rgb, depth, _ = scenes.render([scenes.board(10, 1.2, 0.6)], K, SIZE)
+    for params in (CloudParams(stride=4), CloudParams(stride=2, voxel_size=0.01)):
+        cloud = backproject(depth, K, rgb, params)
+        assert cloud.points.dtype == np.float32 and cloud.points.flags["C_CONTIGUOUS"] and cloud.points.shape[1] == 3
+        assert cloud.pixels.dtype == np.int32 and cloud.colors.dtype == np.uint8

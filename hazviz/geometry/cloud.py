@@ -57,8 +57,8 @@ def backproject(depth: np.ndarray, K: np.ndarray, rgb: np.ndarray, params: Cloud
     u = (cols * s).astype(np.int32)
     v = (rows * s).astype(np.int32)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    x = (u - np.float32(cx)) * (z / np.float32(fx))
-    y = (v - np.float32(cy)) * (z / np.float32(fy))
+    x = (u.astype(np.float32) - np.float32(cx)) * (z / np.float32(fx))  # int32 - float32 would give float64
+    y = (v.astype(np.float32) - np.float32(cy)) * (z / np.float32(fy))
     grid_stride = s
     if params.voxel_size > 0 and len(z):
         keep = _one_per_voxel(x, y, z, params.voxel_size)

@@ -65,7 +65,8 @@ def virtual_rotation(normal: np.ndarray) -> np.ndarray:
         if norm > 1e-6:
             break
     y /= norm
-    return np.stack([np.cross(y, z), y, z], axis=1)
+    x = np.array([y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0]])  # y x z
+    return np.stack([x, y, z], axis=1)
 
 
 def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tuple[int, int], params: ViewParams) -> VirtualView:
