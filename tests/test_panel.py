@@ -33,7 +33,8 @@ def server():
 
 
 def rss_mb() -> float:
-    """Resident memory after handing freed heap pages back (glibc keeps them per thread arena)."""
+    """Anonymous resident memory (heap, arrays; not the pages of shared libraries, which grow as
+    new code paths run) after handing freed heap pages back (glibc keeps them per thread arena)."""
     gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
@@ -41,9 +42,9 @@ def rss_mb() -> float:
         pass
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith("RssAnon:"):
                 return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
+    raise RuntimeError("no RssAnon in /proc/self/status")
 
 
 def test_controls_are_generated_from_the_declarations(server, dataset):
@@ -91,6 +92,12 @@ def test_setting_a_handle_value_fires_its_callback_into_the_worker(server, datas
     assert res.params.view.virtual_distance == 2.05
     assert f"{len(res.tiles)} tiles" in panel.status.content and "rev 4" in panel.status.content
     assert len(panel.scene.virtual) == len(res.views) > 0
+    # dragging a virtual camera 0.3 m closer to its plane sets the virtual distance (and the slider)
+    view = res.views[0]
+    assert len(panel.scene.gizmos) == len(res.views)
+    moved = panel.scene.drag_virtual(0, view.center + 0.3 * view.R[:, 2])
+    assert abs(moved - 1.75) < 1e-6
+    assert worker.params.view.virtual_distance == 1.75 == panel.controls["view.virtual_distance"].value
     assert panel.tiles_preview.image.shape[0] == 80 * -(-min(len(res.tiles), 12) // 4)
 
 
@@ -170,16 +177,19 @@ def random_value(spec, rng: random.Random):
     return gui_value(spec, spec.min + spec.step * rng.randint(0, steps))
 
 
-# Cheap-to-recompute, always-valid knobs: what a user drags most. Plane and cloud knobs are in too,
-# at ranges that keep each run fast.
-LOAD_KEYS = ("tiles.overlap", "tiles.tile_size", "tiles.max_tiles", "tiles.cover", "view.virtual_distance",
+# Always-valid knobs a user drags most, over their whole ranges. tiles.max_tiles stays at its
+# default cap: every tile's warp is held in the cache, so the cap sets the footprint.
+LOAD_KEYS = ("tiles.overlap", "tiles.tile_size", "tiles.cover", "view.virtual_distance",
              "view.focal_scale", "planes.distance_threshold", "planes.max_planes", "detector.confidence",
              "merge.iou", "tiles.min_valid_fraction", "view.homography")
 
 
-def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset):
+def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset, tmp_path):
     specs = {s.key: s for s in declarations()}
-    with AppWorker(dataset) as worker:
+    # Geometry only (a missing model, itself a case the app must survive): onnxruntime's CPU arena
+    # keeps the largest batch it has seen, which would make RSS measure the detector, not the app.
+    params = Params().update({"detector.model": str(tmp_path / "absent.onnx")})
+    with AppWorker(dataset, params) as worker:
         panel = Panel(server, worker)
         rng = random.Random(6)
 
@@ -200,8 +210,8 @@ def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset):
         # The pipeline cache legitimately holds a few results per stage (with 1280 px tiles that is
         # hundreds of MB), so it is emptied before each reading: what remains would be a leak.
         def settle() -> float:
-            """RSS once the app shows the defaults again and the cache is empty: what remains is kept."""
-            panel.reset_button.value = True
+            """RSS once the app shows the start state again and the cache is empty: what remains is kept."""
+            panel.apply(params)
             assert worker.wait_idle(120)
             worker.submit(worker.pipeline.clear).result(timeout=60)
             return rss_mb(), tracemalloc.get_traced_memory()[0] / 2**20
@@ -219,11 +229,11 @@ def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset):
         expected = {k: panel.controls[k].value for k in LOAD_KEYS}
         assert {k: st.requested.params.get(k) for k in LOAD_KEYS} == expected  # the controls and the state agree
         assert st.shown == st.requested  # the last request is what was computed and shown
-        assert st.result.params == worker.params and st.error is None
+        assert st.result.params == worker.params and st.error is None and "no model" in st.note
         assert st.skipped > 0 and runs < 500  # coalesced, not queued
         after = settle()
     tracemalloc.stop()
     print(f"RSS {before[0]:.0f} -> {after[0]:.0f} MB, traced heap {before[1]:.1f} -> {after[1]:.1f} MB "
           f"over 500 changes ({runs} pipeline runs)")
     assert after[1] - before[1] < 8, "Python/numpy memory grew: something keeps results"
-    assert after[0] - before[0] < 100, "RSS grew"  # loose: the allocator keeps freed pages per thread
+    assert after[0] - before[0] < 60, "RSS grew"  # loose: the allocator keeps freed pages per thread

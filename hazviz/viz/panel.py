@@ -17,7 +17,7 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -124,8 +124,10 @@ class SceneView:
     World = the camera frame (OpenCV: x right, y down, z forward), so the scene's up is -y.
     """
 
-    def __init__(self, scene: Any, server: Any = None):
+    def __init__(self, scene: Any, server: Any = None, on_distance: Callable[[float], Any] | None = None):
         self.scene = scene
+        self.on_distance = on_distance  # called with the new virtual distance when a gizmo is dropped
+        self.gizmos: list[Any] = []
         scene.set_up_direction("-y")
         if server is not None:
             @server.on_client_connect
@@ -183,9 +185,9 @@ class SceneView:
         if segments:
             self.outlines = self.scene.add_line_segments("/planes", np.concatenate(segments),
                                                          np.concatenate(seg_colors), thickness=0.01)
-        for handle in self.virtual:
+        for handle in self.virtual + self.gizmos:
             handle.remove()
-        self.virtual = []
+        self.virtual, self.gizmos = [], []
         for i, view in enumerate(result.views):
             x0, y0, x1, y1 = (float(v) for v in view.box)
             vw, vh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
@@ -194,6 +196,26 @@ class SceneView:
                 f"/virtual/{i}", fov=2 * math.atan(vh / (2 * view.K[1, 1])), aspect=vw / vh, scale=0.2,
                 color=color, wxyz=vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz,
                 position=np.asarray(view.center, np.float64)))
+            if self.on_distance is not None:
+                # a gizmo that slides the virtual camera along its optical axis, i.e. the plane normal
+                gizmo = self.scene.add_transform_controls(
+                    f"/virtual_drag/{i}", scale=0.15, active_axes=(False, False, True), disable_rotations=True,
+                    disable_sliders=True, wxyz=vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz,
+                    position=np.asarray(view.center, np.float64))
+                gizmo.on_update(lambda event, i=i, g=gizmo: self.drag_virtual(i, g.position)
+                                if getattr(event, "phase", "end") == "end" else None)
+                self.gizmos.append(gizmo)
+
+    def drag_virtual(self, view_index: int, position: np.ndarray) -> float | None:
+        """A virtual camera was dropped at ``position``: its distance to the plane is the new virtual distance."""
+        result = self._shown
+        if result is None or self.on_distance is None or view_index >= len(result.views):
+            return None
+        view = result.views[view_index]
+        centroid = np.asarray(result.planes.planes[view.plane].centroid, np.float64)
+        distance = float(np.dot(centroid - np.asarray(position, np.float64), np.asarray(view.R, np.float64)[:, 2]))
+        self.on_distance(distance)
+        return distance
 
 
 class Panel:
@@ -261,7 +283,7 @@ class Panel:
         self.reset_button.on_click(lambda _: self.apply(Params()))
         self.export_button.on_click(lambda _: self.export(self.export_path.value, int(self.export_first.value),
                                                           int(self.export_last.value)))
-        self.scene = SceneView(server.scene, server) if scene else None
+        self.scene = SceneView(server.scene, server, on_distance=self._set_virtual_distance) if scene else None
         self._show_revision()
         worker.add_listener(self.show)
 
@@ -301,6 +323,12 @@ class Panel:
             handle.value = value
         finally:
             self._syncing.on = False
+
+    def _set_virtual_distance(self, distance: float) -> None:
+        spec = self.specs["view.virtual_distance"]
+        steps = round((distance - spec.min) / spec.step)
+        value = gui_value(spec, min(max(spec.min + steps * spec.step, spec.min), spec.max))
+        self.controls[spec.key].value = value  # fires the slider's callback, like a user's move
 
     # ---- buttons -------------------------------------------------------------------------------
     def say(self, text: str) -> None:
