@@ -25,6 +25,8 @@ parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.R
 parser.add_argument("dataset", nargs="?", help=f"dataset folder (default: {SAMPLE_DIR})")
 parser.add_argument("--frame", type=int, default=0)
 parser.add_argument("--out", default="data/walkthrough", help="folder for the tile PNGs")
+parser.add_argument("--figure", help="also write an overview image: plane outlines and tile footprints, "
+                                     "next to the tiles of the smallest plane")
 args = parser.parse_args()
 
 # 1. One RGB-D frame: rgb (H, W, 3) uint8, depth (H, W) metres, K (3, 3).
@@ -77,3 +79,29 @@ out.mkdir(parents=True, exist_ok=True)
 for t, image in zip(tiles.tiles, images):
     cv2.imwrite(str(out / f"{frame.stem}_view{t.view}_tile{t.id:02d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
 print(f"wrote {len(images)} tile PNGs to {out}/")
+
+# 6. Optional overview: the planes and tile footprints in the original image, and the smallest
+#    plane rectified (warped with its view's H) with its tiles drawn on it.
+if args.figure and len(views):
+    from hazviz.geometry.homography import apply_homography
+
+    canvas = frame.rgb.copy()
+    colours = [(255, 80, 80), (80, 200, 255), (255, 220, 60), (120, 255, 120)]
+    for k, v in enumerate(views):
+        outline = apply_homography(np.linalg.inv(v.H), v.outline)
+        cv2.polylines(canvas, [np.round(outline).astype(np.int32)], True, colours[k % 4], 4)
+    for t in tiles.tiles:
+        cv2.polylines(canvas, [np.round(t.footprint).astype(np.int32)], True, colours[t.view % 4], 1)
+    board = min(range(len(views)), key=lambda k: views[k].box[2] * views[k].box[3])
+    rectified = cv2.warpPerspective(frame.rgb, views[board].H, views[board].size)
+    for t in tiles.tiles:
+        if t.view == board:
+            x, y = t.origin.astype(int)
+            cv2.rectangle(rectified, (x, y), (x + t.size[0] - 1, y + t.size[1] - 1), colours[board % 4], 2)
+    height = 540
+    def fit(img):
+        return cv2.resize(img, (round(img.shape[1] * height / img.shape[0]), height), interpolation=cv2.INTER_AREA)
+    Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+    figure = np.hstack([fit(canvas), np.full((height, 8, 3), 255, np.uint8), fit(rectified)])
+    cv2.imwrite(args.figure, cv2.cvtColor(figure, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    print(f"wrote the overview {args.figure}")
