@@ -142,7 +142,7 @@ class TileParams:
     tile_size: int = param(320, "tile side in virtual px (the paper uses the detector input size)", min=64, max=1280, step=32, unit="px")
     overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
     max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
-    min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera", min=0.0, max=1.0, step=0.05)
+    min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
 
 

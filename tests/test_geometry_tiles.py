@@ -184,13 +184,14 @@ def test_tiles_that_see_none_of_their_plane_are_skipped():
     specs = [scenes.board(0, 1.2, 0.8), scenes.PlaneSpec(np.array([0, 0, 1.5]), scenes.yawed_axes(0))]
     _, views = views_of(specs)
     wall = max(views, key=lambda v: v.box[2])
-    params = TileParams(tile_size=96, overlap=0.0, **ALL)
+    params = TileParams(tile_size=96, overlap=0.0, max_tiles=1000, min_valid_fraction=0.01)
     with_support = make_tiles((wall,), SIZE, params)
     without = make_tiles((dataclasses.replace(wall, support=None),), SIZE, params)
     assert len(with_support) < len(without)
+    assert len(make_tiles((wall,), SIZE, TileParams(tile_size=96, overlap=0.0, **ALL))) == len(without)  # paper: all
     assert all(t.plane_fraction > 0 for t in with_support.tiles)
     assert min(t.plane_fraction for t in with_support.tiles) < 0.5 < max(t.plane_fraction for t in with_support.tiles)
     # Capped, the wall keeps the tiles that see the most wall.
-    capped = make_tiles((wall,), SIZE, TileParams(tile_size=96, overlap=0.0, max_tiles=5, min_valid_fraction=0.0))
+    capped = make_tiles((wall,), SIZE, TileParams(tile_size=96, overlap=0.0, max_tiles=5, min_valid_fraction=0.01))
     kept = sorted(t.plane_fraction for t in capped.tiles)
     assert kept[0] >= sorted((t.plane_fraction for t in with_support.tiles), reverse=True)[4] - 1e-9

@@ -109,8 +109,9 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
         origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
         valid, on_plane = _seen_fractions(view, origins, size, image_size)
         for origin, frac, on in zip(origins, valid, on_plane):
-            # A tile that sees none of its plane only shows what stands in front of it, or nothing.
-            if frac > 0 and frac >= params.min_valid_fraction and on > 0:
+            # A tile that sees none of its plane only shows what stands in front of it. At
+            # min_valid_fraction = 0 (the paper's setting) every tile the camera sees is kept.
+            if frac > 0 and frac >= params.min_valid_fraction and (on > 0 or params.min_valid_fraction == 0):
                 candidates.append((vi, origin, float(frac), float(on)))
     centres = [views[vi].outline.mean(axis=0) if len(views[vi].outline) else np.zeros(2) for vi in range(len(views))]
     return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
