@@ -6,6 +6,7 @@ to the pipeline and rerun logging having finished. Caches are warm, exactly as w
 
     .venv/bin/python examples/bench_app_latency.py [DATASET] [--repeats 24]
 
+"pipeline" is the median of the stages' own time; the rest is rerun logging and the worker.
 Targets (2-core machine): tile/detector parameters p50 <= 150 ms, plane parameters p50 <= 300 ms.
 """
 
@@ -29,10 +30,10 @@ def main() -> None:
     w, h = dataset.intrinsics.width, dataset.intrinsics.height
     print(f"{dataset.root}: frame {args.frame}, {w}x{h}")
     out = measure_latency(dataset, changes=LATENCY_CHANGES, repeats=args.repeats, frame=args.frame)
-    print(f"{'parameter':28s} {'p50 ms':>8s} {'p95 ms':>8s} {'target':>7s}  re-ran")
+    print(f"{'parameter':28s} {'p50 ms':>8s} {'p95 ms':>8s} {'target':>7s} {'pipeline':>9s}  re-ran")
     for key, s in out.items():
         target = TARGETS_MS[key.split(".")[0]]
-        print(f"{key:28s} {s['p50']:8.1f} {s['p95']:8.1f} {target:7d}  {s['stages'] or 'nothing (no detector model)'}  (n={s['n']})")
+        print(f"{key:28s} {s['p50']:8.1f} {s['p95']:8.1f} {target:7d} {s['pipeline_p50']:9.1f}  {s['stages'] or 'nothing (no detector model)'}  (n={s['n']})")
 
 
 if __name__ == "__main__":

@@ -401,7 +401,7 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
         detector_loader: a Detector or ``model path -> Detector`` for the pipeline; default the app's
             :class:`DetectorLoader` (geometry only when the model is missing).
 
-    Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran"}}``.
+    Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran", "pipeline_p50": ms}}``.
     """
     dataset = dataset if dataset is not None else Dataset()
     changes = changes or LATENCY_CHANGES
@@ -415,6 +415,7 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
     out: dict[str, dict[str, Any]] = {}
     for key, values in changes.items():
         times: list[float] = []
+        compute: list[float] = []
         reran: set[str] = set()
         for i in range(repeats):
             t0 = time.perf_counter()
@@ -424,9 +425,12 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
             res = worker.status.result
             if res is not None:
                 reran |= set(res.timings_ms) - set(res.cached)
+                compute.append(sum(res.timings_ms.values()))
         a = np.asarray(times)
         out[key] = {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
-                    "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran)}
+                    "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran),
+                    # the pipeline's share; the rest is logging (rerun) and the worker's overhead
+                    "pipeline_p50": round(float(np.median(compute)), 1) if compute else float("nan")}
     for sink in sinks:
         close = getattr(sink, "close", None)
         if close:
