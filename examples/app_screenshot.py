@@ -29,7 +29,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset", nargs="?", default=None)
     parser.add_argument("--out", default="examples/assets/app_panel.png")
-    parser.add_argument("--frame", type=int, default=0)
+    parser.add_argument("--frame", type=int, default=10, help="frame shown (10: a -60 degree board)")
     parser.add_argument("--settle", type=float, default=60.0, help="seconds the rerun viewer gets to render")
     args = parser.parse_args()
 
@@ -39,8 +39,8 @@ def main() -> None:
     try:
         panel, worker = app.panel, app.worker
         assert worker.wait_idle(120)
-        panel.controls["view.virtual_distance"].value = 1.5
-        panel.controls["tiles.overlap"].value = 0.25
+        panel.controls["view.virtual_distance"].value = 1.25
+        panel.controls["tiles.overlap"].value = 0.4
         assert worker.wait_idle(120)
         with sync_playwright() as p:
             browser = launch(p)
