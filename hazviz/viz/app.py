@@ -27,6 +27,7 @@ LOCALHOST = "127.0.0.1"
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
     add_cli_arguments(parser)
+    parser.add_argument("--model", metavar="FILE", help="ONNX detector (same as --set detector.model=FILE)")
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
@@ -221,6 +222,8 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
+    if args.model:
+        params = params.update({"detector.model": args.model})
     if args.host != LOCALHOST:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)

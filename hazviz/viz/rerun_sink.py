@@ -47,8 +47,7 @@ class RerunSink:
 
     Args:
         rec: the stream (already connected to a viewer, a file or memory).
-        categories: category id -> name, for the annotation context.
-        close_on_exit: disconnect ``rec`` in :meth:`close`.
+        categories: category id -> name, for the annotation context and labels.
     """
 
     def __init__(self, rec: rr.RecordingStream, categories: dict[int, str] | None = None):
