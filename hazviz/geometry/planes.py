@@ -111,8 +111,9 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
         if model is None:
             stop = "the remaining points are degenerate (collinear)"
             break
-        # One least-squares refit on the inlier set tightens the 3-point hypothesis.
-        normal, offset = _fit_plane(rest[_distances(rest, *model) <= params.distance_threshold])
+        # One least-squares refit on the inliers (of an even subsample) tightens the 3-point hypothesis.
+        some = rest[:: max(1, len(rest) // FIT_SAMPLE)]
+        normal, offset = _fit_plane(some[_distances(some, *model) <= params.distance_threshold])
         dist = _distances(rest, normal, offset)
         on_plane = dist <= params.distance_threshold
         inliers = remaining[on_plane]
@@ -158,10 +159,15 @@ def _distances(points: np.ndarray, normal: np.ndarray, offset: float) -> np.ndar
     return np.abs(points[:, 0] * n[0] + points[:, 1] * n[1] + points[:, 2] * n[2] + np.float32(offset))
 
 
-def _plane_distances(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Unsigned distances (M, P) of (M, 3) points to P planes, without BLAS (see :func:`_distances`)."""
+def _inlier_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, threshold: float) -> np.ndarray:
+    """Inliers (P,) of each of P planes among (M, 3) points; in place and without BLAS (see :func:`_distances`)."""
     n = normals.T
-    return np.abs(points[:, 0:1] * n[0] + points[:, 1:2] * n[1] + points[:, 2:3] * n[2] + offsets)
+    d = points[:, 0:1] * n[0]
+    d += points[:, 1:2] * n[1]
+    d += points[:, 2:3] * n[2]
+    d += offsets
+    np.abs(d, out=d)
+    return np.count_nonzero(d <= threshold, axis=0)
 
 
 def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
@@ -186,7 +192,7 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
         chunk = max(1, 2_000_000 // len(sample))  # bounds the (sample, hypotheses) matrix to ~16 MB
         for i in range(0, len(keep), chunk):
             part = keep[i:i + chunk]
-            counts[i:i + chunk] = (_plane_distances(sample, normals[part], offsets[part]) <= threshold).sum(axis=0)
+            counts[i:i + chunk] = _inlier_counts(sample, normals[part], offsets[part], threshold)
         keep = keep[np.argsort(-counts, kind="stable")[:survivors]]
         if m <= size:
             break
