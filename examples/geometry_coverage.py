@@ -43,8 +43,12 @@ for frame in dataset:
         centre = outline.mean(axis=0, keepdims=True)
         ray = np.linalg.inv(frame.K) @ np.array([centre[0, 0], centre[0, 1], 1.0])
         u, v = np.round(centre[0]).astype(int)
-        patch = frame.depth[max(v - 2, 0):v + 3, max(u - 2, 0):u + 3]
-        measured = float(np.median(patch[patch > 0])) if (patch > 0).any() else np.nan
+        measured = np.nan
+        for r in (2, 8, 16):  # the sign's centre may have no depth (dropouts): look a little wider
+            patch = frame.depth[max(v - r, 0):v + r + 1, max(u - r, 0):u + r + 1]
+            if (patch > 0).any():
+                measured = float(np.median(patch[patch > 0]))
+                break
         view, nearest = None, np.inf
         for vi, vv in enumerate(result.views):
             plane = result.planes.planes[vv.plane]
