@@ -8,9 +8,12 @@ two planes, and each region large enough becomes a plane of its own.
 
 RANSAC is our own vectorised numpy version: every hypothesis is scored at once on a small
 random subsample, the best ones on a larger one, the last few on (nearly) all points, and the
-winner is refitted by least squares. It runs from ``numpy.random.default_rng(seed)``, so it is deterministic, unlike
-Open3D's legacy ``segment_plane`` under two OpenMP threads (``examples/bench_geometry.py``
-compares the two).
+winner is refitted by least squares. It runs from ``numpy.random.default_rng(seed)``, so it is
+deterministic, unlike Open3D's legacy ``segment_plane`` under two OpenMP threads; it is also
+several times faster than Open3D's on the same cloud (``examples/bench_geometry.py --open3d``).
+
+Noise puts a share of a surface's points just beyond the threshold; they are peeled with it
+(see :func:`_noise_residue`) instead of coming back as a ghost plane.
 """
 
 from __future__ import annotations
@@ -184,7 +187,7 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
     normals = (normals[ok] / norms[ok, None]).astype(np.float32)
     offsets = -np.einsum("ij,ij->i", normals, triples[ok, 0].astype(np.float32))
     # Preemptive scoring: every hypothesis on a few points, the best ones on more, the last few on
-    # (up to FULL_SCORE of) all. Each round's sample is drawn from the generator, so it is deterministic.
+    # (up to the last round's size of) all. Each round's sample comes from the seeded generator.
     keep = np.arange(len(normals))
     for size, survivors in SCORE_ROUNDS:
         sample = points[rng.choice(m, size, replace=False)] if m > size else points
