@@ -105,6 +105,7 @@ class Status:
     skipped: int = 0                      # requests overwritten before the worker got to them
     busy: bool = False
     last_ms: float = 0.0                  # wall time of the last processed request, sinks included
+    result_ms: float = 0.0                # the same for the request whose result is on screen
 
     def markdown(self) -> str:
         """The status line: revision, per-stage times, tile count, cache hits, any error."""
@@ -123,7 +124,7 @@ class Status:
         if r is not None:
             lines.append(r.summary())
             ran = [f"{s} {r.timings_ms[s]:.0f}" for s in STAGES if s in r.timings_ms and s not in r.cached]
-            lines.append("ms: " + (", ".join(ran) if ran else "all cached") + f" · total {self.last_ms:.0f}")
+            lines.append("ms: " + (", ".join(ran) if ran else "all cached") + f" · total {self.result_ms:.0f}")
             lines.append(f"cache hits: {', '.join(s for s in STAGES if s in r.cached) or 'none'}")
         if self.note:
             lines.append(f"_{self.note}_")
@@ -375,6 +376,8 @@ class AppWorker:
                 st.result, st.shown = result, request
             st.processed += 1
             st.last_ms = (time.perf_counter() - t0) * 1e3
+            if result is not None:
+                st.result_ms = st.last_ms
 
 
 def _first_clause(text: str, limit: int = 100) -> str:
