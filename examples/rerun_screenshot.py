@@ -25,13 +25,14 @@ def main() -> int:
     parser.add_argument("recording", type=Path)
     parser.add_argument("out", type=Path, help="PNG to write (1920x1080)")
     parser.add_argument("--frame", type=int, default=0, help="frame to show")
-    parser.add_argument("--port", type=int, default=9878, help="the viewer's local gRPC port")
+    parser.add_argument("--port", type=int, default=9878, help="the viewer's local gRPC port (or the next free one)")
     parser.add_argument("--settle", type=float, default=8.0, help="seconds to let the viewer load and render")
     args = parser.parse_args()
-    if not port_is_free("127.0.0.1", args.port):
-        sys.exit(f"port {args.port} is busy: pass --port")
+    port = next((p for p in range(args.port, args.port + 20) if port_is_free("127.0.0.1", p)), None)
+    if port is None:
+        sys.exit(f"ports {args.port}-{args.port + 19} are busy: pass --port")
     os.environ.setdefault("WGPU_BACKEND", "vulkan")
-    viewer = ViewerClient.spawn(headless=True, port=args.port, hide_welcome_screen=True,
+    viewer = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
                                 executable_path=str(rerun_binary()))
     try:
         viewer.open(str(args.recording.resolve()))

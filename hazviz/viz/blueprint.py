@@ -43,11 +43,11 @@ def blueprint(views: int = SHOWN_VIEWS) -> rrb.Blueprint:
         rrb.Spatial2DView(origin=E.TILES, name="Tiles (detector inputs)"),
         active_tab=0,
     )
-    numbers = rrb.Tabs(
-        rrb.TimeSeriesView(origin=E.TIMINGS, name="Stage times (ms)"),
-        rrb.TimeSeriesView(origin=E.METRICS, name="Precision / recall",
+    numbers = rrb.Tabs(  # recall of the rectified pipeline vs the raw-image baseline is the punchline
+        rrb.TimeSeriesView(origin=E.METRICS, name="Precision / recall (vs baseline)",
                            contents=[f"+ {E.METRICS}/precision", f"+ {E.METRICS}/recall",
                                      f"+ {E.METRICS}/baseline_precision", f"+ {E.METRICS}/baseline_recall"]),
+        rrb.TimeSeriesView(origin=E.TIMINGS, name="Stage times (ms)"),
         rrb.TimeSeriesView(origin=E.METRICS, name="Tiles and planes",
                            contents=[f"+ {E.METRICS}/tiles", f"+ {E.METRICS}/planes"]),
         active_tab=0,

@@ -150,11 +150,12 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
         rec.log(timing_path(stage), rr.SeriesLines(colors=_palette(i), names=f"{stage} ms", widths=2), static=True)
     rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=(255, 255, 255), names="tiles", widths=2), static=True)
     rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(180, 180, 180), names="accepted planes", widths=1), static=True)
+    # colour = metric, marker = method (filled circle: rectified tiles; cross: raw-image baseline)
     for name, color in (("precision", TP_COLOR), ("recall", FN_COLOR)):
         rec.log(f"{METRICS}/{name}", rr.SeriesPoints(colors=color, names=f"rectified {name}", markers="circle",
-                                                     marker_sizes=4), static=True)
-        rec.log(f"{METRICS}/baseline_{name}", rr.SeriesPoints(colors=BASELINE_COLOR, names=f"baseline {name}",
-                                                              markers="cross", marker_sizes=4), static=True)
+                                                     marker_sizes=5), static=True)
+        rec.log(f"{METRICS}/baseline_{name}", rr.SeriesPoints(colors=color, names=f"baseline {name}",
+                                                              markers="cross", marker_sizes=5), static=True)
 
 
 # --- per frame -------------------------------------------------------------------------------------
@@ -425,7 +426,7 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
             rec.log(path, _boxes(np.zeros((0, 4))))
             continue
         match = match_to_ground_truth(dets.boxes, dets.scores, dets.classes, frame.gt_boxes, frame.gt_classes)
-        labels = _det_labels(dets, names, prefix="baseline " if is_baseline else "")
+        labels = _det_labels(dets, names)
         if is_baseline:
             colors = BASELINE_COLOR
         elif has_gt:
