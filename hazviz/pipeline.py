@@ -7,6 +7,7 @@ slider re-runs tiles -> warps -> detect -> merge and never RANSAC.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -22,17 +23,25 @@ from hazviz.geometry.tiles import TileSet, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
 from hazviz.params import Params
 
-# Stage name -> the parameter blocks it depends on, upstream ones included. This table is the
-# whole cache-invalidation rule.
+# The detector runs at this score floor (or lower, when the confidence is set lower) and the
+# confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
+# then re-runs only the merge, never the CNN.
+CONFIDENCE_FLOOR = 0.05
+
+_GEOMETRY = ("cloud", "planes", "view", "tiles")
+_DETECTOR_RUN = ("detector.model", "detector.nms_iou", "detection_floor")
+
+# Stage name -> what its output depends on, upstream included: a parameter block, one
+# "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
 STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "cloud": ("cloud",),
     "planes": ("cloud", "planes"),
     "views": ("cloud", "planes", "view"),
-    "tiles": ("cloud", "planes", "view", "tiles"),
-    "warps": ("cloud", "planes", "view", "tiles"),
-    "detect": ("cloud", "planes", "view", "tiles", "detector"),
-    "merge": ("cloud", "planes", "view", "tiles", "detector", "merge"),
-    "baseline": ("detector",),
+    "tiles": _GEOMETRY,
+    "warps": _GEOMETRY,
+    "detect": _GEOMETRY + _DETECTOR_RUN,
+    "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
+    "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
 }
 STAGES = tuple(STAGE_DEPENDENCIES)
 RECTIFY_STAGES = ("cloud", "planes", "views", "tiles", "warps")
@@ -79,6 +88,17 @@ class FrameResult:
         if self.baseline is not None:
             parts.append(f"{len(self.baseline)} baseline")
         return ", ".join(parts)
+
+
+def detection_floor(params: Params) -> float:
+    """The score the detector runs at: the confidence threshold, or the cacheable floor when higher."""
+    return min(params.detector.confidence, CONFIDENCE_FLOOR)
+
+
+def _dependency_value(params: Params, dependency: str) -> Any:
+    if dependency == "detection_floor":
+        return detection_floor(params)
+    return params.get(dependency) if "." in dependency else getattr(params, dependency)
 
 
 class _StageCache:
@@ -144,7 +164,7 @@ class Pipeline:
         cached: set[str] = set()
 
         def stage(name: str, fn: Callable[[], Any]) -> Any:
-            key = (frame.key, tuple(getattr(params, block) for block in STAGE_DEPENDENCIES[name]))
+            key = (frame.key, tuple(_dependency_value(params, dep) for dep in STAGE_DEPENDENCIES[name]))
             hit = self._caches[name].get(key)
             if hit is not _MISS:
                 timings[name] = 0.0
@@ -171,12 +191,14 @@ class Pipeline:
             from hazviz.detect.merge import back_project_and_merge, detect_baseline
 
             det = params.detector
+            floor = detection_floor(params)
             result.model = getattr(detector, "path", None)
-            result.tile_detections = stage("detect", lambda: detector.detect(
-                list(tile_images), det.confidence, det.nms_iou))
+            raw = stage("detect", lambda: detector.detect(list(tile_images), floor, det.nms_iou))
+            result.tile_detections = [d.above(det.confidence) for d in raw]
             result.detections = stage("merge", lambda: back_project_and_merge(
                 result.tile_detections, tiles, views, frame.size, params.merge))
             if det.baseline:
-                result.baseline = stage("baseline", lambda: detect_baseline(detector, frame.rgb, det))
+                result.baseline = stage("baseline", lambda: detect_baseline(
+                    detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
         result.cached = frozenset(cached)
         return result

@@ -87,7 +87,8 @@ def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_
     worker.update({"detector.confidence": 0.7})
     worker.process_pending()
     res = worker.status.result
-    assert {"cloud", "planes", "views", "tiles", "warps"} <= res.cached and "detect" not in res.cached
+    # the CNN ran once at the score floor; only the merge re-runs for a new confidence
+    assert {"cloud", "planes", "views", "tiles", "warps", "detect"} <= res.cached and "merge" not in res.cached
     assert sum(map(len, res.tile_detections)) == n_tiles  # only the 0.9 box passes 0.7
     assert all(worker.pipeline.stage_runs[s] == geometry_runs[s] for s in ("cloud", "planes", "tiles", "warps"))
     assert "detections" in worker.status.markdown()

@@ -52,3 +52,22 @@ def test_degenerate_frames_run_through(board_frame):
     result = Pipeline().run(empty)
     assert len(result.views) == 0 and len(result.tiles) == 0 and result.tile_images.shape[0] == 0
     assert "no valid depth" in result.summary()
+
+
+def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
+    from hazviz.data.dataset import Dataset
+    from hazviz.detect.onnx import load_detector
+
+    frame = Dataset()[0]  # the bundled sample, with the shipped model
+    strict = Params().update({"detector.confidence": 0.4})
+    pipe = Pipeline(Params().update({"detector.confidence": 0.1}), detector=load_detector)
+    loose = pipe.run(frame)
+    again = pipe.run(frame, strict)
+    assert {"detect", "baseline"} <= again.cached and "merge" not in again.cached
+    assert pipe.stage_runs["detect"] == 1 and pipe.stage_runs["baseline"] == 1
+    fresh = Pipeline(strict, detector=load_detector).run(frame)
+    for got, want in ((again.detections, fresh.detections), (again.baseline, fresh.baseline)):
+        np.testing.assert_allclose(got.boxes, want.boxes)
+        np.testing.assert_array_equal(got.classes, want.classes)
+    assert len(loose.detections) >= len(again.detections)
+    assert all(len(d) == 0 or d.scores.min() >= 0.4 for d in again.tile_detections)

@@ -35,6 +35,18 @@ class Detections:
     def __len__(self) -> int:
         return len(self.boxes)
 
+    def select(self, keep: np.ndarray) -> "Detections":
+        """The detections at ``keep`` (a (D,) bool mask or an index array)."""
+        return Detections(self.boxes[keep], self.scores[keep], self.classes[keep], self.quads[keep], self.tiles[keep])
+
+    def above(self, confidence: float) -> "Detections":
+        """The detections scoring at least ``confidence``.
+
+        Greedy NMS never lets a box be suppressed by a lower-scoring one, so NMS at a low score
+        floor followed by this filter keeps exactly the boxes NMS at ``confidence`` keeps.
+        """
+        return self if not len(self) or self.scores.min() >= confidence else self.select(self.scores >= confidence)
+
 
 class Detector(Protocol):
     """Anything that turns RGB images into boxes with dataset category ids."""
