@@ -12,6 +12,7 @@ Keys are ``stage.name``, e.g. ``planes.distance_threshold``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
@@ -299,17 +300,24 @@ def _toml_value(value: Any) -> str:
     return repr(value)
 
 
+@functools.cache
+def _all_declarations() -> tuple[ParamSpec, ...]:
+    return tuple(
+        ParamSpec(stage=stage_name, name=f.name, type=_field_type(f), default=f.default, min=f.metadata["min"],
+                  max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"], help=f.metadata["help"],
+                  choices=f.metadata["choices"])
+        for stage_name, block in STAGES.items() for f in dataclasses.fields(block)
+    )
+
+
+@functools.cache
+def _specs_by_key() -> dict[str, ParamSpec]:
+    return {spec.key: spec for spec in _all_declarations()}
+
+
 def declarations(stage: str | None = None) -> Iterator[ParamSpec]:
     """Every declared parameter, in declaration order, optionally of one stage only."""
-    for stage_name, block in STAGES.items():
-        if stage is not None and stage != stage_name:
-            continue
-        for f in dataclasses.fields(block):
-            m = f.metadata
-            yield ParamSpec(
-                stage=stage_name, name=f.name, type=_field_type(f), default=f.default,
-                min=m["min"], max=m["max"], step=m["step"], unit=m["unit"], help=m["help"], choices=m["choices"],
-            )
+    return iter([s for s in _all_declarations() if stage is None or s.stage == stage])
 
 
 def _field_type(f: dataclasses.Field) -> type:
@@ -317,9 +325,9 @@ def _field_type(f: dataclasses.Field) -> type:
 
 
 def spec_for(key: str) -> ParamSpec:
-    for spec in declarations():
-        if spec.key == key:
-            return spec
+    spec = _specs_by_key().get(key)
+    if spec is not None:
+        return spec
     raise ParamError(f"unknown parameter {key!r}; known: {', '.join(s.key for s in declarations())}")
 
 
