@@ -158,7 +158,10 @@ def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_l
     if app_latency and loaded:
         from hazviz.viz.worker import measure_latency
 
-        report["app_latency_ms"] = measure_latency(dataset, params, detector_loader=detector_loader)
+        # The latency of a typical frame: the one with the median tile count, not the emptiest.
+        typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
+        report["app_latency_frame"] = typical
+        report["app_latency_ms"] = measure_latency(dataset, params, frame=typical, detector_loader=detector_loader)
     report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return report
 
@@ -195,7 +198,8 @@ def format_report(report: dict[str, Any]) -> str:
     if lat:
         for kind, v in lat.items():
             if isinstance(v, dict) and "p50" in v:
-                lines.append(f"app latency ({kind}){'':<4} p50 {v['p50']:.1f} ms, p95 {v['p95']:.1f} ms")
+                lines.append(f"app latency {kind:<26} p50 {v['p50']:6.1f} ms, p95 {v['p95']:6.1f} ms "
+                             f"(frame {report['app_latency_frame']}; re-runs {v.get('stages', '?')})")
     return "\n".join(lines)
 
 
