@@ -4,6 +4,7 @@
     .venv/bin/python examples/bench_geometry.py --params paper  # the paper-faithful settings
     .venv/bin/python examples/bench_geometry.py --dataset hazviz/samples/hazmat_sample --frame 3
     .venv/bin/python examples/bench_geometry.py --open3d        # also time Open3D's RANSAC on the same cloud
+    .venv/bin/python examples/bench_geometry.py --sweep         # robustness: is the board found? (216 renders)
 
 Each stage is timed on its own (the pipeline's cache is bypassed), repeated ``--repeat`` times.
 """
@@ -72,7 +73,7 @@ def compare_open3d(frame, params: Params, repeat: int) -> None:
     """Our RANSAC against Open3D's on the same cloud: time and agreement of the first plane."""
     import open3d as o3d
 
-    from hazviz.geometry.planes import _fit_plane, _ransac
+    from hazviz.geometry.planes import _ransac
 
     cloud = backproject(frame.depth, frame.K, frame.rgb, params.cloud)
     pts = np.ascontiguousarray(cloud.points, np.float32)
@@ -92,7 +93,35 @@ def compare_open3d(frame, params: Params, repeat: int) -> None:
     print(f"  hazviz numpy        {t_ours:7.2f} ms  {inliers(*ours)}")
     print(f"  open3d legacy       {t_legacy:7.2f} ms  {inliers(m_legacy[:3], m_legacy[3])}")
     print(f"  open3d tensor (t.)  {t_tensor:7.2f} ms  {inliers(m_tensor[:3], m_tensor[3])}")
-    del _fit_plane
+
+
+def sweep(params: Params) -> None:
+    """How often the defaults find the board in front of a wall above a floor: rendered 1280x720
+    scenes, yaw -75..75, distance 1-2.5 m, boards of 0.3 and 0.5 m, realistic noise, 3 seeds each."""
+    import scenes
+
+    K = scenes.intrinsics(1280, 720)
+    found, total, cpu, missed = 0, 0, 0.0, []
+    for yaw in (-75, -60, -45, -30, 0, 30, 45, 60, 75):
+        for distance in (1.0, 1.5, 2.0, 2.5):
+            for side in (0.3, 0.5):
+                specs = scenes.board_wall_floor(yaw, distance, side, camera_height=0.6)
+                rgb, depth, _ = scenes.render(specs, K, (1280, 720), noise=0.0025, dropout=0.05,
+                                              seed=int(1000 + 7 * yaw + 10 * distance))
+                cloud = backproject(depth, K, rgb, params.cloud)
+                for seed in range(3):
+                    c0 = time.process_time()
+                    planes = find_planes(cloud, params.replace(planes__seed=seed).planes)
+                    cpu += time.process_time() - c0
+                    ok = any(abs(planes.planes[i].normal @ specs[0].normal) > 0.99
+                             and np.linalg.norm(planes.planes[i].centroid - specs[0].center) < 0.25
+                             for i in planes.accepted)
+                    found, total = found + ok, total + 1
+                    if not ok:
+                        missed.append(f"{yaw}deg {distance}m {side}m seed {seed}")
+    print(f"board found in {found}/{total} scenes; planes {cpu / total * 1e3:.1f} CPU ms per frame")
+    if missed:
+        print("  missed: " + ", ".join(missed))
 
 
 def main() -> None:
@@ -103,8 +132,12 @@ def main() -> None:
     parser.add_argument("--params", default=None, help="params file or preset (paper, default)")
     parser.add_argument("--repeat", type=int, default=15)
     parser.add_argument("--open3d", action="store_true", help="also compare with Open3D's segment_plane")
+    parser.add_argument("--sweep", action="store_true", help="only: how often the board is found over 216 renders")
     args = parser.parse_args()
     params = Params.load(args.params) if args.params else Params()
+    if args.sweep:
+        sweep(params)
+        return
     frame = Dataset(args.dataset)[args.frame] if args.dataset else rendered_frame(args.yaw)
     print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'}, median of {args.repeat}; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
