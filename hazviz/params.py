@@ -116,7 +116,7 @@ class PlaneParams:
 
     distance_threshold: float = param(0.04, "RANSAC inlier distance (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
     iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
-    preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain", min=0.0, max=1.0, step=0.05)
+    preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain (paper: 0.9)", min=0.0, max=1.0, step=0.005)
     max_planes: int = param(4, "most planes peeled off the cloud", min=1, max=12, step=1)
     min_inliers: int = param(200, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
     outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")
