@@ -208,11 +208,13 @@ def test_targets_pass_and_fail():
 
 
 def test_paper_comparison_shows_known_cells_only():
-    r = fake_report({"baseline": {"-75": 0.1, "30": 0.4, "60": 0.1}, "rectified": {"-75": 0.7, "30": 0.6, "60": 0.6}})
+    r = fake_report({"baseline": {"-75": 0.1, "-60": 0.1, "30": 0.4, "60": 0.1},
+                     "rectified": {"-75": 0.7, "-60": 0.6, "30": 0.6, "60": 0.6}})
     rows = {ln.split("|")[1].strip(): [c.strip() for c in ln.split("|")[2:-1]] for ln in rep.paper_comparison(r).splitlines()[2:]}
     assert rows["60"][-2:] == ["0.116", "0.586"]
     assert rows["-75"][-2:] == ["0.132", "0.530"]
     assert rows["30"][-2:] == ["", ""]
+    assert rows["-60"][-2:] == ["", ""]  # the issue quotes 60°, not -60°
 
 
 def test_csv_and_plot(tmp_path):

@@ -22,13 +22,15 @@ MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
 MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
 
-# The paper's Table 2 (mAP@0.5), as quoted in issue 7; keyed by |angle| in degrees. Only these
-# cells are known to us: the table never shows a number we did not read there.
+# The paper's Table 2 (mAP@0.5) as quoted in issue 7 ("60°", "0°", "±75°"), keyed by signed angle.
+# Only these cells are known to us: no table or plot here shows a paper number we did not read.
 PAPER_AP50: dict[int, dict[str, float]] = {
+    -75: {"baseline": 0.132, "rectified": 0.53},
     0: {"baseline": 0.538, "rectified": 0.665},
     60: {"baseline": 0.116, "rectified": 0.586},
     75: {"baseline": 0.132, "rectified": 0.53},
 }
+MODE_COLORS = {"baseline": "C0", "baseline_tiled": "C1", "rectified": "C2"}
 
 
 def fmt(value: float | None, digits: int = 3) -> str:
@@ -97,7 +99,7 @@ def paper_comparison(report: Mapping[str, Any]) -> str:
     lines = ["| angle (°) | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
     for angle in group_values(report, "angle_deg"):
         try:
-            paper = PAPER_AP50.get(abs(int(float(angle))), {})
+            paper = PAPER_AP50.get(int(float(angle)), {})
         except ValueError:
             paper = {}
         cells = [fmt(_ap50_at(report, m, angle)) for m in modes]
@@ -207,22 +209,23 @@ def _pyplot():
 
 
 def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
-                  title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None) -> Path:
-    """One line per series of ``{angle: value}``; ``reference`` adds dotted markers (the paper's cells).
+                  title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None,
+                  colors: Mapping[str, str] | None = None) -> Path:
+    """One line per series of ``{angle: value}``; ``reference`` adds cross markers (the paper's cells).
 
-    Returns the written PNG path.
+    ``colors`` maps a series or reference label to a matplotlib colour. Returns the written PNG path.
     """
     plt = _pyplot()
+    colors = colors or {}
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for label, values in series.items():
         pts = sorted(((float(a), v) for a, v in values.items() if v is not None), key=lambda p: p[0])
         if pts:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=label)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=label, color=colors.get(label))
     for label, values in (reference or {}).items():
         pts = sorted(values.items())
-        xs = [a for a, _ in pts] + [-a for a, _ in pts if a]
-        ys = [v for _, v in pts] + [v for a, v in pts if a]
-        ax.scatter(xs, ys, marker="x", s=50, label=label, zorder=3)
+        ax.scatter([a for a, _ in pts], [v for _, v in pts], marker="x", s=60, label=label, zorder=3,
+                   color=colors.get(label))
     ax.set_xlabel("board angle (°)")
     ax.set_ylabel(metric)
     ax.set_ylim(0, 1.02)
@@ -242,12 +245,13 @@ def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50
     """``metric`` against angle, one line per mode, with the paper's known AP50 cells as markers."""
     series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
+    colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
     reference = None
     if paper and metric == "AP50":
-        reference = {f"paper {'ours' if k == 'rectified' else k}": {a: v[k] for a, v in PAPER_AP50.items()}
-                     for k in ("baseline", "rectified")}
+        reference = {f"paper {MODE_LABELS[k]}": {a: v[k] for a, v in PAPER_AP50.items()} for k in ("baseline", "rectified")}
+        colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in ("baseline", "rectified")})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
-                         reference=reference)
+                         reference=reference, colors=colors)
 
 
 def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
