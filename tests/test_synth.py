@@ -217,6 +217,10 @@ def test_paper_design_is_balanced():
     counts = np.bincount([s.category_id for s in single], minlength=14)[1:]
     assert counts.min() == 10 and counts.max() == 10
     assert {s.background for s in specs} == {"plain", "plywood"}
+    assert sum(s.background == "plain" for s in specs) == 180
+    for angle in PAPER_ANGLES:  # every angle is seen on both backgrounds and at every distance
+        at = [s for s in specs if s.angle_deg == angle]
+        assert sum(s.background == "plain" for s in at) == 20 and {s.distance_m for s in at} == {1.25, 1.5, 1.75}
     small = frame_specs("paper", 18, seed=0)
     assert sorted({s.angle_deg for s in small}) == sorted(PAPER_ANGLES)
     assert {s.layout == "all13" for s in small} == {True, False}

@@ -54,7 +54,8 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
 
     ``paper``: single-sign frames first (share 130/360), then 13-sign frames; the angle varies
     fastest and the distance shifts by one per sweep of the nine angles, so 27 consecutive cells
-    cover every (angle, distance) pair and even 18 frames see all three distances; backgrounds alternate per full sweep of the nine angles, positions and
+    cover every (angle, distance) pair and even 18 frames see all three distances; backgrounds
+    alternate per sweep of the nine angles, so 54 cells cross angle, distance and background; positions and
     classes cycle. ``canonical``: half single-sign, half 13-sign, distances drawn per frame.
     """
     if protocol not in PROTOCOLS:
@@ -74,7 +75,7 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
             cell = j if single else j + n_single  # the 13-sign block continues the sweep of the single block
             angle = PAPER_ANGLES[cell % 9]
             dist = PAPER_DISTANCES[(cell + cell // 9) % 3]  # a sweep of 9 angles visits all distances
-            bg = bgs[(cell // 9 + cell // 27) % len(bgs)]
+            bg = bgs[(cell // 9) % len(bgs)]  # one background per sweep: (angle, distance, bg) all cross
             layout = f"single-{POSITIONS[j % 5]}" if single else "all13"
             cid = CATEGORY_IDS[(j * 7) % 13] if single else 0  # stride 7 is coprime to 13 and to 5 positions
             specs.append(FrameSpec(i, frame_seed(seed, i), protocol, angle, dist, bg, layout, cid))
