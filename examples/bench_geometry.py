@@ -26,7 +26,7 @@ from hazviz.geometry.cloud import backproject  # noqa: E402
 from hazviz.geometry.planes import find_planes  # noqa: E402
 from hazviz.geometry.tiles import make_tiles, warp_tiles  # noqa: E402
 from hazviz.geometry.viewpoint import virtual_view  # noqa: E402
-from hazviz.params import Params  # noqa: E402
+from hazviz.params import Params, add_cli_arguments, from_cli  # noqa: E402
 
 
 def rendered_frame(yaw: float):
@@ -129,17 +129,18 @@ def main() -> None:
     parser.add_argument("--dataset", help="dataset folder; default: a rendered 1280x720 board + wall + floor")
     parser.add_argument("--frame", type=int, default=0)
     parser.add_argument("--yaw", type=float, default=45.0, help="yaw of the rendered board and wall")
-    parser.add_argument("--params", default=None, help="params file or preset (paper, default)")
+    add_cli_arguments(parser)  # --params FILE|preset, --set stage.name=value
     parser.add_argument("--repeat", type=int, default=15)
     parser.add_argument("--open3d", action="store_true", help="also compare with Open3D's segment_plane")
     parser.add_argument("--sweep", action="store_true", help="only: how often the board is found over 216 renders")
     args = parser.parse_args()
-    params = Params.load(args.params) if args.params else Params()
+    params = from_cli(args)
     if args.sweep:
         sweep(params)
         return
     frame = Dataset(args.dataset)[args.frame] if args.dataset else rendered_frame(args.yaw)
-    print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'}, median of {args.repeat}; "
+    print(f"frame {frame.size[0]}x{frame.size[1]}, params {args.params or 'defaults'} {' '.join(args.set_params)}, "
+          f"median of {args.repeat}; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ms = bench(frame, params, args.repeat)
     print(f"  {'stage':<7} {'median':>9} {'min':>9} {'cpu':>9}   (ms; median and min wall, median CPU)")

@@ -104,7 +104,7 @@ def param(
 class CloudParams:
     """Back-projection of depth to a point cloud."""
 
-    stride: int = param(4, "pixel stride of the back-projected cloud (1 = full resolution)", min=1, max=16, step=1, unit="px")
+    stride: int = param(6, "pixel stride of the back-projected cloud (1 = full resolution)", min=1, max=16, step=1, unit="px")
     voxel_size: float = param(0.0, "voxel down-sampling size after the stride; 0 turns it off", min=0.0, max=0.1, step=0.005, unit="m")
     depth_min: float = param(0.2, "nearest depth kept", min=0.0, max=5.0, step=0.05, unit="m")
     depth_max: float = param(4.0, "farthest depth kept", min=0.1, max=10.0, step=0.1, unit="m")
@@ -118,7 +118,7 @@ class PlaneParams:
     iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
     preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain (paper: 0.9)", min=0.0, max=1.0, step=0.005)
     max_planes: int = param(4, "most planes peeled off the cloud", min=1, max=12, step=1)
-    min_inliers: int = param(200, "fewest points a plane region must have", min=3, max=100000, step=50, unit="pts")
+    min_inliers: int = param(90, "fewest points a plane region must have (90 at stride 6 is about 57 x 57 px)", min=3, max=100000, step=50, unit="pts")
     outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")
     sor_neighbors: int = param(100, "neighbours of the statistical outlier removal", min=4, max=200, step=1)
     sor_sigma: float = param(3.0, "std-ratio of the statistical outlier removal", min=0.5, max=10.0, step=0.5)

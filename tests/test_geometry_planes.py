@@ -96,7 +96,8 @@ def test_ransac_is_deterministic_and_the_seed_matters_only_for_sampling():
 def test_statistical_outlier_removal_drops_flying_pixels():
     rgb, depth, _ = scenes.render([scenes.board(0, 1.2, 0.8)], K, SIZE)
     rng = np.random.default_rng(1)
-    on_board = np.argwhere(depth[::4, ::4] > 0) * 4
+    s = DEFAULTS.cloud.stride
+    on_board = np.argwhere(depth[::s, ::s] > 0) * s
     rows, cols = on_board[rng.choice(len(on_board), 40, replace=False)].T
     depth[rows, cols] += 0.035  # flying pixels just inside the RANSAC threshold
     cloud = backproject(depth, K, rgb, DEFAULTS.cloud)

@@ -41,8 +41,10 @@ def slanted():
 def test_the_box_is_clipped_to_what_the_camera_sees(wall):
     _, (view,) = wall
     # Fronto-parallel at 1.5 m, virtual camera at 1.2 m: the image grows by 1.5 / 1.2. The
-    # outline spans the stride-4 sample pixels 0..636 x 0..356.
-    assert np.allclose(view.box, [0, 0, 636 * 1.25, 356 * 1.25], atol=0.5)
+    # outline spans the sample pixels of the stride grid, 0 .. (W - 1) // s * s.
+    s = Params().cloud.stride
+    span = np.array([(SIZE[0] - 1) // s * s, (SIZE[1] - 1) // s * s])
+    assert np.allclose(view.box, [0, 0, *(span * 1.25)], atol=0.5)
     everything = np.array([-1e5, -1e5, 1e5, 1e5])
     expected = apply_homography(view.H, image_rectangle(SIZE))
     assert np.allclose(visible_box(view.H, SIZE, everything), [*expected.min(0), *expected.max(0)])

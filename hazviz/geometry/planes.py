@@ -136,7 +136,11 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
                 region = _statistical_outliers_removed(cloud, grid, region, params.sor_neighbors, params.sor_sigma)
             if len(region) < params.min_inliers:
                 continue
-            normal, _ = _fit_plane(points[region])
+            normal, offset = _fit_plane(points[region])
+            # Its own fit moves the plane a little: keep the inliers within the threshold of it.
+            region = region[_distances(points[region], normal, offset) <= params.distance_threshold]
+            if len(region) < params.min_inliers:
+                continue
             # A region's own fit can turn out ground where the peeled plane as a whole was not.
             ground = _is_ground(normal, params.ground_threshold)
             labels[region] = len(planes)
