@@ -210,8 +210,9 @@ def _seen_fractions(view: VirtualView, origins: np.ndarray, size: int,
 def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
     """Warp every tile out of ``rgb`` (H, W, 3) -> (T, h, w, 3) uint8, bilinear, black border.
 
-    Overlapping tiles of one view share pixels, so when their union is no larger than their
-    summed area the view is warped once over that union and the tiles are cut out of it.
+    Overlapping tiles of one view share pixels: each cluster of overlapping tiles is warped once
+    over its bounding box, and the tiles are cut out of it, when that box is no larger than the
+    tiles' summed area (a 50 % overlap block costs about a quarter of warping each tile).
     """
     w, h = tiles.size
     out = np.empty((len(tiles), h, w, 3), np.uint8)  # every tile is written below
@@ -219,18 +220,41 @@ def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
     for t in tiles.tiles:
         by_view.setdefault(t.view, []).append(t)
     for group in by_view.values():
-        origins = np.array([t.origin for t in group], np.int64)
-        lo, hi = origins.min(axis=0), origins.max(axis=0) + (w, h)
-        union_w, union_h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
-        if union_w * union_h <= len(group) * w * h:
-            view_H = translation(-lo[0], -lo[1]) @ translation(*group[0].origin) @ group[0].H
-            canvas = _warp(rgb, view_H, (union_w, union_h))
-            for t, o in zip(group, origins - lo):
-                out[t.id] = canvas[o[1]:o[1] + h, o[0]:o[0] + w]
-        else:
-            for t in group:
-                out[t.id] = _warp(rgb, t.H, (w, h))
+        for cluster in _overlapping_clusters(group):
+            origins = np.array([t.origin for t in cluster], np.int64)
+            lo, hi = origins.min(axis=0), origins.max(axis=0) + (w, h)
+            union_w, union_h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+            if len(cluster) > 1 and union_w * union_h <= len(cluster) * w * h:
+                view_H = translation(-lo[0], -lo[1]) @ translation(*cluster[0].origin) @ cluster[0].H
+                canvas = _warp(rgb, view_H, (union_w, union_h))
+                for t, o in zip(cluster, origins - lo):
+                    out[t.id] = canvas[o[1]:o[1] + h, o[0]:o[0] + w]
+            else:
+                for t in cluster:
+                    out[t.id] = _warp(rgb, t.H, (w, h))
     return out
+
+
+def _overlapping_clusters(tiles: list[Tile]) -> list[list[Tile]]:
+    """The tiles of one view grouped into clusters connected by overlap (union-find)."""
+    parent = list(range(len(tiles)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    origins = np.array([t.origin for t in tiles]).reshape(-1, 2)
+    size = np.array(tiles[0].size) if tiles else np.zeros(2)
+    for i in range(len(tiles)):
+        overlaps = np.all(np.abs(origins[i + 1:] - origins[i]) < size, axis=1)
+        for j in np.flatnonzero(overlaps) + i + 1:
+            parent[root(int(j))] = root(i)
+    clusters: dict[int, list[Tile]] = {}
+    for i, t in enumerate(tiles):
+        clusters.setdefault(root(i), []).append(t)
+    return list(clusters.values())
 
 
 def _warp(rgb: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
