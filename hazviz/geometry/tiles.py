@@ -172,12 +172,18 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
         keep = np.sort(np.lexsort((rank, view_ids, per_view))[:params.max_tiles])
         candidates = [candidates[i] for i in keep]
     corners = image_rectangle((size, size))
+    # Footprints: each view's inverse maps all its tiles' corners in one go.
+    footprints = np.zeros((len(candidates), 4, 2))
+    view_ids = np.array([c[0] for c in candidates], np.int64)
+    for vi in np.unique(view_ids):
+        mine = np.flatnonzero(view_ids == vi)
+        virtual = np.array([candidates[i][1] for i in mine])[:, None, :] + corners[None]
+        footprints[mine] = apply_homography(np.linalg.inv(view_H(int(vi))), virtual.reshape(-1, 2)).reshape(-1, 4, 2)
     tiles = []
     for tid, (vi, origin, frac, on) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
-                          footprint=apply_homography(np.linalg.inv(H), corners), valid_fraction=frac,
-                          plane_fraction=on))
+                          footprint=footprints[tid], valid_fraction=frac, plane_fraction=on))
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
