@@ -64,6 +64,7 @@ class Frame:
         gt_polygons: M arrays of (P, 2) float64 projected outlines (tips); may be empty per box.
         meta: per-image metadata from the annotations (``angle_deg``, ``distance_m``, ...).
         image_id: the COCO image id, or None without annotations.
+        source: the dataset folder it was read from ("" for frames built in memory).
     """
 
     index: int
@@ -76,6 +77,7 @@ class Frame:
     gt_polygons: tuple[np.ndarray, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
     image_id: int | None = None
+    source: str = ""  # the dataset folder, so caches never mix two datasets with the same stems
 
     @property
     def size(self) -> tuple[int, int]:
@@ -84,8 +86,8 @@ class Frame:
 
     @property
     def key(self) -> str:
-        """Identity of the frame's content for caches: stem plus index."""
-        return f"{self.index}:{self.stem}"
+        """Identity of the frame's content for caches: dataset, index and stem."""
+        return f"{self.source}:{self.index}:{self.stem}"
 
 
 def read_intrinsics(path: Path) -> Intrinsics:
@@ -245,7 +247,8 @@ class Dataset:
                 seg = a.get("segmentation")
                 polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
         return Frame(index=i, stem=stem, rgb=rgb, depth=depth, K=self.intrinsics.K.copy(), gt_boxes=boxes,
-                     gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(i), image_id=self.image_id(i))
+                     gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(i), image_id=self.image_id(i),
+                     source=str(self.root.resolve()))
 
     def _read_color(self, path: Path) -> np.ndarray:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
