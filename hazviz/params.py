@@ -165,6 +165,7 @@ class MergeParams:
     iou: float = param(0.4, "IoU above which back-projected boxes of one class are merged", min=0.05, max=1.0, step=0.05)
     edge_margin: float = param(8.0, "a box closer than this to a tile edge counts as cut by it", min=0.0, max=64.0, step=1.0, unit="px")
     inside_plane: bool = param(True, "drop detections whose centre falls outside the plane's outline")
+    box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"))
 
 
 STAGES: dict[str, type] = {

@@ -38,13 +38,25 @@ def test_back_projection_maps_a_tile_box_onto_its_quadrilateral():
     np.testing.assert_allclose(back_project(box, H)[0], quad, atol=1e-3)
 
     tile = make_tile(0, H)
-    merged = back_project_and_merge([plain_detections(box, [0.8], [4])], TileSet((tile,), 1, False),
-                                    (make_view(H, [[0, 0], [320, 0], [320, 320], [0, 320]]),), (1280, 720),
-                                    MergeParams())
+    tiles = TileSet((tile,), 1, False)
+    views = (make_view(H, [[0, 0], [320, 0], [320, 320], [0, 320]]),)
+    dets = [plain_detections(box, [0.8], [4])]
+    merged = back_project_and_merge(dets, tiles, views, (1280, 720), MergeParams(box_from="corners"))
     np.testing.assert_allclose(merged.quads[0], quad, atol=1e-3)
     np.testing.assert_allclose(merged.boxes[0], [quad[:, 0].min(), quad[:, 1].min(), quad[:, 0].max(), quad[:, 1].max()],
                                atol=1e-3)
     assert merged.classes.tolist() == [4] and merged.tiles.tolist() == [0]
+
+    # box_from=tips: the box of the back-projected edge midpoints, i.e. of a diamond inscribed in the tile box
+    tips_tile = np.array([[160, 80], [220, 140], [160, 200], [100, 140]], np.float32)
+    tips = cv2.perspectiveTransform(tips_tile[None], np.linalg.inv(H))[0]
+    diamond = back_project_and_merge(dets, tiles, views, (1280, 720), MergeParams(box_from="tips"))
+    np.testing.assert_allclose(diamond.boxes[0], [*tips.min(0), *tips.max(0)], atol=1e-3)
+    np.testing.assert_allclose(diamond.quads[0], quad, atol=1e-3)  # the display quad is still the box's corners
+    inner = diamond.boxes[0]
+    outer = merged.boxes[0]
+    assert (inner[:2] >= outer[:2] - 1e-3).all() and (inner[2:] <= outer[2:] + 1e-3).all()
+    assert (inner[2] - inner[0]) * (inner[3] - inner[1]) < 0.97 * (outer[2] - outer[0]) * (outer[3] - outer[1])
 
 
 @pytest.fixture

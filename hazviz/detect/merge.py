@@ -2,8 +2,13 @@
 
 The extended NMS of the paper was never published; hazviz's rule (:func:`back_project_and_merge`):
 
-1. Every tile box's four corners go through ``H_tile⁻¹`` to a quadrilateral in the original image;
-   the quadrilateral's axis-aligned box, clipped to the image, is what is compared and evaluated.
+1. Every tile box's four corners go through ``H_tile⁻¹`` to a quadrilateral in the original image
+   (kept for display). The box that is compared and evaluated is, with ``merge.box_from = tips``
+   (default), the axis-aligned box of the back-projected *edge midpoints* of the tile box, clipped
+   to the image: a diamond placard's tips are the midpoints of its box's edges, so this is the box
+   of the projected diamond, which is how the ground truth is defined. The box around the
+   back-projected corners (``corners``) is wider and taller than the sign under strong perspective,
+   because the corners of a diamond's box lie off the sign, at other depths.
 2. A box closer than ``merge.edge_margin`` tile pixels to an edge of its tile is *edge-cut*: the
    sign probably continues past the tile edge, and with 50 % overlap a neighbouring tile sees it whole.
 3. With ``merge.inside_plane``, a box whose centre falls outside its plane's outline is dropped
@@ -38,6 +43,13 @@ def back_project(boxes: np.ndarray, H_tile: np.ndarray) -> np.ndarray:
     """
     corners = box_corners(np.asarray(boxes, np.float32).reshape(-1, 4)).reshape(-1, 2)
     return apply_homography(np.linalg.inv(H_tile), corners).reshape(-1, 4, 2).astype(np.float32)
+
+
+def box_tips(boxes: np.ndarray) -> np.ndarray:
+    """(D, 4) ``x0, y0, x1, y1`` -> (D, 4, 2) edge midpoints: top, right, bottom, left (a diamond's tips)."""
+    x0, y0, x1, y1 = (boxes[:, i] for i in range(4))
+    xm, ym = (x0 + x1) / 2, (y0 + y1) / 2
+    return np.stack([np.stack([xm, y0], 1), np.stack([x1, ym], 1), np.stack([xm, y1], 1), np.stack([x0, ym], 1)], 1)
 
 
 def edge_cut(boxes: np.ndarray, tile_size: tuple[int, int], margin: float) -> np.ndarray:
@@ -77,7 +89,11 @@ def back_project_and_merge(tile_dets: Sequence[Detections], tiles: TileSet, view
             continue
         tile_boxes = dets.boxes[keep]
         quads = back_project(tile_boxes, tile.H)
-        boxes = np.concatenate([quads.min(1), quads.max(1)], 1)
+        if params.box_from == "tips":
+            tips = apply_homography(np.linalg.inv(tile.H), box_tips(tile_boxes).reshape(-1, 2)).reshape(-1, 4, 2)
+        else:
+            tips = quads
+        boxes = np.concatenate([tips.min(1), tips.max(1)], 1)
         boxes = np.clip(boxes, 0, [w, h, w, h]).astype(np.float32)
         parts.append((boxes, dets.scores[keep], dets.classes[keep], quads,
                       np.full(len(boxes), tile.id, np.int64), edge_cut(tile_boxes, tile.size, params.edge_margin)))
