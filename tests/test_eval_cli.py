@@ -61,7 +61,10 @@ def red_dataset(tmp_path_factory) -> Path:
 
 
 def make_red_dataset(root: Path) -> Path:
-    """Six frames (three angles, two distances), one or two red boxes each; frame 5 has none found."""
+    """Six frames (three angles, two distances), one or two red diamonds each; frame 5 has none drawn.
+
+    The diamonds are drawn in the image, not on the wall, so they stay diamonds only roughly in
+    the rectified views; their box is still found with IoU well above 0.5 in every mode."""
     (root / "color").mkdir()
     (root / "depth").mkdir()
     write_intrinsics(root / "camera_intrinsic.json", W, H, np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1]]))
@@ -71,10 +74,12 @@ def make_red_dataset(root: Path) -> Path:
         rgb[::8] = 150  # some texture
         boxes = [(60 + 10 * i, 70, 26, 26)] + ([(200, 130, 22, 22)] if i % 2 else [])
         for j, (x, y, w, h) in enumerate(boxes):
+            # a diamond placard: tips at the box's edge midpoints, clockwise from the top
+            tips = np.array([[x + w / 2, y], [x + w, y + h / 2], [x + w / 2, y + h], [x, y + h / 2]])
             if i != 5:
-                rgb[y:y + h, x:x + w] = (230, 20, 20)
+                cv2.fillConvexPoly(rgb, np.round(tips).astype(np.int32), (230, 20, 20))
             anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": 1, "bbox": [x, y, w, h],
-                         "area": w * h, "iscrowd": 0})
+                         "area": w * h, "iscrowd": 0, "segmentation": [tips.reshape(-1).tolist()]})
         cv2.imwrite(str(root / "color" / f"{i:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         cv2.imwrite(str(root / "depth" / f"{i:06d}.png"), (wall_depth(angle) * 1000).astype(np.uint16))
         images.append({"id": i + 1, "file_name": f"color/{i:06d}.png", "width": W, "height": H,
@@ -121,13 +126,13 @@ def test_missed_frame_lowers_its_groups_only(red_dataset):
     assert report["frames"] == 6
     assert by["angle_deg"]["-60"]["AP50"] == pytest.approx(1.0) and by["angle_deg"]["0"]["AP50"] == pytest.approx(1.0)
     # frame 5 (angle 60, 2.0 m) has two signs and no red pixels: 1 of 3 found at 60 degrees
-    assert by["angle_deg"]["60"]["AR"] == pytest.approx(1 / 3, abs=1e-6)
+    assert by["angle_deg"]["60"]["R50"] == pytest.approx(1 / 3, abs=1e-6)
     assert by["distance_m"]["1.25"]["AP50"] == pytest.approx(1.0)
     assert by["distance_m"]["2.0"]["AP50"] < 1.0
 
 
 def test_sweep_runs_every_point(red_dataset):
-    keys, points = parse_grid(["view.virtual_distance=0.8,1.2 tile_overlap=0.25,0.5"], Params())
+    keys, points = parse_grid(["view.virtual_distance=1.2,1.6 tile_overlap=0.25,0.5"], Params())
     assert keys == ["view.virtual_distance", "tiles.overlap"] and len(points) == 4
     det = RedBoxDetector()
     runs = sweep(red_dataset, Params(), keys, points, ["rectified"], frames=[0, 2], progress=False, detector=det)
