@@ -106,8 +106,11 @@ class CanonicalSet:
 
 
 def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: int = INPUT,
-            scale_range: tuple[float, float] = (0.8, 1.25)) -> tuple[np.ndarray, np.ndarray]:
+            scale_range: tuple[float, float] = (0.8, 1.25), smear_max: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Photometric and scale/position jitter; no flips, no rotation, no perspective.
+
+    ``smear_max`` > 1 also blurs 30 % of the crops along one axis (down- and up-sampling by up to
+    that factor), as the rectifying warp does to a sign seen at a grazing angle.
 
     Args:
         rgb: (H, W, 3) uint8.
@@ -139,6 +142,12 @@ def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: 
     out_boxes = clipped[visible]
 
     x = canvas.astype(np.float32)
+    if smear_max > 1 and rng.random() < 0.3:
+        # resolution loss along one axis: a rectified sign seen at 75 deg yaw was ~20 px wide in the
+        # camera and is stretched ~5x by the warp. Only the pixels' resolution changes, not the shape.
+        factor = math.exp(rng.uniform(math.log(1.5), math.log(smear_max)))
+        small = (max(1, round(size / factor)), size) if rng.random() < 0.8 else (size, max(1, round(size / factor)))
+        x = cv2.resize(cv2.resize(x, small, interpolation=cv2.INTER_AREA), (size, size), interpolation=cv2.INTER_LINEAR)
     x = x * rng.uniform(0.65, 1.35) + rng.uniform(-35, 35)            # contrast, brightness
     x = x * rng.uniform(0.88, 1.12, size=3)                           # colour cast
     if rng.random() < 0.35:
@@ -284,7 +293,8 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
     """Export ``model`` (decode on) to ``path`` atomically and check onnxruntime against torch.
 
     The check runs at 320² and at 384x640 (dynamic H, W): heatmap-head logits and box-head
-    outputs of a second, heads-only export must agree within 1e-4; the decoded rows above 0.2
+    outputs of a second, heads-only export must agree within 1e-4 (relative where |value| > 1);
+    the decoded rows above 0.2
     (real detections) in score within 1e-4 and in box within 1e-3 px (exp of the size head
     amplifies float32 rounding).
     Raises AssertionError otherwise.
@@ -330,7 +340,10 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
                 model.decode = False
             o_heat, o_box = heads_sess.run(None, {"images": x})
             o_out = sess.run(None, {"images": x})[0]
-            diffs["heads"] = max(diffs["heads"], float(np.abs(t_heat - o_heat).max()), float(np.abs(t_box - o_box).max()))
+            # relative to the magnitude beyond 1: a trained heatmap has logits of -15, whose float32
+            # rounding alone differs by more than 1e-4 between two conv implementations
+            rel = lambda a, b: float((np.abs(a - b) / np.maximum(1.0, np.abs(a))).max())  # noqa: E731
+            diffs["heads"] = max(diffs["heads"], rel(t_heat, o_heat), rel(t_box, o_box))
             # Peaks with nearly equal scores may leave top-K in another order, and near-flat heatmap
             # regions (an untrained model) give different peak sets: compare the sorted scores of
             # real detections (> 0.2), and each onnxruntime box with the nearest torch box of its class.
@@ -394,6 +407,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crop", type=int, default=256,
                         help="training crop side (px, multiple of 8) cut from the jittered image; the scale is unchanged")
     parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--smear-max", type=float, default=6.0,
+                        help="largest one-axis resolution loss of the blur jitter (1 = off; 75 deg yaw needs ~5)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the CPU is shared)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pt) to continue from")
@@ -456,7 +471,7 @@ def main(args: argparse.Namespace) -> int:
                 g["lr"] = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
             imgs, heats, regs, weights = [], [], [], []
             for i in order[b0:b0 + args.batch]:
-                img, boxes = augment(train.images[i], train.boxes[i], rng, size=args.crop)
+                img, boxes = augment(train.images[i], train.boxes[i], rng, size=args.crop, smear_max=args.smear_max)
                 heat, reg, weight = make_targets(boxes, size=args.crop)
                 imgs.append(img)
                 heats.append(heat)
@@ -500,7 +515,11 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
     if val.refresh():
         print(f"{len(val)} validation crops", flush=True)
     latest = args.workdir / "latest.onnx"
-    diffs = export_onnx(build_decoding_copy(model), latest, meta, check_image=val.images[0] if len(val) else None)
+    try:
+        diffs = export_onnx(build_decoding_copy(model), latest, meta, check_image=val.images[0] if len(val) else None)
+    except AssertionError as exc:  # keep training; this export is not shipped
+        print(f"export at {elapsed / 60:.1f} min failed its onnxruntime check: {exc}", flush=True)
+        return best
     t0 = time.time()
     map50, per_class = validate_onnx(latest, val) if len(val) else (0.0, {})
     record = {"step": step, "minutes": round(elapsed / 60, 2), "val_map50": round(map50, 4),
