@@ -12,6 +12,7 @@ from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import ParamError, Params
 from hazviz.viz.app import export_recording
+from hazviz.viz import rerun_log
 from hazviz.viz.rerun_sink import APP_LOG, RerunSink
 from hazviz.viz.worker import AppWorker, measure_latency
 
@@ -180,6 +181,27 @@ def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset,
     rows.sort(key=lambda r: (r[1], r[0]))
     assert [(f, r) for f, r, _ in rows] == [(0, 0), (0, 1), (2, 1)]
     assert "tiles" in rows[1][2] and "000002.png" in rows[2][2]
+
+
+def test_a_parameter_change_does_not_log_the_camera_image_again(dataset, tmp_path):
+    path = tmp_path / "app.rrd"
+    sink = RerunSink.to_file(path, dataset)
+    worker = AppWorker(dataset, sinks=(sink,))
+    worker.process_pending()
+    worker.update({"tiles.overlap": 0.25})
+    worker.process_pending()
+    worker.set_frame(1)
+    worker.process_pending()
+    sink.close()
+    image_rows, tile_rows = [], []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.is_static or chunk.entity_path not in (rerun_log.RGB, rerun_log.TILE_FOOTPRINTS):
+            continue
+        rb = chunk.to_record_batch()
+        rows = image_rows if chunk.entity_path == rerun_log.RGB else tile_rows
+        rows += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist())
+    assert sorted(image_rows) == [(0, 0), (1, 1)]
+    assert sorted(tile_rows) == [(0, 0), (0, 1), (1, 1)]
 
 
 def test_export_writes_the_frame_range_with_the_current_parameters(dataset, tmp_path):

@@ -85,7 +85,8 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     """Connect a :class:`RerunSink` to a viewer; returns (sink, viewer process or None, urls)."""
     import rerun as rr
 
-    from hazviz.viz.rerun_sink import RerunSink, app_blueprint
+    from hazviz.viz.blueprint import blueprint
+    from hazviz.viz.rerun_sink import RerunSink
 
     rec = RerunSink.new_stream()
     sinks: list[Any] = []
@@ -109,7 +110,7 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
         sinks.append(rr.FileSink(str(record)))
         urls["recording"] = str(record)
     if sinks:
-        rec.set_sinks(*sinks, default_blueprint=app_blueprint())
+        rec.set_sinks(*sinks, default_blueprint=blueprint())
     else:
         rec.memory_recording()  # --viewer none and no --record: log into memory only
     return RerunSink(rec, dataset.categories), proc, urls

@@ -161,7 +161,8 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
 # --- per frame -------------------------------------------------------------------------------------
 def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int | None = None,
               class_names: Mapping[int, str] | None = None, depth_step: int = 2, max_cloud_points: int = 25_000,
-              max_view_side: int = 800, max_mosaic_tiles: int = 64, jpeg_quality: int = 80) -> float:
+              max_view_side: int = 800, max_mosaic_tiles: int = 64, jpeg_quality: int = 80,
+              log_inputs: bool = True) -> float:
     """Log every stage of ``result`` at ``frame_time`` (default: the frame's dataset index).
 
     Args:
@@ -174,6 +175,8 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
             view; larger views are downscaled.
         max_mosaic_tiles: the tile mosaic holds at most this many tiles (the footprints show all).
         jpeg_quality: JPEG quality of the colour, rectified and tile images.
+        log_inputs: log the camera's colour, depth and ground truth. The live app passes False when it
+            re-logs the same frame with new parameters: those inputs have not changed.
 
     Returns:
         the time this call took, in ms (also logged as ``/timings/logging``).
@@ -185,7 +188,8 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
     _clear_vanished(rec, "views", len(result.views), _park_view(rec, view_canvas(frame.size, max_view_side), jpeg_quality))
 
-    _log_camera(rec, result, depth_step, jpeg_quality, names)
+    if log_inputs:
+        _log_camera(rec, result, depth_step, jpeg_quality, names)
     _log_cloud_and_planes(rec, result, max_cloud_points)
     _log_views(rec, result, max_view_side, jpeg_quality, names)
     _log_tiles(rec, result, jpeg_quality, names, max_mosaic_tiles)

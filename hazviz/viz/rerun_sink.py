@@ -19,27 +19,12 @@ import rerun as rr
 
 from hazviz.data.dataset import Dataset
 from hazviz.pipeline import FrameResult
+from hazviz.viz.blueprint import blueprint
+from hazviz.viz.rerun_log import log_frame, log_static
 
 APP_LOG = "/log/app"  # the app's own text log: one line per shown result, and every error
 FRAME_TIMELINE = "frame"
 REVISION_TIMELINE = "revision"
-
-
-def _rerun_log():
-    try:
-        from hazviz.viz import rerun_log
-    except ImportError:
-        return None
-    return rerun_log
-
-
-def app_blueprint() -> Any:
-    """The rerun engineer's blueprint, or None until it exists."""
-    try:
-        from hazviz.viz.blueprint import blueprint
-    except ImportError:
-        return None
-    return blueprint()
 
 
 class RerunSink:
@@ -54,6 +39,7 @@ class RerunSink:
         self.rec = rec
         self.categories = dict(categories or {})
         self._static_logged = False
+        self._inputs_of: str | None = None  # key of the frame whose camera inputs were logged last
         self.results = 0
         self.errors = 0
 
@@ -65,7 +51,7 @@ class RerunSink:
     @classmethod
     def to_file(cls, path: str | Path, dataset: Dataset | None = None, **kw: Any) -> RerunSink:
         rec = cls.new_stream(**kw)
-        rec.save(str(path), default_blueprint=app_blueprint())
+        rec.save(str(path), default_blueprint=blueprint())
         return cls(rec, dataset.categories if dataset is not None else None)
 
     @classmethod
@@ -78,14 +64,14 @@ class RerunSink:
     @classmethod
     def to_grpc(cls, url: str, dataset: Dataset | None = None) -> RerunSink:
         rec = cls.new_stream()
-        rec.connect_grpc(url, default_blueprint=app_blueprint())
+        rec.connect_grpc(url, default_blueprint=blueprint())
         return cls(rec, dataset.categories if dataset is not None else None)
 
     @classmethod
     def spawn_viewer(cls, dataset: Dataset | None = None, port: int = 9876) -> RerunSink:
         """Start the native viewer (needs a display) and stream to it."""
         rec = cls.new_stream()
-        rec.spawn(port=port, connect=True, default_blueprint=app_blueprint())
+        rec.spawn(port=port, connect=True, default_blueprint=blueprint())
         return cls(rec, dataset.categories if dataset is not None else None)
 
     # ---- Sink protocol ------------------------------------------------------------------------
@@ -97,19 +83,16 @@ class RerunSink:
         if self._static_logged:
             return
         self._static_logged = True
-        module = _rerun_log()
-        if module is not None and hasattr(module, "log_static"):
-            module.log_static(self.rec, self.categories)
+        log_static(self.rec, self.categories)
 
     def log_result(self, result: FrameResult, revision: int) -> None:
         self._ensure_static()
         self._set_time(result.frame.index, revision)
-        module = _rerun_log()
-        if module is not None and hasattr(module, "log_frame"):
-            module.log_frame(self.rec, result, class_names=self.categories or None)
-        else:  # until the rerun engineer's logger lands: at least the timings
-            for stage, ms in result.timings_ms.items():
-                self.rec.log(f"/timings/{stage}", rr.Scalars(ms))
+        # A parameter change leaves the camera image and depth as they are: the viewer's latest-at
+        # query still finds them, and re-encoding them cost ~18 ms of every slider move.
+        log_inputs = result.frame.key != self._inputs_of
+        log_frame(self.rec, result, class_names=self.categories or None, log_inputs=log_inputs)
+        self._inputs_of = result.frame.key
         self.rec.log(APP_LOG, rr.TextLog(
             f"frame {result.frame.index} rev {revision}: {result.summary()}", level=rr.TextLogLevel.INFO))
         self.results += 1
