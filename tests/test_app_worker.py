@@ -161,17 +161,21 @@ def test_bad_input_never_kills_the_worker_and_keeps_the_last_good_result(dataset
     assert "no plane" in rec.errors[1][0] and rec.errors[1][1] == 0
 
 
-def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset, tmp_path):
-    path = tmp_path / "app.rrd"
+def record_overlap_change_then_frame(dataset, path, next_frame: int):
+    """An app session into ``path``: frame 0, a tile-overlap change on it, then ``next_frame``."""
     sink = RerunSink.to_file(path, dataset)
     worker = AppWorker(dataset, sinks=(sink,))
     worker.process_pending()
     worker.update({"tiles.overlap": 0.25})
     worker.process_pending()
-    worker.set_frame(2)
+    worker.set_frame(next_frame)
     worker.process_pending()
     sink.close()
+    return path
 
+
+def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset, tmp_path):
+    path = record_overlap_change_then_frame(dataset, tmp_path / "app.rrd", 2)  # frame 2 fails to load
     rows = []
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path == APP_LOG and not chunk.is_static:
@@ -184,15 +188,7 @@ def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset,
 
 
 def test_a_parameter_change_does_not_log_the_camera_image_again(dataset, tmp_path):
-    path = tmp_path / "app.rrd"
-    sink = RerunSink.to_file(path, dataset)
-    worker = AppWorker(dataset, sinks=(sink,))
-    worker.process_pending()
-    worker.update({"tiles.overlap": 0.25})
-    worker.process_pending()
-    worker.set_frame(1)
-    worker.process_pending()
-    sink.close()
+    path = record_overlap_change_then_frame(dataset, tmp_path / "app.rrd", 1)
     image_rows, tile_rows = [], []
     for chunk in RrdReader(str(path)).stream():
         if chunk.is_static or chunk.entity_path not in (rerun_log.RGB, rerun_log.TILE_FOOTPRINTS):
