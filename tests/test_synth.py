@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from hazviz.data.synth.depth import DepthModel, sensor_depth
 from hazviz.data.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
 from hazviz.data.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
 from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import SIGN_SIZE_M, Camera, sign_tips_image
+from hazviz.data.synth.scene import Camera, sign_tips_image
 from hazviz.data.synth.writer import coco_categories, write_dataset
 from hazviz.data.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
 

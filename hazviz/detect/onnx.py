@@ -41,7 +41,7 @@ EXPECTED_LAYOUTS = ("[B, K, 6] (x0, y0, x1, y1, score, class), Ultralytics YOLOv
                     "or YOLOv8/v11 [B, 4+nc, N]")
 PAD_VALUE = 114  # Ultralytics' letterbox grey
 MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
-THREADS = 2  # the target machine has two cores
+THREADS = 2  # default intra-op threads: the target machine has two cores
 
 
 # --------------------------------------------------------------------------- NMS
@@ -193,7 +193,7 @@ class OnnxDetector:
         batch_size: most images per ``run`` (1 for fixed-batch exports).
     """
 
-    def __init__(self, path: str | Path, batch_size: int = 8):
+    def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -201,7 +201,7 @@ class OnnxDetector:
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
                              f"{EXPECTED_LAYOUTS})")
         so = ort.SessionOptions()
-        so.intra_op_num_threads = THREADS
+        so.intra_op_num_threads = threads
         so.inter_op_num_threads = 1
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         # Spinning threads would burn the other core between tiles, which the UI thread needs.
@@ -364,6 +364,7 @@ def _layout(shape: tuple[int, ...], meta: dict[str, str], nc: int) -> str | None
     return None
 
 
-def load_detector(model: str | Path = "") -> OnnxDetector:
-    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``); raises ModelError."""
-    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL)
+def load_detector(model: str | Path = "", threads: int = THREADS) -> OnnxDetector:
+    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``) on ``threads``
+    intra-op threads (1 per worker when several processes share the cores); raises ModelError."""
+    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads)

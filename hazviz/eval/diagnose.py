@@ -49,7 +49,6 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
         cls = int(frame.gt_classes[k])
         poly = frame.gt_polygons[k] if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]) else None
         outline = poly if poly is not None else np.array([gt_box[:2], [gt_box[2], gt_box[1]], gt_box[2:], [gt_box[0], gt_box[3]]])
-        centre = outline.mean(0)
         rec: dict[str, Any] = {"image_id": frame.image_id, "angle_deg": angle, "category_id": cls,
                                "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
                                "virtual_width_px": None, "whole_tiles": 0, "tile_iou": 0.0}

@@ -15,7 +15,6 @@ thread per worker when several workers share the cores.
 
 from __future__ import annotations
 
-import inspect
 import multiprocessing as mp
 import os
 import sys
@@ -105,7 +104,7 @@ class FrameEvaluator:
         param_sets: the parameter sets to evaluate (one for ``eval``, the grid for ``sweep``).
         modes: names from :data:`MODES`.
         model: ONNX model file ("" = the shipped model).
-        threads: onnxruntime intra-op threads (0 = its default).
+        threads: onnxruntime intra-op threads (0 = the detector's default, 2).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
         diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.eval.diagnose`).
     """
@@ -118,7 +117,11 @@ class FrameEvaluator:
         self.param_sets = list(param_sets)
         self.modes = list(modes)
         self.diagnose = diagnose
-        self.detector = detector if detector is not None else load_detector(model, threads)
+        if detector is None:
+            from hazviz.detect.onnx import THREADS, load_detector
+
+            detector = load_detector(model, threads or THREADS)
+        self.detector = detector
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.
         self.pipeline = Pipeline(detector=self.detector, cache_size=max(4, len(self.param_sets) + 1))
@@ -155,21 +158,6 @@ class FrameEvaluator:
                 out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
             outcomes.append(out)
         return outcomes
-
-
-def load_detector(model: str = "", threads: int = 0) -> Any:
-    """:func:`hazviz.detect.onnx.load_detector`, with ``threads`` passed when it takes a thread count."""
-    from hazviz.detect import onnx
-
-    accepted = inspect.signature(onnx.load_detector).parameters
-    for name in ("threads", "intra_op_num_threads", "num_threads"):
-        if threads and name in accepted:
-            return onnx.load_detector(model, **{name: threads})
-    if threads and hasattr(onnx, "THREADS"):
-        # The session reads the module's thread count when it is built; this only runs inside a
-        # worker process, so the change stays in that process.
-        onnx.THREADS = threads
-    return onnx.load_detector(model)
 
 
 # Worker-process state: one FrameEvaluator per process, built by the pool initializer.

@@ -69,9 +69,7 @@ class App:
         if self.server is not None:
             self.server.stop()
         if self.viewer is not None:
-            stop = getattr(self.viewer, "stop", None)
-            if stop:
-                stop()
+            self.viewer.stop()
 
     def __enter__(self) -> App:
         return self
@@ -85,6 +83,7 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     """Connect a :class:`RerunSink` to a viewer; returns (sink, viewer process or None, urls)."""
     import rerun as rr
 
+    from hazviz.viz import server as rerun_server
     from hazviz.viz.blueprint import blueprint
     from hazviz.viz.rerun_sink import RerunSink
 
@@ -96,12 +95,10 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     if mode == "auto":
         mode = "native" if has_display() else "web"
     if mode == "native":
-        proc = spawn_native_viewer(host, grpc_port)
+        proc = rerun_server.start_native_viewer(host, grpc_port, memory_limit="25%", detach=False)
         sinks.append(rr.GrpcSink(proc.grpc_url))
         urls["rerun"] = f"native viewer, listening on {proc.grpc_url}"
     elif mode == "web":
-        from hazviz.viz import server as rerun_server
-
         proc = rerun_server.start(host=host, grpc_port=grpc_port, web_port=web_port, memory_limit="25%")
         sinks.append(rr.GrpcSink(proc.grpc_url))
         urls["rerun"] = proc.web_url
@@ -114,43 +111,6 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     else:
         rec.memory_recording()  # --viewer none and no --record: log into memory only
     return RerunSink(rec, dataset.categories), proc, urls
-
-
-@dataclass
-class NativeViewer:
-    """The native rerun viewer, started from rerun's own binary bound to ``host``."""
-
-    process: Any
-    grpc_url: str
-
-    def stop(self, timeout: float = 5.0) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout)
-            except Exception:
-                self.process.kill()
-
-
-def spawn_native_viewer(host: str, port: int) -> NativeViewer:
-    """Spawn the native viewer (needs a display). ``rr.spawn`` would bind every interface."""
-    import subprocess
-
-    from hazviz.viz.server import _free_port, _listening, rerun_binary
-
-    port = _free_port(host, port, True, "rerun gRPC", set())
-    cmd = [str(rerun_binary()), "--bind", host, "--port", str(port), "--memory-limit", "25%", "--hide-welcome-screen"]
-    process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 20
-    while not _listening(host, port) and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)
-    viewer = NativeViewer(process, f"rerun+http://{host}:{port}/proxy")
-    if process.poll() is not None or not _listening(host, port):
-        viewer.stop()
-        from hazviz.viz.server import ServerError
-
-        raise ServerError(f"the native rerun viewer did not start ({' '.join(cmd)}); try --viewer web")
-    return viewer
 
 
 def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,

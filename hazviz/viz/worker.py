@@ -24,7 +24,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset, DatasetError, Frame
+from hazviz.data.dataset import Dataset, Frame
 from hazviz.errors import USER_ERRORS, ModelError
 from hazviz.params import ParamError, Params
 from hazviz.pipeline import STAGES, FrameResult, Pipeline
@@ -60,8 +60,8 @@ class _CallableSink:
 class DetectorLoader:
     """``model path -> Detector | None`` for :class:`Pipeline`: a missing model never raises.
 
-    The pipeline calls this when ``detector.model`` changes. When the detector module or the model
-    file is missing, it returns None (the pipeline then runs the geometry only) and remembers why,
+    The pipeline calls this when ``detector.model`` changes. When the model file is missing or
+    unreadable, it returns None (the pipeline then runs the geometry only) and remembers why,
     so the status line can say "no model".
     """
 
@@ -69,11 +69,8 @@ class DetectorLoader:
         self.errors: dict[str, str] = {}
 
     def __call__(self, model: str) -> Any:
-        try:
-            from hazviz.detect.onnx import load_detector
-        except ImportError as exc:
-            self.errors[model] = f"detector unavailable ({exc})"
-            return None
+        from hazviz.detect.onnx import load_detector
+
         try:
             detector = load_detector(model)
         except (ModelError, OSError, ValueError) as exc:
