@@ -1,0 +1,27 @@
+"""The architecture as a checked contract: layers that run one way, and a pipeline free of I/O adapters."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_import_layers_contract_is_kept():
+    """params -> data -> geometry -> detect -> pipeline -> viz -> eval -> bench/training -> cli, never up."""
+    lint = Path(sys.executable).with_name("lint-imports")
+    proc = subprocess.run([str(lint), "--no-cache", str(ROOT / "pyproject.toml")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "2 kept, 0 broken" in proc.stdout, proc.stdout
+
+
+def test_pipeline_import_loads_no_viewer_or_runtime():
+    """The pure pipeline must run where rerun, viser and onnxruntime are absent or unwanted."""
+    code = ("import sys, hazviz.pipeline; "
+            "print(sorted(m for m in ('rerun', 'viser', 'onnxruntime', 'open3d', 'torch') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]", proc.stdout
