@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from hazviz.detect.merge import back_project, back_project_and_merge, detect_baseline
-from hazviz.detect.onnx import plain_detections
+from hazviz.detect.boxes import plain_detections
 from hazviz.geometry.homography import translation
 from hazviz.geometry.tiles import Tile, TileSet
 from hazviz.geometry.viewpoint import VirtualView

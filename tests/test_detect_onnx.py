@@ -8,7 +8,8 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from hazviz.data.dataset import CATEGORIES
-from hazviz.detect.onnx import category_ids, load_detector, nms, parse_names
+from hazviz.detect.boxes import nms
+from hazviz.detect.onnx import category_ids, load_detector, parse_names
 from hazviz.errors import ModelError
 
 HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}

@@ -6,27 +6,10 @@ import numpy as np
 import pytest
 
 from hazviz.data.dataset import CATEGORIES, SAMPLE_DIR, Dataset
-from hazviz.detect.onnx import DEFAULT_MODEL, box_iou, load_detector
+from hazviz.detect.boxes import match_to_ground_truth
+from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
-
-
-def matched(gt_boxes, gt_classes, det, iou=0.5) -> int:
-    """Ground-truth boxes found by a detection of the same class at IoU >= ``iou`` (one detection per box)."""
-    if len(gt_boxes) == 0 or len(det) == 0:
-        return 0
-    overlap = box_iou(np.asarray(gt_boxes, np.float64), det.boxes.astype(np.float64))
-    overlap[np.asarray(gt_classes)[:, None] != det.classes[None, :]] = 0
-    found, used = 0, set()
-    for g in np.argsort(-overlap.max(1)):
-        for d in np.argsort(-overlap[g]):
-            if overlap[g, d] < iou:
-                break
-            if d not in used:
-                used.add(d)
-                found += 1
-                break
-    return found
 
 
 def test_shipped_model_loads_with_hazmat_classes():
@@ -49,6 +32,8 @@ def test_shipped_model_finds_the_signs_of_the_sample_fronto_parallel_frames():
         frame = ds[i]
         result = pipe.run(frame)
         total += len(frame.gt_boxes)
-        found += matched(frame.gt_boxes, frame.gt_classes, result.detections)
+        dets = result.detections
+        found += int(match_to_ground_truth(dets.boxes, dets.scores, dets.classes, frame.gt_boxes,
+                                           frame.gt_classes).gt_matched.sum())
     assert total > 0
     assert found / total >= 0.9, f"found {found} of {total} signs at IoU >= 0.5 with the right class"

@@ -16,7 +16,7 @@ from hazviz.detect.onnx import load_detector
 from hazviz.pipeline import Pipeline
 from hazviz.viz import rerun_log as E
 from hazviz.viz.blueprint import blueprint
-from hazviz.viz.match import match_to_ground_truth
+from hazviz.detect.boxes import match_to_ground_truth
 
 SIZE = (640, 360)
 

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from hazviz.detect import Detections, Detector
-from hazviz.detect.onnx import box_corners, letterbox, nms, plain_detections
+from hazviz.detect.boxes import box_corners, letterbox, nms, plain_detections
 from hazviz.geometry.homography import apply_homography
 from hazviz.geometry.tiles import TileSet
 from hazviz.geometry.viewpoint import VirtualView

@@ -21,15 +21,14 @@ from __future__ import annotations
 
 import ast
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect import Detections
+from hazviz.detect.boxes import letterbox, nms, plain_detections
 from hazviz.errors import ModelError
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
@@ -39,114 +38,8 @@ LAYOUT_V5 = "yolov5"
 LAYOUT_V8 = "yolov8"
 EXPECTED_LAYOUTS = ("[B, K, 6] (x0, y0, x1, y1, score, class), Ultralytics YOLOv5 [B, N, 5+nc] "
                     "or YOLOv8/v11 [B, 4+nc, N]")
-PAD_VALUE = 114  # Ultralytics' letterbox grey
 MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
 THREADS = 2  # default intra-op threads: the target machine has two cores
-
-
-# --------------------------------------------------------------------------- NMS
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of (N, 4) and (M, 4) ``x0, y0, x1, y1`` boxes -> (N, M)."""
-    inter = _intersection(a, b)
-    area_a = _area(a)
-    area_b = _area(b)
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-9)
-
-
-def _area(b: np.ndarray) -> np.ndarray:
-    return np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
-
-
-def _intersection(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    np.clip(iw, 0, None, out=iw)
-    np.clip(ih, 0, None, out=ih)
-    return np.multiply(iw, ih, out=iw)
-
-
-def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou_threshold: float,
-        order: np.ndarray | None = None, containment: np.ndarray | None = None) -> np.ndarray:
-    """Greedy class-aware NMS; returns the kept indices in processing order.
-
-    Args:
-        boxes: (D, 4) ``x0, y0, x1, y1``.
-        scores: (D,) used for the order when ``order`` is None (best first).
-        classes: (D,) a box only suppresses boxes of its own class.
-        iou_threshold: a box is suppressed by an earlier kept box whose overlap exceeds this.
-        order: (D,) processing order (a priority other than the score, e.g. inner boxes first).
-        containment: (D,) bool; for these boxes the overlap is ``max(IoU, intersection / own area)``,
-            so a box that is mostly inside an earlier kept box is suppressed even when the IoU is
-            small (a sign cut by a tile edge inside the whole sign from the neighbouring tile).
-    """
-    boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
-    n = len(boxes)
-    if n == 0:
-        return np.zeros((0,), np.int64)
-    if order is None:
-        order = np.argsort(-np.asarray(scores), kind="stable")
-    order = np.asarray(order, np.int64)
-    cls = np.asarray(classes)[order]
-    contained = None if containment is None else np.asarray(containment, bool)[order]
-    keep = np.zeros(n, bool)
-    # class-aware: classes never interact, so each class is its own (smaller) problem
-    for c in np.unique(cls):
-        members = np.flatnonzero(cls == c)  # positions in processing order
-        b = boxes[order[members]]
-        inter = _intersection(b, b)
-        area = _area(b)
-        overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
-        if contained is not None:
-            own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
-            overlap = np.where(contained[members][:, None], np.maximum(overlap, own), overlap)
-        suppressed = overlap > iou_threshold  # [i, j]: j would suppress i
-        alive = np.ones(len(members), bool)
-        for j in range(len(members)):  # one vector operation per kept box
-            if alive[j]:
-                alive[j + 1:] &= ~suppressed[j + 1:, j]
-        keep[members[alive]] = True
-    return order[keep]
-
-
-# --------------------------------------------------------------------------- letterbox
-
-
-@dataclass(frozen=True)
-class Letterbox:
-    """How an image was placed on the model input: ``input = image * scale + pad``."""
-
-    scale: float
-    pad: tuple[float, float]  # (x, y)
-    size: tuple[int, int]     # input (width, height)
-
-    def to_image(self, boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
-        """(D, 4) input-pixel boxes -> image pixels, clipped to the (width, height) image."""
-        out = (boxes - np.array(self.pad * 2, np.float32)) / self.scale
-        w, h = image_size
-        return np.clip(out, 0, [w, h, w, h]).astype(np.float32)
-
-
-def letterbox(image: np.ndarray, size: tuple[int, int], scale: float | None = None) -> tuple[np.ndarray, Letterbox]:
-    """Place ``image`` (H, W, 3) centred on a ``size`` = (width, height) grey canvas.
-
-    ``scale`` defaults to the largest that fits; the image is resized only when it differs from 1.
-    """
-    h, w = image.shape[:2]
-    tw, th = size
-    if scale is None:
-        scale = min(tw / w, th / h)
-    nw, nh = min(tw, round(w * scale)), min(th, round(h * scale))
-    if (nw, nh) != (w, h):
-        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-        image = cv2.resize(image, (nw, nh), interpolation=interp)
-    px, py = (tw - nw) // 2, (th - nh) // 2
-    if (nw, nh) == (tw, th):
-        return image, Letterbox(scale, (0.0, 0.0), size)
-    canvas = np.full((th, tw, 3), PAD_VALUE, np.uint8)
-    canvas[py:py + nh, px:px + nw] = image
-    return canvas, Letterbox(scale, (float(px), float(py)), size)
 
 
 # --------------------------------------------------------------------------- metadata
@@ -312,21 +205,6 @@ class OnnxDetector:
         sel = np.flatnonzero(scores >= confidence)
         sel = sel[np.argsort(-scores[sel], kind="stable")[:MAX_CANDIDATES]]
         return boxes[sel].astype(np.float32), scores[sel].astype(np.float32), cls[sel]
-
-
-def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, tiles: np.ndarray | None = None) -> Detections:
-    """:class:`Detections` of axis-aligned (D, 4) boxes, whose quads are the boxes' corners (TL, TR, BR, BL)."""
-    boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
-    return Detections(boxes=boxes, scores=np.asarray(scores, np.float32).reshape(-1),
-                      classes=np.asarray(classes, np.int64).reshape(-1), quads=box_corners(boxes),
-                      tiles=np.full(len(boxes), -1, np.int64) if tiles is None else np.asarray(tiles, np.int64))
-
-
-def box_corners(boxes: np.ndarray) -> np.ndarray:
-    """(D, 4) ``x0, y0, x1, y1`` -> (D, 4, 2) corners TL, TR, BR, BL."""
-    x0, y0, x1, y1 = (boxes[:, i] for i in range(4))
-    return np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1)],
-                    1).astype(np.float32)
 
 
 def _parse_imgsz(text: str | None) -> tuple[int, int] | None:

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hazviz.detect.merge import inside_polygon
-from hazviz.detect.onnx import box_iou
+from hazviz.detect.boxes import best_iou, box_iou
 from hazviz.geometry.homography import apply_homography
 
 TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
@@ -30,13 +30,6 @@ CAUSES = ("no plane", "scale", "no whole tile", "detector", "merge", "found")
 
 def _box_of(points: np.ndarray) -> np.ndarray:
     return np.concatenate([points.min(0), points.max(0)])
-
-
-def _best_iou(box: np.ndarray, boxes: np.ndarray, classes: np.ndarray, cls: int) -> float:
-    same = np.asarray(classes) == cls
-    if not same.any():
-        return 0.0
-    return float(box_iou(box[None].astype(np.float64), np.asarray(boxes, np.float64)[same]).max())
 
 
 def diagnose_result(result: Any) -> list[dict[str, Any]]:
@@ -73,10 +66,10 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
                         rec["whole_tiles"] += 1
                         dets = result.tile_detections[t] if result.tile_detections is not None else None
                         if dets is not None and len(dets):
-                            rec["tile_iou"] = max(rec["tile_iou"], _best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
+                            rec["tile_iou"] = max(rec["tile_iou"], best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
                 break
         dets = result.detections
-        rec["iou"] = _best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
+        rec["iou"] = best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
         rec["iou_any_class"] = (float(box_iou(gt_box[None], np.asarray(dets.boxes, np.float64)).max())
                                 if dets is not None and len(dets) else 0.0)
         rec["cause"] = cause_of(rec)

@@ -25,7 +25,7 @@ import rerun as rr
 from hazviz.detect import Detections
 from hazviz.params import Params
 from hazviz.pipeline import STAGES, FrameResult
-from hazviz.viz.match import match_to_ground_truth
+from hazviz.detect.boxes import match_to_ground_truth
 
 TIMELINE = "frame"
 
