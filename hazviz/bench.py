@@ -22,8 +22,8 @@ from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
 
 # JSON stage name -> pipeline stage name. "logging" is timed here, not in the pipeline.
-BENCH_STAGES = {"cloud": "cloud", "planes": "planes", "views": "views", "tiles": "tiles", "warps": "warps",
-                "detector": "detect", "merge": "merge"}
+BENCH_STAGES = {"cloud": "cloud", "planes": "planes", "views": "view", "tiles": "tiles", "warps": "warp",
+                "detector": "detector", "merge": "merge"}
 END_TO_END_STAGES = tuple(BENCH_STAGES.values())
 
 

@@ -16,6 +16,7 @@ import functools
 import json
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -168,16 +169,6 @@ class MergeParams:
     box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"))
 
 
-STAGES: dict[str, type] = {
-    "cloud": CloudParams,
-    "planes": PlaneParams,
-    "view": ViewParams,
-    "tiles": TileParams,
-    "detector": DetectorParams,
-    "merge": MergeParams,
-}
-
-
 @dataclass(frozen=True)
 class Params:
     """All parameter blocks. Frozen: derive changed copies with :meth:`replace`."""
@@ -220,7 +211,7 @@ class Params:
             )
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return {stage: dataclasses.asdict(getattr(self, stage)) for stage in STAGES}
+        return {block: dataclasses.asdict(getattr(self, block)) for block in _blocks()}
 
     def flat(self) -> dict[str, Any]:
         return {spec.key: self.get(spec.key) for spec in declarations()}
@@ -239,8 +230,8 @@ class Params:
         flat: dict[str, Any] = {}
         for key, value in data.items():
             if isinstance(value, dict):
-                if key not in STAGES:
-                    raise ParamError(f"{source}: unknown stage [{key}]; stages are {', '.join(STAGES)}")
+                if key not in _blocks():
+                    raise ParamError(f"{source}: unknown stage [{key}]; stages are {', '.join(_blocks())}")
                 flat.update({f"{key}.{name}": v for name, v in value.items()})
             else:
                 flat[key] = value
@@ -293,6 +284,35 @@ class Params:
         return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage: its name, its human title and the parameter block it reads."""
+
+    name: str          # pipeline stage name, also the key in FrameResult.timings_ms
+    title: str         # human title: viser panel folder, report headings
+    block: str | None  # the Params block holding its parameters (None: warp, baseline)
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("cloud", "Point cloud", "cloud"),
+    Stage("planes", "RANSAC planes", "planes"),
+    Stage("view", "Virtual camera", "view"),
+    Stage("tiles", "Tiles", "tiles"),
+    Stage("warp", "Warp", None),
+    Stage("detector", "Detector", "detector"),
+    Stage("merge", "Merge", "merge"),
+    Stage("baseline", "Baseline", None),
+    Stage("baseline_tiled", "Baseline (tiled)", None),
+)  # in pipeline order
+
+
+@functools.cache
+def _blocks() -> dict[str, type]:
+    """Params block name -> its dataclass, in declaration order (the TOML sections and key prefixes)."""
+    hints = typing.get_type_hints(Params)
+    return {f.name: hints[f.name] for f in dataclasses.fields(Params)}
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -304,10 +324,10 @@ def _toml_value(value: Any) -> str:
 @functools.cache
 def _all_declarations() -> tuple[ParamSpec, ...]:
     return tuple(
-        ParamSpec(stage=stage_name, name=f.name, type=_field_type(f), default=f.default, min=f.metadata["min"],
-                  max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"], help=f.metadata["help"],
-                  choices=f.metadata["choices"])
-        for stage_name, block in STAGES.items() for f in dataclasses.fields(block)
+        ParamSpec(stage=block_name, name=f.name, type=typing.get_type_hints(block)[f.name], default=f.default,
+                  min=f.metadata["min"], max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"],
+                  help=f.metadata["help"], choices=f.metadata["choices"])
+        for block_name, block in _blocks().items() for f in dataclasses.fields(block)
     )
 
 
@@ -319,10 +339,6 @@ def _specs_by_key() -> dict[str, ParamSpec]:
 def declarations(stage: str | None = None) -> Iterator[ParamSpec]:
     """Every declared parameter, in declaration order, optionally of one stage only."""
     return iter([s for s in _all_declarations() if stage is None or s.stage == stage])
-
-
-def _field_type(f: dataclasses.Field) -> type:
-    return {"int": int, "float": float, "bool": bool, "str": str}[str(f.type)]
 
 
 def spec_for(key: str) -> ParamSpec:
@@ -349,7 +365,14 @@ def add_cli_arguments(parser: Any) -> None:
 
 
 def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params`` and ``--set`` describe."""
+    """The :class:`Params` that ``--params``, ``--set`` and an optional ``--model`` describe.
+
+    ``args.model`` (when the command has that flag and it was given) overrides ``detector.model``
+    after the params file and the ``--set`` overrides.
+    """
     params = Params.load(args.params) if getattr(args, "params", None) else Params()
     overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
+    model = getattr(args, "model", None)
+    if model is not None:
+        overrides["detector.model"] = str(model)
     return params.update(overrides) if overrides else params

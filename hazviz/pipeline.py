@@ -2,7 +2,13 @@
 
 Each stage is a pure function of its upstream results and its own parameter block. The
 pipeline memoises every stage by (frame, the parameter blocks it depends on), so moving a tile
-slider re-runs tiles -> warps -> detect -> merge and never RANSAC.
+slider re-runs tiles -> warp -> detector -> merge and never RANSAC. Stage names are those of
+:data:`hazviz.params.STAGES`.
+
+Besides the rectified detections (``detector`` -> ``merge``) the pipeline runs two references on
+the raw image: ``baseline``, the paper's baseline (the detector on the whole image resized to
+``detector.baseline_size``), and ``baseline_tiled``, the rectified mode's tiling, detector and
+merge over the raw image at native resolution with no plane and no warp.
 """
 
 from __future__ import annotations
@@ -11,7 +17,7 @@ import dataclasses
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Collection
 
 import numpy as np
 
@@ -19,9 +25,9 @@ from hazviz.data.dataset import Frame
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.planes import PlaneSet, find_planes
-from hazviz.geometry.tiles import TileSet, make_tiles, warp_tiles
+from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
-from hazviz.params import Params
+from hazviz.params import STAGES, Params
 
 # The detector runs at this score floor (or lower, when the confidence is set lower) and the
 # confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
@@ -36,15 +42,19 @@ _DETECTOR_RUN = ("detector.model", "detector.nms_iou", "detection_floor")
 STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "cloud": ("cloud",),
     "planes": ("cloud", "planes"),
-    "views": ("cloud", "planes", "view"),
+    "view": ("cloud", "planes", "view"),
     "tiles": _GEOMETRY,
-    "warps": _GEOMETRY,
-    "detect": _GEOMETRY + _DETECTOR_RUN,
+    "warp": _GEOMETRY,
+    "detector": _GEOMETRY + _DETECTOR_RUN,
     "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
     "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
+    "baseline_tiled": ("tiles", "merge") + _DETECTOR_RUN + ("detector.confidence",),
 }
-STAGES = tuple(STAGE_DEPENDENCIES)
-RECTIFY_STAGES = ("cloud", "planes", "views", "tiles", "warps")
+assert tuple(STAGE_DEPENDENCIES) == tuple(s.name for s in STAGES), "one stage vocabulary: hazviz.params.STAGES"
+RECTIFY_STAGES = ("cloud", "planes", "view", "tiles", "warp")
+RECTIFIED_STAGES = RECTIFY_STAGES + ("detector", "merge")  # everything the rectified detections cost
+# The detection outputs Pipeline.run can be asked for, by the stage that produces each.
+OUTPUT_STAGES = ("merge", "baseline", "baseline_tiled")
 
 
 @dataclass(eq=False)
@@ -52,7 +62,8 @@ class FrameResult:
     """Everything the pipeline produced for one frame with one parameter set.
 
     ``detections`` are in original-image pixels after the cross-tile merge; ``tile_detections[t]``
-    are in tile ``t``'s pixels. Detector-dependent fields are None when no detector was given.
+    are in tile ``t``'s pixels; ``baseline`` and ``baseline_tiled`` are in original-image pixels.
+    Detector-dependent fields are None when no detector was given or their stage was not asked for.
     """
 
     frame: Frame
@@ -65,6 +76,7 @@ class FrameResult:
     tile_detections: list[Detections] | None = None
     detections: Detections | None = None
     baseline: Detections | None = None
+    baseline_tiled: Detections | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)  # time spent in this run; 0 when cached
     cached: frozenset[str] = frozenset()  # stages served from the cache
     model: str | None = None  # the detector's model path
@@ -87,6 +99,8 @@ class FrameResult:
             parts.append(f"{len(self.detections)} detections")
         if self.baseline is not None:
             parts.append(f"{len(self.baseline)} baseline")
+        if self.baseline_tiled is not None:
+            parts.append(f"{len(self.baseline_tiled)} baseline (tiled)")
         return ", ".join(parts)
 
 
@@ -139,8 +153,8 @@ class Pipeline:
         self.params = params or Params()
         self._detector_source = detector
         self._detectors: dict[str, Detector] = {}
-        self._caches = {stage: _StageCache(cache_size) for stage in STAGES}
-        self.stage_runs: dict[str, int] = {stage: 0 for stage in STAGES}  # how often each stage really ran
+        self._caches = {stage: _StageCache(cache_size) for stage in STAGE_DEPENDENCIES}
+        self.stage_runs: dict[str, int] = {stage: 0 for stage in STAGE_DEPENDENCIES}  # how often each stage really ran
 
     def detector(self, params: Params) -> Detector | None:
         src = self._detector_source
@@ -158,8 +172,21 @@ class Pipeline:
         for cache in self._caches.values():
             cache.entries.clear()
 
-    def run(self, frame: Frame, params: Params | None = None) -> FrameResult:
+    def run(self, frame: Frame, params: Params | None = None, outputs: Collection[str] | None = None) -> FrameResult:
+        """Run (or serve from the cache) the stages ``outputs`` need for ``frame``.
+
+        Args:
+            outputs: detection stages to produce, from :data:`OUTPUT_STAGES`: ``merge`` fills
+                ``detections`` (and ``tile_detections``), ``baseline`` and ``baseline_tiled`` the
+                fields of those names. None: ``merge``, plus ``baseline`` when ``detector.baseline``
+                is on. The geometry stages always run.
+        """
         params = params or self.params
+        if outputs is None:
+            outputs = ("merge", "baseline") if params.detector.baseline else ("merge",)
+        unknown = set(outputs) - set(OUTPUT_STAGES)
+        if unknown:
+            raise ValueError(f"unknown pipeline outputs {sorted(unknown)}; choose from {', '.join(OUTPUT_STAGES)}")
         timings: dict[str, float] = {}
         cached: set[str] = set()
 
@@ -179,10 +206,10 @@ class Pipeline:
 
         cloud = stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
         planes = stage("planes", lambda: find_planes(cloud, params.planes))
-        views = stage("views", lambda: tuple(
+        views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
-        tile_images = stage("warps", lambda: warp_tiles(frame.rgb, tiles))
+        tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
                              tile_images=tile_images, timings_ms=timings)
 
@@ -193,12 +220,25 @@ class Pipeline:
             det = params.detector
             floor = detection_floor(params)
             result.model = getattr(detector, "path", None)
-            raw = stage("detect", lambda: detector.detect(list(tile_images), floor, det.nms_iou))
-            result.tile_detections = [d.above(det.confidence) for d in raw]
-            result.detections = stage("merge", lambda: back_project_and_merge(
-                result.tile_detections, tiles, views, frame.size, params.merge))
-            if det.baseline:
+            if "merge" in outputs:
+                raw = stage("detector", lambda: detector.detect(list(tile_images), floor, det.nms_iou))
+                result.tile_detections = [d.above(det.confidence) for d in raw]
+                result.detections = stage("merge", lambda: back_project_and_merge(
+                    result.tile_detections, tiles, views, frame.size, params.merge))
+            if "baseline" in outputs:
                 result.baseline = stage("baseline", lambda: detect_baseline(
                     detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
+            if "baseline_tiled" in outputs:
+                result.baseline_tiled = stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
         result.cached = frozenset(cached)
         return result
+
+
+def _baseline_tiled(detector: Detector, frame: Frame, params: Params) -> Detections:
+    """The rectified mode's tiles, detector and merge on the raw image: no plane, no warp."""
+    from hazviz.detect.merge import back_project_and_merge
+
+    tiles = grid_tiles(frame.size, params.tiles)
+    det = params.detector
+    tile_dets = detector.detect(list(warp_tiles(frame.rgb, tiles)), det.confidence, det.nms_iou)
+    return back_project_and_merge(tile_dets, tiles, (), frame.size, params.merge)

@@ -81,7 +81,7 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
                 assert res.frame.index == 1
                 assert res.params.diff() == {"view.virtual_distance": want_distance, "tiles.overlap": want_overlap}
                 assert st.shown == st.requested and st.requested.revision == 5  # one revision per key press
-                assert "tiles" not in res.cached and "views" not in res.cached
+                assert "tiles" not in res.cached and "view" not in res.cached
 
                 # the status line in the page shows the new result
                 status = f"{len(res.tiles)} tiles"

@@ -51,14 +51,14 @@ def test_a_change_reruns_only_the_stages_it_affects(dataset):
     worker.process_pending()
     res = worker.status.result
     assert res.params.tiles.overlap == 0.25
-    assert {"cloud", "planes", "views"} <= res.cached and "tiles" not in res.cached
+    assert {"cloud", "planes", "view"} <= res.cached and "tiles" not in res.cached
     assert worker.pipeline.stage_runs["planes"] == planes_runs
     assert [r for _, r in rec.results] == [0, 1]  # the revision grows with each parameter change
 
     worker.update({"view.virtual_distance": 2.0})
     worker.process_pending()
     res = worker.status.result
-    assert {"cloud", "planes"} <= res.cached and "views" not in res.cached
+    assert {"cloud", "planes"} <= res.cached and "view" not in res.cached
     assert res.views[0].center is not first.views[0].center
 
     worker.set_frame(1)  # a frame step keeps the revision
@@ -89,9 +89,9 @@ def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_
     worker.process_pending()
     res = worker.status.result
     # the CNN ran once at the score floor; only the merge re-runs for a new confidence
-    assert {"cloud", "planes", "views", "tiles", "warps", "detect"} <= res.cached and "merge" not in res.cached
+    assert {"cloud", "planes", "view", "tiles", "warp", "detector"} <= res.cached and "merge" not in res.cached
     assert sum(map(len, res.tile_detections)) == n_tiles  # only the 0.9 box passes 0.7
-    assert all(worker.pipeline.stage_runs[s] == geometry_runs[s] for s in ("cloud", "planes", "tiles", "warps"))
+    assert all(worker.pipeline.stage_runs[s] == geometry_runs[s] for s in ("cloud", "planes", "tiles", "warp"))
     assert "detections" in worker.status.markdown()
 
 

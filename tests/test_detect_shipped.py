@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from hazviz.data.dataset import CATEGORIES, SAMPLE_DIR, Dataset

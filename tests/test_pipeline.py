@@ -38,9 +38,9 @@ def test_changing_only_the_overlap_does_not_rerun_ransac(board_frame):
     pipe = Pipeline(Params())
     first = pipe.run(frame)
     second = pipe.run(frame, Params().replace(tiles__overlap=0.25))
-    assert pipe.stage_runs["cloud"] == pipe.stage_runs["planes"] == pipe.stage_runs["views"] == 1
-    assert pipe.stage_runs["tiles"] == pipe.stage_runs["warps"] == 2
-    assert {"cloud", "planes", "views"} <= second.cached and "tiles" not in second.cached
+    assert pipe.stage_runs["cloud"] == pipe.stage_runs["planes"] == pipe.stage_runs["view"] == 1
+    assert pipe.stage_runs["tiles"] == pipe.stage_runs["warp"] == 2
+    assert {"cloud", "planes", "view"} <= second.cached and "tiles" not in second.cached
     assert second.planes is first.planes and second.tiles is not first.tiles
     pipe.run(frame, Params().replace(planes__distance_threshold=0.03))
     assert pipe.stage_runs["planes"] == 2 and pipe.stage_runs["cloud"] == 1
@@ -63,8 +63,8 @@ def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
     pipe = Pipeline(Params().update({"detector.confidence": 0.1}), detector=load_detector)
     loose = pipe.run(frame)
     again = pipe.run(frame, strict)
-    assert {"detect", "baseline"} <= again.cached and "merge" not in again.cached
-    assert pipe.stage_runs["detect"] == 1 and pipe.stage_runs["baseline"] == 1
+    assert {"detector", "baseline"} <= again.cached and "merge" not in again.cached
+    assert pipe.stage_runs["detector"] == 1 and pipe.stage_runs["baseline"] == 1
     fresh = Pipeline(strict, detector=load_detector).run(frame)
     for got, want in ((again.detections, fresh.detections), (again.baseline, fresh.baseline)):
         np.testing.assert_allclose(got.boxes, want.boxes)

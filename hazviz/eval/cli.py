@@ -18,8 +18,8 @@ from typing import Any, Sequence
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.eval import report as rep
-from hazviz.eval.runner import (MODES, default_workers, evaluate_frames, mode_key, mode_report, parse_frames,
-                                parse_modes, results_of)
+from hazviz.data.frames import default_workers, select_frames
+from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
 
 
@@ -48,13 +48,6 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                              "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
-
-
-def _params(args: argparse.Namespace) -> Params:
-    params = from_cli(args)
-    if args.model is not None:
-        params = params.update({"detector.model": args.model})
-    return params
 
 
 def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
@@ -111,10 +104,10 @@ def _write(path: str | Path, text: str) -> Path:
 
 
 def main_eval(args: argparse.Namespace) -> int:
-    params = _params(args)
+    params = from_cli(args)
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
-    frames = parse_frames(args.frames, len(ds))
+    frames = select_frames(args.frames, len(ds))
     logger = _EvalLogger(args.log, ds) if args.log else None
     diagnose = args.diagnose and "rectified" in modes
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
@@ -268,11 +261,11 @@ def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequen
 
 
 def main_sweep(args: argparse.Namespace) -> int:
-    base = _params(args)
+    base = from_cli(args)
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
-    frames = parse_frames(args.frames, len(ds))
+    frames = select_frames(args.frames, len(ds))
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
     runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)

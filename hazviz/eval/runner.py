@@ -1,13 +1,14 @@
 """Run the evaluation modes over a dataset's frames, in parallel, with one detector per worker.
 
-Modes (all three reuse the project's stage functions; none is re-implemented here):
+Each mode is a detection output of :meth:`hazviz.pipeline.Pipeline.run` (:data:`MODE_OUTPUTS`):
 
-- ``baseline``: :func:`hazviz.detect.merge.detect_baseline` on the raw image, as in the paper;
-- ``baseline-tiled``: :func:`hazviz.geometry.tiles.grid_tiles` over the raw image at native
-  resolution, :func:`~hazviz.geometry.tiles.warp_tiles`, the detector, and
-  :func:`~hazviz.detect.merge.back_project_and_merge` with no views: the tiling and scale of the
-  rectified mode without its warp;
-- ``rectified``: :meth:`hazviz.pipeline.Pipeline.run`, the full pipeline.
+- ``baseline``: the pipeline's ``baseline`` stage, the detector on the raw image, as in the paper;
+- ``baseline-tiled``: its ``baseline_tiled`` stage, the rectified mode's tiling, detector and merge
+  over the raw image at native resolution: the tiling and scale of the rectified mode without
+  its warp;
+- ``rectified``: the full pipeline, cloud to merge.
+
+A mode's time per frame is the sum of its stages' :attr:`~hazviz.pipeline.FrameResult.timings_ms`.
 
 Each worker process opens the dataset and loads the detector once; onnxruntime gets one
 thread per worker when several workers share the cores.
@@ -18,17 +19,23 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.data.dataset import Dataset, DatasetError, Frame
+from hazviz.data.dataset import Dataset, DatasetError
 from hazviz.detect import Detections
 from hazviz.eval.coco import detections_to_results
 from hazviz.params import ParamError, Params
+from hazviz.pipeline import RECTIFIED_STAGES, FrameResult, Pipeline
 
 MODES = ("baseline", "baseline-tiled", "rectified")
+# mode -> (the pipeline output it reads, the stages its time per frame is the sum of)
+MODE_OUTPUTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "baseline": ("baseline", ("baseline",)),
+    "baseline-tiled": ("baseline_tiled", ("baseline_tiled",)),
+    "rectified": ("merge", RECTIFIED_STAGES),
+}
 
 
 def mode_key(mode: str) -> str:
@@ -45,43 +52,6 @@ def parse_modes(text: str) -> list[str]:
     if unknown or not wanted:
         raise ParamError(f"--mode {text!r}: choose all or a comma list of {', '.join(MODES)}")
     return [m for m in MODES if m in wanted]
-
-
-def parse_frames(text: str | None, count: int) -> list[int]:
-    """``A:B`` (or ``A:B:S``, Python slice rules) over ``count`` frames; None = all."""
-    if not text:
-        return list(range(count))
-    try:
-        parts = [int(p) if p.strip() else None for p in text.split(":")]
-        if len(parts) == 1:
-            parts = [parts[0], parts[0] + 1 if parts[0] is not None else None]
-        if len(parts) > 3:
-            raise ValueError(text)
-        sl = slice(*parts)
-    except (TypeError, ValueError):
-        raise ParamError(f"--frames {text!r}: expected A:B (a Python slice of frame indices)") from None
-    frames = list(range(count))[sl]
-    if not frames:
-        raise ParamError(f"--frames {text!r} selects no frame of {count}")
-    return frames
-
-
-def run_baseline(frame: Frame, detector: Any, params: Params) -> Detections:
-    from hazviz.detect.merge import detect_baseline
-
-    return detect_baseline(detector, frame.rgb, params.detector)
-
-
-def run_baseline_tiled(frame: Frame, detector: Any, params: Params) -> Detections:
-    """The rectified mode's tiles, detector and merge on the raw image: no plane, no warp."""
-    from hazviz.detect.merge import back_project_and_merge
-    from hazviz.geometry.tiles import grid_tiles, warp_tiles
-
-    tiles = grid_tiles(frame.size, params.tiles)
-    images = warp_tiles(frame.rgb, tiles)
-    det = params.detector
-    tile_dets = detector.detect(list(images), det.confidence, det.nms_iou)
-    return back_project_and_merge(tile_dets, tiles, (), frame.size, params.merge)
 
 
 @dataclass
@@ -111,8 +81,6 @@ class FrameEvaluator:
 
     def __init__(self, dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str],
                  model: str = "", threads: int = 0, detector: Any = None, diagnose: bool = False):
-        from hazviz.pipeline import Pipeline
-
         self.dataset = Dataset(dataset)
         self.param_sets = list(param_sets)
         self.modes = list(modes)
@@ -132,32 +100,33 @@ class FrameEvaluator:
         frame = self.dataset[index]
         if frame.image_id is None:
             raise DatasetError(f"{self.dataset.root / 'annotations.json'}: frame {frame.stem} has no image record")
+        outputs = [MODE_OUTPUTS[mode][0] for mode in self.modes]
         outcomes = []
         for params in self.param_sets:
             out = FrameOutcome(index=index, image_id=frame.image_id)
+            result = self.pipeline.run(frame, params, outputs=outputs)
+            # A sweep's later points get cloud and planes from the cache; charge every point what
+            # those stages cost when they ran, so the times compare.
+            self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
             for mode in self.modes:
-                t0 = time.perf_counter()
-                if mode == "baseline":
-                    dets = run_baseline(frame, self.detector, params)
-                elif mode == "baseline-tiled":
-                    dets = run_baseline_tiled(frame, self.detector, params)
-                else:
-                    # The pipeline's own baseline stage is off: the baseline mode times it alone.
-                    result = self.pipeline.run(frame, params.replace(detector__baseline=False))
-                    dets = result.detections if result.detections is not None else Detections.empty()
-                    out.summary = result.summary()
-                    if self.diagnose:
-                        from hazviz.eval.diagnose import diagnose_result
-
-                        out.diagnosis = diagnose_result(result)
-                    # A sweep's later points get cloud and planes from the cache; charge every point
-                    # what those stages cost when they ran, so the times compare.
-                    self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
-                    t0 -= sum(self._stage_ms.get(s, 0.0) for s in result.cached) / 1e3
-                out.ms[mode_key(mode)] = (time.perf_counter() - t0) * 1e3
+                _, stages = MODE_OUTPUTS[mode]
+                out.ms[mode_key(mode)] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
+                                             for s in stages)
+                dets = _mode_detections(result, mode)
                 out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
+            if "rectified" in self.modes:
+                out.summary = result.summary()
+                if self.diagnose:
+                    from hazviz.eval.diagnose import diagnose_result
+
+                    out.diagnosis = diagnose_result(result)
             outcomes.append(out)
         return outcomes
+
+
+def _mode_detections(result: FrameResult, mode: str) -> Detections:
+    dets = {"baseline": result.baseline, "baseline-tiled": result.baseline_tiled, "rectified": result.detections}[mode]
+    return dets if dets is not None else Detections.empty()
 
 
 # Worker-process state: one FrameEvaluator per process, built by the pool initializer.
@@ -180,10 +149,6 @@ def _evaluate_in_worker(index: int) -> list[FrameOutcome]:
         raise _INIT_ERROR  # reaches the parent, which prints it in one line (e.g. a ModelError)
     assert _WORKER is not None
     return _WORKER.evaluate(index)
-
-
-def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
@@ -232,7 +197,6 @@ def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequ
     finally:
         bar.close()
     return [by_index[i] for i in frames]
-
 
 
 def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], mode: str) -> dict[str, Any]:

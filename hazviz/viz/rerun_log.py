@@ -24,7 +24,8 @@ import rerun as rr
 
 from hazviz.detect import Detections
 from hazviz.params import Params
-from hazviz.pipeline import STAGES, FrameResult
+from hazviz.params import STAGES
+from hazviz.pipeline import FrameResult
 from hazviz.detect.boxes import match_to_ground_truth
 
 TIMELINE = "frame"
@@ -146,7 +147,7 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
            for cid, name in sorted(names.items())]), static=True)
     rec.log(DESCRIPTION, rr.TextDocument(description_md or description(), media_type=rr.MediaType.MARKDOWN),
             static=True)
-    for i, stage in enumerate((*STAGES, "total", "logging")):
+    for i, stage in enumerate((*(s.name for s in STAGES), "total", "logging")):
         rec.log(timing_path(stage), rr.SeriesLines(colors=_palette(i), names=f"{stage} ms", widths=2), static=True)
     rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=(255, 255, 255), names="tiles", widths=2), static=True)
     rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(180, 180, 180), names="accepted planes", widths=1), static=True)
@@ -458,7 +459,7 @@ def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping
 
 
 def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
-    for stage in STAGES:
+    for stage in (s.name for s in STAGES):
         if stage in result.timings_ms:
             rec.log(timing_path(stage), rr.Scalars(result.timings_ms[stage]))
     rec.log(timing_path("total"), rr.Scalars(sum(result.timings_ms.values())))

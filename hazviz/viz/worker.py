@@ -27,7 +27,8 @@ import numpy as np
 from hazviz.data.dataset import Dataset, Frame
 from hazviz.errors import USER_ERRORS, ModelError
 from hazviz.params import ParamError, Params
-from hazviz.pipeline import STAGES, FrameResult, Pipeline
+from hazviz.params import STAGES
+from hazviz.pipeline import FrameResult, Pipeline
 
 log = logging.getLogger(__name__)
 
@@ -120,9 +121,9 @@ class Status:
         r = self.result
         if r is not None:
             lines.append(r.summary())
-            ran = [f"{s} {r.timings_ms[s]:.0f}" for s in STAGES if s in r.timings_ms and s not in r.cached]
+            ran = [f"{s.name} {r.timings_ms[s.name]:.0f}" for s in STAGES if s.name in r.timings_ms and s.name not in r.cached]
             lines.append("ms: " + (", ".join(ran) if ran else "all cached") + f" · total {self.result_ms:.0f}")
-            lines.append(f"cache hits: {', '.join(s for s in STAGES if s in r.cached) or 'none'}")
+            lines.append(f"cache hits: {', '.join(s.name for s in STAGES if s.name in r.cached) or 'none'}")
         if self.note:
             lines.append(f"_{self.note}_")
         return "  \n".join(lines)
@@ -428,7 +429,7 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
                 compute.append(sum(res.timings_ms.values()))
         a = np.asarray(times)
         out[key] = {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
-                    "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran),
+                    "n": int(a.size), "stages": ",".join(s.name for s in STAGES if s.name in reran),
                     # the pipeline's share; the rest is logging (rerun) and the worker's overhead
                     "pipeline_p50": round(float(np.median(compute)), 1) if compute else float("nan")}
     for sink in sinks:

@@ -13,7 +13,8 @@ from pathlib import Path
 from hazviz.data.dataset import DatasetError
 from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
 from hazviz.data.synth.textures import BACKGROUNDS
-from hazviz.data.synth.writer import default_workers, write_dataset
+from hazviz.data.frames import default_workers
+from hazviz.data.synth.writer import write_dataset
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yolo-train", type=int, default=3000,
                         help="canonical only: 320x320 YOLO training crops written to OUT/yolo (0 = none)")
     parser.add_argument("--yolo-val", type=int, default=300, help="canonical only: YOLO validation crops")
-    parser.add_argument("--workers", type=int, default=default_workers(), help="processes (default: all cores)")
+    parser.add_argument("--workers", type=int, default=default_workers(limit=8), help="processes (default: all cores)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, TypeVar
@@ -113,6 +112,3 @@ def write_dataset(root: Path, specs: list[FrameSpec], workers: int, floor_wall_s
     (root / "annotations.json").write_text(json.dumps(coco, indent=1) + "\n", encoding="utf-8")
     return coco
 
-
-def default_workers() -> int:
-    return max(1, min(os.cpu_count() or 1, 8))
