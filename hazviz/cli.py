@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("hazviz.eval.cli", "COCO evaluation: baseline vs. baseline-tiled vs. rectified"),
     "sweep": ("hazviz.eval.cli", "evaluate a parameter grid"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
-    "train": ("hazviz.detect.train", "train the canonical-view detector (needs the [train] extra)"),
+    "train": ("hazviz.training.train", "train the canonical-view detector (needs the [train] extra)"),
 }
 
 

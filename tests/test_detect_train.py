@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hazviz.detect import train as T  # noqa: E402
+from hazviz.training import train as T  # noqa: E402
 from hazviz.detect.onnx import load_detector  # noqa: E402
 
 BOXES = np.array([[4, 40, 60, 130, 150], [10, 200, 180, 300, 290], [7, 230, 30, 290, 90]], np.float32)
