@@ -90,7 +90,7 @@ def make_red_dataset(root: Path) -> Path:
 
 
 def check_schema(report: dict, modes: list[str]) -> None:
-    """The JSON schema of issue 7 (plus R50/R30 beside the four metrics)."""
+    """The report's JSON schema: the paper's four metrics plus R50/R30."""
     assert set(report) == {"dataset", "frames", "model", "params", "modes"}
     assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
     assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()

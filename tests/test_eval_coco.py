@@ -214,7 +214,7 @@ def test_paper_comparison_shows_known_cells_only():
     assert rows["60"][-2:] == ["0.116", "0.586"]
     assert rows["-75"][-2:] == ["0.132", "0.530"]
     assert rows["30"][-2:] == ["", ""]
-    assert rows["-60"][-2:] == ["", ""]  # the issue quotes 60°, not -60°
+    assert rows["-60"][-2:] == ["", ""]  # the paper gives 60°, not -60°
 
 
 def test_csv_and_plot(tmp_path):

@@ -1,4 +1,4 @@
-"""Lazy loading and validation of a dataset in the layout of ``shared/dataset-format.md``.
+"""Lazy loading and validation of a dataset in the layout of ``docs/dataset-format.md``.
 
 Opening a :class:`Dataset` validates the structure (intrinsics, colour/depth pairing,
 annotations) at once; pixels are read only when frame ``i`` is asked for, because users step
@@ -18,7 +18,7 @@ import numpy as np
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 SAMPLE_DIR = Path(__file__).resolve().parent.parent / "samples" / "hazmat_sample"
 
-# The class table of shared/dataset-format.md: id -> (name, artwork file).
+# The class table of docs/dataset-format.md: id -> (name, artwork file).
 CATEGORIES: dict[int, tuple[str, str]] = {
     1: ("explosive", "division11.svg"),
     2: ("flammable", "class3.svg"),

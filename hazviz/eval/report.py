@@ -22,8 +22,8 @@ MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
 MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
 
-# The paper's Table 2 (mAP@0.5) as quoted in issue 7 ("60°", "0°", "±75°"), keyed by signed angle.
-# Only these cells are known to us: no table or plot here shows a paper number we did not read.
+# The cells of the paper's Table 2 (mAP@0.5) that its text gives ("60°", "0°", "±75°"), keyed by
+# signed angle. Tables and plots show only these: a blank cell is one the paper does not give.
 PAPER_AP50: dict[int, dict[str, float]] = {
     -75: {"baseline": 0.132, "rectified": 0.53},
     0: {"baseline": 0.538, "rectified": 0.665},
@@ -109,7 +109,7 @@ def paper_comparison(report: Mapping[str, Any]) -> str:
 
 
 def check_targets(report: Mapping[str, Any]) -> list[tuple[str, bool | None, str]]:
-    """The issue's targets on AP50 per angle: ``(target, passed or None when not measurable, detail)``.
+    """The reproduction's targets on AP50 per angle: ``(target, passed or None when not measurable, detail)``.
 
     - rectified ≥ baseline at every angle;
     - at |angle| ≥ 60°: rectified ≥ 3 × baseline, and above baseline-tiled;

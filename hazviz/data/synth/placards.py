@@ -1,6 +1,6 @@
 """The 13 DOT placards, rasterized from the ``ghs-hazard-pictogram`` SVGs with ``resvg-py``.
 
-Two fixes make the package's SVGs render correctly (see shared/notes/packages.md, section 7):
+Two fixes make the package's SVGs render correctly:
 
 * a root ``width="579pt"`` makes resvg raise "SVG has an invalid size", so the ``pt`` unit is
   stripped (five GHS pictograms have it; none of the 13 placards does);

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-SIGN_SIZE_M = 0.15  # tip to tip, shared fact of the team
+SIGN_SIZE_M = 0.15  # placard size tip to tip, the same for every sign of a synthetic scene
 # RealSense D435 colour stream at 1280x720 (typical factory calibration).
 D435_WIDTH, D435_HEIGHT = 1280, 720
 D435_K = np.array([[918.4, 0.0, 641.3], [0.0, 917.9, 362.6], [0.0, 0.0, 1.0]])

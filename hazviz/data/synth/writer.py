@@ -1,4 +1,4 @@
-"""Writing frames in the layout of shared/dataset-format.md: colour JPEG, uint16 depth PNG, COCO.
+"""Writing frames in the layout of docs/dataset-format.md: colour JPEG, uint16 depth PNG, COCO.
 
 Frames are rendered in worker processes; each worker writes its own image files, and the parent
 assembles ``annotations.json`` in frame order, so the output is byte-identical for a seed whatever
