@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hazviz.detect.merge import back_project, back_project_and_merge, detect_baseline
+from hazviz.detect.merge import back_project, back_project_and_merge, detect_baseline, inside_polygon
 from hazviz.detect.boxes import plain_detections
 from hazviz.geometry.homography import translation
 from hazviz.geometry.tiles import Tile, TileSet
@@ -138,3 +138,26 @@ def test_baseline_resizes_the_long_side_and_maps_boxes_back():
     assert det.sizes == [[(360, 640)]]
     np.testing.assert_allclose(out.boxes[0], [128, 64, 256, 192], atol=1e-3)
     assert out.tiles.tolist() == [-1]
+
+
+def _cv2_inside(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    contour = np.asarray(polygon, np.float32).reshape(-1, 1, 2)
+    return np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), False) >= 0 for x, y in points], bool)
+
+
+def test_inside_polygon_agrees_with_opencv_inside_outside_and_on_the_boundary():
+    rng = np.random.default_rng(3)
+    concave = np.array([[0, 0], [10, 0], [10, 10], [5, 4], [0, 10]], np.float32)
+    square = np.array([[2, 2], [8, 2], [8, 8], [2, 8]], np.float32)
+    polygons = [concave, square, square[::-1]] + [rng.uniform(0, 10, (k, 2)).astype(np.float32) for k in (3, 5, 8, 8)]
+    for poly in polygons:
+        edges = np.roll(poly, -1, 0) - poly
+        on_boundary = np.concatenate([poly, poly + 0.5 * edges, poly + 0.25 * edges])  # vertices and points on edges
+        grid = np.stack(np.meshgrid(np.arange(-1, 12), np.arange(-1, 12)), -1).reshape(-1, 2)  # hits axis-aligned edges
+        points = np.concatenate([rng.uniform(-2, 12, (400, 2)), on_boundary, grid]).astype(np.float32)
+        got = inside_polygon(points, poly)
+        assert np.array_equal(got, _cv2_inside(points, poly)), poly
+    assert 0 < inside_polygon(points, polygons[0]).sum() < len(points)
+    assert inside_polygon(square, square).all()  # vertices count as inside
+    assert not inside_polygon(np.array([[5.0, 5.0]]), square[:2]).any()  # fewer than 3 vertices: nothing inside
+    assert inside_polygon(np.zeros((0, 2)), square).shape == (0,)

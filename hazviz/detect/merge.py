@@ -25,7 +25,6 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import cv2
 import numpy as np
 
 from hazviz.detect import Detections, Detector
@@ -110,11 +109,28 @@ def back_project_and_merge(tile_dets: Sequence[Detections], tiles: TileSet, view
 
 
 def inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """(N,) True for (N, 2) points inside or on the (P, 2) polygon."""
-    poly = np.asarray(polygon, np.float32).reshape(-1, 1, 2)
-    if len(poly) < 3:
-        return np.zeros(len(points), bool)
-    return np.array([cv2.pointPolygonTest(poly, (float(x), float(y)), False) >= 0 for x, y in points], bool)
+    """(N,) True for (N, 2) points inside or on the (P, 2) polygon (even-odd rule).
+
+    The same answer as ``cv2.pointPolygonTest(polygon, point, False) >= 0`` for every point,
+    vertices and edges included: the same crossing test on float32 coordinates, for all points
+    and edges at once.
+    """
+    poly = np.asarray(polygon, np.float32).reshape(-1, 2)
+    pts = np.asarray(points, np.float32).reshape(-1, 2)
+    if len(poly) < 3 or not len(pts):
+        return np.zeros(len(pts), bool)
+    px, py = pts[:, :1], pts[:, 1:]                        # (N, 1)
+    vx, vy = poly[None, :, 0], poly[None, :, 1]            # (1, P) edge ends
+    v0x, v0y = np.roll(vx, 1, axis=1), np.roll(vy, 1, axis=1)  # (1, P) edge starts
+    # edges that cannot cross the ray to the right of the point; on one of them only an exact hit counts
+    skip = ((v0y <= py) & (vy <= py)) | ((v0y > py) & (vy > py)) | ((v0x < px) & (vx < px))
+    on_vertex_or_flat_edge = skip & (py == vy) & (
+        (px == vx) | ((py == v0y) & (((v0x <= px) & (px <= vx)) | ((vx <= px) & (px <= v0x)))))
+    dist = ((py - v0y).astype(np.float64) * (vx - v0x).astype(np.float64)
+            - (px - v0x).astype(np.float64) * (vy - v0y).astype(np.float64))
+    on_edge = ~skip & (dist == 0)
+    crossings = (~skip & (np.where(vy < v0y, -dist, dist) > 0)).sum(1)
+    return (on_vertex_or_flat_edge | on_edge).any(1) | (crossings % 2 == 1)
 
 
 def detect_baseline(detector: Detector, rgb: np.ndarray, params: DetectorParams) -> Detections:

@@ -26,7 +26,6 @@ PAPER_METRICS = ("AP50", "AP75", "AP", "AR")  # the column order of the paper's 
 GROUP_ORDER = ("angle_deg", "distance_m", "background", "layout")
 # Per-image values that name one image rather than a condition: grouping by them means nothing.
 UNGROUPED_KEYS = frozenset({"seed", "id", "file_name", "width", "height"})
-MAX_DETS = 100
 LOOSE_IOU = (0.3, 0.5)
 
 Metrics = dict[str, float | None]  # METRICS -> value; None where the subset has no ground truth
