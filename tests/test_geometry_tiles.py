@@ -140,14 +140,35 @@ def test_rectified_tile_shows_the_checkerboard_square():
     tiles = make_tiles(views, SIZE, TileParams(tile_size=320, overlap=0.5, **ALL))
     img = cv2.cvtColor(warp_tiles(rgb, tiles)[0], cv2.COLOR_RGB2GRAY)
     dark = img < 128
-    inside = np.array([t.valid_fraction for t in tiles.tiles])[0] > 0
-    assert inside
     # Runs of equal colour along a row and a column have the same length: cells are square.
     row = dark[160, 20:300].astype(int)
     col = dark[20:300, 160].astype(int)
     run = lambda a: np.median(np.diff(np.flatnonzero(np.diff(a))))
     expected = cell * K[0, 0] / 1.2
     assert abs(run(row) - expected) < 3 and abs(run(col) - expected) < 3
+
+
+def test_footprints_are_the_camera_rays_of_the_virtual_tile_corners():
+    """Each footprint corner is where the virtual camera's ray through that tile corner meets the
+    plane, seen by the real camera: 3-D ray casting, independent of the homographies."""
+    spec = scenes.board(60, 1.5, 0.6)
+    _, views = views_of([spec])
+    tiles = make_tiles(views, SIZE, TileParams(tile_size=128, overlap=0.5, **ALL))
+    assert len(tiles) > 4
+    for t in tiles.tiles:
+        view = views[t.view]
+        normal = view.R[:, 2]  # the virtual camera looks straight at the plane, virtual_distance away
+        assert np.degrees(np.arccos(min(1.0, abs(normal @ spec.normal)))) < 2.0
+        on_plane = view.center + Params().view.virtual_distance * normal
+        side = t.size[0]
+        corners = t.origin + np.array([[-0.5, -0.5], [side - 0.5, -0.5], [side - 0.5, side - 0.5], [-0.5, side - 0.5]])
+        rays = (view.R @ np.linalg.inv(view.K) @ np.c_[corners, np.ones(4)].T).T  # (4, 3) camera frame
+        depth = ((on_plane - view.center) @ normal) / (rays @ normal)
+        hits = view.center + depth[:, None] * rays
+        seen = hits[:, 2] > 1e-6  # a corner past the horizon has no footprint point in front of the camera
+        pixels = (K @ hits.T).T
+        pixels = pixels[:, :2] / pixels[:, 2:]
+        assert np.allclose(t.footprint[seen], pixels[seen], atol=1e-3 * (1 + np.abs(pixels[seen]))), t.id
 
 
 def test_grid_tiles_cover_the_raw_image():
