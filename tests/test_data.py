@@ -11,6 +11,8 @@ import pytest
 import scenes
 from hazviz.cli import main as cli_main
 from hazviz.data.dataset import CATEGORIES, Dataset, DatasetError, read_intrinsics
+from hazviz.data.frames import default_workers, select_frames
+from hazviz.params import ParamError
 
 SIZE = (96, 64)
 K = scenes.intrinsics(*SIZE, f=80.0)
@@ -189,3 +191,22 @@ def test_hazviz_info_without_annotations_and_without_the_sample(dataset_dir, tmp
     assert "bundled sample dataset is not there" in capsys.readouterr().err
     monkeypatch.setattr(info, "SAMPLE_DIR", dataset_dir)
     assert cli_main(["info"]) == 0 and "frames      3" in capsys.readouterr().out
+
+
+def test_select_frames_follows_python_slices_and_names_a_bad_spec():
+    assert select_frames(None, 3) == [0, 1, 2] and select_frames("", 2) == [0, 1]
+    assert select_frames("2:5", 10) == [2, 3, 4] and select_frames("1:8:3", 10) == [1, 4, 7]
+    assert select_frames("-2:", 5) == [3, 4] and select_frames("-1:", 5) == [4] and select_frames("::-2", 5) == [4, 2, 0]
+    assert select_frames("4", 10) == [4] and select_frames("-1", 10) == [9]
+    for bad, message in (("12:14", "selects no frame of 10"), ("10", "has 10 frames"), ("-11", "has 10 frames"),
+                         ("a:b", "expected A:B"), ("1:2:0", "expected A:B"), ("1:2:3:4", "expected A:B")):
+        with pytest.raises(ParamError, match=message) as err:
+            select_frames(bad, 10)
+        assert repr(bad) in str(err.value)
+
+
+def test_default_workers_counts_usable_cores_and_honours_a_limit():
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert default_workers() == cores and default_workers(limit=1) == 1 and default_workers(limit=10 * cores) == cores

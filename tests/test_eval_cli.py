@@ -15,7 +15,7 @@ from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS
-from hazviz.eval.runner import MODES, parse_frames, parse_modes
+from hazviz.eval.runner import MODES, parse_modes
 from hazviz.params import ParamError, Params
 
 W, H, F = 320, 240, 300.0
@@ -154,9 +154,6 @@ def test_grid_and_argument_parsing():
     assert parse_modes("all") == list(MODES) and parse_modes("rectified,baseline") == ["baseline", "rectified"]
     with pytest.raises(ParamError):
         parse_modes("warped")
-    assert parse_frames("2:5", 10) == [2, 3, 4] and parse_frames(None, 3) == [0, 1, 2] and parse_frames("-2:", 5) == [3, 4]
-    with pytest.raises(ParamError):
-        parse_frames("7:9", 5)
     assert results_path("out/paper.json", "rectified") == Path("out/paper.rectified.results.json")
 
 

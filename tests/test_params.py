@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.params import STAGES, ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
 
 
 def test_every_declaration_is_complete_and_its_default_valid():
@@ -88,6 +88,27 @@ def test_cli_overrides_apply_on_top_of_a_file(tmp_path):
     assert p.tiles.overlap == 0.25 and p.view.virtual_distance == 0.8
     with pytest.raises(ParamError, match="expected stage.name=value"):
         from_cli(parser.parse_args(["--set", "tiles.overlap"]))
+
+
+def test_a_model_flag_overrides_the_params_file_and_set(tmp_path):
+    path = Params().update({"detector.model": "file.onnx"}).save(tmp_path / "p.toml")
+    parser = argparse.ArgumentParser()
+    add_cli_arguments(parser)
+    parser.add_argument("--model", default=None)
+    assert from_cli(parser.parse_args(["--params", str(path)])).detector.model == "file.onnx"
+    args = parser.parse_args(["--params", str(path), "--set", "detector.model=set.onnx", "--model", "flag.onnx"])
+    assert from_cli(args).detector.model == "flag.onnx"
+    assert from_cli(parser.parse_args(["--model", ""])).detector.model == ""  # "" = the shipped model
+
+
+def test_stage_vocabulary_names_real_blocks_and_keeps_the_file_sections():
+    names = [s.name for s in STAGES]
+    assert names == ["cloud", "planes", "view", "tiles", "warp", "detector", "merge", "baseline", "baseline_tiled"]
+    blocks = {s.block for s in STAGES if s.block is not None}
+    assert blocks == set(Params().to_dict()) == {spec.stage for spec in declarations()}
+    assert all(s.title and s.title[0].isupper() for s in STAGES)
+    assert {s.name for s in STAGES if s.block is None} == {"warp", "baseline", "baseline_tiled"}
+    assert [spec.type for spec in declarations("planes")][:3] == [float, int, float]
 
 
 def test_markdown_marks_changed_values():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import scenes
-from hazviz.params import Params
-from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.params import STAGES, Params
+from hazviz.pipeline import RECTIFY_STAGES, STAGE_DEPENDENCIES, Pipeline
 
 SIZE = (640, 360)
 K = scenes.intrinsics(*SIZE, f=460.0)
@@ -71,3 +71,37 @@ def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
         np.testing.assert_array_equal(got.classes, want.classes)
     assert len(loose.detections) >= len(again.detections)
     assert all(len(d) == 0 or d.scores.min() >= 0.4 for d in again.tile_detections)
+
+
+def test_stage_names_are_the_params_vocabulary():
+    assert tuple(STAGE_DEPENDENCIES) == tuple(s.name for s in STAGES)
+    assert RECTIFY_STAGES == ("cloud", "planes", "view", "tiles", "warp")
+
+
+def test_outputs_select_the_detection_stages_and_baseline_tiled_is_the_raw_image_tiling():
+    from hazviz.data.dataset import Dataset
+    from hazviz.detect.merge import back_project_and_merge
+    from hazviz.detect.onnx import load_detector
+    from hazviz.geometry.tiles import grid_tiles, warp_tiles
+
+    frame = Dataset()[0]
+    detector = load_detector()
+    params = Params().update({"detector.baseline": False})
+    pipe = Pipeline(params, detector=detector)
+    only = pipe.run(frame, outputs=("baseline_tiled",))
+    assert only.detections is None and only.baseline is None and only.tile_detections is None
+    assert "baseline_tiled" in only.timings_ms and "detector" not in only.timings_ms and "merge" not in only.timings_ms
+    tiles = grid_tiles(frame.size, params.tiles)
+    raw = detector.detect(list(warp_tiles(frame.rgb, tiles)), params.detector.confidence, params.detector.nms_iou)
+    want = back_project_and_merge(raw, tiles, (), frame.size, params.merge)
+    assert len(want) > 0
+    np.testing.assert_allclose(only.baseline_tiled.boxes, want.boxes)
+    np.testing.assert_array_equal(only.baseline_tiled.classes, want.classes)
+    assert "baseline (tiled)" in only.summary()
+    default = pipe.run(frame)  # detector.baseline off: the rectified detections only
+    assert default.detections is not None and default.baseline is None and default.baseline_tiled is None
+    every = pipe.run(frame, outputs=("merge", "baseline", "baseline_tiled"))
+    assert {"detector", "merge", "baseline_tiled"} <= every.cached and "baseline" not in every.cached
+    assert every.baseline is not None and pipe.stage_runs["baseline_tiled"] == 1
+    with pytest.raises(ValueError, match="unknown pipeline outputs"):
+        pipe.run(frame, outputs=("detections",))

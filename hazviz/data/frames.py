@@ -18,18 +18,18 @@ def select_frames(spec: str | None, count: int) -> list[int]:
     if not spec:
         return list(range(count))
     try:
-        if ":" in spec:
-            parts = [int(p) if p.strip() else None for p in spec.split(":")]
-            if len(parts) > 3 or parts[2:] == [0]:
-                raise ValueError(spec)
-            frames = list(range(count)[slice(*parts)])
-        else:
-            i = int(spec)
-            if not -count <= i < count:
-                raise ParamError(f"--frames {spec!r}: the dataset has {count} frames")
-            frames = [i % count]
+        parts = [int(p) if p.strip() else None for p in spec.split(":")]
     except ValueError:
-        raise ParamError(f"--frames {spec!r}: expected A:B, A:B:STEP or N (a Python slice of frame indices)") from None
+        parts = []
+    if not 1 <= len(parts) <= 3 or parts[2:] == [0] or (len(parts) == 1 and parts[0] is None):
+        raise ParamError(f"--frames {spec!r}: expected A:B, A:B:STEP or N (a Python slice of frame indices)")
+    if len(parts) == 1:
+        i = parts[0]
+        if not -count <= i < count:
+            raise ParamError(f"--frames {spec!r}: the dataset has {count} frames")
+        frames = [i % count]
+    else:
+        frames = list(range(count)[slice(*parts)])
     if not frames:
         raise ParamError(f"--frames {spec!r} selects no frame of {count}")
     return frames
