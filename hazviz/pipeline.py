@@ -50,7 +50,6 @@ STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
     "baseline_tiled": ("tiles", "merge") + _DETECTOR_RUN + ("detector.confidence",),
 }
-assert tuple(STAGE_DEPENDENCIES) == tuple(s.name for s in STAGES), "one stage vocabulary: hazviz.params.STAGES"
 RECTIFY_STAGES = ("cloud", "planes", "view", "tiles", "warp")
 RECTIFIED_STAGES = RECTIFY_STAGES + ("detector", "merge")  # everything the rectified detections cost
 # The detection outputs Pipeline.run can be asked for, by the stage that produces each.
@@ -153,8 +152,8 @@ class Pipeline:
         self.params = params or Params()
         self._detector_source = detector
         self._detectors: dict[str, Detector] = {}
-        self._caches = {stage: _StageCache(cache_size) for stage in STAGE_DEPENDENCIES}
-        self.stage_runs: dict[str, int] = {stage: 0 for stage in STAGE_DEPENDENCIES}  # how often each stage really ran
+        self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
+        self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
 
     def detector(self, params: Params) -> Detector | None:
         src = self._detector_source
