@@ -93,7 +93,7 @@ def _ap50_at(report: Mapping[str, Any], mode: str, angle: str) -> float | None:
 
 
 def paper_comparison(report: Mapping[str, Any]) -> str:
-    """AP50 per angle beside the paper's Table 2 cells that we know (blank where unknown)."""
+    """AP50 per angle beside the paper's Table 2 cells that its text gives (blank where it gives none)."""
     modes = _modes(report)
     cols = [MODE_LABELS[m] for m in modes] + ["paper baseline", "paper ours"]
     lines = ["| angle (°) | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
