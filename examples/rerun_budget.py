@@ -15,15 +15,13 @@ import time
 from pathlib import Path
 
 import psutil
-import rerun as rr
 
 from hazviz.data.dataset import Dataset
 from hazviz.errors import ModelError
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
-from hazviz.viz.blueprint import blueprint
+from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
-from hazviz.viz.run import save_recording
 
 
 def main() -> None:
@@ -43,8 +41,8 @@ def main() -> None:
         detector = None
     pipeline = Pipeline(Params(), detector=detector)
     out = args.out or Path(tempfile.mkdtemp()) / "budget.rrd"
-    rec = rr.RecordingStream("hazviz_budget", recording_id="budget")
-    save_recording(rec, out, blueprint(), args.frames)  # as hazviz run does: no footer index above 300 frames
+    recording = open_recording("budget", save=out, frames=args.frames)  # as hazviz run: no footer above 300 frames
+    rec = recording.rec
     log_static(rec, dataset.categories)
     process = psutil.Process()
     log_ms, rss = [], []
@@ -57,7 +55,7 @@ def main() -> None:
         del result, frame
         if n % 25 == 0 or n == args.frames - 1:
             rss.append((n, process.memory_info().rss / 2**20))
-    rec.disconnect()
+    recording.close()
     seconds = time.perf_counter() - t0
     w, h = dataset[0].size
     print(f"{args.frames} frames of {dataset.root.name} ({w}x{h}) in {seconds:.1f} s")

@@ -18,8 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from hazviz.data.dataset import Dataset
 from hazviz.params import Params, add_cli_arguments, from_cli
-from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.pipeline import RECTIFY_STAGES, STAGES, Pipeline
+from hazviz.viz.recording import open_recording
+from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.rerun_sink import RerunSink
+from hazviz.viz.worker import AppWorker
 
 # JSON stage name -> pipeline stage name. "logging" is timed here, not in the pipeline.
 BENCH_STAGES = {"cloud": "cloud", "planes": "planes", "views": "views", "tiles": "tiles", "warps": "warps",
@@ -61,21 +66,13 @@ def _measure(pipeline: Pipeline, frame: Any, params: Params, out: ConfigTimings)
 
 def _time_logging(results: list[Any], categories: dict[int, str]) -> tuple[list[float], float]:
     """ms per frame to log a FrameResult into an in-memory rerun recording, and its MB per frame."""
-    import rerun as rr
-
-    from hazviz.viz.rerun_log import log_frame, log_static
-
-    rec = rr.RecordingStream("hazviz-bench", recording_id="bench")
-    sink = rec.memory_recording()  # keep a reference: a dropped MemorySink discards what is logged
-    log_static(rec, categories)
-    times = []
-    for i, result in enumerate(results):
-        rec.set_time("frame", sequence=i)
-        t0 = time.perf_counter()
-        log_frame(rec, result)
-        times.append((time.perf_counter() - t0) * 1e3)
-    rec.flush()
-    return times, len(sink.drain_as_bytes()) / 1e6 / max(len(results), 1)
+    recording = open_recording("bench")
+    log_static(recording.rec, categories)
+    times = [log_frame(recording.rec, result) for result in results]
+    recording.rec.flush()
+    size = len(recording.memory.drain_as_bytes())
+    recording.close()
+    return times, size / 1e6 / max(len(results), 1)
 
 
 def _time_detector(detector: Any, result: Any, repeat: int) -> dict[str, Any]:
@@ -156,8 +153,6 @@ def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_l
         if detector is not None:
             report["detector"] = _time_detector(detector, results[len(results) // 2], repeat)
     if app_latency and loaded:
-        from hazviz.viz.worker import measure_latency
-
         # The latency of a typical frame: the one with the median tile count, not the emptiest.
         typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
         report["app_latency_frame"] = typical
@@ -203,6 +198,69 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
+                    changes: dict[str, list[Any]] | None = None, repeats: int = 24, frame: int = 0,
+                    sinks: tuple[Any, ...] | None = None, detector_loader: Any = None) -> dict[str, dict[str, Any]]:
+    """Latency from a parameter change to its result having been logged, per parameter.
+
+    For each key in ``changes`` it steps through the listed values ``repeats`` times in all and
+    times :meth:`AppWorker.update` -> the worker finished the pipeline and every sink (by default an
+    in-memory rerun recording with the app's own logging). Upstream stages are cached, exactly as
+    while a user drags that slider; give more values than the pipeline caches per stage, or the
+    changed stages hit the cache too.
+
+    Args:
+        dataset: default the bundled sample.
+        params: the starting parameters (default: the defaults).
+        changes: ``{key: values}``; default :data:`LATENCY_CHANGES` (tile, detector and plane knobs).
+        detector_loader: a Detector or ``model path -> Detector`` for the pipeline; default the app's
+            :class:`DetectorLoader` (geometry only when the model is missing).
+
+    Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran", "pipeline_p50": ms}}``.
+    """
+    dataset = dataset if dataset is not None else Dataset()
+    changes = changes or LATENCY_CHANGES
+    if sinks is None:
+        sinks = (RerunSink.in_memory(dataset),)
+    pipeline = Pipeline(params, detector=detector_loader) if detector_loader is not None else None
+    worker = AppWorker(dataset, params, pipeline=pipeline, sinks=sinks, frame=frame)
+    worker.process_pending()  # the cold first run is not what a slider costs
+    out: dict[str, dict[str, Any]] = {}
+    for key, values in changes.items():
+        times: list[float] = []
+        compute: list[float] = []
+        reran: set[str] = set()
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            worker.update({key: values[i % len(values)]})
+            worker.process_pending()
+            times.append((time.perf_counter() - t0) * 1e3)
+            res = worker.status.result
+            if res is not None:
+                reran |= set(res.timings_ms) - set(res.cached)
+                compute.append(sum(res.timings_ms.values()))
+        a = np.asarray(times)
+        out[key] = {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
+                    "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran),
+                    # the pipeline's share; the rest is logging (rerun) and the worker's overhead
+                    "pipeline_p50": round(float(np.median(compute)), 1) if compute else float("nan")}
+    for sink in sinks:
+        close = getattr(sink, "close", None)
+        if close:
+            close()
+    return out
+
+
+# Slider moves that the latency targets name: tile/detector parameters (p50 <= 150 ms) and
+# plane parameters (p50 <= 300 ms).
+# Each list is longer than the pipeline's per-stage cache, so cycling through it never hits the cache.
+LATENCY_CHANGES: dict[str, list[Any]] = {
+    "tiles.overlap": [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65],
+    "detector.confidence": [0.22, 0.24, 0.26, 0.28, 0.3, 0.32, 0.34, 0.36],
+    "planes.distance_threshold": [0.032, 0.034, 0.036, 0.038, 0.04, 0.042, 0.044, 0.046],
+}
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
     parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
@@ -215,19 +273,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hazviz.data.dataset import Dataset
-
     params = from_cli(args)
     if args.model:
         params = params.update({"detector.model": args.model})
     dataset = Dataset(args.dataset)
-    loader = None
+    detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
 
-        load_detector(params.detector.model)  # fail early, naming the file, before minutes of timing
-        loader = load_detector
-    report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=loader,
+        # loaded once, here: a bad model fails naming the file before minutes of timing
+        detector = load_detector(params.detector.model)
+    report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=detector,
                        app_latency=not args.no_app_latency)
     print(format_report(report))
     if args.json:

@@ -5,16 +5,16 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import ParamError, Params
-from hazviz.viz.app import export_recording
 from hazviz.viz import rerun_log
-from hazviz.viz.rerun_sink import APP_LOG, RerunSink
-from hazviz.viz.worker import AppWorker, measure_latency
+from hazviz.viz.rerun_sink import APP_LOG, RerunSink, export_recording
+from hazviz.viz.worker import AppWorker
 
 
 class Recorder:
@@ -59,7 +59,10 @@ def test_a_change_reruns_only_the_stages_it_affects(dataset):
     worker.process_pending()
     res = worker.status.result
     assert {"cloud", "planes"} <= res.cached and "views" not in res.cached
-    assert res.views[0].center is not first.views[0].center
+    for result, distance in ((first, Params().view.virtual_distance), (res, 2.0)):
+        view = result.views[0]
+        centroid = np.asarray(result.planes.planes[view.plane].centroid, np.float64)
+        assert np.dot(centroid - view.center, view.R[:, 2]) == pytest.approx(distance, abs=1e-6)
 
     worker.set_frame(1)  # a frame step keeps the revision
     worker.process_pending()
@@ -210,10 +213,3 @@ def test_export_writes_the_frame_range_with_the_current_parameters(dataset, tmp_
         if not chunk.is_static and "frame" in chunk.to_record_batch().column_names:
             frames |= set(chunk.to_record_batch().column("frame").to_pylist())
     assert frames == {0, 1, 2}  # frame 2 holds the error
-
-
-def test_measure_latency_reports_percentiles(dataset):
-    out = measure_latency(dataset, changes={"tiles.overlap": [0.25, 0.5]}, repeats=3)
-    stats = out["tiles.overlap"]
-    assert stats["n"] == 3 and 0 < stats["p50"] <= stats["p95"]
-    assert "tiles" in stats["stages"] and "planes" not in stats["stages"]

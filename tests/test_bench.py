@@ -2,9 +2,15 @@
 
 import json
 
+import numpy as np
 import pytest
 
+from app_scene import write_dataset
+from hazviz.bench import measure_latency
 from hazviz.cli import main
+from hazviz.data.dataset import Dataset
+from hazviz.params import Params
+from hazviz.pipeline import Pipeline
 
 STAGE_KEYS = {"cloud", "planes", "views", "tiles", "warps", "detector", "merge", "logging"}
 
@@ -28,9 +34,11 @@ def test_report_has_the_documented_schema(report):
 
 def test_figures_are_consistent(report):
     stages = report["stages_ms"]
-    # rectify is the sum of its stages per frame, so its median lies within the sum of the stage extremes
-    assert report["rectify_ms_p50"] <= sum(stages[s]["p95"] for s in ("cloud", "planes", "views", "tiles", "warps")) + 1e-6
-    assert report["end_to_end_ms_p50"] >= report["rectify_ms_p50"]
+    # two samples per stage: each median is the mean, so the stage medians add up to the totals'
+    rectify = ("cloud", "planes", "views", "tiles", "warps")
+    assert report["rectify_ms_p50"] == pytest.approx(sum(stages[s]["p50"] for s in rectify), abs=0.01)
+    assert report["end_to_end_ms_p50"] == pytest.approx(
+        sum(stages[s]["p50"] for s in (*rectify, "detector", "merge")), abs=0.01)
     pf = report["paper_faithful"]
     assert report["speedup_rectify"] == pytest.approx(pf["rectify_ms_p50"] / report["rectify_ms_p50"], rel=0.01)
     det = report["detector"]
@@ -41,3 +49,21 @@ def test_figures_are_consistent(report):
 def test_missing_model_is_one_clear_error(tmp_path, capsys):
     assert main(["bench", "--frames", "1", "--model", str(tmp_path / "nope.onnx")]) == 2
     assert "nope.onnx" in capsys.readouterr().err
+
+
+def test_tile_counts_are_the_pipelines(report):
+    dataset = Dataset()
+    frames = np.linspace(0, len(dataset) - 1, 2).round().astype(int)  # the frames bench spreads over
+    tiles = [len(Pipeline(Params()).run(dataset[int(i)]).tiles) for i in frames]
+    assert report["tiles_p50"] == float(np.median(tiles)) > 0
+    paper = Params.load("paper")
+    paper_tiles = [len(Pipeline(paper).run(dataset[int(i)]).tiles) for i in frames]
+    assert report["paper_faithful"]["tiles_p50"] == float(np.median(paper_tiles))
+
+
+def test_measure_latency_reports_what_reran(tmp_path):
+    dataset = Dataset(write_dataset(tmp_path / "ds"))
+    out = measure_latency(dataset, changes={"tiles.overlap": [0.25, 0.5]}, repeats=3)
+    stats = out["tiles.overlap"]
+    assert stats["n"] == 3 and 0 < stats["p50"] <= stats["p95"]
+    assert "tiles" in stats["stages"] and "planes" not in stats["stages"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 
 import numpy as np
@@ -12,10 +13,11 @@ from rerun.chunk import RrdReader
 import scenes
 from test_detect_onnx import constant_model
 from hazviz.data.dataset import CATEGORIES, Frame
+from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
 from hazviz.pipeline import Pipeline
 from hazviz.viz import rerun_log as E
-from hazviz.viz.blueprint import blueprint
+from hazviz.viz.recording import open_recording
 from hazviz.viz.match import match_to_ground_truth
 
 SIZE = (640, 360)
@@ -56,14 +58,14 @@ def recording(tmp_path_factory):
     K = scenes.intrinsics(*SIZE)
     frames = [board_frame(0, 0.0, K), board_frame(1, 45.0, K), board_frame(2, 0.0, K, with_board=False)]
     path = tmp / "three.rrd"
-    rec = rr.RecordingStream("hazviz_test", recording_id="test-three")
-    rec.save(path, default_blueprint=blueprint())
+    recording = open_recording("test-three", save=path)
+    rec = recording.rec
     E.log_static(rec, CATEGORIES)
     results, ms = [], []
     for f in frames:
         results.append(pipeline.run(f))
         ms.append(E.log_frame(rec, results[-1]))
-    rec.disconnect()
+    recording.close()
     print(f"logging {np.mean(ms):.1f} ms/frame, {path.stat().st_size / 1e3 / len(frames):.0f} kB/frame at {SIZE}")
     return path, results
 
@@ -163,17 +165,40 @@ def test_vanished_planes_and_views_are_cleared(recording):
     assert at(rows, E.TILE_MOSAIC, 2, "EncodedImage:blob") is not None  # a black mosaic: JPEG streams ignore Clear
 
 
-def test_detections_are_coloured_tp_fp_against_ground_truth(recording):
-    path, results = recording
-    rows, _ = read(path)
+def test_detections_are_coloured_tp_fp_against_ground_truth(recording, tmp_path):
+    """Known boxes against the frame's one ground-truth sign (flammable): the expected TP/FP/missed
+    are counted by hand, not by the matcher under test."""
+    _, results = recording
     r = results[1]
-    match = match_to_ground_truth(r.detections.boxes, r.detections.scores, r.detections.classes,
-                                  r.frame.gt_boxes, r.frame.gt_classes)
-    colors = at(rows, E.DETECTION_BOXES, 1, "Boxes2D:colors")
+    gt = r.frame.gt_boxes[0].astype(np.float32)
+    shifted = gt + np.float32(0.6 * (gt[2] - gt[0]))  # IoU with the GT well below 0.5
+    boxes = np.stack([gt, gt - 1, shifted, gt])  # exact (TP), its duplicate, off-target, wrong class
+    scores = np.array([0.9, 0.8, 0.7, 0.6], np.float32)
+    classes = np.array([2, 2, 2, 9], np.int64)
+    dets = Detections(boxes, scores, classes, np.stack([box_corners_of(b) for b in boxes]), np.full(4, -1, np.int64))
+    none = Detections(boxes[2:3], scores[2:3], classes[2:3], dets.quads[2:3], dets.tiles[2:3])
+    path = tmp_path / "known.rrd"
+    known = open_recording("test-known", save=path)
+    E.log_frame(known.rec, dataclasses.replace(r, detections=dets), frame_time=0)
+    E.log_frame(known.rec, dataclasses.replace(r, detections=none), frame_time=1)
+    known.close()
+    rows, _ = read(path)
     tp, fp = (int.from_bytes(bytes((*c, 255)), "big") for c in (E.TP_COLOR, E.FP_COLOR))
-    assert colors == [tp if t else fp for t in match.tp]
-    if match.precision is not None:
-        assert at(rows, f"{E.METRICS}/precision", 1, "Scalars:scalars") == pytest.approx([match.precision])
+    assert at(rows, E.DETECTION_BOXES, 0, "Boxes2D:colors") == [tp, fp, fp, fp]
+    assert at(rows, f"{E.METRICS}/precision", 0, "Scalars:scalars") == pytest.approx([0.25])
+    assert at(rows, f"{E.METRICS}/recall", 0, "Scalars:scalars") == pytest.approx([1.0])
+    assert at(rows, E.MISSED, 0, "Boxes2D:half_sizes") == []
+    # frame 1: only the off-target box, so the sign is missed and drawn as such
+    assert at(rows, E.DETECTION_BOXES, 1, "Boxes2D:colors") == [fp]
+    assert at(rows, f"{E.METRICS}/recall", 1, "Scalars:scalars") == pytest.approx([0.0])
+    half = at(rows, E.MISSED, 1, "Boxes2D:half_sizes")
+    assert half is not None and len(half) == 1
+    assert half[0] == pytest.approx([(gt[2] - gt[0]) / 2, (gt[3] - gt[1]) / 2], abs=1e-3)
+
+
+def box_corners_of(box: np.ndarray) -> np.ndarray:
+    x0, y0, x1, y1 = box
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float32)
 
 
 def test_matching_is_one_to_one_same_class_and_best_score_first():

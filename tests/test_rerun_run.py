@@ -166,9 +166,9 @@ def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, monkeypatch):
     """The footer index grows in memory with every frame, so runs above FOOTER_MAX_FRAMES skip it."""
-    import hazviz.viz.run as run
+    import hazviz.viz.recording as recording
 
-    monkeypatch.setattr(run, "FOOTER_MAX_FRAMES", 1)
+    monkeypatch.setattr(recording, "FOOTER_MAX_FRAMES", 1)
     short, long = tmp_path / "short.rrd", tmp_path / "long.rrd"
     assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--no-progress"]) == 0
     assert cli_main(["run", str(dataset), "--frames", "0:2", "--save", str(long), "--no-progress"]) == 0

@@ -157,12 +157,13 @@ class _EvalLogger:
         import rerun as rr
 
         from hazviz.viz import rerun_log
+        from hazviz.viz.recording import open_recording
 
-        self.rr, self.dataset, self.path = rr, dataset, Path(path)
-        self.timeline = rerun_log.TIMELINE
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec = rr.RecordingStream("hazviz_eval")
-        self.rec.save(str(self.path))
+        self.rr, self.dataset = rr, dataset
+        self.timeline = rerun_log.FRAME_TIMELINE
+        # eval's entities are its own (no FrameResult per mode), so the viewer lays them out itself
+        self.recording = open_recording("eval", save=path, with_blueprint=False)
+        self.rec, self.path = self.recording.rec, self.recording.path
         rerun_log.log_static(self.rec, dataset.categories)  # class names and colours for the boxes
 
     def frame(self, outcomes: list) -> None:
@@ -188,7 +189,7 @@ class _EvalLogger:
         self.rec.log("eval/plot", rr.Image(img), static=True)
         self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type=rr.MediaType.MARKDOWN),
                      static=True)
-        self.rec.disconnect()  # flushes and closes the file
+        self.recording.close()  # flushes and closes the file
         return self.path
 
 

@@ -9,7 +9,6 @@ viewer is served on localhost (:mod:`hazviz.viz.server`).
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import time
@@ -17,11 +16,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+import viser
+
 from hazviz.data.dataset import Dataset
 from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.viz.panel import Panel
+from hazviz.viz.recording import VIEWERS, open_recording
+from hazviz.viz.rerun_sink import RerunSink, export_recording
+from hazviz.viz.server import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT, ServerError
 from hazviz.viz.worker import AppWorker
 
-LOCALHOST = "127.0.0.1"
+LOCALHOST = DEFAULT_HOST
+DEFAULT_VISER_PORT = 8080
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -31,18 +37,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
-    parser.add_argument("--port", type=int, default=8080, help="viser port (the next free one is taken if busy)")
-    parser.add_argument("--rerun-port", type=int, default=9876, help="rerun gRPC port")
-    parser.add_argument("--web-port", type=int, default=9090, help="rerun web viewer port (when no display)")
-    parser.add_argument("--viewer", choices=("auto", "native", "web", "none"), default="auto",
+    parser.add_argument("--port", type=int, default=DEFAULT_VISER_PORT,
+                        help="viser port (the next free one is taken if busy)")
+    parser.add_argument("--rerun-port", type=int, default=DEFAULT_GRPC_PORT,
+                        help="rerun gRPC port (the next free one is taken if busy)")
+    parser.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT,
+                        help="rerun web viewer port (when no display; the next free one if busy)")
+    parser.add_argument("--viewer", choices=VIEWERS, default="auto",
                         help="rerun viewer: native where a display exists (auto), web, or none")
     parser.add_argument("--record", metavar="FILE.rrd", help="also save everything logged to this .rrd file")
     parser.add_argument("--params-file", default="hazviz_params.toml",
                         help="default path of the panel's save/load params box")
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
 
 
 @dataclass
@@ -79,42 +84,16 @@ class App:
 
 
 def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web_port: int,
-                record: str | Path | None = None) -> tuple[Any, Any, dict[str, str]]:
-    """Connect a :class:`RerunSink` to a viewer; returns (sink, viewer process or None, urls)."""
-    import rerun as rr
-
-    from hazviz.viz import server as rerun_server
-    from hazviz.viz.blueprint import blueprint
-    from hazviz.viz.rerun_sink import RerunSink
-
-    rec = RerunSink.new_stream()
-    sinks: list[Any] = []
-    urls: dict[str, str] = {}
-    proc = None
-    mode = viewer
-    if mode == "auto":
-        mode = "native" if has_display() else "web"
-    if mode == "native":
-        proc = rerun_server.start_native_viewer(host, grpc_port, memory_limit="25%", detach=False)
-        sinks.append(rr.GrpcSink(proc.grpc_url))
-        urls["rerun"] = f"native viewer, listening on {proc.grpc_url}"
-    elif mode == "web":
-        proc = rerun_server.start(host=host, grpc_port=grpc_port, web_port=web_port, memory_limit="25%")
-        sinks.append(rr.GrpcSink(proc.grpc_url))
-        urls["rerun"] = proc.web_url
-    if record:
-        Path(record).parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(record)))
-        urls["recording"] = str(record)
-    if sinks:
-        rec.set_sinks(*sinks, default_blueprint=blueprint())
-    else:
-        rec.memory_recording()  # --viewer none and no --record: log into memory only
-    return RerunSink(rec, dataset.categories), proc, urls
+                record: str | Path | None = None) -> tuple[RerunSink, Any, dict[str, str]]:
+    """A :class:`RerunSink` on a viewer and/or ``record``; returns (sink, viewer process or None, urls)."""
+    recording = open_recording("app", viewer=viewer, save=record, host=host, grpc_port=grpc_port,
+                               web_port=web_port, memory_limit="25%")
+    return RerunSink.on(recording, dataset), recording.viewer, dict(recording.urls)
 
 
 def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,
-              host: str = LOCALHOST, port: int = 8080, rerun_port: int = 9876, web_port: int = 9090,
+              host: str = LOCALHOST, port: int = DEFAULT_VISER_PORT, rerun_port: int = DEFAULT_GRPC_PORT,
+              web_port: int = DEFAULT_WEB_PORT,
               viewer: str = "auto", record: str | Path | None = None, sinks: Iterable[Any] = (),
               params_file: str | Path = "hazviz_params.toml", gui: bool = True) -> App:
     """Start the worker, the rerun side and (with ``gui``) the viser server and panel.
@@ -133,12 +112,8 @@ def start_app(dataset: str | Path | Dataset | None = None, params: Params | None
         for sink in sinks:
             worker.add_sink(sink)
         if gui:
-            import viser
-
-            from hazviz.viz.panel import Panel
-
             app.server = viser.ViserServer(host=host, port=port, label="hazviz", verbose=False)
-            app.panel = Panel(app.server, worker, params_file=params_file)
+            app.panel = Panel(app.server, worker, params_file=params_file, export=export_recording)
             # viser silently takes the next port when this one is busy: report the real one
             app.urls["viser"] = f"http://{LOCALHOST if host in ('0.0.0.0', LOCALHOST) else host}:{app.viser_port}"
         worker.start()
@@ -146,35 +121,6 @@ def start_app(dataset: str | Path | Dataset | None = None, params: Params | None
         app.close()
         raise
     return app
-
-
-def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:
-    """Run the worker's current parameters over ``frames`` into a new .rrd at ``path``.
-
-    Runs on the worker thread (the panel submits it as a job), so it shares the pipeline cache and
-    rerun's per-thread time context stays with the thread that owns it. Frames that fail are logged
-    as errors in the recording and skipped. Returns a summary like ``"12 frames (1 failed)"``.
-    """
-    from hazviz.viz.rerun_sink import RerunSink
-
-    path = Path(path).expanduser()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    params, revision = worker.params, worker.status.requested.revision
-    sink = RerunSink.to_file(path, worker.dataset)
-    done = failed = 0
-    try:
-        for index in frames:
-            try:
-                result = worker.pipeline.run(worker.dataset[index], params)
-            except Exception as exc:  # one bad frame must not lose the export
-                sink.log_error(f"frame {index}: {exc}", index, revision)
-                failed += 1
-                continue
-            sink.log_result(result, revision)
-            done += 1
-    finally:
-        sink.close()
-    return f"{done} frames" + (f" ({failed} failed)" if failed else "")
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -188,8 +134,6 @@ def main(args: argparse.Namespace) -> int:
     if args.host != LOCALHOST:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)
-    from hazviz.viz.server import ServerError
-
     try:
         app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
                         rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,

@@ -67,5 +67,5 @@ def blueprint(views: int = SHOWN_VIEWS) -> rrb.Blueprint:
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=E.TIMELINE),
+        rrb.TimePanel(state="collapsed", timeline=E.FRAME_TIMELINE),
     )

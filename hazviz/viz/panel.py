@@ -12,12 +12,13 @@ Callbacks never compute. Each one validates its value and hands it to the
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import cv2
 import numpy as np
@@ -26,7 +27,11 @@ import viser.transforms as vtf
 
 from hazviz.params import ParamError, Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
+from hazviz.viz.rerun_sink import export_recording
 from hazviz.viz.worker import AppWorker, Status
+
+# (worker, path, frame indices) -> summary; runs on the worker thread
+Exporter = Callable[[AppWorker, Path, Iterable[int]], str]
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +131,7 @@ class SceneView:
 
     def __init__(self, scene: Any, server: Any = None, on_distance: Callable[[float], Any] | None = None):
         self.scene = scene
+        self.server = server
         self.on_distance = on_distance  # called with the new virtual distance when a gizmo is dropped
         self.gizmos: list[Any] = []
         scene.set_up_direction("-y")
@@ -147,6 +153,11 @@ class SceneView:
         if result is self._shown:
             return
         self._shown = result
+        # one message batch: a client never draws the new cloud beside the old planes and views
+        with self.server.atomic() if self.server is not None else contextlib.nullcontext():
+            self._draw(result)
+
+    def _draw(self, result: FrameResult) -> None:
         frame, cloud, planes = result.frame, result.cloud, result.planes
         w, h = frame.size
         fov = 2 * math.atan(h / (2 * frame.K[1, 1]))
@@ -226,12 +237,15 @@ class Panel:
         worker: the app state; the panel registers itself as a listener.
         params_file: default path shown in the "params file" box.
         export_file: default path of "export recording".
+        export: writes the recording of a frame range (default: :func:`~hazviz.viz.rerun_sink.export_recording`).
         scene: also draw the 3D scene.
     """
 
     def __init__(self, server: viser.ViserServer, worker: AppWorker, *, params_file: str | Path = "hazviz_params.toml",
-                 export_file: str | Path = "recordings/app_export.rrd", scene: bool = True):
+                 export_file: str | Path = "recordings/app_export.rrd", scene: bool = True,
+                 export: Exporter = export_recording):
         self.server, self.worker = server, worker
+        self._export = export
         self.controls: dict[str, Any] = {}
         self.specs = {spec.key: spec for spec in declarations()}
         self._syncing = threading.local()  # set while the panel itself writes handle values
@@ -364,11 +378,9 @@ class Panel:
         return params
 
     def export(self, path: str | Path, first: int, last: int) -> Any:
-        from hazviz.viz.app import export_recording
-
         first, last = sorted((first, last))
         self.say(f"exporting frames {first}–{last} to `{path}`…")
-        future = self.worker.submit(lambda: export_recording(self.worker, path, range(first, last + 1)))
+        future = self.worker.submit(lambda: self._export(self.worker, Path(path), range(first, last + 1)))
 
         def done(f: Any) -> None:
             exc = f.exception()

@@ -27,11 +27,11 @@ from hazviz.params import Params
 from hazviz.pipeline import STAGES, FrameResult
 from hazviz.viz.match import match_to_ground_truth
 
-TIMELINE = "frame"
+FRAME_TIMELINE = "frame"        # the dataset frame index
+REVISION_TIMELINE = "revision"  # the live app: parameter sets requested so far (before/after a change)
 
 # --- entity paths -----------------------------------------------------------------------------
 WORLD = "/world"
-CAMERA = "/world/camera"
 IMAGE = "/world/camera/image"                 # Pinhole(K): 2D views of the original image start here
 RGB = f"{IMAGE}/rgb"
 GT = f"{IMAGE}/gt"
@@ -108,6 +108,13 @@ CAMERA_COLOR = (200, 200, 200)
 VIEW_COLOR = (255, 140, 0)
 VIEW_FRUSTUM_DEPTH = 0.3  # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
+# --- display budget: what one frame costs the viewer -----------------------------------------------
+DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
+MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
+MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
+MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
+JPEG_QUALITY = 80           # colour, rectified and tile images
+
 
 def _palette(i: int) -> tuple[int, int, int]:
     """Distinct bright colours for planes and views (golden-ratio hues)."""
@@ -160,21 +167,13 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
 
 # --- per frame -------------------------------------------------------------------------------------
 def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int | None = None,
-              class_names: Mapping[int, str] | None = None, depth_step: int = 2, max_cloud_points: int = 25_000,
-              max_view_side: int = 800, max_mosaic_tiles: int = 64, jpeg_quality: int = 80,
-              log_inputs: bool = True) -> float:
+              class_names: Mapping[int, str] | None = None, log_inputs: bool = True) -> float:
     """Log every stage of ``result`` at ``frame_time`` (default: the frame's dataset index).
 
     Args:
         rec: the recording.
         result: one pipeline run.
         class_names: category id -> name for labels; default the detector's/dataset's 13 classes.
-        depth_step: log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB).
-        max_cloud_points: show at most this many cloud points (evenly strided, display only).
-        max_view_side: long side of the fixed canvas (the original image's aspect) of every rectified
-            view; larger views are downscaled.
-        max_mosaic_tiles: the tile mosaic holds at most this many tiles (the footprints show all).
-        jpeg_quality: JPEG quality of the colour, rectified and tile images.
         log_inputs: log the camera's colour, depth and ground truth. The live app passes False when it
             re-logs the same frame with new parameters: those inputs have not changed.
 
@@ -184,15 +183,16 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     t0 = time.perf_counter()
     frame = result.frame
     names = dict(class_names) if class_names is not None else _default_names()
-    rec.set_time(TIMELINE, sequence=frame.index if frame_time is None else frame_time)
+    rec.set_time(FRAME_TIMELINE, sequence=frame.index if frame_time is None else frame_time)
     _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
-    _clear_vanished(rec, "views", len(result.views), _park_view(rec, view_canvas(frame.size, max_view_side), jpeg_quality))
+    _clear_vanished(rec, "views", len(result.views),
+                    _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), JPEG_QUALITY))
 
     if log_inputs:
-        _log_camera(rec, result, depth_step, jpeg_quality, names)
-    _log_cloud_and_planes(rec, result, max_cloud_points)
-    _log_views(rec, result, max_view_side, jpeg_quality, names)
-    _log_tiles(rec, result, jpeg_quality, names, max_mosaic_tiles)
+        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names)
+    _log_cloud_and_planes(rec, result, MAX_CLOUD_POINTS)
+    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names)
+    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES)
     _log_detections(rec, result, names)
     _log_numbers(rec, result)
 

@@ -1,30 +1,28 @@
 """The app's rerun sink: logs each worker result at (``frame``, ``revision``) in one recording.
 
-The frame's content goes through the rerun engineer's :mod:`hazviz.viz.rerun_log`; this module
-only adds what the live app needs on top: the ``revision`` timeline (set beside ``frame`` before
-anything is logged, so the viewer can scrub revisions of one frame to compare before and after),
-a one-line text log per result, and errors in the text log. Static data and the blueprint go out
-once per recording, never per result, so a long tuning session does not make the viewer lag.
+The frame's content goes through :mod:`hazviz.viz.rerun_log`, the same entities ``hazviz run``
+writes; on top of it this sink sets the ``revision`` timeline beside ``frame`` before anything is
+logged (so the viewer can scrub revisions of one frame to compare before and after), adds a one-line
+text log per result and puts errors in the text log. Static data goes out once per recording, never
+per result, so a long tuning session does not make the viewer lag.
 
 Only the worker thread calls a sink (rerun's time context is per thread).
 """
 
 from __future__ import annotations
 
-import uuid
 from pathlib import Path
-from typing import Any
+from typing import Iterable
 
 import rerun as rr
 
 from hazviz.data.dataset import Dataset
 from hazviz.pipeline import FrameResult
-from hazviz.viz.blueprint import blueprint
-from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.recording import Recording, open_recording
+from hazviz.viz.rerun_log import FRAME_TIMELINE, REVISION_TIMELINE, log_frame, log_static
+from hazviz.viz.worker import AppWorker
 
 APP_LOG = "/log/app"  # the app's own text log: one line per shown result, and every error
-FRAME_TIMELINE = "frame"
-REVISION_TIMELINE = "revision"
 
 
 class RerunSink:
@@ -35,44 +33,32 @@ class RerunSink:
         categories: category id -> name, for the annotation context and labels.
     """
 
-    def __init__(self, rec: rr.RecordingStream, categories: dict[int, str] | None = None):
+    def __init__(self, rec: rr.RecordingStream, categories: dict[int, str] | None = None,
+                 recording: Recording | None = None):
         self.rec = rec
         self.categories = dict(categories or {})
+        self.recording = recording  # closed with the sink (it may hold a viewer)
         self._static_logged = False
         self._inputs_of: str | None = None  # key of the frame whose camera inputs were logged last
         self.results = 0
         self.errors = 0
 
-    # ---- constructors ---------------------------------------------------------------------
-    @staticmethod
-    def new_stream(application_id: str = "hazviz_app", recording_id: str | None = None) -> rr.RecordingStream:
-        return rr.RecordingStream(application_id, recording_id=recording_id or f"app-{uuid.uuid4().hex[:8]}")
+    @classmethod
+    def on(cls, recording: Recording, dataset: Dataset | None = None) -> RerunSink:
+        return cls(recording.rec, dataset.categories if dataset is not None else None, recording)
 
     @classmethod
-    def to_file(cls, path: str | Path, dataset: Dataset | None = None, **kw: Any) -> RerunSink:
-        rec = cls.new_stream(**kw)
-        rec.save(str(path), default_blueprint=blueprint())
-        return cls(rec, dataset.categories if dataset is not None else None)
+    def to_file(cls, path: str | Path, dataset: Dataset | None = None) -> RerunSink:
+        return cls.on(open_recording("app", save=path), dataset)
 
     @classmethod
     def in_memory(cls, dataset: Dataset | None = None) -> RerunSink:
-        rec = cls.new_stream()
-        sink = cls(rec, dataset.categories if dataset is not None else None)
-        sink.memory = rec.memory_recording()
-        return sink
+        return cls.on(open_recording("app"), dataset)
 
-    @classmethod
-    def to_grpc(cls, url: str, dataset: Dataset | None = None) -> RerunSink:
-        rec = cls.new_stream()
-        rec.connect_grpc(url, default_blueprint=blueprint())
-        return cls(rec, dataset.categories if dataset is not None else None)
-
-    @classmethod
-    def spawn_viewer(cls, dataset: Dataset | None = None, port: int = 9876) -> RerunSink:
-        """Start the native viewer (needs a display) and stream to it."""
-        rec = cls.new_stream()
-        rec.spawn(port=port, connect=True, default_blueprint=blueprint())
-        return cls(rec, dataset.categories if dataset is not None else None)
+    @property
+    def memory(self):
+        """The in-memory sink (``drain_as_bytes()``) of :meth:`in_memory`, else None."""
+        return self.recording.memory if self.recording is not None else None
 
     # ---- Sink protocol ------------------------------------------------------------------------
     def _set_time(self, frame: int, revision: int) -> None:
@@ -104,5 +90,34 @@ class RerunSink:
         self.errors += 1
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        if self.recording is not None:
+            self.recording.close()
+        else:
+            self.rec.flush()
+            self.rec.disconnect()
+
+
+def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:
+    """Run the worker's current parameters over ``frames`` into a new .rrd at ``path``.
+
+    Runs on the worker thread (the panel submits it as a job), so it shares the pipeline cache and
+    rerun's per-thread time context stays with the thread that owns it. Frames that fail are logged
+    as errors in the recording and skipped. Returns a summary like ``"12 frames (1 failed)"``.
+    """
+    path = Path(path).expanduser()
+    params, revision = worker.params, worker.status.requested.revision
+    sink = RerunSink.to_file(path, worker.dataset)
+    done = failed = 0
+    try:
+        for index in frames:
+            try:
+                result = worker.pipeline.run(worker.dataset[index], params)
+            except Exception as exc:  # one bad frame must not lose the export
+                sink.log_error(f"frame {index}: {exc}", index, revision)
+                failed += 1
+                continue
+            sink.log_result(result, revision)
+            done += 1
+    finally:
+        sink.close()
+    return f"{done} frames" + (f" ({failed} failed)" if failed else "")

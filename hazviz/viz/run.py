@@ -9,28 +9,25 @@ frame, so long runs stay flat in memory.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Iterable
 
 import rerun as rr
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.detect import Detector
 from hazviz.errors import ModelError
 from hazviz.params import ParamError, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.viz import server as rerun_server
-from hazviz.viz.blueprint import blueprint
+from hazviz.viz.recording import has_display, open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 
-APPLICATION_ID = "hazviz"
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
-FOOTER_MAX_FRAMES = 300  # longer runs are saved without the footer index (see save_recording)
 
 
 @dataclass
@@ -62,26 +59,24 @@ def parse_frames(spec: str | None, count: int) -> range:
     return range(i % count, i % count + 1)
 
 
-def detector_source(params: Params, required: bool) -> Callable[[str], object] | None:
-    """The loader Pipeline calls with ``params.detector.model``; None (geometry only) when the
-    shipped model is absent and none was asked for. Loads once here so a bad model fails early."""
+def load_run_detector(params: Params, required: bool) -> Detector | None:
+    """The detector for ``params.detector.model``, loaded once, before any frame, so a bad model
+    fails early; None (geometry only) when the shipped model is absent and none was asked for."""
     from hazviz.detect.onnx import load_detector
 
     try:
-        load_detector(params.detector.model)
+        return load_detector(params.detector.model)
     except ModelError as exc:
         if required or params.detector.model:
             raise
         print(f"hazviz: no detector ({exc}); recording the geometry only", file=sys.stderr)
         return None
-    return load_detector
 
 
 def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
-           progress: bool = True, log_static_data: bool = True) -> RunStats:
+           progress: bool = True) -> RunStats:
     """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
-    if log_static_data:
-        log_static(rec, dataset.categories)
+    log_static(rec, dataset.categories)
     frames = list(frames)
     stats = RunStats(0, [], [])
     iterator: Iterable[int] = frames
@@ -98,25 +93,6 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         del result
     rec.flush()
     return stats
-
-
-def _new_stream(name: str) -> rr.RecordingStream:
-    return rr.RecordingStream(APPLICATION_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
-
-
-def save_recording(rec: rr.RecordingStream, path: Path, bp, frames: int) -> None:
-    """Record to ``path``. The file sink keeps its footer (the chunk index that makes random access
-    fast) in memory until the end, about 0.3 MB per 720p frame: long runs go without it, so that
-    memory stays flat (rerun's viewer and ``RrdReader.stream()`` read such files all the same)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    footer = frames <= FOOTER_MAX_FRAMES
-    if not footer:
-        print(f"hazviz: {frames} frames: writing {path} without its index footer to keep memory flat", file=sys.stderr)
-    rec.save(path, default_blueprint=bp, write_footer=footer)
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 # --------------------------------------------------------------------------- hazviz run
@@ -148,34 +124,28 @@ def main_run(args: argparse.Namespace) -> int:
         params = params.update({"detector.model": str(args.model)})
     dataset = Dataset(args.dataset) if args.dataset else Dataset()
     frames = parse_frames(args.frames, len(dataset))
-    pipeline = Pipeline(params, detector=detector_source(params, required=False))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
     name = dataset.root.name
-    rec = _new_stream(name)
-    bp = blueprint()
-    server = None
-    saved: Path | None = None
-    if args.save:
-        saved = Path(args.save)
-    elif args.serve:
-        server = rerun_server.start(args.bind, args.port, args.web_port, memory_limit=args.memory_limit)
-        rec.connect_grpc(server.grpc_url, default_blueprint=bp)
+    save: Path | None = Path(args.save) if args.save else None
+    viewer = "web" if args.serve else "none"
+    if not (save or args.serve or args.connect):
+        if has_display():
+            viewer = "native"
+        else:
+            save = RECORDINGS_DIR / f"{name}.rrd"
+            print(f"hazviz run: no display; saving to {save}", file=sys.stderr)
+    recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
+                               grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
+                               frames=len(frames), detach=True)
+    server = recording.viewer if args.serve else None
+    if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
-    elif args.connect:
-        rec.connect_grpc(args.connect, default_blueprint=bp)
-    elif has_display():
-        viewer = rerun_server.start_native_viewer(args.bind, args.port, memory_limit=args.memory_limit)
-        rec.connect_grpc(viewer.grpc_url, default_blueprint=bp)
-    else:
-        saved = RECORDINGS_DIR / f"{name}.rrd"
-        print(f"hazviz run: no display; saving to {saved}", file=sys.stderr)
-    if saved is not None:
-        save_recording(rec, saved, bp, len(frames))
     try:
-        stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
-              + (f", {saved} ({saved.stat().st_size / 1e6:.1f} MB)" if saved is not None and saved.exists() else ""))
+              + (f", {save} ({save.stat().st_size / 1e6:.1f} MB)" if save is not None and save.exists() else ""))
         if server is not None:
             print(f"serving {server.web_url} until Ctrl-C", flush=True)
             while server.running:
@@ -183,11 +153,9 @@ def main_run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        rec.disconnect()
-        if server is not None:
-            server.stop()
-    if saved is not None:
-        print(f"hazviz run: wrote {saved}")
+        recording.close()
+    if save is not None:
+        print(f"hazviz run: wrote {save}")
     return 0
 
 
@@ -201,16 +169,14 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
 def main_demo(args: argparse.Namespace) -> int:
     dataset = Dataset(SAMPLE_DIR)
     params = Params()
-    pipeline = Pipeline(params, detector=detector_source(params, required=True))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=True))
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rec = _new_stream("demo")
     frames = parse_frames(args.frames, len(dataset))
-    save_recording(rec, out, blueprint(), len(frames))
+    recording = open_recording("demo", save=out, frames=len(frames))
     try:
-        stats = record(rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
     finally:
-        rec.disconnect()
+        recording.close()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
     print(f"open it with:  rerun {out}   (needs rerun {rr.__version__}: .rrd files open only in matching rerun versions)")
     return 0

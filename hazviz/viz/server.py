@@ -18,6 +18,8 @@ from pathlib import Path
 from urllib.parse import quote
 
 DEFAULT_HOST = "127.0.0.1"
+# One pair for every command. Not rerun's own defaults (9876/9090): a viewer the user runs
+# separately keeps its ports.
 DEFAULT_GRPC_PORT = 9877
 DEFAULT_WEB_PORT = 9091
 PORT_TRIES = 20  # how many following ports are tried when a port is busy
@@ -153,7 +155,7 @@ def start(host: str = DEFAULT_HOST, grpc_port: int = DEFAULT_GRPC_PORT, web_port
     return server
 
 
-def start_native_viewer(host: str = DEFAULT_HOST, port: int = 9876, *, memory_limit: str | None = None,
+def start_native_viewer(host: str = DEFAULT_HOST, port: int = DEFAULT_GRPC_PORT, *, memory_limit: str | None = None,
                         pick_free: bool = True, detach: bool = True, timeout: float = 20.0) -> RerunServer:
     """Start rerun's native viewer (needs a display) with its gRPC server bound to ``host``
     (``rr.spawn`` binds every interface) and wait until it listens.

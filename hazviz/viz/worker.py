@@ -22,8 +22,6 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
-import numpy as np
-
 from hazviz.data.dataset import Dataset, Frame
 from hazviz.errors import USER_ERRORS, ModelError
 from hazviz.params import ParamError, Params
@@ -381,68 +379,3 @@ def _first_clause(text: str, limit: int = 100) -> str:
     """The head of an error message, for a one-line status (the full text goes to the log)."""
     head = text.split(" (", 1)[0]
     return head if len(head) <= limit else head[: limit - 1] + "…"
-
-
-def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
-                    changes: dict[str, list[Any]] | None = None, repeats: int = 24, frame: int = 0,
-                    sinks: tuple[Any, ...] | None = None, detector_loader: Any = None) -> dict[str, dict[str, Any]]:
-    """Latency from a parameter change to its result having been logged, per parameter.
-
-    For each key in ``changes`` it steps through the listed values ``repeats`` times in all and
-    times :meth:`AppWorker.update` -> the worker finished the pipeline and every sink (by default an
-    in-memory rerun recording with the app's own logging). Upstream stages are cached, exactly as
-    while a user drags that slider; give more values than the pipeline caches per stage, or the
-    changed stages hit the cache too.
-
-    Args:
-        dataset: default the bundled sample.
-        params: the starting parameters (default: the defaults).
-        changes: ``{key: values}``; default :data:`LATENCY_CHANGES` (tile, detector and plane knobs).
-        detector_loader: a Detector or ``model path -> Detector`` for the pipeline; default the app's
-            :class:`DetectorLoader` (geometry only when the model is missing).
-
-    Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran", "pipeline_p50": ms}}``.
-    """
-    dataset = dataset if dataset is not None else Dataset()
-    changes = changes or LATENCY_CHANGES
-    if sinks is None:
-        from hazviz.viz.rerun_sink import RerunSink
-
-        sinks = (RerunSink.in_memory(dataset),)
-    pipeline = Pipeline(params, detector=detector_loader) if detector_loader is not None else None
-    worker = AppWorker(dataset, params, pipeline=pipeline, sinks=sinks, frame=frame)
-    worker.process_pending()  # the cold first run is not what a slider costs
-    out: dict[str, dict[str, Any]] = {}
-    for key, values in changes.items():
-        times: list[float] = []
-        compute: list[float] = []
-        reran: set[str] = set()
-        for i in range(repeats):
-            t0 = time.perf_counter()
-            worker.update({key: values[i % len(values)]})
-            worker.process_pending()
-            times.append((time.perf_counter() - t0) * 1e3)
-            res = worker.status.result
-            if res is not None:
-                reran |= set(res.timings_ms) - set(res.cached)
-                compute.append(sum(res.timings_ms.values()))
-        a = np.asarray(times)
-        out[key] = {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
-                    "n": int(a.size), "stages": ",".join(s for s in STAGES if s in reran),
-                    # the pipeline's share; the rest is logging (rerun) and the worker's overhead
-                    "pipeline_p50": round(float(np.median(compute)), 1) if compute else float("nan")}
-    for sink in sinks:
-        close = getattr(sink, "close", None)
-        if close:
-            close()
-    return out
-
-
-# Slider moves that the latency targets name: tile/detector parameters (p50 <= 150 ms) and
-# plane parameters (p50 <= 300 ms).
-# Each list is longer than the pipeline's per-stage cache, so cycling through it never hits the cache.
-LATENCY_CHANGES: dict[str, list[Any]] = {
-    "tiles.overlap": [0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65],
-    "detector.confidence": [0.22, 0.24, 0.26, 0.28, 0.3, 0.32, 0.34, 0.36],
-    "planes.distance_threshold": [0.032, 0.034, 0.036, 0.038, 0.04, 0.042, 0.044, 0.046],
-}
