@@ -87,17 +87,13 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
     if viewer == "auto":
         viewer = "native" if has_display() else "web"
     out = Recording(rec, stop_viewer=not (detach and viewer == "native"))
-    sinks: list[Any] = []
     if viewer == "native":
         out.viewer = rerun_server.start_native_viewer(host, grpc_port, memory_limit=memory_limit, detach=detach)
         out.urls["rerun"] = f"native viewer, listening on {out.viewer.grpc_url}"
     elif viewer == "web":
         out.viewer = rerun_server.start(host, grpc_port, web_port, memory_limit=memory_limit)
         out.urls["rerun"] = str(out.viewer.web_url)
-    if out.viewer is not None:
-        sinks.append(rr.GrpcSink(out.viewer.grpc_url))
-    if connect:
-        sinks.append(rr.GrpcSink(connect))
+    grpc_urls = ([out.viewer.grpc_url] if out.viewer is not None else []) + ([connect] if connect else [])
     if save is not None:
         out.path = Path(save)
         out.path.parent.mkdir(parents=True, exist_ok=True)
@@ -105,14 +101,15 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
     footer = frames is None or frames <= FOOTER_MAX_FRAMES
     bp = blueprint() if with_blueprint else None
     try:
-        if out.path is not None and not sinks:
+        if out.path is not None and not grpc_urls:
             if not footer:
                 print(f"hazviz: {frames} frames: writing {out.path} without its index footer to keep memory flat",
                       file=sys.stderr)
             rec.save(out.path, default_blueprint=bp, write_footer=footer)
-        elif sinks:
-            if out.path is not None:
-                sinks.append(rr.FileSink(str(out.path)))
+        elif out.path is None and len(grpc_urls) == 1:
+            rec.connect_grpc(grpc_urls[0], default_blueprint=bp)
+        elif grpc_urls:
+            sinks = [rr.GrpcSink(url) for url in grpc_urls] + ([rr.FileSink(str(out.path))] if out.path else [])
             rec.set_sinks(*sinks, default_blueprint=bp)
         else:
             out.memory = rec.memory_recording()
