@@ -208,6 +208,7 @@ def test_export_writes_the_frame_range_with_the_current_parameters(dataset, tmp_
     summary = export_recording(worker, tmp_path / "export.rrd", range(0, 3))
     assert summary == "2 frames (1 failed)"
     reader = RrdReader(str(tmp_path / "export.rrd"))
+    assert [e.application_id for e in reader.recordings()] == ["hazviz"] and reader.blueprints()
     frames = set()
     for chunk in reader.stream():
         if not chunk.is_static and "frame" in chunk.to_record_batch().column_names:

@@ -238,6 +238,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     r1, r2 = (json.loads(outs[w].read_text()) for w in (1, 2))
     assert r1["model"] == str(model)
     assert {k: v["by"] for k, v in r1["modes"].items()} == {k: v["by"] for k, v in r2["modes"].items()}
+    assert [e.application_id for e in RrdReader(str(tmp_path / "eval.rrd")).recordings()] == ["hazviz"]
     paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
     assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
     assert (tmp_path / "eval.png").is_file()

@@ -22,6 +22,7 @@ from hazviz.data.dataset import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
 from hazviz.viz import rerun_log as E
+from hazviz.viz import recording
 from hazviz.viz import server as rerun_server
 from hazviz.viz.run import parse_frames
 
@@ -51,6 +52,7 @@ def test_run_saves_the_selected_frames_with_detections_and_blueprint(dataset, mo
                      "--set", "tiles.max_tiles=8", "--no-progress"]) == 0
     reader = RrdReader(out)
     assert reader.blueprints()
+    assert [(e.application_id, e.recording_id.startswith("tiny-")) for e in reader.recordings()] == [("hazviz", True)]
     frames, paths = set(), set()
     for chunk in reader.stream():
         paths.add(chunk.entity_path)
@@ -166,8 +168,6 @@ def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, monkeypatch):
     """The footer index grows in memory with every frame, so runs above FOOTER_MAX_FRAMES skip it."""
-    import hazviz.viz.recording as recording
-
     monkeypatch.setattr(recording, "FOOTER_MAX_FRAMES", 1)
     short, long = tmp_path / "short.rrd", tmp_path / "long.rrd"
     assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--no-progress"]) == 0
@@ -178,3 +178,25 @@ def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, 
     frames = {f for chunk in RrdReader(long).stream() if chunk.entity_path == E.LOG
               for f in chunk.to_record_batch().column("frame").to_pylist()}
     assert frames == {0, 1}
+
+
+def test_every_run_is_a_new_recording_of_one_application(dataset, model, tmp_path):
+    ids = []
+    for name in ("a.rrd", "b.rrd"):
+        assert cli_main(["run", str(dataset), "--frames", "0", "--model", str(model), "--save", str(tmp_path / name),
+                         "--no-progress"]) == 0
+        (entry,) = RrdReader(tmp_path / name).recordings()
+        ids.append((entry.application_id, entry.recording_id))
+    assert ids[0][0] == ids[1][0] == recording.APPLICATION_ID == "hazviz" and ids[0][1] != ids[1][1]
+
+
+@pytest.mark.parametrize("platform, env, expected", [
+    ("darwin", {}, True), ("win32", {}, True), ("linux", {}, False),
+    ("linux", {"DISPLAY": ":0"}, True), ("linux", {"WAYLAND_DISPLAY": "wayland-0"}, True)])
+def test_has_display(monkeypatch, platform, env, expected):
+    monkeypatch.setattr(recording.sys, "platform", platform)
+    for var in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    for var, value in env.items():
+        monkeypatch.setenv(var, value)
+    assert recording.has_display() is expected
