@@ -41,8 +41,26 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# Options whose value may start with "-" (a frame slice such as "-1:"); argparse would take such a
+# value for an option of its own.
+SLICE_OPTIONS = ("--frames",)
+
+
+def join_slice_values(argv: list[str]) -> list[str]:
+    """``["--frames", "-3:"]`` -> ``["--frames=-3:"]``, so a negative slice start reaches its option."""
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in SLICE_OPTIONS:
+            value = next(it, None)
+            out.append(arg if value is None else f"{arg}={value}")
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
         build_parser().parse_args(argv or ["--help"])

@@ -120,7 +120,7 @@ def board_wall_floor(yaw_deg: float, distance: float = 1.5, side: float = 0.5, g
 
 def write_dataset(root: Path, frames: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray,
                   annotations: dict | None = None, depth_scale: float = 1000.0) -> Path:
-    """Write (rgb, depth metres) pairs as a dataset of shared/dataset-format.md: stems 000000, ..."""
+    """Write (rgb, depth metres) pairs as a dataset in the layout of docs/dataset-format.md: stems 000000, ..."""
     (root / "color").mkdir(parents=True, exist_ok=True)
     (root / "depth").mkdir(parents=True, exist_ok=True)
     h, w = frames[0][0].shape[:2]

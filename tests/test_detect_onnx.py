@@ -3,41 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
 
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.boxes import nms
 from hazviz.detect.onnx import category_ids, load_detector, parse_names
 from hazviz.errors import ModelError
-
-HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}
-
-
-def constant_model(path, output: np.ndarray, input_shape=(1, 3, 640, 640), names: dict | None = None,
-                   extra_meta: dict | None = None):
-    """An ONNX model whose output is ``output`` whatever the image (the image still flows through it)."""
-    const = numpy_helper.from_array(output.astype(np.float32), "const")
-    nodes = [
-        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
-        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
-        helper.make_node("Add", ["const", "nothing"], ["output0"]),
-    ]
-    graph = helper.make_graph(
-        nodes, "constant_detector",
-        [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(input_shape))],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
-        [const, numpy_helper.from_array(np.zeros((), np.float32), "zero")])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 9
-    meta = {"names": repr(names if names is not None else HAZMAT_NAMES), "stride": "32", **(extra_meta or {})}
-    for k, v in meta.items():
-        model.metadata_props.add(key=k, value=v)
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
-
 
 # Three predictions in 640² input pixels: (cx, cy, w, h, class index, score).
 PREDICTIONS = [
@@ -84,7 +55,7 @@ def check_expected(det):
 
 
 @pytest.mark.parametrize("make_output,layout", [(v8_output, "yolov8"), (v5_output, "yolov5")])
-def test_ultralytics_layouts_decode_to_image_boxes(tmp_path, make_output, layout):
+def test_ultralytics_layouts_decode_to_image_boxes(constant_model, tmp_path, make_output, layout):
     path = constant_model(tmp_path / f"{layout}.onnx", make_output())
     det = load_detector(path)
     assert det.layout == layout
@@ -97,7 +68,7 @@ def test_ultralytics_layouts_decode_to_image_boxes(tmp_path, make_output, layout
         check_expected(r)
 
 
-def test_end_to_end_layout_with_dynamic_input(tmp_path):
+def test_end_to_end_layout_with_dynamic_input(constant_model, tmp_path):
     out = np.zeros((1, 5, 6), np.float32)
     out[0, 0] = (10, 20, 50, 80, 0.95, 12)   # corrosive, in input pixels
     out[0, 1] = (11, 21, 50, 80, 0.5, 12)    # duplicate
@@ -121,7 +92,7 @@ def test_names_map_to_category_ids_by_name_else_index():
     assert category_ids(["person", "poison"]).tolist() == [1, 2]
 
 
-def test_class_names_from_metadata_reorder_classes(tmp_path):
+def test_class_names_from_metadata_reorder_classes(constant_model, tmp_path):
     out = np.zeros((1, 6, 8), np.float32)
     out[0, :4, 0] = (100, 100, 50, 50)
     out[0, 4 + 1, 0] = 0.9  # class index 1 = 'explosive' -> category 1
@@ -145,13 +116,13 @@ def test_unreadable_model_names_the_file(tmp_path):
 
 
 @pytest.mark.parametrize("shape", [(1, 17, 8, 8), (1, 9, 40), (1, 40, 9)])
-def test_wrong_output_shape_names_file_and_expected_layouts(tmp_path, shape):
+def test_wrong_output_shape_names_file_and_expected_layouts(constant_model, tmp_path, shape):
     path = constant_model(tmp_path / "wrong.onnx", np.zeros(shape, np.float32))
     with pytest.raises(ModelError, match=r"wrong\.onnx.*output shape.*\[B, K, 6\].*\[B, N, 5\+nc\].*\[B, 4\+nc, N\]"):
         load_detector(path)
 
 
-def test_wrong_input_shape_names_the_file(tmp_path):
+def test_wrong_input_shape_names_the_file(constant_model, tmp_path):
     path = constant_model(tmp_path / "gray.onnx", v8_output(), input_shape=(1, 1, 640, 640))
     with pytest.raises(ModelError, match=r"gray\.onnx.*\[B, 3, H, W\]"):
         load_detector(path)

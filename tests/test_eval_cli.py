@@ -265,3 +265,12 @@ def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
     assert len(lost) == 2 and all(r["cause"] in ("detector", "scale") and r["tile_iou"] == 0 for r in lost)
     rows = {row["angle_deg"]: row for row in summarize(records)}
     assert rows[0]["R50"] == 1.0 and rows[60]["signs"] == 3 and rows[60]["R50"] == pytest.approx(1 / 3, abs=1e-3)
+
+
+def test_negative_frame_slices_reach_the_frames_option(tmp_path):
+    """``--frames -1:`` is a slice, not an unknown option."""
+    from hazviz.cli import build_parser, join_slice_values
+
+    argv = join_slice_values(["eval", "--frames", "-1:", "--mode", "baseline"])
+    assert argv == ["eval", "--frames=-1:", "--mode", "baseline"]
+    assert build_parser(only="eval").parse_args(argv).frames == "-1:"

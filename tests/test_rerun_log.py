@@ -11,7 +11,6 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 import scenes
-from test_detect_onnx import constant_model
 from hazviz.data.dataset import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
@@ -46,7 +45,7 @@ def board_frame(index: int, yaw: float, K: np.ndarray, with_board: bool = True) 
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
+def recording(tmp_path_factory, constant_model):
     """Three frames (board at 0 deg and 45 deg, then the floor only) with a constant ONNX detector."""
     tmp = tmp_path_factory.mktemp("rerun")
     out = np.zeros((1, 2, 6), np.float32)

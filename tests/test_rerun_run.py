@@ -16,7 +16,6 @@ import pytest
 from rerun.chunk import RrdReader
 
 import scenes
-from test_detect_onnx import constant_model
 from hazviz.cli import main as cli_main
 from hazviz.data.dataset import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
@@ -39,7 +38,7 @@ def dataset(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory) -> Path:
+def model(tmp_path_factory, constant_model) -> Path:
     out = np.zeros((1, 1, 6), np.float32)
     out[0, 0] = (110, 110, 210, 210, 0.9, 1)
     return constant_model(tmp_path_factory.mktemp("model") / "constant.onnx", out, input_shape=(1, 3, 320, 320),

@@ -18,7 +18,7 @@ from hazviz.data.synth.scene import Camera, sign_tips_image
 from hazviz.data.synth.writer import coco_categories, write_dataset
 from hazviz.data.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
 
-FORMAT_TABLE = {  # shared/dataset-format.md, copied by hand on purpose
+FORMAT_TABLE = {  # docs/dataset-format.md, copied by hand so a change to either side fails here
     1: ("explosive", "division11.svg"), 2: ("flammable", "class3.svg"), 3: ("non-flammable-gas", "division22.svg"),
     4: ("inhalation-hazard", "division23.svg"), 5: ("flammable-solid", "division41.svg"),
     6: ("spontaneously-combustible", "division42.svg"), 7: ("dangerous-when-wet", "division43.svg"),

@@ -32,8 +32,7 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--workers", type=int, default=0, metavar="N",
                         help="frames evaluated in parallel processes (default: one per core)")
     parser.add_argument("--frames", metavar="A:B",
-                        help="evaluate only these frames: A:B, A:B:STEP or N (Python slice rules; "
-                             "write a negative start as --frames=-1:)")
+                        help="evaluate only these frames: A:B, A:B:STEP or N (Python slice rules; -3: is the last three)")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")

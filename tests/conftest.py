@@ -1,0 +1,46 @@
+"""Fixtures shared by the test modules."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hazviz.data.dataset import CATEGORIES
+
+HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}
+
+
+def _constant_model(path: str | Path, output: np.ndarray, input_shape=(1, 3, 640, 640), names: dict | None = None,
+                    extra_meta: dict | None = None) -> Path:
+    """An ONNX model whose output is ``output`` whatever the image (the image still flows through it)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    const = numpy_helper.from_array(output.astype(np.float32), "const")
+    nodes = [
+        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
+        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
+        helper.make_node("Add", ["const", "nothing"], ["output0"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "constant_detector",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(input_shape))],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(output.shape))],
+        [const, numpy_helper.from_array(np.zeros((), np.float32), "zero")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 9
+    meta = {"names": repr(names if names is not None else HAZMAT_NAMES), "stride": "32", **(extra_meta or {})}
+    for k, v in meta.items():
+        model.metadata_props.add(key=k, value=v)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return Path(path)
+
+
+@pytest.fixture(scope="session")
+def constant_model():
+    """``constant_model(path, output, input_shape=..., names=..., extra_meta=...) -> path``: write an
+    ONNX detector whose raw output is the given array for every image, so a test knows every box."""
+    return _constant_model
