@@ -1,0 +1,86 @@
+"""Only the user's own browser tab drives the panel: a real websocket client with a foreign Origin,
+or without the session token, is refused before anything it sends is applied."""
+
+from __future__ import annotations
+
+import time
+
+import msgspec
+import pytest
+import viser
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from hazviz.viz.guard import check_request, guard, new_token, panel_url, RefusedClient
+
+
+@pytest.fixture
+def guarded():
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    token = new_token()
+    guard(server, token)
+    box = server.gui.add_text("params file", "hazviz_params.toml")
+    yield server, token, box
+    server.stop()
+
+
+def _update(uuid: str, value: str) -> bytes:
+    return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
+
+
+def _try_to_set(server, path: str, origin: str, value: str, box) -> tuple[int | None, int]:
+    """Connect as a websocket client, send a value for the text box; return (close code, messages got)."""
+    port = server.get_port()
+    received, code = 0, None
+    with connect(f"ws://127.0.0.1:{port}{path}", origin=origin,
+                 subprotocols=[f"viser-v{viser.__version__}"], open_timeout=5, close_timeout=2) as ws:
+        try:
+            ws.send(_update(box._impl.uuid, value))
+            deadline = time.monotonic() + 3
+            while time.monotonic() < deadline:
+                ws.recv(timeout=deadline - time.monotonic())
+                received += 1
+        except TimeoutError:
+            pass
+        except ConnectionClosed as exc:
+            code = exc.rcvd.code if exc.rcvd else None
+    return code, received
+
+
+def test_foreign_origin_is_refused_and_its_update_never_applied(guarded):
+    server, token, box = guarded
+    port = server.get_port()
+    code, received = _try_to_set(server, f"/{token}", "http://evil.example", "/etc/victim.toml", box)
+    assert code == 1008 and received == 0
+    assert box.value == "hazviz_params.toml"
+
+
+def test_missing_token_is_refused_even_with_the_right_origin(guarded):
+    server, token, box = guarded
+    port = server.get_port()
+    code, received = _try_to_set(server, "/", f"http://127.0.0.1:{port}", "/etc/victim.toml", box)
+    assert code == 1008 and received == 0
+    assert box.value == "hazviz_params.toml"
+
+
+def test_own_origin_with_token_drives_the_panel(guarded):
+    server, token, box = guarded
+    port = server.get_port()
+    code, received = _try_to_set(server, f"/{token}", f"http://127.0.0.1:{port}", "mine.toml", box)
+    assert code is None and received > 0  # the panel's state streamed to it
+    deadline = time.monotonic() + 3
+    while box.value != "mine.toml" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert box.value == "mine.toml"
+
+
+def test_check_request_rules():
+    ok = {"Origin": "http://127.0.0.1:8080", "Host": "127.0.0.1:8080"}
+    check_request(ok, "/tok", "tok")
+    for headers, path in (({"Host": "127.0.0.1:8080"}, "/tok"),  # no Origin: not a browser tab of ours
+                          ({"Origin": "http://127.0.0.1:8081", "Host": "127.0.0.1:8080"}, "/tok"),
+                          ({"Origin": "null", "Host": "127.0.0.1:8080"}, "/tok"),
+                          (ok, "/tok2"), (ok, "/")):
+        with pytest.raises(RefusedClient):
+            check_request(headers, path, "tok")
+    assert panel_url("127.0.0.1", 8080, "tok") == "http://127.0.0.1:8080/?websocket=ws://127.0.0.1:8080/tok"
