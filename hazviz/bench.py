@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from hazviz.cli import positive_int
 from hazviz.data.dataset import Dataset
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 from hazviz.viz.rerun_sink import RerunSink
@@ -262,8 +264,8 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
-    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
-    parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
+    parser.add_argument("--frames", type=positive_int, default=6, help="frames to measure, spread over the dataset")
+    parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
     parser.add_argument("--no-detector", action="store_true", help="geometry only")
@@ -274,6 +276,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     dataset = Dataset(args.dataset)
+    if args.json:  # before minutes of timing, not after
+        refuse_input_overwrite([args.json], dataset.root)
+        check_writable(args.json)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
@@ -284,7 +289,6 @@ def main(args: argparse.Namespace) -> int:
                        app_latency=not args.no_app_latency)
     print(format_report(report))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

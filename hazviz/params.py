@@ -227,6 +227,8 @@ class Params:
 
         Missing values keep their defaults; unknown keys are errors that name ``source``.
         """
+        if not isinstance(data, dict):
+            raise ParamError(f"{source}: expected a table of stages ({{stage: {{name: value}}}}), got a {type(data).__name__}")
         flat: dict[str, Any] = {}
         for key, value in data.items():
             if isinstance(value, dict):
@@ -257,14 +259,13 @@ class Params:
         return cls.from_dict(data, source=f"params file {path}")
 
     def save(self, path: str | Path) -> Path:
-        """Write every value to ``path`` as TOML, or JSON when it ends in ``.json``."""
+        """Write every value to ``path`` as TOML, or JSON when it ends in ``.json`` (atomically;
+        :class:`~hazviz.safe_io.OutputError` when it cannot)."""
+        from hazviz.safe_io import write_text
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix.lower() == ".json":
-            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        else:
-            path.write_text(self.to_toml(), encoding="utf-8")
-        return path
+        text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix.lower() == ".json" else self.to_toml()
+        return write_text(path, text)
 
     def to_toml(self) -> str:
         lines = ["# hazviz parameters: load with --params FILE"]

@@ -21,7 +21,7 @@ from typing import Any, Callable, Collection
 
 import numpy as np
 
-from hazviz.data.dataset import Frame
+from hazviz.data.dataset import DatasetError, Frame
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.planes import PlaneSet, find_planes
@@ -114,6 +114,49 @@ def _dependency_value(params: Params, dependency: str) -> Any:
     return params.get(dependency) if "." in dependency else getattr(params, dependency)
 
 
+def check_frame(frame: Frame) -> None:
+    """Refuse a frame the stages would misread: rgb (H, W, 3) uint8 beside depth (H, W), finite K."""
+    name = f"frame {frame.stem or frame.index}"
+    rgb, depth, K = np.asarray(frame.rgb), np.asarray(frame.depth), np.asarray(frame.K)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise DatasetError(f"{name}: rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    if depth.shape != rgb.shape[:2]:
+        raise DatasetError(f"{name}: depth is {depth.shape[1] if depth.ndim > 1 else '?'}x{depth.shape[0]} "
+                           f"but rgb is {rgb.shape[1]}x{rgb.shape[0]}; they must be aligned and the same size")
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise DatasetError(f"{name}: intrinsics K must be a finite 3x3 matrix with positive fx, fy, got {K.tolist()}")
+
+
+NO_DEPTH_REASONS = ("no valid depth", "only ")  # PlaneSet.reason when the cloud itself was empty
+
+
+@dataclass
+class FrameTally:
+    """Which frames of a run found no plane or had no valid depth, for one summary line."""
+
+    frames: int = 0
+    no_plane: list[int] = field(default_factory=list)
+    no_depth: list[int] = field(default_factory=list)
+
+    def add(self, result: FrameResult) -> None:
+        self.frames += 1
+        reason = result.planes.reason
+        if reason:
+            (self.no_depth if reason.startswith(NO_DEPTH_REASONS) else self.no_plane).append(result.frame.index)
+
+    def summary(self) -> str | None:
+        """E.g. ``"2 of 18 frames found no plane (frames 3, 7); 1 had no valid depth (frame 5)"``, or None."""
+        def listed(indices: list[int]) -> str:
+            shown = ", ".join(map(str, indices[:10])) + (" ..." if len(indices) > 10 else "")
+            return f"frame{'s' if len(indices) > 1 else ''} {shown}"
+        parts = []
+        if self.no_plane:
+            parts.append(f"{len(self.no_plane)} found no plane ({listed(self.no_plane)})")
+        if self.no_depth:
+            parts.append(f"{len(self.no_depth)} had no valid depth ({listed(self.no_depth)})")
+        return f"of {self.frames} frames, " + "; ".join(parts) if parts else None
+
+
 class _StageCache:
     """A small LRU per stage; the key is (frame key, dependent parameter blocks)."""
 
@@ -179,7 +222,12 @@ class Pipeline:
                 ``detections`` (and ``tile_detections``), ``baseline`` and ``baseline_tiled`` the
                 fields of those names. None: ``merge``, plus ``baseline`` when ``detector.baseline``
                 is on. The geometry stages always run.
+
+        Raises:
+            DatasetError: rgb is not (H, W, 3) uint8, depth not (H, W) of the same size, or K not a
+                finite (3, 3) matrix with positive focal lengths.
         """
+        check_frame(frame)
         params = params or self.params
         if outputs is None:
             outputs = ("merge", "baseline") if params.detector.baseline else ("merge",)

@@ -47,7 +47,7 @@ def test_figures_are_consistent(report):
 
 
 def test_missing_model_is_one_clear_error(tmp_path, capsys):
-    assert main(["bench", "--frames", "1", "--model", str(tmp_path / "nope.onnx")]) == 2
+    assert main(["bench", "--frames", "1", "--model", str(tmp_path / "nope.onnx")]) == 1  # a user error, not argparse's usage error 2
     assert "nope.onnx" in capsys.readouterr().err
 
 

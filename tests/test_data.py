@@ -174,7 +174,7 @@ def test_hazviz_info_prints_the_summary(dataset_dir, capsys):
 
 def test_hazviz_info_errors_are_one_line_naming_the_file(dataset_dir, capsys):
     cv2.imwrite(str(dataset_dir / "depth" / "000002.png"), np.ones((64, 96), np.uint8))
-    assert cli_main(["info", str(dataset_dir), "--sample", "1"]) == 2  # found by the header check
+    assert cli_main(["info", str(dataset_dir), "--sample", "1"]) == 1  # found by the header check
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "depth/000002.png" in err and "uint16" in err
 
@@ -187,7 +187,7 @@ def test_hazviz_info_without_annotations_and_without_the_sample(dataset_dir, tmp
     import hazviz.data.info as info
 
     monkeypatch.setattr(info, "SAMPLE_DIR", tmp_path / "no_sample_here")
-    assert cli_main(["info"]) == 2
+    assert cli_main(["info"]) == 1
     assert "bundled sample dataset is not there" in capsys.readouterr().err
     monkeypatch.setattr(info, "SAMPLE_DIR", dataset_dir)
     assert cli_main(["info"]) == 0 and "frames      3" in capsys.readouterr().out

@@ -244,7 +244,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
 def test_a_bad_model_stops_the_workers_with_one_line(red_dataset, tmp_path, capsys):
     from hazviz.cli import main
 
-    assert main(["eval", str(red_dataset), "--model", str(tmp_path / "missing.onnx"), "--workers", "2", "--quiet"]) == 2
+    assert main(["eval", str(red_dataset), "--model", str(tmp_path / "missing.onnx"), "--workers", "2", "--quiet"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("hazviz eval: error: model ") and "missing.onnx" in err[-1]
 

@@ -74,9 +74,9 @@ def test_run_without_sink_or_display_saves_under_recordings(dataset, model, tmp_
 
 
 def test_bad_frames_and_model_are_one_line_errors(dataset, capsys):
-    assert cli_main(["run", str(dataset), "--frames", "x:2", "--save", "/dev/null"]) == 2
+    assert cli_main(["run", str(dataset), "--frames", "x:2", "--save", "/dev/null"]) == 1
     assert "--frames" in capsys.readouterr().err
-    assert cli_main(["run", str(dataset), "--model", "/nonexistent.onnx", "--save", "/dev/null"]) == 2
+    assert cli_main(["run", str(dataset), "--model", "/nonexistent.onnx", "--save", "/dev/null"]) == 1
     assert "/nonexistent.onnx" in capsys.readouterr().err
 
 

@@ -11,7 +11,7 @@ import viser
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from hazviz.viz.guard import check_request, guard, new_token, panel_url, RefusedClient
+from hazviz.viz.viser_server import check_request, guard, new_token, panel_url, RefusedClient
 
 
 @pytest.fixture
@@ -84,3 +84,13 @@ def test_check_request_rules():
         with pytest.raises(RefusedClient):
             check_request(headers, path, "tok")
     assert panel_url("127.0.0.1", 8080, "tok") == "http://127.0.0.1:8080/?websocket=ws://127.0.0.1:8080/tok"
+
+
+def test_viser_start_fails_fast_on_a_bad_port():
+    from hazviz.viz.server import ServerError
+    from hazviz.viz.viser_server import start_viser
+
+    t0 = time.monotonic()
+    with pytest.raises(ServerError, match="99999"):
+        start_viser("127.0.0.1", 99999, new_token(), timeout=5)
+    assert time.monotonic() - t0 < 5

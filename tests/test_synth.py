@@ -276,8 +276,8 @@ def test_bundled_sample_covers_the_protocol_and_fits_the_budget():
 def test_cli_reports_bad_arguments_in_one_line(tmp_path, capsys):
     from hazviz.cli import main
 
-    assert main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 2
+    assert main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 1
     assert "--frames must be at least 1" in capsys.readouterr().err
     (tmp_path / "file").write_text("")
-    assert main(["synth", str(tmp_path / "file"), "--frames", "1"]) == 2
+    assert main(["synth", str(tmp_path / "file"), "--frames", "1"]) == 1
     assert "not a folder" in capsys.readouterr().err

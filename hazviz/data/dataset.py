@@ -8,6 +8,8 @@ through hundreds of frames. Every problem raises :class:`DatasetError` naming th
 from __future__ import annotations
 
 import json
+import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -15,7 +17,11 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
+from hazviz.safe_io import INCOMPLETE_MARKER
+
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
+OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif")  # refused by name, never skipped silently
+log = logging.getLogger(__name__)
 SAMPLE_DIR = Path(__file__).resolve().parent.parent / "samples" / "hazmat_sample"
 
 # The class table of docs/dataset-format.md: id -> (name, artwork file).
@@ -108,9 +114,16 @@ def read_intrinsics(path: Path) -> Intrinsics:
     if m.shape != (9,):
         raise DatasetError(f"{path}: intrinsic_matrix must hold 9 numbers, got shape {m.shape}")
     K = m.reshape(3, 3).T  # Open3D writes column-major
-    if width <= 0 or height <= 0 or K[0, 0] <= 0 or K[1, 1] <= 0 or depth_scale <= 0 or K[2, 2] != 1:
+    # NaN compares False with everything, so "not > 0" rather than "<= 0"
+    if (not np.all(np.isfinite(K)) or not math.isfinite(depth_scale) or not (width > 0 and height > 0)
+            or not (K[0, 0] > 0 and K[1, 1] > 0 and depth_scale > 0) or K[2, 2] != 1):
         raise DatasetError(f"{path}: implausible intrinsics (width={width}, height={height}, K={K.tolist()}, depth_scale={depth_scale})")
     return Intrinsics(width, height, K, depth_scale)
+
+
+def jpeg_is_truncated(data: bytes) -> bool:
+    """True for JPEG bytes (FF D8 ...) that lack the end-of-image marker FF D9 (some cameras pad after it)."""
+    return data[:2] == b"\xff\xd8" and not data[-4096:].rstrip(b"\x00").endswith(b"\xff\xd9")
 
 
 def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_scale: float = 1000.0) -> None:
@@ -118,7 +131,9 @@ def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_s
     data = {"width": int(width), "height": int(height),
             "intrinsic_matrix": [float(v) for v in np.asarray(K, np.float64).T.reshape(-1)],
             "depth_scale": float(depth_scale)}
-    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    from hazviz.safe_io import write_text
+
+    write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 class Dataset:
@@ -131,6 +146,9 @@ class Dataset:
         self.root = Path(root) if root is not None else SAMPLE_DIR
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset folder does not exist")
+        if (self.root / INCOMPLETE_MARKER).exists():
+            raise DatasetError(f"{self.root}: incomplete dataset (its writer was interrupted; "
+                               f"{INCOMPLETE_MARKER} is still there): write it again")
         self.intrinsics = read_intrinsics(self.root / "camera_intrinsic.json")
         self.stems, self._color_paths = self._pair_frames()
         self.coco: dict[str, Any] | None = None
@@ -147,6 +165,8 @@ class Dataset:
                 raise DatasetError(f"{d}: missing folder (a dataset needs color/ and depth/)")
         colors: dict[str, Path] = {}
         for p in sorted(color_dir.iterdir()):
+            if p.suffix.lower() in OTHER_IMAGE_SUFFIXES:
+                raise DatasetError(f"{p}: colour frames must be .png or .jpg (convert this {p.suffix} file)")
             if p.suffix.lower() in COLOR_SUFFIXES:
                 if p.stem in colors:
                     raise DatasetError(f"{p}: two colour files share the stem {p.stem!r} ({colors[p.stem].name})")
@@ -157,6 +177,10 @@ class Dataset:
         if missing:
             more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
             raise DatasetError(f"{missing[0]}: colour frame has no depth {depth_dir / (missing[0].stem + '.png')}{more}")
+        orphans = sorted(p for p in depth_dir.glob("*.png") if p.stem not in colors)
+        if orphans:
+            more = f" and {len(orphans) - 1} more" if len(orphans) > 1 else ""
+            raise DatasetError(f"{orphans[0]}: depth frame has no colour frame in {color_dir}{more}")
         stems = sorted(colors)
         return stems, colors
 
@@ -181,10 +205,18 @@ class Dataset:
                 stem = Path(rel).stem
                 if stem not in self._color_paths or not (self.root / rel).is_file():
                     raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
+                if int(img["id"]) in by_id:
+                    raise DatasetError(f"{path}: image id {img['id']} appears twice")
                 by_id[int(img["id"])] = stem
                 self._gt[stem] = (int(img["id"]), img, [])
+            seen_ids: set[Any] = set()
+            clipped: list[Any] = []
             for ann in annotations:
                 record = f"annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"annotation record {ann!r}"
+                if ann.get("id") is not None:
+                    if ann["id"] in seen_ids:
+                        raise DatasetError(f"{path}: annotation id {ann['id']} appears twice")
+                    seen_ids.add(ann["id"])
                 image_id = int(ann.get("image_id", -1))
                 if image_id not in by_id:
                     raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
@@ -194,15 +226,38 @@ class Dataset:
                 bbox = np.asarray(ann["bbox"], np.float64)
                 if bbox.shape != (4,) or not np.all(np.isfinite(bbox)) or np.any(bbox[2:] < 0):
                     raise DatasetError(f"{path}: annotation id {ann.get('id')} has a malformed bbox {ann['bbox']!r} (needs [x, y, w, h])")
+                if self._clip_box(ann, bbox, path):
+                    clipped.append(ann.get("id"))
                 seg = ann.get("segmentation")
                 if isinstance(seg, list) and seg and np.asarray(seg[0], np.float64).size % 2:
                     raise DatasetError(f"{path}: annotation id {ann.get('id')} has a segmentation with an odd number of coordinates")
                 self._gt[by_id[image_id]][2].append(ann)
+            if clipped:
+                log.warning("%s: %d box%s reach outside the %dx%d image (annotation id %s%s); clipped to it", path,
+                            len(clipped), "es" if len(clipped) > 1 else "", self.intrinsics.width, self.intrinsics.height,
+                            clipped[0], " ..." if len(clipped) > 1 else "")
         except KeyError as exc:
             raise DatasetError(f"{path}: {record} lacks the key {exc.args[0]!r}") from None
         except (TypeError, ValueError, AttributeError) as exc:
             raise DatasetError(f"{path}: {record} is malformed ({exc})") from None
         self.coco = coco
+
+    def _clip_box(self, ann: dict[str, Any], bbox: np.ndarray, path: Path) -> bool:
+        """Boxes must cover some of the image: zero-area or wholly outside boxes are refused, boxes
+        reaching past the border are clipped to it (in memory; the file is never rewritten).
+        Returns True when ``ann["bbox"]`` was clipped."""
+        w, h = self.intrinsics.width, self.intrinsics.height
+        x0, y0, x1, y1 = bbox[0], bbox[1], bbox[0] + bbox[2], bbox[1] + bbox[3]
+        if bbox[2] <= 0 or bbox[3] <= 0:
+            raise DatasetError(f"{path}: annotation id {ann.get('id')} has a zero-area bbox {ann['bbox']!r}")
+        cx0, cy0, cx1, cy1 = max(x0, 0.0), max(y0, 0.0), min(x1, float(w)), min(y1, float(h))
+        if cx1 <= cx0 or cy1 <= cy0:
+            raise DatasetError(f"{path}: annotation id {ann.get('id')} bbox {ann['bbox']!r} lies outside the {w}x{h} image")
+        if (cx0, cy0, cx1, cy1) == (x0, y0, x1, y1):
+            return False
+        ann["bbox"] = [cx0, cy0, cx1 - cx0, cy1 - cy0]
+        ann["area"] = (cx1 - cx0) * (cy1 - cy0)
+        return True
 
     def __len__(self) -> int:
         return len(self.stems)
@@ -251,7 +306,11 @@ class Dataset:
                      source=str(self.root.resolve()))
 
     def _read_color(self, path: Path) -> np.ndarray:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        data = path.read_bytes()
+        if jpeg_is_truncated(data):
+            # libjpeg decodes a cut file anyway, grey below the cut, with only a warning on stderr
+            raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker); the file is incomplete")
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
         if img is None:
             raise DatasetError(f"{path}: cannot decode the colour image (corrupt or not an image)")
         if img.dtype != np.uint8:
@@ -268,7 +327,8 @@ class Dataset:
         return img
 
     def _read_depth(self, path: Path, shape: tuple[int, int]) -> np.ndarray:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        data = path.read_bytes()
+        raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
         if raw is None:
             raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")
         if raw.dtype != np.uint16 or raw.ndim != 2:

@@ -21,6 +21,7 @@ from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
@@ -98,10 +99,15 @@ def results_path(json_path: str | Path, key: str) -> Path:
 
 
 def _write(path: str | Path, text: str) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text, encoding="utf-8")
-    return p
+    return write_text(path, text)
+
+
+def check_outputs(paths: Sequence[str | Path | None], dataset_root: Path) -> None:
+    """Before minutes of computing: every output path is writable and none is the input dataset's."""
+    refuse_input_overwrite(paths, dataset_root)
+    for p in paths:
+        if p is not None:
+            check_writable(p)
 
 
 def main_eval(args: argparse.Namespace) -> int:
@@ -109,8 +115,16 @@ def main_eval(args: argparse.Namespace) -> int:
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
     frames = select_frames(args.frames, len(ds))
-    logger = _EvalLogger(args.log, ds) if args.log else None
     diagnose = args.diagnose and "rectified" in modes
+    outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
+    if args.json:
+        p = Path(args.json)
+        outputs += [p, *(results_path(p, mode_key(m)) for m in modes)]
+        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose else []
+    if args.log and not args.plot:
+        outputs.append(Path(args.log).with_suffix(".png"))
+    check_outputs(outputs, ds.root)
+    logger = _EvalLogger(args.log, ds) if args.log else None
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
                                        on_outcome=logger.frame if logger else None, diagnose=diagnose)
     diagnosis = results.pop("diagnosis", None)
@@ -268,6 +282,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
     frames = select_frames(args.frames, len(ds))
+    check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
     runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+from hazviz.safe_io import write_bytes, write_text
 
 MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
 MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
@@ -194,8 +195,7 @@ def write_csv(rows: Iterable[Mapping[str, Any]], path: str | Path | None = None)
         writer.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
     text = buf.getvalue()
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(text, encoding="utf-8")
+        write_text(path, text)
     return text
 
 
@@ -235,10 +235,10 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png")
     plt.close(fig)
-    return path
+    return write_bytes(path, buf.getvalue())
 
 
 def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", paper: bool = True) -> Path:

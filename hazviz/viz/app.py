@@ -18,6 +18,7 @@ from typing import Any, Iterable
 
 import viser
 
+from hazviz.cli import port_number
 from hazviz.data.dataset import Dataset
 from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.viz.panel import Panel
@@ -37,11 +38,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
-    parser.add_argument("--port", type=int, default=DEFAULT_VISER_PORT,
+    parser.add_argument("--port", type=port_number, default=DEFAULT_VISER_PORT,
                         help="viser port (the next free one is taken if busy)")
-    parser.add_argument("--rerun-port", type=int, default=DEFAULT_GRPC_PORT,
+    parser.add_argument("--rerun-port", type=port_number, default=DEFAULT_GRPC_PORT,
                         help="rerun gRPC port (the next free one is taken if busy)")
-    parser.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT,
+    parser.add_argument("--web-port", type=port_number, default=DEFAULT_WEB_PORT,
                         help="rerun web viewer port (when no display; the next free one if busy)")
     parser.add_argument("--viewer", choices=VIEWERS, default="auto",
                         help="rerun viewer: native where a display exists (auto), web, or none")

@@ -17,6 +17,7 @@ from typing import Iterable
 
 import rerun as rr
 
+from hazviz.cli import memory_size, port_number
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
@@ -91,10 +92,10 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     parser.add_argument("--bind", default=rerun_server.DEFAULT_HOST,
                         help="--serve / native viewer: bind address (default 127.0.0.1; anything else exposes it)")
-    parser.add_argument("--port", type=int, default=rerun_server.DEFAULT_GRPC_PORT,
+    parser.add_argument("--port", type=port_number, default=rerun_server.DEFAULT_GRPC_PORT,
                         help="--serve / native viewer: gRPC port (the next free one if busy)")
-    parser.add_argument("--web-port", type=int, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
-    parser.add_argument("--memory-limit", metavar="SIZE", default=None,
+    parser.add_argument("--web-port", type=port_number, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
+    parser.add_argument("--memory-limit", metavar="SIZE", type=memory_size, default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -15,10 +15,11 @@ from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
 from hazviz.data.synth.textures import BACKGROUNDS
 from hazviz.data.frames import default_workers
 from hazviz.data.synth.writer import write_dataset
+from hazviz.safe_io import staged_folder
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("out", type=Path, help="output dataset folder (created)")
+    parser.add_argument("out", type=Path, help="output dataset folder (created; must be empty unless --force)")
     parser.add_argument("--protocol", choices=PROTOCOLS, default="paper",
                         help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training)")
     parser.add_argument("--frames", type=int, default=None,
@@ -33,6 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="canonical only: 320x320 YOLO training crops written to OUT/yolo (0 = none)")
     parser.add_argument("--yolo-val", type=int, default=300, help="canonical only: YOLO validation crops")
     parser.add_argument("--workers", type=int, default=default_workers(limit=8), help="processes (default: all cores)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace a non-empty OUT (only once the new dataset is complete)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -46,21 +49,23 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise DatasetError(str(exc)) from None
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise DatasetError(f"{out}: exists and is not a folder")
-    # the detector's training crops first: they are what a canonical run is usually for
-    if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
-        from hazviz.data.synth.yolo import write_yolo
+    # Written into a hidden sibling and renamed into place when complete: an interrupted run leaves
+    # nothing at OUT, and an existing dataset there survives until the new one is whole.
+    with staged_folder(out, force=args.force) as stage:
+        # the detector's training crops first: they are what a canonical run is usually for
+        if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
+            from hazviz.data.synth.yolo import write_yolo
 
+            t0 = time.perf_counter()
+            stats = write_yolo(stage / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers,
+                               final_root=out / "yolo")
+            dt = time.perf_counter() - t0
+            n = args.yolo_train + args.yolo_val
+            print(f"{out / 'yolo'}: {args.yolo_train} train + {args.yolo_val} val crops in {dt:.1f} s ({n / dt:.1f} crops/s)")
+            print(json.dumps(stats["train"], indent=None))
         t0 = time.perf_counter()
-        stats = write_yolo(out / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers)
+        coco = write_dataset(stage, specs, args.workers, args.floor_wall_share, name=out.name)
         dt = time.perf_counter() - t0
-        n = args.yolo_train + args.yolo_val
-        print(f"{out / 'yolo'}: {args.yolo_train} train + {args.yolo_val} val crops in {dt:.1f} s ({n / dt:.1f} crops/s)")
-        print(json.dumps(stats["train"], indent=None))
-    t0 = time.perf_counter()
-    coco = write_dataset(out, specs, args.workers, args.floor_wall_share)
-    dt = time.perf_counter() - t0
     print(f"{out}: {len(coco['images'])} frames, {len(coco['annotations'])} signs "
           f"in {dt:.1f} s ({len(specs) / dt:.2f} frames/s with {args.workers} workers)")
     return 0

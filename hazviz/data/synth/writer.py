@@ -93,15 +93,20 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T], workers: int, total: 
         return list(tqdm(pool.imap(fn, items, chunksize=1), total=total, desc=desc, unit="frame"))
 
 
-def write_dataset(root: Path, specs: list[FrameSpec], workers: int, floor_wall_share: float | None = None) -> dict:
-    """Write a whole dataset (intrinsics, colour, depth, annotations) and return the COCO dict."""
+def write_dataset(root: Path, specs: list[FrameSpec], workers: int, floor_wall_share: float | None = None,
+                  name: str | None = None) -> dict:
+    """Write a whole dataset (intrinsics, colour, depth, annotations) into the folder ``root`` and
+    return the COCO dict. ``name`` labels the progress bar (default: the folder's name).
+
+    The caller picks the folder: :func:`hazviz.safe_io.staged_folder` makes the whole write atomic.
+    """
     root = Path(root)
     for sub in ("color", "depth"):
         (root / sub).mkdir(parents=True, exist_ok=True)
     cam = d435()
     write_intrinsics(root / "camera_intrinsic.json", cam.width, cam.height, cam.K, DepthModel().depth_scale)
     jobs = [FrameJob(s, str(root), floor_wall_share) for s in specs]
-    results = parallel_map(write_frame, jobs, workers, len(jobs), f"synth {root.name}")
+    results = parallel_map(write_frame, jobs, workers, len(jobs), f"synth {name or root.name}")
     images, annotations = [], []
     for image, anns in results:
         images.append(image)

@@ -139,8 +139,11 @@ def data_yaml(root: Path) -> str:
             f"path: {root.resolve()}\ntrain: images/train\nval: images/val\nnc: {len(CATEGORIES)}\nnames:\n{names}")
 
 
-def write_yolo(root: Path, train: int, val: int, seed: int, workers: int) -> dict:
-    """Write the YOLO export under ``root``; returns statistics (per-class counts, box widths)."""
+def write_yolo(root: Path, train: int, val: int, seed: int, workers: int, final_root: Path | None = None) -> dict:
+    """Write the YOLO export under ``root``; returns statistics (per-class counts, box widths).
+
+    ``final_root``: where ``root`` will live once its dataset is complete (``data.yaml`` names it).
+    """
     root = Path(root)
     stats: dict = {"crop": CROP}
     for split, count in (("train", train), ("val", val)):
@@ -154,6 +157,6 @@ def write_yolo(root: Path, train: int, val: int, seed: int, workers: int) -> dic
                         "per_class": {CATEGORIES[c][0]: sum(1 for k, _ in boxes if k == c) for c in CATEGORIES},
                         "box_width_px": {q: round(float(np.quantile(widths, p)), 1) for q, p in
                                          (("p5", 0.05), ("median", 0.5), ("p95", 0.95))} if len(widths) else {}}
-    (root / "data.yaml").write_text(data_yaml(root), encoding="utf-8")
+    (root / "data.yaml").write_text(data_yaml(final_root or root), encoding="utf-8")
     (root / "stats.json").write_text(json.dumps(stats, indent=1) + "\n", encoding="utf-8")
     return stats

@@ -1,4 +1,5 @@
-"""Who may drive the viser panel: same-origin browsers that know the session token.
+"""The viser server of the app: started with a timeout, and driven only by same-origin browsers that
+know the session token.
 
 viser 1.1 accepts every websocket client, and the panel can write files, so any local process, or a
 web page open in the user's browser, could otherwise set a path and press "save params". Two checks,
@@ -73,7 +74,7 @@ class _QuietRefusals(logging.Filter):
 def guard(server: Any, token: str | None) -> None:
     """Refuse every websocket client of the viser ``server`` that fails :func:`check_request`.
 
-    Must be called right after the server is constructed; clients connected before are not checked.
+    Clients connected before the call are not checked: :func:`start_viser` drops them.
     """
     infra = server._websock_server
     last_warned = [0.0]  # a refused browser tab retries every second: warn once per minute
@@ -105,3 +106,41 @@ def panel_url(host: str, port: int, token: str | None) -> str:
     """The URL to open: the page, with its websocket pointed at the token path."""
     base = f"http://{host}:{port}"
     return f"{base}/?websocket=ws://{host}:{port}/{token}" if token else base
+
+
+def start_viser(host: str, port: int, token: str | None, timeout: float = 15.0) -> Any:
+    """Start a :class:`viser.ViserServer` on ``host``/``port`` (viser takes the next port when it is
+    busy), guarded by :func:`guard`; ``ServerError`` when it is not up within ``timeout`` seconds.
+
+    viser's constructor waits without a timeout for its server thread, which never signals when it
+    dies (a port past 65535 after busy ones, say); a helper thread bounds that wait.
+    """
+    import threading
+
+    import viser
+
+    from hazviz.viz.server import ServerError
+
+    if not 1 <= int(port) <= 65535:
+        raise ServerError(f"viser port {port} is out of range (1-65535)")
+    box: dict[str, Any] = {}
+
+    def construct() -> None:
+        try:
+            box["server"] = viser.ViserServer(host=host, port=port, label="hazviz", verbose=False)
+        except BaseException as exc:  # handed to the waiting thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=construct, name="hazviz-viser-start", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if "error" in box:
+        raise ServerError(f"viser could not start on {host}:{port}: {box['error']}") from None
+    if "server" not in box:
+        raise ServerError(f"viser did not start on {host}:{port} within {timeout:.0f} s")
+    server = box["server"]
+    guard(server, token)
+    # A client that connected before the guard was in place met no control yet (the panel is built
+    # after this); drop it so that it comes back through the guard.
+    server._websock_server.disconnect_all_clients()
+    return server
