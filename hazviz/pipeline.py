@@ -138,11 +138,11 @@ class FrameTally:
     no_plane: list[int] = field(default_factory=list)
     no_depth: list[int] = field(default_factory=list)
 
-    def add(self, result: FrameResult) -> None:
+    def add(self, index: int, plane_reason: str | None) -> None:
+        """Count frame ``index``; ``plane_reason`` is its ``PlaneSet.reason`` (None: planes found)."""
         self.frames += 1
-        reason = result.planes.reason
-        if reason:
-            (self.no_depth if reason.startswith(NO_DEPTH_REASONS) else self.no_plane).append(result.frame.index)
+        if plane_reason:
+            (self.no_depth if plane_reason.startswith(NO_DEPTH_REASONS) else self.no_plane).append(index)
 
     def summary(self) -> str | None:
         """E.g. ``"2 of 18 frames found no plane (frames 3, 7); 1 had no valid depth (frame 5)"``, or None."""

@@ -231,8 +231,11 @@ def test_unread_files_are_named_not_skipped(ds):
 
 
 def _annotate(ds: Path, boxes: list[list[float]], ids: list[int] | None = None) -> None:
+    """Every frame gets an image record; the boxes go on frame 0."""
     ids = ids or list(range(1, len(boxes) + 1))
-    coco = {"images": [{"id": 1, "file_name": "color/000000.png", "width": 320, "height": 240}],
+    images = [{"id": i + 1, "file_name": f"color/{p.name}", "width": 320, "height": 240}
+              for i, p in enumerate(sorted((ds / "color").glob("*.png")))]
+    coco = {"images": images,
             "annotations": [{"id": i, "image_id": 1, "category_id": 1, "bbox": b} for i, b in zip(ids, boxes)],
             "categories": [{"id": 1, "name": "explosive"}]}
     (ds / "annotations.json").write_text(json.dumps(coco))
@@ -255,6 +258,15 @@ def test_frames_minus_one_colon_is_accepted(ds, tmp_path):
     proc = hazviz("run", str(ds), "--frames", "-1:", "--no-progress", "--save", str(tmp_path / "last.rrd"))
     assert proc.returncode == 0, proc.stderr
     assert "1 frames" in proc.stdout or "1 of 1" in proc.stdout
+
+
+def test_eval_names_the_frames_without_plane_or_depth(ds):
+    _annotate(ds, [[100, 80, 60, 60]])
+    cv2.imwrite(str(ds / "depth" / "000001.png"), np.zeros((240, 320), np.uint16))  # no valid depth
+    cv2.imwrite(str(ds / "depth" / "000002.png"), np.full((240, 320), 30, np.uint16))  # 3 cm: out of range
+    proc = hazviz("eval", str(ds), "--mode", "rectified", "--quiet", "--workers", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "of 3 frames, " in proc.stderr and "2 had no valid depth (frames 1, 2)" in proc.stderr
 
 
 # ---- 8. rgb / depth shapes ----------------------------------------------------------------------

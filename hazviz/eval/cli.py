@@ -21,6 +21,7 @@ from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 
 
@@ -81,6 +82,11 @@ def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], 
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
     results = {mode_key(m): results_of(outcomes, m) for m in modes}
+    if any(m not in ("baseline", "baseline-tiled") for m in modes):  # only the rectified mode finds planes
+        tally = FrameTally()
+        for o in outcomes:
+            tally.add(o.index, o.plane_reason)
+        report["frames_without_plane"] = {"no_plane": tally.no_plane, "no_valid_depth": tally.no_depth}
     if diagnose:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
@@ -128,6 +134,10 @@ def main_eval(args: argparse.Namespace) -> int:
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
                                        on_outcome=logger.frame if logger else None, diagnose=diagnose)
     diagnosis = results.pop("diagnosis", None)
+    without = report.get("frames_without_plane")
+    line = without and FrameTally(report["frames"], without["no_plane"], without["no_valid_depth"]).summary()
+    if line:
+        print(f"hazviz eval: {line}", file=sys.stderr)
     text = rep.markdown_report(report)
     if diagnosis is not None:
         from hazviz.eval.diagnose import summarize

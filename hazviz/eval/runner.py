@@ -63,6 +63,7 @@ class FrameOutcome:
     results: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # mode key -> COCO results
     ms: dict[str, float] = field(default_factory=dict)                       # mode key -> wall time
     summary: str = ""                                                        # the pipeline's one-liner
+    plane_reason: str | None = None                                          # why no plane, if none
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
 
 
@@ -116,6 +117,7 @@ class FrameEvaluator:
                 out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
             if "rectified" in self.modes:
                 out.summary = result.summary()
+                out.plane_reason = result.planes.reason
                 if self.diagnose:
                     from hazviz.eval.diagnose import diagnose_result
 
