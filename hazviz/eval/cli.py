@@ -82,11 +82,6 @@ def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], 
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
     results = {mode_key(m): results_of(outcomes, m) for m in modes}
-    if any(m not in ("baseline", "baseline-tiled") for m in modes):  # only the rectified mode finds planes
-        tally = FrameTally()
-        for o in outcomes:
-            tally.add(o.index, o.plane_reason)
-        report["frames_without_plane"] = {"no_plane": tally.no_plane, "no_valid_depth": tally.no_depth}
     if diagnose:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
@@ -131,11 +126,17 @@ def main_eval(args: argparse.Namespace) -> int:
         outputs.append(Path(args.log).with_suffix(".png"))
     check_outputs(outputs, ds.root)
     logger = _EvalLogger(args.log, ds) if args.log else None
+    tally = FrameTally()
+
+    def on_outcome(outcomes: list) -> None:
+        tally.add(outcomes[0].index, outcomes[0].plane_reason)
+        if logger:
+            logger.frame(outcomes)
+
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=logger.frame if logger else None, diagnose=diagnose)
+                                       on_outcome=on_outcome, diagnose=diagnose)
     diagnosis = results.pop("diagnosis", None)
-    without = report.get("frames_without_plane")
-    line = without and FrameTally(report["frames"], without["no_plane"], without["no_valid_depth"]).summary()
+    line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
         print(f"hazviz eval: {line}", file=sys.stderr)
     text = rep.markdown_report(report)
