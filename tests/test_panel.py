@@ -112,7 +112,7 @@ def test_an_invalid_value_is_refused_and_the_control_reset(server, dataset):
 
 def test_save_load_and_reset_buttons(server, dataset, tmp_path):
     worker = AppWorker(dataset)
-    panel = Panel(server, worker, scene=False, params_file=tmp_path / "tuned.toml")
+    panel = Panel(server, worker, scene=False, params_file="tuned.toml", out_dir=tmp_path)
     panel.controls["planes.distance_threshold"].value = 0.03 if Params().planes.distance_threshold != 0.03 else 0.05
     panel.controls["tiles.cover"].value = "original"
     panel.save_button.value = True
@@ -128,14 +128,14 @@ def test_save_load_and_reset_buttons(server, dataset, tmp_path):
     assert worker.params == Params() and panel.controls["planes.distance_threshold"].value == Params().planes.distance_threshold
     assert worker.status.requested.revision == rev + 1  # one revision for the whole reset
 
-    panel.params_path.value = str(tmp_path / "tuned.json")
+    panel.params_path.value = "tuned.json"
     Params().update({"tiles.overlap": 0.75}).save(tmp_path / "tuned.json")
     panel.load_button.value = True
     assert worker.params.tiles.overlap == 0.75 and panel.controls["tiles.overlap"].value == 0.75
     assert worker.status.requested.revision == rev + 2
 
     (tmp_path / "bad.toml").write_text("[tiles]\noverlap = 7\n")
-    panel.params_path.value = str(tmp_path / "bad.toml")
+    panel.params_path.value = "bad.toml"
     panel.load_button.value = True
     assert "tiles.overlap" in panel.message.content and worker.params.tiles.overlap == 0.75
 
@@ -160,7 +160,7 @@ def test_play_steps_through_the_frames_and_stops(server, dataset):
 
 def test_export_button_writes_a_recording(server, dataset, tmp_path):
     with AppWorker(dataset) as worker:
-        panel = Panel(server, worker, scene=False, export_file=tmp_path / "range.rrd")
+        panel = Panel(server, worker, scene=False, export_file="range.rrd", out_dir=tmp_path)
         panel.export_first.value, panel.export_last.value = 1, 2
         future = panel.export(panel.export_path.value, 1, 2)
         assert future.result(timeout=60) == "2 frames"

@@ -94,3 +94,44 @@ def test_viser_start_fails_fast_on_a_bad_port():
     with pytest.raises(ServerError, match="99999"):
         start_viser("127.0.0.1", 99999, new_token(), timeout=5)
     assert time.monotonic() - t0 < 5
+
+
+# ---- the panel writes only inside its output folder, and overwrites only when confirmed -----------
+@pytest.fixture
+def panel(tmp_path):
+    from app_scene import write_dataset
+
+    from hazviz.data.dataset import Dataset
+    from hazviz.viz.panel import Panel
+    from hazviz.viz.worker import AppWorker
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    worker = AppWorker(Dataset(write_dataset(tmp_path / "ds")))
+    yield Panel(server, worker, scene=False, out_dir=tmp_path / "out")
+    server.stop()
+
+
+def test_panel_save_outside_its_folder_is_refused(panel, tmp_path):
+    (tmp_path / "out").mkdir(exist_ok=True)
+    (tmp_path / "out" / "link").symlink_to(tmp_path)
+    for name in ("../outside.toml", str(tmp_path / "outside.toml"), "link/outside.toml"):
+        assert panel.save(name) is None
+        assert "refused" in panel.message.content
+    assert not (tmp_path / "outside.toml").exists()
+    assert panel.export("../outside.rrd", 0, 1) is None and not (tmp_path / "outside.rrd").exists()
+    assert panel.save("sub/tuned.toml") == (tmp_path / "out" / "sub" / "tuned.toml").resolve()
+
+
+def test_panel_overwrites_only_after_the_confirm(panel, tmp_path):
+    target = panel.save("tuned.toml")
+    target.write_text("# the user's edits\n")
+    panel.worker.update({"tiles.overlap": 0.25})
+    assert panel.save("tuned.toml") is None  # asks first
+    assert target.read_text() == "# the user's edits\n" and "confirm" in panel.message.content
+    panel.cancel_overwrite()
+    assert panel.confirm_overwrite() is None and target.read_text() == "# the user's edits\n"
+    assert panel.save("tuned.toml") is None
+    assert panel.confirm_overwrite() == target
+    from hazviz.params import Params
+
+    assert Params.load(target).tiles.overlap == 0.25

@@ -27,6 +27,7 @@ import viser.transforms as vtf
 
 from hazviz.params import STAGES, ParamError, Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
+from hazviz.safe_io import OutputError, confined
 from hazviz.viz.rerun_sink import export_recording
 from hazviz.viz.worker import AppWorker, Status
 
@@ -44,6 +45,7 @@ UNASSIGNED_COLOR = (150, 150, 150)
 MAX_SCENE_POINTS = 60_000
 TILE_THUMB = 80  # px per tile in the panel's tile preview
 MAX_PREVIEW_TILES = 12  # the viser cloud is an overview; the full cloud goes to rerun
+DEFAULT_OUT_DIR = Path("hazviz_out")
 
 
 def control_label(spec: ParamSpec) -> str:
@@ -228,17 +230,23 @@ class Panel:
     Args:
         server: the viser server (its ``gui`` and ``scene`` are used).
         worker: the app state; the panel registers itself as a listener.
-        params_file: default path shown in the "params file" box.
-        export_file: default path of "export recording".
+        params_file: default name shown in the "params file" box.
+        export_file: default name of "export recording".
+        out_dir: the one folder the panel reads and writes: every name typed into it resolves inside
+            (no absolute paths, no ``..``, no symlink out), and an existing file is overwritten only
+            after a confirm in the panel.
         export: writes the recording of a frame range (default: :func:`~hazviz.viz.rerun_sink.export_recording`).
         scene: also draw the 3D scene.
     """
 
     def __init__(self, server: viser.ViserServer, worker: AppWorker, *, params_file: str | Path = "hazviz_params.toml",
-                 export_file: str | Path = "recordings/app_export.rrd", scene: bool = True,
+                 export_file: str | Path = "app_export.rrd", out_dir: str | Path = DEFAULT_OUT_DIR, scene: bool = True,
                  export: Exporter = export_recording):
         self.server, self.worker = server, worker
         self._export = export
+        self.out_dir = Path(out_dir)
+        self._pending_overwrite: Callable[[], Any] | None = None
+        self._overwrite_modal: Any = None
         self.controls: dict[str, Any] = {}
         self.specs = {spec.key: spec for spec in declarations()}
         self._syncing = threading.local()  # set while the panel itself writes handle values
@@ -271,11 +279,13 @@ class Panel:
         with gui.add_folder("Params & recording"):
             self.revision = gui.add_markdown("")
             self.params_path = gui.add_text("params file", str(params_file),
-                                            hint="TOML or JSON; every hazviz command reads it with --params FILE")
+                                            hint=f"TOML or JSON, inside {self.out_dir}; every hazviz command reads it "
+                                                 "with --params FILE")
             self.save_button = gui.add_button("save params", icon=viser.Icon.DEVICE_FLOPPY)
             self.load_button = gui.add_button("load params", icon=viser.Icon.FOLDER_OPEN)
             self.reset_button = gui.add_button("reset to defaults", color="red", icon=viser.Icon.RESTORE)
-            self.export_path = gui.add_text("recording file", str(export_file), hint="where the .rrd export goes")
+            self.export_path = gui.add_text("recording file", str(export_file),
+                                            hint=f"the .rrd export's name inside {self.out_dir}")
             self.export_first = gui.add_number("export from frame", 0, min=0, max=n - 1, step=1)
             self.export_last = gui.add_number("export to frame", n - 1, min=0, max=n - 1, step=1)
             self.export_button = gui.add_button("export recording", icon=viser.Icon.DOWNLOAD,
@@ -351,33 +361,91 @@ class Panel:
         self.worker.set_params(params)
         self._show_revision()
 
-    def save(self, path: str | Path) -> Path | None:
+    def target(self, name: str | Path) -> Path | None:
+        """Where ``name`` lies inside :attr:`out_dir`; None (and the reason in the panel) when it
+        would lie outside."""
         try:
-            written = self.worker.params.save(Path(path).expanduser()).resolve()
-        except OSError as exc:
-            self.say(f"**save failed:** {path}: {exc.strerror or exc}")
+            return confined(self.out_dir, name)
+        except OutputError as exc:
+            self.say(f"**refused:** {exc}")
+            return None
+
+    def _confirm_overwrite(self, target: Path, action: Callable[[], Any]) -> None:
+        """Ask in a dialog before ``action`` replaces ``target``."""
+        self._close_overwrite_dialog()
+        self._pending_overwrite = action
+        self.say(f"`{target.name}` exists in `{self.out_dir}`: confirm the overwrite in the dialog")
+        gui = self.server.gui
+        with gui.add_modal("Overwrite?") as modal:
+            gui.add_markdown(f"`{target}` exists. Replace it?")
+            yes = gui.add_button("overwrite", color="red")
+            no = gui.add_button("cancel")
+        self._overwrite_modal = modal
+        yes.on_click(lambda _: self.confirm_overwrite())
+        no.on_click(lambda _: self.cancel_overwrite())
+
+    def _close_overwrite_dialog(self) -> None:
+        if self._overwrite_modal is not None:
+            self._overwrite_modal.close()
+            self._overwrite_modal = None
+
+    def confirm_overwrite(self) -> Any:
+        """The user confirmed: run the write that waited for it (None when nothing waited)."""
+        action, self._pending_overwrite = self._pending_overwrite, None
+        self._close_overwrite_dialog()
+        return action() if action is not None else None
+
+    def cancel_overwrite(self) -> None:
+        self._pending_overwrite = None
+        self._close_overwrite_dialog()
+        self.say("not overwritten")
+
+    def save(self, name: str | Path, *, overwrite: bool = False) -> Path | None:
+        """Write the parameters to ``name`` inside :attr:`out_dir`; an existing file only with ``overwrite``
+        (else the panel asks first and this returns None)."""
+        target = self.target(name)
+        if target is None:
+            return None
+        if target.exists() and not overwrite:
+            self._confirm_overwrite(target, lambda: self.save(name, overwrite=True))
+            return None
+        try:
+            written = self.worker.params.save(target)
+        except OutputError as exc:
+            self.say(f"**save failed:** {exc}")
             return None
         self.say(f"saved to `{written}`; batch-run with `hazviz run {self.worker.dataset.root} --params {written}`")
         return written
 
-    def load(self, path: str | Path) -> Params | None:
+    def load(self, name: str | Path) -> Params | None:
+        target = self.target(name)
+        if target is None:
+            return None
         try:
-            params = Params.load(Path(path).expanduser())
+            params = Params.load(target)
         except ParamError as exc:
             self.say(f"**load failed:** {exc}")
             return None
         self.apply(params)
-        self.say(f"loaded `{path}`")
+        self.say(f"loaded `{target}`")
         return params
 
-    def export(self, path: str | Path, first: int, last: int) -> Any:
+    def export(self, name: str | Path, first: int, last: int, *, overwrite: bool = False) -> Any:
+        """Record frames ``first``..``last`` to ``name`` inside :attr:`out_dir` on the worker thread;
+        returns its future (None when refused or waiting for the overwrite confirm)."""
+        target = self.target(name)
+        if target is None:
+            return None
+        if target.exists() and not overwrite:
+            self._confirm_overwrite(target, lambda: self.export(name, first, last, overwrite=True))
+            return None
         first, last = sorted((first, last))
-        self.say(f"exporting frames {first}–{last} to `{path}`…")
-        future = self.worker.submit(lambda: self._export(self.worker, Path(path), range(first, last + 1)))
+        self.say(f"exporting frames {first}–{last} to `{target}`…")
+        future = self.worker.submit(lambda: self._export(self.worker, target, range(first, last + 1)))
 
         def done(f: Any) -> None:
             exc = f.exception()
-            self.say(f"**export failed:** {exc}" if exc else f"exported {f.result()} to `{path}`")
+            self.say(f"**export failed:** {exc}" if exc else f"exported {f.result()} to `{target}`")
         future.add_done_callback(done)
         return future
 
