@@ -97,6 +97,7 @@ class Status:
     result: FrameResult | None = None     # the last good result (the one on screen)
     error: str | None = None              # why the newest request could not replace it, if it failed
     note: str | None = None               # a non-fatal remark, e.g. "no model: ..."
+    alert: str | None = None              # a lasting problem of the app itself, e.g. "viewer stopped"
     processed: int = 0                    # requests the worker has finished
     skipped: int = 0                      # requests overwritten before the worker got to them
     busy: bool = False
@@ -106,7 +107,7 @@ class Status:
     def markdown(self) -> str:
         """The status line: revision, per-stage times, tile count, cache hits, any error."""
         req = self.requested
-        lines = []
+        lines = [f"**{self.alert}**"] if self.alert else []
         if self.error:
             lines.append(f"**error:** {self.error}")
         shown = self.shown
@@ -248,6 +249,13 @@ class AppWorker:
     # ---- sinks and listeners ------------------------------------------------------------------
     def add_sink(self, sink: Any) -> None:
         self.sinks.append(sink if hasattr(sink, "log_result") else _CallableSink(sink))
+
+    def drop_sink(self, sink: Any, alert: str) -> None:
+        """Stop sending to ``sink`` (its receiver is gone) and show ``alert`` in the status from now on."""
+        with self._cond:
+            self.sinks = [s for s in self.sinks if s is not sink]
+            self.status.alert = alert
+        self.refresh()  # the listeners (the panel's status line) hear of it at once
 
     def add_listener(self, fn: Callable[[Status], Any]) -> None:
         """``fn(status)`` runs on the worker thread after every processed request."""
