@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from hazviz.cli import positive_int
+from hazviz.flags import positive_int
 from hazviz.data.dataset import Dataset
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline

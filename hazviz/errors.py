@@ -22,14 +22,13 @@ class RecordingError(RuntimeError):
     write, a flush that timed out. The message names the URL or file."""
 
 
-def _server_error() -> type[BaseException]:
-    from hazviz.viz.server import ServerError  # stdlib only: cheap
-
-    return ServerError
+class ServerError(RuntimeError):
+    """A server (rerun's viewer, the viser panel) could not start; the message says why (binary
+    missing, ports busy, exited, no answer in time)."""
 
 
 USER_ERRORS: tuple[type[BaseException], ...] = (DatasetError, ParamError, ModelError, OutputError, RecordingError,
-                                                _server_error(), OSError)
+                                                ServerError, OSError)
 """Every OS error is the user's to fix (a path that is missing, unreadable, a folder, read-only)."""
 
 

@@ -18,7 +18,7 @@ from typing import Any, Iterable
 
 import viser
 
-from hazviz.cli import port_number
+from hazviz.flags import port_number
 from hazviz.data.dataset import Dataset
 from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.viz.panel import Panel

@@ -17,7 +17,7 @@ from typing import Iterable
 
 import rerun as rr
 
-from hazviz.cli import memory_size, port_number
+from hazviz.flags import memory_size, port_number
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector

@@ -17,16 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote
 
+from hazviz.errors import ServerError
+
 DEFAULT_HOST = "127.0.0.1"
 # One pair for every command. Not rerun's own defaults (9876/9090): a viewer the user runs
 # separately keeps its ports.
 DEFAULT_GRPC_PORT = 9877
 DEFAULT_WEB_PORT = 9091
 PORT_TRIES = 20  # how many following ports are tried when a port is busy
-
-
-class ServerError(RuntimeError):
-    """The rerun server could not start; the message says why (binary missing, ports busy, exited)."""
 
 
 def rerun_binary() -> Path:

@@ -23,9 +23,12 @@ from __future__ import annotations
 import hmac
 import logging
 import secrets
+import threading
 import time
 from typing import Any
 from urllib.parse import urlsplit
+
+from hazviz.errors import ServerError
 
 log = logging.getLogger(__name__)
 POLICY_VIOLATION = 1008
@@ -115,11 +118,7 @@ def start_viser(host: str, port: int, token: str | None, timeout: float = 15.0) 
     viser's constructor waits without a timeout for its server thread, which never signals when it
     dies (a port past 65535 after busy ones, say); a helper thread bounds that wait.
     """
-    import threading
-
     import viser
-
-    from hazviz.viz.server import ServerError
 
     if not 1 <= int(port) <= 65535:
         raise ServerError(f"viser port {port} is out of range (1-65535)")
