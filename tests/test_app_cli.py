@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from urllib.parse import urlsplit
 from pathlib import Path
 
 from app_scene import write_dataset
@@ -57,7 +58,7 @@ def test_app_binds_localhost_reports_the_real_port_and_stops_cleanly(tmp_path):
             assert time.monotonic() < deadline, "".join(lines)
         out = "".join(lines)
         panel = next(line for line in lines if "panel (viser):" in line).split()[-1]
-        real = int(panel.rsplit(":", 1)[1])
+        real = urlsplit(panel).port
         assert real != port and f"port {port} was busy; viser took {real}" in out
         rerun_url = next(line for line in lines if line.strip().startswith("rerun:")).split()[-1]
         assert rerun_url.startswith(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{rerun_port}")

@@ -9,24 +9,26 @@ viewer is served on localhost (:mod:`hazviz.viz.server`).
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-import viser
-
-from hazviz.flags import port_number
 from hazviz.data.dataset import Dataset
+from hazviz.flags import port_number
 from hazviz.params import Params, add_cli_arguments, from_cli
-from hazviz.viz.panel import Panel
+from hazviz.viz.panel import DEFAULT_OUT_DIR, Panel
 from hazviz.viz.recording import VIEWERS, open_recording
 from hazviz.viz.rerun_sink import RerunSink, export_recording
-from hazviz.viz.server import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT, ServerError
+from hazviz.viz.server import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT
+from hazviz.viz.viser_server import new_token, panel_url, start_viser
 from hazviz.viz.worker import AppWorker
 
+log = logging.getLogger(__name__)
 LOCALHOST = DEFAULT_HOST
 DEFAULT_VISER_PORT = 8080
 
@@ -47,8 +49,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--viewer", choices=VIEWERS, default="auto",
                         help="rerun viewer: native where a display exists (auto), web, or none")
     parser.add_argument("--record", metavar="FILE.rrd", help="also save everything logged to this .rrd file")
+    parser.add_argument("--out-dir", default=str(DEFAULT_OUT_DIR), metavar="DIR",
+                        help=f"the one folder the panel reads and writes (default {DEFAULT_OUT_DIR})")
     parser.add_argument("--params-file", default="hazviz_params.toml",
-                        help="default path of the panel's save/load params box")
+                        help="default name in the panel's save/load params box, inside --out-dir")
 
 
 @dataclass
@@ -61,21 +65,57 @@ class App:
     sink: Any = None
     viewer: Any = None
     urls: dict[str, str] = field(default_factory=dict)
+    token: str | None = None  # the panel's session token (in its URL)
+    _closing: threading.Event = field(default_factory=threading.Event)
+    _watcher: threading.Thread | None = None
 
     @property
     def viser_port(self) -> int:
         return int(self.server.get_port())
 
+    def watch_viewer(self, period: float = 0.5) -> None:
+        """Notice, on a thread of its own, when the rerun viewer process exits: the panel then says
+        "viewer stopped" and keeps working, and nothing more is sent to the dead viewer."""
+        if self.viewer is None or self._watcher is not None:
+            return
+
+        def watch() -> None:
+            while not self._closing.wait(period):
+                if not self.viewer.running:
+                    self.viewer_stopped()
+                    return
+
+        self._watcher = threading.Thread(target=watch, name="hazviz-viewer-watch", daemon=True)
+        self._watcher.start()
+
+    def viewer_stopped(self) -> None:
+        code = self.viewer.process.returncode if self.viewer is not None else None
+        sink, self.sink = self.sink, None
+        self.worker.drop_sink(sink, f"viewer stopped (rerun exited with code {code}); the panel keeps working, "
+                                    "restart the app to see results in rerun again")
+        if sink is not None:
+            self._quietly("close the recording of the stopped viewer", sink.close, 0.0)
+
+    def _quietly(self, what: str, fn: Any, *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # shutting down goes on: every other part still gets stopped
+            log.warning("hazviz app: could not %s: %s", what, exc)
+
     def close(self) -> None:
+        """Stop everything, each part even when another fails (a dead viewer, say)."""
+        self._closing.set()
+        if self._watcher is not None:  # it may be closing the stopped viewer's recording
+            self._watcher.join(10.0)
         if self.panel is not None:
-            self.panel.close()
-        self.worker.stop()
+            self._quietly("stop the panel", self.panel.close)
+        self._quietly("stop the worker", self.worker.stop)
         if self.sink is not None:
-            self.sink.close()
+            self._quietly("close the rerun recording", self.sink.close)
         if self.server is not None:
-            self.server.stop()
+            self._quietly("stop the viser server", self.server.stop)
         if self.viewer is not None:
-            self.viewer.stop()
+            self._quietly("stop the rerun viewer", self.viewer.stop)
 
     def __enter__(self) -> App:
         return self
@@ -96,10 +136,12 @@ def start_app(dataset: str | Path | Dataset | None = None, params: Params | None
               host: str = LOCALHOST, port: int = DEFAULT_VISER_PORT, rerun_port: int = DEFAULT_GRPC_PORT,
               web_port: int = DEFAULT_WEB_PORT,
               viewer: str = "auto", record: str | Path | None = None, sinks: Iterable[Any] = (),
-              params_file: str | Path = "hazviz_params.toml", gui: bool = True) -> App:
+              params_file: str | Path = "hazviz_params.toml", out_dir: str | Path = DEFAULT_OUT_DIR,
+              gui: bool = True) -> App:
     """Start the worker, the rerun side and (with ``gui``) the viser server and panel.
 
-    Extra ``sinks`` receive every result too (tests read results from them).
+    Extra ``sinks`` receive every result too (tests read results from them). The panel answers only
+    the URL in ``urls["viser"]``, which carries a fresh session token, and writes only in ``out_dir``.
     """
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     worker = AppWorker(ds, params, frame=frame)
@@ -110,13 +152,16 @@ def start_app(dataset: str | Path | Dataset | None = None, params: Params | None
                                                      web_port=web_port, record=record)
             app.urls.update(urls)
             worker.add_sink(app.sink)
+            app.watch_viewer()
         for sink in sinks:
             worker.add_sink(sink)
         if gui:
-            app.server = viser.ViserServer(host=host, port=port, label="hazviz", verbose=False)
-            app.panel = Panel(app.server, worker, params_file=params_file, export=export_recording)
+            app.token = new_token()
+            app.server = start_viser(host, port, app.token)
+            app.panel = Panel(app.server, worker, params_file=params_file, out_dir=out_dir, export=export_recording)
             # viser silently takes the next port when this one is busy: report the real one
-            app.urls["viser"] = f"http://{LOCALHOST if host in ('0.0.0.0', LOCALHOST) else host}:{app.viser_port}"
+            app.urls["viser"] = panel_url(LOCALHOST if host in ("0.0.0.0", LOCALHOST) else host, app.viser_port,
+                                          app.token)
         worker.start()
     except BaseException:
         app.close()
@@ -133,16 +178,14 @@ def main(args: argparse.Namespace) -> int:
     if args.host != LOCALHOST:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)
-    try:
-        app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
-                        rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
-                        params_file=args.params_file)
-    except ServerError as exc:
-        print(f"hazviz app: error: {exc}", file=sys.stderr)
-        return 2
+    app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
+                    rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
+                    params_file=args.params_file, out_dir=args.out_dir)
     with app:
         print(f"hazviz app: {len(app.worker.dataset)} frames from {app.worker.dataset.root}")
         print(f"  panel (viser): {app.urls['viser']}")
+        print("  (the panel answers this URL only: its token is this session's key)")
+        print(f"  panel files in: {Path(args.out_dir).resolve()}")
         if app.viser_port != args.port:
             print(f"  (port {args.port} was busy; viser took {app.viser_port})")
         for name in ("rerun", "recording"):

@@ -8,15 +8,20 @@ localhost, a running viewer (gRPC URL), the native viewer (where a display exist
 
 from __future__ import annotations
 
+import contextlib
 import os
+import socket
 import sys
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import rerun as rr
 
+from hazviz.errors import RecordingError
+from hazviz.safe_io import check_writable
 from hazviz.viz import server as rerun_server
 from hazviz.viz.blueprint import blueprint
 
@@ -26,6 +31,28 @@ VIEWERS = ("auto", "native", "web", "none")
 # end, about 0.3 MB per 720p frame: longer runs go without it so that memory stays flat (rerun's
 # viewer and ``RrdReader.stream()`` read such files all the same).
 FOOTER_MAX_FRAMES = 300
+# rerun's own waits default to 1e38 s: an unreachable viewer would hang a run forever
+CONNECT_TIMEOUT_S = 3.0
+FLUSH_TIMEOUT_S = 15.0
+VIEWER_SCHEMES = {"rerun": 443, "rerun+http": 80, "rerun+https": 443}  # scheme -> port when none is given
+
+
+def check_viewer_url(url: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Raise :class:`RecordingError`, naming ``url``, unless it is a rerun gRPC URL where something
+    accepts a connection within ``timeout`` seconds."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port or VIEWER_SCHEMES.get(parts.scheme)
+    except ValueError:
+        port = None
+    if parts.scheme not in VIEWER_SCHEMES or not parts.hostname or not port:
+        raise RecordingError(f"{url!r}: not a viewer URL (expected e.g. rerun+http://127.0.0.1:9876/proxy)")
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise RecordingError(f"{url}: no viewer reachable at {parts.hostname}:{port} ({reason})") from None
 
 
 def has_display() -> bool:
@@ -43,7 +70,10 @@ def new_stream(name: str) -> rr.RecordingStream:
 @dataclass
 class Recording:
     """An open stream with its sinks. :meth:`close` flushes it and stops a viewer it started
-    (a native viewer started detached stays open: it is the user's window)."""
+    (a native viewer started detached stays open: it is the user's window).
+
+    A saved file is written to a hidden temp file beside ``path`` and renamed to ``path`` by
+    :meth:`close`, so a reader never meets a half-written recording under the final name."""
 
     rec: rr.RecordingStream
     viewer: rerun_server.RerunServer | None = None
@@ -51,11 +81,30 @@ class Recording:
     memory: Any = None  # the MemorySink when nothing else receives the stream (keep it: dropped, it discards)
     urls: dict[str, str] = field(default_factory=dict)
     stop_viewer: bool = True
+    writing: Path | None = None  # the temp file behind ``path`` until close
 
-    def close(self) -> None:
-        self.rec.disconnect()  # flushes what is buffered into every sink, then closes them
-        if self.viewer is not None and self.stop_viewer:
-            self.viewer.stop()
+    def flush(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
+        """Wait at most ``timeout`` s for everything logged to reach the sinks; RecordingError if not."""
+        try:
+            self.rec.flush(timeout_sec=timeout)
+        except RuntimeError as exc:
+            where = self.urls.get("connect") or self.urls.get("rerun") or str(self.path or "the viewer")
+            raise RecordingError(f"{where}: the recording did not get through within {timeout:.0f} s ({exc})") from None
+
+    def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
+        """Flush (at most ``timeout`` s), close every sink, put the file in place, stop the viewer;
+        all of it even when the flush fails (whose RecordingError is raised at the end)."""
+        try:
+            self.flush(timeout)
+        finally:
+            try:
+                self.rec.disconnect()
+                if self.writing is not None and self.writing.exists():
+                    os.replace(self.writing, self.path)
+                    self.writing = None
+            finally:
+                if self.viewer is not None and self.stop_viewer:
+                    self.viewer.stop()
 
 
 def open_recording(name: str, *, viewer: str = "none", save: str | Path | None = None, connect: str | None = None,
@@ -94,27 +143,36 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         out.viewer = rerun_server.start(host, grpc_port, web_port, memory_limit=memory_limit)
         out.urls["rerun"] = str(out.viewer.web_url)
     grpc_urls = ([out.viewer.grpc_url] if out.viewer is not None else []) + ([connect] if connect else [])
-    if save is not None:
-        out.path = Path(save)
-        out.path.parent.mkdir(parents=True, exist_ok=True)
-        out.urls["recording"] = str(out.path)
     footer = frames is None or frames <= FOOTER_MAX_FRAMES
     bp = blueprint() if with_blueprint else None
     try:
-        if out.path is not None and not grpc_urls:
-            if not footer:
-                print(f"hazviz: {frames} frames: writing {out.path} without its index footer to keep memory flat",
-                      file=sys.stderr)
-            rec.save(out.path, default_blueprint=bp, write_footer=footer)
-        elif out.path is None and len(grpc_urls) == 1:
-            rec.connect_grpc(grpc_urls[0], default_blueprint=bp)
-        elif grpc_urls:
-            sinks = [rr.GrpcSink(url) for url in grpc_urls] + ([rr.FileSink(str(out.path))] if out.path else [])
-            rec.set_sinks(*sinks, default_blueprint=bp)
-        else:
-            out.memory = rec.memory_recording()
+        if connect:
+            check_viewer_url(connect)  # rerun itself would wait forever
+            out.urls["connect"] = connect
+        if save is not None:
+            out.path = check_writable(save, "recording")
+            out.writing = out.path.with_name(f".{out.path.name}.{uuid.uuid4().hex[:8]}.partial")
+            out.urls["recording"] = str(out.path)
+        try:
+            if out.path is not None and not grpc_urls:
+                if not footer:
+                    print(f"hazviz: {frames} frames: writing {out.path} without its index footer to keep memory flat",
+                          file=sys.stderr)
+                rec.save(out.writing, default_blueprint=bp, write_footer=footer)
+            elif out.path is None and len(grpc_urls) == 1:
+                rec.connect_grpc(grpc_urls[0], default_blueprint=bp)
+            elif grpc_urls:
+                sinks = [rr.GrpcSink(url) for url in grpc_urls] + ([rr.FileSink(str(out.writing))] if out.path else [])
+                rec.set_sinks(*sinks, default_blueprint=bp)
+            else:
+                out.memory = rec.memory_recording()
+        except RuntimeError as exc:  # rerun's own refusal: a malformed URL, a file it cannot create
+            raise RecordingError(f"{connect or out.path or 'recording'}: {exc}") from None
     except BaseException:
         if out.viewer is not None:
             out.viewer.stop()
+        if out.writing is not None:
+            with contextlib.suppress(OSError):
+                out.writing.unlink()
         raise
     return out

@@ -18,7 +18,7 @@ import rerun as rr
 
 from hazviz.data.dataset import Dataset
 from hazviz.pipeline import FrameResult
-from hazviz.viz.recording import Recording, open_recording
+from hazviz.viz.recording import FLUSH_TIMEOUT_S, Recording, open_recording
 from hazviz.viz.rerun_log import FRAME_TIMELINE, REVISION_TIMELINE, log_frame, log_static
 from hazviz.viz.worker import AppWorker
 
@@ -89,12 +89,15 @@ class RerunSink:
         self.rec.log(APP_LOG, rr.TextLog(message, level=rr.TextLogLevel.ERROR))
         self.errors += 1
 
-    def close(self) -> None:
+    def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
+        """Flush (waiting at most ``timeout`` s; RecordingError past it) and close the recording."""
         if self.recording is not None:
-            self.recording.close()
+            self.recording.close(timeout)
         else:
-            self.rec.flush()
-            self.rec.disconnect()
+            try:
+                self.rec.flush(timeout_sec=timeout)
+            finally:
+                self.rec.disconnect()
 
 
 def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:

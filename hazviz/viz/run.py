@@ -11,22 +11,24 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
 import rerun as rr
 
-from hazviz.flags import memory_size, port_number
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
-from hazviz.errors import ModelError
+from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
+from hazviz.flags import memory_size, port_number
 from hazviz.params import Params, add_cli_arguments, from_cli
-from hazviz.pipeline import Pipeline
+from hazviz.pipeline import FrameTally, Pipeline
 from hazviz.viz import server as rerun_server
 from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static
+
+RUN_LOG = "/log/run"  # a frame that could not be recorded says why here, at its frame
 
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
@@ -34,13 +36,27 @@ DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
 
 @dataclass
 class RunStats:
-    frames: int
-    log_ms: list[float]      # log_frame time per frame
+    frames: int               # frames recorded
+    log_ms: list[float]       # log_frame time per frame
     pipeline_ms: list[float]  # Pipeline.run time per frame
+    requested: int = 0
+    failed: list[tuple[int, str]] = field(default_factory=list)  # (frame index, why)
+    tally: FrameTally = field(default_factory=FrameTally)       # frames without plane or depth
 
     @property
     def mean_log_ms(self) -> float:
         return sum(self.log_ms) / len(self.log_ms) if self.log_ms else 0.0
+
+    def failures(self) -> str | None:
+        """E.g. ``"17 of 18 frames recorded; frame 2 failed: ..."``, or None when none failed."""
+        if not self.failed:
+            return None
+        (index, why), more = self.failed[0], self.failed[1:]
+        line = f"{self.frames} of {self.requested} frames recorded; frame {index} failed: {why}"
+        if more:
+            line += f" (and {len(more)} more: frame{'s' if len(more) > 1 else ''} {', '.join(str(i) for i, _ in more[:10])}" \
+                    f"{' ...' if len(more) > 10 else ''})"
+        return line
 
 
 def load_run_detector(params: Params, required: bool) -> Detector | None:
@@ -58,11 +74,15 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
 
 
 def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
-           progress: bool = True) -> RunStats:
-    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
+           progress: bool = True, fail_fast: bool = False) -> RunStats:
+    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
+
+    A frame that cannot be read or run (a corrupt file, inconsistent sizes) is logged as an error at
+    its frame and skipped, and the run goes on; with ``fail_fast`` its error is raised instead.
+    """
     log_static(rec, dataset.categories)
     frames = list(frames)
-    stats = RunStats(0, [], [])
+    stats = RunStats(0, [], [], requested=len(frames))
     iterator: Iterable[int] = frames
     if progress:
         from tqdm import tqdm
@@ -70,12 +90,21 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         iterator = tqdm(frames, desc="hazviz run", unit="frame")
     for i in iterator:
         t0 = time.perf_counter()
-        result = pipeline.run(dataset[i])
+        try:
+            result = pipeline.run(dataset[i])
+        except USER_ERRORS as exc:
+            if fail_fast:
+                raise
+            why = user_message(exc)
+            stats.failed.append((i, why))
+            rec.set_time(FRAME_TIMELINE, sequence=i)
+            rec.log(RUN_LOG, rr.TextLog(f"frame {i} not recorded: {why}", level=rr.TextLogLevel.ERROR))
+            continue
         stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
         stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories))
+        stats.tally.add(i, result.planes.reason)
         stats.frames += 1
         del result
-    rec.flush()
     return stats
 
 
@@ -98,6 +127,20 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--memory-limit", metavar="SIZE", type=memory_size, default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--fail-fast", action="store_true",
+                        help="stop at the first frame that cannot be recorded (default: skip it, report it, exit 1)")
+
+
+def report_run(command: str, stats: RunStats) -> int:
+    """Print the frames without plane or depth and the failed frames; the exit code they give."""
+    line = stats.tally.summary()
+    if line:
+        print(f"hazviz {command}: {line}", file=sys.stderr)
+    failures = stats.failures()
+    if failures:
+        print(f"hazviz {command}: {failures}", file=sys.stderr)
+        return USER_ERROR_EXIT
+    return 0
 
 
 def main_run(args: argparse.Namespace) -> int:
@@ -124,21 +167,24 @@ def main_run(args: argparse.Namespace) -> int:
     server = recording.viewer if args.serve else None
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
+    stats: RunStats | None = None
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
-        print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
-              + (f", {save} ({save.stat().st_size / 1e6:.1f} MB)" if save is not None and save.exists() else ""))
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress,
+                       fail_fast=args.fail_fast)
+        recording.flush()  # within a timeout: a viewer that went away fails here, naming it
+        print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame")
         if server is not None:
             print(f"serving {server.web_url} until Ctrl-C", flush=True)
             while server.running:
                 time.sleep(0.5)
     except KeyboardInterrupt:
-        pass
+        print("hazviz run: interrupted" + (f"; {save} holds the frames recorded so far" if save else ""),
+              file=sys.stderr)
     finally:
         recording.close()
-    if save is not None:
-        print(f"hazviz run: wrote {save}")
-    return 0
+    if save is not None and save.exists():
+        print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
+    return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
 
 
 # --------------------------------------------------------------------------- hazviz demo
@@ -146,6 +192,7 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=str(DEMO_RECORDING), help=f"recording to write (default {DEMO_RECORDING})")
     parser.add_argument("--frames", metavar="A:B", help="frame indices of the sample (default: all)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--fail-fast", action="store_true", help="stop at the first frame that cannot be recorded")
 
 
 def main_demo(args: argparse.Namespace) -> int:
@@ -156,10 +203,11 @@ def main_demo(args: argparse.Namespace) -> int:
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress,
+                       fail_fast=args.fail_fast)
     finally:
         recording.close()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
     print(f"open it with:  rerun {out}   (needs rerun {rr.__version__}: .rrd files open only in matching rerun versions)")
-    return 0
+    return report_run("demo", stats)
 

@@ -113,14 +113,14 @@ def panel_url(host: str, port: int, token: str | None) -> str:
 
 def start_viser(host: str, port: int, token: str | None, timeout: float = 15.0) -> Any:
     """Start a :class:`viser.ViserServer` on ``host``/``port`` (viser takes the next port when it is
-    busy), guarded by :func:`guard`; ``ServerError`` when it is not up within ``timeout`` seconds.
+    busy; 0 takes any free one), guarded by :func:`guard`; ``ServerError`` when it is not up within ``timeout`` seconds.
 
     viser's constructor waits without a timeout for its server thread, which never signals when it
     dies (a port past 65535 after busy ones, say); a helper thread bounds that wait.
     """
     import viser
 
-    if not 1 <= int(port) <= 65535:
+    if not 0 <= int(port) <= 65535:  # 0: any free port
         raise ServerError(f"viser port {port} is out of range (1-65535)")
     box: dict[str, Any] = {}
 
