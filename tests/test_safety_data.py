@@ -284,3 +284,61 @@ def test_pipeline_refuses_rgb_and_depth_of_different_shapes(ds):
     with pytest.raises(DatasetError, match="finite"):
         Pipeline().run(frame(good.rgb, good.depth, nan_k))
     assert Pipeline().run(good).planes.planes  # the same frame, consistent, runs
+
+
+# ---- 2. no hangs: an unreachable viewer fails fast, naming the URL ------------------------------
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # closed again on return: nothing listens there
+
+
+def test_connect_to_a_closed_port_fails_within_seconds_naming_the_url(ds):
+    url = f"rerun+http://127.0.0.1:{_closed_port()}/proxy"
+    t0 = time.monotonic()
+    line = one_error_line(hazviz("run", str(ds), "--no-progress", "--connect", url, timeout=60))
+    assert time.monotonic() - t0 < 10
+    assert url in line and "no viewer reachable" in line
+
+
+def test_connect_to_a_malformed_url_is_one_line(ds):
+    line = one_error_line(hazviz("run", str(ds), "--no-progress", "--connect", "not a url"))
+    assert "'not a url'" in line and "rerun+http://" in line
+
+
+# ---- 6. run goes on past a bad frame ------------------------------------------------------------
+def test_run_records_the_good_frames_and_names_the_bad_one(tmp_path):
+    from rerun.chunk import RrdReader
+
+    ds = write_dataset(tmp_path / "ds", no_depth=(1,))
+    out = tmp_path / "run.rrd"
+    proc = hazviz("run", str(ds), "--no-progress", "--save", str(out))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "2 of 3 frames recorded; frame 1 failed: " in proc.stderr and "000001.png" in proc.stderr
+    frames = set()
+    for chunk in RrdReader(out).stream():
+        rb = chunk.to_record_batch()
+        if "frame" in rb.schema.names:
+            frames |= {f for f in rb.column("frame").to_pylist() if f is not None}
+    assert {0, 2} <= frames  # the good frames are in the recording, frame 1's error too
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp file left
+
+    proc = hazviz("run", str(ds), "--no-progress", "--save", str(tmp_path / "fast.rrd"), "--fail-fast")
+    line = one_error_line(proc)
+    assert "000001.png" in line and "frames recorded" not in proc.stderr
+
+
+def test_run_with_an_empty_frame_range_writes_nothing(ds, tmp_path):
+    out = tmp_path / "kept.rrd"
+    out.write_bytes(b"an earlier recording")
+    line = one_error_line(hazviz("run", str(ds), "--frames", "10:2", "--save", str(out)))
+    assert "selects no frame" in line and out.read_bytes() == b"an earlier recording"
+
+
+def test_run_names_the_frames_without_plane_or_depth(ds, tmp_path):
+    cv2.imwrite(str(ds / "depth" / "000001.png"), np.zeros((240, 320), np.uint16))
+    proc = hazviz("run", str(ds), "--no-progress", "--save", str(tmp_path / "r.rrd"))
+    assert proc.returncode == 0, proc.stderr
+    assert "of 3 frames, 1 had no valid depth (frame 1)" in proc.stderr

@@ -135,3 +135,39 @@ def test_panel_overwrites_only_after_the_confirm(panel, tmp_path):
     from hazviz.params import Params
 
     assert Params.load(target).tiles.overlap == 0.25
+
+
+# ---- the app notices a dead rerun viewer and still shuts down cleanly -----------------------------
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_app_says_viewer_stopped_and_closes_cleanly(tmp_path):
+    from app_scene import write_dataset
+
+    from hazviz.viz.app import start_app
+
+    app = start_app(write_dataset(tmp_path / "ds"), viewer="web", port=0, rerun_port=_free_port(),
+                    web_port=_free_port(), out_dir=tmp_path / "out")
+    try:
+        assert app.worker.wait_idle(60)
+        app.viewer.process.kill()  # the user closed the viewer, or it crashed
+        deadline = time.monotonic() + 15
+        while "viewer stopped" not in app.panel.status.content and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "viewer stopped" in app.panel.status.content
+        assert app.sink is None and app.worker.sinks == []
+        done = app.worker.status.processed
+        app.worker.update({"tiles.overlap": 0.25})  # the panel keeps working
+        assert app.worker.wait_idle(60) and app.worker.status.processed > done
+        assert app.worker.status.error is None
+    finally:
+        t0 = time.monotonic()
+        app.close()
+    assert time.monotonic() - t0 < 20
+    with pytest.raises(OSError):  # the viser server is gone too
+        connect(f"ws://127.0.0.1:{app.viser_port}/{app.token}", open_timeout=2).close()
