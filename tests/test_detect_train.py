@@ -58,3 +58,43 @@ def test_export_matches_torch_and_loads_in_the_detector(tmp_path):
     # dynamic H, W: a 640x360 image runs at 640x360 (padded to 640x368), boxes in its pixels
     r = det.detect([np.zeros((360, 640, 3), np.uint8)], 0.0, 0.5)[0]
     assert len(r) > 0 and (r.boxes[:, 2] <= 640).all() and (r.boxes[:, 3] <= 360).all()
+
+
+def test_training_smoke_learns_and_exports(tmp_path):
+    """A short real ``hazviz train`` on a few crops: the loss on a fixed batch falls, and the
+    command's ONNX export loads in the detector with its metadata (CI installs torch for this)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hazviz.data.synth.yolo import write_yolo
+
+    data = tmp_path / "yolo"
+    write_yolo(data, 12, 4, seed=0, workers=1)
+    torch.manual_seed(0)
+    train = T.CanonicalSet(data, "train")
+    rng = np.random.default_rng(0)
+    batch = [T.augment(train.images[i], train.boxes[i], rng, size=128) for i in range(4)]
+    x = torch.from_numpy(np.stack([b[0] for b in batch]).transpose(0, 3, 1, 2).astype(np.float32) / 255)
+    heat = torch.from_numpy(np.stack([T.make_targets(b[1], size=128)[0] for b in batch]))
+    model = T.build_model(decode=False)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(25):
+        loss = T.focal_loss(model(x)[0], heat)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0], losses  # the whole backward path learns
+
+    out = tmp_path / "m.onnx"
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.run([sys.executable, "-m", "hazviz.cli", "train", "--data", str(data), "--out", str(out),
+                           "--minutes", "0.1", "--batch", "4", "--crop", "128", "--workdir", str(tmp_path / "work")],
+                          cwd=root, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "val mAP50" in proc.stdout
+    det = load_detector(out)
+    assert det.layout == "xyxy_score_class" and det.class_names[1] == "explosive" and det.input_size == (320, 320)
+    assert len(det.detect([np.zeros((320, 320, 3), np.uint8)], 0.0, 0.5)) == 1
