@@ -100,6 +100,8 @@ def test_eval_never_writes_over_its_own_ground_truth(ds, capsys):
     assert main(["eval", str(ds), "--json", str(ds / "annotations.json"), "--quiet"]) == 1
     assert "input dataset" in capsys.readouterr().err
     assert time.monotonic() - t0 < 20  # refused before any frame was evaluated
+    assert main(["run", str(ds), "--save", str(ds / "color" / "x.rrd")]) == 1
+    assert not (ds / "color" / "x.rrd").exists()
     assert (ds / "annotations.json").read_bytes() == before
 
 
@@ -159,7 +161,8 @@ def test_confined_keeps_paths_inside_the_folder(tmp_path):
 # ---- 4. OS errors: one line, exit 1 (argparse's usage errors stay 2) ---------------------------
 @needs_setpriv
 def test_unreadable_inputs_are_one_line(ds):
-    for victim in (ds / "camera_intrinsic.json", ds / "color"):
+    _annotate(ds, [[100, 80, 60, 60]])
+    for victim in (ds / "camera_intrinsic.json", ds / "annotations.json", ds / "color"):
         victim.chmod(0)
         try:
             line = one_error_line(hazviz("info", str(ds), drop_dac=True))

@@ -24,6 +24,7 @@ from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelE
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
+from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz import server as rerun_server
 from hazviz.viz.recording import has_display, open_recording
 from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static
@@ -154,6 +155,7 @@ def main_run(args: argparse.Namespace) -> int:
         print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
     name = dataset.root.name
     save: Path | None = Path(args.save) if args.save else None
+    refuse_input_overwrite([save], dataset.root)
     viewer = "web" if args.serve else "none"
     if not (save or args.serve or args.connect):
         if has_display():
