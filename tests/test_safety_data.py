@@ -17,8 +17,7 @@ import pytest
 
 from app_scene import write_dataset
 from hazviz.cli import main
-from hazviz.data.dataset import Dataset, DatasetError, write_intrinsics
-from hazviz.params import Params
+from hazviz.data.dataset import Dataset, DatasetError
 from hazviz.safe_io import INCOMPLETE_MARKER, OutputError, confined, staged_folder, write_text
 
 REPO = Path(__file__).resolve().parent.parent

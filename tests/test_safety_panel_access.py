@@ -11,7 +11,7 @@ import viser
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from hazviz.viz.viser_server import check_request, guard, new_token, panel_url, RefusedClient
+from hazviz.viz.viser_server import RefusedClient, check_request, guard, new_token, panel_url
 
 
 @pytest.fixture
@@ -49,7 +49,6 @@ def _try_to_set(server, path: str, origin: str, value: str, box) -> tuple[int | 
 
 def test_foreign_origin_is_refused_and_its_update_never_applied(guarded):
     server, token, box = guarded
-    port = server.get_port()
     code, received = _try_to_set(server, f"/{token}", "http://evil.example", "/etc/victim.toml", box)
     assert code == 1008 and received == 0
     assert box.value == "hazviz_params.toml"
