@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from hazviz.safe_io import write_text
+
 PRESET_DIR = Path(__file__).parent / "presets"
 
 
@@ -261,8 +263,6 @@ class Params:
     def save(self, path: str | Path) -> Path:
         """Write every value to ``path`` as TOML, or JSON when it ends in ``.json`` (atomically;
         :class:`~hazviz.safe_io.OutputError` when it cannot)."""
-        from hazviz.safe_io import write_text
-
         path = Path(path)
         text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix.lower() == ".json" else self.to_toml()
         return write_text(path, text)

@@ -247,7 +247,7 @@ def test_boxes_past_the_border_are_clipped_with_a_warning_others_refused(ds, cap
     _annotate(ds, [[300, 200, 50, 60], [10, 10, 20, 20]])
     with caplog.at_level("WARNING"):
         dataset = Dataset(ds)
-    assert "1 box reach outside the 320x240 image (annotation id 1)" in caplog.text
+    assert "1 box reaches outside the 320x240 image (annotation id 1)" in caplog.text
     assert np.allclose(dataset[0].gt_boxes, [[300, 200, 320, 240], [10, 10, 30, 30]])
     for boxes, ids, match in (([[10, 10, 0, 20]], None, "zero-area"), ([[400, 10, 20, 20]], None, "outside"),
                               ([[1, 1, 5, 5], [2, 2, 5, 5]], [7, 7], "id 7 appears twice")):

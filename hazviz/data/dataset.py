@@ -17,7 +17,7 @@ from typing import Any, Iterator
 import cv2
 import numpy as np
 
-from hazviz.safe_io import INCOMPLETE_MARKER
+from hazviz.safe_io import INCOMPLETE_MARKER, write_text
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif")  # refused by name, never skipped silently
@@ -131,8 +131,6 @@ def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_s
     data = {"width": int(width), "height": int(height),
             "intrinsic_matrix": [float(v) for v in np.asarray(K, np.float64).T.reshape(-1)],
             "depth_scale": float(depth_scale)}
-    from hazviz.safe_io import write_text
-
     write_text(path, json.dumps(data, indent=2) + "\n")
 
 
@@ -233,9 +231,10 @@ class Dataset:
                     raise DatasetError(f"{path}: annotation id {ann.get('id')} has a segmentation with an odd number of coordinates")
                 self._gt[by_id[image_id]][2].append(ann)
             if clipped:
-                log.warning("%s: %d box%s reach outside the %dx%d image (annotation id %s%s); clipped to it", path,
-                            len(clipped), "es" if len(clipped) > 1 else "", self.intrinsics.width, self.intrinsics.height,
-                            clipped[0], " ..." if len(clipped) > 1 else "")
+                many = len(clipped) > 1
+                log.warning("%s: %d box%s outside the %dx%d image (annotation id %s%s); clipped to it", path,
+                            len(clipped), "es reach" if many else " reaches", self.intrinsics.width,
+                            self.intrinsics.height, clipped[0], " ..." if many else "")
         except KeyError as exc:
             raise DatasetError(f"{path}: {record} lacks the key {exc.args[0]!r}") from None
         except (TypeError, ValueError, AttributeError) as exc:
