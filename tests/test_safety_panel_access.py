@@ -170,3 +170,26 @@ def test_app_says_viewer_stopped_and_closes_cleanly(tmp_path):
     assert time.monotonic() - t0 < 20
     with pytest.raises(OSError):  # the viser server is gone too
         connect(f"ws://127.0.0.1:{app.viser_port}/{app.token}", open_timeout=2).close()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # viser's own thread dying
+def test_viser_start_is_bounded_when_its_thread_dies():
+    """65535 busy: viser tries 65536, its server thread dies, and its constructor would wait forever."""
+    import socket
+
+    from hazviz.errors import ServerError
+    from hazviz.viz.viser_server import start_viser
+
+    blocker = socket.socket()
+    try:
+        blocker.bind(("127.0.0.1", 65535))
+    except OSError:
+        pytest.skip("port 65535 is taken by someone else")
+    blocker.listen()
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ServerError, match="did not start"):
+            start_viser("127.0.0.1", 65535, new_token(), timeout=3)
+        assert time.monotonic() - t0 < 6
+    finally:
+        blocker.close()
