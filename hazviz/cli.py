@@ -60,21 +60,23 @@ def join_slice_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
         build_parser().parse_args(argv or ["--help"])
         return 2
     args = build_parser(only=command).parse_args(argv)
-    from hazviz.errors import USER_ERRORS
+    from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
     try:
         return int(_load(command)[1](args) or 0)
     except USER_ERRORS as exc:
-        print(f"hazviz {command}: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"hazviz {command}: error: {user_message(exc)}", file=sys.stderr)
+        return USER_ERROR_EXIT
     except KeyboardInterrupt:
-        return 130
+        print(f"hazviz {command}: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
 
 
 if __name__ == "__main__":
