@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -121,6 +121,98 @@ def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_s
     path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
 
 
+class GroundTruth:
+    """COCO ground truth keyed by frame stem: what a frame source needs to attach boxes to frames.
+
+    ``frame_of_file_name`` maps an image record's ``file_name`` to the stem of the frame it
+    names, or None when it names no frame of the source (an error naming the record).
+    """
+
+    def __init__(self, coco: dict[str, Any] | None = None, categories: dict[int, str] | None = None,
+                 records: dict[str, tuple[int, dict[str, Any], list[dict[str, Any]]]] | None = None):
+        self.coco = coco
+        self.categories: dict[int, str] = dict(CLASS_NAMES if categories is None else categories)
+        self._records = records or {}
+
+    @classmethod
+    def read(cls, path: Path, frame_of_file_name: Callable[[str], str | None]) -> GroundTruth:
+        """Parse and validate ``path``; an empty GroundTruth when the file does not exist."""
+        if not path.exists():
+            return cls()
+        try:
+            coco = json.loads(path.read_text(encoding="utf-8"))
+            images, annotations = coco["images"], coco.get("annotations", [])
+            if not isinstance(images, list) or not isinstance(annotations, list):
+                raise TypeError
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        except (KeyError, TypeError, AttributeError):
+            raise DatasetError(f"{path}: not a COCO detection file (needs an images list)") from None
+        record = "categories"
+        categories = dict(CLASS_NAMES)
+        records: dict[str, tuple[int, dict[str, Any], list[dict[str, Any]]]] = {}
+        try:
+            if coco.get("categories"):
+                categories = {int(c["id"]): str(c["name"]) for c in coco["categories"]}
+            by_id: dict[int, str] = {}
+            for img in images:
+                record = f"image {img.get('id')!r}" if isinstance(img, dict) else f"image record {img!r}"
+                rel = str(img["file_name"])
+                stem = frame_of_file_name(rel)
+                if stem is None:
+                    raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {path.parent}")
+                by_id[int(img["id"])] = stem
+                records[stem] = (int(img["id"]), img, [])
+            for ann in annotations:
+                record = f"annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"annotation record {ann!r}"
+                image_id = int(ann.get("image_id", -1))
+                if image_id not in by_id:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
+                cid = int(ann.get("category_id", -1))
+                if cid not in categories:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has unknown category_id {cid}")
+                bbox = np.asarray(ann["bbox"], np.float64)
+                if bbox.shape != (4,) or not np.all(np.isfinite(bbox)) or np.any(bbox[2:] < 0):
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a malformed bbox {ann['bbox']!r} (needs [x, y, w, h])")
+                seg = ann.get("segmentation")
+                if isinstance(seg, list) and seg and np.asarray(seg[0], np.float64).size % 2:
+                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a segmentation with an odd number of coordinates")
+                records[by_id[image_id]][2].append(ann)
+        except KeyError as exc:
+            raise DatasetError(f"{path}: {record} lacks the key {exc.args[0]!r}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise DatasetError(f"{path}: {record} is malformed ({exc})") from None
+        return cls(coco, categories, records)
+
+    def image_meta(self, stem: str) -> dict[str, Any]:
+        """The image record's extra keys (metadata) of the frame ``stem``; {} without a record."""
+        entry = self._records.get(stem)
+        if entry is None:
+            return {}
+        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height")}
+
+    def image_id(self, stem: str) -> int | None:
+        entry = self._records.get(stem)
+        return entry[0] if entry else None
+
+    def frame(self, index: int, stem: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, source: str) -> Frame:
+        """The :class:`Frame` of these pixels with the ground truth of ``stem`` attached."""
+        boxes, classes, polys = np.zeros((0, 4)), np.zeros((0,), np.int64), []
+        entry = self._records.get(stem)
+        if entry is not None:
+            anns = entry[2]
+            if anns:
+                xywh = np.array([a["bbox"] for a in anns], np.float64).reshape(-1, 4)
+                boxes = np.concatenate([xywh[:, :2], xywh[:, :2] + xywh[:, 2:]], axis=1)
+                classes = np.array([a["category_id"] for a in anns], np.int64)
+            for a in anns:
+                seg = a.get("segmentation")
+                polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
+        return Frame(index=index, stem=stem, rgb=rgb, depth=depth, K=np.array(K, np.float64), gt_boxes=boxes,
+                     gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(stem),
+                     image_id=self.image_id(stem), source=source)
+
+
 class Dataset:
     """A dataset folder, validated on open and loaded lazily per frame.
 
@@ -133,12 +225,13 @@ class Dataset:
             raise DatasetError(f"{self.root}: dataset folder does not exist")
         self.intrinsics = read_intrinsics(self.root / "camera_intrinsic.json")
         self.stems, self._color_paths = self._pair_frames()
-        self.coco: dict[str, Any] | None = None
-        self.categories: dict[int, str] = dict(CLASS_NAMES)
-        self._gt: dict[str, tuple[int, dict[str, Any], list[dict[str, Any]]]] = {}
-        ann_path = self.root / "annotations.json"
-        if ann_path.exists():
-            self._read_annotations(ann_path)
+        self.ground_truth = GroundTruth.read(self.root / "annotations.json", self._frame_of_file_name)
+        self.coco = self.ground_truth.coco
+        self.categories = self.ground_truth.categories
+
+    def _frame_of_file_name(self, rel: str) -> str | None:
+        stem = Path(rel).stem
+        return stem if stem in self._color_paths and (self.root / rel).is_file() else None
 
     def _pair_frames(self) -> tuple[list[str], dict[str, Path]]:
         color_dir, depth_dir = self.root / "color", self.root / "depth"
@@ -160,50 +253,6 @@ class Dataset:
         stems = sorted(colors)
         return stems, colors
 
-    def _read_annotations(self, path: Path) -> None:
-        try:
-            coco = json.loads(path.read_text(encoding="utf-8"))
-            images, annotations = coco["images"], coco.get("annotations", [])
-            if not isinstance(images, list) or not isinstance(annotations, list):
-                raise TypeError
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{path}: not valid JSON ({exc})") from None
-        except (KeyError, TypeError, AttributeError):
-            raise DatasetError(f"{path}: not a COCO detection file (needs an images list)") from None
-        record = "categories"
-        try:
-            if coco.get("categories"):
-                self.categories = {int(c["id"]): str(c["name"]) for c in coco["categories"]}
-            by_id: dict[int, str] = {}
-            for img in images:
-                record = f"image {img.get('id')!r}" if isinstance(img, dict) else f"image record {img!r}"
-                rel = str(img["file_name"])
-                stem = Path(rel).stem
-                if stem not in self._color_paths or not (self.root / rel).is_file():
-                    raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
-                by_id[int(img["id"])] = stem
-                self._gt[stem] = (int(img["id"]), img, [])
-            for ann in annotations:
-                record = f"annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"annotation record {ann!r}"
-                image_id = int(ann.get("image_id", -1))
-                if image_id not in by_id:
-                    raise DatasetError(f"{path}: annotation id {ann.get('id')} points at image id {image_id}, which is not in images")
-                cid = int(ann.get("category_id", -1))
-                if cid not in self.categories:
-                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has unknown category_id {cid}")
-                bbox = np.asarray(ann["bbox"], np.float64)
-                if bbox.shape != (4,) or not np.all(np.isfinite(bbox)) or np.any(bbox[2:] < 0):
-                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a malformed bbox {ann['bbox']!r} (needs [x, y, w, h])")
-                seg = ann.get("segmentation")
-                if isinstance(seg, list) and seg and np.asarray(seg[0], np.float64).size % 2:
-                    raise DatasetError(f"{path}: annotation id {ann.get('id')} has a segmentation with an odd number of coordinates")
-                self._gt[by_id[image_id]][2].append(ann)
-        except KeyError as exc:
-            raise DatasetError(f"{path}: {record} lacks the key {exc.args[0]!r}") from None
-        except (TypeError, ValueError, AttributeError) as exc:
-            raise DatasetError(f"{path}: {record} is malformed ({exc})") from None
-        self.coco = coco
-
     def __len__(self) -> int:
         return len(self.stems)
 
@@ -219,14 +268,27 @@ class Dataset:
 
     def image_meta(self, i: int) -> dict[str, Any]:
         """The COCO image record's extra keys (metadata), without reading pixels."""
-        entry = self._gt.get(self.stems[i])
-        if entry is None:
-            return {}
-        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height")}
+        return self.ground_truth.image_meta(self.stems[i])
 
     def image_id(self, i: int) -> int | None:
-        entry = self._gt.get(self.stems[i])
-        return entry[0] if entry else None
+        return self.ground_truth.image_id(self.stems[i])
+
+    def describe(self) -> list[str]:
+        """What ``hazviz info`` says about this source before the depth statistics."""
+        intr, K = self.intrinsics, self.intrinsics.K
+        return [f"dataset     {self.root}",
+                f"frames      {len(self)} ({self.stems[0]} .. {self.stems[-1]})",
+                f"image       {intr.width} x {intr.height}",
+                f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
+                f"  depth_scale={intr.depth_scale:g} units/m"]
+
+    @property
+    def name(self) -> str:
+        """A short name for recordings and messages."""
+        return self.root.name
+
+    def close(self) -> None:
+        """Nothing to release: every frame opens and closes its own files."""
 
     def __getitem__(self, i: int) -> Frame:
         if not -len(self) <= i < len(self):
@@ -235,20 +297,7 @@ class Dataset:
         stem = self.stems[i]
         rgb = self._read_color(self.color_path(i))
         depth = self._read_depth(self.depth_path(i), rgb.shape[:2])
-        boxes, classes, polys = np.zeros((0, 4)), np.zeros((0,), np.int64), []
-        entry = self._gt.get(stem)
-        if entry is not None:
-            anns = entry[2]
-            if anns:
-                xywh = np.array([a["bbox"] for a in anns], np.float64).reshape(-1, 4)
-                boxes = np.concatenate([xywh[:, :2], xywh[:, :2] + xywh[:, 2:]], axis=1)
-                classes = np.array([a["category_id"] for a in anns], np.int64)
-            for a in anns:
-                seg = a.get("segmentation")
-                polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
-        return Frame(index=i, stem=stem, rgb=rgb, depth=depth, K=self.intrinsics.K.copy(), gt_boxes=boxes,
-                     gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(i), image_id=self.image_id(i),
-                     source=str(self.root.resolve()))
+        return self.ground_truth.frame(i, stem, rgb, depth, self.intrinsics.K, str(self.root.resolve()))
 
     def _read_color(self, path: Path) -> np.ndarray:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

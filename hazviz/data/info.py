@@ -1,8 +1,10 @@
-"""``hazviz info [DATASET]``: validate a dataset and print what it holds.
+"""``hazviz info [SOURCE]``: validate a frame source and print what it holds.
 
-Opening the dataset checks its structure (intrinsics, colour/depth pairing, annotations). Then
-every PNG header is read (size, bit depth: cheap, so a wrong frame deep in a long sequence is
-still found), and a sample of frames is decoded in full for the depth statistics.
+Opening the source checks its structure (intrinsics, colour/depth pairing, annotations). For a
+dataset folder every PNG header is read too (size, bit depth: cheap, so a wrong frame deep in a
+long sequence is still found). Then a sample of frames is decoded in full for the depth
+statistics. Recorded sources also say how colour and depth were paired (and how many colour
+frames the tolerance dropped), whether the images are undistorted, and how depth was registered.
 """
 
 from __future__ import annotations
@@ -16,24 +18,28 @@ from typing import Any
 import numpy as np
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.sources import FrameSource
+from hazviz.data.sources.cli import add_source_arguments, source_from_args, source_spec
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None,
-                        help=f"dataset folder (default: the bundled sample, {SAMPLE_DIR})")
+    add_source_arguments(parser)
     parser.add_argument("--sample", type=int, default=24, metavar="N",
                         help="frames decoded for the depth statistics, evenly spread (default 24; 0 = all)")
 
 
 def main(args: argparse.Namespace) -> int:
-    root = Path(args.dataset) if args.dataset else SAMPLE_DIR
-    if args.dataset is None and not root.is_dir():
-        raise DatasetError(f"{root}: the bundled sample dataset is not there yet; pass a dataset folder: hazviz info DATASET")
+    if source_spec(args) is None and not SAMPLE_DIR.is_dir():
+        raise DatasetError(f"{SAMPLE_DIR}: the bundled sample dataset is not there yet; pass a source: hazviz info SOURCE")
     if args.sample < 0:
         raise DatasetError(f"--sample {args.sample}: must be 0 (all frames) or more")
-    print(describe(Dataset(root), args.sample))
+    source = source_from_args(args)
+    try:
+        print(describe(source, args.sample))
+    finally:
+        source.close()
     return 0
 
 
@@ -76,7 +82,7 @@ def sample_indices(n: int, sample: int) -> list[int]:
     return sorted({int(round(x)) for x in np.linspace(0, n - 1, sample)})
 
 
-def depth_statistics(dataset: Dataset, indices: list[int]) -> dict[str, float]:
+def depth_statistics(dataset: FrameSource, indices: list[int]) -> dict[str, float]:
     """Valid share and min/median/max metres of the valid depth over the frames ``indices``."""
     valid_share, values = [], []
     for i in indices:
@@ -93,16 +99,11 @@ def depth_statistics(dataset: Dataset, indices: list[int]) -> dict[str, float]:
     return stats
 
 
-def describe(dataset: Dataset, sample: int = 24) -> str:
+def describe(dataset: FrameSource, sample: int = 24) -> str:
     """The validated summary ``hazviz info`` prints."""
-    check_headers(dataset)
-    intr = dataset.intrinsics
-    K = intr.K
-    lines = [f"dataset     {dataset.root}",
-             f"frames      {len(dataset)} ({dataset.stems[0]} .. {dataset.stems[-1]})",
-             f"image       {intr.width} x {intr.height}",
-             f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"
-             f"  depth_scale={intr.depth_scale:g} units/m"]
+    if isinstance(dataset, Dataset):
+        check_headers(dataset)
+    lines = list(dataset.describe())
     stats = depth_statistics(dataset, sample_indices(len(dataset), sample))
     scope = "all frames" if stats["frames"] == len(dataset) else f"{stats['frames']} sampled frames"
     if "median" in stats:
@@ -111,8 +112,11 @@ def describe(dataset: Dataset, sample: int = 24) -> str:
     else:
         lines.append(f"depth       over {scope}: no valid depth at all")
     if dataset.coco is None:
-        lines.append("annotations none (no annotations.json)")
+        lines.append("annotations none (no ground truth)")
         return "\n".join(lines)
+    ann_path = getattr(dataset, "annotations_path", None)
+    if ann_path is not None:
+        lines.append(f"ground truth {ann_path}")
     annotations = dataset.coco.get("annotations", [])
     per_class = Counter(int(a["category_id"]) for a in annotations)
     annotated = len({int(a["image_id"]) for a in annotations})
@@ -128,7 +132,7 @@ def describe(dataset: Dataset, sample: int = 24) -> str:
     return "\n".join(lines)
 
 
-def metadata_values(dataset: Dataset) -> dict[str, list[tuple[Any, int]]]:
+def metadata_values(dataset: FrameSource) -> dict[str, list[tuple[Any, int]]]:
     """Each per-image metadata key -> its values with how many images have each, sorted by value."""
     counts: dict[str, Counter] = {}
     for i in range(len(dataset)):

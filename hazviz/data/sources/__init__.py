@@ -1,0 +1,74 @@
+"""Frame sources: every format hazviz reads frames from, behind one interface (:mod:`.base`).
+
+:func:`open_source` is the one place that tells formats apart, by the path's shape:
+
+| path | source |
+|---|---|
+| ``realsense`` (``--source realsense``) | a live RealSense camera (:mod:`.live`) |
+| folder with ``camera_intrinsic.json`` and ``color/`` | the folder layout (:class:`~hazviz.data.dataset.Dataset`) |
+| folder with ``rgb.txt`` and ``depth.txt`` | a TUM RGB-D sequence (:mod:`.tum`) |
+| folder with ``metadata.yaml``, or a ``.db3``/``.mcap`` file | a ROS 2 bag (:mod:`.bag`) |
+| ``.bag`` file with ``/device_0/...`` topics | a RealSense recording (:mod:`.realsense_bag`) |
+| any other ``.bag`` file | a ROS 1 bag (:mod:`.bag`) |
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
+from hazviz.data.sources.base import FrameSource
+
+__all__ = ["FrameSource", "open_source", "SOURCE_OPTIONS", "DEFAULT_TOLERANCE_S"]
+
+# The options a source takes, with their defaults; the CLI adds one flag per key.
+SOURCE_OPTIONS: dict[str, Any] = {"color_topic": None, "depth_topic": None, "info_topic": None,
+                                  "intrinsics": None, "annotations": None, "tolerance_s": DEFAULT_TOLERANCE_S,
+                                  "keep": None}
+
+
+def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
+    """Open the frame source ``spec`` names (None: the bundled sample). ``options``: the keys of
+    :data:`SOURCE_OPTIONS`; each source uses those that apply to it and rejects none, so one set
+    of CLI flags serves every format."""
+    unknown = set(options) - set(SOURCE_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown source options {sorted(unknown)}")
+    opts = {k: v for k, v in options.items() if v is not None}
+    if spec is None:
+        return Dataset(SAMPLE_DIR)
+    if str(spec) == "realsense":
+        from hazviz.data.sources.live import DEFAULT_KEEP, LiveSource
+
+        return LiveSource.realsense(keep=opts.get("keep", DEFAULT_KEEP))
+    path = Path(spec)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such file or folder (a dataset folder, TUM sequence, ROS bag, or 'realsense')")
+    if path.is_dir() and (path / "camera_intrinsic.json").exists() and (path / "color").is_dir():
+        return Dataset(path)
+    from hazviz.data.sources.tum import TumSource, is_tum
+
+    if is_tum(path):
+        return TumSource(path, **_only(opts, "intrinsics", "tolerance_s", "annotations"))
+    from hazviz.data.sources.bag import BagIndex, BagSource, is_ros2_bag
+
+    bag_opts = _only(opts, "color_topic", "depth_topic", "info_topic", "intrinsics", "tolerance_s", "annotations")
+    if is_ros2_bag(path):
+        return BagSource(path, **bag_opts)
+    if path.is_file() and path.suffix == ".bag":
+        from hazviz.data.sources.realsense_bag import RealSenseBagSource, is_realsense_bag
+
+        index = BagIndex(path)
+        if is_realsense_bag(index):
+            return RealSenseBagSource(path, bag=index, **_only(opts, "color_topic", "depth_topic", "tolerance_s", "annotations"))
+        return BagSource(path, bag=index, **bag_opts)
+    if path.is_dir():
+        return Dataset(path)  # its own errors name what a dataset folder lacks
+    raise DatasetError(f"{path}: not a source hazviz reads (a dataset folder, a TUM sequence folder, a ROS 1 .bag, "
+                       f"a ROS 2 bag folder or .db3/.mcap, or 'realsense')")
+
+
+def _only(opts: dict[str, Any], *keys: str) -> dict[str, Any]:
+    return {k: opts[k] for k in keys if k in opts}

@@ -1,0 +1,142 @@
+"""The interface every frame source offers, and the parts recorded sources share.
+
+A source is what every command reads frames from: ``len(source)``, ``source[i] -> Frame``,
+``source.intrinsics``, ``source.categories``, ``source.coco`` (None without ground truth),
+``source.image_meta(i)``, ``source.image_id(i)``, ``source.stems``, ``source.name``, ``source.root``
+(the file or folder read), ``source.describe()`` (the lines ``hazviz info`` prints before its
+depth statistics) and ``source.close()``. The folder layout's
+:class:`hazviz.data.dataset.Dataset` has all of them; the recorded formats derive from
+:class:`RecordedSource`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterator, Protocol, runtime_checkable
+
+import numpy as np
+
+from hazviz.data.dataset import DatasetError, Frame, GroundTruth, Intrinsics
+from hazviz.data.sources.association import Association
+from hazviz.data.sources.camera import CameraModel, Undistorter, undistortion_supported
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    root: Path
+    intrinsics: Intrinsics
+    stems: list[str]
+    categories: dict[int, str]
+    coco: dict[str, Any] | None
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> Frame: ...
+
+    def image_meta(self, i: int) -> dict[str, Any]: ...
+
+    def image_id(self, i: int) -> int | None: ...
+
+    def describe(self) -> list[str]: ...
+
+    @property
+    def name(self) -> str: ...
+
+    def close(self) -> None: ...
+
+
+def stamp_stem(stamp_ns: int) -> str:
+    """A frame stem naming its colour stamp: seconds with nine decimals, ``1700000000.033333333``."""
+    return f"{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}"
+
+
+def sidecar_annotations(path: Path) -> Path:
+    """Where a recording's optional ground truth lives: ``annotations.json`` inside a folder
+    recording, ``NAME.annotations.json`` beside a file recording ``NAME.bag``/``NAME.mcap``/..."""
+    return path / "annotations.json" if path.is_dir() else path.with_name(path.stem + ".annotations.json")
+
+
+class RecordedSource:
+    """Shared machinery of the recorded formats: stems, ground truth, undistortion and the frame.
+
+    A subclass sets ``root``, ``kind``, ``camera`` (the colour camera), ``stems``, ``depth_scale``
+    and ``association`` and implements ``_read(i) -> (rgb, depth)`` with depth already in the
+    colour camera; then calls :meth:`_finish_open`.
+    """
+
+    kind = "recording"
+    root: Path
+    camera: CameraModel
+    stems: list[str]
+    association: Association | None = None
+    depth_scale: float = 1000.0  # units per metre the import writes
+
+    def _finish_open(self, annotations: Path | None) -> None:
+        if self.camera.distorted and not undistortion_supported(self.camera):
+            raise DatasetError(f"{self.root}: the colour camera's distortion model {self.camera.model!r} is not supported "
+                               f"(plumb_bob, rational_polynomial, Brown Conrady or equidistant)")
+        self._undistort = Undistorter(self.camera) if self.camera.distorted else None
+        self.intrinsics = Intrinsics(self.camera.width, self.camera.height, np.asarray(self.camera.K, np.float64), self.depth_scale)
+        stems = set(self.stems)
+        path = annotations if annotations is not None else sidecar_annotations(self.root)
+        if annotations is not None and not path.is_file():
+            raise DatasetError(f"{path}: no such annotations file")
+        self.ground_truth = GroundTruth.read(path, lambda rel: Path(rel).stem if Path(rel).stem in stems else None)
+        self.annotations_path = path if self.ground_truth.coco is not None else None
+        self.coco = self.ground_truth.coco
+        self.categories = self.ground_truth.categories
+
+    def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def __len__(self) -> int:
+        return len(self.stems)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    @property
+    def name(self) -> str:
+        return self.root.stem if self.root.is_file() else self.root.name
+
+    def image_meta(self, i: int) -> dict[str, Any]:
+        return self.ground_truth.image_meta(self.stems[i])
+
+    def image_id(self, i: int) -> int | None:
+        return self.ground_truth.image_id(self.stems[i])
+
+    def __getitem__(self, i: int) -> Frame:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"frame {i} out of range: {self.root} has {len(self)} frames")
+        i %= len(self)
+        rgb, depth = self._read(i)
+        w, h = self.camera.width, self.camera.height
+        if rgb.shape[:2] != (h, w):
+            raise DatasetError(f"{self.root}: frame {self.stems[i]}: colour is {rgb.shape[1]}x{rgb.shape[0]}, "
+                               f"but the camera info says {w}x{h}")
+        if depth.shape != (h, w):
+            raise DatasetError(f"{self.root}: frame {self.stems[i]}: depth is {depth.shape[1]}x{depth.shape[0]}, "
+                               f"colour {w}x{h}: the depth is not registered to colour")
+        if self._undistort is not None:
+            rgb, depth = self._undistort.color(rgb), self._undistort.depth(depth)
+        return self.ground_truth.frame(i, self.stems[i], rgb, depth, self.intrinsics.K, str(self.root.resolve()))
+
+    def _common_lines(self) -> list[str]:
+        K = self.intrinsics.K
+        lines = [f"frames      {len(self)} ({self.stems[0]} .. {self.stems[-1]})" if self.stems else "frames      0",
+                 f"image       {self.camera.width} x {self.camera.height}",
+                 f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"]
+        if self.camera.distorted:
+            lines.append(f"distortion  {self.camera.describe()}: colour undistorted bilinearly, depth by nearest neighbour")
+        else:
+            lines.append("distortion  none")
+        if self.association is not None:
+            lines.append(f"pairing     {self.association.describe()}")
+        return lines
+
+    def describe(self) -> list[str]:
+        return [f"{self.kind:<11} {self.root}", *self._common_lines()]
+
+    def close(self) -> None:
+        pass

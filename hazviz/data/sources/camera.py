@@ -1,0 +1,150 @@
+"""Camera models of recorded sources: distortion, undistortion and depth-to-colour registration.
+
+Pure functions on arrays; the readers call them once per frame. Conventions are the repo's:
+OpenCV camera frame (x right, y down, z forward), pixel (0, 0) the centre of the top-left pixel,
+depth in metres with 0 for "no measurement".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+# Distortion models with OpenCV's radial-tangential (Brown-Conrady) coefficient order
+# k1, k2, p1, p2[, k3[, k4, k5, k6]]: ROS's names and librealsense's (rs2_distortion_to_string).
+BROWN_CONRADY = {"plumb_bob", "rational_polynomial", "brown conrady", "modified brown conrady"}
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """One camera's intrinsics as a recording stores them.
+
+    Attributes:
+        width, height: image size in pixels.
+        K: (3, 3) float64 pinhole matrix.
+        D: (N,) float64 distortion coefficients (empty or all zero: none).
+        model: the distortion model's name as recorded ("plumb_bob", "Brown Conrady", ...).
+    """
+
+    width: int
+    height: int
+    K: np.ndarray
+    D: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    model: str = ""
+
+    @property
+    def distorted(self) -> bool:
+        return bool(np.any(np.asarray(self.D) != 0))
+
+    def describe(self) -> str:
+        """``plumb_bob D=[...]`` or ``none``."""
+        if not self.distorted:
+            return "none"
+        return f"{self.model or 'unnamed model'} D=[{', '.join(f'{v:.4g}' for v in self.D)}]"
+
+
+def undistortion_supported(camera: CameraModel) -> bool:
+    """Whether :class:`Undistorter` can remove ``camera``'s distortion."""
+    return not camera.distorted or camera.model.strip().lower() in BROWN_CONRADY or camera.model.strip().lower() == "equidistant"
+
+
+class Undistorter:
+    """Remaps images of a distorted camera to the ideal pinhole camera with the same K.
+
+    The maps are built once; colour is resampled bilinearly, depth by nearest neighbour so no
+    depth is ever interpolated across an edge into a value no surface has.
+    """
+
+    def __init__(self, camera: CameraModel):
+        size = (camera.width, camera.height)
+        K, D = np.asarray(camera.K, np.float64), np.asarray(camera.D, np.float64)
+        if camera.model.strip().lower() == "equidistant":
+            self.map_x, self.map_y = cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), K, size, cv2.CV_32FC1)
+        else:
+            self.map_x, self.map_y = cv2.initUndistortRectifyMap(K, D, None, K, size, cv2.CV_32FC1)
+
+    def color(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 -> (H, W, 3) uint8, bilinear."""
+        return cv2.remap(rgb, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def depth(self, depth: np.ndarray) -> np.ndarray:
+        """(H, W) float32 metres -> (H, W) float32 metres, nearest neighbour (0 outside)."""
+        return cv2.remap(depth, self.map_x, self.map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """(3, 3) float64 rotation of the unit quaternion (x, y, z, w) (normalised first)."""
+    q = np.array([x, y, z, w], np.float64)
+    n = np.linalg.norm(q)
+    if n == 0:
+        raise ValueError("zero quaternion")
+    x, y, z, w = q / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(4, 4) float64 transform with rotation ``R`` (3, 3) and translation ``t`` (3,)."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, np.asarray(t, np.float64).reshape(3)
+    return T
+
+
+def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, T_color_depth: np.ndarray,
+                   color_size: tuple[int, int]) -> np.ndarray:
+    """Depth of the depth camera re-rendered in the colour camera, as librealsense's ``align`` does.
+
+    Every valid depth pixel's footprint (its corners at +-0.5 px) is back-projected at its depth,
+    moved into the colour camera, projected, and the covered colour pixels get the point's depth;
+    where several land on one pixel the nearest wins (a z-buffer, so a foreground edge is never
+    overwritten by what lies behind it). Unlike librealsense, the value written is the point's z
+    in the *colour* camera, not its z in the depth camera: with a baseline that has a z component
+    or any rotation the two differ, and the colour camera's z is what back-projection needs.
+
+    Args:
+        depth: (h, w) float32 metres in the depth camera, 0 = none.
+        K_depth: (3, 3) depth intrinsics; K_color: (3, 3) colour intrinsics.
+        T_color_depth: (4, 4) transform of depth-camera points into the colour camera.
+        color_size: (W, H) of the colour image.
+    Returns:
+        (H, W) float32 metres, 0 where no depth pixel lands.
+    """
+    W, H = color_size
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    inv = np.linalg.inv(K_depth)
+    R, t = T_color_depth[:3, :3], T_color_depth[:3, 3]
+
+    def to_color(du: float, dv: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rays = np.stack([u + du, v + dv, np.ones_like(z)], axis=1) @ inv.T
+        X = rays * z[:, None] @ R.T + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = X @ K_color.T
+            return p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], X[:, 2]
+
+    x0, y0, _ = to_color(-0.5, -0.5)
+    x1, y1, _ = to_color(0.5, 0.5)
+    _, _, zc = to_color(0.0, 0.0)
+    ok = (zc > 0) & np.isfinite(x0) & np.isfinite(x1) & np.isfinite(y0) & np.isfinite(y1)
+    lo_x, hi_x = np.rint(np.minimum(x0, x1)[ok]), np.rint(np.maximum(x0, x1)[ok])
+    lo_y, hi_y = np.rint(np.minimum(y0, y1)[ok]), np.rint(np.maximum(y0, y1)[ok])
+    zc = zc[ok]
+    # Clip the footprints to the image; a footprint wholly outside is dropped.
+    lo_x, lo_y = np.maximum(lo_x, 0), np.maximum(lo_y, 0)
+    hi_x, hi_y = np.minimum(hi_x, W - 1), np.minimum(hi_y, H - 1)
+    keep = (lo_x <= hi_x) & (lo_y <= hi_y)
+    lo_x, hi_x, lo_y, hi_y = (a[keep].astype(np.int64) for a in (lo_x, hi_x, lo_y, hi_y))
+    zc = zc[keep].astype(np.float32)
+    out = np.full(H * W, np.inf, np.float32)
+    span_x, span_y = hi_x - lo_x, hi_y - lo_y
+    # Footprints are a few pixels wide (depth and colour resolutions differ by small factors);
+    # a loop over offsets inside the largest one keeps every step vectorised.
+    for oy in range(int(span_y.max(initial=-1)) + 1):
+        for ox in range(int(span_x.max(initial=-1)) + 1):
+            m = (span_x >= ox) & (span_y >= oy)
+            np.minimum.at(out, (lo_y[m] + oy) * W + lo_x[m] + ox, zc[m])
+    out[~np.isfinite(out)] = 0
+    return out.reshape(H, W)
