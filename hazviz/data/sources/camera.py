@@ -14,6 +14,10 @@ import numpy as np
 
 # Distortion models with OpenCV's radial-tangential (Brown-Conrady) coefficient order
 # k1, k2, p1, p2[, k3[, k4, k5, k6]]: ROS's names and librealsense's (rs2_distortion_to_string).
+# Adjacent footprints meet only approximately (each is projected at its own depth), so an exact
+# tiling leaves hairline gaps that miss a pixel centre now and then (1 % of a slanted board);
+# this much slack closes them without librealsense's full-pixel dilation.
+FOOTPRINT_SLACK_PX = 0.05
 BROWN_CONRADY = {"plumb_bob", "rational_polynomial", "brown conrady", "modified brown conrady"}
 
 
@@ -100,9 +104,12 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
     Every valid depth pixel's footprint (its corners at +-0.5 px) is back-projected at its depth,
     moved into the colour camera, projected, and the covered colour pixels get the point's depth;
     where several land on one pixel the nearest wins (a z-buffer, so a foreground edge is never
-    overwritten by what lies behind it). Unlike librealsense, the value written is the point's z
-    in the *colour* camera, not its z in the depth camera: with a baseline that has a z component
-    or any rotation the two differ, and the colour camera's z is what back-projection needs.
+    overwritten by what lies behind it). Two deliberate differences from librealsense: the value
+    written is the point's z in the *colour* camera, not in the depth camera (they differ with
+    any rotation or a baseline along z, and back-projection needs the colour camera's); and a
+    footprint covers the colour pixels whose centres lie inside it, where librealsense rounds
+    both corners and so paints one pixel more along each axis (a one-pixel dilation of every
+    foreground edge, down and right).
 
     Args:
         depth: (h, w) float32 metres in the depth camera, 0 = none.
@@ -127,11 +134,15 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
 
     x0, y0, _ = to_color(-0.5, -0.5)
     x1, y1, _ = to_color(0.5, 0.5)
-    _, _, zc = to_color(0.0, 0.0)
-    ok = (zc > 0) & np.isfinite(x0) & np.isfinite(x1) & np.isfinite(y0) & np.isfinite(y1)
-    lo_x, hi_x = np.rint(np.minimum(x0, x1)[ok]), np.rint(np.maximum(x0, x1)[ok])
-    lo_y, hi_y = np.rint(np.minimum(y0, y1)[ok]), np.rint(np.maximum(y0, y1)[ok])
-    zc = zc[ok]
+    xc, yc, zc = to_color(0.0, 0.0)
+    ok = (zc > 0) & np.isfinite(x0 + x1 + y0 + y1 + xc + yc)
+    x0, x1, y0, y1, xc, yc, zc = (a[ok] for a in (x0, x1, y0, y1, xc, yc, zc))
+    # The colour pixels whose centres the footprint [x0, x1) x [y0, y1) covers (plus the slack),
+    # and at least the one under its centre (a footprint smaller than a pixel may cover none).
+    cx, cy = np.rint(xc), np.rint(yc)
+    e = FOOTPRINT_SLACK_PX
+    lo_x, hi_x = np.minimum(np.ceil(np.minimum(x0, x1) - e), cx), np.maximum(np.ceil(np.maximum(x0, x1) + e) - 1, cx)
+    lo_y, hi_y = np.minimum(np.ceil(np.minimum(y0, y1) - e), cy), np.maximum(np.ceil(np.maximum(y0, y1) + e) - 1, cy)
     # Clip the footprints to the image; a footprint wholly outside is dropped.
     lo_x, lo_y = np.maximum(lo_x, 0), np.maximum(lo_y, 0)
     hi_x, hi_y = np.minimum(hi_x, W - 1), np.minimum(hi_y, H - 1)

@@ -64,7 +64,7 @@ def decode_depth(msg: Any, msgtype: str, where: str, depth_unit: float = 0.001) 
         return _decode_compressed_depth(msg, where, depth_unit)
     enc = str(msg.encoding)
     if enc.lower() in ("16uc1", "mono16"):
-        return _pixels(msg, where, 1, np.uint16).astype(np.float32) * np.float32(depth_unit)
+        return _pixels(msg, where, 1, np.uint16).astype(np.float32) / np.float32(1.0 / depth_unit)
     if enc.lower() == "32fc1":
         d = _pixels(msg, where, 1, np.float32).astype(np.float32)
         return np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
@@ -89,8 +89,8 @@ def _decode_compressed_depth(msg: Any, where: str, depth_unit: float) -> np.ndar
             with np.errstate(divide="ignore"):
                 z = np.float32(quant_a) / (q - np.float32(quant_b))
             return np.where(img > 0, z, 0).astype(np.float32)
-        return img.astype(np.float32) * np.float32(depth_unit)
+        return img.astype(np.float32) / np.float32(1.0 / depth_unit)
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is not None and img.dtype == np.uint16 and img.ndim == 2:
-        return img.astype(np.float32) * np.float32(depth_unit)
+        return img.astype(np.float32) / np.float32(1.0 / depth_unit)
     raise DatasetError(f"{where}: compressed depth format {fmt!r} is not supported (a 16-bit png or compressedDepth png)")

@@ -1,0 +1,374 @@
+"""Frame sources: ROS 1 and ROS 2 bags, RealSense .bag files, TUM sequences, against the same frames
+in the folder layout; their bad input; the live camera's no-camera path and ring buffer.
+
+Every recording is written here, from frames rendered here, with rosbags' own writers.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+import bags
+import scenes
+from hazviz.cli import main as cli_main
+from hazviz.data.dataset import Dataset, DatasetError, Intrinsics, write_intrinsics
+from hazviz.data.sources import open_source
+from hazviz.data.sources.association import associate
+from hazviz.data.sources.camera import CameraModel, Undistorter, quaternion_matrix, register_depth, rigid
+from hazviz.data.sources.live import LiveSource
+from hazviz.data.sources.realsense_bag import RealSenseBagSource
+from hazviz.data.sources.tum import TUM_PRESETS, TumSource
+from hazviz.geometry.cloud import backproject
+from hazviz.geometry.planes import find_planes
+from hazviz.params import Params
+
+SIZE = (320, 240)
+K = scenes.intrinsics(*SIZE, f=300.0)
+YAWS = (-30, -10, 15, 35)
+DEPTH_OFFSETS_NS = (5_000_000, 9_000_000, 15_000_000, 7_000_000)  # 5-15 ms, as real streams drift
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return bags.render_frames(len(YAWS), K, SIZE, YAWS)
+
+
+@pytest.fixture(scope="module")
+def folder(frames, tmp_path_factory):
+    return Dataset(scenes.write_dataset(tmp_path_factory.mktemp("folder") / "ds", frames, K))
+
+
+def planes_of(frame):
+    p = Params()
+    return find_planes(backproject(frame.depth, frame.K, frame.rgb, p.cloud), p.planes).planes
+
+
+def assert_same_planes(frame, reference):
+    """The pipeline finds the same planes: normals within 0.5 deg, distances within 5 mm."""
+    ours, theirs = planes_of(frame), planes_of(reference)
+    assert len(theirs) >= 2 and len(ours) == len(theirs)
+    for p in theirs:
+        # Board and wall can be parallel: pair by normal and distance together.
+        angle = [np.degrees(np.arccos(np.clip(float(p.normal @ q.normal), -1, 1))) for q in ours]
+        gap = [abs(q.offset - p.offset) for q in ours]
+        k = int(np.argmin(np.asarray(angle) + 100 * np.asarray(gap)))
+        assert angle[k] < 0.5 and gap[k] < 0.005, (p.normal, p.offset, ours[k].normal, ours[k].offset)
+
+
+def assert_matches_folder(source, folder, color_exact=True):
+    assert len(source) == len(folder)
+    assert (source.intrinsics.width, source.intrinsics.height) == (folder.intrinsics.width, folder.intrinsics.height)
+    assert np.allclose(source.intrinsics.K, folder.intrinsics.K)
+    for i in range(len(folder)):
+        ours, ref = source[i], folder[i]
+        assert np.array_equal(ours.depth, ref.depth)  # both millimetre-quantised, registered already
+        if color_exact:
+            assert np.array_equal(ours.rgb, ref.rgb)
+        else:  # jpeg
+            assert np.abs(ours.rgb.astype(int) - ref.rgb).mean() < 3
+    for i in (0, len(folder) - 1):
+        assert_same_planes(source[i], folder[i])
+
+
+def test_ros1_bag_reads_like_the_folder_layout(frames, folder, tmp_path):
+    path = bags.write_rgbd_bag(tmp_path / "rec.bag", "ros1", frames, K, depth_offsets_ns=DEPTH_OFFSETS_NS)
+    source = open_source(path)
+    assert source.kind == "ros1 bag" and source.color_topic == bags.COLOR and source.depth_topic == bags.DEPTH
+    assert_matches_folder(source, folder)
+    # Random access in any order gives the same frame as in order.
+    assert np.array_equal(source[2].depth, source[-2].depth) and source[3].stem == source.stems[3]
+    assert source.stems[1] == "1700000000.033333333"
+
+
+def test_ros2_sqlite3_bag_with_bgr8_colour_and_32fc1_depth(frames, folder, tmp_path):
+    path = bags.write_rgbd_bag(tmp_path / "rec_sqlite", "sqlite3", frames, K, color_encoding="bgr8",
+                               depth_encoding="32FC1", depth_offsets_ns=DEPTH_OFFSETS_NS)
+    source = open_source(path)
+    assert source.kind == "ros2 bag"
+    # 32FC1 carries metres unquantised; the folder holds millimetres.
+    assert len(source) == len(folder) and np.allclose(source.intrinsics.K, folder.intrinsics.K)
+    for i in range(len(folder)):
+        assert np.array_equal(source[i].rgb, folder[i].rgb)
+        assert np.abs(source[i].depth - folder[i].depth).max() <= 0.0005 + 1e-6
+    assert_same_planes(source[1], folder[1])
+
+
+def test_ros2_mcap_bag_with_compressed_colour(frames, folder, tmp_path):
+    path = bags.write_rgbd_bag(tmp_path / "rec_mcap", "mcap", frames, K, compressed="jpeg",
+                               depth_offsets_ns=DEPTH_OFFSETS_NS)
+    source = open_source(path)
+    assert source.bag.msgtype(source.color_topic) == "sensor_msgs/msg/CompressedImage"
+    assert_matches_folder(source, folder, color_exact=False)
+
+
+@pytest.mark.parametrize("encoding", ["rgba8", "bgra8", "mono8"])
+def test_colour_encodings(frames, tmp_path, encoding):
+    source = open_source(bags.write_rgbd_bag(tmp_path / "rec.bag", "ros1", frames[:1], K, color_encoding=encoding))
+    rgb = frames[0][0]
+    expect = cv2.cvtColor(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB) if encoding == "mono8" else rgb
+    assert np.array_equal(source[0].rgb, expect)
+
+
+def test_png_colour_and_compressed_depth(frames, folder, tmp_path):
+    path = bags.write_rgbd_bag(tmp_path / "rec.bag", "ros1", frames, K, compressed="png", depth_encoding="compressedDepth")
+    assert_matches_folder(open_source(path), folder)
+
+
+def test_topic_overrides_and_ambiguity(frames, tmp_path):
+    msgs = bags.rgbd_messages(frames[:2], K, False)
+    # A second colour camera: the choice is ambiguous until the user names one.
+    msgs += [("/cam2/color/image_raw", *m[1:]) for m in msgs if m[0] == bags.COLOR]
+    path = bags.write_bag(tmp_path / "two.bag", "ros1", msgs)
+    with pytest.raises(DatasetError) as err:
+        open_source(path)
+    assert str(path) in str(err.value) and bags.COLOR in str(err.value) and "/cam2/color/image_raw" in str(err.value)
+    assert "--color-topic" in str(err.value)
+    source = open_source(path, color_topic="/cam2/color/image_raw")
+    assert source.color_topic == "/cam2/color/image_raw" and len(source) == 2
+    with pytest.raises(DatasetError, match="--depth-topic /nope is not an image topic"):
+        open_source(path, color_topic=bags.COLOR, depth_topic="/nope")
+
+
+def test_raw_colour_beats_its_compressed_twin(frames, tmp_path):
+    msgs = bags.rgbd_messages(frames[:2], K, False)
+    ts = bags.typestore(False)
+    msgs += [(bags.COLOR + "/compressed", "sensor_msgs/msg/CompressedImage", m[2], bags.compressed_image(ts, m[2], frames[0][0]))
+             for m in msgs if m[0] == bags.COLOR]
+    source = open_source(bags.write_bag(tmp_path / "twins.bag", "ros1", msgs))
+    assert source.color_topic == bags.COLOR
+
+
+def test_distorted_camera_info_is_undistorted_and_said(frames, tmp_path, capsys):
+    D = (0.08, -0.05, 0.001, -0.0005, 0.0)
+    path = bags.write_rgbd_bag(tmp_path / "dist.bag", "ros1", frames[:2], K, D=D)
+    source = open_source(path)
+    und = Undistorter(CameraModel(*SIZE, K, np.asarray(D), "plumb_bob"))
+    assert np.array_equal(source[0].rgb, und.color(frames[0][0]))
+    depth_mm = np.round(frames[0][1] * 1000).astype(np.uint16).astype(np.float32) / np.float32(1000)
+    assert np.array_equal(source[0].depth, und.depth(depth_mm))
+    assert not np.array_equal(source[0].rgb, frames[0][0])
+    assert cli_main(["info", str(path)]) == 0
+    assert "plumb_bob D=[0.08, -0.05" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------- RealSense bag
+def unaligned_recording(tmp_path, n=2):
+    """A RealSense-layout bag whose depth camera differs from colour in size, intrinsics and pose."""
+    K_d = np.array([[230.0, 0, 127.3], [0, 231.0, 95.8], [0, 0, 1]])
+    T_depth_color = rigid(quaternion_matrix(0.01, -0.02, 0.005, 1.0), [-0.05, 0.004, 0.006])
+    color, depth, exact = [], [], []
+    for yaw in YAWS[:n]:
+        planes = bags.board_scene(yaw)
+        rgb, d_color, label = scenes.render(planes, K, SIZE)
+        _, d_depth, _ = scenes.render(bags.planes_in(planes, T_depth_color), K_d, (256, 192))
+        color.append(rgb), depth.append(d_depth), exact.append((rgb, d_color, label))
+    path = bags.write_realsense_bag(tmp_path / "d435.bag", color, depth, K, K_d, T_depth_color,
+                                    depth_offsets_ns=DEPTH_OFFSETS_NS)
+    return path, exact, K_d, T_depth_color
+
+
+def within_one_pixel(registered, exact, mask, slack=0.0011):
+    """Share of ``mask`` pixels whose registered depth lies within the exact depths of their 3x3
+    neighbourhood (plus the millimetre quantisation): registration within 1 px."""
+    lo = cv2.erode(exact, np.ones((3, 3), np.uint8))
+    hi = cv2.dilate(exact, np.ones((3, 3), np.uint8))
+    ok = (registered >= lo - slack) & (registered <= hi + slack)
+    return float(ok[mask].mean())
+
+
+def test_realsense_bag_registers_unaligned_depth(tmp_path):
+    path, exact, K_d, T_dc = unaligned_recording(tmp_path)
+    source = open_source(path)
+    assert isinstance(source, RealSenseBagSource) and len(source) == 2
+    assert np.allclose(source.intrinsics.K, K) and np.allclose(source.depth_camera.K, K_d)
+    assert np.allclose(source.T_color_depth, np.linalg.inv(T_dc), atol=1e-6)
+    folder = Dataset(scenes.write_dataset(tmp_path / "exact", [(rgb, d) for rgb, d, _ in exact], K))
+    for i, (rgb, d_exact, label) in enumerate(exact):
+        f = source[i]
+        assert np.array_equal(f.rgb, rgb)
+        board = cv2.erode((label == 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        assert board.sum() > 1000 and (f.depth[board] > 0).all()
+        assert within_one_pixel(f.depth, d_exact, board) > 0.99
+        assert_same_planes(f, folder[i])
+
+
+def test_registration_of_an_identity_extrinsic_is_the_input():
+    depth = np.full((48, 64), 1.25, np.float32)
+    depth[10:20, 30:40] = 0.8
+    Kd = scenes.intrinsics(64, 48, f=60.0)
+    out = register_depth(depth, Kd, Kd, np.eye(4), (64, 48))
+    assert np.array_equal(out, depth)
+
+
+def test_realsense_bag_file_version_3_depth_units(tmp_path):
+    K_d = K.copy()
+    rgb, d, _ = scenes.render(bags.board_scene(0), K, SIZE)
+    path = bags.write_realsense_bag(tmp_path / "v3.bag", [rgb], [d], K, K_d, np.eye(4), depth_unit=0.0001, file_version=3)
+    source = open_source(path)
+    assert source.depth_unit == pytest.approx(0.0001)
+    ok = d > 0
+    assert np.abs(source[0].depth - d)[ok].max() < 0.0002
+
+
+# ------------------------------------------------------------------------------------ TUM
+def test_tum_sequence_with_offset_stamps(frames, folder, tmp_path):
+    offsets = [o / 1e9 for o in DEPTH_OFFSETS_NS]
+    root = bags.write_tum(tmp_path / "rgbd_dataset_synthetic", frames, depth_offsets_s=offsets, K=K)
+    source = open_source(root)
+    assert isinstance(source, TumSource) and source.association.dropped == 0
+    assert len(source) == len(folder) and np.allclose(source.intrinsics.K, K)
+    for i in range(len(folder)):
+        assert np.array_equal(source[i].rgb, folder[i].rgb)
+        assert np.abs(source[i].depth - folder[i].depth).max() <= 0.0006  # 1/5000 m vs 1/1000 m steps
+    assert_same_planes(source[0], folder[0])
+    assert_same_planes(source[3], folder[3])
+
+
+def test_tum_presets_and_intrinsics_file(frames, tmp_path):
+    root = bags.write_tum(tmp_path / "rgbd_dataset_freiburg3_walking", frames[:1])
+    fr3 = open_source(root)
+    assert fr3.intrinsics_from.startswith("preset fr3") and fr3.intrinsics.K[0, 0] == TUM_PRESETS["fr3"][0][0]
+    assert not fr3.camera.distorted
+    fr1 = open_source(root, intrinsics="fr1")
+    assert fr1.camera.distorted and "undistorted" in "\n".join(fr1.describe())
+    write_intrinsics(tmp_path / "cam.json", *SIZE, K, 5000.0)
+    assert np.allclose(open_source(root, intrinsics=str(tmp_path / "cam.json")).intrinsics.K, K)
+    plain = bags.write_tum(tmp_path / "plain", frames[:1])
+    with pytest.raises(DatasetError, match="--intrinsics"):
+        open_source(plain)
+
+
+# --------------------------------------------------------------------- timestamp pairing
+def test_association_is_one_to_one_nearest_within_tolerance():
+    color = np.array([0.0, 0.033, 0.066, 0.100, 0.133])
+    depth = np.array([0.004, 0.031, 0.090, 0.099, 0.5])
+    a = associate(color, depth, 0.02)
+    assert a.color.tolist() == [0, 1, 3] and a.depth.tolist() == [0, 1, 3]  # 0.066 -> 0.090 is 24 ms
+    assert a.dropped == 2
+    # 0.090 is taken by nobody closer than 0.066 once the tolerance allows it.
+    b = associate(color, depth, 0.03)
+    assert b.color.tolist() == [0, 1, 2, 3] and b.depth.tolist() == [0, 1, 2, 3]
+
+
+def test_info_reports_frames_the_tolerance_dropped(frames, tmp_path, capsys):
+    offsets = (5_000_000, 25_000_000, 0, 12_000_000)  # one depth 25 ms late: its colour frame goes
+    path = bags.write_rgbd_bag(tmp_path / "late.bag", "ros1", frames, K, depth_offsets_ns=offsets)
+    assert len(open_source(path)) == 3
+    assert cli_main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "3 of 4 colour frames paired" in out and "(1 dropped;" in out
+    assert len(open_source(path, tolerance_s=0.04)) == 4
+
+
+# ------------------------------------------------------------------------------ bad input
+def info_error(capsys, *argv) -> str:
+    assert cli_main(["info", *map(str, argv)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+def test_bag_without_an_image_topic(tmp_path, capsys):
+    ts = bags.typestore(False)
+    path = bags.write_bag(tmp_path / "info_only.bag", "ros1",
+                          [(bags.INFO, "sensor_msgs/msg/CameraInfo", 1, bags.camera_info(ts, 1, K, SIZE))])
+    err = info_error(capsys, path)
+    assert str(path) in err and "no image topic" in err and bags.INFO in err
+
+
+def test_unsupported_depth_encoding(frames, tmp_path, capsys):
+    path = bags.write_rgbd_bag(tmp_path / "f64.bag", "ros1", frames[:1], K, depth_encoding="64FC1")
+    err = info_error(capsys, path)
+    assert str(path) in err and "depth encoding '64FC1' is not supported" in err
+
+
+def test_camera_info_missing(frames, tmp_path, capsys):
+    path = bags.write_rgbd_bag(tmp_path / "noinfo.bag", "ros1", frames[:1], K, with_info=False)
+    err = info_error(capsys, path)
+    assert str(path) in err and "no sensor_msgs/CameraInfo" in err and "--intrinsics" in err
+    write_intrinsics(tmp_path / "cam.json", *SIZE, K)
+    assert len(open_source(path, intrinsics=str(tmp_path / "cam.json"))) == 1
+
+
+def test_colour_and_depth_never_within_tolerance(frames, tmp_path, capsys):
+    path = bags.write_rgbd_bag(tmp_path / "apart.bag", "ros1", frames[:1], K, depth_offsets_ns=(25_000_000,))
+    err = info_error(capsys, path)
+    assert str(path) in err and "never come within 20 ms" in err and "closest 25.0 ms" in err
+
+
+def test_truncated_bags(frames, tmp_path, capsys):
+    for storage, name in (("ros1", "cut.bag"), ("mcap", "cut_mcap")):
+        path = bags.write_rgbd_bag(tmp_path / name, storage, frames, K)
+        data = next(path.glob("*.mcap")) if path.is_dir() else path
+        data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+        err = info_error(capsys, path)
+        assert str(path) in err and "reindex" in err
+
+
+def test_realsense_bag_without_depth_stream(tmp_path, capsys):
+    rgb, d, _ = scenes.render(bags.board_scene(0), K, SIZE)
+    path = bags.write_realsense_bag(tmp_path / "rs.bag", [rgb], [d], K, K, np.eye(4))
+    # Drop the depth stream by rewriting the bag without it.
+    from rosbags.rosbag1 import Reader
+
+    with Reader(path) as r:
+        ts = bags.typestore(False)
+        msgs = [(c.topic, c.msgtype, t, ts.deserialize_ros1(raw, c.msgtype)) for c, t, raw in r.messages()
+                if "Depth_0/image" not in c.topic]
+    bad = bags.write_bag(tmp_path / "nodepth.bag", "ros1", msgs)
+    err = info_error(capsys, bad)
+    assert str(bad) in err and "without a Depth stream" in err
+
+
+# ---------------------------------------------------------------------------- ground truth
+def test_bag_sidecar_annotations_name_colour_stamps(frames, tmp_path, capsys):
+    path = bags.write_rgbd_bag(tmp_path / "gt.bag", "ros1", frames[:2], K)
+    stem = open_source(path).stems[1]
+    coco = {"images": [{"id": 7, "file_name": f"{stem}.png", "width": SIZE[0], "height": SIZE[1], "angle_deg": 45}],
+            "annotations": [{"id": 1, "image_id": 7, "category_id": 2, "bbox": [10, 20, 30, 40], "area": 1200, "iscrowd": 0}]}
+    (tmp_path / "gt.annotations.json").write_text(json.dumps(coco), encoding="utf-8")
+    source = open_source(path)
+    assert source.image_id(1) == 7 and source.image_id(0) is None and source.image_meta(1) == {"angle_deg": 45}
+    assert np.allclose(source[1].gt_boxes, [[10, 20, 40, 60]]) and source[1].gt_classes.tolist() == [2]
+    assert cli_main(["info", str(path)]) == 0
+    assert "1 boxes on 1 of 1 images" in capsys.readouterr().out
+    coco["images"][0]["file_name"] = "1.5.png"
+    (tmp_path / "gt.annotations.json").write_text(json.dumps(coco), encoding="utf-8")
+    err = info_error(capsys, path)
+    assert "gt.annotations.json" in err and "'1.5.png'" in err
+
+
+# ------------------------------------------------------------------------------ live camera
+def test_live_camera_without_pyrealsense2_is_one_line(capsys):
+    try:
+        import pyrealsense2  # noqa: F401
+    except ImportError:
+        err = info_error(capsys, "--source", "realsense")
+        assert "pyrealsense2 is not installed" in err and "hazviz[realsense]" in err
+    else:
+        err = info_error(capsys, "--source", "realsense")  # no camera on a test machine
+        assert "no RealSense camera found" in err
+
+
+def test_live_ring_buffer_keeps_the_last_frames():
+    rgb, depth, _ = scenes.render(bags.board_scene(0), K, SIZE)
+    grabbed = []
+
+    def grab():
+        grabbed.append(len(grabbed))
+        return np.full_like(rgb, len(grabbed)), depth
+
+    intr = Intrinsics(SIZE[0], SIZE[1], K, 1000.0)
+    live = LiveSource(intr, grab, keep=3)
+    assert len(live) == 1
+    for i in range(5):
+        assert live[i].rgb[0, 0, 0] == i + 1  # the next index captures
+    assert len(grabbed) == 5 and len(live) == 6
+    assert live[3].rgb[0, 0, 0] == 4 and live[-2].index == 4 and len(grabbed) == 5  # stepping back reads the buffer
+    with pytest.raises(IndexError, match="keeps the last 3 frames"):
+        live[1]
+    assert live.stems == ["000002", "000003", "000004"]
