@@ -372,3 +372,37 @@ def test_live_ring_buffer_keeps_the_last_frames():
     with pytest.raises(IndexError, match="keeps the last 3 frames"):
         live[1]
     assert live.stems == ["000002", "000003", "000004"]
+
+
+# ------------------------------------------------------------------------------ hazviz import
+def test_import_writes_the_folder_layout_and_refuses_a_non_empty_out(frames, folder, tmp_path, capsys):
+    path = bags.write_rgbd_bag(tmp_path / "rec.bag", "ros1", frames, K, depth_offsets_ns=DEPTH_OFFSETS_NS)
+    stems = open_source(path).stems
+    coco = {"images": [{"id": 3, "file_name": f"{stems[2]}.png", "width": SIZE[0], "height": SIZE[1], "angle_deg": 15}],
+            "annotations": [{"id": 1, "image_id": 3, "category_id": 5, "bbox": [1, 2, 3, 4], "area": 12, "iscrowd": 0}]}
+    (tmp_path / "rec.annotations.json").write_text(json.dumps(coco), encoding="utf-8")
+    out = tmp_path / "imported"
+    assert cli_main(["import", str(path), str(out), "--no-progress"]) == 0
+    assert "4 frames" in capsys.readouterr().out
+    ds = Dataset(out)
+    assert len(ds) == len(folder) and np.allclose(ds.intrinsics.K, K)
+    for i in range(len(folder)):
+        assert np.array_equal(ds[i].rgb, folder[i].rgb) and np.array_equal(ds[i].depth, folder[i].depth)
+    assert ds.image_id(2) == 3 and ds.image_meta(2) == {"angle_deg": 15} and ds[2].gt_classes.tolist() == [5]
+    assert (out / "source_frames.csv").read_text().splitlines()[3] == f"000002,{stems[2]}"
+    # A second import into the now non-empty folder is refused, and nothing in it changes.
+    before = sorted(p.name for p in out.rglob("*"))
+    assert cli_main(["import", str(path), str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"{out}: not empty; pass --force to replace it") and len(err.splitlines()) == 1
+    assert sorted(p.name for p in out.rglob("*")) == before
+    (out / "stray.txt").write_text("x")
+    assert cli_main(["import", str(path), str(out), "--force", "--no-progress"]) == 0
+    assert not (out / "stray.txt").exists() and len(Dataset(out)) == 4
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".imported")]  # no temporary folder left
+
+
+def test_import_of_a_bad_source_leaves_out_untouched(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli_main(["import", str(tmp_path / "missing.bag"), str(out)]) == 2
+    assert "missing.bag: no such file" in capsys.readouterr().err and not out.exists()

@@ -26,7 +26,10 @@ from hazviz.data.sources.camera import CameraModel
 from hazviz.data.sources.encodings import COMPRESSED, IMAGE, IMAGE_TYPES, decode_color, decode_depth
 
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-REINDEX_HINT = "truncated or damaged? `rosbag reindex` (ROS 1) or `ros2 bag reindex` (ROS 2) repairs an unfinished recording"
+
+
+def reindex_hint(ros2: bool) -> str:
+    return f"truncated or damaged? `{'ros2 bag reindex' if ros2 else 'rosbag reindex'}` repairs an unfinished recording"
 
 
 def is_ros2_bag(path: Path) -> bool:
@@ -51,7 +54,7 @@ class BagIndex:
         except DatasetError:
             raise
         except Exception as exc:  # rosbags raises ReaderError, but a cut file can fail anywhere in parsing
-            raise DatasetError(f"{path}: cannot read the bag ({_reason(exc)}); {REINDEX_HINT}") from None
+            raise DatasetError(f"{path}: cannot read the bag ({_reason(exc)}); {reindex_hint(self.ros2)}") from None
         self.typestore = get_typestore(Stores.ROS2_HUMBLE if self.ros2 else Stores.ROS1_NOETIC)
         self.connections: dict[str, list[Any]] = {}
         for c in self.reader.connections:
@@ -72,7 +75,7 @@ class BagIndex:
             except DatasetError:
                 raise
             except Exception as exc:
-                raise DatasetError(f"{self.path}: cannot read the index of {topic} ({_reason(exc)}); {REINDEX_HINT}") from None
+                raise DatasetError(f"{self.path}: cannot read the index of {topic} ({_reason(exc)}); {reindex_hint(self.ros2)}") from None
         return self._stamps[topic]
 
     def _index(self, topic: str) -> list[int]:
@@ -101,8 +104,8 @@ class BagIndex:
         except DatasetError:
             raise
         except Exception as exc:
-            raise DatasetError(f"{self.path}: cannot read {topic} at {stamp_stem(int(stamp))} ({_reason(exc)}); {REINDEX_HINT}") from None
-        raise DatasetError(f"{self.path}: no message on {topic} at {stamp_stem(int(stamp))}; {REINDEX_HINT}")
+            raise DatasetError(f"{self.path}: cannot read {topic} at {stamp_stem(int(stamp))} ({_reason(exc)}); {reindex_hint(self.ros2)}") from None
+        raise DatasetError(f"{self.path}: no message on {topic} at {stamp_stem(int(stamp))}; {reindex_hint(self.ros2)}")
 
     def first(self, topic: str) -> Any:
         stamps = self.stamps(topic)

@@ -1,0 +1,134 @@
+"""``hazviz import SOURCE OUT``: convert any frame source into the dataset folder layout.
+
+For users who want a fixed dataset to annotate or share. Frames are written as they come out
+of the source (registered, undistorted), colour as PNG, depth as 16-bit PNG at the source's
+depth scale, with ``camera_intrinsic.json``; ground truth the source carries becomes
+``annotations.json`` with its file names rewritten; ``source_frames.csv`` maps each written
+stem to the frame it came from (a bag's colour stamp, a TUM file name).
+
+OUT is built in a hidden sibling folder and renamed into place at the end, so an interrupted
+import leaves OUT as it was. A non-empty OUT is refused unless ``--force`` replaces it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hazviz.data.dataset import DatasetError, write_intrinsics
+from hazviz.data.sources import FrameSource
+from hazviz.data.sources.cli import add_source_arguments, source_from_args
+
+UINT16_MAX = 65535
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_source_arguments(parser, required=True)
+    parser.add_argument("out", metavar="OUT", help="dataset folder to write (must be empty or absent)")
+    parser.add_argument("--force", action="store_true", help="replace a non-empty OUT")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    check_out(out, args.force)
+    source = source_from_args(args)
+    try:
+        written, clipped = import_source(source, out, force=args.force, progress=not args.no_progress)
+    finally:
+        source.close()
+    note = f"; {clipped} depth pixels beyond {UINT16_MAX / source.intrinsics.depth_scale:.2f} m written as 0" if clipped else ""
+    print(f"hazviz import: {written} frames of {source.root} -> {out}{note}")
+    return 0
+
+
+def check_out(out: Path, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise DatasetError(f"{out}: not empty; pass --force to replace it")
+
+
+def import_source(source: FrameSource, out: Path, *, frames: range | None = None, force: bool = False,
+                  progress: bool = True) -> tuple[int, int]:
+    """Write ``frames`` (default: all) of ``source`` to ``out`` in the folder layout.
+
+    Returns (frames written, depth pixels set to 0 because the 16-bit PNG cannot hold them).
+    """
+    check_out(out, force)
+    frames = frames if frames is not None else range(len(source))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.importing-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "color").mkdir(parents=True)
+    (tmp / "depth").mkdir()
+    scale = float(source.intrinsics.depth_scale)
+    clipped = 0
+    try:
+        from tqdm import tqdm
+
+        rows = ["stem,source_stem"]
+        stems: dict[str, str] = {}
+        for n, i in enumerate(tqdm(frames, desc="hazviz import", unit="frame", disable=not progress, file=sys.stderr)):
+            frame = source[i]
+            stem = f"{n:06d}"
+            units = np.rint(frame.depth.astype(np.float64) * scale)
+            over = units > UINT16_MAX
+            clipped += int(over.sum())
+            units[over] = 0
+            _write(tmp / "color" / f"{stem}.png", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+            _write(tmp / "depth" / f"{stem}.png", units.astype(np.uint16))
+            stems[frame.stem] = stem
+            rows.append(f"{stem},{frame.stem}")
+        intr = source.intrinsics
+        write_intrinsics(tmp / "camera_intrinsic.json", intr.width, intr.height, intr.K, scale)
+        (tmp / "source_frames.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+        if source.coco is not None:
+            coco = _renamed_ground_truth(source.coco, stems)
+            (tmp / "annotations.json").write_text(json.dumps(coco, indent=1) + "\n", encoding="utf-8")
+        _replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return len(frames), clipped
+
+
+def _write(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise DatasetError(f"{path}: cannot write it")
+
+
+def _renamed_ground_truth(coco: dict[str, Any], stems: dict[str, str]) -> dict[str, Any]:
+    """The COCO dict restricted to the written frames, each image's file_name its new colour file."""
+    images = []
+    for img in coco["images"]:
+        stem = stems.get(Path(str(img["file_name"])).stem)
+        if stem is not None:
+            images.append({**img, "file_name": f"color/{stem}.png"})
+    ids = {int(img["id"]) for img in images}
+    annotations = [a for a in coco.get("annotations", []) if int(a["image_id"]) in ids]
+    return {**coco, "images": images, "annotations": annotations}
+
+
+def _replace(tmp: Path, out: Path) -> None:
+    """Rename the finished ``tmp`` to ``out``; an old ``out`` (``--force``) goes only after that."""
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.replaced-{os.getpid()}"
+        out.rename(old)
+    try:
+        tmp.rename(out)
+    except BaseException:
+        if old is not None:
+            old.rename(out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
