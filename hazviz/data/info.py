@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
-from hazviz.data.sources import FrameSource
-from hazviz.data.sources.cli import add_source_arguments, source_from_args, source_spec
+from hazviz.data.sources import FrameSource, open_source
+from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -31,11 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if source_spec(args) is None and not SAMPLE_DIR.is_dir():
+    spec = source_spec(args)
+    if spec is None and not SAMPLE_DIR.is_dir():
         raise DatasetError(f"{SAMPLE_DIR}: the bundled sample dataset is not there yet; pass a source: hazviz info SOURCE")
     if args.sample < 0:
         raise DatasetError(f"--sample {args.sample}: must be 0 (all frames) or more")
-    source = source_from_args(args)
+    source = open_source(SAMPLE_DIR if spec is None else spec, **source_options(args))
     try:
         print(describe(source, args.sample))
     finally:
