@@ -7,6 +7,7 @@ compare what a source reads back against exactly what went in.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -37,7 +38,9 @@ def render_frames(n: int, K: np.ndarray, size: tuple[int, int], yaws: Iterable[f
     return out
 
 
+@functools.lru_cache(maxsize=None)
 def typestore(ros2: bool):
+    """One typestore per ROS version, so types registered once are known to every writer."""
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
@@ -102,7 +105,7 @@ def camera_info(ts, stamp_ns: int, K: np.ndarray, size: tuple[int, int], D=(0, 0
                                            distortion_model=model, binning_x=0, binning_y=0, roi=roi, **arrays)
 
 
-def write_bag(path: Path, storage: str, messages: list[tuple[str, str, int, Any]], truncate: bool = False) -> Path:
+def write_bag(path: Path, storage: str, messages: list[tuple[str, str, int, Any]]) -> Path:
     """Write (topic, msgtype, record time ns, message) in time order. ``storage``: ros1, sqlite3 or mcap."""
     ros2 = storage != "ros1"
     ts = typestore(ros2)
@@ -155,6 +158,9 @@ def write_rgbd_bag(path: Path, storage: str, frames, K: np.ndarray, **kw: Any) -
 
 
 # ------------------------------------------------------------------------- RealSense layout
+STREAM_INFO_MSG = "uint32 fps\nstring encoding\nbool is_recommended\n"
+
+
 def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
     """(x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0 branch suffices for small rotations)."""
     w = np.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
@@ -162,14 +168,19 @@ def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def write_realsense_bag(path: Path, color_frames: list[np.ndarray], depth_frames: list[np.ndarray], K_color: np.ndarray,
-                        K_depth: np.ndarray, T_depth_color: np.ndarray, *, depth_unit: float = 0.001,
+                        K_depth: np.ndarray, T_color_depth: np.ndarray, *, depth_unit: float = 0.001,
                         depth_offsets_ns=None, file_version: int = 2) -> Path:
     """A ROS 1 bag in librealsense's layout: depth (sensor_0, the extrinsic reference) and colour
-    (sensor_1) with their CameraInfo, StreamInfo-less; ``T_depth_color`` maps colour-camera points
-    into the depth camera (librealsense's stream -> reference extrinsic of the colour stream)."""
+    (sensor_1) with their StreamInfo and CameraInfo. ``T_color_depth`` maps depth-camera points into
+    the colour camera: librealsense's ``tf/<ref>`` of a stream is the transform from the reference
+    stream (here depth) into that stream."""
     ts = typestore(False)
+    if "realsense_msgs/msg/StreamInfo" not in ts.types:
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
     T = ts.types
-    static = 0
+    static = 1  # librealsense's static-information time; ROS 1 times must be > 0
     d_pre, c_pre = "/device_0/sensor_0/Depth_0", "/device_0/sensor_1/Color_0"
     hc, wc = color_frames[0].shape[:2]
     hd, wd = depth_frames[0].shape[:2]
@@ -190,11 +201,15 @@ def write_realsense_bag(path: Path, color_frames: list[np.ndarray], depth_frames
          camera_info(ts, 0, K_depth, (wd, hd), model="Brown Conrady")),
         (f"{c_pre}/info/camera_info", "sensor_msgs/msg/CameraInfo", static,
          camera_info(ts, 0, K_color, (wc, hc), model="Inverse Brown Conrady")),
+        (f"{d_pre}/info", "realsense_msgs/msg/StreamInfo", static,
+         T["realsense_msgs/msg/StreamInfo"](fps=30, encoding="mono16", is_recommended=True)),
+        (f"{c_pre}/info", "realsense_msgs/msg/StreamInfo", static,
+         T["realsense_msgs/msg/StreamInfo"](fps=30, encoding="rgb8", is_recommended=True)),
         (f"{d_pre}/tf/0", "geometry_msgs/msg/Transform", static, tf(np.eye(4))),
-        (f"{c_pre}/tf/0", "geometry_msgs/msg/Transform", static, tf(T_depth_color)),
+        (f"{c_pre}/tf/0", "geometry_msgs/msg/Transform", static, tf(T_color_depth)),
     ]
     if file_version >= 3:
-        msgs.append(("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32", static,
+        msgs.append(("/device_0/sensor_0/option/Depth_Units/value", "std_msgs/msg/Float32", static,
                      T["std_msgs/msg/Float32"](data=depth_unit)))
     else:
         msgs.append(("/device_0/sensor_0/property", "diagnostic_msgs/msg/KeyValue", static,
@@ -239,3 +254,30 @@ def write_tum(root: Path, frames, *, depth_offsets_s=(0.0,), K: np.ndarray | Non
         h, w = frames[0][0].shape[:2]
         write_intrinsics(root / "camera_intrinsic.json", w, h, K, 5000.0)
     return root
+
+
+# ----------------------------------------------------------- the RealSense test rig, one place
+RS_SIZE, RS_DEPTH_SIZE = (320, 240), (256, 192)
+RS_K_COLOR = scenes.intrinsics(*RS_SIZE, f=300.0)
+RS_K_DEPTH = np.array([[230.0, 0, 127.3], [0, 231.0, 95.8], [0, 0, 1]])
+RS_YAWS = (-30.0, 0.0, 30.0)
+
+
+def rs_depth_from_color() -> np.ndarray:
+    """(4, 4) colour-camera points -> depth-camera points: a 50 mm baseline and a 2.6 deg turn."""
+    from hazviz.data.sources.camera import quaternion_matrix, rigid
+
+    return rigid(quaternion_matrix(0.01, -0.02, 0.005, 1.0), [-0.05, 0.004, 0.006])
+
+
+def rs_frames(yaws=RS_YAWS) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per yaw: (colour (H, W, 3), depth-camera depth (h, w) m, exact colour-camera depth (H, W) m,
+    plane label (H, W) of the colour camera: 0 board, 1 wall, 2 floor, -1 none)."""
+    T = rs_depth_from_color()
+    out = []
+    for yaw in yaws:
+        planes = board_scene(yaw)
+        rgb, exact, label = scenes.render(planes, RS_K_COLOR, RS_SIZE)
+        _, depth, _ = scenes.render(planes_in(planes, T), RS_K_DEPTH, RS_DEPTH_SIZE)
+        out.append((rgb, depth, exact, label))
+    return out

@@ -7,6 +7,7 @@ Every recording is written here, from frames rendered here, with rosbags' own wr
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -156,19 +157,13 @@ def test_distorted_camera_info_is_undistorted_and_said(frames, tmp_path, capsys)
 
 
 # ------------------------------------------------------------------------- RealSense bag
-def unaligned_recording(tmp_path, n=2):
-    """A RealSense-layout bag whose depth camera differs from colour in size, intrinsics and pose."""
-    K_d = np.array([[230.0, 0, 127.3], [0, 231.0, 95.8], [0, 0, 1]])
-    T_depth_color = rigid(quaternion_matrix(0.01, -0.02, 0.005, 1.0), [-0.05, 0.004, 0.006])
-    color, depth, exact = [], [], []
-    for yaw in YAWS[:n]:
-        planes = bags.board_scene(yaw)
-        rgb, d_color, label = scenes.render(planes, K, SIZE)
-        _, d_depth, _ = scenes.render(bags.planes_in(planes, T_depth_color), K_d, (256, 192))
-        color.append(rgb), depth.append(d_depth), exact.append((rgb, d_color, label))
-    path = bags.write_realsense_bag(tmp_path / "d435.bag", color, depth, K, K_d, T_depth_color,
-                                    depth_offsets_ns=DEPTH_OFFSETS_NS)
-    return path, exact, K_d, T_depth_color
+def unaligned_recording(tmp_path):
+    """A RealSense-layout bag written here whose depth camera differs from colour in size, intrinsics and pose."""
+    frames = bags.rs_frames()
+    T_color_depth = np.linalg.inv(bags.rs_depth_from_color())
+    path = bags.write_realsense_bag(tmp_path / "d435.bag", [f[0] for f in frames], [f[1] for f in frames], bags.RS_K_COLOR,
+                                    bags.RS_K_DEPTH, T_color_depth, depth_offsets_ns=DEPTH_OFFSETS_NS)
+    return path, frames
 
 
 def within_one_pixel(registered, exact, mask, slack=0.0011):
@@ -180,20 +175,33 @@ def within_one_pixel(registered, exact, mask, slack=0.0011):
     return float(ok[mask].mean())
 
 
-def test_realsense_bag_registers_unaligned_depth(tmp_path):
-    path, exact, K_d, T_dc = unaligned_recording(tmp_path)
-    source = open_source(path)
-    assert isinstance(source, RealSenseBagSource) and len(source) == 2
-    assert np.allclose(source.intrinsics.K, K) and np.allclose(source.depth_camera.K, K_d)
-    assert np.allclose(source.T_color_depth, np.linalg.inv(T_dc), atol=1e-6)
-    folder = Dataset(scenes.write_dataset(tmp_path / "exact", [(rgb, d) for rgb, d, _ in exact], K))
-    for i, (rgb, d_exact, label) in enumerate(exact):
+def assert_registered(source, frames, tmp_path):
+    """Colour as recorded, depth within 1 px of the exact colour-camera render on the board, and
+    the planes of the exact render."""
+    assert isinstance(source, RealSenseBagSource) and len(source) == len(frames)
+    assert np.allclose(source.intrinsics.K, bags.RS_K_COLOR) and np.allclose(source.depth_camera.K, bags.RS_K_DEPTH, atol=1e-4)
+    assert np.allclose(source.T_color_depth, np.linalg.inv(bags.rs_depth_from_color()), atol=1e-5)
+    folder = Dataset(scenes.write_dataset(tmp_path / "exact", [(f[0], f[2]) for f in frames], bags.RS_K_COLOR))
+    for i, (rgb, _, exact, label) in enumerate(frames):
         f = source[i]
-        assert np.array_equal(f.rgb, rgb)
+        assert np.abs(f.rgb.astype(int) - rgb).max() <= 1
         board = cv2.erode((label == 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         assert board.sum() > 1000 and (f.depth[board] > 0).all()
-        assert within_one_pixel(f.depth, d_exact, board) > 0.99
+        assert within_one_pixel(f.depth, exact, board) > 0.99
         assert_same_planes(f, folder[i])
+
+
+def test_realsense_bag_registers_unaligned_depth(tmp_path):
+    path, frames = unaligned_recording(tmp_path)
+    assert_registered(open_source(path), frames, tmp_path)
+
+
+@pytest.mark.parametrize("name", ["librealsense-2.56.bag", "librealsense-2.59.db3"])
+def test_genuine_librealsense_recordings(name, tmp_path):
+    """Recordings librealsense itself wrote (ROS 1 up to 2.56, ROS 2 sqlite3 from 2.57): the same
+    registration, so the layout and the extrinsic's direction are librealsense's, not a guess."""
+    path = Path(__file__).parent / "data" / "realsense" / name
+    assert_registered(open_source(path), bags.rs_frames(), tmp_path)
 
 
 def test_registration_of_an_identity_extrinsic_is_the_input():

@@ -8,7 +8,7 @@
 | folder with ``camera_intrinsic.json`` and ``color/`` | the folder layout (:class:`~hazviz.data.dataset.Dataset`) |
 | folder with ``rgb.txt`` and ``depth.txt`` | a TUM RGB-D sequence (:mod:`.tum`) |
 | folder with ``metadata.yaml``, or a ``.db3``/``.mcap`` file | a ROS 2 bag (:mod:`.bag`) |
-| ``.bag`` file with ``/device_0/...`` topics | a RealSense recording (:mod:`.realsense_bag`) |
+| a bag (either kind) with ``/device_0/.../image/data`` topics | a RealSense recording (:mod:`.realsense_bag`) |
 | any other ``.bag`` file | a ROS 1 bag (:mod:`.bag`) |
 """
 
@@ -54,16 +54,14 @@ def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
         return TumSource(path, **_only(opts, "intrinsics", "tolerance_s", "annotations"))
     from hazviz.data.sources.bag import BagIndex, BagSource, is_ros2_bag
 
-    bag_opts = _only(opts, "color_topic", "depth_topic", "info_topic", "intrinsics", "tolerance_s", "annotations")
-    if is_ros2_bag(path):
-        return BagSource(path, **bag_opts)
-    if path.is_file() and path.suffix == ".bag":
+    if is_ros2_bag(path) or (path.is_file() and path.suffix == ".bag"):
         from hazviz.data.sources.realsense_bag import RealSenseBagSource, is_realsense_bag
 
         index = BagIndex(path)
         if is_realsense_bag(index):
             return RealSenseBagSource(path, bag=index, **_only(opts, "color_topic", "depth_topic", "tolerance_s", "annotations"))
-        return BagSource(path, bag=index, **bag_opts)
+        return BagSource(path, bag=index, **_only(opts, "color_topic", "depth_topic", "info_topic", "intrinsics",
+                                                  "tolerance_s", "annotations"))
     if path.is_dir():
         return Dataset(path)  # its own errors name what a dataset folder lacks
     raise DatasetError(f"{path}: not a source hazviz reads (a dataset folder, a TUM sequence folder, a ROS 1 .bag, "

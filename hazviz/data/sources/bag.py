@@ -15,6 +15,7 @@ from __future__ import annotations
 import re
 import struct
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -116,6 +117,9 @@ class BagIndex:
     def _deserialize(self, raw: bytes, msgtype: str) -> Any:
         if self.ros2:
             return self.typestore.deserialize_cdr(raw, msgtype)
+        if msgtype == IMAGE:
+            # librealsense appends bytes after a standard Image, which rosbags' strict size check refuses.
+            return ros1_image(raw)
         return self.typestore.deserialize_ros1(raw, msgtype)
 
     def close(self) -> None:
@@ -123,6 +127,25 @@ class BagIndex:
             self.reader.close()
         except Exception:
             pass
+
+
+def ros1_image(raw: bytes) -> SimpleNamespace:
+    """A ROS 1 sensor_msgs/Image from its wire bytes; bytes after ``data`` are ignored."""
+    buf = memoryview(raw)
+    seq, sec, nsec, n = struct.unpack_from("<IIII", buf, 0)
+    o = 16 + n
+    frame_id = bytes(buf[16:o]).decode("utf-8", "replace")
+    height, width, n = struct.unpack_from("<III", buf, o)
+    encoding = bytes(buf[o + 12:o + 12 + n]).decode("ascii", "replace")
+    o += 12 + n
+    is_bigendian, step, n = struct.unpack_from("<BII", buf, o)
+    o += 9
+    if o + n > len(raw):
+        raise ValueError(f"Image data of {n} bytes runs past the message's {len(raw)}")
+    stamp = SimpleNamespace(sec=sec, nanosec=nsec)
+    return SimpleNamespace(header=SimpleNamespace(seq=seq, stamp=stamp, frame_id=frame_id), height=height, width=width,
+                           encoding=encoding, is_bigendian=is_bigendian, step=step,
+                           data=np.frombuffer(raw, np.uint8, count=n, offset=o))
 
 
 def _reason(exc: BaseException) -> str:
