@@ -18,6 +18,7 @@ import numpy as np
 # tiling leaves hairline gaps that miss a pixel centre now and then (1 % of a slanted board);
 # this much slack closes them without librealsense's full-pixel dilation.
 FOOTPRINT_SLACK_PX = 0.05
+MAX_FOOTPRINT_PX = 8
 BROWN_CONRADY = {"plumb_bob", "rational_polynomial", "brown conrady", "modified brown conrady"}
 
 
@@ -121,16 +122,22 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
     """
     W, H = color_size
     v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    inv = np.linalg.inv(K_depth)
-    R, t = T_color_depth[:3, :3], T_color_depth[:3, 3]
+    # float32 throughout: pixel coordinates below 10^4 keep 10^-3 px, and it halves the time.
+    z = depth[v, u].astype(np.float32)
+    M = (T_color_depth[:3, :3] @ np.linalg.inv(K_depth)).astype(np.float32)  # (u, v, 1) * z -> point - t
+    t = T_color_depth[:3, 3].astype(np.float32)
+    Kc = np.asarray(K_color, np.float32)
+    uf, vf = u.astype(np.float32), v.astype(np.float32)
+    # Written out per component instead of (N, 3) @ (3, 3): BLAS threads thrash on a busy machine
+    # and make the matrix products 20x slower. The point is linear in the pixel offset, so the
+    # corners are the centre plus z times a fixed step.
+    centre = [(M[k, 0] * uf + M[k, 1] * vf + M[k, 2]) * z + t[k] for k in range(3)]
 
     def to_color(du: float, dv: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        rays = np.stack([u + du, v + dv, np.ones_like(z)], axis=1) @ inv.T
-        X = rays * z[:, None] @ R.T + t
+        X, Y, Z = (c + z * np.float32(M[k, 0] * du + M[k, 1] * dv) if du or dv else c for k, c in enumerate(centre))
         with np.errstate(divide="ignore", invalid="ignore"):
-            p = X @ K_color.T
-            return p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], X[:, 2]
+            inv_z = np.float32(1) / Z
+            return (Kc[0, 0] * X + Kc[0, 1] * Y) * inv_z + Kc[0, 2], Kc[1, 1] * Y * inv_z + Kc[1, 2], Z
 
     x0, y0, _ = to_color(-0.5, -0.5)
     x1, y1, _ = to_color(0.5, 0.5)
@@ -150,9 +157,10 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
     lo_x, hi_x, lo_y, hi_y = (a[keep].astype(np.int64) for a in (lo_x, hi_x, lo_y, hi_y))
     zc = zc[keep].astype(np.float32)
     out = np.full(H * W, np.inf, np.float32)
-    span_x, span_y = hi_x - lo_x, hi_y - lo_y
-    # Footprints are a few pixels wide (depth and colour resolutions differ by small factors);
-    # a loop over offsets inside the largest one keeps every step vectorised.
+    # Footprints are a few pixels wide (depth and colour resolutions differ by small factors); a
+    # loop over offsets inside the largest keeps every step vectorised. A footprint stretched
+    # wider than MAX_FOOTPRINT_PX lies on a surface seen edge-on, and is cut to that size.
+    span_x, span_y = np.minimum(hi_x - lo_x, MAX_FOOTPRINT_PX - 1), np.minimum(hi_y - lo_y, MAX_FOOTPRINT_PX - 1)
     for oy in range(int(span_y.max(initial=-1)) + 1):
         for ox in range(int(span_x.max(initial=-1)) + 1):
             m = (span_x >= ox) & (span_y >= oy)

@@ -37,7 +37,7 @@ def stream(kind, uid: int, size: tuple[int, int], bpp: int, fmt, K: np.ndarray):
     return v
 
 
-def write(path: str, depth_unit: float = 0.001) -> None:
+def write(path: str, depth_unit: float = 0.001, yaws=bags.RS_YAWS) -> None:
     dev = rs.software_device()
     for key, value in ((rs.camera_info.name, "Intel RealSense D435"), (rs.camera_info.serial_number, "012345678901"),
                        (rs.camera_info.product_line, "D400"), (rs.camera_info.firmware_version, "5.13.0.50")):
@@ -56,7 +56,7 @@ def write(path: str, depth_unit: float = 0.001) -> None:
     queue = rs.frame_queue(100)
     depth_sensor.start(queue), color_sensor.start(queue)
     alive = []  # the software frames point into these buffers until the recorder has written them
-    for i, (rgb, depth, _, _) in enumerate(bags.rs_frames()):
+    for i, (rgb, depth, _, _) in enumerate(bags.rs_frames(yaws)):
         for sensor, profile, pixels, bpp in ((depth_sensor, dp, np.round(depth / depth_unit).astype(np.uint16), 2),
                                              (color_sensor, cp, np.ascontiguousarray(rgb), 3)):
             f = rs.software_video_frame()
