@@ -76,4 +76,4 @@ if __name__ == "__main__":
     out = Path(sys.argv[1])
     out.unlink(missing_ok=True)
     write(str(out))
-    print(f"{out}: {out.stat().st_size} bytes, pyrealsense2 {getattr(rs, "__version__", "< 2.57")}")
+    print(f"{out}: {out.stat().st_size} bytes, pyrealsense2 {getattr(rs, '__version__', '< 2.57')}")
