@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource, as_source
+from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
 from hazviz.viz.recording import open_recording
@@ -197,7 +198,7 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
+def measure_latency(dataset: FrameSource | None = None, params: Params | None = None, *,
                     changes: dict[str, list[Any]] | None = None, repeats: int = 24, frame: int = 0,
                     sinks: tuple[Any, ...] | None = None, detector_loader: Any = None) -> dict[str, dict[str, Any]]:
     """Latency from a parameter change to its result having been logged, per parameter.
@@ -217,7 +218,7 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
 
     Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran", "pipeline_p50": ms}}``.
     """
-    dataset = dataset if dataset is not None else Dataset()
+    dataset = as_source(dataset)
     changes = changes or LATENCY_CHANGES
     if sinks is None:
         sinks = (RerunSink.in_memory(dataset),)
@@ -261,8 +262,8 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
-    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
+    add_source_arguments(parser)
+    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the source")
     parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
@@ -273,7 +274,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
-    dataset = Dataset(args.dataset)
+    dataset = source_from_args(args)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector

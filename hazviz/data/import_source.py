@@ -18,14 +18,15 @@ import os
 import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
 
 from hazviz.data.dataset import DatasetError, write_intrinsics
 from hazviz.data.sources import FrameSource
-from hazviz.data.sources.cli import add_source_arguments, source_from_args
+from hazviz.data.frames import select_frames
+from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
 
 UINT16_MAX = 65535
 
@@ -33,6 +34,8 @@ UINT16_MAX = 65535
 def configure(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser, required=True)
     parser.add_argument("out", metavar="OUT", help="dataset folder to write (must be empty or absent)")
+    parser.add_argument("--frames", metavar="A:B", help="only these frames: A:B, A:B:STEP or N (Python slice rules; "
+                        "a live camera needs 0:N)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty OUT")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -42,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
     check_out(out, args.force)
     source = source_from_args(args)
     try:
-        written, clipped = import_source(source, out, force=args.force, progress=not args.no_progress)
+        frames = live_frames(source, args.frames) or select_frames(args.frames, len(source))
+        written, clipped = import_source(source, out, frames=frames, force=args.force, progress=not args.no_progress)
     finally:
         source.close()
     note = f"; {clipped} depth pixels beyond {UINT16_MAX / source.intrinsics.depth_scale:.2f} m written as 0" if clipped else ""
@@ -57,7 +61,7 @@ def check_out(out: Path, force: bool) -> None:
         raise DatasetError(f"{out}: not empty; pass --force to replace it")
 
 
-def import_source(source: FrameSource, out: Path, *, frames: range | None = None, force: bool = False,
+def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | None = None, force: bool = False,
                   progress: bool = True) -> tuple[int, int]:
     """Write ``frames`` (default: all) of ``source`` to ``out`` in the folder layout.
 

@@ -16,7 +16,10 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.dataset import Dataset, DatasetError
+from hazviz.data.sources import FrameSource, SourceRef, as_source
+from hazviz.data.sources.base import sidecar_annotations
+from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
@@ -40,8 +43,7 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
 
 
 def configure_eval(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
-                        help="dataset folder with annotations.json (default: the bundled sample)")
+    add_source_arguments(parser)
     _common_arguments(parser, "all")
     parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
     parser.add_argument("--diagnose", action="store_true",
@@ -51,11 +53,19 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
 
 
-def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
-    ds = Dataset(dataset)
+def _open(dataset: str | Path | SourceRef) -> tuple[FrameSource, dict[str, Any]]:
+    ds = as_source(dataset)
     if ds.coco is None:
-        raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
+        if isinstance(ds, Dataset):
+            raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
+        raise DatasetError(f"{ds.root}: no ground truth; eval needs COCO annotations "
+                           f"({sidecar_annotations(ds.root)} or --annotations FILE)")
     return ds, ds.coco
+
+
+def _ref(dataset: str | Path | SourceRef) -> SourceRef:
+    """What each worker process opens: the same source, with the same options."""
+    return dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset))
 
 
 def _workers(args: argparse.Namespace) -> int:
@@ -64,16 +74,16 @@ def _workers(args: argparse.Namespace) -> int:
     return args.workers or default_workers()
 
 
-def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
+def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
                      diagnose: bool = False) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
     """
-    ds, gt = _open(str(dataset))
+    ds, gt = _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
-    per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
+    per_frame = evaluate_frames(_ref(dataset), frames, [params], modes, params.detector.model, workers, progress,
                                 detector=detector, on_outcome=on_outcome, diagnose=diagnose)
     outcomes = [o[0] for o in per_frame]
     model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
@@ -107,11 +117,12 @@ def _write(path: str | Path, text: str) -> Path:
 def main_eval(args: argparse.Namespace) -> int:
     params = from_cli(args)
     modes = parse_modes(args.mode)
-    ds, _ = _open(args.dataset)
+    source = source_ref(args)
+    ds, _ = _open(source)
     frames = select_frames(args.frames, len(ds))
     logger = _EvalLogger(args.log, ds) if args.log else None
     diagnose = args.diagnose and "rectified" in modes
-    report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
+    report, results = evaluate_dataset(source, params, modes, frames, _workers(args), not args.quiet,
                                        on_outcome=logger.frame if logger else None, diagnose=diagnose)
     diagnosis = results.pop("diagnosis", None)
     text = rep.markdown_report(report)
@@ -147,7 +158,7 @@ def main_eval(args: argparse.Namespace) -> int:
 class _EvalLogger:
     """``--log``: per-frame detections of each mode and the final plot, to a rerun recording."""
 
-    def __init__(self, path: str, dataset: Dataset):
+    def __init__(self, path: str, dataset: FrameSource):
         import rerun as rr
 
         from hazviz.viz import rerun_log
@@ -190,7 +201,7 @@ class _EvalLogger:
 # ----------------------------------------------------------------------------- sweep
 
 def configure_sweep(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", help="dataset folder with annotations.json")
+    add_source_arguments(parser, required=True)
     parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
                         help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
                              "or a unique bare name such as virtual_distance); repeatable")
@@ -241,7 +252,7 @@ def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict
     return keys, points
 
 
-def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
+def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
           modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
           detector: Any = None) -> list[dict[str, Any]]:
     """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
@@ -249,10 +260,10 @@ def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequen
     Frames go to the workers; each worker runs all points on its frame, so RANSAC results are
     shared between points that change only view, tile, detector or merge parameters.
     """
-    ds, gt = _open(str(dataset))
+    ds, gt = _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
     param_sets = [base.update(p) for p in points]
-    per_frame = evaluate_frames(ds.root, frames, param_sets, modes, base.detector.model, workers, progress,
+    per_frame = evaluate_frames(_ref(dataset), frames, param_sets, modes, base.detector.model, workers, progress,
                                 detector=detector)
     runs = []
     for j, point in enumerate(points):
@@ -266,10 +277,11 @@ def main_sweep(args: argparse.Namespace) -> int:
     base = from_cli(args)
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
-    ds, _ = _open(args.dataset)
+    source = source_ref(args)
+    ds, _ = _open(source)
     frames = select_frames(args.frames, len(ds))
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
-    runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
+    runs = sweep(source, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)
     text = rep.markdown_rows(rows)
     print(text)

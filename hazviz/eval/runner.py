@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.data.dataset import Dataset, DatasetError
+from hazviz.data.dataset import DatasetError
+from hazviz.data.sources import SourceRef, as_source
 from hazviz.detect import Detections
 from hazviz.eval.coco import detections_to_results
 from hazviz.params import ParamError, Params
@@ -70,7 +71,7 @@ class FrameEvaluator:
     """Holds a dataset, a detector and one pipeline per parameter set; evaluates frames.
 
     Args:
-        dataset: the dataset root.
+        dataset: the frame source: a spec (a dataset folder, a bag, ...) or a :class:`SourceRef`.
         param_sets: the parameter sets to evaluate (one for ``eval``, the grid for ``sweep``).
         modes: names from :data:`MODES`.
         model: ONNX model file ("" = the shipped model).
@@ -79,9 +80,9 @@ class FrameEvaluator:
         diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.eval.diagnose`).
     """
 
-    def __init__(self, dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str],
+    def __init__(self, dataset: str | Path | SourceRef, param_sets: Sequence[Params], modes: Sequence[str],
                  model: str = "", threads: int = 0, detector: Any = None, diagnose: bool = False):
-        self.dataset = Dataset(dataset)
+        self.dataset = as_source(dataset)
         self.param_sets = list(param_sets)
         self.modes = list(modes)
         self.diagnose = diagnose
@@ -99,7 +100,7 @@ class FrameEvaluator:
         """Frame ``index`` in every mode, once per parameter set."""
         frame = self.dataset[index]
         if frame.image_id is None:
-            raise DatasetError(f"{self.dataset.root / 'annotations.json'}: frame {frame.stem} has no image record")
+            raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
         outputs = [MODE_OUTPUTS[mode][0] for mode in self.modes]
         outcomes = []
         for params in self.param_sets:
@@ -134,7 +135,7 @@ _WORKER: FrameEvaluator | None = None
 _INIT_ERROR: BaseException | None = None
 
 
-def _init_worker(dataset: str, param_dicts: list[dict], modes: list[str], model: str, threads: int,
+def _init_worker(dataset: SourceRef, param_dicts: list[dict], modes: list[str], model: str, threads: int,
                  diagnose: bool) -> None:
     global _WORKER, _INIT_ERROR
     try:
@@ -151,7 +152,7 @@ def _evaluate_in_worker(index: int) -> list[FrameOutcome]:
     return _WORKER.evaluate(index)
 
 
-def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
+def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
                     model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
                     on_outcome: Callable[[list[FrameOutcome]], None] | None = None,
                     diagnose: bool = False) -> list[list[FrameOutcome]]:
@@ -184,7 +185,7 @@ def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequ
             os.environ["OMP_NUM_THREADS"] = "1"  # read by the children at start-up
             try:
                 pool = ctx.Pool(workers, initializer=_init_worker,
-                                initargs=(str(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
+                                initargs=(dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset)), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
             finally:
                 for k, v in saved.items():
                     if v is None:

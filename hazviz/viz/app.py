@@ -18,7 +18,8 @@ from typing import Any, Iterable
 
 import viser
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource, SourceRef, as_source
+from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.viz.panel import Panel
 from hazviz.viz.recording import VIEWERS, open_recording
@@ -31,7 +32,7 @@ DEFAULT_VISER_PORT = 8080
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
+    add_source_arguments(parser)
     add_cli_arguments(parser)
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (same as --set detector.model=FILE)")
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
@@ -60,6 +61,7 @@ class App:
     sink: Any = None
     viewer: Any = None
     urls: dict[str, str] = field(default_factory=dict)
+    opened: Any = None  # the source start_app opened itself (closed with the app; a caller's stays open)
 
     @property
     def viser_port(self) -> int:
@@ -75,6 +77,8 @@ class App:
             self.server.stop()
         if self.viewer is not None:
             self.viewer.stop()
+        if self.opened is not None:
+            self.opened.close()
 
     def __enter__(self) -> App:
         return self
@@ -83,7 +87,7 @@ class App:
         self.close()
 
 
-def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web_port: int,
+def start_rerun(dataset: FrameSource, *, viewer: str, host: str, grpc_port: int, web_port: int,
                 record: str | Path | None = None) -> tuple[RerunSink, Any, dict[str, str]]:
     """A :class:`RerunSink` on a viewer and/or ``record``; returns (sink, viewer process or None, urls)."""
     recording = open_recording("app", viewer=viewer, save=record, host=host, grpc_port=grpc_port,
@@ -91,18 +95,19 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     return RerunSink.on(recording, dataset), recording.viewer, dict(recording.urls)
 
 
-def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,
+def start_app(dataset: FrameSource | SourceRef | str | Path | None = None, params: Params | None = None, *, frame: int = 0,
               host: str = LOCALHOST, port: int = DEFAULT_VISER_PORT, rerun_port: int = DEFAULT_GRPC_PORT,
               web_port: int = DEFAULT_WEB_PORT,
               viewer: str = "auto", record: str | Path | None = None, sinks: Iterable[Any] = (),
               params_file: str | Path = "hazviz_params.toml", gui: bool = True) -> App:
     """Start the worker, the rerun side and (with ``gui``) the viser server and panel.
 
-    Extra ``sinks`` receive every result too (tests read results from them).
+    ``dataset`` is any frame source, or what opens one (a path, a bag, ``"realsense"``). Extra
+    ``sinks`` receive every result too (tests read results from them).
     """
-    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    ds = as_source(dataset)
     worker = AppWorker(ds, params, frame=frame)
-    app = App(worker=worker)
+    app = App(worker=worker, opened=ds if ds is not dataset else None)
     try:
         if viewer != "none" or record:
             app.sink, app.viewer, urls = start_rerun(ds, viewer=viewer, host=host, grpc_port=rerun_port,
@@ -133,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)
     try:
-        app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
+        app = start_app(source_ref(args), params, frame=args.frame, host=args.host, port=args.port,
                         rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
                         params_file=args.params_file)
     except ServerError as exc:

@@ -16,7 +16,7 @@ from typing import Iterable
 
 import rerun as rr
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
 from hazviz.viz.recording import Recording, open_recording
 from hazviz.viz.rerun_log import FRAME_TIMELINE, REVISION_TIMELINE, log_frame, log_static
@@ -44,15 +44,15 @@ class RerunSink:
         self.errors = 0
 
     @classmethod
-    def on(cls, recording: Recording, dataset: Dataset | None = None) -> RerunSink:
+    def on(cls, recording: Recording, dataset: FrameSource | None = None) -> RerunSink:
         return cls(recording.rec, dataset.categories if dataset is not None else None, recording)
 
     @classmethod
-    def to_file(cls, path: str | Path, dataset: Dataset | None = None) -> RerunSink:
+    def to_file(cls, path: str | Path, dataset: FrameSource | None = None) -> RerunSink:
         return cls.on(open_recording("app", save=path), dataset)
 
     @classmethod
-    def in_memory(cls, dataset: Dataset | None = None) -> RerunSink:
+    def in_memory(cls, dataset: FrameSource | None = None) -> RerunSink:
         return cls.on(open_recording("app"), dataset)
 
     @property

@@ -19,6 +19,8 @@ import rerun as rr
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
+from hazviz.data.sources import FrameSource
+from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
 from hazviz.detect import Detector
 from hazviz.errors import ModelError
 from hazviz.params import Params, add_cli_arguments, from_cli
@@ -56,7 +58,7 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
         return None
 
 
-def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
+def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int], pipeline: Pipeline, *,
            progress: bool = True) -> RunStats:
     """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
     log_static(rec, dataset.categories)
@@ -80,7 +82,7 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
 
 # --------------------------------------------------------------------------- hazviz run
 def configure_run(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
+    add_source_arguments(parser)
     parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 0:18:3, 3)")
     add_cli_arguments(parser)
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
@@ -103,12 +105,12 @@ def main_run(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.model and not Path(args.model).is_file():
         raise ModelError(f"{args.model}: no such model file")
-    dataset = Dataset(args.dataset) if args.dataset else Dataset()
-    frames = select_frames(args.frames, len(dataset))
+    dataset = source_from_args(args)
+    frames = live_frames(dataset, args.frames) or select_frames(args.frames, len(dataset))
     pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
-    name = dataset.root.name
+    name = dataset.name
     save: Path | None = Path(args.save) if args.save else None
     viewer = "web" if args.serve else "none"
     if not (save or args.serve or args.connect):
@@ -135,6 +137,7 @@ def main_run(args: argparse.Namespace) -> int:
         pass
     finally:
         recording.close()
+        dataset.close()
     if save is not None:
         print(f"hazviz run: wrote {save}")
     return 0

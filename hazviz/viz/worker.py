@@ -22,7 +22,8 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
-from hazviz.data.dataset import Dataset, Frame
+from hazviz.data.dataset import Frame
+from hazviz.data.sources import FrameSource
 from hazviz.errors import USER_ERRORS, ModelError
 from hazviz.params import ParamError, Params
 from hazviz.params import STAGES
@@ -149,7 +150,7 @@ class AppWorker:
     meant for tests that run no thread).
     """
 
-    def __init__(self, dataset: Dataset, params: Params | None = None, *, pipeline: Pipeline | None = None,
+    def __init__(self, dataset: FrameSource, params: Params | None = None, *, pipeline: Pipeline | None = None,
                  sinks: tuple[Any, ...] = (), frame: int = 0):
         self.dataset = dataset
         self.loader = DetectorLoader()

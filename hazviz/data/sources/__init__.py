@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 from hazviz.data.sources.base import FrameSource
 
-__all__ = ["FrameSource", "open_source", "SOURCE_OPTIONS", "DEFAULT_TOLERANCE_S"]
+__all__ = ["FrameSource", "SourceRef", "as_source", "open_source", "SOURCE_OPTIONS", "DEFAULT_TOLERANCE_S"]
 
 # The options a source takes, with their defaults; the CLI adds one flag per key.
 SOURCE_OPTIONS: dict[str, Any] = {"color_topic": None, "depth_topic": None, "info_topic": None,
@@ -66,6 +67,26 @@ def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
         return Dataset(path)  # its own errors name what a dataset folder lacks
     raise DatasetError(f"{path}: not a source hazviz reads (a dataset folder, a TUM sequence folder, a ROS 1 .bag, "
                        f"a ROS 2 bag folder or .db3/.mcap, or 'realsense')")
+
+
+@dataclass(frozen=True)
+class SourceRef:
+    """What opens a source again, in another process: its spec (None: the bundled sample) and options."""
+
+    spec: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def open(self) -> FrameSource:
+        return open_source(self.spec, **self.options)
+
+
+def as_source(source: FrameSource | SourceRef | str | Path | None) -> FrameSource:
+    """A source from whatever a caller holds: an open source, a :class:`SourceRef`, or a spec."""
+    if isinstance(source, SourceRef):
+        return source.open()
+    if source is None or isinstance(source, (str, Path)):
+        return open_source(source)
+    return source
 
 
 def _only(opts: dict[str, Any], *keys: str) -> dict[str, Any]:

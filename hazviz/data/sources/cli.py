@@ -10,7 +10,7 @@ import argparse
 from typing import Any
 
 from hazviz.data.dataset import SAMPLE_DIR, DatasetError
-from hazviz.data.sources import FrameSource, open_source
+from hazviz.data.sources import FrameSource, SourceRef, open_source
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 
 SOURCE_HELP = ("a dataset folder, a TUM RGB-D sequence, a ROS 1 .bag, a RealSense .bag, a ROS 2 bag "
@@ -53,5 +53,24 @@ def source_options(args: argparse.Namespace) -> dict[str, Any]:
             "keep": args.keep}
 
 
+def source_ref(args: argparse.Namespace) -> SourceRef:
+    """The source the flags name, as a :class:`SourceRef` a worker process can open again."""
+    spec = source_spec(args)
+    return SourceRef(None if spec is None else str(spec), {k: v for k, v in source_options(args).items() if v is not None})
+
+
 def source_from_args(args: argparse.Namespace) -> FrameSource:
     return open_source(source_spec(args), **source_options(args))
+
+
+def live_frames(source: FrameSource, spec: str | None) -> list[int] | None:
+    """For a live camera: the frame numbers ``--frames 0:N`` asks for (a live source has no end,
+    so it needs one); None for any other source."""
+    from hazviz.data.frames import select_frames
+    from hazviz.data.sources.live import LiveSource
+
+    if not isinstance(source, LiveSource):
+        return None
+    if not spec or ":" not in spec or not spec.split(":")[1].strip():
+        raise DatasetError("a live camera has no last frame: pass --frames 0:N to capture N frames")
+    return select_frames(spec, int(spec.split(":")[1]))
