@@ -108,10 +108,9 @@ def compare_open3d(frames: int, out: Path) -> None:
     make_recordings.write(str(path), yaws=yaws)
     print(f"\nlibrealsense recording: {frames} frames (colour 320x240, depth 256x192 unaligned), "
           f"{size_of(path):.1f} MB, written in {time.perf_counter() - t:.0f} s")
-    exact = {i: bags.rs_frames([yaws[i]])[0] for i in range(0, frames, max(1, frames // 10))}
-
     def board_error(depth: np.ndarray, i: int) -> tuple[float, float]:
-        _, _, z, label = exact[i]
+        """Median |depth - exact| on the board (mm) and the share of the board with depth, frame i."""
+        _, _, z, label = bags.rs_frames([yaws[i]])[0]
         board = cv2.erode((label == 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         valid = board & (depth > 0)
         return float(np.median(np.abs(depth - z)[valid]) * 1e3), float(valid.sum() / board.sum())
@@ -137,16 +136,19 @@ def compare_open3d(frames: int, out: Path) -> None:
         reader.next_frame()
         seeks.append(time.perf_counter() - t)
     reader.close()
-    # Open3D's frames carry no frame number, so their accuracy is read on frames it delivers in order
-    # with a fresh reader, matched to the rendered yaw by the smallest error.
+    # Accuracy on the first 20 frames Open3D delivers; its timestamp (us) names the frame, which the
+    # recorder stamped i / 30 s.
     reader = o3d.t.io.RSBagReader()
     reader.open(str(path))
-    for _ in range(min(o3d_frames, 30)):
+    checked = []
+    for _ in range(20):
         f = reader.next_frame()
         if f.is_empty():
             break
+        i = int(round(reader.get_timestamp() * 30 / 1e6))
         depth = np.asarray(f.depth).reshape(f.depth.rows, f.depth.columns).astype(np.float32) / 1000.0
-        errs.append(min((board_error(depth, i) for i in exact), key=lambda e: e[0]))
+        errs.append(board_error(depth, i))
+        checked.append(i)
     reader.close()
 
     source_t = time.perf_counter()
@@ -154,7 +156,7 @@ def compare_open3d(frames: int, out: Path) -> None:
     ours_open = time.perf_counter() - source_t
     ours_seq = [_timed(lambda i=i: source[i]) for i in range(len(source))]
     ours_rand = [_timed(lambda i=int(i): source[i]) for i in np.random.default_rng(0).integers(0, len(source), 50)]
-    ours_err = [board_error(source[i].depth, i) for i in exact]
+    ours_err = [board_error(source[i].depth, i) for i in checked]
     print(f"  {'':26}{'open':>12}{'next frame':>14}{'random frame':>15}{'frames read':>13}{'board |dz| median':>19}{'board covered':>15}")
     print(f"  {'Open3D RSBagReader':26}{ms(o3d_open):>12}{ms(float(np.median(o3d_times))):>14}{ms(float(np.median(seeks))):>15}"
           f"{o3d_frames:>8}/{frames:<4}{np.median([e[0] for e in errs]) if errs else float('nan'):>15.2f} mm"

@@ -1,4 +1,5 @@
-"""End to end in a real headless browser: Debian's Chromium drives the viser panel of a running app.
+"""End to end in a real headless browser: Debian's Chromium drives the viser panel of a running app,
+on a dataset folder and on the same frames in a ROS 1 bag.
 
 It moves the virtual-distance and tile-overlap sliders with the keyboard (one step per key, as a
 user does), steps to the next frame with the button, and checks that the pipeline re-ran with
@@ -15,7 +16,9 @@ from pathlib import Path
 import pytest
 from rerun.chunk import RrdReader
 
+import bags
 from app_scene import write_dataset
+from hazviz.data.dataset import Dataset
 from hazviz.params import Params, spec_for
 from hazviz.viz.app import start_app
 from hazviz.viz.browser import CHROMIUM, launch
@@ -47,11 +50,22 @@ def wait_for(predicate, timeout: float = 60.0) -> None:
         time.sleep(0.05)
 
 
-def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(tmp_path: Path):
+def app_source(kind: str, tmp_path: Path) -> Path:
+    """The app scene as a dataset folder, or the same frames recorded in a ROS 1 bag."""
+    folder = write_dataset(tmp_path / "ds")
+    if kind == "folder":
+        return folder
+    ds = Dataset(folder)
+    return bags.write_rgbd_bag(tmp_path / "app.bag", "ros1", [(f.rgb, f.depth) for f in ds], ds.intrinsics.K,
+                               depth_offsets_ns=(4_000_000,))
+
+
+@pytest.mark.parametrize("kind", ["folder", "ros1 bag"])
+def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(tmp_path: Path, kind: str):
     from playwright.sync_api import sync_playwright
 
     record = tmp_path / "app.rrd"
-    app = start_app(write_dataset(tmp_path / "ds"), port=0, viewer="none", record=record)
+    app = start_app(app_source(kind, tmp_path), port=0, viewer="none", record=record)
     try:
         worker = app.worker
         assert worker.wait_idle(60)
