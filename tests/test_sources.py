@@ -414,3 +414,53 @@ def test_import_of_a_bad_source_leaves_out_untouched(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli_main(["import", str(tmp_path / "missing.bag"), str(out)]) == 2
     assert "missing.bag: no such file" in capsys.readouterr().err and not out.exists()
+
+
+# ------------------------------------------------------------------- commands on a bag source
+def test_eval_on_a_bag_equals_eval_on_its_import(frames, tmp_path, constant_model, capsys):
+    """Spawned eval workers reopen the bag (with its options); the scores match the imported folder's."""
+    model = constant_model(tmp_path / "constant.onnx", np.array([[[100, 100, 180, 180, 0.8, 0]]], np.float32),
+                           input_shape=(1, 3, 320, 320), names={0: "explosive"}, extra_meta={"layout": "xyxy_score_class"})
+    path = bags.write_rgbd_bag(tmp_path / "gt.bag", "ros1", frames[:3], K, depth_offsets_ns=DEPTH_OFFSETS_NS)
+    stems = open_source(path).stems
+    coco = {"images": [{"id": i + 1, "file_name": f"{s}.png", "width": SIZE[0], "height": SIZE[1], "angle_deg": YAWS[i]}
+                       for i, s in enumerate(stems)],
+            "annotations": [{"id": i + 1, "image_id": i + 1, "category_id": 1, "bbox": [100 + 20 * i, 60, 80, 80],
+                             "area": 6400, "iscrowd": 0} for i in range(3)],
+            "categories": [{"id": 1, "name": "explosive", "supercategory": "hazmat"}]}
+    sidecar = tmp_path / "truth.json"
+    sidecar.write_text(json.dumps(coco), encoding="utf-8")
+    common = ["--model", str(model), "--quiet", "--mode", "baseline"]
+    assert cli_main(["eval", str(path), "--annotations", str(sidecar), "--workers", "2", "--json", str(tmp_path / "bag.json"), *common]) == 0
+    assert cli_main(["import", str(path), str(tmp_path / "folder"), "--annotations", str(sidecar), "--no-progress"]) == 0
+    assert cli_main(["eval", str(tmp_path / "folder"), "--workers", "1", "--json", str(tmp_path / "folder.json"), *common]) == 0
+    bag_report, folder_report = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("bag", "folder"))
+    scores = [{m: (r["overall"], r["by"]) for m, r in rep["modes"].items()} for rep in (bag_report, folder_report)]
+    assert scores[0] == scores[1] and bag_report["frames"] == 3
+    ap50 = bag_report["modes"]["baseline"]["overall"]["AP50"]
+    assert 0 < ap50 < 1  # the constant box matches the first frames' truth, not the last one's
+    assert cli_main(["eval", str(path), *common]) == 2  # no sidecar beside it, no --annotations
+    assert "no ground truth" in capsys.readouterr().err
+
+
+def test_run_records_a_bag_source(frames, tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = bags.write_rgbd_bag(tmp_path / "run.bag", "ros1", frames[:3], K)
+    out = tmp_path / "run.rrd"
+    assert cli_main(["run", str(path), "--frames", "1:3", "--save", str(out), "--no-progress"]) == 0
+    frames_logged = set()
+    for chunk in RrdReader(str(out)).stream():
+        if not chunk.is_static and "frame" in chunk.to_record_batch().schema.names:
+            frames_logged |= set(chunk.to_record_batch().column("frame").to_pylist())
+    assert frames_logged == {1, 2}
+
+
+def test_live_run_needs_a_frame_count(capsys, monkeypatch):
+    import hazviz.data.sources.live as live
+
+    rgb, depth, _ = scenes.render(bags.board_scene(0), K, SIZE)
+    monkeypatch.setattr(live.LiveSource, "realsense", classmethod(
+        lambda cls, keep=64: cls(Intrinsics(SIZE[0], SIZE[1], K, 1000.0), lambda: (rgb, depth), keep=keep)))
+    assert cli_main(["run", "--source", "realsense", "--save", "/dev/null"]) == 2
+    assert "--frames 0:N" in capsys.readouterr().err
