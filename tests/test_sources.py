@@ -356,7 +356,7 @@ def test_live_camera_without_pyrealsense2_is_one_line(capsys):
         import pyrealsense2  # noqa: F401
     except ImportError:
         err = info_error(capsys, "--source", "realsense")
-        assert "pyrealsense2 is not installed" in err and "hazviz[realsense]" in err
+        assert "pyrealsense2 is not installed" in err and "[realsense] extra" in err
     else:
         err = info_error(capsys, "--source", "realsense")  # no camera on a test machine
         assert "no RealSense camera found" in err

@@ -12,6 +12,7 @@ mean reading every payload on open): the nearest depth within a tolerance, see
 
 from __future__ import annotations
 
+import functools
 import re
 import struct
 from pathlib import Path
@@ -37,12 +38,19 @@ def is_ros2_bag(path: Path) -> bool:
     return (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix in (".db3", ".mcap"))
 
 
+@functools.lru_cache(maxsize=None)
+def typestore(ros2: bool) -> Any:
+    """One typestore per ROS version and process: rosbags compiles a deserialiser per message type
+    on first use (about 80 ms for the types a recording needs), so every bag after the first reuses them."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+
+
 class BagIndex:
     """One opened ROS 1 or ROS 2 bag: its topics, and messages fetched by topic and record time."""
 
     def __init__(self, path: Path):
-        from rosbags.typesys import Stores, get_typestore
-
         self.path = path
         self.ros2 = is_ros2_bag(path)
         try:
@@ -56,7 +64,7 @@ class BagIndex:
             raise
         except Exception as exc:  # rosbags raises ReaderError, but a cut file can fail anywhere in parsing
             raise DatasetError(f"{path}: cannot read the bag ({_reason(exc)}); {reindex_hint(self.ros2)}") from None
-        self.typestore = get_typestore(Stores.ROS2_HUMBLE if self.ros2 else Stores.ROS1_NOETIC)
+        self.typestore = typestore(self.ros2)
         self.connections: dict[str, list[Any]] = {}
         for c in self.reader.connections:
             self.connections.setdefault(c.topic, []).append(c)

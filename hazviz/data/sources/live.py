@@ -27,7 +27,7 @@ def open_realsense(width: int = 640, height: int = 480, fps: int = 30) -> tuple[
     try:
         import pyrealsense2 as rs
     except ImportError:
-        raise DatasetError('--source realsense: pyrealsense2 is not installed; pip install "hazviz[realsense]"') from None
+        raise DatasetError("--source realsense: pyrealsense2 is not installed; pip install pyrealsense2 (the [realsense] extra)") from None
     if len(rs.context().query_devices()) == 0:
         raise DatasetError("--source realsense: no RealSense camera found (pyrealsense2 sees no device; check the USB cable and permissions)")
     pipe, config = rs.pipeline(), rs.config()
