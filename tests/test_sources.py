@@ -464,3 +464,34 @@ def test_live_run_needs_a_frame_count(capsys, monkeypatch):
         lambda cls, keep=64: cls(Intrinsics(SIZE[0], SIZE[1], K, 1000.0), lambda: (rgb, depth), keep=keep)))
     assert cli_main(["run", "--source", "realsense", "--save", "/dev/null"]) == 2
     assert "--frames 0:N" in capsys.readouterr().err
+
+
+def test_the_panel_steps_a_live_camera_forward_and_back_through_its_ring_buffer():
+    import viser
+
+    from hazviz.viz.panel import Panel
+    from hazviz.viz.worker import AppWorker
+
+    renders = [scenes.render(bags.board_scene(yaw), K, SIZE)[:2] for yaw in (-20, 0, 20, 30)]
+    captured = []
+
+    def grab():
+        captured.append(len(captured))
+        return renders[(len(captured) - 1) % len(renders)]
+
+    live = LiveSource(Intrinsics(SIZE[0], SIZE[1], K, 1000.0), grab, keep=8)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        worker = AppWorker(live)
+        panel = Panel(server, worker, scene=False)
+        worker.process_pending()
+        for _ in range(3):  # "next frame" captures a new one each time
+            panel._set_frame_control(worker.frame + 1)
+            worker.process_pending()
+        assert worker.status.shown.frame == 3 and len(captured) == 4 and panel.frame_slider.max >= 3
+        panel._set_frame_control(worker.frame - 1)  # "prev frame" reads the ring buffer
+        worker.process_pending()
+        assert worker.status.shown.frame == 2 and len(captured) == 4
+        assert np.array_equal(worker.status.result.frame.depth, renders[2][1])
+    finally:
+        server.stop()
