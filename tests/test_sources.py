@@ -495,3 +495,16 @@ def test_the_panel_steps_a_live_camera_forward_and_back_through_its_ring_buffer(
         assert np.array_equal(worker.status.result.frame.depth, renders[2][1])
     finally:
         server.stop()
+
+
+def test_a_flag_that_does_not_apply_is_an_error_not_ignored(frames, folder, tmp_path, capsys):
+    tum = bags.write_tum(tmp_path / "tum", frames[:1], K=K)
+    err = info_error(capsys, tum, "--color-topic", "/camera/color/image_raw")
+    assert str(tum) in err and "--color-topic does not apply to a TUM sequence" in err
+    err = info_error(capsys, folder.root, "--tolerance-ms", "5")
+    assert "--tolerance-ms does not apply to a dataset folder" in err
+    # --annotations does apply to a folder: ground truth from elsewhere.
+    coco = {"images": [{"id": 9, "file_name": "color/000001.png", "width": SIZE[0], "height": SIZE[1]}], "annotations": []}
+    (tmp_path / "elsewhere.json").write_text(json.dumps(coco), encoding="utf-8")
+    ds = open_source(folder.root, annotations=str(tmp_path / "elsewhere.json"))
+    assert ds.image_id(1) == 9 and ds.image_id(0) is None

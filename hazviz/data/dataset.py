@@ -216,16 +216,20 @@ class GroundTruth:
 class Dataset:
     """A dataset folder, validated on open and loaded lazily per frame.
 
-    ``dataset[i]`` returns a :class:`Frame`; ``len(dataset)`` is the frame count.
+    ``dataset[i]`` returns a :class:`Frame`; ``len(dataset)`` is the frame count. Ground truth is
+    ``annotations.json`` in the folder, or the COCO file ``annotations`` names.
     """
 
-    def __init__(self, root: str | Path | None = None):
+    def __init__(self, root: str | Path | None = None, annotations: str | Path | None = None):
         self.root = Path(root) if root is not None else SAMPLE_DIR
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset folder does not exist")
         self.intrinsics = read_intrinsics(self.root / "camera_intrinsic.json")
         self.stems, self._color_paths = self._pair_frames()
-        self.ground_truth = GroundTruth.read(self.root / "annotations.json", self._frame_of_file_name)
+        if annotations is not None and not Path(annotations).is_file():
+            raise DatasetError(f"{annotations}: no such annotations file")
+        ann_path = Path(annotations) if annotations is not None else self.root / "annotations.json"
+        self.ground_truth = GroundTruth.read(ann_path, self._frame_of_file_name)
         self.coco = self.ground_truth.coco
         self.categories = self.ground_truth.categories
 

@@ -32,39 +32,46 @@ SOURCE_OPTIONS: dict[str, Any] = {"color_topic": None, "depth_topic": None, "inf
 
 def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
     """Open the frame source ``spec`` names (None: the bundled sample). ``options``: the keys of
-    :data:`SOURCE_OPTIONS`; each source uses those that apply to it and rejects none, so one set
-    of CLI flags serves every format."""
+    :data:`SOURCE_OPTIONS` (None = not given); one that does not apply to the kind of source
+    found is an error naming its flag, never silently ignored."""
     unknown = set(options) - set(SOURCE_OPTIONS)
     if unknown:
         raise TypeError(f"unknown source options {sorted(unknown)}")
     opts = {k: v for k, v in options.items() if v is not None}
     if spec is None:
-        return Dataset(SAMPLE_DIR)
+        spec = SAMPLE_DIR
     if str(spec) == "realsense":
         from hazviz.data.sources.live import DEFAULT_KEEP, LiveSource
 
+        _only(opts, "--source realsense", "a live camera", "keep")
         return LiveSource.realsense(keep=opts.get("keep", DEFAULT_KEEP))
     path = Path(spec)
     if not path.exists():
         raise DatasetError(f"{path}: no such file or folder (a dataset folder, TUM sequence, ROS bag, or 'realsense')")
     if path.is_dir() and (path / "camera_intrinsic.json").exists() and (path / "color").is_dir():
-        return Dataset(path)
+        return Dataset(path, **_only(opts, path, "a dataset folder", "annotations"))
     from hazviz.data.sources.tum import TumSource, is_tum
 
     if is_tum(path):
-        return TumSource(path, **_only(opts, "intrinsics", "tolerance_s", "annotations"))
+        return TumSource(path, **_only(opts, path, "a TUM sequence", "intrinsics", "tolerance_s", "annotations"))
     from hazviz.data.sources.bag import BagIndex, BagSource, is_ros2_bag
 
     if is_ros2_bag(path) or (path.is_file() and path.suffix == ".bag"):
         from hazviz.data.sources.realsense_bag import RealSenseBagSource, is_realsense_bag
 
         index = BagIndex(path)
-        if is_realsense_bag(index):
-            return RealSenseBagSource(path, bag=index, **_only(opts, "color_topic", "depth_topic", "tolerance_s", "annotations"))
-        return BagSource(path, bag=index, **_only(opts, "color_topic", "depth_topic", "info_topic", "intrinsics",
-                                                  "tolerance_s", "annotations"))
+        try:
+            if is_realsense_bag(index):
+                kw = _only(opts, path, "a RealSense recording", "color_topic", "depth_topic", "tolerance_s", "annotations")
+                return RealSenseBagSource(path, bag=index, **kw)
+            kw = _only(opts, path, "a ROS bag", "color_topic", "depth_topic", "info_topic", "intrinsics", "tolerance_s",
+                       "annotations")
+        except DatasetError:
+            index.close()
+            raise
+        return BagSource(path, bag=index, **kw)
     if path.is_dir():
-        return Dataset(path)  # its own errors name what a dataset folder lacks
+        return Dataset(path, **_only(opts, path, "a dataset folder", "annotations"))  # its errors name what it lacks
     raise DatasetError(f"{path}: not a source hazviz reads (a dataset folder, a TUM sequence folder, a ROS 1 .bag, "
                        f"a ROS 2 bag folder or .db3/.mcap, or 'realsense')")
 
@@ -89,5 +96,13 @@ def as_source(source: FrameSource | SourceRef | str | Path | None) -> FrameSourc
     return source
 
 
-def _only(opts: dict[str, Any], *keys: str) -> dict[str, Any]:
-    return {k: opts[k] for k in keys if k in opts}
+FLAGS = {"color_topic": "--color-topic", "depth_topic": "--depth-topic", "info_topic": "--info-topic",
+         "intrinsics": "--intrinsics", "annotations": "--annotations", "tolerance_s": "--tolerance-ms", "keep": "--keep"}
+
+
+def _only(opts: dict[str, Any], where: Any, kind: str, *keys: str) -> dict[str, Any]:
+    """The options ``keys`` of ``opts``; DatasetError naming the flag of any other one given."""
+    extra = [k for k in opts if k not in keys]
+    if extra:
+        raise DatasetError(f"{where}: {', '.join(FLAGS[k] for k in extra)} does not apply to {kind}")
+    return dict(opts)

@@ -265,6 +265,8 @@ def choose_info_topic(index: BagIndex, color: str, info: str | None) -> str:
 class BagSource(RecordedSource):
     """A ROS 1 or ROS 2 bag with aligned colour and depth image topics and a CameraInfo."""
 
+    pairing_basis = "record time"
+
     def __init__(self, path: str | Path, *, color_topic: str | None = None, depth_topic: str | None = None,
                  info_topic: str | None = None, tolerance_s: float = DEFAULT_TOLERANCE_S,
                  intrinsics: str | Path | None = None, annotations: str | Path | None = None,

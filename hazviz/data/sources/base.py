@@ -69,6 +69,7 @@ class RecordedSource:
     camera: CameraModel
     stems: list[str]
     association: Association | None = None
+    pairing_basis = "their stamps"  # what the association compares, for `hazviz info`
     depth_scale: float = 1000.0  # units per metre the import writes
 
     def _finish_open(self, annotations: Path | None) -> None:
@@ -132,7 +133,7 @@ class RecordedSource:
         else:
             lines.append("distortion  none")
         if self.association is not None:
-            lines.append(f"pairing     {self.association.describe()}")
+            lines.append(f"pairing     by {self.pairing_basis}: {self.association.describe()}")
         return lines
 
     def describe(self) -> list[str]:

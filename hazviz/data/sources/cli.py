@@ -31,7 +31,7 @@ def add_source_arguments(parser: argparse.ArgumentParser, positional: bool = Tru
                    "intrinsics; for TUM also a preset: fr1, fr2 or fr3")
     g.add_argument("--annotations", metavar="FILE", help="COCO ground truth whose image file names are the colour "
                    "stems (default: annotations.json in a folder source, NAME.annotations.json beside a bag file)")
-    g.add_argument("--tolerance-ms", type=float, default=DEFAULT_TOLERANCE_S * 1e3, metavar="MS",
+    g.add_argument("--tolerance-ms", type=float, default=None, metavar="MS",
                    help=f"pair colour with the nearest depth within this many ms (default {DEFAULT_TOLERANCE_S * 1e3:g})")
     g.add_argument("--keep", type=int, default=None, metavar="N",
                    help="live camera: frames kept for stepping back (default 64)")
@@ -46,11 +46,11 @@ def source_spec(args: argparse.Namespace) -> str | None:
 
 def source_options(args: argparse.Namespace) -> dict[str, Any]:
     """The :func:`open_source` options the flags name (a worker process reopens the source with them)."""
-    if args.tolerance_ms < 0:
+    if args.tolerance_ms is not None and args.tolerance_ms < 0:
         raise DatasetError(f"--tolerance-ms {args.tolerance_ms:g}: must be 0 or more")
     return {"color_topic": args.color_topic, "depth_topic": args.depth_topic, "info_topic": args.info_topic,
-            "intrinsics": args.intrinsics, "annotations": args.annotations, "tolerance_s": args.tolerance_ms / 1e3,
-            "keep": args.keep}
+            "intrinsics": args.intrinsics, "annotations": args.annotations,
+            "tolerance_s": None if args.tolerance_ms is None else args.tolerance_ms / 1e3, "keep": args.keep}
 
 
 def source_ref(args: argparse.Namespace) -> SourceRef:

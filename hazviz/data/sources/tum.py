@@ -65,6 +65,7 @@ class TumSource(RecordedSource):
     """A TUM RGB-D sequence folder."""
 
     kind = "tum"
+    pairing_basis = "the rgb.txt and depth.txt stamps"
 
     def __init__(self, path: str | Path, *, intrinsics: str | Path | None = None,
                  tolerance_s: float = DEFAULT_TOLERANCE_S, annotations: str | Path | None = None, **_ignored):
