@@ -132,8 +132,11 @@ def write_bag(path: Path, storage: str, messages: list[tuple[str, str, int, Any]
 
 def rgbd_messages(frames, K: np.ndarray, ros2: bool, *, color_encoding: str = "rgb8", depth_encoding: str = "16UC1",
                   compressed: str | None = None, depth_offsets_ns=None, D=(0, 0, 0, 0, 0), with_info: bool = True,
-                  color_topic: str = COLOR, depth_topic: str = DEPTH, info_topic: str = INFO) -> list[tuple]:
-    """The messages of a RealSense-wrapper-like recording of ``frames`` (aligned depth)."""
+                  color_topic: str = COLOR, depth_topic: str = DEPTH, info_topic: str = INFO,
+                  color_latency_ns: int = 0) -> list[tuple]:
+    """The messages of a RealSense-wrapper-like recording of ``frames`` (aligned depth). Header
+    stamps are the sensor times; colour is recorded ``color_latency_ns`` after its stamp (a big
+    image arrives late), depth at its stamp."""
     ts = typestore(ros2)
     h, w = frames[0][0].shape[:2]
     msgs = []
@@ -141,10 +144,11 @@ def rgbd_messages(frames, K: np.ndarray, ros2: bool, *, color_encoding: str = "r
         msgs.append((info_topic, "sensor_msgs/msg/CameraInfo", START_NS - 1, camera_info(ts, START_NS, K, (w, h), D)))
     for i, (rgb, depth) in enumerate(frames):
         t = START_NS + i * PERIOD_NS
+        tr = t + color_latency_ns
         if compressed:
-            msgs.append((color_topic, "sensor_msgs/msg/CompressedImage", t, compressed_image(ts, t, rgb, compressed)))
+            msgs.append((color_topic, "sensor_msgs/msg/CompressedImage", tr, compressed_image(ts, t, rgb, compressed)))
         else:
-            msgs.append((color_topic, "sensor_msgs/msg/Image", t, color_image(ts, t, rgb, color_encoding)))
+            msgs.append((color_topic, "sensor_msgs/msg/Image", tr, color_image(ts, t, rgb, color_encoding)))
         td = t + (int(depth_offsets_ns[i % len(depth_offsets_ns)]) if depth_offsets_ns is not None else 0)
         if depth_encoding == "compressedDepth":
             msgs.append((depth_topic, "sensor_msgs/msg/CompressedImage", td, compressed_depth(ts, td, depth)))

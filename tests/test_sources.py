@@ -508,3 +508,16 @@ def test_a_flag_that_does_not_apply_is_an_error_not_ignored(frames, folder, tmp_
     (tmp_path / "elsewhere.json").write_text(json.dumps(coco), encoding="utf-8")
     ds = open_source(folder.root, annotations=str(tmp_path / "elsewhere.json"))
     assert ds.image_id(1) == 9 and ds.image_id(0) is None
+
+
+@pytest.mark.parametrize("storage", ["ros1", "sqlite3", "mcap"])
+def test_bags_pair_by_header_stamps_not_by_record_time(frames, folder, tmp_path, storage):
+    """Colour recorded 30 ms after its stamp: by record time it would pair with the next depth frame."""
+    path = bags.write_rgbd_bag(tmp_path / ("rec.bag" if storage == "ros1" else "rec"), storage, frames, K,
+                               depth_offsets_ns=(5_000_000,), color_latency_ns=30_000_000)
+    source = open_source(path)
+    assert source.pairing_basis == "header stamps"
+    assert source.association.color.tolist() == source.association.depth.tolist() == [0, 1, 2, 3]
+    assert source.stems[1] == "1700000000.033333333"  # the colour header stamp
+    assert np.array_equal(source[2].depth, folder[2].depth)
+    assert "pairing     by header stamps" in "\n".join(source.describe())

@@ -5,9 +5,10 @@ without their payloads (ROS 1: the bag's own index records; sqlite3: the timesta
 the chunks' message indexes). Frame ``i`` then reads exactly its colour and depth messages by
 record time, so stepping backwards or jumping never replays the bag.
 
-Colour and depth pair by record time (the time the bag indexes; reading header stamps would
-mean reading every payload on open): the nearest depth within a tolerance, see
-:mod:`hazviz.data.sources.association`.
+Colour and depth pair by header stamp (the sensor's time) where each message's header can be
+read from its first bytes without its payload (uncompressed ROS 1 chunks, sqlite3, uncompressed
+mcap chunks), else by record time: the nearest depth within a tolerance, see
+:mod:`hazviz.data.sources.association`. A frame's stem is the colour stamp it was paired by.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ class BagIndex:
         self.connections: dict[str, list[Any]] = {}
         for c in self.reader.connections:
             self.connections.setdefault(c.topic, []).append(c)
-        self._stamps: dict[str, np.ndarray] = {}
+        self._stamps: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def msgtype(self, topic: str) -> str:
         return self.connections[topic][0].msgtype
@@ -78,32 +79,49 @@ class BagIndex:
 
     def stamps(self, topic: str) -> np.ndarray:
         """(N,) int64 sorted record times (ns) of every message on ``topic``, payloads unread."""
+        return self._indexed(topic)[0]
+
+    def header_stamps(self, topic: str) -> np.ndarray | None:
+        """(N,) int64 header stamps (ns) of the messages of :meth:`stamps`, in that order, read from
+        each message's first bytes; None where that would mean decompressing chunks (the payloads)."""
+        headers = self._indexed(topic)[1]
+        return None if (headers < 0).any() else headers
+
+    def _indexed(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
         if topic not in self._stamps:
             try:
-                self._stamps[topic] = np.sort(np.asarray(self._index(topic), np.int64))
+                pairs = np.asarray(self._index(topic), np.int64).reshape(-1, 2)
             except DatasetError:
                 raise
             except Exception as exc:
                 raise DatasetError(f"{self.path}: cannot read the index of {topic} ({_reason(exc)}); {reindex_hint(self.ros2)}") from None
+            pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
+            self._stamps[topic] = (pairs[:, 0].copy(), pairs[:, 1].copy())
         return self._stamps[topic]
 
-    def _index(self, topic: str) -> list[int]:
+    def _index(self, topic: str) -> list[tuple[int, int]]:
+        """(record time, header stamp or -1) of each message on ``topic``; both in ns."""
         conns = self.connections[topic]
         if not self.ros2:
-            return [e.time for c in conns for e in self.reader.indexes[c.id]]
+            from rosbags.rosbag1.reader import decompressors
+
+            plain = decompressors["none"]
+            with open(self.path, "rb") as f:
+                return [(e.time, _ros1_header_stamp(f, chunk.datapos + e.offset) if chunk.decompressor is plain else -1)
+                        for c in conns for e in self.reader.indexes[c.id] if (chunk := self.reader.chunks[e.chunk_pos])]
         storage = self.reader.storage
-        times: list[int] = []
+        out: list[tuple[int, int]] = []
         for part in getattr(storage, "storages", [storage]):
-            if hasattr(part, "dbconn"):  # sqlite3: the timestamp column, blobs untouched
-                rows = part.dbconn.execute("SELECT m.timestamp FROM messages m JOIN topics t ON m.topic_id = t.id "
-                                           "WHERE t.name = ?", (topic,))
-                times.extend(int(r[0]) for r in rows)
+            if hasattr(part, "dbconn"):  # sqlite3: the timestamp column and each blob's first bytes
+                rows = part.dbconn.execute("SELECT m.timestamp, substr(m.data, 1, 12) FROM messages m "
+                                           "JOIN topics t ON m.topic_id = t.id WHERE t.name = ?", (topic,))
+                out.extend((int(t), _cdr_stamp(bytes(head))) for t, head in rows)
             elif getattr(part, "chunks", None):  # mcap: the message index after each chunk
-                times.extend(_mcap_index_times(part, topic))
+                out.extend(_mcap_index(part, topic))
             else:  # an unchunked mcap has no index: read through it once
                 ids = {c.id for c in part.connections if c.topic == topic}
-                times.extend(t for c, t, _ in part.messages([c for c in part.connections if c.id in ids]))
-        return times
+                out.extend((t, _cdr_stamp(raw[:12])) for c, t, raw in part.messages([c for c in part.connections if c.id in ids]))
+        return out
 
     def read(self, topic: str, stamp: int) -> Any:
         """The deserialised message on ``topic`` recorded at ``stamp`` ns."""
@@ -161,13 +179,51 @@ def _reason(exc: BaseException) -> str:
     return text.splitlines()[0]
 
 
-def _mcap_index_times(part: Any, topic: str) -> list[int]:
-    """Record times of ``topic`` from an mcap's MessageIndex records (op 0x07: uint64 length,
-    uint16 channel, uint32 byte length, then (uint64 log time, uint64 offset) pairs)."""
+def _ros1_header_stamp(f: Any, pos: int) -> int:
+    """The header stamp of the ROS 1 message record at file offset ``pos`` of an uncompressed chunk
+    (connection records may come first), from its first 12 data bytes (seq, sec, nsec); -1 if none."""
+    f.seek(pos)
+    for _ in range(8):
+        head = f.read(4)
+        if len(head) < 4:
+            return -1
+        fields = f.read(struct.unpack("<I", head)[0])
+        op, i = None, 0
+        while i + 4 <= len(fields):
+            n = struct.unpack_from("<I", fields, i)[0]
+            name, _, value = fields[i + 4:i + 4 + n].partition(b"=")
+            if name == b"op" and value:
+                op = value[0]
+            i += 4 + n
+        size = struct.unpack("<I", f.read(4))[0]
+        if op == 0x02:  # message data
+            data = f.read(min(size, 12))
+            if len(data) < 12:
+                return -1
+            _, sec, nsec = struct.unpack("<III", data)
+            return sec * 1_000_000_000 + nsec
+        f.seek(size, 1)  # a connection record: skip it
+    return -1
+
+
+def _cdr_stamp(head: bytes) -> int:
+    """The header stamp of a CDR-serialised message with a std_msgs/Header first; -1 if too short."""
+    if len(head) < 12:
+        return -1
+    sec, nsec = struct.unpack_from("<iI" if head[1] == 1 else ">iI", head, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _mcap_index(part: Any, topic: str) -> list[tuple[int, int]]:
+    """(record time, header stamp or -1) of ``topic`` from an mcap's MessageIndex records (op 0x07:
+    uint64 length, uint16 channel, uint32 byte length, then (uint64 log time, uint64 offset) pairs).
+    The header stamp is read in place in uncompressed chunks (the records start after the chunk's
+    op, length, three uint64, uint32 crc, compression string and uint64 size)."""
     ids = {cid for cid, ch in part.channels.items() if ch.topic == topic}
     bio = part.bio
-    times: list[int] = []
+    out: list[tuple[int, int]] = []
     for chunk in part.chunks:
+        records = chunk.chunk_start_offset + 9 + 40 + len(chunk.compression)
         for cid, offset in chunk.message_index_offsets.items():
             if cid not in ids:
                 continue
@@ -176,11 +232,17 @@ def _mcap_index_times(part: Any, topic: str) -> list[int]:
             if len(head) < 15 or head[0] != 0x07:
                 raise DatasetError(f"{part.path}: message index of {topic} is damaged")
             count = struct.unpack_from("<I", head, 11)[0] // 16
-            pairs = np.frombuffer(bio.read(count * 16), "<u8")
-            if pairs.size != 2 * count:
+            pairs = np.frombuffer(bio.read(count * 16), "<u8").reshape(-1, 2)
+            if len(pairs) != count:
                 raise DatasetError(f"{part.path}: message index of {topic} is cut short")
-            times.extend(int(t) for t in pairs[0::2])
-    return times
+            for log_time, at in pairs:
+                stamp = -1
+                if not chunk.compression:
+                    bio.seek(records + int(at))
+                    record = bio.read(31 + 12)  # op, length, channel, sequence, log and publish time, data
+                    stamp = _cdr_stamp(record[31:]) if len(record) == 43 and record[0] == 0x05 else -1
+                out.append((int(log_time), stamp))
+    return out
 
 
 def camera_model(info: Any, where: str) -> CameraModel:
@@ -265,7 +327,7 @@ def choose_info_topic(index: BagIndex, color: str, info: str | None) -> str:
 class BagSource(RecordedSource):
     """A ROS 1 or ROS 2 bag with aligned colour and depth image topics and a CameraInfo."""
 
-    pairing_basis = "record time"
+    pairing_basis = "record time"  # or "header stamps": see _pair
 
     def __init__(self, path: str | Path, *, color_topic: str | None = None, depth_topic: str | None = None,
                  info_topic: str | None = None, tolerance_s: float = DEFAULT_TOLERANCE_S,
@@ -294,17 +356,27 @@ class BagSource(RecordedSource):
             raise
 
     def _pair(self, tolerance_s: float) -> None:
+        """Pair colour with depth by header stamp (sensor time) where every message's header could
+        be read cheaply and carries a stamp; else by record time (RealSense recordings, whose headers
+        are empty, and compressed ROS 1 bags, whose headers sit in compressed chunks)."""
         self.color_stamps = self.bag.stamps(self.color_topic)
         self.depth_stamps = self.bag.stamps(self.depth_topic)
         for topic, stamps in ((self.color_topic, self.color_stamps), (self.depth_topic, self.depth_stamps)):
             if not len(stamps):
                 raise DatasetError(f"{self.root}: topic {topic} holds no message")
-        self.association = associate(self.color_stamps / 1e9, self.depth_stamps / 1e9, tolerance_s)
+        c, d = self.bag.header_stamps(self.color_topic), self.bag.header_stamps(self.depth_topic)
+        if c is not None and d is not None and (c > 0).all() and (d > 0).all() and len(np.unique(c)) == len(c):
+            self.pairing_basis = "header stamps"
+        else:
+            c, d = self.color_stamps, self.depth_stamps
+            self.pairing_basis = "record time"
+        self.association = associate(c / 1e9, d / 1e9, tolerance_s)
         if not len(self.association.color):
-            gap = np.min(np.abs(self.depth_stamps[None, :200] - self.color_stamps[:200, None])) / 1e6
+            gap = np.min(np.abs(d[None, :200] - c[:200, None])) / 1e6
             raise DatasetError(f"{self.root}: colour ({self.color_topic}) and depth ({self.depth_topic}) never come within "
-                               f"{tolerance_s * 1e3:g} ms of each other (closest {gap:.1f} ms); raise --tolerance-ms")
-        self.stems = [stamp_stem(int(self.color_stamps[c])) for c in self.association.color]
+                               f"{tolerance_s * 1e3:g} ms of each other by {self.pairing_basis} (closest {gap:.1f} ms); "
+                               f"raise --tolerance-ms")
+        self.stems = [stamp_stem(int(c[k])) for k in self.association.color]
 
     def _color(self, i: int) -> np.ndarray:
         stamp = int(self.color_stamps[self.association.color[i]])
