@@ -19,7 +19,7 @@ from hazviz.cli import main as cli_main
 from hazviz.data.dataset import Dataset, DatasetError, Intrinsics, write_intrinsics
 from hazviz.data.sources import open_source
 from hazviz.data.sources.association import associate
-from hazviz.data.sources.camera import CameraModel, Undistorter, quaternion_matrix, register_depth, rigid
+from hazviz.data.sources.camera import CameraModel, Undistorter, register_depth
 from hazviz.data.sources.live import LiveSource
 from hazviz.data.sources.realsense_bag import RealSenseBagSource
 from hazviz.data.sources.tum import TUM_PRESETS, TumSource

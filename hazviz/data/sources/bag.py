@@ -113,9 +113,13 @@ class BagIndex:
         out: list[tuple[int, int]] = []
         for part in getattr(storage, "storages", [storage]):
             if hasattr(part, "dbconn"):  # sqlite3: the timestamp column and each blob's first bytes
-                rows = part.dbconn.execute("SELECT m.timestamp, substr(m.data, 1, 12) FROM messages m "
-                                           "JOIN topics t ON m.topic_id = t.id WHERE t.name = ?", (topic,))
-                out.extend((int(t), _cdr_stamp(bytes(head))) for t, head in rows)
+                db = part.dbconn
+                rows = list(db.execute("SELECT m.rowid, m.timestamp FROM messages m JOIN topics t ON m.topic_id = t.id "
+                                       "WHERE t.name = ?", (topic,)))
+                # Incremental blob reads: SQL's substr() would load each whole image to cut 12 bytes.
+                for rowid, t in rows:
+                    with db.blob_open("main", "messages", "data", rowid, False) as blob:
+                        out.append((int(t), _cdr_stamp(blob.read(12))))
             elif getattr(part, "chunks", None):  # mcap: the message index after each chunk
                 out.extend(_mcap_index(part, topic))
             else:  # an unchunked mcap has no index: read through it once
