@@ -173,7 +173,7 @@ def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
 
 def write_realsense_bag(path: Path, color_frames: list[np.ndarray], depth_frames: list[np.ndarray], K_color: np.ndarray,
                         K_depth: np.ndarray, T_color_depth: np.ndarray, *, depth_unit: float = 0.001,
-                        depth_offsets_ns=None, file_version: int = 2) -> Path:
+                        depth_offsets_ns=None, file_version: int = 2, color_D=(0, 0, 0, 0, 0)) -> Path:
     """A ROS 1 bag in librealsense's layout: depth (sensor_0, the extrinsic reference) and colour
     (sensor_1) with their StreamInfo and CameraInfo. ``T_color_depth`` maps depth-camera points into
     the colour camera: librealsense's ``tf/<ref>`` of a stream is the transform from the reference
@@ -204,7 +204,7 @@ def write_realsense_bag(path: Path, color_frames: list[np.ndarray], depth_frames
         (f"{d_pre}/info/camera_info", "sensor_msgs/msg/CameraInfo", static,
          camera_info(ts, 0, K_depth, (wd, hd), model="Brown Conrady")),
         (f"{c_pre}/info/camera_info", "sensor_msgs/msg/CameraInfo", static,
-         camera_info(ts, 0, K_color, (wc, hc), model="Inverse Brown Conrady")),
+         camera_info(ts, 0, K_color, (wc, hc), D=color_D, model="Inverse Brown Conrady")),
         (f"{d_pre}/info", "realsense_msgs/msg/StreamInfo", static,
          T["realsense_msgs/msg/StreamInfo"](fps=30, encoding="mono16", is_recommended=True)),
         (f"{c_pre}/info", "realsense_msgs/msg/StreamInfo", static,

@@ -521,3 +521,29 @@ def test_bags_pair_by_header_stamps_not_by_record_time(frames, folder, tmp_path,
     assert source.stems[1] == "1700000000.033333333"  # the colour header stamp
     assert np.array_equal(source[2].depth, folder[2].depth)
     assert "pairing     by header stamps" in "\n".join(source.describe())
+
+
+def test_realsense_inverse_brown_conrady_colour_is_undistorted(tmp_path):
+    """librealsense's Inverse Brown Conrady holds the formula that undistorts a seen pixel; a
+    colour image distorted that way comes back to the ideal render."""
+    from hazviz.data.sources.camera import _brown_conrady
+
+    D = np.array([0.3, -0.1, 0.002, -0.001, 0.0])  # up to 18 px at the corners
+    (rgb, depth, exact, _), = bags.rs_frames([15.0])
+    Kc, (W, H) = bags.RS_K_COLOR, bags.RS_SIZE
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    xu, yu = _brown_conrady((u - Kc[0, 2]) / Kc[0, 0], (v - Kc[1, 2]) / Kc[1, 1], D, modified=False)
+    seen = cv2.remap(rgb, (xu * Kc[0, 0] + Kc[0, 2]).astype(np.float32), (yu * Kc[1, 1] + Kc[1, 2]).astype(np.float32),
+                     cv2.INTER_LINEAR)
+    path = bags.write_realsense_bag(tmp_path / "dist.bag", [seen], [depth], Kc, bags.RS_K_DEPTH,
+                                    np.linalg.inv(bags.rs_depth_from_color()), color_D=tuple(D))
+    source = open_source(path)
+    assert "Inverse Brown Conrady D=[0.3" in "\n".join(source.describe())
+    # Compared blurred: two bilinear resamplings of the fine texture differ pixel by pixel anyway.
+    inner = (slice(30, H - 30), slice(30, W - 30))
+
+    def off(image):
+        blur = [cv2.GaussianBlur(a.astype(np.float32), (0, 0), 2.0)[inner] for a in (image, rgb)]
+        return float(np.abs(blur[0] - blur[1]).mean())
+
+    assert off(seen) > 4 and off(source[0].rgb) < off(seen) / 5, (off(seen), off(source[0].rgb))

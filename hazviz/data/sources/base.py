@@ -75,7 +75,8 @@ class RecordedSource:
     def _finish_open(self, annotations: Path | None) -> None:
         if self.camera.distorted and not undistortion_supported(self.camera):
             raise DatasetError(f"{self.root}: the colour camera's distortion model {self.camera.model!r} is not supported "
-                               f"(plumb_bob, rational_polynomial, Brown Conrady or equidistant)")
+                               f"(plumb_bob, rational_polynomial, equidistant, and librealsense's Brown Conrady, "
+                               f"Modified and Inverse Brown Conrady, Kannala Brandt4)")
         self._undistort = Undistorter(self.camera) if self.camera.distorted else None
         self.intrinsics = Intrinsics(self.camera.width, self.camera.height, np.asarray(self.camera.K, np.float64), self.depth_scale)
         stems = set(self.stems)

@@ -19,7 +19,11 @@ import numpy as np
 # this much slack closes them without librealsense's full-pixel dilation.
 FOOTPRINT_SLACK_PX = 0.05
 MAX_FOOTPRINT_PX = 8
-BROWN_CONRADY = {"plumb_bob", "rational_polynomial", "brown conrady", "modified brown conrady"}
+# Distortion models whose undistortion maps OpenCV builds (ROS's names and librealsense's
+# rs2_distortion_to_string), and librealsense's two variants built here (see _distort).
+OPENCV_MODELS = {"plumb_bob", "rational_polynomial", "brown conrady"}
+REALSENSE_MODELS = {"modified brown conrady", "inverse brown conrady"}
+FISHEYE_MODELS = {"equidistant", "kannala brandt4"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +56,33 @@ class CameraModel:
 
 def undistortion_supported(camera: CameraModel) -> bool:
     """Whether :class:`Undistorter` can remove ``camera``'s distortion."""
-    return not camera.distorted or camera.model.strip().lower() in BROWN_CONRADY or camera.model.strip().lower() == "equidistant"
+    return not camera.distorted or camera.model.strip().lower() in OPENCV_MODELS | REALSENSE_MODELS | FISHEYE_MODELS
+
+
+def _brown_conrady(x: np.ndarray, y: np.ndarray, c: np.ndarray, modified: bool) -> tuple[np.ndarray, np.ndarray]:
+    """librealsense's radial-tangential formula on normalised coordinates, c = k1, k2, p1, p2, k3.
+    The modified variant computes the tangential terms from the radially distorted point."""
+    r2 = x * x + y * y
+    f = 1 + c[0] * r2 + c[1] * r2 * r2 + c[4] * r2 * r2 * r2
+    tx, ty = (x * f, y * f) if modified else (x, y)
+    return (x * f + 2 * c[2] * tx * ty + c[3] * (r2 + 2 * tx * tx),
+            y * f + 2 * c[3] * tx * ty + c[2] * (r2 + 2 * ty * ty))
+
+
+def _distort(model: str, x: np.ndarray, y: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where ideal normalised points (x, y) are seen in a librealsense-distorted image.
+
+    "Modified Brown Conrady" distorts forwards; "Inverse Brown Conrady" holds the formula that
+    *undistorts* a seen point (librealsense's deprojection applies it), so the seen point is
+    found by fixed-point iteration, which converges for a camera's mild distortion.
+    """
+    if model == "modified brown conrady":
+        return _brown_conrady(x, y, c, modified=True)
+    xd, yd = x.copy(), y.copy()
+    for _ in range(20):
+        ux, uy = _brown_conrady(xd, yd, c, modified=False)
+        xd, yd = xd + (x - ux), yd + (y - uy)
+    return xd, yd
 
 
 class Undistorter:
@@ -65,8 +95,14 @@ class Undistorter:
     def __init__(self, camera: CameraModel):
         size = (camera.width, camera.height)
         K, D = np.asarray(camera.K, np.float64), np.asarray(camera.D, np.float64)
-        if camera.model.strip().lower() == "equidistant":
+        model = camera.model.strip().lower()
+        if model in FISHEYE_MODELS:
             self.map_x, self.map_y = cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), K, size, cv2.CV_32FC1)
+        elif model in REALSENSE_MODELS:
+            u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+            xd, yd = _distort(model, (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.pad(D, (0, max(0, 5 - len(D))))[:5])
+            self.map_x = (xd * K[0, 0] + K[0, 2]).astype(np.float32)
+            self.map_y = (yd * K[1, 1] + K[1, 2]).astype(np.float32)
         else:
             self.map_x, self.map_y = cv2.initUndistortRectifyMap(K, D, None, K, size, cv2.CV_32FC1)
 
