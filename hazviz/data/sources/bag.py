@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import re
 import struct
+import threading
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -70,6 +71,7 @@ class BagIndex:
         for c in self.reader.connections:
             self.connections.setdefault(c.topic, []).append(c)
         self._stamps: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._lock = threading.Lock()
 
     def msgtype(self, topic: str) -> str:
         return self.connections[topic][0].msgtype
@@ -128,10 +130,14 @@ class BagIndex:
         return out
 
     def read(self, topic: str, stamp: int) -> Any:
-        """The deserialised message on ``topic`` recorded at ``stamp`` ns."""
+        """The deserialised message on ``topic`` recorded at ``stamp`` ns. Thread-safe: the reader
+        keeps one file position and a decompressed-chunk cache."""
         try:
-            for conn, _, raw in self.reader.messages(connections=self.connections[topic], start=int(stamp), stop=int(stamp) + 1):
-                return self._deserialize(raw, conn.msgtype)
+            with self._lock:
+                found = next(self.reader.messages(connections=self.connections[topic], start=int(stamp),
+                                                  stop=int(stamp) + 1), None)
+            if found is not None:
+                return self._deserialize(found[2], found[0].msgtype)
         except DatasetError:
             raise
         except Exception as exc:
