@@ -19,6 +19,8 @@ import rerun as rr
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
+from hazviz.data.sources import FrameSource
+from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
 from hazviz.detect import Detector
 from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
 from hazviz.flags import memory_size, port_number
@@ -74,7 +76,7 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
         return None
 
 
-def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
+def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int], pipeline: Pipeline, *,
            progress: bool = True, fail_fast: bool = False) -> RunStats:
     """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
 
@@ -111,7 +113,7 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
 
 # --------------------------------------------------------------------------- hazviz run
 def configure_run(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
+    add_source_arguments(parser)
     parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 0:18:3, 3)")
     add_cli_arguments(parser)
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
@@ -148,12 +150,12 @@ def main_run(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.model and not Path(args.model).is_file():
         raise ModelError(f"{args.model}: no such model file")
-    dataset = Dataset(args.dataset) if args.dataset else Dataset()
-    frames = select_frames(args.frames, len(dataset))
+    dataset = source_from_args(args)
+    frames = live_frames(dataset, args.frames) or select_frames(args.frames, len(dataset))
     pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
-    name = dataset.root.name
+    name = dataset.name
     save: Path | None = Path(args.save) if args.save else None
     refuse_input_overwrite([save], dataset.root)
     viewer = "web" if args.serve else "none"
@@ -184,6 +186,7 @@ def main_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     finally:
         recording.close()
+        dataset.close()
     if save is not None and save.exists():
         print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
     return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
