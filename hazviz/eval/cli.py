@@ -14,15 +14,17 @@ import itertools
 import json
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
-from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
 from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
+
+ENGINES = ("local", "ray")
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
@@ -39,6 +41,12 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help="local: a process pool on this machine; ray: one Ray task per parameter set and frame "
+                             "chunk (pip install -e '.[ray]'; see README, Scaling out) (default: local)")
+    parser.add_argument("--address", default=None, metavar="ADDR",
+                        help="--engine ray: 'local' starts a private Ray instance with --workers CPUs (the default), "
+                             "'auto' joins the cluster started on this machine, HOST:PORT or ray://HOST:PORT another")
 
 
 def configure_eval(parser: argparse.ArgumentParser) -> None:
@@ -66,18 +74,57 @@ def _workers(args: argparse.Namespace) -> int:
     return args.workers or default_workers()
 
 
+def _engine(args: argparse.Namespace) -> dict[str, Any]:
+    if args.address is not None and args.engine != "ray":
+        raise ParamError(f"--address {args.address}: only --engine ray joins a cluster")
+    return {"engine": args.engine, "address": args.address}
+
+
+def evaluate_cells(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
+                   model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
+                   on_outcome: Any = None, on_cell: Any = None, diagnose: bool = False, engine: str = "local",
+                   address: str | None = None) -> list[list[FrameOutcome]]:
+    """Every parameter set on ``frames`` with ``engine``: per set, its outcomes in ``frames`` order.
+
+    ``on_cell(j, outcomes)`` sees each set as soon as it is complete: as it finishes on Ray, all
+    at the end locally (where each worker runs every set on its frame). ``workers`` is the local
+    pool's size, or the CPUs of a private Ray instance; a cluster has its own.
+    """
+    if engine == "ray":
+        if detector is not None:
+            raise ParamError("--engine ray: every worker loads the detector from --model; an in-process one cannot travel")
+        try:
+            from hazviz.eval import ray_engine
+        except ImportError as exc:
+            raise ParamError(f"--engine ray needs Ray ({exc}); install it with: pip install -e '.[ray]'") from None
+        with ray_engine.ray_session(address, workers):
+            return ray_engine.evaluate_cells(dataset, frames, param_sets, modes, model, diagnose=diagnose,
+                                             progress=progress, on_outcome=on_outcome, on_cell=on_cell)
+    if engine != "local":
+        raise ParamError(f"--engine {engine!r}: choose {' or '.join(ENGINES)}")
+    per_frame = evaluate_frames(dataset, frames, param_sets, modes, model, workers, progress, detector=detector,
+                                on_outcome=on_outcome, diagnose=diagnose)
+    per_cell = [[o[j] for o in per_frame] for j in range(len(param_sets))]
+    for j, outcomes in enumerate(per_cell):
+        if on_cell is not None:
+            on_cell(j, outcomes)
+    return per_cell
+
+
 def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
-                     diagnose: bool = False) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+                     diagnose: bool = False, engine: str = "local", address: str | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
+    ``engine`` and ``address``: as :func:`evaluate_cells`.
     """
     ds, gt = _open(str(dataset))
     frames = list(range(len(ds))) if frames is None else list(frames)
-    per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
-                                detector=detector, on_outcome=on_outcome, diagnose=diagnose)
-    outcomes = [o[0] for o in per_frame]
+    outcomes = evaluate_cells(ds.root, frames, [params], modes, params.detector.model, workers, progress,
+                              detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
+                              address=address)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
@@ -134,7 +181,7 @@ def main_eval(args: argparse.Namespace) -> int:
             logger.frame(outcomes)
 
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=on_outcome, diagnose=diagnose)
+                                       on_outcome=on_outcome, diagnose=diagnose, **_engine(args))
     diagnosis = results.pop("diagnosis", None)
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
@@ -268,23 +315,29 @@ def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict
 
 def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
           modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
-          detector: Any = None) -> list[dict[str, Any]]:
+          detector: Any = None, engine: str = "local", address: str | None = None,
+          on_runs: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
     """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
 
-    Frames go to the workers; each worker runs all points on its frame, so RANSAC results are
-    shared between points that change only view, tile, detector or merge parameters.
+    Locally, frames go to the workers and each worker runs all points on its frame, so RANSAC
+    results are shared between points that change only view, tile, detector or merge parameters.
+    On Ray every (point, frame chunk) is its own task, so a cluster runs the whole grid at once.
+    ``on_runs`` sees the finished points (in grid order) each time one more is scored.
     """
     ds, gt = _open(str(dataset))
     frames = list(range(len(ds))) if frames is None else list(frames)
     param_sets = [base.update(p) for p in points]
-    per_frame = evaluate_frames(ds.root, frames, param_sets, modes, base.detector.model, workers, progress,
-                                detector=detector)
-    runs = []
-    for j, point in enumerate(points):
-        outcomes = [o[j] for o in per_frame]
-        runs.append({"point": {k: point[k] for k in keys},
-                     "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}})
-    return runs
+    runs: dict[int, dict[str, Any]] = {}
+
+    def score(j: int, outcomes: list[FrameOutcome]) -> None:
+        runs[j] = {"point": {k: points[j][k] for k in keys},
+                   "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
+        if on_runs is not None:
+            on_runs([runs[i] for i in sorted(runs)])
+
+    evaluate_cells(ds.root, frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
+                   on_cell=score, engine=engine, address=address)
+    return [runs[j] for j in sorted(runs)]
 
 
 def main_sweep(args: argparse.Namespace) -> int:
@@ -295,22 +348,42 @@ def main_sweep(args: argparse.Namespace) -> int:
     frames = select_frames(args.frames, len(ds))
     check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
-    runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
+    finished: list[dict[str, Any]] = []
+
+    def write_tables(runs: list[dict[str, Any]]) -> list[Path]:
+        """JSON and CSV of the points finished so far: rewritten as each one finishes, so a stopped
+        sweep keeps them ("runs" then holds fewer than "points")."""
+        written = []
+        if args.csv:
+            written.append(Path(args.csv))
+            rep.write_csv(rep.sweep_rows(runs, keys), args.csv)
+        if args.json:
+            doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
+                   "params": base.to_dict(), "grid": keys, "points": len(points), "runs": runs}
+            written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
+        return written
+
+    def on_runs(runs: list[dict[str, Any]]) -> None:
+        finished[:] = runs
+        write_tables(runs)
+
+    interrupted = False
+    try:
+        runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet, on_runs=on_runs,
+                     **_engine(args))
+    except KeyboardInterrupt:
+        interrupted, runs = True, list(finished)
+        print(f"sweep: interrupted; {len(runs)} of {len(points)} points finished", file=sys.stderr)
+        if not runs:
+            return 130
     rows = rep.sweep_rows(runs, keys)
     text = rep.markdown_rows(rows)
     print(text)
-    written = []
-    if args.csv:
-        written.append(Path(args.csv))
-        rep.write_csv(rows, args.csv)
+    written = write_tables(runs)
     if args.markdown:
         written.append(_write(args.markdown, text))
     if args.plot:
         written.append(rep.plot_sweep(runs, keys, args.plot))
-    if args.json:
-        doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
-               "params": base.to_dict(), "grid": keys, "runs": runs}
-        written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
-    return 0
+    return 130 if interrupted else 0
