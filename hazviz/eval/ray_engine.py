@@ -176,6 +176,21 @@ def evaluate_chunk(job: list[ray.ObjectRef], cell: int, frames: list[int]) -> li
     return [evaluator.evaluate(i)[0] for i in frames]
 
 
+def put_job(dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str], model: str = "",
+            diagnose: bool = False) -> ray.ObjectRef:
+    """The job record in the object store: what every :func:`evaluate_chunk` task of a run shares.
+
+    The model is loaded here first, so a missing or broken one fails in one line before any task.
+    """
+    from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
+
+    model_path = Path(model) if model else DEFAULT_MODEL
+    load_detector(model_path, threads=1)
+    return ray.put(_Job(dataset=str(Path(dataset).resolve()), param_dicts=tuple(p.to_dict() for p in param_sets),
+                        modes=tuple(modes), model_name=model_path.name, model_bytes=model_path.read_bytes(),
+                        diagnose=diagnose))
+
+
 def evaluate_cells(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
                    model: str = "", diagnose: bool = False, progress: bool = True, chunk_size: int = 0,
                    on_outcome: Callable[[list[FrameOutcome]], None] | None = None,
@@ -202,14 +217,8 @@ def evaluate_cells(dataset: str | Path, frames: Sequence[int], param_sets: Seque
     """
     from tqdm import tqdm
 
-    from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
-
     frames = list(frames)
-    model_path = Path(model) if model else DEFAULT_MODEL
-    load_detector(model_path, threads=1)  # a missing or broken model fails here, in one line, before any task
-    job = _Job(dataset=str(Path(dataset).resolve()), param_dicts=tuple(p.to_dict() for p in param_sets),
-               modes=tuple(modes), model_name=model_path.name, model_bytes=model_path.read_bytes(), diagnose=diagnose)
-    job_ref = ray.put(job)
+    job_ref = put_job(dataset, param_sets, modes, model, diagnose)
     chunks = chunk_frames(frames, len(param_sets), _cluster_cpus(), chunk_size)
     task = evaluate_chunk.options(max_retries=max_retries)
     pending: dict[ray.ObjectRef, tuple[int, int]] = {}
