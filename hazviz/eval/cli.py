@@ -80,10 +80,10 @@ def _engine(args: argparse.Namespace) -> dict[str, Any]:
     return {"engine": args.engine, "address": args.address}
 
 
-def evaluate_cells(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
-                   model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
-                   on_outcome: Any = None, on_cell: Any = None, diagnose: bool = False, engine: str = "local",
-                   address: str | None = None) -> list[list[FrameOutcome]]:
+def evaluate_param_sets(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params],
+                        modes: Sequence[str], model: str = "", workers: int = 1, progress: bool = True,
+                        detector: Any = None, on_outcome: Any = None, on_cell: Any = None, diagnose: bool = False,
+                        engine: str = "local", address: str | None = None) -> list[list[FrameOutcome]]:
     """Every parameter set on ``frames`` with ``engine``: per set, its outcomes in ``frames`` order.
 
     ``on_cell(j, outcomes)`` sees each set as soon as it is complete: as it finishes on Ray, all
@@ -118,13 +118,13 @@ def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], 
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
-    ``engine`` and ``address``: as :func:`evaluate_cells`.
+    ``engine`` and ``address``: as :func:`evaluate_param_sets`.
     """
     ds, gt = _open(str(dataset))
     frames = list(range(len(ds))) if frames is None else list(frames)
-    outcomes = evaluate_cells(ds.root, frames, [params], modes, params.detector.model, workers, progress,
-                              detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
-                              address=address)[0]
+    outcomes = evaluate_param_sets(ds.root, frames, [params], modes, params.detector.model, workers, progress,
+                                   detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
+                                   address=address)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
@@ -335,8 +335,8 @@ def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequen
         if on_runs is not None:
             on_runs([runs[i] for i in sorted(runs)])
 
-    evaluate_cells(ds.root, frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
-                   on_cell=score, engine=engine, address=address)
+    evaluate_param_sets(ds.root, frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
+                        on_cell=score, engine=engine, address=address)
     return [runs[j] for j in sorted(runs)]
 
 

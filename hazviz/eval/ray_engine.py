@@ -241,7 +241,8 @@ def evaluate_cells(dataset: str | Path, frames: Sequence[int], param_sets: Seque
                     on_outcome([o])
             if len(parts[cell]) == len(chunks):
                 done[cell] = [o for k in range(len(chunks)) for o in parts[cell].pop(k)]
-                bar.set_postfix_str(f"cells {sum(d is not None for d in done)}/{len(done)}")
+                if len(done) > 1:
+                    bar.set_postfix_str(f"points {sum(d is not None for d in done)}/{len(done)}")
                 if on_cell is not None:
                     on_cell(cell, done[cell])
     finally:
