@@ -51,7 +51,7 @@ MAX_CHUNK = 64             # frames; a retried chunk and a progress step never c
 MAX_RETRIES = 3            # reruns of a task whose worker died
 EVALUATORS_PER_WORKER = 16  # parameter sets a worker process keeps a FrameEvaluator for
 # The job-level environment of every worker: one OpenMP thread, as the local engine's workers
-# have, so RANSAC's numpy reductions run in the same order.
+# have, which keeps RANSAC reproducible.
 WORKER_ENV = {"OMP_NUM_THREADS": "1"}
 
 
