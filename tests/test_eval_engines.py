@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.errors import USER_ERROR_EXIT
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,7 +30,7 @@ def test_engine_ray_without_ray_installed_is_one_line():
     proc = _python("import sys; sys.modules['ray'] = None; from hazviz.cli import main; "
                    f"sys.exit(main(['sweep', {str(SAMPLE_DIR)!r}, '--grid', 'tiles.overlap=0.25,0.5', "
                    "'--engine', 'ray', '--quiet']))")
-    assert proc.returncode == 2, proc.stderr
+    assert proc.returncode == USER_ERROR_EXIT, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("hazviz sweep: error: --engine ray needs Ray") and "pip install -e '.[ray]'" in last
 
@@ -37,5 +38,5 @@ def test_engine_ray_without_ray_installed_is_one_line():
 def test_address_needs_the_ray_engine(capsys):
     from hazviz.cli import main
 
-    assert main(["eval", str(SAMPLE_DIR), "--address", "auto", "--quiet"]) == 2
+    assert main(["eval", str(SAMPLE_DIR), "--address", "auto", "--quiet"]) == USER_ERROR_EXIT
     assert capsys.readouterr().err.strip() == "hazviz eval: error: --address auto: only --engine ray joins a cluster"

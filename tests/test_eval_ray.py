@@ -18,6 +18,7 @@ ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
 from hazviz.data.dataset import SAMPLE_DIR, DatasetError  # noqa: E402
+from hazviz.errors import INTERRUPTED_EXIT  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402
 from hazviz.eval.cli import results_path, sweep  # noqa: E402
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, results_of  # noqa: E402
@@ -161,7 +162,7 @@ def test_ctrl_c_stops_a_sweep_and_keeps_the_finished_points(cluster, local_sweep
     if proc.returncode == 0:  # the last points finished before the signal landed: nothing to stop
         assert len(doc["runs"]) == 4
         pytest.skip("the sweep finished before Ctrl-C arrived")
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == INTERRUPTED_EXIT, stderr
     assert 1 <= len(doc["runs"]) < 4 and doc["points"] == 4
     assert f"{len(doc['runs'])} of 4 points finished" in stderr
     finished = without_times(doc["runs"])

@@ -20,6 +20,7 @@ from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.errors import INTERRUPTED_EXIT
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
 from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
@@ -375,7 +376,7 @@ def main_sweep(args: argparse.Namespace) -> int:
         interrupted, runs = True, list(finished)
         print(f"sweep: interrupted; {len(runs)} of {len(points)} points finished", file=sys.stderr)
         if not runs:
-            return 130
+            return INTERRUPTED_EXIT
     rows = rep.sweep_rows(runs, keys)
     text = rep.markdown_rows(rows)
     print(text)
@@ -386,4 +387,4 @@ def main_sweep(args: argparse.Namespace) -> int:
         written.append(rep.plot_sweep(runs, keys, args.plot))
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
-    return 130 if interrupted else 0
+    return INTERRUPTED_EXIT if interrupted else 0
