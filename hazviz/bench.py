@@ -225,7 +225,7 @@ def main(args: argparse.Namespace) -> int:
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
 
-        load_detector(params.detector.model)  # fail early, naming the file, before minutes of timing
+        load_detector(params.detector.model, names=params.detector.names)  # fail early, naming the file, before minutes of timing
         loader = load_detector
     report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=loader,
                        app_latency=not args.no_app_latency)

@@ -152,6 +152,7 @@ class DetectorParams:
     """The CNN detector."""
 
     model: str = param("", "ONNX model file; empty = the shipped model")
+    names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
     confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")

@@ -8,6 +8,7 @@ slider re-runs tiles -> warps -> detect -> merge and never RANSAC.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -21,7 +22,9 @@ from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.planes import PlaneSet, find_planes
 from hazviz.geometry.tiles import TileSet, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
-from hazviz.params import Params
+from hazviz.params import ParamError, Params, spec_for
+
+log = logging.getLogger(__name__)
 
 # The detector runs at this score floor (or lower, when the confidence is set lower) and the
 # confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
@@ -29,7 +32,7 @@ from hazviz.params import Params
 CONFIDENCE_FLOOR = 0.05
 
 _GEOMETRY = ("cloud", "planes", "view", "tiles")
-_DETECTOR_RUN = ("detector.model", "detector.nms_iou", "detection_floor")
+_DETECTOR_RUN = ("detector.model", "detector.names", "detector.nms_iou", "detection_floor")
 
 # Stage name -> what its output depends on, upstream included: a parameter block, one
 # "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
@@ -101,6 +104,40 @@ def _dependency_value(params: Params, dependency: str) -> Any:
     return params.get(dependency) if "." in dependency else getattr(params, dependency)
 
 
+_tile_notices: set[tuple[str, int, int]] = set()  # (model, tile side, input side) already said once
+
+
+def tiles_for_detector(params: Params, detector: Detector | None) -> Params:
+    """The params a frame runs with for ``detector``: tiles at its fixed input side.
+
+    A fixed-input model letterboxes every tile to its input, so 320 px tiles into a 640 model are
+    upscaled 2x and the sign's pixel size no longer matches the canonical views. While
+    ``tiles.tile_size`` is at its default, the tiles take the model's input side; a size set on
+    purpose is kept, with one warning per model and size.
+    """
+    fixed = getattr(detector, "fixed_input", None)
+    size = params.tiles.tile_size
+    if not fixed or min(fixed) == size:
+        return params
+    side = int(min(fixed))
+    notice = (str(getattr(detector, "path", "")), size, side)
+    if size == spec_for("tiles.tile_size").default:
+        try:
+            fitted = params.update({"tiles.tile_size": side})
+        except ParamError:
+            fitted = None
+        if fitted is not None:
+            if notice not in _tile_notices:
+                _tile_notices.add(notice)
+                log.info("model %s takes a fixed %dx%d input: tiles are %d px to match", notice[0], *fixed, side)
+            return fitted
+    if notice not in _tile_notices:
+        _tile_notices.add(notice)
+        log.warning("model %s takes a fixed %dx%d input: each %d px tile is scaled %.2fx to it "
+                    "(set tiles.tile_size=%d to match)", notice[0], fixed[0], fixed[1], size, side / size, side)
+    return params
+
+
 class _StageCache:
     """A small LRU per stage; the key is (frame key, dependent parameter blocks)."""
 
@@ -130,7 +167,9 @@ class Pipeline:
     Args:
         params: default parameters for :meth:`run`.
         detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
-            model named by ``detector.model``; None runs the geometry only.
+            model named by ``detector.model`` (called with ``names=`` too when ``detector.names``
+            is set); None runs the geometry only. A fixed-input detector sets the tile size
+            (:func:`tiles_for_detector`).
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
 
@@ -138,7 +177,7 @@ class Pipeline:
                  cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
-        self._detectors: dict[str, Detector] = {}
+        self._detectors: dict[tuple[str, str], Detector] = {}
         self._caches = {stage: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage: 0 for stage in STAGES}  # how often each stage really ran
 
@@ -148,18 +187,19 @@ class Pipeline:
             return None
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
-        model = params.detector.model
-        if model not in self._detectors:
+        model, names = params.detector.model, params.detector.names
+        if (model, names) not in self._detectors:
             self._detectors.clear()  # keep one model in memory
-            self._detectors[model] = src(model)
-        return self._detectors[model]
+            self._detectors[(model, names)] = src(model, names=names) if names else src(model)
+        return self._detectors[(model, names)]
 
     def clear(self) -> None:
         for cache in self._caches.values():
             cache.entries.clear()
 
     def run(self, frame: Frame, params: Params | None = None) -> FrameResult:
-        params = params or self.params
+        detector = self.detector(params or self.params)
+        params = tiles_for_detector(params or self.params, detector)
         timings: dict[str, float] = {}
         cached: set[str] = set()
 
@@ -186,7 +226,6 @@ class Pipeline:
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
                              tile_images=tile_images, timings_ms=timings)
 
-        detector = self.detector(params)
         if detector is not None:
             from hazviz.detect.merge import back_project_and_merge, detect_baseline
 

@@ -8,7 +8,8 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from hazviz.data.dataset import CATEGORIES
-from hazviz.detect.onnx import category_ids, load_detector, nms, parse_names
+from hazviz.detect.onnx import load_detector, nms
+from hazviz.detect.yolo import map_names_to_categories, parse_names
 from hazviz.errors import ModelError
 
 HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}
@@ -114,10 +115,12 @@ def test_end_to_end_layout_with_dynamic_input(tmp_path):
     np.testing.assert_allclose(r.boxes[0], (10, 18, 50, 78))
 
 
-def test_names_map_to_category_ids_by_name_else_index():
+def test_names_map_to_category_ids_by_name():
     assert parse_names("{0: 'poison', 1: 'explosive'}") == ["poison", "explosive"]
-    assert category_ids(["poison", "Explosive", "non_flammable gas"]).tolist() == [10, 1, 3]
-    assert category_ids(["person", "poison"]).tolist() == [1, 2]
+    hazmat = {cid: name for cid, (name, _) in CATEGORIES.items()}
+    assert map_names_to_categories(["poison", "Explosive", "non_flammable gas"], hazmat).tolist() == [10, 1, 3]
+    with pytest.raises(ValueError, match="'person' match no dataset category"):
+        map_names_to_categories(["person", "poison"], hazmat)
 
 
 def test_class_names_from_metadata_reorder_classes(tmp_path):
@@ -143,10 +146,14 @@ def test_unreadable_model_names_the_file(tmp_path):
         load_detector(path)
 
 
-@pytest.mark.parametrize("shape", [(1, 17, 8, 8), (1, 9, 40), (1, 40, 9)])
-def test_wrong_output_shape_names_file_and_expected_layouts(tmp_path, shape):
+@pytest.mark.parametrize("shape,message", [
+    ((1, 17, 8, 8), r"output shape.*\[B, K, 6\].*\[B, N, 5\+nc\].*\[B, 4\+nc, N\]"),
+    ((1, 9, 40), r"13 class names but 5 classes in its yolov8 output \[1, 9, 40\]"),
+    ((1, 40, 9), r"13 class names but 4 classes in its yolov5 output \[1, 40, 9\]"),
+])
+def test_wrong_output_shape_names_file_and_what_was_expected(tmp_path, shape, message):
     path = constant_model(tmp_path / "wrong.onnx", np.zeros(shape, np.float32))
-    with pytest.raises(ModelError, match=r"wrong\.onnx.*output shape.*\[B, K, 6\].*\[B, N, 5\+nc\].*\[B, 4\+nc, N\]"):
+    with pytest.raises(ModelError, match=r"wrong\.onnx.*" + message):
         load_detector(path)
 
 

@@ -1,16 +1,12 @@
-"""The onnxruntime detector: the project's own CenterNet model and Ultralytics YOLO exports.
+"""The onnxruntime detector: the project's own CenterNet model and YOLO exports users bring.
 
-Three output layouts are read, told apart by the output's shape and the model's metadata:
+The output layouts, their metadata and their decoding live in :mod:`hazviz.detect.yolo`; this
+module runs the session, letterboxes the images and maps class indices to dataset category ids.
 
-- ``xyxy_score_class`` ``[B, K, 6]``: ``x0, y0, x1, y1, score, class index`` in input pixels, already
-  decoded in the graph (the shipped ``hazmat_centernet.onnx``; Ultralytics end-to-end exports
-  such as YOLOv10 use the same layout);
-- Ultralytics YOLOv5 ``[B, N, 5 + nc]``: ``cx, cy, w, h, objectness, class scores``;
-- Ultralytics YOLOv8/v11 ``[B, 4 + nc, N]``: ``cx, cy, w, h, class scores``.
-
-Class names come from the ONNX metadata ``names`` (Ultralytics writes a python-dict string,
-``"{0: 'explosive', 1: 'flammable', ...}"``). They map to dataset category ids by name
-(:data:`hazviz.data.dataset.CATEGORIES`) when every name is a hazmat class, else index + 1.
+Class names come from ``names`` given to the loader (a ``--names`` file), else from the ONNX
+metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1: 'flammable', ...}"``). They map to
+the dataset's categories by name, and a name that is no category is an error. A model without
+names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
 
 A model with dynamic height and width (the shipped one) runs every image at its own scale,
 padded up to a multiple of the stride: rectification has already fixed the sign's pixel size,
@@ -19,29 +15,25 @@ and resizing would undo it. A model with a fixed input size gets each image lett
 
 from __future__ import annotations
 
-import ast
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CATEGORIES
-from hazviz.detect import Detections
+from hazviz.data.dataset import CLASS_NAMES
+from hazviz.detect import Detections, yolo
 from hazviz.errors import ModelError
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"
-LAYOUT_E2E = "xyxy_score_class"
-LAYOUT_V5 = "yolov5"
-LAYOUT_V8 = "yolov8"
-EXPECTED_LAYOUTS = ("[B, K, 6] (x0, y0, x1, y1, score, class), Ultralytics YOLOv5 [B, N, 5+nc] "
-                    "or YOLOv8/v11 [B, 4+nc, N]")
 PAD_VALUE = 114  # Ultralytics' letterbox grey
-MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
 THREADS = 2  # default intra-op threads: the target machine has two cores
+
+log = logging.getLogger(__name__)
 
 
 # --------------------------------------------------------------------------- NMS
@@ -149,34 +141,6 @@ def letterbox(image: np.ndarray, size: tuple[int, int], scale: float | None = No
     return canvas, Letterbox(scale, (float(px), float(py)), size)
 
 
-# --------------------------------------------------------------------------- metadata
-
-
-def parse_names(text: str) -> list[str]:
-    """Class names from an Ultralytics ``names`` string (dict or list literal) or JSON."""
-    try:
-        value = ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        raise ValueError(f"names metadata {text[:80]!r} is not a dict or list literal") from None
-    if isinstance(value, dict):
-        return [str(value[k]) for k in sorted(value, key=int)]
-    if isinstance(value, (list, tuple)):
-        return [str(v) for v in value]
-    raise ValueError(f"names metadata {text[:80]!r} is not a dict or list literal")
-
-
-def _normalise(name: str) -> str:
-    return name.strip().lower().replace("_", "-").replace(" ", "-")
-
-
-def category_ids(names: Sequence[str]) -> np.ndarray:
-    """Model class index -> dataset category id: by name when all are hazmat classes, else index + 1."""
-    by_name = {_normalise(n): cid for cid, (n, _) in CATEGORIES.items()}
-    if names and all(_normalise(n) in by_name for n in names):
-        return np.array([by_name[_normalise(n)] for n in names], np.int64)
-    return np.arange(1, len(names) + 1, dtype=np.int64)
-
-
 # --------------------------------------------------------------------------- detector
 
 
@@ -186,20 +150,22 @@ class OnnxDetector:
     Attributes:
         path: the model file.
         input_size: (width, height) the model was trained at (metadata ``imgsz``, else the input shape).
-        class_names: dataset category id -> name.
-        layout: which output layout the model has (``xyxy_score_class``, ``yolov5``, ``yolov8``).
+        fixed_input: the (width, height) every image is letterboxed to; None for a dynamic model.
+        class_names: dataset category id -> the model's name for it.
+        layout: which output layout the model has (see :mod:`hazviz.detect.yolo`).
         dynamic: True when the model takes any H, W (multiples of ``stride``).
         stride: the H, W multiple a dynamic model needs.
         batch_size: most images per ``run`` (1 for fixed-batch exports).
     """
 
-    def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS):
+    def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS,
+                 names: Sequence[str] | None = None, categories: Mapping[int, str] | None = None):
         import onnxruntime as ort
 
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
-                             f"{EXPECTED_LAYOUTS})")
+                             f"{yolo.EXPECTED_LAYOUTS})")
         so = ort.SessionOptions()
         so.intra_op_num_threads = threads
         so.inter_op_num_threads = 1
@@ -222,27 +188,42 @@ class OnnxDetector:
         fixed_hw = [d if isinstance(d, int) and d > 0 else None for d in shape[2:]]
         self.dynamic = None in fixed_hw
         self.stride = int(meta.get("stride", 32))
-        imgsz = _parse_imgsz(meta.get("imgsz"))
+        imgsz = yolo.parse_imgsz(meta.get("imgsz"))
         if not self.dynamic:
             self.input_size = (int(fixed_hw[1]), int(fixed_hw[0]))
         else:
             self.input_size = imgsz or (640, 640)
+        self.fixed_input = None if self.dynamic else self.input_size
         self.batch_size = batch_size if not (isinstance(shape[0], int) and shape[0] > 0) else int(shape[0])
         self.fixed_batch = isinstance(shape[0], int) and shape[0] > 0
-        try:
-            names = parse_names(meta["names"]) if "names" in meta else []
-        except ValueError as exc:
-            raise ModelError(f"model {self.path}: {exc}") from None
+        if names is None:
+            try:
+                names = yolo.parse_names(meta["names"]) if "names" in meta else []
+            except ValueError as exc:
+                raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
+        names = list(names)
         self.layout, nc = self._warm_up(meta, len(names))
-        if not names:
-            names = [f"class{i}" for i in range(nc)]
-        if len(names) != nc:
-            raise ModelError(f"model {self.path}: {len(names)} class names in its metadata but {nc} classes in its output")
-        self.category_ids = category_ids(names)
+        if names and len(names) < nc:
+            raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
+        categories = dict(CLASS_NAMES if categories is None else categories)
+        if names:
+            try:
+                self.category_ids = yolo.map_names_to_categories(names, categories)
+            except ValueError as exc:
+                raise ModelError(f"model {self.path}: {exc}") from None
+        else:
+            log.warning("model %s has no class names; class i is taken as category i + 1 "
+                        "(give the names with --names FILE)", self.path)
+            self.category_ids = np.arange(1, nc + 1, dtype=np.int64)
+            unknown = [int(c) for c in self.category_ids if int(c) not in categories]
+            if unknown:
+                raise ModelError(f"model {self.path}: {nc} classes but the dataset has {len(categories)} "
+                                 f"categories; give the model's names with --names FILE")
+            names = [categories[int(c)] for c in self.category_ids]
         self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
 
     # The warm-up run also tells the layout: with dynamic axes the output shape is known only then.
-    def _warm_up(self, meta: dict[str, str], n_names: int) -> tuple[str, int]:
+    def _warm_up(self, meta: Mapping[str, str], n_names: int) -> tuple[str, int]:
         w, h = self.input_size
         x = np.zeros((self.batch_size if self.fixed_batch else 1, 3, h, w), np.float32)
         try:
@@ -251,17 +232,15 @@ class OnnxDetector:
             raise ModelError(f"model {self.path}: a test run on a {list(x.shape)} input failed "
                              f"({str(exc).splitlines()[0][:200]})") from None
         out = outputs[0]
-        layout = _layout(out.shape, meta, n_names)
+        layout = yolo.output_layout(out.shape, meta, n_names, (h, w))
+        unnamed = yolo.output_layout(out.shape, meta, 0, (h, w)) if layout is None and n_names else None
+        if unnamed is not None:
+            raise ModelError(f"model {self.path}: {n_names} class names but {yolo.class_count(out, unnamed, 0)} "
+                             f"classes in its {unnamed} output {list(out.shape)}")
         if layout is None:
             raise ModelError(f"model {self.path}: output shape {list(out.shape)} matches none of the expected "
-                             f"layouts {EXPECTED_LAYOUTS}" + (f" with nc={n_names} from its names" if n_names else ""))
-        if layout == LAYOUT_E2E:
-            nc = n_names or int(out[..., 5].max()) + 1
-        elif layout == LAYOUT_V5:
-            nc = out.shape[2] - 5
-        else:
-            nc = out.shape[1] - 4
-        return layout, nc
+                             f"layouts {yolo.EXPECTED_LAYOUTS}" + (f" with nc={n_names} from its names" if n_names else ""))
+        return layout, yolo.class_count(out, layout, n_names)
 
     def input_shape_for(self, image_size: tuple[int, int]) -> tuple[int, int]:
         """The (width, height) an image of ``image_size`` runs at: itself padded to the stride, or the fixed input."""
@@ -291,27 +270,15 @@ class OnnxDetector:
                 x = np.ascontiguousarray(batch.transpose(0, 3, 1, 2), np.float32) * (1 / 255.0)
                 out = self.session.run(None, {self.input_name: x})[0]
                 for k, i in enumerate(chunk):
-                    boxes, scores, cls = self.decode(out[k], confidence)
+                    boxes, scores, cls = yolo.decode(out[k], self.layout, confidence)
+                    if len(cls) and not 0 <= cls.min() <= cls.max() < len(self.category_ids):
+                        raise ModelError(f"model {self.path}: class index {int(cls.max())} in its output, but "
+                                         f"{len(self.category_ids)} class names")
                     keep = nms(boxes, scores, cls, nms_iou)
                     lb = boxes_lb[k][1]
                     boxes = lb.to_image(boxes[keep], (images[i].shape[1], images[i].shape[0]))
                     results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]])
         return results  # type: ignore[return-value]
-
-    def decode(self, out: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One image's raw output -> (D, 4) input-pixel boxes, (D,) scores, (D,) class indices, best first."""
-        if self.layout == LAYOUT_E2E:
-            boxes, scores, cls = out[:, :4], out[:, 4], out[:, 5].astype(np.int64)
-        else:
-            pred = out if self.layout == LAYOUT_V5 else out.T  # -> (N, 4 + [obj] + nc)
-            cls_scores = pred[:, 5:] * pred[:, 4:5] if self.layout == LAYOUT_V5 else pred[:, 4:]
-            cls = cls_scores.argmax(1)
-            scores = cls_scores[np.arange(len(cls)), cls]
-            cxcy, wh = pred[:, :2], pred[:, 2:4]
-            boxes = np.concatenate([cxcy - wh / 2, cxcy + wh / 2], 1)
-        sel = np.flatnonzero(scores >= confidence)
-        sel = sel[np.argsort(-scores[sel], kind="stable")[:MAX_CANDIDATES]]
-        return boxes[sel].astype(np.float32), scores[sel].astype(np.float32), cls[sel]
 
 
 def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, tiles: np.ndarray | None = None) -> Detections:
@@ -329,42 +296,20 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
                     1).astype(np.float32)
 
 
-def _parse_imgsz(text: str | None) -> tuple[int, int] | None:
-    if not text:
-        return None
-    try:
-        value = ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return None
-    if isinstance(value, int):
-        return (value, value)
-    if isinstance(value, (list, tuple)) and len(value) == 2:
-        return (int(value[1]), int(value[0]))  # Ultralytics stores [h, w]
-    return None
+def load_detector(model: str | Path = "", threads: int = THREADS, names: str | Path | Sequence[str] = "",
+                  categories: Mapping[int, str] | None = None) -> OnnxDetector:
+    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``); raises ModelError.
 
-
-def _layout(shape: tuple[int, ...], meta: dict[str, str], nc: int) -> str | None:
-    if len(shape) != 3:
-        return None
-    _, a, b = shape
-    if meta.get("layout") == LAYOUT_E2E or str(meta.get("end2end", "")).lower() == "true":
-        return LAYOUT_E2E if b == 6 else None
-    if nc:
-        if b == 5 + nc:
-            return LAYOUT_V5
-        if a == 4 + nc:
-            return LAYOUT_V8
-        return None
-    if b == 6:
-        return LAYOUT_E2E
-    if a > 4 and a < b:
-        return LAYOUT_V8
-    if b > 5:
-        return LAYOUT_V5
-    return None
-
-
-def load_detector(model: str | Path = "", threads: int = THREADS) -> OnnxDetector:
-    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``) on ``threads``
-    intra-op threads (1 per worker when several processes share the cores); raises ModelError."""
-    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads)
+    Args:
+        threads: onnxruntime intra-op threads (1 per worker when several processes share the cores).
+        names: a names file (Ultralytics ``data.yaml`` or one name per line) or the names
+            themselves, for a model whose metadata has none; "" = the model's metadata.
+        categories: dataset category id -> name the classes are matched to (default: the hazmat set).
+    """
+    if isinstance(names, (str, Path)):
+        try:
+            names = yolo.read_names_file(names) if str(names) else None
+        except ValueError as exc:
+            raise ModelError(str(exc)) from None
+    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads, names=names,
+                        categories=categories)

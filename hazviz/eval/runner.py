@@ -120,7 +120,8 @@ class FrameEvaluator:
         if detector is None:
             from hazviz.detect.onnx import THREADS, load_detector
 
-            detector = load_detector(model, threads or THREADS)
+            detector = load_detector(model, threads or THREADS, names=self.param_sets[0].detector.names,
+                                     categories=self.dataset.categories)
         self.detector = detector
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.

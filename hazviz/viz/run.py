@@ -68,7 +68,7 @@ def detector_source(params: Params, required: bool) -> Callable[[str], object] |
     from hazviz.detect.onnx import load_detector
 
     try:
-        load_detector(params.detector.model)
+        load_detector(params.detector.model, names=params.detector.names)
     except ModelError as exc:
         if required or params.detector.model:
             raise

@@ -68,11 +68,11 @@ class DetectorLoader:
     def __init__(self) -> None:
         self.errors: dict[str, str] = {}
 
-    def __call__(self, model: str) -> Any:
+    def __call__(self, model: str, names: str = "") -> Any:
         from hazviz.detect.onnx import load_detector
 
         try:
-            detector = load_detector(model)
+            detector = load_detector(model, names=names)
         except (ModelError, OSError, ValueError) as exc:
             self.errors[model] = str(exc)
             return None
