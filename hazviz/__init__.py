@@ -1,3 +1,51 @@
-"""hazviz: an interactive visualisation and debugging tool for plane-rectified planar-object detection."""
+"""hazviz: an interactive visualisation and debugging tool for plane-rectified planar-object detection.
+
+The Python API, for notebooks and scripts (each name is imported on first use, so ``import hazviz``
+stays fast and loads neither rerun nor onnxruntime)::
+
+    import hazviz
+    dataset = hazviz.Dataset()                   # a dataset folder; none = the bundled sample
+    pipeline = hazviz.Pipeline(detector=hazviz.load_detector)
+    result = pipeline.run(dataset[0], hazviz.Params().replace(tiles__overlap=0.25))
+    print(result.summary())
+
+``log_frame(rec, result)`` logs every stage of a result to a rerun recording; see the README's
+"Python API" section and ``examples/notebook.ipynb``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
+
+# public name -> the module that defines it
+_API: dict[str, str] = {
+    "Params": "hazviz.params",
+    "Dataset": "hazviz.data.dataset",
+    "Frame": "hazviz.data.dataset",
+    "Pipeline": "hazviz.pipeline",
+    "FrameResult": "hazviz.pipeline",
+    "Detections": "hazviz.detect",
+    "load_detector": "hazviz.detect.onnx",
+    "log_static": "hazviz.viz.rerun_log",
+    "log_frame": "hazviz.viz.rerun_log",
+    "blueprint": "hazviz.viz.blueprint",
+    "new_stream": "hazviz.viz.recording",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str) -> Any:
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hazviz' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_API))
