@@ -16,25 +16,23 @@ import io
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+from hazviz.eval import paper
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
 
 MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
 MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
 
-# The paper's Table 2 (mAP@0.5) as quoted in issue 7 ("60°", "0°", "±75°"), keyed by signed angle.
-# Only these cells are known to us: no table or plot here shows a paper number we did not read.
-PAPER_AP50: dict[int, dict[str, float]] = {
-    -75: {"baseline": 0.132, "rectified": 0.53},
-    0: {"baseline": 0.538, "rectified": 0.665},
-    60: {"baseline": 0.116, "rectified": 0.586},
-    75: {"baseline": 0.132, "rectified": 0.53},
-}
 MODE_COLORS = {"baseline": "C0", "baseline_tiled": "C1", "rectified": "C2"}
 
 
 def fmt(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
+
+
+def md_cell(text: Any) -> str:
+    """``text`` safe inside a markdown table cell: a ``|`` would end the cell, a newline the row."""
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
 
 
 def _modes(report: Mapping[str, Any]) -> list[str]:
@@ -50,12 +48,13 @@ def group_values(report: Mapping[str, Any], key: str) -> list[str]:
 
 
 def _header(first: str, metrics: Sequence[str]) -> list[str]:
-    return [f"| {first} | method | " + " | ".join(metrics) + " |",
+    return [f"| {md_cell(first)} | method | " + " | ".join(map(md_cell, metrics)) + " |",
             "|---|---|" + "---:|" * len(metrics)]
 
 
 def _row(label: str, mode: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
-    return f"| {label} | {MODE_LABELS.get(mode, mode)} | " + " | ".join(fmt(metrics.get(m)) for m in names) + " |"
+    return (f"| {md_cell(label)} | {md_cell(MODE_LABELS.get(mode, mode))} | "
+            + " | ".join(fmt(metrics.get(m)) for m in names) + " |")
 
 
 def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
@@ -82,7 +81,7 @@ def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METR
     lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
     for mode in _modes(report):
         m = report["modes"][mode]
-        lines.append(f"| {MODE_LABELS[mode]} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
+        lines.append(f"| {md_cell(MODE_LABELS[mode])} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
                      + f" | {m.get('ms_per_frame', 0.0):.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -92,19 +91,27 @@ def _ap50_at(report: Mapping[str, Any], mode: str, angle: str) -> float | None:
     return None if cell is None else cell.get("AP50")
 
 
-def paper_comparison(report: Mapping[str, Any]) -> str:
-    """AP50 per angle beside the paper's Table 2 cells that we know (blank where unknown)."""
+def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METRICS) -> str:
+    """The paper's Table 2 layout with its own rows beside ours: per angle, every mode measured
+    here, then the paper's baseline and ours; a final block compares all frames with its Table 1."""
+    lines = _header("angle (°)", metrics)
     modes = _modes(report)
-    cols = [MODE_LABELS[m] for m in modes] + ["paper baseline", "paper ours"]
-    lines = ["| angle (°) | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+
+    def paper_rows(label: str, cells: Mapping[str, Mapping[str, float]]) -> None:
+        for mode in paper.PAPER_MODES:
+            if mode in cells:
+                lines.append(_row(label, f"paper {MODE_LABELS[mode]}", cells[mode], metrics))
+
     for angle in group_values(report, "angle_deg"):
-        try:
-            paper = PAPER_AP50.get(int(float(angle)), {})
-        except ValueError:
-            paper = {}
-        cells = [fmt(_ap50_at(report, m, angle)) for m in modes]
-        cells += [fmt(paper["baseline"]) if "baseline" in paper else "", fmt(paper["rectified"]) if "rectified" in paper else ""]
-        lines.append(f"| {angle} | " + " | ".join(cells) + " |")
+        for mode in modes:
+            cell = report["modes"][mode]["by"].get("angle_deg", {}).get(angle)
+            if cell is not None:
+                lines.append(_row(angle, mode, cell, metrics))
+        paper_rows(angle, {m: {k: paper.table2_cell(angle, m, k) for k in metrics} for m in paper.PAPER_MODES
+                           if paper.table2_cell(angle, m, metrics[0]) is not None})
+    for mode in modes:
+        lines.append(_row("all", mode, report["modes"][mode]["overall"], metrics))
+    paper_rows("all", paper.TABLE1)
     return "\n".join(lines) + "\n"
 
 
@@ -148,7 +155,8 @@ def targets_markdown(report: Mapping[str, Any]) -> str:
         return ""
     lines = ["| target | met | detail |", "|---|---|---|"]
     for name, ok, detail in rows:
-        lines.append(f"| {name} | {'yes' if ok else 'no'} | {detail} |")
+        met = "–" if ok is None else "yes" if ok else "no"
+        lines.append(f"| {md_cell(name)} | {met} | {md_cell(detail)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -162,7 +170,8 @@ def markdown_report(report: Mapping[str, Any]) -> str:
     for key in keys:
         parts.append(f"By `{key}`:\n\n" + grouped_table(report, key, overall=False))
     if "angle_deg" in keys:
-        parts.append("AP50 beside the paper's Table 2:\n\n" + paper_comparison(report))
+        parts.append("Beside the paper's Tables 1 and 2 (Cai, Hou et al., SSRR 2020; real captures, "
+                     "YOLOv3-tiny):\n\n" + paper_comparison(report))
         targets = targets_markdown(report)
         if targets:
             parts.append("Targets:\n\n" + targets)
@@ -241,15 +250,16 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     return path
 
 
-def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", paper: bool = True) -> Path:
-    """``metric`` against angle, one line per mode, with the paper's known AP50 cells as markers."""
+def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", with_paper: bool = True) -> Path:
+    """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers."""
     series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
     colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
     reference = None
-    if paper and metric == "AP50":
-        reference = {f"paper {MODE_LABELS[k]}": {a: v[k] for a, v in PAPER_AP50.items()} for k in ("baseline", "rectified")}
-        colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in ("baseline", "rectified")})
+    if with_paper and metric in PAPER_METRICS:
+        reference = {f"paper {MODE_LABELS[k]}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
+                     for k in paper.PAPER_MODES}
+        colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in paper.PAPER_MODES})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
                          reference=reference, colors=colors)
 
@@ -282,8 +292,8 @@ def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
             return f"{v:.1f}"  # pixels, milliseconds
         return fmt(v) if isinstance(v, float) or v is None else str(v)
 
-    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
-    lines += ["| " + " | ".join(cell(r.get(k)) for k in fields) + " |" for r in rows]
+    lines = ["| " + " | ".join(map(md_cell, fields)) + " |", "|" + "---|" * len(fields)]
+    lines += ["| " + " | ".join(md_cell(cell(r.get(k))) for k in fields) + " |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
