@@ -12,6 +12,7 @@ Keys are ``stage.name``, e.g. ``planes.distance_threshold``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import json
 import math
@@ -241,7 +242,8 @@ class Params:
         for key, value in data.items():
             if isinstance(value, dict):
                 if key not in STAGES:
-                    raise ParamError(f"{source}: unknown stage [{key}]; stages are {', '.join(STAGES)}")
+                    raise ParamError(f"{source}: unknown stage [{key}]{did_you_mean(key, STAGES)}; "
+                                     f"stages are {', '.join(STAGES)}")
                 flat.update({f"{key}.{name}": v for name, v in value.items()})
             else:
                 flat[key] = value
@@ -330,7 +332,69 @@ def spec_for(key: str) -> ParamSpec:
     spec = _specs_by_key().get(key)
     if spec is not None:
         return spec
-    raise ParamError(f"unknown parameter {key!r}; known: {', '.join(s.key for s in declarations())}")
+    raise ParamError(f"unknown parameter {key!r}{did_you_mean(key, _specs_by_key())}; "
+                     f"`hazviz params` lists every parameter")
+
+
+def did_you_mean(word: str, known: Any) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names), else ``""``.
+
+    A bare name (``overlap``) also matches the key it ends (``tiles.overlap``).
+    """
+    known = list(known)
+    tails = [k for k in known if k.rsplit(".", 1)[-1] == word]
+    close = tails or difflib.get_close_matches(word, known, n=3, cutoff=0.6)
+    if not close:
+        return ""
+    return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"
+
+
+def markdown_cell(text: Any) -> str:
+    """``text`` safe inside a markdown table cell: a ``|`` would end the cell, a newline the row."""
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
+
+
+def _range_text(spec: ParamSpec) -> str:
+    if spec.choices:
+        return " / ".join(spec.choices)
+    if spec.type is bool:
+        return "true / false"
+    if spec.min is None and spec.max is None:
+        return ""
+    text = f"{_toml_value(spec.min)} .. {_toml_value(spec.max)}"
+    return text + (f" (step {_toml_value(spec.step)})" if spec.step is not None else "")
+
+
+def describe(markdown: bool = False, params: "Params | None" = None) -> str:
+    """Every declaration with its default (or its value in ``params``), range, unit and help:
+    an aligned text listing, or a markdown table."""
+    specs = list(declarations())
+    value_head = "default" if params is None else "value"
+
+    def value(spec: ParamSpec) -> str:
+        return _toml_value(spec.default if params is None else params.get(spec.key))
+
+    if markdown:
+        lines = [f"| parameter | {value_head} | range | unit | help |", "|---|---|---|---|---|"]
+        lines += [f"| `{s.key}` | {markdown_cell(value(s))} | {markdown_cell(_range_text(s))} | "
+                  f"{markdown_cell(s.unit)} | {markdown_cell(s.help)} |" for s in specs]
+        return "\n".join(lines) + "\n"
+    rows = [("parameter", value_head, "range", "unit", "help")]
+    rows += [(s.key, value(s), _range_text(s), s.unit, s.help) for s in specs]
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4] for r in rows) + "\n"
+
+
+def configure_params(parser: Any) -> None:
+    """``hazviz params``: list every parameter."""
+    parser.add_argument("--markdown", action="store_true", help="print a markdown table instead of aligned text")
+    parser.add_argument("--params", metavar="FILE",
+                        help="show the values of this params file or preset (paper, default) instead of the defaults")
+
+
+def main_params(args: Any) -> int:
+    print(describe(args.markdown, Params.load(args.params) if args.params else None), end="")
+    return 0
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -343,10 +407,10 @@ def parse_assignment(text: str) -> tuple[str, Any]:
 
 def add_cli_arguments(parser: Any) -> None:
     """Add ``--params FILE`` and repeatable ``--set stage.name=value`` to an argparse parser."""
-    keys = ", ".join(s.key for s in declarations())
     parser.add_argument("--params", metavar="FILE", help="params file (.toml/.json) or preset name: paper, default")
     parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set_params",
-                        help=f"override one parameter, repeatable. Keys: {keys}")
+                        help="override one parameter, repeatable, e.g. tiles.overlap=0.25; "
+                             "`hazviz params` lists every key with its default, range and unit")
 
 
 def from_cli(args: Any) -> Params:

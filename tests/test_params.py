@@ -97,3 +97,33 @@ def test_markdown_marks_changed_values():
     assert "changed" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
     assert spec_for("tiles.overlap").unit == ""
     json.dumps(Params().to_dict())  # serialisable
+
+
+@pytest.mark.parametrize("key,suggestion", [("tiles.overlapp", "'tiles.overlap'"), ("overlap", "'tiles.overlap'"),
+                                             ("planes.distance", "'planes.distance_threshold'")])
+def test_unknown_keys_suggest_the_closest(key, suggestion):
+    with pytest.raises(ParamError, match=rf"unknown parameter '{key}' \(did you mean {suggestion}"):
+        Params().update({key: 1})
+    with pytest.raises(ParamError, match=r"unknown stage \[tile\] \(did you mean 'tiles'\?\)"):
+        Params.from_dict({"tile": {"overlap": 0.2}})
+    with pytest.raises(ParamError, match=r"unknown parameter 'zzz'; `hazviz params`"):
+        Params().update({"zzz": 1})
+
+
+def test_params_listing_has_every_declaration_with_default_range_unit_and_help():
+    from hazviz.params import describe
+
+    text = describe()
+    lines = text.splitlines()
+    assert len(lines) == 1 + len(list(declarations()))
+    stride = next(line for line in lines if line.startswith("cloud.stride "))
+    assert stride.split()[:3] == ["cloud.stride", "6", "1"] and " px " in stride and "pixel stride" in stride
+    table = describe(markdown=True).splitlines()
+    assert table[0] == "| parameter | default | range | unit | help |"
+    for spec, row in zip(declarations(), table[2:]):
+        cells = [c.strip() for c in __import__("re").split(r"(?<!\\)\|", row)[1:-1]]
+        assert len(cells) == 5 and cells[0] == f"`{spec.key}`" and cells[3] == spec.unit
+    choice = next(r for r in table if "`view.homography`" in r)
+    assert "closed_form / dlt" in choice
+    paper = describe(params=Params.load("paper"))
+    assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1] == "0.9"

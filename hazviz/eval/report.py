@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval import paper
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+from hazviz.params import markdown_cell as md_cell
 
 MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
 MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
@@ -28,11 +29,6 @@ MODE_COLORS = {"baseline": "C0", "baseline_tiled": "C1", "rectified": "C2"}
 
 def fmt(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
-
-
-def md_cell(text: Any) -> str:
-    """``text`` safe inside a markdown table cell: a ``|`` would end the cell, a newline the row."""
-    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
 
 
 def _modes(report: Mapping[str, Any]) -> list[str]:
