@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -218,3 +219,28 @@ def test_an_unknown_layout_names_what_was_found_and_what_is_read(tmp_path, shape
     with pytest.raises(ModelError, match=r"odd\.onnx: output shape \[" + ", ".join(map(str, shape)) +
                        r"\] matches none.*end-to-end \[B, K, 6\].*nms=True"):
         load_detector(path)
+
+
+@pytest.mark.parametrize("layout", ["nms", "v8", "v5"])
+def test_a_real_detector_in_each_ultralytics_layout_finds_what_the_shipped_one_finds(tmp_path, layout):
+    """examples/export_like_ultralytics.py re-encodes the shipped model as a fixed-640 export without names."""
+    import runpy
+    import sys
+
+    from hazviz.data.dataset import Dataset
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "export_like_ultralytics.py"
+    argv, sys.argv = sys.argv, [str(script), str(tmp_path / "best.onnx"), "--layout", layout, "--no-names"]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    frame = Dataset()[0]
+    det = load_detector(tmp_path / "best.onnx", names=tmp_path / "data.yaml")
+    assert det.fixed_input == (640, 640) and det.layout == {"nms": yolo.LAYOUT_E2E, "v8": yolo.LAYOUT_V8,
+                                                            "v5": yolo.LAYOUT_V5}[layout]
+    ours = Pipeline(detector=det).run(frame)
+    shipped = Pipeline(detector=load_detector()).run(frame)
+    assert ours.params.tiles.tile_size == 640
+    assert len(shipped.detections) >= 1 and ours.detections.classes.tolist() == shipped.detections.classes.tolist()
+    np.testing.assert_allclose(ours.detections.boxes, shipped.detections.boxes, atol=3.0)
