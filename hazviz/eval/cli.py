@@ -20,7 +20,8 @@ from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.eval import report as rep
 from hazviz.eval.runner import (MODES, default_workers, evaluate_frames, mode_key, mode_report, parse_frames,
                                 parse_modes, results_of)
-from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.eval.provenance import model_path, provenance
+from hazviz.params import ParamError, Params, add_cli_arguments, declarations, did_you_mean, from_cli, spec_for
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
@@ -48,6 +49,12 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                              "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
+    parser.add_argument("--check", action="store_true",
+                        help=f"exit with status {TARGET_MISSED} when a target of the targets table is not met")
+
+
+# `eval --check`: the status when a target is missed; 2 is a usage or input error, 1 a crash.
+TARGET_MISSED = 3
 
 
 def _params(args: argparse.Namespace) -> Params:
@@ -82,19 +89,13 @@ def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], 
     per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
                                 detector=detector, on_outcome=on_outcome, diagnose=diagnose)
     outcomes = [o[0] for o in per_frame]
-    model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
-    report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
+    model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
+    report = {**provenance(params, model), "dataset": str(ds.root), "frames": len(outcomes),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
     results = {mode_key(m): results_of(outcomes, m) for m in modes}
     if diagnose:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
-
-
-def _model_path(model: str) -> str:
-    from hazviz.detect.onnx import DEFAULT_MODEL
-
-    return str(Path(model) if model else DEFAULT_MODEL)
 
 
 def results_path(json_path: str | Path, key: str) -> Path:
@@ -147,6 +148,19 @@ def main_eval(args: argparse.Namespace) -> int:
         written.append(logger.finish(report, plot))
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
+    return check_status(report) if args.check else 0
+
+
+def check_status(report: dict[str, Any]) -> int:
+    """``eval --check``: :data:`TARGET_MISSED` when a target of the report is not met, else 0."""
+    targets = rep.check_targets(report)
+    missed = [name for name, ok, _ in targets if ok is False]
+    if missed:
+        print(f"hazviz eval: {len(missed)} target(s) not met: {'; '.join(missed)}", file=sys.stderr)
+        return TARGET_MISSED
+    if not targets:
+        print("hazviz eval: --check: no target is measurable on these frames (they need angle_deg "
+              "metadata and the baseline and rectified modes)", file=sys.stderr)
     return 0
 
 
@@ -195,7 +209,8 @@ class _EvalLogger:
 # ----------------------------------------------------------------------------- sweep
 
 def configure_sweep(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", help="dataset folder with annotations.json")
+    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
+                        help="dataset folder with annotations.json (default: the bundled sample)")
     parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
                         help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
                              "or a unique bare name such as virtual_distance); repeatable")
@@ -216,7 +231,8 @@ def resolve_key(name: str) -> str:
         return matches[0].key
     if matches:
         raise ParamError(f"--grid: {name!r} is ambiguous: {', '.join(s.key for s in matches)}")
-    raise ParamError(f"--grid: unknown parameter {name!r}; known: {', '.join(s.key for s in specs)}")
+    raise ParamError(f"--grid: unknown parameter {name!r}{did_you_mean(name, [s.key for s in specs])}; "
+                     f"`hazviz params` lists every parameter")
 
 
 def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict[str, Any]]]:
@@ -287,8 +303,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     if args.plot:
         written.append(rep.plot_sweep(runs, keys, args.plot))
     if args.json:
-        doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
-               "params": base.to_dict(), "grid": keys, "runs": runs}
+        doc = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys, "runs": runs}
         written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
