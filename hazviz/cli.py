@@ -2,12 +2,17 @@
 
 Each subcommand lives in its own module, which exposes ``configure(parser)`` and ``main(args)``.
 Modules are imported only when their subcommand runs, so ``hazviz --help`` stays fast.
+
+Every command takes ``-v`` (more log output; ``-vv`` also other libraries' debug output) and
+``-q`` (warnings and errors only, no progress bars; ``-qq`` errors only), before or after its
+name; ``args.quiet`` tells a command to print no progress.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 # name -> (module, one-line help)
@@ -32,14 +37,57 @@ def _load(name: str):
     return configure, main
 
 
+def _verbosity_arguments() -> argparse.ArgumentParser:
+    # SUPPRESS: a flag given before the command name is not reset by the subcommand's default
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="more log output (-vv: also other libraries' debug output)")
+    common.add_argument("-q", "--quiet", action="count", default=argparse.SUPPRESS,
+                        help="only warnings and errors, and no progress bars (-qq: errors only)")
+    return common
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hazviz", description="Plane-rectified hazmat sign detection, visualised.")
+    from hazviz import __version__
+
+    common = _verbosity_arguments()
+    parser = argparse.ArgumentParser(prog="hazviz", description="Plane-rectified hazmat sign detection, visualised.",
+                                     parents=[common])
+    parser.add_argument("--version", action="version", version=f"hazviz {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
         if name == only:
             _load(name)[0](p)
     return parser
+
+
+class _Format(logging.Formatter):
+    """``hazviz: message`` for information, ``hazviz: warning: message`` above; with -v, the logger too."""
+
+    def __init__(self, verbose: bool):
+        super().__init__()
+        self.verbose = verbose
+
+    def format(self, record: logging.LogRecord) -> str:
+        level = "" if record.levelno < logging.WARNING else f"{record.levelname.lower()}: "
+        where = f"[{record.name}] " if self.verbose else ""
+        return f"hazviz: {level}{where}{record.getMessage()}"
+
+
+def configure_logging(verbose: int = 0, quiet: int = 0) -> int:
+    """Map -v/-q to logging levels: hazviz's own messages at INFO by default, DEBUG with -v, WARNING
+    with -q, ERROR with -qq; other libraries at WARNING unless -vv. Returns hazviz's level."""
+    level = min(logging.ERROR, max(logging.DEBUG, logging.INFO + 10 * (quiet - verbose)))
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Format(verbose > 0))
+    root = logging.getLogger()
+    for old in [h for h in root.handlers if isinstance(h.formatter, _Format)]:
+        root.removeHandler(old)  # main() run twice in one process (tests) keeps one handler
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if verbose >= 2 else max(level, logging.WARNING))
+    logging.getLogger("hazviz").setLevel(level)
+    return level
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         build_parser().parse_args(argv or ["--help"])
         return 2
     args = build_parser(only=command).parse_args(argv)
+    args.verbose, args.quiet = getattr(args, "verbose", 0), getattr(args, "quiet", 0)
+    configure_logging(args.verbose, args.quiet)
     from hazviz.errors import USER_ERRORS
 
     try:

@@ -35,17 +35,19 @@ def check_provenance(doc: dict, model) -> None:
 def test_eval_check_fails_when_a_target_is_missed_and_the_report_says_what_made_it(red_dataset, tmp_path, capsys):
     model = constant_onnx(tmp_path / "constant.onnx")  # one fixed box per image: misses the targets
     out = tmp_path / "r.json"
-    args = ["eval", str(red_dataset), "--model", str(model), "--workers", "1", "--quiet", "--json", str(out)]
+    args = ["eval", str(red_dataset), "--model", str(model), "--workers", "1", "--json", str(out)]
     assert main(args) == 0  # without --check the targets table only reports
-    assert main(args + ["--check"]) == TARGET_MISSED
-    assert "target(s) not met" in capsys.readouterr().err
+    assert f"hazviz: wrote {out}" in capsys.readouterr().err
+    assert main(["-q"] + args + ["--check"]) == TARGET_MISSED
+    err = capsys.readouterr().err
+    assert re.search(r"hazviz: error: \d target\(s\) not met", err) and "wrote" not in err and "eval:" not in err  # no bar
     check_provenance(json.loads(out.read_text()), model)
 
 
-def test_check_status_passes_when_every_target_is_met(capsys):
+def test_check_status_passes_when_every_target_is_met(caplog):
     assert check_status(fake_report(rectified=0.7, baseline=0.1)) == 0
     assert check_status(fake_report(rectified=0.2, baseline=0.1)) == TARGET_MISSED
-    assert re.search(r"not met: .*0\.6 at ±75°", capsys.readouterr().err)
+    assert re.search(r"not met: .*0\.6 at ±75°", caplog.text)
 
 
 def test_sweep_defaults_to_the_bundled_sample_and_records_provenance(tmp_path):
@@ -61,3 +63,17 @@ def test_sweep_defaults_to_the_bundled_sample_and_records_provenance(tmp_path):
 def test_sweep_grid_suggests_the_closest_key(capsys):
     assert main(["sweep", "--grid", "tiles.overlapp=0.25", "--frames", "0:1"]) == 2
     assert "did you mean 'tiles.overlap'" in capsys.readouterr().err
+
+
+def test_version_and_verbosity_flags(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"hazviz {hazviz.__version__}"
+    import logging
+
+    from hazviz.cli import configure_logging
+
+    assert configure_logging() == logging.INFO
+    assert configure_logging(verbose=1) == logging.DEBUG and configure_logging(quiet=1) == logging.WARNING
+    assert configure_logging(quiet=2) == logging.ERROR
+    assert main(["params", "-q"]) == 0 and main(["-v", "params", "--markdown"]) == 0

@@ -91,7 +91,8 @@ def make_red_dataset(root: Path) -> Path:
 
 def check_schema(report: dict, modes: list[str]) -> None:
     """The JSON schema of issue 7 (plus R50/R30 beside the four metrics)."""
-    assert set(report) == {"dataset", "frames", "model", "params", "modes"}
+    assert set(report) == {"hazviz_version", "created", "python", "model", "model_sha256", "params", "dataset",
+                           "frames", "modes"}
     assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
     assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()
     assert set(report["params"]) == {"cloud", "planes", "view", "tiles", "detector", "merge"}

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
+import logging
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -22,6 +22,8 @@ from hazviz.eval.runner import (MODES, default_workers, evaluate_frames, mode_ke
                                 parse_modes, results_of)
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, did_you_mean, from_cli, spec_for
+
+log = logging.getLogger(__name__)
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
@@ -36,7 +38,6 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def configure_eval(parser: argparse.ArgumentParser) -> None:
@@ -147,7 +148,7 @@ def main_eval(args: argparse.Namespace) -> int:
     if logger:
         written.append(logger.finish(report, plot))
     for p in written:
-        print(f"wrote {p}", file=sys.stderr)
+        log.info("wrote %s", p)
     return check_status(report) if args.check else 0
 
 
@@ -156,11 +157,11 @@ def check_status(report: dict[str, Any]) -> int:
     targets = rep.check_targets(report)
     missed = [name for name, ok, _ in targets if ok is False]
     if missed:
-        print(f"hazviz eval: {len(missed)} target(s) not met: {'; '.join(missed)}", file=sys.stderr)
+        log.error("%d target(s) not met: %s", len(missed), "; ".join(missed))
         return TARGET_MISSED
     if not targets:
-        print("hazviz eval: --check: no target is measurable on these frames (they need angle_deg "
-              "metadata and the baseline and rectified modes)", file=sys.stderr)
+        log.warning("--check: no target is measurable on these frames (they need angle_deg metadata and "
+                    "the baseline and rectified modes)")
     return 0
 
 
@@ -289,7 +290,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
     frames = parse_frames(args.frames, len(ds))
-    print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
+    log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
     runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)
     text = rep.markdown_rows(rows)
@@ -306,5 +307,5 @@ def main_sweep(args: argparse.Namespace) -> int:
         doc = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys, "runs": runs}
         written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
     for p in written:
-        print(f"wrote {p}", file=sys.stderr)
+        log.info("wrote %s", p)
     return 0
