@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from pathlib import Path
 from datetime import datetime, timezone
 
 import pytest
@@ -77,3 +78,20 @@ def test_version_and_verbosity_flags(capsys):
     assert configure_logging(verbose=1) == logging.DEBUG and configure_logging(quiet=1) == logging.WARNING
     assert configure_logging(quiet=2) == logging.ERROR
     assert main(["params", "-q"]) == 0 and main(["-v", "params", "--markdown"]) == 0
+
+
+def test_train_writes_outside_the_package_and_never_over_the_shipped_model(tmp_path, capsys):
+    from hazviz.cli import main
+    from hazviz.detect.onnx import DEFAULT_MODEL
+    from hazviz.params import ParamError
+
+    from hazviz.detect.train import output_path
+
+    assert output_path(None, tmp_path) == tmp_path / "best.onnx"
+    assert output_path(tmp_path / "mine.onnx", Path("data/train")) == tmp_path / "mine.onnx"
+    with pytest.raises(ParamError, match="shipped model"):
+        output_path(DEFAULT_MODEL, tmp_path)
+    before = DEFAULT_MODEL.read_bytes()
+    assert main(["train", "--out", str(DEFAULT_MODEL), "--workdir", str(tmp_path)]) == 2
+    assert "shipped model inside the package" in capsys.readouterr().err
+    assert DEFAULT_MODEL.read_bytes() == before

@@ -30,13 +30,15 @@ import cv2
 import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
+from hazviz.params import ParamError
 
 NUM_CLASSES = len(CATEGORIES)
 STRIDE = 8
 INPUT = 320
 TOP_K = 100
 DEFAULT_DATA = Path("data/canonical/yolo")
-DEFAULT_OUT = Path(__file__).resolve().parent / "models" / "hazmat_centernet.onnx"
+SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "hazmat_centernet.onnx"
+DEFAULT_OUT_NAME = "best.onnx"  # in --workdir: a training run never writes into the installed package
 
 
 # --------------------------------------------------------------------------- data
@@ -400,7 +402,9 @@ def validate_onnx(path: Path, val: "CanonicalSet", confidence: float = 0.05) -> 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="YOLO export of canonical crops (images/{train,val})")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="ONNX file written with the best validation mAP50")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"ONNX file written with the best validation mAP50 (default: WORKDIR/{DEFAULT_OUT_NAME}); "
+                             "never the shipped model")
     parser.add_argument("--minutes", type=float, default=40.0, help="wall-clock budget; the learning rate anneals over it")
     parser.add_argument("--export-every", type=float, default=5.0, help="minutes between checkpoint + ONNX export + validation")
     parser.add_argument("--batch", type=int, default=16)
@@ -415,7 +419,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", type=Path, default=Path("data/train"), help="checkpoints and the history")
 
 
+def output_path(out: Path | None, workdir: Path) -> Path:
+    """Where ``hazviz train`` writes its best model: ``out``, or ``workdir/best.onnx``.
+
+    Raises ParamError for the shipped model's own file: a run would replace it in the installed
+    package, and with it every result that names it.
+    """
+    path = Path(out) if out is not None else Path(workdir) / DEFAULT_OUT_NAME
+    if path.resolve() == SHIPPED_MODEL.resolve():
+        raise ParamError(f"--out {path}: that is the shipped model inside the package; train to another file "
+                         f"(default {Path(workdir) / DEFAULT_OUT_NAME}), try it with --model, and copy it over "
+                         f"the shipped one by hand to ship it")
+    return path
+
+
 def main(args: argparse.Namespace) -> int:
+    args.out = output_path(args.out, args.workdir)
     try:
         import torch
     except ImportError:
