@@ -26,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("hazviz.eval.cli", "evaluate a parameter grid"),
     "params": ("hazviz.params", "list every parameter with its default, range, unit and help"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
-    "train": ("hazviz.detect.train", "train the canonical-view detector (needs the [train] extra)"),
+    "train": ("hazviz.training.train", "train the canonical-view detector (needs the [train] extra)"),
 }
 
 
@@ -90,8 +90,26 @@ def configure_logging(verbose: int = 0, quiet: int = 0) -> int:
     return level
 
 
+# Options whose value may start with "-" (a frame slice such as "-1:"); argparse would take such a
+# value for an option of its own.
+SLICE_OPTIONS = ("--frames",)
+
+
+def join_slice_values(argv: list[str]) -> list[str]:
+    """``["--frames", "-3:"]`` -> ``["--frames=-3:"]``, so a negative slice start reaches its option."""
+    out: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in SLICE_OPTIONS:
+            value = next(it, None)
+            out.append(arg if value is None else f"{arg}={value}")
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
         build_parser().parse_args(argv or ["--help"])

@@ -17,6 +17,7 @@ import functools
 import json
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -170,16 +171,6 @@ class MergeParams:
     box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"))
 
 
-STAGES: dict[str, type] = {
-    "cloud": CloudParams,
-    "planes": PlaneParams,
-    "view": ViewParams,
-    "tiles": TileParams,
-    "detector": DetectorParams,
-    "merge": MergeParams,
-}
-
-
 @dataclass(frozen=True)
 class Params:
     """All parameter blocks. Frozen: derive changed copies with :meth:`replace`."""
@@ -222,7 +213,7 @@ class Params:
             )
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return {stage: dataclasses.asdict(getattr(self, stage)) for stage in STAGES}
+        return {block: dataclasses.asdict(getattr(self, block)) for block in _blocks()}
 
     def flat(self) -> dict[str, Any]:
         return {spec.key: self.get(spec.key) for spec in declarations()}
@@ -241,9 +232,9 @@ class Params:
         flat: dict[str, Any] = {}
         for key, value in data.items():
             if isinstance(value, dict):
-                if key not in STAGES:
-                    raise ParamError(f"{source}: unknown stage [{key}]{did_you_mean(key, STAGES)}; "
-                                     f"stages are {', '.join(STAGES)}")
+                if key not in _blocks():
+                    raise ParamError(f"{source}: unknown stage [{key}]{did_you_mean(key, _blocks())}; "
+                                     f"stages are {', '.join(_blocks())}")
                 flat.update({f"{key}.{name}": v for name, v in value.items()})
             else:
                 flat[key] = value
@@ -296,6 +287,35 @@ class Params:
         return "\n".join(lines) + "\n"
 
 
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage: its name, its human title and the parameter block it reads."""
+
+    name: str          # pipeline stage name, also the key in FrameResult.timings_ms
+    title: str         # human title: viser panel folder, report headings
+    block: str | None  # the Params block holding its parameters (None: warp, baseline)
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("cloud", "Point cloud", "cloud"),
+    Stage("planes", "RANSAC planes", "planes"),
+    Stage("view", "Virtual camera", "view"),
+    Stage("tiles", "Tiles", "tiles"),
+    Stage("warp", "Warp", None),
+    Stage("detector", "Detector", "detector"),
+    Stage("merge", "Merge", "merge"),
+    Stage("baseline", "Baseline", None),
+    Stage("baseline_tiled", "Baseline (tiled)", None),
+)  # in pipeline order
+
+
+@functools.cache
+def _blocks() -> dict[str, type]:
+    """Params block name -> its dataclass, in declaration order (the TOML sections and key prefixes)."""
+    hints = typing.get_type_hints(Params)
+    return {f.name: hints[f.name] for f in dataclasses.fields(Params)}
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -307,10 +327,10 @@ def _toml_value(value: Any) -> str:
 @functools.cache
 def _all_declarations() -> tuple[ParamSpec, ...]:
     return tuple(
-        ParamSpec(stage=stage_name, name=f.name, type=_field_type(f), default=f.default, min=f.metadata["min"],
-                  max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"], help=f.metadata["help"],
-                  choices=f.metadata["choices"])
-        for stage_name, block in STAGES.items() for f in dataclasses.fields(block)
+        ParamSpec(stage=block_name, name=f.name, type=typing.get_type_hints(block)[f.name], default=f.default,
+                  min=f.metadata["min"], max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"],
+                  help=f.metadata["help"], choices=f.metadata["choices"])
+        for block_name, block in _blocks().items() for f in dataclasses.fields(block)
     )
 
 
@@ -322,10 +342,6 @@ def _specs_by_key() -> dict[str, ParamSpec]:
 def declarations(stage: str | None = None) -> Iterator[ParamSpec]:
     """Every declared parameter, in declaration order, optionally of one stage only."""
     return iter([s for s in _all_declarations() if stage is None or s.stage == stage])
-
-
-def _field_type(f: dataclasses.Field) -> type:
-    return {"int": int, "float": float, "bool": bool, "str": str}[str(f.type)]
 
 
 def spec_for(key: str) -> ParamSpec:
@@ -414,7 +430,24 @@ def add_cli_arguments(parser: Any) -> None:
 
 
 def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params`` and ``--set`` describe."""
+    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model`` and ``--names`` describe.
+
+    ``args.model`` and ``args.names`` (when the command has those flags and they were given)
+    override ``detector.model`` and ``detector.names`` after the params file and the ``--set`` overrides.
+    """
     params = Params.load(args.params) if getattr(args, "params", None) else Params()
     overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
+    for flag, key in (("model", "detector.model"), ("names", "detector.names")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[key] = str(value)
     return params.update(overrides) if overrides else params
+
+
+def add_model_arguments(parser: Any) -> None:
+    """``--model FILE`` and ``--names FILE``: the detector, and class names for a model without them."""
+    parser.add_argument("--model", metavar="FILE", default=None,
+                        help="ONNX detector: the shipped one by default, or your own YOLO export (see the README)")
+    parser.add_argument("--names", metavar="FILE", default=None,
+                        help="class names for a model whose metadata has none: an Ultralytics data.yaml "
+                             "or a text file with one name per line")

@@ -112,7 +112,7 @@ def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_M
 
 
 def check_targets(report: Mapping[str, Any]) -> list[tuple[str, bool | None, str]]:
-    """The issue's targets on AP50 per angle: ``(target, passed or None when not measurable, detail)``.
+    """The reproduction's targets on AP50 per angle: ``(target, passed or None when not measurable, detail)``.
 
     - rectified ≥ baseline at every angle;
     - at |angle| ≥ 60°: rectified ≥ 3 × baseline, and above baseline-tiled;
