@@ -44,3 +44,24 @@ def constant_model():
     """``constant_model(path, output, input_shape=..., names=..., extra_meta=...) -> path``: write an
     ONNX detector whose raw output is the given array for every image, so a test knows every box."""
     return _constant_model
+
+
+def _check_provenance(doc: dict, model: str | Path) -> None:
+    import hashlib
+    from datetime import datetime, timezone
+
+    import hazviz
+
+    assert doc["hazviz_version"] == hazviz.__version__
+    created = datetime.fromisoformat(doc["created"])
+    assert abs((datetime.now(timezone.utc) - created).total_seconds()) < 3600
+    assert doc["model"] == str(model)
+    assert doc["model_sha256"] == hashlib.sha256(Path(model).read_bytes()).hexdigest()
+    assert set(doc["params"]) == {"cloud", "planes", "view", "tiles", "detector", "merge"}
+
+
+@pytest.fixture(scope="session")
+def check_provenance():
+    """``check_provenance(doc, model_path)``: assert a JSON report records the hazviz version, its
+    date, the model file and its SHA-256, and every parameter."""
+    return _check_provenance

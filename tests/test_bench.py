@@ -22,7 +22,10 @@ def report(tmp_path_factory):
     return json.loads(out.read_text())
 
 
-def test_report_has_the_documented_schema(report):
+def test_report_has_the_documented_schema(report, check_provenance):
+    from hazviz.detect.onnx import DEFAULT_MODEL
+
+    check_provenance(report, DEFAULT_MODEL)
     assert report["frames"] == 2
     assert set(report["stages_ms"]) == STAGE_KEYS
     for stage in report["stages_ms"].values():

@@ -5,6 +5,7 @@ sample with the shipped model."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -275,3 +276,39 @@ def test_negative_frame_slices_reach_the_frames_option(tmp_path):
     argv = join_slice_values(["eval", "--frames", "-1:", "--mode", "baseline"])
     assert argv == ["eval", "--frames=-1:", "--mode", "baseline"]
     assert build_parser(only="eval").parse_args(argv).frames == "-1:"
+
+
+def test_eval_check_fails_when_a_target_is_missed_and_the_report_records_provenance(red_dataset, tmp_path, capsys,
+                                                                                    check_provenance):
+    from hazviz.cli import main
+    from hazviz.eval.cli import TARGET_MISSED
+
+    model = constant_onnx(tmp_path / "constant.onnx")  # one fixed box per image: misses the targets
+    out = tmp_path / "r.json"
+    args = ["eval", str(red_dataset), "--model", str(model), "--workers", "1", "--json", str(out)]
+    assert main(args) == 0  # without --check the targets table only reports
+    assert f"hazviz: wrote {out}" in capsys.readouterr().err
+    assert main(["-q"] + args + ["--check"]) == TARGET_MISSED
+    err = capsys.readouterr().err
+    assert re.search(r"hazviz: error: \d target\(s\) not met", err) and "wrote" not in err and "eval:" not in err  # no bar
+    check_provenance(json.loads(out.read_text()), model)
+
+
+def test_sweep_defaults_to_the_bundled_sample_and_records_provenance(tmp_path, check_provenance):
+    from hazviz.cli import main
+    from hazviz.detect.onnx import DEFAULT_MODEL
+
+    out = tmp_path / "sweep.json"
+    rc = main(["sweep", "--grid", "tiles.overlap=0.25,0.5", "--frames", "0:1", "--workers", "1", "--quiet",
+               "--json", str(out)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["dataset"].endswith("hazmat_sample") and len(doc["runs"]) == 2
+    check_provenance(doc, DEFAULT_MODEL)
+
+
+def test_sweep_grid_suggests_the_closest_key(capsys):
+    from hazviz.cli import main
+
+    assert main(["sweep", "--grid", "tiles.overlapp=0.25", "--frames", "0:1"]) == 2
+    assert "did you mean 'tiles.overlap'" in capsys.readouterr().err

@@ -71,3 +71,11 @@ def test_targets_say_whether_they_are_met(rectified, met):
     rows = table_rows(targets_markdown(fake_report(rectified=rectified)))
     at75 = [r for r in rows if r[0].startswith("rectified AP50 ≥ 0.6")]
     assert at75 and at75[0][1] == met
+
+
+def test_check_status_passes_when_every_target_is_met(caplog):
+    from hazviz.eval.cli import TARGET_MISSED, check_status
+
+    assert check_status(fake_report(rectified=0.7, baseline=0.1)) == 0
+    assert check_status(fake_report(rectified=0.2, baseline=0.1)) == TARGET_MISSED
+    assert re.search(r"not met: .*0\.6 at ±75°", caplog.text)

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
+from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
 
 NUM_CLASSES = len(CATEGORIES)
@@ -37,7 +38,6 @@ STRIDE = 8
 INPUT = 320
 TOP_K = 100
 DEFAULT_DATA = Path("data/canonical/yolo")
-SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "hazmat_centernet.onnx"
 DEFAULT_OUT_NAME = "best.onnx"  # in --workdir: a training run never writes into the installed package
 
 
@@ -426,7 +426,7 @@ def output_path(out: Path | None, workdir: Path) -> Path:
     package, and with it every result that names it.
     """
     path = Path(out) if out is not None else Path(workdir) / DEFAULT_OUT_NAME
-    if path.resolve() == SHIPPED_MODEL.resolve():
+    if path.resolve() == DEFAULT_MODEL.resolve():
         raise ParamError(f"--out {path}: that is the shipped model inside the package; train to another file "
                          f"(default {Path(workdir) / DEFAULT_OUT_NAME}), try it with --model, and copy it over "
                          f"the shipped one by hand to ship it")
