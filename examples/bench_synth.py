@@ -1,6 +1,6 @@
 """Per-stage timings of the synthetic generator, in one process (no workers).
 
-    .venv/bin/python examples/bench_synth.py --frames 12
+    .venv/bin/python examples/bench_synth.py --count 12
 
 Prints wall and CPU milliseconds per frame for scene building, rendering (colour + true depth),
 the depth model and encoding (JPEG + 16-bit PNG), and the resulting frames per second per core.
@@ -24,7 +24,7 @@ from hazviz.data.synth.yolo import crop_jobs, crop_scene
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--count", type=int, default=12)
     p.add_argument("--crops", type=int, default=40)
     a = p.parse_args()
     t0 = time.perf_counter()
@@ -32,7 +32,7 @@ def main() -> None:
         placard_rgba(cid)
     print(f"placard masters (13 x 1024 px, once per process): {time.perf_counter() - t0:.2f} s")
     stages = {k: [0.0, 0.0] for k in ("scene", "render", "depth", "encode")}
-    specs = frame_specs("paper", 360, 0)[:: max(1, 360 // a.frames)][: a.frames]
+    specs = frame_specs("paper", 360, 0)[:: max(1, 360 // a.count)][: a.count]
     for spec in specs:
         rng = np.random.default_rng(spec.seed)
         marks = [(time.perf_counter(), time.process_time())]

@@ -48,7 +48,7 @@ def model(tmp_path_factory, constant_model) -> Path:
 def test_run_saves_the_selected_frames_with_detections_and_blueprint(dataset, model, tmp_path):
     out = tmp_path / "run.rrd"
     assert cli_main(["run", str(dataset), "--frames", "1:3", "--model", str(model), "--save", str(out),
-                     "--set", "tiles.max_tiles=8", "--no-progress"]) == 0
+                     "--set", "tiles.max_tiles=8", "--quiet"]) == 0
     reader = RrdReader(out)
     assert reader.blueprints()
     assert [(e.application_id, e.recording_id.startswith("tiny-")) for e in reader.recordings()] == [("hazviz", True)]
@@ -69,7 +69,7 @@ def test_run_without_sink_or_display_saves_under_recordings(dataset, model, tmp_
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert cli_main(["run", str(dataset), "--frames", "0", "--model", str(model), "--no-progress"]) == 0
+    assert cli_main(["run", str(dataset), "--frames", "0", "--model", str(model), "--quiet"]) == 0
     assert (tmp_path / "recordings" / "tiny.rrd").stat().st_size > 0
 
 
@@ -109,7 +109,7 @@ def test_serve_listens_only_on_localhost_and_stops_on_ctrl_c(dataset, model):
     grpc, web = free_port(), free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "hazviz.cli", "run", str(dataset), "--frames", "0", "--model", str(model),
-                             "--serve", "--port", str(grpc), "--web-port", str(web), "--no-progress"],
+                             "--serve", "--port", str(grpc), "--web-port", str(web), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         lines = []
@@ -155,7 +155,7 @@ def test_server_takes_the_next_free_port_or_says_the_port_is_busy():
 @pytest.mark.skipif(not (SAMPLE_DIR.is_dir() and DEFAULT_MODEL.is_file()), reason="needs the bundled sample and shipped model")
 def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
     out = tmp_path / "demo.rrd"
-    assert cli_main(["demo", "--out", str(out), "--frames", "0:2", "--no-progress"]) == 0
+    assert cli_main(["demo", "--out", str(out), "--frames", "0:2", "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert f"rerun {out}" in printed and "matching rerun versions" in printed
     reader = RrdReader(out)
@@ -169,8 +169,8 @@ def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, 
     """The footer index grows in memory with every frame, so runs above FOOTER_MAX_FRAMES skip it."""
     monkeypatch.setattr(recording, "FOOTER_MAX_FRAMES", 1)
     short, long = tmp_path / "short.rrd", tmp_path / "long.rrd"
-    assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--no-progress"]) == 0
-    assert cli_main(["run", str(dataset), "--frames", "0:2", "--save", str(long), "--no-progress"]) == 0
+    assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--quiet"]) == 0
+    assert cli_main(["run", str(dataset), "--frames", "0:2", "--save", str(long), "--quiet"]) == 0
     RrdReader(short).store()  # needs the footer
     with pytest.raises(RuntimeError, match="without footer"):
         RrdReader(long).store()
@@ -183,7 +183,7 @@ def test_every_run_is_a_new_recording_of_one_application(dataset, model, tmp_pat
     ids = []
     for name in ("a.rrd", "b.rrd"):
         assert cli_main(["run", str(dataset), "--frames", "0", "--model", str(model), "--save", str(tmp_path / name),
-                         "--no-progress"]) == 0
+                         "--quiet"]) == 0
         (entry,) = RrdReader(tmp_path / name).recordings()
         ids.append((entry.application_id, entry.recording_id))
     assert ids[0][0] == ids[1][0] == recording.APPLICATION_ID == "hazviz" and ids[0][1] != ids[1][1]

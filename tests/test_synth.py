@@ -276,8 +276,11 @@ def test_bundled_sample_covers_the_protocol_and_fits_the_budget():
 def test_cli_reports_bad_arguments_in_one_line(tmp_path, capsys):
     from hazviz.cli import main
 
-    assert main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 2
-    assert "--frames must be at least 1" in capsys.readouterr().err
+    assert main(["synth", str(tmp_path / "x"), "--count", "0"]) == 2
+    assert "--count must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["synth", str(tmp_path / "x"), "--frames", "5"])
+    assert exit_.value.code == 2 and "--count 5" in capsys.readouterr().err
     (tmp_path / "file").write_text("")
-    assert main(["synth", str(tmp_path / "file"), "--frames", "1"]) == 2
+    assert main(["synth", str(tmp_path / "file"), "--count", "1"]) == 2
     assert "not a folder" in capsys.readouterr().err

@@ -9,6 +9,7 @@ viewer is served on localhost (:mod:`hazviz.viz.server`).
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import time
@@ -19,12 +20,14 @@ from typing import Any, Iterable
 import viser
 
 from hazviz.data.dataset import Dataset
-from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.viz.panel import Panel
 from hazviz.viz.recording import VIEWERS, open_recording
 from hazviz.viz.rerun_sink import RerunSink, export_recording
 from hazviz.viz.server import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT, ServerError
 from hazviz.viz.worker import AppWorker
+
+log = logging.getLogger(__name__)
 
 LOCALHOST = DEFAULT_HOST
 DEFAULT_VISER_PORT = 8080
@@ -33,7 +36,7 @@ DEFAULT_VISER_PORT = 8080
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
     add_cli_arguments(parser)
-    parser.add_argument("--model", metavar="FILE", help="ONNX detector (same as --set detector.model=FILE)")
+    add_model_arguments(parser)
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
@@ -130,8 +133,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.host != LOCALHOST:
-        print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
-              file=sys.stderr)
+        log.warning("binding to %s exposes the panel and the viewer to other machines", args.host)
     try:
         app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
                         rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,

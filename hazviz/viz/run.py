@@ -9,7 +9,7 @@ frame, so long runs stay flat in memory.
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,11 +21,13 @@ from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
 from hazviz.errors import ModelError
-from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.viz import server as rerun_server
 from hazviz.viz.recording import has_display, open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
+
+log = logging.getLogger(__name__)
 
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
@@ -52,7 +54,7 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
     except ModelError as exc:
         if required or params.detector.model:
             raise
-        print(f"hazviz: no detector ({exc}); recording the geometry only", file=sys.stderr)
+        log.warning("no detector (%s); recording the geometry only", exc)
         return None
 
 
@@ -83,7 +85,7 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
     parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 0:18:3, 3)")
     add_cli_arguments(parser)
-    parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
+    add_model_arguments(parser)
     sink = parser.add_mutually_exclusive_group()
     sink.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file")
     sink.add_argument("--serve", action="store_true",
@@ -96,7 +98,6 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-port", type=int, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
     parser.add_argument("--memory-limit", metavar="SIZE", default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main_run(args: argparse.Namespace) -> int:
@@ -107,7 +108,7 @@ def main_run(args: argparse.Namespace) -> int:
     frames = select_frames(args.frames, len(dataset))
     pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
-        print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
+        log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
     name = dataset.root.name
     save: Path | None = Path(args.save) if args.save else None
     viewer = "web" if args.serve else "none"
@@ -116,7 +117,7 @@ def main_run(args: argparse.Namespace) -> int:
             viewer = "native"
         else:
             save = RECORDINGS_DIR / f"{name}.rrd"
-            print(f"hazviz run: no display; saving to {save}", file=sys.stderr)
+            log.info("no display; saving to %s", save)
     recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
                                grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
                                frames=len(frames), detach=True)
@@ -124,7 +125,7 @@ def main_run(args: argparse.Namespace) -> int:
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet)
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
               + (f", {save} ({save.stat().st_size / 1e6:.1f} MB)" if save is not None and save.exists() else ""))
         if server is not None:
@@ -144,7 +145,6 @@ def main_run(args: argparse.Namespace) -> int:
 def configure_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=str(DEMO_RECORDING), help=f"recording to write (default {DEMO_RECORDING})")
     parser.add_argument("--frames", metavar="A:B", help="frame indices of the sample (default: all)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main_demo(args: argparse.Namespace) -> int:
@@ -155,7 +155,7 @@ def main_demo(args: argparse.Namespace) -> int:
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet)
     finally:
         recording.close()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")

@@ -17,12 +17,21 @@ from hazviz.data.frames import default_workers
 from hazviz.data.synth.writer import write_dataset
 
 
+class RenamedToCount(argparse.Action):
+    """``--frames N`` of old: every other command reads --frames as a slice, so a count is --count."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error(f"--frames {values}: the number of frames to write is --count {values} "
+                     f"(--frames is a frame slice in the other commands)")
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", type=Path, help="output dataset folder (created)")
     parser.add_argument("--protocol", choices=PROTOCOLS, default="paper",
                         help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training)")
-    parser.add_argument("--frames", type=int, default=None,
+    parser.add_argument("--count", type=int, default=None,
                         help=f"number of RGB-D frames (default {DEFAULT_FRAMES['paper']} for paper, {DEFAULT_FRAMES['canonical']} for canonical)")
+    parser.add_argument("--frames", action=RenamedToCount, help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bytes)")
     parser.add_argument("--backgrounds", nargs="+", choices=BACKGROUNDS, default=None, metavar="BG",
                         help=f"board backgrounds, cycled over the frames; from {', '.join(BACKGROUNDS)} "
@@ -36,7 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    frames = DEFAULT_FRAMES[args.protocol] if args.frames is None else args.frames
+    frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.workers < 1:
         raise DatasetError(f"--workers must be at least 1, got {args.workers}")
     if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:

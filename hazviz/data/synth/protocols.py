@@ -61,7 +61,7 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
     if frames < 1:
-        raise ValueError(f"--frames must be at least 1, got {frames}")
+        raise ValueError(f"--count must be at least 1, got {frames}")
     bgs = tuple(backgrounds or (PAPER_BACKGROUNDS if protocol == "paper" else BACKGROUNDS))
     unknown = [b for b in bgs if b not in BACKGROUNDS]
     if unknown:
