@@ -220,6 +220,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     from rerun.chunk import RrdReader
 
     from hazviz.cli import main
+    from hazviz.viz import rerun_log as E
 
     model = constant_onnx(tmp_path / "constant.onnx")
     outs = {}
@@ -237,9 +238,16 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     r1, r2 = (json.loads(outs[w].read_text()) for w in (1, 2))
     assert r1["model"] == str(model)
     assert {k: v["by"] for k, v in r1["modes"].items()} == {k: v["by"] for k, v in r2["modes"].items()}
-    assert [e.application_id for e in RrdReader(str(tmp_path / "eval.rrd")).recordings()] == ["hazviz"]
-    paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
-    assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
+    reader = RrdReader(str(tmp_path / "eval.rrd"))
+    assert [e.application_id for e in reader.recordings()] == ["hazviz"]
+    assert reader.blueprints()  # the layout of hazviz run
+    paths = set(reader.store().schema().entity_paths())
+    # the entities of hazviz run, plus the plot; the report joins the method description
+    assert {E.RGB, E.GT, E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
+    assert not {p for p in paths if p.startswith("/eval/") and p != "/eval/plot"}
+    text = [chunk.to_record_batch().column("TextDocument:text")[0].as_py()[0] for chunk in reader.stream()
+            if chunk.entity_path == E.DESCRIPTION and "TextDocument:text" in chunk.to_record_batch().schema.names]
+    assert "# Evaluation" in text[-1] and "paper ours (rectified)" in text[-1]
     assert (tmp_path / "eval.png").is_file()
 
 

@@ -50,7 +50,8 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="follow every GT sign through plane, scale, tiles, detector and merge (rectified mode); "
                              "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
-                        help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
+                        help="also record every frame as hazviz run does (same entities and layout), with the "
+                             "report and the plot, to an .rrd (default file: %(const)s; runs in one process)")
     parser.add_argument("--check", action="store_true",
                         help=f"exit with status {TARGET_MISSED} when a target of the targets table is not met")
 
@@ -74,7 +75,7 @@ def _workers(args: argparse.Namespace) -> int:
 
 def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
-                     diagnose: bool = False) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+                     diagnose: bool = False, on_result: Any = None) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
@@ -82,7 +83,7 @@ def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], 
     ds, gt = _open(str(dataset))
     frames = list(range(len(ds))) if frames is None else list(frames)
     per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
-                                detector=detector, on_outcome=on_outcome, diagnose=diagnose)
+                                detector=detector, on_outcome=on_outcome, diagnose=diagnose, on_result=on_result)
     outcomes = [o[0] for o in per_frame]
     model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
     report = {**provenance(params, model), "dataset": str(ds.root), "frames": len(outcomes),
@@ -112,9 +113,11 @@ def main_eval(args: argparse.Namespace) -> int:
     ds, _ = _open(args.dataset)
     frames = select_frames(args.frames, len(ds))
     logger = _EvalLogger(args.log, ds) if args.log else None
+    if logger and _workers(args) > 1:
+        log.info("--log: evaluating in this process (the recording needs each frame's pipeline result)")
     diagnose = args.diagnose and "rectified" in modes
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=logger.frame if logger else None, diagnose=diagnose)
+                                       on_result=logger.frame if logger else None, diagnose=diagnose)
     diagnosis = results.pop("diagnosis", None)
     text = rep.markdown_report(report)
     if diagnosis is not None:
@@ -160,44 +163,35 @@ def check_status(report: dict[str, Any]) -> int:
 
 
 class _EvalLogger:
-    """``--log``: per-frame detections of each mode and the final plot, to a rerun recording."""
+    """``--log``: every frame as ``hazviz run`` records it (same entities, same blueprint), then the
+    report beside the method description and the AP-vs-angle plot under :data:`PLOT`."""
+
+    PLOT = "/eval/plot"
 
     def __init__(self, path: str, dataset: Dataset):
-        import rerun as rr
-
         from hazviz.viz import rerun_log
         from hazviz.viz.recording import open_recording
 
-        self.rr, self.dataset = rr, dataset
-        self.timeline = rerun_log.FRAME_TIMELINE
-        # eval's entities are its own (no FrameResult per mode), so the viewer lays them out itself
-        self.recording = open_recording("eval", save=path, with_blueprint=False)
+        self.dataset = dataset
+        self.recording = open_recording("eval", save=path)
         self.rec, self.path = self.recording.rec, self.recording.path
-        rerun_log.log_static(self.rec, dataset.categories)  # class names and colours for the boxes
+        rerun_log.log_static(self.rec, dataset.categories)
 
-    def frame(self, outcomes: list) -> None:
-        rr, o = self.rr, outcomes[0]
-        frame = self.dataset[o.index]
-        self.rec.set_time(self.timeline, sequence=o.index)
-        self.rec.log("eval/image", rr.Image(frame.rgb).compress(jpeg_quality=80))
-        self.rec.log("eval/image/gt", rr.Boxes2D(array=frame.gt_boxes, array_format=rr.Box2DFormat.XYXY,
-                                                   class_ids=frame.gt_classes))
-        for key, res in o.results.items():
-            self.rec.log(f"eval/image/{key}", rr.Boxes2D(
-                array=[r["bbox"] for r in res], array_format=rr.Box2DFormat.XYWH,
-                class_ids=[r["category_id"] for r in res], labels=[f"{r['score']:.2f}" for r in res]))
-            self.rec.log(f"eval/ms/{key}", rr.Scalars(o.ms[key]))
-        if o.summary:
-            self.rec.log("eval/summary", rr.TextLog(f"{frame.stem}: {o.summary}"))
+    def frame(self, result: Any) -> None:
+        from hazviz.viz.rerun_log import log_frame
+
+        log_frame(self.rec, result, class_names=self.dataset.categories)
 
     def finish(self, report: dict[str, Any], plot: Path) -> Path:
         import cv2
+        import rerun as rr
 
-        rr = self.rr
+        from hazviz.viz import rerun_log
+
         img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
-        self.rec.log("eval/plot", rr.Image(img), static=True)
-        self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type=rr.MediaType.MARKDOWN),
-                     static=True)
+        self.rec.log(self.PLOT, rr.Image(img).compress(jpeg_quality=90), static=True)
+        text = rerun_log.description() + "\n\n# Evaluation\n\n" + rep.markdown_report(report)
+        self.rec.log(rerun_log.DESCRIPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         self.recording.close()  # flushes and closes the file
         return self.path
 

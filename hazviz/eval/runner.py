@@ -77,14 +77,18 @@ class FrameEvaluator:
         threads: onnxruntime intra-op threads (0 = the detector's default, 2).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
         diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.eval.diagnose`).
+        on_result: called with each frame's :class:`~hazviz.pipeline.FrameResult` of the first
+            parameter set (``eval --log`` records it as ``hazviz run`` does).
     """
 
     def __init__(self, dataset: str | Path, param_sets: Sequence[Params], modes: Sequence[str],
-                 model: str = "", threads: int = 0, detector: Any = None, diagnose: bool = False):
+                 model: str = "", threads: int = 0, detector: Any = None, diagnose: bool = False,
+                 on_result: Callable[[FrameResult], None] | None = None):
         self.dataset = Dataset(dataset)
         self.param_sets = list(param_sets)
         self.modes = list(modes)
         self.diagnose = diagnose
+        self.on_result = on_result
         if detector is None:
             from hazviz.detect.onnx import THREADS, load_detector
 
@@ -106,6 +110,8 @@ class FrameEvaluator:
         for params in self.param_sets:
             out = FrameOutcome(index=index, image_id=frame.image_id)
             result = self.pipeline.run(frame, params, outputs=outputs)
+            if self.on_result is not None and not outcomes:
+                self.on_result(result)
             # A sweep's later points get cloud and planes from the cache; charge every point what
             # those stages cost when they ran, so the times compare.
             self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
@@ -155,16 +161,18 @@ def _evaluate_in_worker(index: int) -> list[FrameOutcome]:
 def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],
                     model: str = "", workers: int = 1, progress: bool = True, detector: Any = None,
                     on_outcome: Callable[[list[FrameOutcome]], None] | None = None,
-                    diagnose: bool = False) -> list[list[FrameOutcome]]:
+                    diagnose: bool = False,
+                    on_result: Callable[[FrameResult], None] | None = None) -> list[list[FrameOutcome]]:
     """Evaluate ``frames``; returns, per frame in order, one :class:`FrameOutcome` per parameter set.
 
     ``workers > 1`` runs frames in that many spawned processes, each with its own detector and
     one onnxruntime thread (and one OpenMP thread, so RANSAC stays reproducible).
-    ``on_outcome`` sees each frame's outcomes as they arrive (for logging).
+    ``on_outcome`` sees each frame's outcomes as they arrive; ``on_result`` each frame's pipeline
+    result, which exists only in the process that ran it, so it runs the frames in this process.
     """
     from tqdm import tqdm
 
-    workers = max(1, min(int(workers), len(frames)))
+    workers = 1 if on_result is not None else max(1, min(int(workers), len(frames)))
     bar = tqdm(total=len(frames), desc="eval", unit="frame", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     by_index: dict[int, list[FrameOutcome]] = {}
 
@@ -176,7 +184,8 @@ def evaluate_frames(dataset: str | Path, frames: Sequence[int], param_sets: Sequ
 
     try:
         if workers == 1:
-            evaluator = FrameEvaluator(dataset, param_sets, modes, model, detector=detector, diagnose=diagnose)
+            evaluator = FrameEvaluator(dataset, param_sets, modes, model, detector=detector, diagnose=diagnose,
+                                       on_result=on_result)
             for i in frames:
                 collect(evaluator.evaluate(i))
         else:
