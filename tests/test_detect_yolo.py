@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import logging
 from pathlib import Path
 
@@ -38,14 +39,16 @@ def save_model(path, nodes, inputs, output_shape, initializers=(), meta: dict | 
     return path
 
 
-def constant_model(path, output: np.ndarray, input_shape=(1, 3, 640, 640), meta: dict | None = None):
-    """A model whose output is ``output`` whatever the image (the image still flows through it)."""
-    nodes = [helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
-             helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
-             helper.make_node("Add", ["const", "nothing"], ["output0"])]
-    return save_model(path, nodes, [helper.make_tensor_value_info("images", TensorProto.FLOAT, list(input_shape))],
-                      list(output.shape), [numpy_helper.from_array(output.astype(np.float32), "const"),
-                                           numpy_helper.from_array(np.zeros((), np.float32), "zero")], meta)
+@pytest.fixture
+def model_file(constant_model):
+    """``model_file(path, output, input_shape=..., meta=...)``: conftest's constant-output model with
+    exactly ``meta`` as its metadata names (none when ``meta`` has no ``names``)."""
+    def make(path, output: np.ndarray, input_shape=(1, 3, 640, 640), meta: dict | None = None):
+        meta = dict(meta or {})
+        names = ast.literal_eval(meta.pop("names")) if "names" in meta else {}
+        return constant_model(path, output, input_shape, names=names, extra_meta=meta)
+
+    return make
 
 
 def names_meta(names) -> dict:
@@ -74,9 +77,9 @@ WIDE = np.zeros((720, 1280, 3), np.uint8)
     {"end2end": "True", "imgsz": "[640, 640]", **names_meta(HAZMAT)},  # YOLOv10 / YOLO26 end-to-end head
     names_meta(HAZMAT),                                                # names only: told by the shape
 ], ids=["nms-true", "end2end-head", "names-only"])
-def test_ultralytics_end_to_end_export_is_read(tmp_path, meta):
+def test_ultralytics_end_to_end_export_is_read(model_file, tmp_path, meta):
     rows = [(100, 200, 180, 320, 0.9, 1), (300, 250, 360, 310, 0.6, 9), (10, 150, 20, 160, 0.1, 4)]
-    det = load_detector(constant_model(tmp_path / "e2e.onnx", e2e_output(rows), meta=meta))
+    det = load_detector(model_file(tmp_path / "e2e.onnx", e2e_output(rows), meta=meta))
     assert det.layout == yolo.LAYOUT_E2E and det.fixed_input == (640, 640)
     assert det.class_names[2] == "flammable" and len(det.class_names) == 13
     r = det.detect([WIDE], confidence=0.3, nms_iou=0.5)[0]
@@ -115,9 +118,9 @@ def v5_output(nc, n):
     (v5_output, 13, 6000, yolo.LAYOUT_V5),    # YOLOv3-tiny: two scales, strides 16 and 32
 ], ids=["v8", "v8-nc2", "v5", "v5-nc1", "v3-tiny"])
 @pytest.mark.parametrize("with_names", [True, False], ids=["names", "no-names"])
-def test_raw_heads_are_told_apart_and_decoded(tmp_path, make, nc, n, layout, with_names, caplog):
+def test_raw_heads_are_told_apart_and_decoded(model_file, tmp_path, make, nc, n, layout, with_names, caplog):
     names = HAZMAT[:nc] if nc < 13 else HAZMAT
-    path = constant_model(tmp_path / "raw.onnx", make(nc, n), meta=names_meta(names) if with_names else {})
+    path = model_file(tmp_path / "raw.onnx", make(nc, n), meta=names_meta(names) if with_names else {})
     with caplog.at_level(logging.WARNING):
         det = load_detector(path)
     assert det.layout == layout
@@ -159,12 +162,12 @@ def test_dynamic_input_raw_head_runs_each_image_at_its_own_size(tmp_path):
     ("data.yml", "nc: 3\nnames: ['poison', 'explosive', 'non-flammable-gas']\n"),
     ("obj.names", "poison\nexplosive\n\nnon-flammable gas\n"),
 ])
-def test_names_file_supplies_names_and_maps_them_by_name(tmp_path, filename, text):
+def test_names_file_supplies_names_and_maps_them_by_name(model_file, tmp_path, filename, text):
     (tmp_path / filename).write_text(text)
     assert [yolo.normalise_name(n) for n in yolo.read_names_file(tmp_path / filename)] == \
         ["poison", "explosive", "non-flammable-gas"]
     rows = [(10, 10, 50, 50, 0.9, 1), (100, 100, 150, 150, 0.8, 2)]
-    path = constant_model(tmp_path / "nometa.onnx", e2e_output(rows), input_shape=(1, 3, "h", "w"))
+    path = model_file(tmp_path / "nometa.onnx", e2e_output(rows), input_shape=(1, 3, "h", "w"))
     det = load_detector(path, names=tmp_path / filename)
     assert {cid: yolo.normalise_name(n) for cid, n in det.class_names.items()} == \
         {10: "poison", 1: "explosive", 3: "non-flammable-gas"}
@@ -172,8 +175,8 @@ def test_names_file_supplies_names_and_maps_them_by_name(tmp_path, filename, tex
     assert r.classes.tolist() == [1, 3]
 
 
-def test_names_that_are_no_dataset_category_are_a_clear_error(tmp_path):
-    path = constant_model(tmp_path / "coco.onnx", v8_output(2, 8400), meta=names_meta(["person", "poison"]))
+def test_names_that_are_no_dataset_category_are_a_clear_error(model_file, tmp_path):
+    path = model_file(tmp_path / "coco.onnx", v8_output(2, 8400), meta=names_meta(["person", "poison"]))
     with pytest.raises(ModelError, match=r"coco\.onnx.*'person' match no dataset category.*--names"):
         load_detector(path)
     # the same model with names that are categories: fine; a file with the wrong count: named
@@ -186,8 +189,8 @@ def test_names_that_are_no_dataset_category_are_a_clear_error(tmp_path):
         load_detector(path, names=tmp_path / "missing.yaml")
 
 
-def test_classes_map_to_a_datasets_own_category_ids(tmp_path):
-    path = constant_model(tmp_path / "m.onnx", e2e_output([(10, 10, 50, 50, 0.9, 0)]),
+def test_classes_map_to_a_datasets_own_category_ids(model_file, tmp_path):
+    path = model_file(tmp_path / "m.onnx", e2e_output([(10, 10, 50, 50, 0.9, 0)]),
                           meta=names_meta(["poison", "explosive"]))
     det = load_detector(path, categories={7: "Explosive", 5: "poison"})
     assert det.class_names == {5: "poison", 7: "explosive"}
@@ -195,8 +198,8 @@ def test_classes_map_to_a_datasets_own_category_ids(tmp_path):
         load_detector(path, categories={5: "poison"})
 
 
-def test_fixed_input_sets_the_tile_size_or_warns_once(tmp_path, caplog):
-    det = load_detector(constant_model(tmp_path / "fixed.onnx", e2e_output([]), meta=names_meta(HAZMAT)))
+def test_fixed_input_sets_the_tile_size_or_warns_once(model_file, tmp_path, caplog):
+    det = load_detector(model_file(tmp_path / "fixed.onnx", e2e_output([]), meta=names_meta(HAZMAT)))
     assert tiles_for_detector(Params(), det).tiles.tile_size == 640
     chosen = Params().update({"tiles.tile_size": 416})
     with caplog.at_level(logging.WARNING):
@@ -214,8 +217,8 @@ def test_fixed_input_sets_the_tile_size_or_warns_once(tmp_path, caplog):
 
 
 @pytest.mark.parametrize("shape", [(1, 3, 5), (1, 17, 8, 8)])
-def test_an_unknown_layout_names_what_was_found_and_what_is_read(tmp_path, shape):
-    path = constant_model(tmp_path / "odd.onnx", np.zeros(shape, np.float32), meta=names_meta(HAZMAT))
+def test_an_unknown_layout_names_what_was_found_and_what_is_read(model_file, tmp_path, shape):
+    path = model_file(tmp_path / "odd.onnx", np.zeros(shape, np.float32), meta=names_meta(HAZMAT))
     with pytest.raises(ModelError, match=r"odd\.onnx: output shape \[" + ", ".join(map(str, shape)) +
                        r"\] matches none.*end-to-end \[B, K, 6\].*nms=True"):
         load_detector(path)
