@@ -44,13 +44,15 @@ class RunStats:
         return sum(self.log_ms) / len(self.log_ms) if self.log_ms else 0.0
 
 
-def load_run_detector(params: Params, required: bool) -> Detector | None:
+def load_run_detector(params: Params, required: bool, dataset: Dataset | None = None) -> Detector | None:
     """The detector for ``params.detector.model``, loaded once, before any frame, so a bad model
-    fails early; None (geometry only) when the shipped model is absent and none was asked for."""
+    fails early; None (geometry only) when the shipped model is absent and none was asked for.
+    Its class names are matched to ``dataset``'s categories (default: the hazmat classes)."""
     from hazviz.detect.onnx import load_detector
 
     try:
-        return load_detector(params.detector.model, names=params.detector.names)
+        return load_detector(params.detector.model, names=params.detector.names,
+                             categories=dataset.categories if dataset is not None else None)
     except ModelError as exc:
         if required or params.detector.model:
             raise
@@ -106,7 +108,7 @@ def main_run(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.model}: no such model file")
     dataset = Dataset(args.dataset) if args.dataset else Dataset()
     frames = select_frames(args.frames, len(dataset))
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
     name = dataset.root.name
@@ -150,7 +152,7 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
 def main_demo(args: argparse.Namespace) -> int:
     dataset = Dataset(SAMPLE_DIR)
     params = Params()
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=True))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=True, dataset=dataset))
     out = Path(args.out)
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))

@@ -20,7 +20,7 @@ import time
 import traceback
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 from hazviz.data.dataset import Dataset, Frame
 from hazviz.errors import USER_ERRORS, ModelError
@@ -64,14 +64,15 @@ class DetectorLoader:
     so the status line can say "no model".
     """
 
-    def __init__(self) -> None:
+    def __init__(self, categories: Mapping[int, str] | None = None) -> None:
         self.errors: dict[str, str] = {}
+        self.categories = categories  # the dataset's, that class names are matched to
 
     def __call__(self, model: str, names: str = "") -> Any:
         from hazviz.detect.onnx import load_detector
 
         try:
-            detector = load_detector(model, names=names)
+            detector = load_detector(model, names=names, categories=self.categories)
         except (ModelError, OSError, ValueError) as exc:
             self.errors[model] = str(exc)
             return None
@@ -152,7 +153,7 @@ class AppWorker:
     def __init__(self, dataset: Dataset, params: Params | None = None, *, pipeline: Pipeline | None = None,
                  sinks: tuple[Any, ...] = (), frame: int = 0):
         self.dataset = dataset
-        self.loader = DetectorLoader()
+        self.loader = DetectorLoader(dataset.categories)
         self.pipeline = pipeline or Pipeline(params, detector=self.loader)
         self.sinks: list[Sink] = []
         for sink in sinks:
