@@ -283,7 +283,7 @@ class Params:
         lines = ["# Parameters", "", "| parameter | value | unit | |", "|---|---|---|---|"]
         for spec in declarations():
             mark = "**changed**" if spec.key in changed else ""
-            lines.append(f"| `{spec.key}` | {self.get(spec.key)!r} | {spec.unit} | {mark} |")
+            lines.append(f"| `{spec.key}` | {markdown_cell(repr(self.get(spec.key)))} | {spec.unit} | {mark} |")
         return "\n".join(lines) + "\n"
 
 

@@ -148,3 +148,9 @@ def test_params_listing_has_every_declaration_with_default_range_unit_and_help()
     assert "closed_form / dlt" in choice
     paper = describe(params=Params.load("paper"))
     assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1] == "0.9"
+
+
+def test_params_markdown_escapes_a_pipe_in_a_value():
+    table = Params().update({"detector.model": "runs/a|b.onnx"}).markdown()
+    row = next(line for line in table.splitlines() if "`detector.model`" in line)
+    assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 6
