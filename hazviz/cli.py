@@ -75,11 +75,23 @@ class _Format(logging.Formatter):
         return f"hazviz: {level}{where}{record.getMessage()}"
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is when a record comes (a redirect made later still works)."""
+
+    @property
+    def stream(self):  # type: ignore[override]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
 def configure_logging(verbose: int = 0, quiet: int = 0) -> int:
     """Map -v/-q to logging levels: hazviz's own messages at INFO by default, DEBUG with -v, WARNING
     with -q, ERROR with -qq; other libraries at WARNING unless -vv. Returns hazviz's level."""
     level = min(logging.ERROR, max(logging.DEBUG, logging.INFO + 10 * (quiet - verbose)))
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler.setFormatter(_Format(verbose > 0))
     root = logging.getLogger()
     for old in [h for h in root.handlers if isinstance(h.formatter, _Format)]:

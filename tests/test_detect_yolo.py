@@ -205,7 +205,7 @@ def test_fixed_input_sets_the_tile_size_or_warns_once(model_file, tmp_path, capl
     with caplog.at_level(logging.WARNING):
         assert tiles_for_detector(chosen, det) is chosen
         tiles_for_detector(chosen, det)
-    warnings = [r for r in caplog.records if "fixed 640x640 input" in r.getMessage()]
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING and "fixed 640x640 input" in r.getMessage()]
     assert len(warnings) == 1 and "tiles.tile_size=640" in warnings[0].getMessage()
     # the pipeline runs its tiles at that size
     specs = scenes.board_wall_floor(60, distance=1.5, side=0.5, camera_height=0.5)
