@@ -8,6 +8,7 @@ the number of workers.
 from __future__ import annotations
 
 import json
+import logging
 import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,11 +87,12 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T], workers: int, total: 
     from tqdm import tqdm
 
     items = list(items)
+    quiet = not logging.getLogger("hazviz").isEnabledFor(logging.INFO)  # `hazviz -q`: no bar
     if workers <= 1:
-        return [fn(x) for x in tqdm(items, total=total, desc=desc, unit="frame")]
+        return [fn(x) for x in tqdm(items, total=total, desc=desc, unit="frame", disable=quiet)]
     ctx = mp.get_context("spawn")  # no fork of a parent that may hold threads (OpenCV, torch)
     with ctx.Pool(workers, initializer=_init_worker) as pool:
-        return list(tqdm(pool.imap(fn, items, chunksize=1), total=total, desc=desc, unit="frame"))
+        return list(tqdm(pool.imap(fn, items, chunksize=1), total=total, desc=desc, unit="frame", disable=quiet))
 
 
 def write_dataset(root: Path, specs: list[FrameSpec], workers: int, floor_wall_share: float | None = None) -> dict:
