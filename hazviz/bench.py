@@ -22,7 +22,7 @@ import numpy as np
 from hazviz.data.dataset import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.eval.provenance import model_path, provenance
-from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import STAGES, ParamError, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
@@ -284,6 +284,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.count < 1 or args.repeat < 1:
+        raise ParamError(f"--count {args.count} --repeat {args.repeat}: both must be at least 1")
     params = from_cli(args)
     dataset = Dataset(args.dataset)
     detector = None

@@ -49,6 +49,13 @@ def test_figures_are_consistent(report):
     assert set(report["app_latency_ms"]) and all(v["p50"] > 0 for v in report["app_latency_ms"].values())
 
 
+def test_counts_are_counts_and_frames_a_slice(capsys):
+    assert main(["bench", "--count", "-3"]) == 2
+    assert "--count -3" in capsys.readouterr().err
+    assert main(["bench", "--count", "1", "--frames", "40:", "--no-detector"]) == 2  # 18 frames: none selected
+    assert "--frames '40:' selects no frame" in capsys.readouterr().err
+
+
 def test_missing_model_is_one_clear_error(tmp_path, capsys):
     assert main(["bench", "--count", "1", "--model", str(tmp_path / "nope.onnx")]) == 2
     assert "nope.onnx" in capsys.readouterr().err
