@@ -554,7 +554,11 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
         record["shipped"] = True
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "elapsed_s": elapsed, "step": step,
                 "best": best, "history": history}, args.workdir / "checkpoint.pt")
-    (args.workdir / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+    from hazviz.eval.provenance import provenance
+
+    doc = {**provenance(None, args.out if args.out.is_file() else None), "data": str(args.data),
+           "arguments": {k: str(v) for k, v in vars(args).items() if k not in ("command",)}, "history": history}
+    (args.workdir / "history.json").write_text(json.dumps(doc, indent=1) + "\n")
     print(f"export at {elapsed / 60:.1f} min: val mAP50 {map50:.4f} (best {best:.4f}); ort-torch {diffs}; "
           f"per class {record['per_class_ap50']}", flush=True)
     return best
