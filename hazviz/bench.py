@@ -14,7 +14,6 @@ import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -22,8 +21,10 @@ import numpy as np
 from hazviz.data.dataset import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.eval.provenance import model_path, provenance
-from hazviz.params import STAGES, ParamError, Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.flags import positive_int
+from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 from hazviz.viz.rerun_sink import RerunSink
@@ -272,10 +273,11 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
-    parser.add_argument("--count", type=int, default=6, help="how many frames to measure, spread evenly over --frames")
+    parser.add_argument("--count", type=positive_int, default=6,
+                        help="how many frames to measure, spread evenly over --frames")
     parser.add_argument("--frames", metavar="A:B",
                         help="the frames to choose from: A:B, A:B:STEP or N (Python slice rules; default all)")
-    parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
+    parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
     add_model_arguments(parser)
     parser.add_argument("--no-detector", action="store_true", help="geometry only")
@@ -284,10 +286,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.count < 1 or args.repeat < 1:
-        raise ParamError(f"--count {args.count} --repeat {args.repeat}: both must be at least 1")
     params = from_cli(args)
     dataset = Dataset(args.dataset)
+    if args.json:  # before minutes of timing, not after
+        refuse_input_overwrite([args.json], dataset.root)
+        check_writable(args.json)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
@@ -300,7 +303,6 @@ def main(args: argparse.Namespace) -> int:
     print(format_report(report))
     if args.json:
         doc = {**provenance(params, None if args.no_detector else model_path(params)), **report}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(doc, indent=2) + "\n")
         log.info("wrote %s", args.json)
     return 0

@@ -23,6 +23,8 @@ from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import (ParamError, Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean,
                            from_cli, spec_for)
+from hazviz.pipeline import FrameTally
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 
 log = logging.getLogger(__name__)
 
@@ -101,10 +103,15 @@ def results_path(json_path: str | Path, key: str) -> Path:
 
 
 def _write(path: str | Path, text: str) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text, encoding="utf-8")
-    return p
+    return write_text(path, text)
+
+
+def check_outputs(paths: Sequence[str | Path | None], dataset_root: Path) -> None:
+    """Before minutes of computing: every output path is writable and none is the input dataset's."""
+    refuse_input_overwrite(paths, dataset_root)
+    for p in paths:
+        if p is not None:
+            check_writable(p)
 
 
 def main_eval(args: argparse.Namespace) -> int:
@@ -112,13 +119,30 @@ def main_eval(args: argparse.Namespace) -> int:
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
     frames = select_frames(args.frames, len(ds))
+    diagnose = args.diagnose and "rectified" in modes
+    outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
+    if args.json:
+        p = Path(args.json)
+        outputs += [p, *(results_path(p, mode_key(m)) for m in modes)]
+        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose else []
+    if args.log and not args.plot:
+        outputs.append(Path(args.log).with_suffix(".png"))
+    check_outputs(outputs, ds.root)
     logger = _EvalLogger(args.log, ds) if args.log else None
     if logger and _workers(args) > 1:
         log.info("--log: evaluating in this process (the recording needs each frame's pipeline result)")
-    diagnose = args.diagnose and "rectified" in modes
+    tally = FrameTally()
+
+    def on_outcome(outcomes: list) -> None:
+        tally.add(outcomes[0].index, outcomes[0].plane_reason)
+
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_result=logger.frame if logger else None, diagnose=diagnose)
+                                       on_outcome=on_outcome, diagnose=diagnose,
+                                       on_result=logger.frame if logger else None)
     diagnosis = results.pop("diagnosis", None)
+    line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
+    if line:
+        log.warning("%s", line)
     text = rep.markdown_report(report)
     if diagnosis is not None:
         from hazviz.eval.diagnose import summarize
@@ -279,6 +303,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
     frames = select_frames(args.frames, len(ds))
+    check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
     runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)

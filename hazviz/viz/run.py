@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
@@ -20,12 +21,16 @@ import rerun as rr
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
-from hazviz.errors import ModelError
+from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
+from hazviz.flags import memory_size, port_number
 from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
-from hazviz.pipeline import Pipeline
+from hazviz.pipeline import FrameTally, Pipeline
+from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz import server as rerun_server
 from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static
+
+RUN_LOG = "/log/run"  # a frame that could not be recorded says why here, at its frame
 
 log = logging.getLogger(__name__)
 
@@ -35,13 +40,27 @@ DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
 
 @dataclass
 class RunStats:
-    frames: int
-    log_ms: list[float]      # log_frame time per frame
+    frames: int               # frames recorded
+    log_ms: list[float]       # log_frame time per frame
     pipeline_ms: list[float]  # Pipeline.run time per frame
+    requested: int = 0
+    failed: list[tuple[int, str]] = field(default_factory=list)  # (frame index, why)
+    tally: FrameTally = field(default_factory=FrameTally)       # frames without plane or depth
 
     @property
     def mean_log_ms(self) -> float:
         return sum(self.log_ms) / len(self.log_ms) if self.log_ms else 0.0
+
+    def failures(self) -> str | None:
+        """E.g. ``"17 of 18 frames recorded; frame 2 failed: ..."``, or None when none failed."""
+        if not self.failed:
+            return None
+        (index, why), more = self.failed[0], self.failed[1:]
+        line = f"{self.frames} of {self.requested} frames recorded; frame {index} failed: {why}"
+        if more:
+            line += f" (and {len(more)} more: frame{'s' if len(more) > 1 else ''} {', '.join(str(i) for i, _ in more[:10])}" \
+                    f"{' ...' if len(more) > 10 else ''})"
+        return line
 
 
 def load_run_detector(params: Params, required: bool, dataset: Dataset | None = None) -> Detector | None:
@@ -61,11 +80,15 @@ def load_run_detector(params: Params, required: bool, dataset: Dataset | None = 
 
 
 def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
-           progress: bool = True) -> RunStats:
-    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
+           progress: bool = True, fail_fast: bool = False) -> RunStats:
+    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
+
+    A frame that cannot be read or run (a corrupt file, inconsistent sizes) is logged as an error at
+    its frame and skipped, and the run goes on; with ``fail_fast`` its error is raised instead.
+    """
     log_static(rec, dataset.categories)
     frames = list(frames)
-    stats = RunStats(0, [], [])
+    stats = RunStats(0, [], [], requested=len(frames))
     iterator: Iterable[int] = frames
     if progress:
         from tqdm import tqdm
@@ -73,12 +96,21 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         iterator = tqdm(frames, desc="hazviz run", unit="frame")
     for i in iterator:
         t0 = time.perf_counter()
-        result = pipeline.run(dataset[i])
+        try:
+            result = pipeline.run(dataset[i])
+        except USER_ERRORS as exc:
+            if fail_fast:
+                raise
+            why = user_message(exc)
+            stats.failed.append((i, why))
+            rec.set_time(FRAME_TIMELINE, sequence=i)
+            rec.log(RUN_LOG, rr.TextLog(f"frame {i} not recorded: {why}", level=rr.TextLogLevel.ERROR))
+            continue
         stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
         stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories))
+        stats.tally.add(i, result.planes.reason)
         stats.frames += 1
         del result
-    rec.flush()
     return stats
 
 
@@ -95,11 +127,25 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     parser.add_argument("--bind", default=rerun_server.DEFAULT_HOST,
                         help="--serve / native viewer: bind address (default 127.0.0.1; anything else exposes it)")
-    parser.add_argument("--port", type=int, default=rerun_server.DEFAULT_GRPC_PORT,
+    parser.add_argument("--port", type=port_number, default=rerun_server.DEFAULT_GRPC_PORT,
                         help="--serve / native viewer: gRPC port (the next free one if busy)")
-    parser.add_argument("--web-port", type=int, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
-    parser.add_argument("--memory-limit", metavar="SIZE", default=None,
+    parser.add_argument("--web-port", type=port_number, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
+    parser.add_argument("--memory-limit", metavar="SIZE", type=memory_size, default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
+    parser.add_argument("--fail-fast", action="store_true",
+                        help="stop at the first frame that cannot be recorded (default: skip it, report it, exit 1)")
+
+
+def report_run(command: str, stats: RunStats) -> int:
+    """Print the frames without plane or depth and the failed frames; the exit code they give."""
+    line = stats.tally.summary()
+    if line:
+        print(f"hazviz {command}: {line}", file=sys.stderr)
+    failures = stats.failures()
+    if failures:
+        print(f"hazviz {command}: {failures}", file=sys.stderr)
+        return USER_ERROR_EXIT
+    return 0
 
 
 def main_run(args: argparse.Namespace) -> int:
@@ -113,6 +159,7 @@ def main_run(args: argparse.Namespace) -> int:
         log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
     name = dataset.root.name
     save: Path | None = Path(args.save) if args.save else None
+    refuse_input_overwrite([save], dataset.root)
     viewer = "web" if args.serve else "none"
     if not (save or args.serve or args.connect):
         if has_display():
@@ -126,27 +173,31 @@ def main_run(args: argparse.Namespace) -> int:
     server = recording.viewer if args.serve else None
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
+    stats: RunStats | None = None
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet)
-        print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
-              + (f", {save} ({save.stat().st_size / 1e6:.1f} MB)" if save is not None and save.exists() else ""))
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
+                       fail_fast=args.fail_fast)
+        recording.flush()  # within a timeout: a viewer that went away fails here, naming it
+        print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame")
         if server is not None:
             print(f"serving {server.web_url} until Ctrl-C", flush=True)
             while server.running:
                 time.sleep(0.5)
     except KeyboardInterrupt:
-        pass
+        print("hazviz run: interrupted" + (f"; {save} holds the frames recorded so far" if save else ""),
+              file=sys.stderr)
     finally:
         recording.close()
-    if save is not None:
-        print(f"hazviz run: wrote {save}")
-    return 0
+    if save is not None and save.exists():
+        print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
+    return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
 
 
 # --------------------------------------------------------------------------- hazviz demo
 def configure_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=str(DEMO_RECORDING), help=f"recording to write (default {DEMO_RECORDING})")
     parser.add_argument("--frames", metavar="A:B", help="frame indices of the sample (default: all)")
+    parser.add_argument("--fail-fast", action="store_true", help="stop at the first frame that cannot be recorded")
 
 
 def main_demo(args: argparse.Namespace) -> int:
@@ -157,10 +208,11 @@ def main_demo(args: argparse.Namespace) -> int:
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
+                       fail_fast=args.fail_fast)
     finally:
         recording.close()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
     print(f"open it with:  rerun {out}   (needs rerun {rr.__version__}: .rrd files open only in matching rerun versions)")
-    return 0
+    return report_run("demo", stats)
 
