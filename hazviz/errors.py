@@ -1,7 +1,8 @@
 """The errors a user can cause by bad input. The CLI prints them in one line, never a traceback.
 
 Exit codes: 0 success, 1 a user error (bad input, a bad path, an unreachable viewer), 2 argparse's
-usage error (an unknown flag, a malformed flag value), 130 Ctrl-C.
+usage error (an unknown flag, a malformed flag value), 3 ``eval --check`` found a target not met,
+130 Ctrl-C.
 """
 
 from hazviz.data.dataset import DatasetError
@@ -10,6 +11,7 @@ from hazviz.safe_io import OutputError
 
 USER_ERROR_EXIT = 1
 USAGE_ERROR_EXIT = 2  # what argparse exits with
+TARGET_MISSED_EXIT = 3
 INTERRUPTED_EXIT = 130
 
 

@@ -18,6 +18,7 @@ from typing import Any, Sequence
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.data.frames import default_workers, select_frames
+from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
 from hazviz.eval import report as rep
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
@@ -57,9 +58,6 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--check", action="store_true",
                         help=f"exit with status {TARGET_MISSED} when a target of the targets table is not met")
 
-
-# `eval --check`: the status when a target is missed; 2 is a usage or input error, 1 a crash.
-TARGET_MISSED = 3
 
 
 def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
