@@ -34,6 +34,6 @@ def test_train_writes_outside_the_package_and_never_over_the_shipped_model(tmp_p
     with pytest.raises(ParamError, match="shipped model"):
         output_path(DEFAULT_MODEL, tmp_path)
     before = DEFAULT_MODEL.read_bytes()
-    assert main(["train", "--out", str(DEFAULT_MODEL), "--workdir", str(tmp_path)]) == 2
+    assert main(["train", "--out", str(DEFAULT_MODEL), "--workdir", str(tmp_path)]) == 1
     assert "shipped model inside the package" in capsys.readouterr().err
     assert DEFAULT_MODEL.read_bytes() == before

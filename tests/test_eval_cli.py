@@ -318,5 +318,5 @@ def test_sweep_defaults_to_the_bundled_sample_and_records_provenance(tmp_path, c
 def test_sweep_grid_suggests_the_closest_key(capsys):
     from hazviz.cli import main
 
-    assert main(["sweep", "--grid", "tiles.overlapp=0.25", "--frames", "0:1"]) == 2
+    assert main(["sweep", "--grid", "tiles.overlapp=0.25", "--frames", "0:1"]) == 1
     assert "did you mean 'tiles.overlap'" in capsys.readouterr().err
