@@ -194,8 +194,11 @@ def test_classes_map_to_a_datasets_own_category_ids(model_file, tmp_path):
                           meta=names_meta(["poison", "explosive"]))
     det = load_detector(path, categories={7: "Explosive", 5: "poison"})
     assert det.class_names == {5: "poison", 7: "explosive"}
-    with pytest.raises(ModelError, match=r"'explosive' match no dataset category \(poison\)"):
-        load_detector(path, categories={5: "poison"})
+    # a hazmat class the dataset does not annotate gets an id of its own, above the dataset's
+    assert load_detector(path, categories={5: "poison"}).class_names == {5: "poison", 6: "explosive"}
+    other = model_file(tmp_path / "o.onnx", e2e_output([(10, 10, 50, 50, 0.9, 0)]), meta=names_meta(["poison", "car"]))
+    with pytest.raises(ModelError, match=r"'car' match no dataset category \(poison\)"):
+        load_detector(other, categories={5: "poison"})
 
 
 def test_fixed_input_sets_the_tile_size_or_warns_once(model_file, tmp_path, caplog):

@@ -5,7 +5,8 @@ module runs the session, letterboxes the images and maps class indices to datase
 
 Class names come from ``names`` given to the loader (a ``--names`` file), else from the ONNX
 metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1: 'flammable', ...}"``). They map to
-the dataset's categories by name, and a name that is no category is an error. A model without
+the dataset's categories by name; a hazmat class the dataset does not annotate gets an id of its
+own (shown, never scored), and any other name is an error. A model without
 names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
 
 A model with dynamic height and width (the shipped one) runs every image at its own scale,
@@ -101,7 +102,7 @@ class OnnxDetector:
         categories = dict(CLASS_NAMES if categories is None else categories)
         if names:
             try:
-                self.category_ids = yolo.map_names_to_categories(names, categories)
+                self.category_ids = yolo.map_names_to_categories(names, categories, CLASS_NAMES.values())
             except ValueError as exc:
                 raise ModelError(f"model {self.path}: {exc}") from None
         else:

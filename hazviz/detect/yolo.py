@@ -95,19 +95,30 @@ def normalise_name(name: str) -> str:
     return re.sub(r"[\s_\-]+", "-", name.strip().lower())
 
 
-def map_names_to_categories(names: Sequence[str], categories: Mapping[int, str]) -> np.ndarray:
+def map_names_to_categories(names: Sequence[str], categories: Mapping[int, str],
+                            also_known: Sequence[str] = ()) -> np.ndarray:
     """Model class index -> category id, matching ``names`` to ``categories`` (id -> name) by name.
 
-    Raises ValueError listing the names that are no category (and the categories there are).
+    A name in ``also_known`` (the hazmat classes) that this dataset does not annotate gets an id
+    above every category's, so its boxes are shown and never scored. Raises ValueError listing the
+    names that match neither (and the categories there are).
     """
     by_name = {normalise_name(n): cid for cid, n in categories.items()}
-    missing = [n for n in names if normalise_name(n) not in by_name]
+    known = {normalise_name(n) for n in also_known}
+    missing = [n for n in names if normalise_name(n) not in by_name and normalise_name(n) not in known]
     if missing:
         shown = ", ".join(repr(n) for n in missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
         raise ValueError(f"class names {shown} match no dataset category "
                          f"({', '.join(categories.values())}); give the model's names with --names FILE "
                          f"or rename them")
-    return np.array([by_name[normalise_name(n)] for n in names], np.int64)
+    next_id = max(categories, default=0) + 1
+    ids = []
+    for n in names:
+        key = normalise_name(n)
+        if key not in by_name:
+            by_name[key], next_id = next_id, next_id + 1
+        ids.append(by_name[key])
+    return np.array(ids, np.int64)
 
 
 # --------------------------------------------------------------------------- metadata
