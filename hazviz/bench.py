@@ -9,24 +9,29 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
+from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_from_args
+from hazviz.eval.provenance import model_path, provenance
 from hazviz.flags import positive_int
-from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
+from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 from hazviz.viz.rerun_sink import RerunSink
 from hazviz.viz.worker import AppWorker
+
+log = logging.getLogger(__name__)
 
 # The stages one frame costs end to end; the baselines are timed apart (see _time_detector) and
 # "logging" is timed here, not in the pipeline.
@@ -102,12 +107,16 @@ def _time_detector(detector: Any, result: Any, repeat: int) -> dict[str, Any]:
     return out
 
 
-def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_loader: Any = None,
-              app_latency: bool = True, progress: bool = True) -> dict[str, Any]:
-    """Benchmark ``frames`` frames ``repeat`` times each; returns the JSON report (see the module docstring)."""
+def run_bench(dataset: Any, params: Params, count: int, repeat: int, detector_loader: Any = None,
+              app_latency: bool = True, progress: bool = True, candidates: Sequence[int] | None = None) -> dict[str, Any]:
+    """Benchmark ``count`` frames ``repeat`` times each; returns the JSON report (see the module docstring).
+
+    The frames are spread evenly over ``candidates`` (default: every frame of the dataset).
+    """
     from tqdm import tqdm
 
     paper = Params.load("paper").update({"detector.model": params.detector.model,
+                                         "detector.names": params.detector.names,
                                          "detector.confidence": params.detector.confidence,
                                          "detector.nms_iou": params.detector.nms_iou})
     # The baseline is not part of either configuration's end-to-end time; bench times it alone.
@@ -115,8 +124,9 @@ def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_l
     paper = paper.update({"detector.baseline": False})
     pipeline = Pipeline(params, detector=detector_loader)
     default_t, paper_t = ConfigTimings(), ConfigTimings()
-    n = min(frames, len(dataset))
-    indices = np.linspace(0, len(dataset) - 1, n).round().astype(int) if n else []
+    candidates = list(range(len(dataset))) if candidates is None else list(candidates)
+    n = min(count, len(candidates))
+    indices = [candidates[int(k)] for k in np.linspace(0, len(candidates) - 1, n).round().astype(int)] if n else []
     results = []
     loaded = [dataset[int(i)] for i in indices]
     if loaded:
@@ -264,10 +274,13 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
-    parser.add_argument("--frames", type=positive_int, default=6, help="frames to measure, spread over the source")
+    parser.add_argument("--count", type=positive_int, default=6,
+                        help="how many frames to measure, spread evenly over --frames")
+    parser.add_argument("--frames", metavar="A:B",
+                        help="the frames to choose from: A:B, A:B:STEP or N (Python slice rules; default all)")
     parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
-    parser.add_argument("--model", help="ONNX model (default: the shipped model)")
+    add_model_arguments(parser)
     parser.add_argument("--no-detector", action="store_true", help="geometry only")
     parser.add_argument("--no-app-latency", action="store_true", help="skip the app latency measurement")
     add_cli_arguments(parser)
@@ -284,11 +297,13 @@ def main(args: argparse.Namespace) -> int:
         from hazviz.detect.onnx import load_detector
 
         # loaded once, here: a bad model fails naming the file before minutes of timing
-        detector = load_detector(params.detector.model)
-    report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=detector,
-                       app_latency=not args.no_app_latency)
+        detector = load_detector(params.detector.model, names=params.detector.names)
+    report = run_bench(dataset, params, args.count, args.repeat, detector_loader=detector,
+                       app_latency=not args.no_app_latency, progress=not args.quiet,
+                       candidates=select_frames(args.frames, len(dataset)))
     print(format_report(report))
     if args.json:
-        write_text(args.json, json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        doc = {**provenance(params, None if args.no_detector else model_path(params)), **report}
+        write_text(args.json, json.dumps(doc, indent=2) + "\n")
+        log.info("wrote %s", args.json)
     return 0

@@ -12,6 +12,7 @@ Keys are ``stage.name``, e.g. ``planes.distance_threshold``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import json
 import math
@@ -155,6 +156,7 @@ class DetectorParams:
     """The CNN detector."""
 
     model: str = param("", "ONNX model file; empty = the shipped model")
+    names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
     confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
@@ -235,7 +237,8 @@ class Params:
         for key, value in data.items():
             if isinstance(value, dict):
                 if key not in _blocks():
-                    raise ParamError(f"{source}: unknown stage [{key}]; stages are {', '.join(_blocks())}")
+                    raise ParamError(f"{source}: unknown stage [{key}]{did_you_mean(key, _blocks())}; "
+                                     f"stages are {', '.join(_blocks())}")
                 flat.update({f"{key}.{name}": v for name, v in value.items()})
             else:
                 flat[key] = value
@@ -281,7 +284,7 @@ class Params:
         lines = ["# Parameters", "", "| parameter | value | unit | |", "|---|---|---|---|"]
         for spec in declarations():
             mark = "**changed**" if spec.key in changed else ""
-            lines.append(f"| `{spec.key}` | {self.get(spec.key)!r} | {spec.unit} | {mark} |")
+            lines.append(f"| `{spec.key}` | {markdown_cell(repr(self.get(spec.key)))} | {spec.unit} | {mark} |")
         return "\n".join(lines) + "\n"
 
 
@@ -346,7 +349,69 @@ def spec_for(key: str) -> ParamSpec:
     spec = _specs_by_key().get(key)
     if spec is not None:
         return spec
-    raise ParamError(f"unknown parameter {key!r}; known: {', '.join(s.key for s in declarations())}")
+    raise ParamError(f"unknown parameter {key!r}{did_you_mean(key, _specs_by_key())}; "
+                     f"`hazviz params` lists every parameter")
+
+
+def did_you_mean(word: str, known: Any) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names), else ``""``.
+
+    A bare name (``overlap``) also matches the key it ends (``tiles.overlap``).
+    """
+    known = list(known)
+    tails = [k for k in known if k.rsplit(".", 1)[-1] == word]
+    close = tails or difflib.get_close_matches(word, known, n=3, cutoff=0.6)
+    if not close:
+        return ""
+    return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"
+
+
+def markdown_cell(text: Any) -> str:
+    """``text`` safe inside a markdown table cell: a ``|`` would end the cell, a newline the row."""
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
+
+
+def _range_text(spec: ParamSpec) -> str:
+    if spec.choices:
+        return " / ".join(spec.choices)
+    if spec.type is bool:
+        return "true / false"
+    if spec.min is None and spec.max is None:
+        return ""
+    text = f"{_toml_value(spec.min)} .. {_toml_value(spec.max)}"
+    return text + (f" (step {_toml_value(spec.step)})" if spec.step is not None else "")
+
+
+def describe(markdown: bool = False, params: "Params | None" = None) -> str:
+    """Every declaration with its default (or its value in ``params``), range, unit and help:
+    an aligned text listing, or a markdown table."""
+    specs = list(declarations())
+    value_head = "default" if params is None else "value"
+
+    def value(spec: ParamSpec) -> str:
+        return _toml_value(spec.default if params is None else params.get(spec.key))
+
+    if markdown:
+        lines = [f"| parameter | {value_head} | range | unit | help |", "|---|---|---|---|---|"]
+        lines += [f"| `{s.key}` | {markdown_cell(value(s))} | {markdown_cell(_range_text(s))} | "
+                  f"{markdown_cell(s.unit)} | {markdown_cell(s.help)} |" for s in specs]
+        return "\n".join(lines) + "\n"
+    rows = [("parameter", value_head, "range", "unit", "help")]
+    rows += [(s.key, value(s), _range_text(s), s.unit, s.help) for s in specs]
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4] for r in rows) + "\n"
+
+
+def configure_params(parser: Any) -> None:
+    """``hazviz params``: list every parameter."""
+    parser.add_argument("--markdown", action="store_true", help="print a markdown table instead of aligned text")
+    parser.add_argument("--params", metavar="FILE",
+                        help="show the values of this params file or preset (paper, default) instead of the defaults")
+
+
+def main_params(args: Any) -> int:
+    print(describe(args.markdown, Params.load(args.params) if args.params else None), end="")
+    return 0
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -359,21 +424,31 @@ def parse_assignment(text: str) -> tuple[str, Any]:
 
 def add_cli_arguments(parser: Any) -> None:
     """Add ``--params FILE`` and repeatable ``--set stage.name=value`` to an argparse parser."""
-    keys = ", ".join(s.key for s in declarations())
     parser.add_argument("--params", metavar="FILE", help="params file (.toml/.json) or preset name: paper, default")
     parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set_params",
-                        help=f"override one parameter, repeatable. Keys: {keys}")
+                        help="override one parameter, repeatable, e.g. tiles.overlap=0.25; "
+                             "`hazviz params` lists every key with its default, range and unit")
 
 
 def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params``, ``--set`` and an optional ``--model`` describe.
+    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model`` and ``--names`` describe.
 
-    ``args.model`` (when the command has that flag and it was given) overrides ``detector.model``
-    after the params file and the ``--set`` overrides.
+    ``args.model`` and ``args.names`` (when the command has those flags and they were given)
+    override ``detector.model`` and ``detector.names`` after the params file and the ``--set`` overrides.
     """
     params = Params.load(args.params) if getattr(args, "params", None) else Params()
     overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
-    model = getattr(args, "model", None)
-    if model is not None:
-        overrides["detector.model"] = str(model)
+    for flag, key in (("model", "detector.model"), ("names", "detector.names")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[key] = str(value)
     return params.update(overrides) if overrides else params
+
+
+def add_model_arguments(parser: Any) -> None:
+    """``--model FILE`` and ``--names FILE``: the detector, and class names for a model without them."""
+    parser.add_argument("--model", metavar="FILE", default=None,
+                        help="ONNX detector: the shipped one by default, or your own YOLO export (see the README)")
+    parser.add_argument("--names", metavar="FILE", default=None,
+                        help="class names for a model whose metadata has none: an Ultralytics data.yaml "
+                             "or a text file with one name per line")

@@ -18,11 +18,14 @@ STAGE_KEYS = {"cloud", "planes", "view", "tiles", "warp", "detector", "merge", "
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
-    assert main(["bench", "--frames", "2", "--repeat", "1", "--json", str(out)]) == 0
+    assert main(["bench", "--count", "2", "--repeat", "1", "--json", str(out)]) == 0
     return json.loads(out.read_text())
 
 
-def test_report_has_the_documented_schema(report):
+def test_report_has_the_documented_schema(report, check_provenance):
+    from hazviz.detect.onnx import DEFAULT_MODEL
+
+    check_provenance(report, DEFAULT_MODEL)
     assert report["frames"] == 2
     assert set(report["stages_ms"]) == STAGE_KEYS
     for stage in report["stages_ms"].values():
@@ -46,8 +49,16 @@ def test_figures_are_consistent(report):
     assert set(report["app_latency_ms"]) and all(v["p50"] > 0 for v in report["app_latency_ms"].values())
 
 
+def test_counts_are_counts_and_frames_a_slice(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "--count", "-3"])
+    assert exit_.value.code == 2 and "--count" in capsys.readouterr().err
+    assert main(["bench", "--count", "1", "--frames", "40:", "--no-detector"]) == 1  # 18 frames: none selected
+    assert "--frames '40:' selects no frame" in capsys.readouterr().err
+
+
 def test_missing_model_is_one_clear_error(tmp_path, capsys):
-    assert main(["bench", "--frames", "1", "--model", str(tmp_path / "nope.onnx")]) == 1  # a user error, not argparse's usage error 2
+    assert main(["bench", "--count", "1", "--model", str(tmp_path / "nope.onnx")]) == 1  # a user error, not argparse's usage error 2
     assert "nope.onnx" in capsys.readouterr().err
 
 

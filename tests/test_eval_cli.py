@@ -5,6 +5,7 @@ sample with the shipped model."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -90,8 +91,9 @@ def make_red_dataset(root: Path) -> Path:
 
 
 def check_schema(report: dict, modes: list[str]) -> None:
-    """The report's JSON schema: the paper's four metrics plus R50/R30."""
-    assert set(report) == {"dataset", "frames", "model", "params", "modes"}
+    """The report's JSON schema: provenance, then the paper's four metrics plus R50/R30."""
+    assert set(report) == {"hazviz_version", "created", "python", "model", "model_sha256", "params", "dataset",
+                           "frames", "modes"}
     assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
     assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()
     assert set(report["params"]) == {"cloud", "planes", "view", "tiles", "detector", "merge"}
@@ -218,6 +220,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     from rerun.chunk import RrdReader
 
     from hazviz.cli import main
+    from hazviz.viz import rerun_log as E
 
     model = constant_onnx(tmp_path / "constant.onnx")
     outs = {}
@@ -235,9 +238,16 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     r1, r2 = (json.loads(outs[w].read_text()) for w in (1, 2))
     assert r1["model"] == str(model)
     assert {k: v["by"] for k, v in r1["modes"].items()} == {k: v["by"] for k, v in r2["modes"].items()}
-    assert [e.application_id for e in RrdReader(str(tmp_path / "eval.rrd")).recordings()] == ["hazviz"]
-    paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
-    assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
+    reader = RrdReader(str(tmp_path / "eval.rrd"))
+    assert [e.application_id for e in reader.recordings()] == ["hazviz"]
+    assert reader.blueprints()  # the layout of hazviz run
+    paths = set(reader.store().schema().entity_paths())
+    # the entities of hazviz run, plus the plot; the report joins the method description
+    assert {E.RGB, E.GT, E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
+    assert not {p for p in paths if p.startswith("/eval/") and p != "/eval/plot"}
+    text = [chunk.to_record_batch().column("TextDocument:text")[0].as_py()[0] for chunk in reader.stream()
+            if chunk.entity_path == E.DESCRIPTION and "TextDocument:text" in chunk.to_record_batch().schema.names]
+    assert "# Evaluation" in text[-1] and "paper ours (rectified)" in text[-1]
     assert (tmp_path / "eval.png").is_file()
 
 
@@ -274,3 +284,39 @@ def test_negative_frame_slices_reach_the_frames_option(tmp_path):
     argv = join_slice_values(["eval", "--frames", "-1:", "--mode", "baseline"])
     assert argv == ["eval", "--frames=-1:", "--mode", "baseline"]
     assert build_parser(only="eval").parse_args(argv).frames == "-1:"
+
+
+def test_eval_check_fails_when_a_target_is_missed_and_the_report_records_provenance(red_dataset, tmp_path, capsys,
+                                                                                    check_provenance):
+    from hazviz.cli import main
+    from hazviz.eval.cli import TARGET_MISSED
+
+    model = constant_onnx(tmp_path / "constant.onnx")  # one fixed box per image: misses the targets
+    out = tmp_path / "r.json"
+    args = ["eval", str(red_dataset), "--model", str(model), "--workers", "1", "--json", str(out)]
+    assert main(args) == 0  # without --check the targets table only reports
+    assert f"hazviz: wrote {out}" in capsys.readouterr().err
+    assert main(["-q"] + args + ["--check"]) == TARGET_MISSED
+    err = capsys.readouterr().err
+    assert re.search(r"hazviz: error: \d target\(s\) not met", err) and "wrote" not in err and "eval:" not in err  # no bar
+    check_provenance(json.loads(out.read_text()), model)
+
+
+def test_sweep_defaults_to_the_bundled_sample_and_records_provenance(tmp_path, check_provenance):
+    from hazviz.cli import main
+    from hazviz.detect.onnx import DEFAULT_MODEL
+
+    out = tmp_path / "sweep.json"
+    rc = main(["sweep", "--grid", "tiles.overlap=0.25,0.5", "--frames", "0:1", "--workers", "1", "--quiet",
+               "--json", str(out)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["dataset"].endswith("hazmat_sample") and len(doc["runs"]) == 2
+    check_provenance(doc, DEFAULT_MODEL)
+
+
+def test_sweep_grid_suggests_the_closest_key(capsys):
+    from hazviz.cli import main
+
+    assert main(["sweep", "--grid", "tiles.overlapp=0.25", "--frames", "0:1"]) == 1
+    assert "did you mean 'tiles.overlap'" in capsys.readouterr().err

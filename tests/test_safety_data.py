@@ -54,11 +54,11 @@ def ds(tmp_path) -> Path:
 def test_synth_refuses_an_existing_dataset_and_force_replaces_it_whole(tmp_path, capsys):
     out = write_dataset(tmp_path / "ds", yaws=(30.0, 40.0))
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    assert main(["synth", str(out), "--frames", "1", "--workers", "1"]) == 1
+    assert main(["synth", str(out), "--count", "1", "--workers", "1"]) == 1
     err = capsys.readouterr().err
     assert "not empty" in err and "--force" in err
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
-    assert main(["synth", str(out), "--frames", "1", "--workers", "1", "--force"]) == 0
+    assert main(["synth", str(out), "--count", "1", "--workers", "1", "--force"]) == 0
     replaced = Dataset(out)
     assert len(replaced) == 1 and replaced.intrinsics.width == 1280  # the new dataset, not a mix
     assert not (out / "color" / "000001.png").exists()
@@ -67,7 +67,7 @@ def test_synth_refuses_an_existing_dataset_and_force_replaces_it_whole(tmp_path,
 
 def test_sigint_in_the_middle_of_synth_leaves_nothing(tmp_path):
     out = tmp_path / "new"
-    proc = subprocess.Popen([sys.executable, "-m", "hazviz.cli", "synth", str(out), "--frames", "8", "--workers", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "hazviz.cli", "synth", str(out), "--count", "8", "--workers", "1"],
                             env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 90
     while not list(tmp_path.glob(".new.*/color/*.jpg")) and time.monotonic() < deadline:
@@ -172,10 +172,10 @@ def test_unreadable_inputs_are_one_line(ds):
 
 def test_save_onto_a_folder_or_under_a_file_is_one_line(ds, tmp_path):
     (tmp_path / "dir.rrd").mkdir()
-    line = one_error_line(hazviz("run", str(ds), "--frames", "0:1", "--no-progress", "--save", str(tmp_path / "dir.rrd")))
+    line = one_error_line(hazviz("run", str(ds), "--frames", "0:1", "--quiet", "--save", str(tmp_path / "dir.rrd")))
     assert "dir.rrd" in line
     (tmp_path / "f").write_text("")
-    line = one_error_line(hazviz("run", str(ds), "--frames", "0:1", "--no-progress", "--save", str(tmp_path / "f" / "x.rrd")))
+    line = one_error_line(hazviz("run", str(ds), "--frames", "0:1", "--quiet", "--save", str(tmp_path / "f" / "x.rrd")))
     assert str(tmp_path / "f") in line
 
 
@@ -185,7 +185,7 @@ def test_params_holding_a_json_list_is_one_line(tmp_path):
     assert "p.json" in line and "list" in line
 
 
-@pytest.mark.parametrize("args", [["bench", "--frames", "-3"], ["bench", "--repeat", "0"],
+@pytest.mark.parametrize("args", [["bench", "--count", "-3"], ["bench", "--repeat", "0"],
                                   ["app", "--port", "99999"], ["run", "--port", "70000"],
                                   ["run", "--serve", "--memory-limit", "lots"]])
 def test_malformed_flag_values_are_usage_errors_naming_the_flag(args):
@@ -257,7 +257,7 @@ def test_boxes_past_the_border_are_clipped_with_a_warning_others_refused(ds, cap
 
 
 def test_frames_minus_one_colon_is_accepted(ds, tmp_path):
-    proc = hazviz("run", str(ds), "--frames", "-1:", "--no-progress", "--save", str(tmp_path / "last.rrd"))
+    proc = hazviz("run", str(ds), "--frames", "-1:", "--quiet", "--save", str(tmp_path / "last.rrd"))
     assert proc.returncode == 0, proc.stderr
     assert "1 frames" in proc.stdout or "1 of 1" in proc.stdout
 
@@ -300,13 +300,13 @@ def _closed_port() -> int:
 def test_connect_to_a_closed_port_fails_within_seconds_naming_the_url(ds):
     url = f"rerun+http://127.0.0.1:{_closed_port()}/proxy"
     t0 = time.monotonic()
-    line = one_error_line(hazviz("run", str(ds), "--no-progress", "--connect", url, timeout=60))
+    line = one_error_line(hazviz("run", str(ds), "--quiet", "--connect", url, timeout=60))
     assert time.monotonic() - t0 < 10
     assert url in line and "no viewer reachable" in line
 
 
 def test_connect_to_a_malformed_url_is_one_line(ds):
-    line = one_error_line(hazviz("run", str(ds), "--no-progress", "--connect", "not a url"))
+    line = one_error_line(hazviz("run", str(ds), "--quiet", "--connect", "not a url"))
     assert "'not a url'" in line and "rerun+http://" in line
 
 
@@ -316,7 +316,7 @@ def test_run_records_the_good_frames_and_names_the_bad_one(tmp_path):
 
     ds = write_dataset(tmp_path / "ds", no_depth=(1,))
     out = tmp_path / "run.rrd"
-    proc = hazviz("run", str(ds), "--no-progress", "--save", str(out))
+    proc = hazviz("run", str(ds), "--quiet", "--save", str(out))
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     assert "2 of 3 frames recorded; frame 1 failed: " in proc.stderr and "000001.png" in proc.stderr
     frames = set()
@@ -327,7 +327,7 @@ def test_run_records_the_good_frames_and_names_the_bad_one(tmp_path):
     assert {0, 2} <= frames  # the good frames are in the recording, frame 1's error too
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temp file left
 
-    proc = hazviz("run", str(ds), "--no-progress", "--save", str(tmp_path / "fast.rrd"), "--fail-fast")
+    proc = hazviz("run", str(ds), "--quiet", "--save", str(tmp_path / "fast.rrd"), "--fail-fast")
     line = one_error_line(proc)
     assert "000001.png" in line and "frames recorded" not in proc.stderr
 
@@ -341,6 +341,6 @@ def test_run_with_an_empty_frame_range_writes_nothing(ds, tmp_path):
 
 def test_run_names_the_frames_without_plane_or_depth(ds, tmp_path):
     cv2.imwrite(str(ds / "depth" / "000001.png"), np.zeros((240, 320), np.uint16))
-    proc = hazviz("run", str(ds), "--no-progress", "--save", str(tmp_path / "r.rrd"))
+    proc = hazviz("run", str(ds), "--quiet", "--save", str(tmp_path / "r.rrd"))
     assert proc.returncode == 0, proc.stderr
     assert "of 3 frames, 1 had no valid depth (frame 1)" in proc.stderr

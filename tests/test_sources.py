@@ -391,7 +391,7 @@ def test_import_writes_the_folder_layout_and_refuses_a_non_empty_out(frames, fol
             "annotations": [{"id": 1, "image_id": 3, "category_id": 5, "bbox": [1, 2, 3, 4], "area": 12, "iscrowd": 0}]}
     (tmp_path / "rec.annotations.json").write_text(json.dumps(coco), encoding="utf-8")
     out = tmp_path / "imported"
-    assert cli_main(["import", str(path), str(out), "--no-progress"]) == 0
+    assert cli_main(["import", str(path), str(out), "--quiet"]) == 0
     assert "4 frames" in capsys.readouterr().out
     ds = Dataset(out)
     assert len(ds) == len(folder) and np.allclose(ds.intrinsics.K, K)
@@ -406,7 +406,7 @@ def test_import_writes_the_folder_layout_and_refuses_a_non_empty_out(frames, fol
     assert err.endswith(f"{out}: not empty; pass --force to replace it") and len(err.splitlines()) == 1
     assert sorted(p.name for p in out.rglob("*")) == before
     (out / "stray.txt").write_text("x")
-    assert cli_main(["import", str(path), str(out), "--force", "--no-progress"]) == 0
+    assert cli_main(["import", str(path), str(out), "--force", "--quiet"]) == 0
     assert not (out / "stray.txt").exists() and len(Dataset(out)) == 4
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".imported")]  # no temporary folder left
 
@@ -433,7 +433,7 @@ def test_eval_on_a_bag_equals_eval_on_its_import(frames, tmp_path, constant_mode
     sidecar.write_text(json.dumps(coco), encoding="utf-8")
     common = ["--model", str(model), "--quiet", "--mode", "baseline"]
     assert cli_main(["eval", str(path), "--annotations", str(sidecar), "--workers", "2", "--json", str(tmp_path / "bag.json"), *common]) == 0
-    assert cli_main(["import", str(path), str(tmp_path / "folder"), "--annotations", str(sidecar), "--no-progress"]) == 0
+    assert cli_main(["import", str(path), str(tmp_path / "folder"), "--annotations", str(sidecar), "--quiet"]) == 0
     assert cli_main(["eval", str(tmp_path / "folder"), "--workers", "1", "--json", str(tmp_path / "folder.json"), *common]) == 0
     bag_report, folder_report = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("bag", "folder"))
     scores = [{m: (r["overall"], r["by"]) for m, r in rep["modes"].items()} for rep in (bag_report, folder_report)]
@@ -449,7 +449,7 @@ def test_run_records_a_bag_source(frames, tmp_path):
 
     path = bags.write_rgbd_bag(tmp_path / "run.bag", "ros1", frames[:3], K)
     out = tmp_path / "run.rrd"
-    assert cli_main(["run", str(path), "--frames", "1:3", "--save", str(out), "--no-progress"]) == 0
+    assert cli_main(["run", str(path), "--frames", "1:3", "--save", str(out), "--quiet"]) == 0
     frames_logged = set()
     for chunk in RrdReader(str(out)).stream():
         if not chunk.is_static and "frame" in chunk.to_record_batch().schema.names:

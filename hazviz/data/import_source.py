@@ -37,7 +37,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", metavar="A:B", help="only these frames: A:B, A:B:STEP or N (Python slice rules; "
                         "a live camera needs 0:N)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty OUT")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -46,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
     source = source_from_args(args)
     try:
         frames = live_frames(source, args.frames) or select_frames(args.frames, len(source))
-        written, clipped = import_source(source, out, frames=frames, force=args.force, progress=not args.no_progress)
+        written, clipped = import_source(source, out, frames=frames, force=args.force, progress=not args.quiet)
     finally:
         source.close()
     note = f"; {clipped} depth pixels beyond {UINT16_MAX / source.intrinsics.depth_scale:.2f} m written as 0" if clipped else ""

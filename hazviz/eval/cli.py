@@ -12,31 +12,35 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import logging
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from hazviz.data.dataset import Dataset, DatasetError
+from hazviz.data.frames import default_workers, select_frames
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.base import sidecar_annotations
 from hazviz.data.sources.cli import add_source_arguments, source_ref
-from hazviz.eval import report as rep
-from hazviz.data.frames import default_workers, select_frames
-from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.errors import INTERRUPTED_EXIT
-from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
+from hazviz.eval import report as rep
+from hazviz.eval.provenance import model_path, provenance
+from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.params import (ParamError, Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean,
+                           from_cli, spec_for)
 from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 
 ENGINES = ("local", "ray")
+log = logging.getLogger(__name__)
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
     parser.add_argument("--mode", default=modes_default,
                         help=f"all, or a comma list of {', '.join(MODES)} (default: {modes_default})")
     add_cli_arguments(parser)
-    parser.add_argument("--model", metavar="FILE", default=None,
-                        help="ONNX detector (default: detector.model, i.e. the shipped model)")
+    add_model_arguments(parser)
     parser.add_argument("--workers", type=int, default=0, metavar="N",
                         help="frames evaluated in parallel processes (default: one per core)")
     parser.add_argument("--frames", metavar="A:B",
@@ -44,7 +48,6 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--engine", choices=ENGINES, default="local",
                         help="local: a process pool on this machine; ray: one Ray task per parameter set and frame "
                              "chunk (pip install -e '.[ray]'; see README, Scaling out) (default: local)")
@@ -61,7 +64,11 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="follow every GT sign through plane, scale, tiles, detector and merge (rectified mode); "
                              "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
-                        help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
+                        help="also record every frame as hazviz run does (same entities and layout), with the "
+                             "report and the plot, to an .rrd (default file: %(const)s; runs in one process)")
+    parser.add_argument("--check", action="store_true",
+                        help=f"exit with status {TARGET_MISSED} when a target of the targets table is not met")
+
 
 
 def _open(dataset: str | Path | SourceRef) -> tuple[FrameSource, dict[str, Any]]:
@@ -94,7 +101,8 @@ def _engine(args: argparse.Namespace) -> dict[str, Any]:
 def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], param_sets: Sequence[Params],
                         modes: Sequence[str], model: str = "", workers: int = 1, progress: bool = True,
                         detector: Any = None, on_outcome: Any = None, on_cell: Any = None, diagnose: bool = False,
-                        engine: str = "local", address: str | None = None) -> list[list[FrameOutcome]]:
+                        engine: str = "local", address: str | None = None,
+                        on_result: Any = None) -> list[list[FrameOutcome]]:
     """Every parameter set on ``frames`` with ``engine``: per set, its outcomes in ``frames`` order.
 
     ``on_cell(j, outcomes)`` sees each set as soon as it is complete: as it finishes on Ray, all
@@ -102,6 +110,8 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
     pool's size, or the CPUs of a private Ray instance; a cluster has its own.
     """
     if engine == "ray":
+        if on_result is not None:
+            raise ParamError("--log records every frame in this process; it does not combine with --engine ray")
         if detector is not None:
             raise ParamError("--engine ray: every worker loads the detector from --model; an in-process one cannot travel")
         try:
@@ -114,7 +124,7 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
     if engine != "local":
         raise ParamError(f"--engine {engine!r}: choose {' or '.join(ENGINES)}")
     per_frame = evaluate_frames(dataset, frames, param_sets, modes, model, workers, progress, detector=detector,
-                                on_outcome=on_outcome, diagnose=diagnose)
+                                on_outcome=on_outcome, diagnose=diagnose, on_result=on_result)
     per_cell = [[o[j] for o in per_frame] for j in range(len(param_sets))]
     for j, outcomes in enumerate(per_cell):
         if on_cell is not None:
@@ -125,7 +135,7 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
 def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
                      diagnose: bool = False, engine: str = "local", address: str | None = None,
-                     ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+                     on_result: Any = None) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
@@ -135,20 +145,14 @@ def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Seq
     frames = list(range(len(ds))) if frames is None else list(frames)
     outcomes = evaluate_param_sets(_ref(dataset), frames, [params], modes, params.detector.model, workers, progress,
                                    detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
-                                   address=address)[0]
-    model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
-    report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
+                                   address=address, on_result=on_result)[0]
+    model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
+    report = {**provenance(params, model), "dataset": str(ds.root), "frames": len(outcomes),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
     results = {mode_key(m): results_of(outcomes, m) for m in modes}
     if diagnose:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
-
-
-def _model_path(model: str) -> str:
-    from hazviz.detect.onnx import DEFAULT_MODEL
-
-    return str(Path(model) if model else DEFAULT_MODEL)
 
 
 def results_path(json_path: str | Path, key: str) -> Path:
@@ -185,19 +189,20 @@ def main_eval(args: argparse.Namespace) -> int:
         outputs.append(Path(args.log).with_suffix(".png"))
     check_outputs(outputs, ds.root)
     logger = _EvalLogger(args.log, ds) if args.log else None
+    if logger and _workers(args) > 1:
+        log.info("--log: evaluating in this process (the recording needs each frame's pipeline result)")
     tally = FrameTally()
 
     def on_outcome(outcomes: list) -> None:
         tally.add(outcomes[0].index, outcomes[0].plane_reason)
-        if logger:
-            logger.frame(outcomes)
 
     report, results = evaluate_dataset(source, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=on_outcome, diagnose=diagnose, **_engine(args))
+                                       on_outcome=on_outcome, diagnose=diagnose,
+                                       on_result=logger.frame if logger else None, **_engine(args))
     diagnosis = results.pop("diagnosis", None)
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
-        print(f"hazviz eval: {line}", file=sys.stderr)
+        log.warning("%s", line)
     text = rep.markdown_report(report)
     if diagnosis is not None:
         from hazviz.eval.diagnose import summarize
@@ -224,49 +229,53 @@ def main_eval(args: argparse.Namespace) -> int:
     if logger:
         written.append(logger.finish(report, plot))
     for p in written:
-        print(f"wrote {p}", file=sys.stderr)
+        log.info("wrote %s", p)
+    return check_status(report) if args.check else 0
+
+
+def check_status(report: dict[str, Any]) -> int:
+    """``eval --check``: :data:`TARGET_MISSED` when a target of the report is not met, else 0."""
+    targets = rep.check_targets(report)
+    missed = [name for name, ok, _ in targets if ok is False]
+    if missed:
+        log.error("%d target(s) not met: %s", len(missed), "; ".join(missed))
+        return TARGET_MISSED
+    if not targets:
+        log.warning("--check: no target is measurable on these frames (they need angle_deg metadata and "
+                    "the baseline and rectified modes)")
     return 0
 
 
 class _EvalLogger:
-    """``--log``: per-frame detections of each mode and the final plot, to a rerun recording."""
+    """``--log``: every frame as ``hazviz run`` records it (same entities, same blueprint), then the
+    report beside the method description and the AP-vs-angle plot under :data:`PLOT`."""
+
+    PLOT = "/eval/plot"
 
     def __init__(self, path: str, dataset: FrameSource):
-        import rerun as rr
-
         from hazviz.viz import rerun_log
         from hazviz.viz.recording import open_recording
 
-        self.rr, self.dataset = rr, dataset
-        self.timeline = rerun_log.FRAME_TIMELINE
-        # eval's entities are its own (no FrameResult per mode), so the viewer lays them out itself
-        self.recording = open_recording("eval", save=path, with_blueprint=False)
+        self.dataset = dataset
+        self.recording = open_recording("eval", save=path)
         self.rec, self.path = self.recording.rec, self.recording.path
-        rerun_log.log_static(self.rec, dataset.categories)  # class names and colours for the boxes
+        rerun_log.log_static(self.rec, dataset.categories)
 
-    def frame(self, outcomes: list) -> None:
-        rr, o = self.rr, outcomes[0]
-        frame = self.dataset[o.index]
-        self.rec.set_time(self.timeline, sequence=o.index)
-        self.rec.log("eval/image", rr.Image(frame.rgb).compress(jpeg_quality=80))
-        self.rec.log("eval/image/gt", rr.Boxes2D(array=frame.gt_boxes, array_format=rr.Box2DFormat.XYXY,
-                                                   class_ids=frame.gt_classes))
-        for key, res in o.results.items():
-            self.rec.log(f"eval/image/{key}", rr.Boxes2D(
-                array=[r["bbox"] for r in res], array_format=rr.Box2DFormat.XYWH,
-                class_ids=[r["category_id"] for r in res], labels=[f"{r['score']:.2f}" for r in res]))
-            self.rec.log(f"eval/ms/{key}", rr.Scalars(o.ms[key]))
-        if o.summary:
-            self.rec.log("eval/summary", rr.TextLog(f"{frame.stem}: {o.summary}"))
+    def frame(self, result: Any) -> None:
+        from hazviz.viz.rerun_log import log_frame
+
+        log_frame(self.rec, result, class_names=self.dataset.categories)
 
     def finish(self, report: dict[str, Any], plot: Path) -> Path:
         import cv2
+        import rerun as rr
 
-        rr = self.rr
+        from hazviz.viz import rerun_log
+
         img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
-        self.rec.log("eval/plot", rr.Image(img), static=True)
-        self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type=rr.MediaType.MARKDOWN),
-                     static=True)
+        self.rec.log(self.PLOT, rr.Image(img).compress(jpeg_quality=90), static=True)
+        text = rerun_log.description() + "\n\n# Evaluation\n\n" + rep.markdown_report(report)
+        self.rec.log(rerun_log.DESCRIPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         self.recording.close()  # flushes and closes the file
         return self.path
 
@@ -274,7 +283,7 @@ class _EvalLogger:
 # ----------------------------------------------------------------------------- sweep
 
 def configure_sweep(parser: argparse.ArgumentParser) -> None:
-    add_source_arguments(parser, required=True)
+    add_source_arguments(parser)
     parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
                         help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
                              "or a unique bare name such as virtual_distance); repeatable")
@@ -295,7 +304,8 @@ def resolve_key(name: str) -> str:
         return matches[0].key
     if matches:
         raise ParamError(f"--grid: {name!r} is ambiguous: {', '.join(s.key for s in matches)}")
-    raise ParamError(f"--grid: unknown parameter {name!r}; known: {', '.join(s.key for s in specs)}")
+    raise ParamError(f"--grid: unknown parameter {name!r}{did_you_mean(name, [s.key for s in specs])}; "
+                     f"`hazviz params` lists every parameter")
 
 
 def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict[str, Any]]]:
@@ -360,7 +370,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     ds, _ = _open(source)
     frames = select_frames(args.frames, len(ds))
     check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
-    print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
+    log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
     finished: list[dict[str, Any]] = []
 
     def write_tables(runs: list[dict[str, Any]]) -> list[Path]:
@@ -371,8 +381,8 @@ def main_sweep(args: argparse.Namespace) -> int:
             written.append(Path(args.csv))
             rep.write_csv(rep.sweep_rows(runs, keys), args.csv)
         if args.json:
-            doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
-                   "params": base.to_dict(), "grid": keys, "points": len(points), "runs": runs}
+            doc = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys,
+                   "points": len(points), "runs": runs}
             written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
         return written
 
@@ -398,5 +408,5 @@ def main_sweep(args: argparse.Namespace) -> int:
     if args.plot:
         written.append(rep.plot_sweep(runs, keys, args.plot))
     for p in written:
-        print(f"wrote {p}", file=sys.stderr)
+        log.info("wrote %s", p)
     return INTERRUPTED_EXIT if interrupted else 0

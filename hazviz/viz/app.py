@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ from typing import Any, Iterable
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.flags import port_number
-from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.viz.panel import DEFAULT_OUT_DIR, Panel
 from hazviz.viz.recording import VIEWERS, open_recording
 from hazviz.viz.rerun_sink import RerunSink, export_recording
@@ -30,6 +29,7 @@ from hazviz.viz.viser_server import new_token, panel_url, start_viser
 from hazviz.viz.worker import AppWorker
 
 log = logging.getLogger(__name__)
+
 LOCALHOST = DEFAULT_HOST
 DEFAULT_VISER_PORT = 8080
 
@@ -37,7 +37,7 @@ DEFAULT_VISER_PORT = 8080
 def configure(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
     add_cli_arguments(parser)
-    parser.add_argument("--model", metavar="FILE", help="ONNX detector (same as --set detector.model=FILE)")
+    add_model_arguments(parser)
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser and rerun bind to (default 127.0.0.1; anything else exposes them)")
@@ -181,8 +181,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.host != LOCALHOST:
-        print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
-              file=sys.stderr)
+        log.warning("binding to %s exposes the panel and the viewer to other machines", args.host)
     app = start_app(source_ref(args), params, frame=args.frame, host=args.host, port=args.port,
                     rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
                     params_file=args.params_file, out_dir=args.out_dir)

@@ -9,6 +9,7 @@ frame, so long runs stay flat in memory.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from hazviz.data.sources.cli import add_source_arguments, live_frames, source_fr
 from hazviz.detect import Detector
 from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
 from hazviz.flags import memory_size, port_number
-from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz import server as rerun_server
@@ -32,6 +33,8 @@ from hazviz.viz.recording import has_display, open_recording
 from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static
 
 RUN_LOG = "/log/run"  # a frame that could not be recorded says why here, at its frame
+
+log = logging.getLogger(__name__)
 
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
@@ -62,17 +65,19 @@ class RunStats:
         return line
 
 
-def load_run_detector(params: Params, required: bool) -> Detector | None:
+def load_run_detector(params: Params, required: bool, dataset: Dataset | None = None) -> Detector | None:
     """The detector for ``params.detector.model``, loaded once, before any frame, so a bad model
-    fails early; None (geometry only) when the shipped model is absent and none was asked for."""
+    fails early; None (geometry only) when the shipped model is absent and none was asked for.
+    Its class names are matched to ``dataset``'s categories (default: the hazmat classes)."""
     from hazviz.detect.onnx import load_detector
 
     try:
-        return load_detector(params.detector.model)
+        return load_detector(params.detector.model, names=params.detector.names,
+                             categories=dataset.categories if dataset is not None else None)
     except ModelError as exc:
         if required or params.detector.model:
             raise
-        print(f"hazviz: no detector ({exc}); recording the geometry only", file=sys.stderr)
+        log.warning("no detector (%s); recording the geometry only", exc)
         return None
 
 
@@ -116,7 +121,7 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
     parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (e.g. 0:6, -10:, 0:18:3, 3)")
     add_cli_arguments(parser)
-    parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
+    add_model_arguments(parser)
     sink = parser.add_mutually_exclusive_group()
     sink.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file")
     sink.add_argument("--serve", action="store_true",
@@ -129,7 +134,6 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-port", type=port_number, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
     parser.add_argument("--memory-limit", metavar="SIZE", type=memory_size, default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--fail-fast", action="store_true",
                         help="stop at the first frame that cannot be recorded (default: skip it, report it, exit 1)")
 
@@ -152,9 +156,9 @@ def main_run(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.model}: no such model file")
     dataset = source_from_args(args)
     frames = live_frames(dataset, args.frames) or select_frames(args.frames, len(dataset))
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
-        print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
+        log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
     name = dataset.name
     save: Path | None = Path(args.save) if args.save else None
     refuse_input_overwrite([save], dataset.root)
@@ -164,7 +168,7 @@ def main_run(args: argparse.Namespace) -> int:
             viewer = "native"
         else:
             save = RECORDINGS_DIR / f"{name}.rrd"
-            print(f"hazviz run: no display; saving to {save}", file=sys.stderr)
+            log.info("no display; saving to %s", save)
     recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
                                grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
                                frames=len(frames), detach=True)
@@ -173,7 +177,7 @@ def main_run(args: argparse.Namespace) -> int:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     stats: RunStats | None = None
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress,
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
                        fail_fast=args.fail_fast)
         recording.flush()  # within a timeout: a viewer that went away fails here, naming it
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame")
@@ -196,19 +200,18 @@ def main_run(args: argparse.Namespace) -> int:
 def configure_demo(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=str(DEMO_RECORDING), help=f"recording to write (default {DEMO_RECORDING})")
     parser.add_argument("--frames", metavar="A:B", help="frame indices of the sample (default: all)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--fail-fast", action="store_true", help="stop at the first frame that cannot be recorded")
 
 
 def main_demo(args: argparse.Namespace) -> int:
     dataset = Dataset(SAMPLE_DIR)
     params = Params()
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=True))
+    pipeline = Pipeline(params, detector=load_run_detector(params, required=True, dataset=dataset))
     out = Path(args.out)
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress,
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
                        fail_fast=args.fail_fast)
     finally:
         recording.close()
