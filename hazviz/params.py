@@ -123,6 +123,7 @@ class PlaneParams:
     sor_neighbors: int = param(100, "neighbours of the statistical outlier removal", min=4, max=200, step=1)
     sor_sigma: float = param(3.0, "std-ratio of the statistical outlier removal", min=0.5, max=10.0, step=0.5)
     ground_threshold: float = param(0.8, "drop a plane as ground/ceiling when |n . up| reaches this; 1 turns it off", min=0.0, max=1.0, step=0.05)
+    up: str = param("floor", "where up comes from (ground filter, upright views): the floor plane when seen, the frame's IMU gravity when it has one (else the floor), or the camera's -y", choices=("floor", "imu", "camera"))
     split_regions: bool = param(True, "split each plane's inliers into connected regions in the image")
     seed: int = param(0, "RANSAC random seed: the same frame and parameters give the same planes", min=0, max=2**31 - 1, step=1)
 
@@ -142,7 +143,9 @@ class TileParams:
 
     tile_size: int = param(320, "tile side in virtual px (the paper uses the detector input size)", min=64, max=1280, step=32, unit="px")
     overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
-    max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
+    max_tiles: int = param(24, "cap on tiles per frame (the highest expected yield first); a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
+    max_magnification: float = param(8.0, "skip tiles the warp stretched more than this along an axis everywhere (a sign there had under ~15 camera px); 0 = off", min=0.0, max=50.0, step=0.5, unit="x")
+    min_structure: float = param(2.0, "skip tiles whose strongest image gradient (grey levels per px at 1/4 size) stays below this: bare wall; 0 = off", min=0.0, max=50.0, step=0.1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
 

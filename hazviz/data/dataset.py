@@ -136,6 +136,7 @@ class Dataset:
         self.coco: dict[str, Any] | None = None
         self.categories: dict[int, str] = dict(CLASS_NAMES)
         self._gt: dict[str, tuple[int, dict[str, Any], list[dict[str, Any]]]] = {}
+        self._frame_K: dict[str, np.ndarray] = {}  # frames whose image record carries its own intrinsic_matrix
         ann_path = self.root / "annotations.json"
         if ann_path.exists():
             self._read_annotations(ann_path)
@@ -183,6 +184,13 @@ class Dataset:
                     raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {self.root}")
                 by_id[int(img["id"])] = stem
                 self._gt[stem] = (int(img["id"]), img, [])
+                if "intrinsic_matrix" in img:  # a frame taken by another camera than the dataset's
+                    m = np.asarray(img["intrinsic_matrix"], np.float64)
+                    K = m.reshape(3, 3).T if m.shape == (9,) else None
+                    if K is None or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1:
+                        raise DatasetError(f"{path}: image id {img.get('id')} has an implausible intrinsic_matrix "
+                                           f"{img['intrinsic_matrix']!r} (9 numbers, column-major)")
+                    self._frame_K[stem] = K
             for ann in annotations:
                 record = f"annotation {ann.get('id')!r}" if isinstance(ann, dict) else f"annotation record {ann!r}"
                 image_id = int(ann.get("image_id", -1))
@@ -222,7 +230,12 @@ class Dataset:
         entry = self._gt.get(self.stems[i])
         if entry is None:
             return {}
-        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height")}
+        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height", "intrinsic_matrix")}
+
+    def frame_K(self, i: int) -> np.ndarray:
+        """(3, 3) intrinsics of frame ``i``: its image record's ``intrinsic_matrix`` when it has one
+        (a frame of another camera), else camera_intrinsic.json's."""
+        return self._frame_K.get(self.stems[i % len(self)], self.intrinsics.K).copy()
 
     def image_id(self, i: int) -> int | None:
         entry = self._gt.get(self.stems[i])
@@ -246,7 +259,7 @@ class Dataset:
             for a in anns:
                 seg = a.get("segmentation")
                 polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
-        return Frame(index=i, stem=stem, rgb=rgb, depth=depth, K=self.intrinsics.K.copy(), gt_boxes=boxes,
+        return Frame(index=i, stem=stem, rgb=rgb, depth=depth, K=self.frame_K(i), gt_boxes=boxes,
                      gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(i), image_id=self.image_id(i),
                      source=str(self.root.resolve()))
 

@@ -8,9 +8,9 @@ top-K) to ``[B, K, 6]`` rows ``x0, y0, x1, y1, score, class index`` in input pix
 H and W (multiples of 8).
 
 Training data are the synthetic generator's canonical 320² crops in YOLO format
-(``data/canonical/yolo/``). Augmentation jitters scale, position, brightness, contrast, colour,
-blur, noise and JPEG quality. It never flips (placards carry digits and text) and never warps
-perspective: the method's premise is that the detector never has to learn it.
+(``data/canonical/yolo/``). Augmentation jitters scale and position, and degrades the pixels as
+real cameras and placards do (:mod:`hazviz.data.photometric`). It never flips (placards carry
+digits and text) and never warps perspective: the method's premise is that the detector never has to learn it.
 
 torch is imported only inside the functions here (the ``[train]`` extra); nothing at run time
 imports this module.
@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
+from hazviz.data.photometric import random_degradation
 
 NUM_CLASSES = len(CATEGORIES)
 STRIDE = 8
@@ -106,8 +107,13 @@ class CanonicalSet:
 
 
 def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: int = INPUT,
-            scale_range: tuple[float, float] = (0.8, 1.25), smear_max: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+            scale_range: tuple[float, float] = (0.8, 1.25), smear_max: float = 1.0,
+            photometric: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Photometric and scale/position jitter; no flips, no rotation, no perspective.
+
+    The photometric part is :func:`hazviz.data.photometric.random_degradation` (exposure, gain
+    noise, motion and defocus blur, JPEG, glare, colour cast, print fading) at ``photometric``
+    strength.
 
     ``smear_max`` > 1 also blurs 30 % of the crops along one axis (down- and up-sampling by up to
     that factor), as the rectifying warp does to a sign seen at a grazing angle.
@@ -148,16 +154,9 @@ def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: 
         factor = math.exp(rng.uniform(math.log(1.5), math.log(smear_max)))
         small = (max(1, round(size / factor)), size) if rng.random() < 0.8 else (size, max(1, round(size / factor)))
         x = cv2.resize(cv2.resize(x, small, interpolation=cv2.INTER_AREA), (size, size), interpolation=cv2.INTER_LINEAR)
-    x = x * rng.uniform(0.65, 1.35) + rng.uniform(-35, 35)            # contrast, brightness
-    x = x * rng.uniform(0.88, 1.12, size=3)                           # colour cast
-    if rng.random() < 0.35:
-        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.4))
-    if rng.random() < 0.4:
-        x = x + rng.normal(0, rng.uniform(1, 9), x.shape).astype(np.float32)
-    x = np.clip(x, 0, 255).astype(np.uint8)
-    if rng.random() < 0.3:
-        ok, enc = cv2.imencode(".jpg", x, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(35, 95))])
-        x = cv2.imdecode(enc, cv2.IMREAD_UNCHANGED)
+    x = x * rng.uniform(0.75, 1.25) + rng.uniform(-25, 25)            # contrast, brightness
+    x = random_degradation(np.clip(x, 0, 255) / 255, rng, photometric)
+    x = np.clip(x * 255 + 0.5, 0, 255).astype(np.uint8)
     return x, out_boxes
 
 
@@ -248,6 +247,53 @@ def build_model(decode: bool = True, width: int = 48):
             return decode_topk(heat, box)
 
     return CenterNet()
+
+
+def load_onnx_weights(model, path: Path) -> None:
+    """Load an exported model's weights into ``model`` (built by :func:`build_model`).
+
+    The export folds each BatchNorm into its conv, so the ONNX file holds one weight and bias per
+    conv + BN pair, in module order, under generated names; the 1x1 convs keep their own names.
+    Each BatchNorm becomes the identity (mean 0, variance 1 - eps, scale 1) with the folded bias as
+    its shift, so the torch model computes what the file does while its BatchNorms stay in eval
+    mode (:func:`freeze_batchnorm`).
+    """
+    import onnx
+    import torch
+    from onnx import numpy_helper
+    from torch import nn
+
+    inits = {t.name: numpy_helper.to_array(t) for t in onnx.load(str(path)).graph.initializer}
+    named = {k: v for k, v in inits.items() if not k.startswith("onnx::")}
+    folded = [inits[k] for k in sorted((k for k in inits if k.startswith("onnx::")), key=lambda k: int(k.rsplit("_", 1)[1]))]
+    pairs = [(m[0], m[1]) for m in model.modules()
+             if isinstance(m, nn.Sequential) and len(m) == 3 and isinstance(m[1], nn.BatchNorm2d)]
+    if len(folded) != 2 * len(pairs):
+        raise ValueError(f"{path}: {len(folded) // 2} folded conv+BatchNorm layers, the model has {len(pairs)}")
+    with torch.no_grad():
+        for (conv, bn), w, b in zip(pairs, folded[0::2], folded[1::2]):
+            if tuple(conv.weight.shape) != w.shape:
+                raise ValueError(f"{path}: a folded conv of shape {w.shape} where the model has {tuple(conv.weight.shape)}")
+            conv.weight.copy_(torch.from_numpy(np.array(w)))
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(torch.from_numpy(np.array(b)))
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+        state = model.state_dict()
+        for k, v in named.items():
+            if k not in state or tuple(state[k].shape) != v.shape:
+                raise ValueError(f"{path}: initializer {k} {v.shape} does not match the model")
+            state[k].copy_(torch.from_numpy(np.array(v)))
+
+
+def freeze_batchnorm(model) -> None:
+    """Put the BatchNorms in eval mode (running statistics, still a learnt scale and shift): a
+    fine-tune from folded weights has no batch statistics to continue from."""
+    from torch import nn
+
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eval()
 
 
 def decode_topk(heat_logits, box):
@@ -412,6 +458,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the CPU is shared)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", type=Path, default=None, help="checkpoint (.pt) to continue from")
+    parser.add_argument("--init-onnx", type=Path, default=None,
+                        help="fine-tune from this exported model's weights (BatchNorms frozen)")
+    parser.add_argument("--photometric", type=float, default=1.0,
+                        help="strength of the photometric degradations (0 = off, 1 = the default mix)")
     parser.add_argument("--workdir", type=Path, default=Path("data/train"), help="checkpoints and the history")
 
 
@@ -441,8 +491,13 @@ def main(args: argparse.Namespace) -> int:
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     elapsed0, step, best = 0.0, 0, -1.0
     history: list[dict[str, Any]] = []
+    frozen_bn = args.init_onnx is not None
+    if args.init_onnx is not None:
+        load_onnx_weights(model, args.init_onnx)
+        print(f"fine-tuning from {args.init_onnx}", flush=True)
     if args.resume:
         ck = torch.load(args.resume, map_location="cpu")
+        frozen_bn = ck.get("frozen_bn", False)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         elapsed0, step, best, history = ck["elapsed_s"], ck["step"], ck["best"], ck["history"]
@@ -471,7 +526,8 @@ def main(args: argparse.Namespace) -> int:
                 g["lr"] = args.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
             imgs, heats, regs, weights = [], [], [], []
             for i in order[b0:b0 + args.batch]:
-                img, boxes = augment(train.images[i], train.boxes[i], rng, size=args.crop, smear_max=args.smear_max)
+                img, boxes = augment(train.images[i], train.boxes[i], rng, size=args.crop, smear_max=args.smear_max,
+                                     photometric=args.photometric)
                 heat, reg, weight = make_targets(boxes, size=args.crop)
                 imgs.append(img)
                 heats.append(heat)
@@ -481,6 +537,8 @@ def main(args: argparse.Namespace) -> int:
             x = x.contiguous(memory_format=torch.channels_last)
             heat_t, reg_t, w_t = (torch.from_numpy(np.stack(a)) for a in (heats, regs, weights))
             model.train()
+            if frozen_bn:
+                freeze_batchnorm(model)
             heat_p, reg_p = model(x)
             l_heat = focal_loss(heat_p, heat_t)
             l_box = (torch.nn.functional.smooth_l1_loss(reg_p, reg_t, reduction="none", beta=0.1).sum(1) * w_t).sum() \
@@ -500,7 +558,8 @@ def main(args: argparse.Namespace) -> int:
             done = elapsed >= budget
             if elapsed >= next_export or done:
                 next_export += args.export_every * 60
-                best = checkpoint_and_export(model, opt, args, val, meta, elapsed, step, best, history, n_params)
+                best = checkpoint_and_export(model, opt, args, val, meta, elapsed, step, best, history, n_params,
+                                             frozen_bn)
             if done:
                 print(f"done: {step} steps, {elapsed / 60:.1f} min, best val mAP50 {best:.4f} -> {args.out}", flush=True)
                 return 0
@@ -508,7 +567,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, str], elapsed: float, step: int,
-                          best: float, history: list[dict[str, Any]], n_params: int) -> float:
+                          best: float, history: list[dict[str, Any]], n_params: int, frozen_bn: bool = False) -> float:
     """Save a checkpoint, export ONNX, validate it; keep it at ``args.out`` when it is the best so far."""
     import torch
 
@@ -534,7 +593,7 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
         os.replace(tmp, args.out)
         record["shipped"] = True
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "elapsed_s": elapsed, "step": step,
-                "best": best, "history": history}, args.workdir / "checkpoint.pt")
+                "best": best, "history": history, "frozen_bn": frozen_bn}, args.workdir / "checkpoint.pt")
     (args.workdir / "history.json").write_text(json.dumps(history, indent=1) + "\n")
     print(f"export at {elapsed / 60:.1f} min: val mAP50 {map50:.4f} (best {best:.4f}); ort-torch {diffs}; "
           f"per class {record['per_class_ap50']}", flush=True)

@@ -2,8 +2,7 @@
 
 The loop peels the best plane off the remaining points while more than ``(1 - preserve_ratio)``
 of the cloud remains and fewer than ``max_planes`` planes were accepted. A peeled plane that is
-ground or ceiling (``|n . up| >= ground_threshold``, up = the camera's -y) is kept as rejected;
-the others are split into connected regions of the image, so two boards at the same depth stay
+ground or ceiling (``|n . up| >= ground_threshold``) is kept as rejected; the others are split into connected regions of the image, so two boards at the same depth stay
 two planes, and each region large enough becomes a plane of its own.
 
 RANSAC is our own vectorised numpy version: every hypothesis is scored at once on a small
@@ -12,13 +11,20 @@ winner is refitted by least squares. It runs from ``numpy.random.default_rng(see
 deterministic, unlike Open3D's legacy ``segment_plane`` under two OpenMP threads; it is also
 several times faster than Open3D's on the same cloud (``examples/bench_geometry.py --open3d``).
 
+"Up" comes from the scene where it can (``PlaneParams.up``): the frame's gravity (an IMU) when the
+source provides one, else the floor, the first large peeled plane whose normal lies within
+:data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera; planes accepted
+before the floor was found are judged again against it. Without either, up is the camera's -y.
+:attr:`PlaneSet.up_source` says which rule gave it.
+
 Noise puts a share of a surface's points just beyond the threshold; they are peeled with it
 (see :func:`_noise_residue`) instead of coming back as a ghost plane.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -27,6 +33,10 @@ from hazviz.geometry.cloud import Cloud
 from hazviz.params import PlaneParams
 
 UP = np.array([0.0, -1.0, 0.0])  # the camera's -y axis (OpenCV frame: y points down)
+# A floor seen by a camera pitched 35 degrees down and rolled 25 degrees is 42 degrees off its -y.
+FLOOR_MAX_TILT_DEG = 50.0
+FLOOR_MIN_INLIERS = 4  # x min_inliers: a floor is a large plane
+FLOOR_MIN_BELOW_M = 0.25  # the floor's centroid lies at least this far below the camera
 # Preemptive RANSAC scoring rounds: (points sampled, hypotheses that survive the round).
 SCORE_ROUNDS = ((192, 40), (1536, 4), (16384, 1))
 FIT_SAMPLE = 8192  # most points a least-squares refit uses (an even subsample beyond)
@@ -69,38 +79,54 @@ class PlaneSet:
         planes: every plane, in the order RANSAC peeled them.
         labels: (N,) int32 per cloud point: index into ``planes``, or -1 for unassigned.
         reason: why no plane was accepted (None when at least one was).
+        up: (3,) unit "up" in the camera frame that the ground filter used (and the virtual views use).
+        up_source: where ``up`` came from: "floor" (the floor plane), "imu" (the frame's gravity) or
+            "camera" (the camera's -y axis: no floor seen, or ``up = "camera"``).
+        floor: index into ``planes`` of the floor that gave ``up``, else None.
     """
 
     planes: tuple[Plane, ...]
     labels: np.ndarray
     reason: str | None = None
+    up: np.ndarray = field(default_factory=UP.copy)
+    up_source: str = "camera"
+    floor: int | None = None
 
     @property
     def accepted(self) -> list[int]:
         return [i for i, p in enumerate(self.planes) if p.rejected is None]
 
 
-def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
+def find_planes(cloud: Cloud, params: PlaneParams, gravity: np.ndarray | None = None) -> PlaneSet:
     """Peel planes off ``cloud`` (N points) by iterative RANSAC.
 
     Never raises on degenerate input: an empty cloud, fewer than 3 points, no plane with
     ``min_inliers`` points, or every plane rejected all give a PlaneSet whose ``reason`` says why.
+
+    Args:
+        gravity: (3,) the direction of gravity in the camera frame from the frame's source (an
+            IMU), used when ``params.up == "imu"``; None when the source has none.
 
     Returns:
         PlaneSet with ``labels`` (N,) int32.
     """
     n_points = len(cloud)
     labels = np.full(n_points, -1, np.int32)
+    up, up_source = UP, "camera"
+    if params.up == "imu" and gravity is not None and np.linalg.norm(gravity) > 0:
+        up, up_source = -np.asarray(gravity, np.float64) / np.linalg.norm(gravity), "imu"
     if n_points == 0:
-        return PlaneSet((), labels, "no valid depth in range")
+        return PlaneSet((), labels, "no valid depth in range", up, up_source)
     if n_points < 3:
-        return PlaneSet((), labels, f"only {n_points} point{'s' if n_points != 1 else ''} with valid depth")
+        return PlaneSet((), labels, f"only {n_points} point{'s' if n_points != 1 else ''} with valid depth", up, up_source)
     points = np.ascontiguousarray(cloud.points, np.float32)
     grid = _Grid(cloud)
     rng = np.random.default_rng(params.seed)
     remaining = np.arange(n_points)
     planes: list[Plane] = []
     n_accepted, stop = 0, None
+    floor: int | None = None
+    seek_floor = params.up != "camera" and up_source == "camera"
     # Rejected planes do not count towards max_planes; every peel removes >= min_inliers points,
     # and the peel count is bounded too, so the loop always ends.
     for _ in range(params.max_planes + 8):
@@ -124,7 +150,17 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
             stop = f"the best remaining plane has {len(inliers)} inliers, fewer than min_inliers={params.min_inliers}"
             break
         remaining = remaining[~(on_plane | _noise_residue(grid, inliers, remaining, dist, params.distance_threshold))]
-        if _is_ground(normal, params.ground_threshold):
+        if seek_floor and _is_floor(normal, offset, len(inliers), params.min_inliers):
+            up, up_source, floor, seek_floor = -np.asarray(normal, np.float64), "floor", len(planes), False
+            labels[inliers] = len(planes)
+            planes.append(_make_plane(cloud, grid, inliers, normal, rejected="ground"))
+            # planes accepted before the floor was seen are judged again against the true up
+            for i, p in enumerate(planes[:-1]):
+                if p.rejected is None and _is_ground(p.normal, params.ground_threshold, up):
+                    planes[i] = dataclasses.replace(p, rejected="ground")
+                    n_accepted -= 1
+            continue
+        if _is_ground(normal, params.ground_threshold, up):
             labels[inliers] = len(planes)
             planes.append(_make_plane(cloud, grid, inliers, normal, rejected="ground"))
             continue
@@ -142,7 +178,7 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
             if len(region) < params.min_inliers:
                 continue
             # A region's own fit can turn out ground where the peeled plane as a whole was not.
-            ground = _is_ground(normal, params.ground_threshold)
+            ground = _is_ground(normal, params.ground_threshold, up)
             labels[region] = len(planes)
             planes.append(_make_plane(cloud, grid, region, normal, rejected="ground" if ground else None))
             n_accepted += not ground
@@ -152,11 +188,20 @@ def find_planes(cloud: Cloud, params: PlaneParams) -> PlaneSet:
             reason = f"all {len(planes)} planes rejected ({', '.join(sorted({p.rejected or '' for p in planes}))})"
         else:
             reason = stop or "no plane found"
-    return PlaneSet(tuple(planes), labels, reason)
+    return PlaneSet(tuple(planes), labels, reason, up, up_source, floor)
 
 
-def _is_ground(normal: np.ndarray, threshold: float) -> bool:
-    return threshold < 1 and abs(float(normal @ UP)) >= threshold
+def _is_ground(normal: np.ndarray, threshold: float, up: np.ndarray = UP) -> bool:
+    return threshold < 1 and abs(float(normal @ up)) >= threshold
+
+
+def _is_floor(normal: np.ndarray, offset: float, n_inliers: int, min_inliers: int) -> bool:
+    """A large plane below the camera whose normal (oriented away from the camera, so down for a
+    floor) is within FLOOR_MAX_TILT_DEG of the camera's y axis."""
+    down = float(np.asarray(normal) @ -UP)
+    # offset = -n . x on the plane: the plane's distance along its downward normal
+    return (n_inliers >= FLOOR_MIN_INLIERS * min_inliers and down >= np.cos(np.radians(FLOOR_MAX_TILT_DEG))
+            and -offset >= FLOOR_MIN_BELOW_M)
 
 
 def _distances(points: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
@@ -287,7 +332,13 @@ def _noise_residue(grid: _Grid, inliers: np.ndarray, candidates: np.ndarray, dis
                    threshold: float) -> np.ndarray:
     """Mask (K,) of the ``candidates`` (K,) that are depth noise of the plane just peeled.
 
-    Noise puts a share of a surface's points just beyond the threshold, scattered among its
+    "Up" comes from the scene where it can (``PlaneParams.up``): the frame's gravity (an IMU) when the
+source provides one, else the floor, the first large peeled plane whose normal lies within
+:data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera; planes accepted
+before the floor was found are judged again against it. Without either, up is the camera's -y.
+:attr:`PlaneSet.up_source` says which rule gave it.
+
+Noise puts a share of a surface's points just beyond the threshold, scattered among its
     inliers; left in the pool they come back as a ghost plane. They are the points within
     RESIDUE_BAND thresholds whose grid cell lies inside the closed inlier mask. A board in front
     of a wall sits in a hole of the wall's mask too big to close, so it stays.

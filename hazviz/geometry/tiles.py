@@ -1,7 +1,22 @@
-"""Sliding tiles over a virtual view, and their warps out of the original image."""
+"""Sliding tiles over a virtual view, the tile budget, and their warps out of the original image.
+
+The budget spends the detector on tiles that can hold a sign. Before the ``max_tiles`` cap it
+skips tiles that cannot:
+
+* ``magnified``: even the least magnified point of the tile was stretched by the warp more than
+  ``max_magnification`` times along some axis, so a sign there had only a handful of camera
+  pixels across (the detector learnt resolution loss up to about 6x);
+* ``blank``: no sample of the tile sees any image structure (gradient energy of the original
+  image below ``min_structure`` everywhere in it): bare wall, floor or sky, microseconds to find.
+
+The cap then keeps the tiles of the highest expected yield (mean structure over the tile's seen
+plane), so a sign on a big wall is never traded for bare wall. Every skipped tile is kept in
+:attr:`TileSet.skipped` with its reason.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -13,6 +28,9 @@ from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
 
 VALID_SAMPLES = 12  # samples per tile side used to measure the share of a tile the camera sees
+STRUCTURE_SCALE = 4  # the structure map is the gradient energy of the image at 1/4 size
+MAGNIFICATION_SAMPLES = 3  # per tile side: the points where the warp's magnification is measured
+SKIP_REASONS = ("magnified", "blank", "budget")
 MAX_CANDIDATES = 10_000  # most tiles per view whose visibility is measured
 
 
@@ -30,6 +48,8 @@ class Tile:
         valid_fraction: share of the tile's area that the original image actually sees.
         plane_fraction: share of the tile's area that sees its plane (not what stands in front of
             it, not beyond its region); 1 for tiles of the raw image.
+        structure: the strongest image structure beyond its plane's texture in the part of the
+            plane it holds whole (see :func:`structure_map`); 0 when not measured.
     """
 
     id: int
@@ -40,6 +60,27 @@ class Tile:
     footprint: np.ndarray
     valid_fraction: float
     plane_fraction: float = 1.0
+    structure: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class SkippedTile:
+    """A tile of the cover that the budget did not run.
+
+    Attributes:
+        view: index of its view.
+        origin: (2,) top-left corner in virtual pixels.
+        footprint: (4, 2) its corners in the original image (TL, TR, BR, BL).
+        reason: one of :data:`SKIP_REASONS`.
+        value: what decided it: the least magnification in the tile ("magnified"), its strongest
+            structure beyond the plane's texture ("blank"), or its expected yield ("budget").
+    """
+
+    view: int
+    origin: np.ndarray
+    footprint: np.ndarray
+    reason: str
+    value: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,15 +89,24 @@ class TileSet:
 
     Attributes:
         tiles: the kept tiles, ordered by view, then row, then column.
-        requested: tiles the cover asked for (with enough valid area) before the cap.
-        capped: True when ``max_tiles`` cut the cover (the most-seen tiles were kept).
+        requested: tiles the cover asked for (with enough valid area) before the budget.
+        capped: True when ``max_tiles`` cut the cover.
         size: (width, height) of every tile, also when there is none.
+        skipped: the cover's tiles that did not run, with why (empty without a budget).
     """
 
     tiles: tuple[Tile, ...]
     requested: int
     capped: bool
     size: tuple[int, int] = (0, 0)
+    skipped: tuple[SkippedTile, ...] = ()
+
+    def skipped_by_reason(self) -> dict[str, int]:
+        """How many tiles each reason skipped (reasons with none left out)."""
+        counts = {r: 0 for r in SKIP_REASONS}
+        for t in self.skipped:
+            counts[t.reason] += 1
+        return {r: n for r, n in counts.items() if n}
 
     def __len__(self) -> int:
         return len(self.tiles)
@@ -84,16 +134,25 @@ def axis_starts(lo: float, hi: float, params: TileParams) -> np.ndarray:
     return np.round(start + stride * np.arange(n))
 
 
-def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], params: TileParams) -> TileSet:
-    """Cover each view's clipped box with tiles, drop the ones the camera hardly sees, cap the count.
+def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], params: TileParams,
+               rgb: np.ndarray | None = None) -> TileSet:
+    """Cover each view's clipped box with tiles, drop the ones the camera hardly sees, apply the budget.
 
     Args:
         views: the virtual views, each with its clipped ``box``.
         image_size: (W, H) of the original image.
-        params: tile size, overlap, cover rule, ``min_valid_fraction`` and ``max_tiles``.
+        params: tile size, overlap, cover rule, ``min_valid_fraction``, the budget
+            (``max_magnification``, ``min_structure``, ``max_tiles``).
+        rgb: (H, W, 3) uint8 original image, for the structure test and the yield order. Without
+            it (and with both skips off) the cap keeps the most-seen tiles of the views that ask for
+            the fewest, as the plain sliding window does.
     """
     size = params.tile_size
     candidates: list[tuple[int, np.ndarray, float, float]] = []
+    magnification: list[np.ndarray] = []
+    strongest: list[np.ndarray] = []
+    yield_: list[np.ndarray] = []
+    structure = structure_map(rgb) if rgb is not None and (params.min_structure > 0 or params.max_magnification > 0) else None
     unchecked = 0  # tiles of absurdly large covers that were never looked at (they count as requested)
     for vi, view in enumerate(views):
         x0, y0, x1, y1 = view.box
@@ -107,14 +166,125 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
             xs, ys = _central(xs, side), _central(ys, side)
             unchecked -= len(xs) * len(ys)
         origins = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-        valid, on_plane = _seen_fractions(view, origins, size, image_size)
-        for origin, frac, on in zip(origins, valid, on_plane):
-            # A tile that sees none of its plane only shows what stands in front of it. At
-            # min_valid_fraction = 0 (the paper's setting) every tile the camera sees is kept.
-            if frac > 0 and frac >= params.min_valid_fraction and (on > 0 or params.min_valid_fraction == 0):
-                candidates.append((vi, origin, float(frac), float(on)))
+        valid, on_plane, (u, v, seen, plane_seen) = _seen_fractions(view, origins, size, image_size)
+        # A tile that sees none of its plane only shows what stands in front of it. At
+        # min_valid_fraction = 0 (the paper's setting) every tile the camera sees is kept.
+        keep = (valid > 0) & (valid >= params.min_valid_fraction) & ((on_plane > 0) | (params.min_valid_fraction == 0))
+        for origin, frac, on in zip(origins[keep], valid[keep], on_plane[keep]):
+            candidates.append((vi, origin, float(frac), float(on)))
+        magnification.append(least_magnification(view, origins[keep], size))
+        if structure is not None:
+            # Structure beyond the plane's own texture (its median), in the part of the view that
+            # this tile holds whole: the cell nearer its centre than any other tile's. Samples off
+            # the plane's support count too: depth holes fall on dark ink, and a sign is there.
+            energy = _sample(structure, u, v, seen)
+            excess = np.clip(energy - np.median(energy[plane_seen]) if plane_seen.any() else energy, 0, None)
+            excess *= _own_cells(xs, ys, size)
+            strongest.append(excess[keep].max(axis=1, initial=0.0))
+            yield_.append(excess[keep].mean(axis=1))
     centres = [views[vi].outline.mean(axis=0) if len(views[vi].outline) else np.zeros(2) for vi in range(len(views))]
-    return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
+    if (structure is None or params.min_structure <= 0) and params.max_magnification <= 0:
+        # no budget: the paper's cover, cut by the plain cap
+        return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
+    return _budget(candidates, params, lambda vi: views[vi].H, unchecked,
+                   np.concatenate(magnification) if magnification else np.zeros(0),
+                   np.concatenate(strongest) if strongest else None, np.concatenate(yield_) if yield_ else None)
+
+
+def _own_cells(xs: np.ndarray, ys: np.ndarray, size: int) -> np.ndarray:
+    """(T, S) bool for the tiles of the grid ``xs`` x ``ys`` (in :func:`make_tiles`'s order) and
+    their VALID_SAMPLES^2 samples: whether the sample is nearer this tile's centre than any other's.
+
+    A sign up to a stride wide whose centre lies in a tile's cell is whole in that tile, so the
+    cells say which tile a piece of structure needs; the cells of a view do not overlap."""
+    g = (np.arange(VALID_SAMPLES) + 0.5) * size / VALID_SAMPLES - 0.5
+
+    def own(starts: np.ndarray) -> np.ndarray:  # (n, VALID_SAMPLES)
+        pos = starts[:, None] + g[None]
+        centres = starts + size / 2
+        return np.argmin(np.abs(pos[..., None] - centres[None, None]), axis=-1) == np.arange(len(starts))[:, None]
+
+    ox, oy = own(np.asarray(xs, np.float64)), own(np.asarray(ys, np.float64))
+    # tile (row j, column i) is index j * len(xs) + i; sample (row b, column a) is b * VALID_SAMPLES + a
+    cells = oy[:, None, :, None] & ox[None, :, None, :]
+    return cells.reshape(len(ys) * len(xs), VALID_SAMPLES * VALID_SAMPLES)
+
+
+def structure_map(rgb: np.ndarray) -> np.ndarray:
+    """(H / 4, W / 4) float32 gradient energy of ``rgb`` (H, W, 3) uint8: the mean absolute grey-level
+    step per pixel at a quarter of the size, box-averaged over 3x3 cells (12 original px), so that
+    sensor noise averages out and a sign's edges stand out from bare wall."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    h, w = grey.shape
+    small = cv2.resize(grey, (max(1, w // STRUCTURE_SCALE), max(1, h // STRUCTURE_SCALE)),
+                       interpolation=cv2.INTER_AREA).astype(np.float32)
+    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    return cv2.blur(np.abs(gx) + np.abs(gy), (3, 3))
+
+
+def _sample(structure: np.ndarray, u: np.ndarray, v: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """The structure map at original pixels (u, v) (T, S), 0 where not ``seen`` -> (T, S) float32."""
+    h, w = structure.shape
+    cols = np.clip(np.nan_to_num(u[seen] / STRUCTURE_SCALE).astype(np.int64), 0, w - 1)
+    rows = np.clip(np.nan_to_num(v[seen] / STRUCTURE_SCALE).astype(np.int64), 0, h - 1)
+    out = np.zeros(u.shape, np.float32)
+    out[seen] = structure[rows, cols]
+    return out
+
+
+def least_magnification(view: VirtualView, origins: np.ndarray, size: int) -> np.ndarray:
+    """(T,) for tiles at ``origins`` (T, 2): the smallest, over a 3x3 grid of points in the tile,
+    of the warp's magnification along its worst axis (virtual px per original px: 1 / the smaller
+    singular value of the Jacobian of the map virtual -> original). inf where no point is in front."""
+    if len(origins) == 0:
+        return np.zeros(0)
+    g = np.linspace(0, size - 1, MAGNIFICATION_SAMPLES)
+    pts = (origins[:, None, :] + np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)[None]).reshape(-1, 2)
+    G = np.linalg.inv(view.H)
+    q = np.column_stack([pts, np.ones(len(pts))]) @ G.T
+    w = q[:, 2]
+    u, v = q[:, 0] / w, q[:, 1] / w
+    # d(u, v) / d(x, y) of the projective map
+    J = np.stack([np.stack([G[0, 0] - u * G[2, 0], G[0, 1] - u * G[2, 1]], -1),
+                  np.stack([G[1, 0] - v * G[2, 0], G[1, 1] - v * G[2, 1]], -1)], 1) / w[:, None, None]
+    s_min = np.linalg.svd(J, compute_uv=False)[:, -1]
+    with np.errstate(divide="ignore"):
+        mag = np.where((w > 0) & (s_min > 0), 1.0 / s_min, np.inf)
+    return mag.reshape(len(origins), -1).min(axis=1)
+
+
+def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, unchecked: int,
+            magnification: np.ndarray, strongest: np.ndarray | None, expected_yield: np.ndarray | None) -> TileSet:
+    """Skip over-magnified and blank tiles, then keep the ``max_tiles`` of the highest expected
+    yield (ties: the most-seen plane); the skipped ones are returned with their reasons."""
+    n = len(candidates)
+    reason = np.full(n, "", object)
+    value = np.zeros(n)
+    if params.max_magnification > 0:
+        over = magnification > params.max_magnification
+        reason[over], value[over] = "magnified", magnification[over]
+    if strongest is not None and params.min_structure > 0:
+        blank = (reason == "") & (strongest < params.min_structure)
+        reason[blank], value[blank] = "blank", strongest[blank]
+    alive = np.flatnonzero(reason == "")
+    score = expected_yield if expected_yield is not None else np.array([c[3] for c in candidates])
+    on_plane = np.array([c[3] for c in candidates]) if n else np.zeros(0)
+    order = alive[np.lexsort((-on_plane[alive], -score[alive]))]
+    over_cap = order[params.max_tiles:]
+    reason[over_cap], value[over_cap] = "budget", score[over_cap]
+    kept = np.sort(order[:params.max_tiles])
+    built = _build([candidates[i] for i in kept], dataclasses.replace(params, max_tiles=max(len(kept), 1)), view_H,
+                   lambda vi: np.zeros(2))
+    if strongest is not None:
+        built = dataclasses.replace(built, tiles=tuple(dataclasses.replace(t, structure=float(strongest[i]))
+                                                       for t, i in zip(built.tiles, kept)))
+    skipped_ids = np.flatnonzero(reason != "")
+    footprints = _footprints([candidates[i] for i in skipped_ids], params.tile_size, view_H)
+    skipped = tuple(SkippedTile(view=candidates[i][0], origin=np.asarray(candidates[i][1], np.float64), footprint=fp,
+                                reason=str(reason[i]), value=float(value[i])) for i, fp in zip(skipped_ids, footprints))
+    return TileSet(tiles=built.tiles, requested=n + unchecked, capped=len(over_cap) > 0 or unchecked > 0,
+                   size=built.size, skipped=skipped)
 
 
 def _central(starts: np.ndarray, n: int) -> np.ndarray:
@@ -171,14 +341,7 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
         per_view = np.array([view_asked[v] for v in view_ids.tolist()])
         keep = np.sort(np.lexsort((rank, view_ids, per_view))[:params.max_tiles])
         candidates = [candidates[i] for i in keep]
-    corners = image_rectangle((size, size))
-    # Footprints: each view's inverse maps all its tiles' corners in one go.
-    footprints = np.zeros((len(candidates), 4, 2))
-    view_ids = np.array([c[0] for c in candidates], np.int64)
-    for vi in np.unique(view_ids):
-        mine = np.flatnonzero(view_ids == vi)
-        virtual = np.array([candidates[i][1] for i in mine])[:, None, :] + corners[None]
-        footprints[mine] = apply_homography(np.linalg.inv(view_H(int(vi))), virtual.reshape(-1, 2)).reshape(-1, 4, 2)
+    footprints = _footprints(candidates, size, view_H)
     tiles = []
     for tid, (vi, origin, frac, on) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
@@ -187,10 +350,24 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
-def _seen_fractions(view: VirtualView, origins: np.ndarray, size: int,
-                    image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def _footprints(candidates: list[tuple[int, np.ndarray, float, float]], size: int, view_H) -> np.ndarray:
+    """(T, 4, 2) the candidates' corners in the original image; each view's inverse maps all its
+    tiles' corners in one go."""
+    corners = image_rectangle((size, size))
+    footprints = np.zeros((len(candidates), 4, 2))
+    view_ids = np.array([c[0] for c in candidates], np.int64)
+    for vi in np.unique(view_ids):
+        mine = np.flatnonzero(view_ids == vi)
+        virtual = np.array([candidates[i][1] for i in mine])[:, None, :] + corners[None]
+        footprints[mine] = apply_homography(np.linalg.inv(view_H(int(vi))), virtual.reshape(-1, 2)).reshape(-1, 4, 2)
+    return footprints
+
+
+def _seen_fractions(view: VirtualView, origins: np.ndarray, size: int, image_size: tuple[int, int]
+                    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Shares (T,) of each tile (origins (T, 2) in virtual px) that the original image sees, and
-    that see the view's plane (its support; the seen share when the support is unknown).
+    that see the view's plane (its support; the seen share when the support is unknown), and the
+    samples themselves: original pixels u, v, whether each is seen and whether it sees the plane, each (T, S).
 
     Sampled on a VALID_SAMPLES^2 grid per tile: a sample is seen when it maps back in front of
     the camera (w > 0, see :func:`~hazviz.geometry.viewpoint.virtual_view`) and inside the image.
@@ -210,7 +387,9 @@ def _seen_fractions(view: VirtualView, origins: np.ndarray, size: int,
         rows = np.clip(np.round(v[seen]).astype(np.int64) // s, 0, view.support.shape[0] - 1)
         cols = np.clip(np.round(u[seen]).astype(np.int64) // s, 0, view.support.shape[1] - 1)
         on_plane[seen] = view.support[rows, cols]
-    return seen.reshape(len(origins), -1).mean(axis=1), on_plane.reshape(len(origins), -1).mean(axis=1)
+    T = len(origins)
+    return (seen.reshape(T, -1).mean(axis=1), on_plane.reshape(T, -1).mean(axis=1),
+            (u.reshape(T, -1), v.reshape(T, -1), seen.reshape(T, -1), on_plane.reshape(T, -1)))
 
 
 def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:

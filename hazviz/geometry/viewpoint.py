@@ -51,15 +51,19 @@ class VirtualView:
         return int(np.ceil(self.box[2])), int(np.ceil(self.box[3]))
 
 
-def virtual_rotation(normal: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation camera <- virtual with columns x, y, z: z = normal, y = the camera's y
-    projected on the plane (keeps the rectified image upright), x = y x z.
+def virtual_rotation(normal: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """(3, 3) rotation camera <- virtual with columns x, y, z: z = normal, y = "down" (``-up``)
+    projected on the plane, so the rectified image is upright, x = y x z.
 
-    When the normal is (nearly) the camera's y axis, the projection vanishes and y falls back
-    to the camera's -z projected on the plane: a floor then shows near things at the bottom.
+    ``up`` is the scene's up in the camera frame (:attr:`~hazviz.geometry.planes.PlaneSet.up`:
+    from the floor or an IMU, so a sign stays upright when the camera is rolled); None means the
+    camera's -y, whose projection keeps the image as upright as the camera is. When the normal is
+    (nearly) along up, the projection vanishes and y falls back to the camera's -z projected on the
+    plane: a floor then shows near things at the bottom.
     """
     z = np.asarray(normal, np.float64) / np.linalg.norm(normal)
-    for ref in (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0])):
+    down = np.array([0.0, 1.0, 0.0]) if up is None else -np.asarray(up, np.float64) / np.linalg.norm(up)
+    for ref in (down, np.array([0.0, 0.0, -1.0])):
         y = ref - (ref @ z) * z
         norm = np.linalg.norm(y)
         if norm > 1e-6:
@@ -69,7 +73,8 @@ def virtual_rotation(normal: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
-def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tuple[int, int], params: ViewParams) -> VirtualView:
+def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tuple[int, int], params: ViewParams,
+                 up: np.ndarray | None = None) -> VirtualView:
     """Place a virtual camera ``virtual_distance`` in front of the plane centroid, looking along
     its normal, and build the homography from the original image into it.
 
@@ -79,12 +84,13 @@ def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tupl
         K: (3, 3) original intrinsics.
         image_size: (W, H) of the original image.
         params: virtual distance, focal scale and the homography construction.
+        up: (3,) the scene's up in the camera frame (see :func:`virtual_rotation`); None = the camera's -y.
     """
     K = np.asarray(K, np.float64)
     normal = np.asarray(plane.normal, np.float64)
     centroid = np.asarray(plane.centroid, np.float64)
     distance = max(float(normal @ centroid), 1e-9)
-    R = virtual_rotation(normal)
+    R = virtual_rotation(normal, up)
     center = centroid - params.virtual_distance * normal
     K_v = K.copy()
     K_v[:2, :2] *= params.focal_scale  # same principal point for now; shifted to the box below

@@ -19,9 +19,11 @@ from hazviz.data.synth.writer import default_workers, write_dataset
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", type=Path, help="output dataset folder (created)")
     parser.add_argument("--protocol", choices=PROTOCOLS, default="paper",
-                        help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training)")
+                        help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training); "
+                             "wild: walls, corners, far planes, a pitched or rolled camera, occluders, bad light, a wide-angle camera")
     parser.add_argument("--frames", type=int, default=None,
-                        help=f"number of RGB-D frames (default {DEFAULT_FRAMES['paper']} for paper, {DEFAULT_FRAMES['canonical']} for canonical)")
+                        help=f"number of RGB-D frames (default {DEFAULT_FRAMES['paper']} for paper, {DEFAULT_FRAMES['canonical']} for canonical, "
+                             f"{DEFAULT_FRAMES['wild']} for wild)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bytes)")
     parser.add_argument("--backgrounds", nargs="+", choices=BACKGROUNDS, default=None, metavar="BG",
                         help=f"board backgrounds, cycled over the frames; from {', '.join(BACKGROUNDS)} "

@@ -4,6 +4,9 @@
   x distance 1.25, 1.50, 1.75 m, small pitch/roll jitter and a lateral offset; 130 single-sign and 230
   13-sign frames in the full 360-frame set; floor and back wall in a good share of frames.
 * ``canonical``: fronto-parallel boards at 0.8-1.5 m (the paper's training distances), small jitter.
+* ``wild``: the scenes the paper's protocol leaves out (walls, corners, far planes, a pitched or
+  rolled camera, occluders, bad light, a wide-angle camera), one ``condition`` per frame
+  (:mod:`hazviz.data.synth.wild`).
 
 A frame is fully determined by its :class:`FrameSpec` (the design cell) and its seed.
 """
@@ -18,12 +21,12 @@ from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, clipped_area
                                      rotation, sign_tips_image, visible_fraction, wall_plane)
 from hazviz.data.synth.textures import BACKGROUNDS
 
-PROTOCOLS = ("paper", "canonical")
+PROTOCOLS = ("paper", "canonical", "wild")
 PAPER_ANGLES = (-75, -60, -45, -30, 0, 30, 45, 60, 75)
 PAPER_DISTANCES = (1.25, 1.50, 1.75)
 PAPER_SINGLE_SHARE = 130 / 360
 PAPER_BACKGROUNDS = ("plain", "plywood")
-DEFAULT_FRAMES = {"paper": 360, "canonical": 100}
+DEFAULT_FRAMES = {"paper": 360, "canonical": 100, "wild": 200}
 MIN_VISIBLE = 0.5  # a sign less than half inside the image is dropped from the ground truth
 CATEGORY_IDS = list(range(1, 14))
 
@@ -38,9 +41,12 @@ class FrameSpec:
     background: str
     layout: str
     category_id: int  # the sign of a single-sign layout (0 for all13)
+    condition: str = ""  # the wild protocol's scene condition (see hazviz.data.synth.wild.CONDITIONS)
 
     def meta(self) -> dict:
         d = asdict(self)
+        if self.protocol == "wild":  # its angles and distances are drawn per frame, not design cells
+            return {k: d[k] for k in ("condition", "background", "layout", "seed")}
         return {k: d[k] for k in ("angle_deg", "distance_m", "background", "layout", "seed")}
 
 
@@ -62,7 +68,7 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
         raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
     if frames < 1:
         raise ValueError(f"--frames must be at least 1, got {frames}")
-    bgs = tuple(backgrounds or (PAPER_BACKGROUNDS if protocol == "paper" else BACKGROUNDS))
+    bgs = tuple(backgrounds or (PAPER_BACKGROUNDS if protocol in ("paper", "wild") else BACKGROUNDS))
     unknown = [b for b in bgs if b not in BACKGROUNDS]
     if unknown:
         raise ValueError(f"unknown background {unknown[0]!r}; choose from {BACKGROUNDS}")
@@ -79,6 +85,14 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
             layout = f"single-{POSITIONS[j % 5]}" if single else "all13"
             cid = CATEGORY_IDS[(j * 7) % 13] if single else 0  # stride 7 is coprime to 13 and to 5 positions
             specs.append(FrameSpec(i, frame_seed(seed, i), protocol, angle, dist, bg, layout, cid))
+    elif protocol == "wild":
+        from hazviz.data.synth.wild import CONDITIONS
+
+        for i in range(frames):
+            sweep = i // len(CONDITIONS)
+            layout = "all13" if sweep % 2 else f"single-{POSITIONS[(sweep // 2) % 5]}"
+            specs.append(FrameSpec(i, frame_seed(seed, i), protocol, 0, 0.0, bgs[sweep % len(bgs)], layout, 0,
+                                   CONDITIONS[i % len(CONDITIONS)]))
     else:
         for i in range(frames):
             rng = np.random.default_rng(frame_seed(seed, i))

@@ -232,7 +232,7 @@ def render(scene: Scene, rng: np.random.Generator, *, ss: int = 2, with_labels: 
         labels[~on_board] = 0
 
     if photometric:
-        colour = _camera_response(colour, z, normals, rx, ry, scene, rng, behind_board=~on_board & np.isfinite(z))
+        colour = camera_response(colour, z, normals, rx, ry, scene, rng, behind_board=~on_board & np.isfinite(z))
     rgb = np.clip(colour * 255 + 0.5, 0, 255).astype(np.uint8)
     return Rendered(rgb, z, z_board, z_bg, alpha, plane_id, cos_inc, labels)
 
@@ -258,7 +258,7 @@ def _board_shadow(X: tuple[np.ndarray, np.ndarray, np.ndarray], light: np.ndarra
     return inside.astype(np.float32)
 
 
-def _camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+def camera_response(srgb: np.ndarray, z: np.ndarray, normals: np.ndarray, rx: np.ndarray, ry: np.ndarray,
                      scene: Scene, rng: np.random.Generator, behind_board: np.ndarray | None = None) -> np.ndarray:
     """Lighting and the camera: point-light Lambert shading with ambient and the board's soft shadow
     on floor and wall, uneven room light, exposure and white balance jitter, vignetting, lens blur and

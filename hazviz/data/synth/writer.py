@@ -21,7 +21,8 @@ from hazviz.data.dataset import CATEGORIES, write_intrinsics
 from hazviz.data.synth.depth import DepthModel, sensor_depth
 from hazviz.data.synth.protocols import FrameSpec, build_scene, ground_truth
 from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import d435
+from hazviz.data.synth.scene import Scene, d435
+from hazviz.data.synth.wild import WildScene, build_wild_scene, render_wild
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -57,11 +58,39 @@ def render_frame(spec: FrameSpec, floor_wall_share: float | None = None):
     """Render one frame from its spec: returns (rgb uint8 (H, W, 3), depth uint16 (H, W), annotations,
     jpeg quality, scene, rendered)."""
     rng = np.random.default_rng(spec.seed)
-    scene = build_scene(spec, rng, floor_wall_share)
-    rendered = render(scene, rng)
+    if spec.protocol == "wild":
+        scene = build_wild_scene(spec.condition, spec.layout, spec.background, rng)
+        rendered, anns = render_wild(scene, rng)
+    else:
+        scene = build_scene(spec, rng, floor_wall_share)
+        rendered = render(scene, rng)
+        anns = ground_truth(scene)
     depth = sensor_depth(rendered, float(scene.camera.K[0, 0]), rng)
     quality = int(rng.integers(88, 96))  # mild compression, as a USB colour stream
-    return rendered.rgb, depth, ground_truth(scene), quality, scene, rendered
+    return rendered.rgb, depth, anns, quality, scene, rendered
+
+
+def image_record(spec: FrameSpec, scene: Scene | WildScene) -> dict:
+    """The COCO image record of a frame: its file, size and metadata.
+
+    A wild frame also carries its camera pose (``pose``), the true gravity direction in the camera
+    frame (``gravity``, as an IMU reports it) and, when its camera is not the dataset's, its own
+    ``intrinsic_matrix`` (column-major, like camera_intrinsic.json).
+    """
+    stem = f"{spec.index:06d}"
+    record = {"id": spec.index + 1, "file_name": f"color/{stem}.jpg", "width": scene.camera.width,
+              "height": scene.camera.height, **spec.meta()}
+    if isinstance(scene, WildScene):
+        main = scene.layers[0]
+        record.update({"floor": main.floor is not None, "wall": main.wall is not None, "pose": scene.meta["pose"],
+                       "gravity": [round(float(g), 6) for g in scene.gravity]})
+        if scene.meta.get("layout") != spec.layout:
+            record["layout"] = scene.meta["layout"]
+        if not np.array_equal(scene.camera.K, d435().K):
+            record["intrinsic_matrix"] = [float(v) for v in scene.camera.K.T.reshape(-1)]
+    else:
+        record.update({"floor": scene.floor is not None, "wall": scene.wall is not None})
+    return record
 
 
 def write_frame(job: FrameJob) -> tuple[dict, list[dict]]:
@@ -72,10 +101,7 @@ def write_frame(job: FrameJob) -> tuple[dict, list[dict]]:
     root = Path(job.root)
     (root / "color" / f"{stem}.jpg").write_bytes(encode_jpeg(rgb, quality))
     (root / "depth" / f"{stem}.png").write_bytes(encode_depth_png(depth))
-    image = {"id": spec.index + 1, "file_name": f"color/{stem}.jpg", "width": scene.camera.width,
-             "height": scene.camera.height, **spec.meta(),
-             "floor": scene.floor is not None, "wall": scene.wall is not None}
-    return image, anns
+    return image_record(spec, scene), anns
 
 
 def _init_worker() -> None:
