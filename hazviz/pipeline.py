@@ -23,6 +23,8 @@ from hazviz.geometry.tiles import TileSet, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
 from hazviz.params import Params
 
+SKIP_WORDS = {"magnified": "over-magnified", "blank": "blank", "budget": "over budget"}
+
 # The detector runs at this score floor (or lower, when the confidence is set lower) and the
 # confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
 # then re-runs only the merge, never the CNN.
@@ -82,7 +84,13 @@ class FrameResult:
             parts[0] += f" ({len(rejected)} rejected: {', '.join(sorted(set(rejected)))})"
         if self.planes.reason:
             parts.append(f"no plane: {self.planes.reason}")
-        parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
+        skipped = self.tiles.skipped_by_reason()
+        if skipped:
+            parts.append(f"{len(self.tiles)} of {self.tiles.requested} tiles (skipped "
+                         + ", ".join(f"{n} {SKIP_WORDS[r]}" for r, n in skipped.items()) + ")")
+        else:
+            parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
+        parts.append(f"up from {self.planes.up_source}")
         if self.detections is not None:
             parts.append(f"{len(self.detections)} detections")
         if self.baseline is not None:

@@ -17,7 +17,7 @@ from hazviz.params import Params, TileParams
 
 SIZE = (640, 360)
 K = scenes.intrinsics(*SIZE, f=460.0)
-ALL = dict(max_tiles=1000, min_valid_fraction=0.0)
+ALL = dict(max_tiles=1000, min_valid_fraction=0.0, max_magnification=0.0)  # every tile of the cover
 
 
 def views_of(specs, params=Params()):
@@ -107,14 +107,15 @@ def test_valid_fraction_is_the_share_of_the_tile_the_camera_sees(slanted):
     assert 0 < len(strict) < len(tiles) and all(t.valid_fraction >= 0.6 for t in strict.tiles)
 
 
-def test_the_cap_keeps_the_small_plane_and_says_so():
+def test_the_plain_cap_keeps_the_small_plane_and_says_so():
+    # without the image (and the magnification skip off) the cap is the plain sliding window's
     rgb, views = views_of(scenes.board_wall_floor(45, 1.5, 0.5, camera_height=0.5))
     assert len(views) == 2
     full = make_tiles(views, SIZE, TileParams(tile_size=128, **ALL))
     per_view = np.bincount([t.view for t in full.tiles])
     small = int(np.argmin(per_view))
     cap = per_view[small] + 1  # the small plane is served first, whole
-    capped = make_tiles(views, SIZE, TileParams(tile_size=128, max_tiles=cap, min_valid_fraction=0.0))
+    capped = make_tiles(views, SIZE, TileParams(tile_size=128, max_tiles=cap, min_valid_fraction=0.0, max_magnification=0.0))
     assert capped.capped and capped.requested == len(full) > cap == len(capped)
     assert np.bincount([t.view for t in capped.tiles])[small] == per_view[small]
     assert [t.id for t in capped.tiles] == list(range(cap))

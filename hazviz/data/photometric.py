@@ -88,11 +88,11 @@ def defocus_blur(rgb: np.ndarray, radius_px: float) -> np.ndarray:
 
 def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
     """A JPEG round trip at ``quality`` (1..100): blocking and ringing of a compressed stream."""
-    u8 = np.clip(rgb * 255 + 0.5, 0, 255).astype(np.uint8)
-    ok, enc = cv2.imencode(".jpg", u8, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    bgr = cv2.cvtColor(np.clip(rgb * 255 + 0.5, 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    ok, enc = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError(f"JPEG encoding failed at quality {quality}")
-    return cv2.imdecode(enc, cv2.IMREAD_UNCHANGED).astype(np.float32) / 255
+    return cv2.cvtColor(cv2.imdecode(enc, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
 
 
 def glare(rgb: np.ndarray, centre_xy: tuple[float, float], radius_px: float, strength: float) -> np.ndarray:

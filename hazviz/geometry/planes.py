@@ -152,14 +152,11 @@ def find_planes(cloud: Cloud, params: PlaneParams, gravity: np.ndarray | None = 
         remaining = remaining[~(on_plane | _noise_residue(grid, inliers, remaining, dist, params.distance_threshold))]
         if seek_floor and _is_floor(normal, offset, len(inliers), params.min_inliers):
             up, up_source, floor, seek_floor = -np.asarray(normal, np.float64), "floor", len(planes), False
-            labels[inliers] = len(planes)
-            planes.append(_make_plane(cloud, grid, inliers, normal, rejected="ground"))
             # planes accepted before the floor was seen are judged again against the true up
-            for i, p in enumerate(planes[:-1]):
+            for i, p in enumerate(planes):
                 if p.rejected is None and _is_ground(p.normal, params.ground_threshold, up):
                     planes[i] = dataclasses.replace(p, rejected="ground")
                     n_accepted -= 1
-            continue
         if _is_ground(normal, params.ground_threshold, up):
             labels[inliers] = len(planes)
             planes.append(_make_plane(cloud, grid, inliers, normal, rejected="ground"))

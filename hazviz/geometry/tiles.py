@@ -186,7 +186,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     if (structure is None or params.min_structure <= 0) and params.max_magnification <= 0:
         # no budget: the paper's cover, cut by the plain cap
         return _build(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked)
-    return _budget(candidates, params, lambda vi: views[vi].H, unchecked,
+    return _budget(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked,
                    np.concatenate(magnification) if magnification else np.zeros(0),
                    np.concatenate(strongest) if strongest else None, np.concatenate(yield_) if yield_ else None)
 
@@ -254,10 +254,11 @@ def least_magnification(view: VirtualView, origins: np.ndarray, size: int) -> np
     return mag.reshape(len(origins), -1).min(axis=1)
 
 
-def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, unchecked: int,
+def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, view_centre, unchecked: int,
             magnification: np.ndarray, strongest: np.ndarray | None, expected_yield: np.ndarray | None) -> TileSet:
     """Skip over-magnified and blank tiles, then keep the ``max_tiles`` of the highest expected
-    yield (ties: the most-seen plane); the skipped ones are returned with their reasons."""
+    yield (ties: the most-seen plane; without a yield, the plain cap's order); the skipped ones
+    are returned with their reasons."""
     n = len(candidates)
     reason = np.full(n, "", object)
     value = np.zeros(n)
@@ -268,9 +269,14 @@ def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: Tile
         blank = (reason == "") & (strongest < params.min_structure)
         reason[blank], value[blank] = "blank", strongest[blank]
     alive = np.flatnonzero(reason == "")
-    score = expected_yield if expected_yield is not None else np.array([c[3] for c in candidates])
-    on_plane = np.array([c[3] for c in candidates]) if n else np.zeros(0)
-    order = alive[np.lexsort((-on_plane[alive], -score[alive]))]
+    if expected_yield is not None:
+        score = expected_yield
+        on_plane = np.array([c[3] for c in candidates]) if n else np.zeros(0)
+        order = alive[np.lexsort((-on_plane[alive], -score[alive]))]
+    else:  # no image: the plain cap's order, its rank as the value
+        order = alive[_plain_priority([candidates[i] for i in alive], params.tile_size, view_centre)]
+        score = np.zeros(n)
+        score[order] = np.arange(len(order))
     over_cap = order[params.max_tiles:]
     reason[over_cap], value[over_cap] = "budget", score[over_cap]
     kept = np.sort(order[:params.max_tiles])
@@ -314,32 +320,16 @@ def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
 
 def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, view_centre,
            unchecked: int = 0) -> TileSet:
-    """Apply the cap and make the Tile records.
-
-    The cap serves the views that ask for the fewest tiles first, whole: a board keeps all its
-    tiles next to a wall that asks for a hundred, and the wall gets what is left (signs hang on
-    boards, doors and boxes more often than a wall is covered in them). Within a view it keeps
-    the tiles that see the most of the plane, then the most-seen, then those nearest the plane's
-    centre. Kept tiles stay in cover order.
+    """Apply the plain cap (:func:`_plain_priority`) and make the Tile records; kept tiles stay
+    in cover order. The plain cap serves the views that ask for the fewest tiles first, whole, so
+    that a board keeps all its tiles next to a wall that asks for a hundred; it is what the paper's
+    sliding window and the raw-image grid use. :func:`_budget` replaces it when the image is known.
     """
     size = params.tile_size
     requested = len(candidates)
     capped = requested + unchecked > params.max_tiles
     if requested > params.max_tiles:
-        view_ids = np.array([c[0] for c in candidates])
-        seen = np.array([c[2] for c in candidates])
-        on_plane = np.array([c[3] for c in candidates])
-        origins = np.array([c[1] for c in candidates])
-        centres = np.array([view_centre(vi) for vi in view_ids]).reshape(-1, 2)
-        centre_dist = np.linalg.norm(origins + size / 2 - centres, axis=1)
-        within = np.lexsort((centre_dist, -seen, -on_plane, view_ids))  # by view, most on the plane, seen, central
-        rank = np.empty(requested, np.int64)
-        first_of_view = np.searchsorted(view_ids[within], view_ids[within])
-        rank[within] = np.arange(requested) - first_of_view
-        asked = np.unique(view_ids, return_counts=True)
-        view_asked = dict(zip(asked[0].tolist(), asked[1].tolist()))
-        per_view = np.array([view_asked[v] for v in view_ids.tolist()])
-        keep = np.sort(np.lexsort((rank, view_ids, per_view))[:params.max_tiles])
+        keep = np.sort(_plain_priority(candidates, size, view_centre)[:params.max_tiles])
         candidates = [candidates[i] for i in keep]
     footprints = _footprints(candidates, size, view_H)
     tiles = []
@@ -348,6 +338,29 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
                           footprint=footprints[tid], valid_fraction=frac, plane_fraction=on))
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
+
+
+def _plain_priority(candidates: list[tuple[int, np.ndarray, float, float]], size: int, view_centre) -> np.ndarray:
+    """Candidate indices in the plain cap's order: the views that ask for the fewest tiles first,
+    whole; within a view the tiles that see the most of the plane, then the most-seen, then those
+    nearest the plane's centre."""
+    n = len(candidates)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    view_ids = np.array([c[0] for c in candidates])
+    seen = np.array([c[2] for c in candidates])
+    on_plane = np.array([c[3] for c in candidates])
+    origins = np.array([c[1] for c in candidates])
+    centres = np.array([view_centre(vi) for vi in view_ids]).reshape(-1, 2)
+    centre_dist = np.linalg.norm(origins + size / 2 - centres, axis=1)
+    within = np.lexsort((centre_dist, -seen, -on_plane, view_ids))  # by view, most on the plane, seen, central
+    rank = np.empty(n, np.int64)
+    first_of_view = np.searchsorted(view_ids[within], view_ids[within])
+    rank[within] = np.arange(n) - first_of_view
+    asked = np.unique(view_ids, return_counts=True)
+    view_asked = dict(zip(asked[0].tolist(), asked[1].tolist()))
+    per_view = np.array([view_asked[v] for v in view_ids.tolist()])
+    return np.lexsort((rank, view_ids, per_view))
 
 
 def _footprints(candidates: list[tuple[int, np.ndarray, float, float]], size: int, view_H) -> np.ndarray:

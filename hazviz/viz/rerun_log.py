@@ -41,6 +41,8 @@ DETECTION_QUADS = f"{DETECTIONS}/quads"
 MISSED = f"{IMAGE}/missed"                    # ground truth no detection matched (FN)
 BASELINE = f"{IMAGE}/baseline"
 TILE_FOOTPRINTS = f"{IMAGE}/tile_footprints"
+TILE_SKIPPED = f"{IMAGE}/tile_skipped"        # footprints of the tiles the budget did not run, labelled why
+SKIPPED_COLORS = {"magnified": (200, 120, 255), "blank": (110, 110, 110), "budget": (255, 170, 60)}
 DEPTH_CAMERA = "/world/camera/depth"          # Pinhole at the depth's (reduced) resolution
 DEPTH = f"{DEPTH_CAMERA}/image"
 CLOUD = "/world/cloud"                        # points of no plane; plane points live under PLANES
@@ -380,6 +382,11 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
     rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
                                              colors=[_palette(t.view) for t in tiles],
                                              labels=[f"t{t.id}" for t in tiles], show_labels=False))
+    skipped = result.tiles.skipped
+    rec.log(TILE_SKIPPED, rr.LineStrips2D(
+        _closed(np.array([t.footprint for t in skipped], np.float32).reshape(-1, 4, 2)), radii=0.5,
+        colors=[SKIPPED_COLORS[t.reason] for t in skipped], show_labels=False,
+        labels=[f"skipped: {t.reason} ({t.value:.1f})" for t in skipped]))
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
