@@ -41,8 +41,34 @@ def test_augment_keeps_boxes_on_the_signs_and_never_flips():
             _, x0, y0, x1, y1 = boxes[0]
             xm = int((x0 + x1) / 2)
             inner = out[int(y0) + 2:int(y1) - 2]
-            # the bright half stays left of the box centre: no horizontal flip
-            assert inner[:, int(x0) + 1:xm - 1].mean() > inner[:, xm + 1:int(x1) - 1].mean() + 40
+            # the bright half stays left of the box centre: no horizontal flip (a dim, noisy,
+            # faded draw of the photometric degradations still keeps most of the contrast)
+            assert inner[:, int(x0) + 1:xm - 1].mean() > inner[:, xm + 1:int(x1) - 1].mean() + 25
+
+
+def test_weights_recovered_from_an_export_compute_what_the_file_does(tmp_path):
+    torch.manual_seed(1)
+    trained = T.build_model(decode=True)
+    with torch.no_grad():  # BatchNorm statistics that are not the identity, as after training
+        for m in trained.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+    trained.eval()
+    path = tmp_path / "m.onnx"
+    T.export_onnx(trained, path, {"names": "{}"})
+    copy = T.build_model(decode=False)
+    T.load_onnx_weights(copy, path)
+    copy.train()
+    T.freeze_batchnorm(copy)  # fine-tuning mode: the folded statistics stay
+    x = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        trained.decode = False
+        for a, b in zip(trained(x), copy(x)):
+            np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="folded"):
+        T.load_onnx_weights(T.build_model(decode=False, width=32), path)
 
 
 def test_export_matches_torch_and_loads_in_the_detector(tmp_path):

@@ -463,9 +463,38 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--photometric", type=float, default=1.0,
                         help="strength of the photometric degradations (0 = off, 1 = the default mix)")
     parser.add_argument("--workdir", type=Path, default=Path("data/train"), help="checkpoints and the history")
+    parser.add_argument("--evaluate", type=Path, nargs="+", default=None, metavar="MODEL",
+                        help="only validate these ONNX models on the clean and the photometrically degraded "
+                             "validation crops (seed 0, strength --photometric), and exit")
+
+
+def degraded_copy(val: CanonicalSet, strength: float, seed: int = 0) -> CanonicalSet:
+    """The validation crops through :func:`~hazviz.data.photometric.random_degradation` (a fixed
+    draw per seed), boxes unchanged: how a model holds up in bad light and blur."""
+    rng = np.random.default_rng(seed)
+    out = CanonicalSet.__new__(CanonicalSet)
+    out.root, out.split, out.paths, out.boxes, out._known = val.root, val.split, val.paths, val.boxes, val._known
+    out.images = [np.clip(random_degradation(img.astype(np.float32) / 255, rng, strength) * 255 + 0.5, 0, 255).astype(np.uint8)
+                  for img in val.images]
+    return out
+
+
+def evaluate_models(models: list[Path], data: Path, strength: float) -> int:
+    """Print each model's validation mAP50 on the clean and the degraded crops."""
+    val = CanonicalSet(data, "val")
+    if not len(val):
+        raise FileNotFoundError(f"{data}: no YOLO validation crops (images/val)")
+    degraded = degraded_copy(val, strength)
+    for model in models:
+        clean, _ = validate_onnx(model, val)
+        bad, per_class = validate_onnx(model, degraded)
+        print(f"{model}: val mAP50 {clean:.4f} clean, {bad:.4f} degraded (strength {strength}, {len(val)} crops)", flush=True)
+    return 0
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.evaluate:
+        return evaluate_models(args.evaluate, args.data, args.photometric)
     try:
         import torch
     except ImportError:

@@ -22,8 +22,8 @@ from hazviz.detect import Detections
 # thin oblique signs drawn near-square still overlap the GT by 0.3-0.5: R30 >> R50 shows it).
 METRICS = ("AP", "AP50", "AP75", "AR", "R50", "R30")
 PAPER_METRICS = ("AP50", "AP75", "AP", "AR")  # the column order of the paper's Table 2
-# Grouping keys in the paper's order; any other metadata key follows alphabetically.
-GROUP_ORDER = ("angle_deg", "distance_m", "background", "layout")
+# Grouping keys: the wild protocol's condition, then the paper's order; any other metadata key follows alphabetically.
+GROUP_ORDER = ("condition", "angle_deg", "distance_m", "background", "layout")
 # Per-image values that name one image rather than a condition: grouping by them means nothing.
 UNGROUPED_KEYS = frozenset({"seed", "id", "file_name", "width", "height"})
 MAX_DETS = 100

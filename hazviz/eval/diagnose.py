@@ -6,7 +6,8 @@ For each GT sign of a :class:`~hazviz.pipeline.FrameResult`, follow it through t
    is that plane's yaw from the board's (``angle_deg``)?
 2. **scale**: how wide is the sign (tip to tip) in that virtual view, against the detector's
    training range of 60-200 px?
-3. **tiles**: does one tile hold the whole sign?
+3. **tiles**: does one tile hold the whole sign? If none that ran does, ``skipped_as`` says why
+   the tile budget skipped one that would have (``magnified``, ``blank`` or ``budget``).
 4. **detector**: in such a tile, does the detector find it (IoU ≥ 0.5 in tile pixels, right class)?
 5. **merge**: after back-projection and the cross-tile merge, does a detection of its class
    overlap the GT box by IoU ≥ 0.5 (≥ 0.3)?
@@ -49,7 +50,8 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
         cls = int(frame.gt_classes[k])
         poly = frame.gt_polygons[k] if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]) else None
         outline = poly if poly is not None else np.array([gt_box[:2], [gt_box[2], gt_box[1]], gt_box[2:], [gt_box[0], gt_box[3]]])
-        rec: dict[str, Any] = {"image_id": frame.image_id, "angle_deg": angle, "category_id": cls,
+        rec: dict[str, Any] = {"image_id": frame.image_id, "angle_deg": angle, "condition": frame.meta.get("condition"),
+                               "category_id": cls, "skipped_as": None,
                                "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
                                "virtual_width_px": None, "whole_tiles": 0, "tile_iou": 0.0}
         label = sign_plane(result, outline)
@@ -74,6 +76,8 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
                         dets = result.tile_detections[t] if result.tile_detections is not None else None
                         if dets is not None and len(dets):
                             rec["tile_iou"] = max(rec["tile_iou"], _best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
+                if rec["whole_tiles"] == 0:
+                    rec["skipped_as"] = _skipped_whole_tile(result.tiles.skipped, j, view.H, outline, result.tiles.size)
                 break
         dets = result.detections
         rec["iou"] = _best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
@@ -85,6 +89,20 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
         rec["iou_any_class"] = round(rec["iou_any_class"], 3)
         records.append(rec)
     return records
+
+
+def _skipped_whole_tile(skipped: Sequence[Any], view_index: int, H: np.ndarray, outline: np.ndarray,
+                        size: tuple[int, int]) -> str | None:
+    """The reason the budget skipped a tile of view ``view_index`` that holds the whole sign, if it did."""
+    v_poly = apply_homography(H, outline)
+    if not np.isfinite(v_poly).all():
+        return None
+    for t in skipped:
+        if t.view == view_index:
+            p = v_poly - t.origin
+            if p.min() >= 0 and (p[:, 0] <= size[0]).all() and (p[:, 1] <= size[1]).all():
+                return t.reason
+    return None
 
 
 def sign_plane(result: Any, outline: np.ndarray) -> int | None:
@@ -124,9 +142,11 @@ def cause_of(rec: dict[str, Any]) -> str:
     return "merge"
 
 
-def summarize(records: Sequence[dict[str, Any]], key: str = "angle_deg") -> list[dict[str, Any]]:
-    """Per value of ``key``: sign count, share on a found plane, median |yaw error| and virtual
+def summarize(records: Sequence[dict[str, Any]], key: str | None = None) -> list[dict[str, Any]]:
+    """Per value of ``key`` (default: ``condition`` when the records have one, else ``angle_deg``): sign count, share on a found plane, median |yaw error| and virtual
     width, share in a whole tile, detector hits in tiles, recall at IoU 0.5 / 0.3, and causes."""
+    if key is None:
+        key = "condition" if any(r.get("condition") is not None for r in records) else "angle_deg"
     groups: dict[Any, list[dict[str, Any]]] = {}
     for r in records:
         groups.setdefault(r.get(key), []).append(r)
@@ -148,6 +168,9 @@ def summarize(records: Sequence[dict[str, Any]], key: str = "angle_deg") -> list
             "R30": round(sum(r["iou"] >= 0.3 for r in rs) / n, 3),
             "wrong class": round(sum(r["iou"] < 0.5 <= r["iou_any_class"] for r in rs) / n, 3),
         }
+        skipped = [r.get("skipped_as") for r in rs if r["cause"] == "no whole tile" and r.get("skipped_as")]
+        row["whole tile skipped"] = ", ".join(f"{n_} {k}" for k, n_ in sorted(
+            {k: skipped.count(k) for k in set(skipped)}.items())) or "-"
         for c in CAUSES[:-1]:
             row[f"lost: {c}"] = sum(r["cause"] == c for r in rs)
         rows.append(row)
