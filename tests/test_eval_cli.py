@@ -15,7 +15,7 @@ from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS
-from hazviz.eval.runner import MODES, parse_frames, parse_modes
+from hazviz.eval.runner import MODES, parse_modes
 from hazviz.params import ParamError, Params
 
 W, H, F = 320, 240, 300.0
@@ -90,7 +90,7 @@ def make_red_dataset(root: Path) -> Path:
 
 
 def check_schema(report: dict, modes: list[str]) -> None:
-    """The JSON schema of issue 7 (plus R50/R30 beside the four metrics)."""
+    """The report's JSON schema: the paper's four metrics plus R50/R30."""
     assert set(report) == {"dataset", "frames", "model", "params", "modes"}
     assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
     assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()
@@ -154,9 +154,6 @@ def test_grid_and_argument_parsing():
     assert parse_modes("all") == list(MODES) and parse_modes("rectified,baseline") == ["baseline", "rectified"]
     with pytest.raises(ParamError):
         parse_modes("warped")
-    assert parse_frames("2:5", 10) == [2, 3, 4] and parse_frames(None, 3) == [0, 1, 2] and parse_frames("-2:", 5) == [3, 4]
-    with pytest.raises(ParamError):
-        parse_frames("7:9", 5)
     assert results_path("out/paper.json", "rectified") == Path("out/paper.rectified.results.json")
 
 
@@ -238,6 +235,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     r1, r2 = (json.loads(outs[w].read_text()) for w in (1, 2))
     assert r1["model"] == str(model)
     assert {k: v["by"] for k, v in r1["modes"].items()} == {k: v["by"] for k, v in r2["modes"].items()}
+    assert [e.application_id for e in RrdReader(str(tmp_path / "eval.rrd")).recordings()] == ["hazviz"]
     paths = RrdReader(str(tmp_path / "eval.rrd")).store().schema().entity_paths()
     assert {"/eval/image", "/eval/image/gt", "/eval/image/rectified", "/eval/plot", "/eval/report"} <= set(paths)
     assert (tmp_path / "eval.png").is_file()
@@ -254,8 +252,9 @@ def test_a_bad_model_stops_the_workers_with_one_line(red_dataset, tmp_path, caps
 def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
     from hazviz.eval.diagnose import summarize
 
-    _, results = evaluate_dataset(red_dataset, Params(), ["rectified"], progress=False, detector=RedBoxDetector(),
-                                  diagnose=True)
+    # the structure skip off: every sign keeps its whole tile, so the detector stage is reached
+    _, results = evaluate_dataset(red_dataset, Params().replace(tiles__min_structure=0.0), ["rectified"],
+                                  progress=False, detector=RedBoxDetector(), diagnose=True)
     records = results["diagnosis"]
     assert len(records) == 9  # every GT sign of the six frames
     for r in records:
@@ -267,3 +266,19 @@ def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
     assert len(lost) == 2 and all(r["cause"] in ("detector", "scale") and r["tile_iou"] == 0 for r in lost)
     rows = {row["angle_deg"]: row for row in summarize(records)}
     assert rows[0]["R50"] == 1.0 and rows[60]["signs"] == 3 and rows[60]["R50"] == pytest.approx(1 / 3, abs=1e-3)
+    # with the default budget the painted-over signs' tiles hold no structure: skipped as blank, and said so
+    _, results = evaluate_dataset(red_dataset, Params(), ["rectified"], progress=False, detector=RedBoxDetector(),
+                                  diagnose=True)
+    lost = [r for r in results["diagnosis"] if r["image_id"] == 6]
+    assert len(lost) == 2 and all(r["whole_tiles"] == 0 and r["skipped_as"] == "blank" for r in lost)
+    assert all(r["cause"] == "found" for r in results["diagnosis"] if r["image_id"] != 6)
+    assert {row["angle_deg"]: row for row in summarize(results["diagnosis"])}[60]["whole tile skipped"] == "2 blank"
+
+
+def test_negative_frame_slices_reach_the_frames_option(tmp_path):
+    """``--frames -1:`` is a slice, not an unknown option."""
+    from hazviz.cli import build_parser, join_slice_values
+
+    argv = join_slice_values(["eval", "--frames", "-1:", "--mode", "baseline"])
+    assert argv == ["eval", "--frames=-1:", "--mode", "baseline"]
+    assert build_parser(only="eval").parse_args(argv).frames == "-1:"

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import scenes
-from hazviz.params import Params
-from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.params import STAGES, Params
+from hazviz.pipeline import RECTIFY_STAGES, STAGE_DEPENDENCIES, Pipeline
 
 SIZE = (640, 360)
 K = scenes.intrinsics(*SIZE, f=460.0)
@@ -38,9 +38,9 @@ def test_changing_only_the_overlap_does_not_rerun_ransac(board_frame):
     pipe = Pipeline(Params())
     first = pipe.run(frame)
     second = pipe.run(frame, Params().replace(tiles__overlap=0.25))
-    assert pipe.stage_runs["cloud"] == pipe.stage_runs["planes"] == pipe.stage_runs["views"] == 1
-    assert pipe.stage_runs["tiles"] == pipe.stage_runs["warps"] == 2
-    assert {"cloud", "planes", "views"} <= second.cached and "tiles" not in second.cached
+    assert pipe.stage_runs["cloud"] == pipe.stage_runs["planes"] == pipe.stage_runs["view"] == 1
+    assert pipe.stage_runs["tiles"] == pipe.stage_runs["warp"] == 2
+    assert {"cloud", "planes", "view"} <= second.cached and "tiles" not in second.cached
     assert second.planes is first.planes and second.tiles is not first.tiles
     pipe.run(frame, Params().replace(planes__distance_threshold=0.03))
     assert pipe.stage_runs["planes"] == 2 and pipe.stage_runs["cloud"] == 1
@@ -63,11 +63,45 @@ def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
     pipe = Pipeline(Params().update({"detector.confidence": 0.1}), detector=load_detector)
     loose = pipe.run(frame)
     again = pipe.run(frame, strict)
-    assert {"detect", "baseline"} <= again.cached and "merge" not in again.cached
-    assert pipe.stage_runs["detect"] == 1 and pipe.stage_runs["baseline"] == 1
+    assert {"detector", "baseline"} <= again.cached and "merge" not in again.cached
+    assert pipe.stage_runs["detector"] == 1 and pipe.stage_runs["baseline"] == 1
     fresh = Pipeline(strict, detector=load_detector).run(frame)
     for got, want in ((again.detections, fresh.detections), (again.baseline, fresh.baseline)):
         np.testing.assert_allclose(got.boxes, want.boxes)
         np.testing.assert_array_equal(got.classes, want.classes)
     assert len(loose.detections) >= len(again.detections)
     assert all(len(d) == 0 or d.scores.min() >= 0.4 for d in again.tile_detections)
+
+
+def test_stage_names_are_the_params_vocabulary():
+    assert tuple(STAGE_DEPENDENCIES) == tuple(s.name for s in STAGES)
+    assert RECTIFY_STAGES == ("cloud", "planes", "view", "tiles", "warp")
+
+
+def test_outputs_select_the_detection_stages_and_baseline_tiled_is_the_raw_image_tiling():
+    from hazviz.data.dataset import Dataset
+    from hazviz.detect.merge import back_project_and_merge
+    from hazviz.detect.onnx import load_detector
+    from hazviz.geometry.tiles import grid_tiles, warp_tiles
+
+    frame = Dataset()[0]
+    detector = load_detector()
+    params = Params().update({"detector.baseline": False})
+    pipe = Pipeline(params, detector=detector)
+    only = pipe.run(frame, outputs=("baseline_tiled",))
+    assert only.detections is None and only.baseline is None and only.tile_detections is None
+    assert "baseline_tiled" in only.timings_ms and "detector" not in only.timings_ms and "merge" not in only.timings_ms
+    tiles = grid_tiles(frame.size, params.tiles)
+    raw = detector.detect(list(warp_tiles(frame.rgb, tiles)), params.detector.confidence, params.detector.nms_iou)
+    want = back_project_and_merge(raw, tiles, (), frame.size, params.merge)
+    assert len(want) > 0
+    np.testing.assert_allclose(only.baseline_tiled.boxes, want.boxes)
+    np.testing.assert_array_equal(only.baseline_tiled.classes, want.classes)
+    assert "baseline (tiled)" in only.summary()
+    default = pipe.run(frame)  # detector.baseline off: the rectified detections only
+    assert default.detections is not None and default.baseline is None and default.baseline_tiled is None
+    every = pipe.run(frame, outputs=("merge", "baseline", "baseline_tiled"))
+    assert {"detector", "merge", "baseline_tiled"} <= every.cached and "baseline" not in every.cached
+    assert every.baseline is not None and pipe.stage_runs["baseline_tiled"] == 1
+    with pytest.raises(ValueError, match="unknown pipeline outputs"):
+        pipe.run(frame, outputs=("detections",))

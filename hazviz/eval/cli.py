@@ -18,8 +18,8 @@ from typing import Any, Sequence
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
 from hazviz.eval import report as rep
-from hazviz.eval.runner import (MODES, default_workers, evaluate_frames, mode_key, mode_report, parse_frames,
-                                parse_modes, results_of)
+from hazviz.data.frames import default_workers, select_frames
+from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
 
 
@@ -31,7 +31,8 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
                         help="ONNX detector (default: detector.model, i.e. the shipped model)")
     parser.add_argument("--workers", type=int, default=0, metavar="N",
                         help="frames evaluated in parallel processes (default: one per core)")
-    parser.add_argument("--frames", metavar="A:B", help="evaluate only frames A..B-1 (a Python slice)")
+    parser.add_argument("--frames", metavar="A:B",
+                        help="evaluate only these frames: A:B, A:B:STEP or N (Python slice rules; -3: is the last three)")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
@@ -48,13 +49,6 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                              "prints a table per angle, and with --json writes OUT.diagnosis.json")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
-
-
-def _params(args: argparse.Namespace) -> Params:
-    params = from_cli(args)
-    if args.model is not None:
-        params = params.update({"detector.model": args.model})
-    return params
 
 
 def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
@@ -111,10 +105,10 @@ def _write(path: str | Path, text: str) -> Path:
 
 
 def main_eval(args: argparse.Namespace) -> int:
-    params = _params(args)
+    params = from_cli(args)
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
-    frames = parse_frames(args.frames, len(ds))
+    frames = select_frames(args.frames, len(ds))
     logger = _EvalLogger(args.log, ds) if args.log else None
     diagnose = args.diagnose and "rectified" in modes
     report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
@@ -157,12 +151,13 @@ class _EvalLogger:
         import rerun as rr
 
         from hazviz.viz import rerun_log
+        from hazviz.viz.recording import open_recording
 
-        self.rr, self.dataset, self.path = rr, dataset, Path(path)
-        self.timeline = rerun_log.TIMELINE
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rec = rr.RecordingStream("hazviz_eval")
-        self.rec.save(str(self.path))
+        self.rr, self.dataset = rr, dataset
+        self.timeline = rerun_log.FRAME_TIMELINE
+        # eval's entities are its own (no FrameResult per mode), so the viewer lays them out itself
+        self.recording = open_recording("eval", save=path, with_blueprint=False)
+        self.rec, self.path = self.recording.rec, self.recording.path
         rerun_log.log_static(self.rec, dataset.categories)  # class names and colours for the boxes
 
     def frame(self, outcomes: list) -> None:
@@ -188,7 +183,7 @@ class _EvalLogger:
         self.rec.log("eval/plot", rr.Image(img), static=True)
         self.rec.log("eval/report", rr.TextDocument(rep.markdown_report(report), media_type=rr.MediaType.MARKDOWN),
                      static=True)
-        self.rec.disconnect()  # flushes and closes the file
+        self.recording.close()  # flushes and closes the file
         return self.path
 
 
@@ -268,11 +263,11 @@ def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequen
 
 
 def main_sweep(args: argparse.Namespace) -> int:
-    base = _params(args)
+    base = from_cli(args)
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
     ds, _ = _open(args.dataset)
-    frames = parse_frames(args.frames, len(ds))
+    frames = select_frames(args.frames, len(ds))
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
     runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
     rows = rep.sweep_rows(runs, keys)

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from hazviz.detect.merge import inside_polygon
-from hazviz.detect.onnx import box_iou
+from hazviz.detect.boxes import best_iou, box_iou
 from hazviz.geometry.homography import apply_homography
 
 TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
@@ -31,13 +31,6 @@ CAUSES = ("no plane", "scale", "no whole tile", "detector", "merge", "found")
 
 def _box_of(points: np.ndarray) -> np.ndarray:
     return np.concatenate([points.min(0), points.max(0)])
-
-
-def _best_iou(box: np.ndarray, boxes: np.ndarray, classes: np.ndarray, cls: int) -> float:
-    same = np.asarray(classes) == cls
-    if not same.any():
-        return 0.0
-    return float(box_iou(box[None].astype(np.float64), np.asarray(boxes, np.float64)[same]).max())
 
 
 def diagnose_result(result: Any) -> list[dict[str, Any]]:
@@ -75,12 +68,12 @@ def diagnose_result(result: Any) -> list[dict[str, Any]]:
                         rec["whole_tiles"] += 1
                         dets = result.tile_detections[t] if result.tile_detections is not None else None
                         if dets is not None and len(dets):
-                            rec["tile_iou"] = max(rec["tile_iou"], _best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
+                            rec["tile_iou"] = max(rec["tile_iou"], best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
                 if rec["whole_tiles"] == 0:
                     rec["skipped_as"] = _skipped_whole_tile(result.tiles.skipped, j, view.H, outline, result.tiles.size)
                 break
         dets = result.detections
-        rec["iou"] = _best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
+        rec["iou"] = best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
         rec["iou_any_class"] = (float(box_iou(gt_box[None], np.asarray(dets.boxes, np.float64)).max())
                                 if dets is not None and len(dets) else 0.0)
         rec["cause"] = cause_of(rec)
@@ -168,7 +161,7 @@ def summarize(records: Sequence[dict[str, Any]], key: str | None = None) -> list
             "R30": round(sum(r["iou"] >= 0.3 for r in rs) / n, 3),
             "wrong class": round(sum(r["iou"] < 0.5 <= r["iou_any_class"] for r in rs) / n, 3),
         }
-        skipped = [r.get("skipped_as") for r in rs if r["cause"] == "no whole tile" and r.get("skipped_as")]
+        skipped = [r.get("skipped_as") for r in rs if r["cause"] != "found" and r.get("skipped_as")]
         row["whole tile skipped"] = ", ".join(f"{n_} {k}" for k, n_ in sorted(
             {k: skipped.count(k) for k in set(skipped)}.items())) or "-"
         for c in CAUSES[:-1]:
