@@ -225,7 +225,8 @@ class Pipeline:
         planes = stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
         views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
-        tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles, frame.rgb))
+        tiles = stage("tiles", lambda: make_tiles(
+            views, frame.size, params.tiles, frame.rgb, [(p.support, p.support_stride) for p in planes.planes]))
         tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
                              tile_images=tile_images, timings_ms=timings)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -135,7 +136,7 @@ def axis_starts(lo: float, hi: float, params: TileParams) -> np.ndarray:
 
 
 def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], params: TileParams,
-               rgb: np.ndarray | None = None) -> TileSet:
+               rgb: np.ndarray | None = None, surfaces: Sequence[tuple[np.ndarray | None, int]] = ()) -> TileSet:
     """Cover each view's clipped box with tiles, drop the ones the camera hardly sees, apply the budget.
 
     Args:
@@ -146,6 +147,8 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
         rgb: (H, W, 3) uint8 original image, for the structure test and the yield order. Without
             it (and with both skips off) the cap keeps the most-seen tiles of the views that ask for
             the fewest, as the plain sliding window does.
+        surfaces: ``(support, stride)`` of every plane found, accepted or not (see
+            :attr:`~hazviz.geometry.planes.Plane.support`): structure on another plane is not a view's yield.
     """
     size = params.tile_size
     candidates: list[tuple[int, np.ndarray, float, float]] = []
@@ -153,6 +156,9 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     strongest: list[np.ndarray] = []
     yield_: list[np.ndarray] = []
     structure = structure_map(rgb) if rgb is not None and (params.min_structure > 0 or params.max_magnification > 0) else None
+    if structure is not None and len(surfaces) > 1:
+        # where two planes meet (a wall and the floor, a board's rim) the image has an edge that is no sign
+        structure[_between_planes(surfaces, structure.shape)] = 0
     unchecked = 0  # tiles of absurdly large covers that were never looked at (they count as requested)
     for vi, view in enumerate(views):
         x0, y0, x1, y1 = view.box
@@ -176,8 +182,11 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
         if structure is not None:
             # Structure beyond the plane's own texture (its median), in the part of the view that
             # this tile holds whole: the cell nearer its centre than any other tile's. Samples off
-            # the plane's support count too: depth holes fall on dark ink, and a sign is there.
-            energy = _sample(structure, u, v, seen)
+            # the plane's support count too, since depth holes fall on dark ink where a sign is,
+            # unless they lie on another plane (``surfaces``): a board's signs are that board's
+            # tiles' yield, not the wall's behind it, and the floor's edge is no one's.
+            counted = plane_seen | (seen & ~_on_supports(surfaces, u, v))
+            energy = _sample(structure, u, v, counted)
             excess = np.clip(energy - np.median(energy[plane_seen]) if plane_seen.any() else energy, 0, None)
             excess *= _own_cells(xs, ys, size)
             strongest.append(excess[keep].max(axis=1, initial=0.0))
@@ -189,6 +198,40 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     return _budget(candidates, params, lambda vi: views[vi].H, lambda vi: centres[vi], unchecked,
                    np.concatenate(magnification) if magnification else np.zeros(0),
                    np.concatenate(strongest) if strongest else None, np.concatenate(yield_) if yield_ else None)
+
+
+def _on_supports(surfaces: Sequence[tuple[np.ndarray | None, int]], u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(T, S) bool: original pixels (u, v) on any of the ``(support, stride)`` masks."""
+    out = np.zeros(u.shape, bool)
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0)
+    for support, s in surfaces:
+        if support is None:
+            continue
+        rows, cols = np.nan_to_num(v[ok]).astype(np.int64) // s, np.nan_to_num(u[ok]).astype(np.int64) // s
+        inside = (rows < support.shape[0]) & (cols < support.shape[1])
+        hit = np.zeros(len(rows), bool)
+        hit[inside] = support[rows[inside], cols[inside]]
+        out[ok] |= hit
+    return out
+
+
+def _between_planes(surfaces: Sequence[tuple[np.ndarray | None, int]], shape: tuple[int, int],
+                    reach_px: float = 24.0) -> np.ndarray:
+    """(h, w) bool at the structure map's size: within ``reach_px`` original pixels of two different
+    planes' supports (a seam between planes, gaps of unmeasured depth between them included)."""
+    masks = [(m, s) for m, s in surfaces if m is not None and m.any()]
+    out = np.zeros(shape, bool)
+    if len(masks) < 2:
+        return out
+    count = np.zeros(shape, np.int32)
+    for m, s in masks:
+        # the support at the structure map's scale, then grown by the reach
+        up = cv2.resize(m.astype(np.uint8), None, fx=s / STRUCTURE_SCALE, fy=s / STRUCTURE_SCALE,
+                        interpolation=cv2.INTER_NEAREST)[:shape[0], :shape[1]]
+        k = 2 * int(np.ceil(reach_px / STRUCTURE_SCALE)) + 1
+        grown = cv2.dilate(up, np.ones((k, k), np.uint8))
+        count[:grown.shape[0], :grown.shape[1]] += grown
+    return count >= 2
 
 
 def _own_cells(xs: np.ndarray, ys: np.ndarray, size: int) -> np.ndarray:
