@@ -6,12 +6,15 @@ skips tiles that cannot:
 * ``magnified``: even the least magnified point of the tile was stretched by the warp more than
   ``max_magnification`` times along some axis, so a sign there had only a handful of camera
   pixels across (the detector learnt resolution loss up to about 6x);
-* ``blank``: no sample of the tile sees any image structure (gradient energy of the original
-  image below ``min_structure`` everywhere in it): bare wall, floor or sky, microseconds to find.
+* ``blank``: nowhere in the part of the view that the tile holds whole (its cell: nearer its
+  centre than any other tile's) does the image's gradient energy rise ``min_structure`` above its
+  plane's own texture: bare wall, floor or sky. It costs microseconds: 144 samples per tile of a
+  quarter-size gradient map. Edges where two planes meet, and structure that lies on another
+  plane, are nobody's yield.
 
-The cap then keeps the tiles of the highest expected yield (mean structure over the tile's seen
-plane), so a sign on a big wall is never traded for bare wall. Every skipped tile is kept in
-:attr:`TileSet.skipped` with its reason.
+The cap then keeps the tiles of the highest expected yield (the mean of that excess structure over
+the tile's cell), so a sign on a big wall is never traded for bare wall. Every skipped tile is
+kept in :attr:`TileSet.skipped` with its reason.
 """
 
 from __future__ import annotations
