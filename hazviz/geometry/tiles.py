@@ -159,6 +159,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     strongest: list[np.ndarray] = []
     yield_: list[np.ndarray] = []
     structure = structure_map(rgb) if rgb is not None and (params.min_structure > 0 or params.max_magnification > 0) else None
+    claimed = _support_union(surfaces)
     if structure is not None and len(surfaces) > 1:
         # where two planes meet (a wall and the floor, a board's rim) the image has an edge that is no sign
         structure[_between_planes(surfaces, structure.shape)] = 0
@@ -188,7 +189,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
             # the plane's support count too, since depth holes fall on dark ink where a sign is,
             # unless they lie on another plane (``surfaces``): a board's signs are that board's
             # tiles' yield, not the wall's behind it, and the floor's edge is no one's.
-            counted = plane_seen | (seen & ~_on_supports(surfaces, u, v))
+            counted = plane_seen | (seen & ~_on_support(claimed, u, v))
             energy = _sample(structure, u, v, counted)
             excess = np.clip(energy - np.median(energy[plane_seen]) if plane_seen.any() else energy, 0, None)
             excess *= _own_cells(xs, ys, size)
@@ -203,18 +204,29 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
                    np.concatenate(strongest) if strongest else None, np.concatenate(yield_) if yield_ else None)
 
 
-def _on_supports(surfaces: Sequence[tuple[np.ndarray | None, int]], u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(T, S) bool: original pixels (u, v) on any of the ``(support, stride)`` masks."""
+def _support_union(surfaces: Sequence[tuple[np.ndarray | None, int]]) -> tuple[np.ndarray, int] | None:
+    """The union of the planes' supports, at the first one's stride (a frame's planes share the
+    cloud's stride), or None without any."""
+    masks = [(m, st) for m, st in surfaces if m is not None]
+    if not masks:
+        return None
+    union, stride = masks[0][0].copy(), masks[0][1]
+    for m, st in masks[1:]:
+        if st == stride and m.shape == union.shape:
+            union |= m
+        else:
+            union |= cv2.resize(m.astype(np.uint8), union.shape[::-1], interpolation=cv2.INTER_NEAREST).astype(bool)
+    return union, stride
+
+
+def _on_support(claimed: tuple[np.ndarray, int] | None, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(T, S) bool: original pixels (u, v) on the ``(support, stride)`` mask."""
     out = np.zeros(u.shape, bool)
-    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0)
-    for support, s in surfaces:
-        if support is None:
-            continue
-        rows, cols = np.nan_to_num(v[ok]).astype(np.int64) // s, np.nan_to_num(u[ok]).astype(np.int64) // s
-        inside = (rows < support.shape[0]) & (cols < support.shape[1])
-        hit = np.zeros(len(rows), bool)
-        hit[inside] = support[rows[inside], cols[inside]]
-        out[ok] |= hit
+    if claimed is None:
+        return out
+    support, s = claimed
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < support.shape[1] * s) & (v < support.shape[0] * s)
+    out[ok] = support[v[ok].astype(np.int64) // s, u[ok].astype(np.int64) // s]
     return out
 
 
@@ -294,7 +306,10 @@ def least_magnification(view: VirtualView, origins: np.ndarray, size: int) -> np
     # d(u, v) / d(x, y) of the projective map
     J = np.stack([np.stack([G[0, 0] - u * G[2, 0], G[0, 1] - u * G[2, 1]], -1),
                   np.stack([G[1, 0] - v * G[2, 0], G[1, 1] - v * G[2, 1]], -1)], 1) / w[:, None, None]
-    s_min = np.linalg.svd(J, compute_uv=False)[:, -1]
+    # the smaller singular value of each 2x2 J in closed form: s1^2 + s2^2 = |J|_F^2, s1 s2 = |det J|
+    frob2 = (J * J).sum(axis=(1, 2))
+    det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
+    s_min = np.sqrt(np.maximum(frob2 - np.sqrt(np.maximum(frob2 * frob2 - 4 * det * det, 0)), 0) / 2)
     with np.errstate(divide="ignore"):
         mag = np.where((w > 0) & (s_min > 0), 1.0 / s_min, np.inf)
     return mag.reshape(len(origins), -1).min(axis=1)
@@ -306,15 +321,15 @@ def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: Tile
     yield (ties: the most-seen plane; without a yield, the plain cap's order); the skipped ones
     are returned with their reasons."""
     n = len(candidates)
-    reason = np.full(n, "", object)
+    reason = np.full(n, -1, np.int8)  # index into SKIP_REASONS, -1 = runs
     value = np.zeros(n)
     if params.max_magnification > 0:
         over = magnification > params.max_magnification
-        reason[over], value[over] = "magnified", magnification[over]
+        reason[over], value[over] = SKIP_REASONS.index("magnified"), magnification[over]
     if strongest is not None and params.min_structure > 0:
-        blank = (reason == "") & (strongest < params.min_structure)
-        reason[blank], value[blank] = "blank", strongest[blank]
-    alive = np.flatnonzero(reason == "")
+        blank = (reason < 0) & (strongest < params.min_structure)
+        reason[blank], value[blank] = SKIP_REASONS.index("blank"), strongest[blank]
+    alive = np.flatnonzero(reason < 0)
     if expected_yield is not None:
         score = expected_yield
         on_plane = np.array([c[3] for c in candidates]) if n else np.zeros(0)
@@ -324,17 +339,15 @@ def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: Tile
         score = np.zeros(n)
         score[order] = np.arange(len(order))
     over_cap = order[params.max_tiles:]
-    reason[over_cap], value[over_cap] = "budget", score[over_cap]
+    reason[over_cap], value[over_cap] = SKIP_REASONS.index("budget"), score[over_cap]
     kept = np.sort(order[:params.max_tiles])
     built = _build([candidates[i] for i in kept], dataclasses.replace(params, max_tiles=max(len(kept), 1)), view_H,
-                   lambda vi: np.zeros(2))
-    if strongest is not None:
-        built = dataclasses.replace(built, tiles=tuple(dataclasses.replace(t, structure=float(strongest[i]))
-                                                       for t, i in zip(built.tiles, kept)))
-    skipped_ids = np.flatnonzero(reason != "")
+                   lambda vi: np.zeros(2), structure=strongest[kept] if strongest is not None else None)
+    skipped_ids = np.flatnonzero(reason >= 0)
     footprints = _footprints([candidates[i] for i in skipped_ids], params.tile_size, view_H)
     skipped = tuple(SkippedTile(view=candidates[i][0], origin=np.asarray(candidates[i][1], np.float64), footprint=fp,
-                                reason=str(reason[i]), value=float(value[i])) for i, fp in zip(skipped_ids, footprints))
+                                reason=SKIP_REASONS[reason[i]], value=float(value[i]))
+                    for i, fp in zip(skipped_ids, footprints))
     return TileSet(tiles=built.tiles, requested=n + unchecked, capped=len(over_cap) > 0 or unchecked > 0,
                    size=built.size, skipped=skipped)
 
@@ -365,7 +378,7 @@ def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
 
 
 def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, view_centre,
-           unchecked: int = 0) -> TileSet:
+           unchecked: int = 0, structure: np.ndarray | None = None) -> TileSet:
     """Apply the plain cap (:func:`_plain_priority`) and make the Tile records; kept tiles stay
     in cover order. The plain cap serves the views that ask for the fewest tiles first, whole, so
     that a board keeps all its tiles next to a wall that asks for a hundred; it is what the paper's
@@ -382,7 +395,8 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
     for tid, (vi, origin, frac, on) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
-                          footprint=footprints[tid], valid_fraction=frac, plane_fraction=on))
+                          footprint=footprints[tid], valid_fraction=frac, plane_fraction=on,
+                          structure=float(structure[tid]) if structure is not None else 0.0))
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
