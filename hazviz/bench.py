@@ -13,14 +13,16 @@ import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource, as_source
+from hazviz.data.sources.cli import add_source_arguments, source_from_args
+from hazviz.flags import positive_int
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 from hazviz.viz.rerun_sink import RerunSink
@@ -197,7 +199,7 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
+def measure_latency(dataset: FrameSource | None = None, params: Params | None = None, *,
                     changes: dict[str, list[Any]] | None = None, repeats: int = 24, frame: int = 0,
                     sinks: tuple[Any, ...] | None = None, detector_loader: Any = None) -> dict[str, dict[str, Any]]:
     """Latency from a parameter change to its result having been logged, per parameter.
@@ -217,7 +219,7 @@ def measure_latency(dataset: Dataset | None = None, params: Params | None = None
 
     Returns ``{key: {"p50": ms, "p95": ms, "n": n, "stages": "stages that re-ran", "pipeline_p50": ms}}``.
     """
-    dataset = dataset if dataset is not None else Dataset()
+    dataset = as_source(dataset)
     changes = changes or LATENCY_CHANGES
     if sinks is None:
         sinks = (RerunSink.in_memory(dataset),)
@@ -261,9 +263,9 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
-    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
-    parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
+    add_source_arguments(parser)
+    parser.add_argument("--frames", type=positive_int, default=6, help="frames to measure, spread over the source")
+    parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
     parser.add_argument("--no-detector", action="store_true", help="geometry only")
@@ -273,7 +275,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
-    dataset = Dataset(args.dataset)
+    dataset = source_from_args(args)
+    if args.json:  # before minutes of timing, not after
+        refuse_input_overwrite([args.json], dataset.root)
+        check_writable(args.json)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
@@ -284,7 +289,6 @@ def main(args: argparse.Namespace) -> int:
                        app_latency=not args.no_app_latency)
     print(format_report(report))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

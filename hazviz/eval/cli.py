@@ -14,13 +14,21 @@ import itertools
 import json
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.dataset import Dataset, DatasetError
+from hazviz.data.sources import FrameSource, SourceRef, as_source
+from hazviz.data.sources.base import sidecar_annotations
+from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.eval import report as rep
 from hazviz.data.frames import default_workers, select_frames
-from hazviz.eval.runner import MODES, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.errors import INTERRUPTED_EXIT
 from hazviz.params import ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.pipeline import FrameTally
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
+
+ENGINES = ("local", "ray")
 
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
@@ -37,11 +45,16 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help="local: a process pool on this machine; ray: one Ray task per parameter set and frame "
+                             "chunk (pip install -e '.[ray]'; see README, Scaling out) (default: local)")
+    parser.add_argument("--address", default=None, metavar="ADDR",
+                        help="--engine ray: 'local' starts a private Ray instance with --workers CPUs (the default), "
+                             "'auto' joins the cluster started on this machine, HOST:PORT or ray://HOST:PORT another")
 
 
 def configure_eval(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
-                        help="dataset folder with annotations.json (default: the bundled sample)")
+    add_source_arguments(parser)
     _common_arguments(parser, "all")
     parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
     parser.add_argument("--diagnose", action="store_true",
@@ -51,11 +64,19 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
                         help="also log per-frame results and the plot to a rerun recording (default file: %(const)s)")
 
 
-def _open(dataset: str) -> tuple[Dataset, dict[str, Any]]:
-    ds = Dataset(dataset)
+def _open(dataset: str | Path | SourceRef) -> tuple[FrameSource, dict[str, Any]]:
+    ds = as_source(dataset)
     if ds.coco is None:
-        raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
+        if isinstance(ds, Dataset):
+            raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
+        raise DatasetError(f"{ds.root}: no ground truth; eval needs COCO annotations "
+                           f"({sidecar_annotations(ds.root)} or --annotations FILE)")
     return ds, ds.coco
+
+
+def _ref(dataset: str | Path | SourceRef) -> SourceRef:
+    """What each worker process opens: the same source, with the same options."""
+    return dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset))
 
 
 def _workers(args: argparse.Namespace) -> int:
@@ -64,18 +85,57 @@ def _workers(args: argparse.Namespace) -> int:
     return args.workers or default_workers()
 
 
-def evaluate_dataset(dataset: str | Path, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
+def _engine(args: argparse.Namespace) -> dict[str, Any]:
+    if args.address is not None and args.engine != "ray":
+        raise ParamError(f"--address {args.address}: only --engine ray joins a cluster")
+    return {"engine": args.engine, "address": args.address}
+
+
+def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], param_sets: Sequence[Params],
+                        modes: Sequence[str], model: str = "", workers: int = 1, progress: bool = True,
+                        detector: Any = None, on_outcome: Any = None, on_cell: Any = None, diagnose: bool = False,
+                        engine: str = "local", address: str | None = None) -> list[list[FrameOutcome]]:
+    """Every parameter set on ``frames`` with ``engine``: per set, its outcomes in ``frames`` order.
+
+    ``on_cell(j, outcomes)`` sees each set as soon as it is complete: as it finishes on Ray, all
+    at the end locally (where each worker runs every set on its frame). ``workers`` is the local
+    pool's size, or the CPUs of a private Ray instance; a cluster has its own.
+    """
+    if engine == "ray":
+        if detector is not None:
+            raise ParamError("--engine ray: every worker loads the detector from --model; an in-process one cannot travel")
+        try:
+            from hazviz.eval import ray_engine
+        except ImportError as exc:
+            raise ParamError(f"--engine ray needs Ray ({exc}); install it with: pip install -e '.[ray]'") from None
+        with ray_engine.ray_session(address, workers):
+            return ray_engine.evaluate_cells(dataset, frames, param_sets, modes, model, diagnose=diagnose,
+                                             progress=progress, on_outcome=on_outcome, on_cell=on_cell)
+    if engine != "local":
+        raise ParamError(f"--engine {engine!r}: choose {' or '.join(ENGINES)}")
+    per_frame = evaluate_frames(dataset, frames, param_sets, modes, model, workers, progress, detector=detector,
+                                on_outcome=on_outcome, diagnose=diagnose)
+    per_cell = [[o[j] for o in per_frame] for j in range(len(param_sets))]
+    for j, outcomes in enumerate(per_cell):
+        if on_cell is not None:
+            on_cell(j, outcomes)
+    return per_cell
+
+
+def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
-                     diagnose: bool = False) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+                     diagnose: bool = False, engine: str = "local", address: str | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
+    ``engine`` and ``address``: as :func:`evaluate_param_sets`.
     """
-    ds, gt = _open(str(dataset))
+    ds, gt = _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
-    per_frame = evaluate_frames(ds.root, frames, [params], modes, params.detector.model, workers, progress,
-                                detector=detector, on_outcome=on_outcome, diagnose=diagnose)
-    outcomes = [o[0] for o in per_frame]
+    outcomes = evaluate_param_sets(_ref(dataset), frames, [params], modes, params.detector.model, workers, progress,
+                                   detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
+                                   address=address)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else _model_path(params.detector.model)
     report = {"dataset": str(ds.root), "frames": len(outcomes), "model": str(model), "params": params.to_dict(),
               "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
@@ -98,22 +158,46 @@ def results_path(json_path: str | Path, key: str) -> Path:
 
 
 def _write(path: str | Path, text: str) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text, encoding="utf-8")
-    return p
+    return write_text(path, text)
+
+
+def check_outputs(paths: Sequence[str | Path | None], dataset_root: Path) -> None:
+    """Before minutes of computing: every output path is writable and none is the input dataset's."""
+    refuse_input_overwrite(paths, dataset_root)
+    for p in paths:
+        if p is not None:
+            check_writable(p)
 
 
 def main_eval(args: argparse.Namespace) -> int:
     params = from_cli(args)
     modes = parse_modes(args.mode)
-    ds, _ = _open(args.dataset)
+    source = source_ref(args)
+    ds, _ = _open(source)
     frames = select_frames(args.frames, len(ds))
-    logger = _EvalLogger(args.log, ds) if args.log else None
     diagnose = args.diagnose and "rectified" in modes
-    report, results = evaluate_dataset(ds.root, params, modes, frames, _workers(args), not args.quiet,
-                                       on_outcome=logger.frame if logger else None, diagnose=diagnose)
+    outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
+    if args.json:
+        p = Path(args.json)
+        outputs += [p, *(results_path(p, mode_key(m)) for m in modes)]
+        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose else []
+    if args.log and not args.plot:
+        outputs.append(Path(args.log).with_suffix(".png"))
+    check_outputs(outputs, ds.root)
+    logger = _EvalLogger(args.log, ds) if args.log else None
+    tally = FrameTally()
+
+    def on_outcome(outcomes: list) -> None:
+        tally.add(outcomes[0].index, outcomes[0].plane_reason)
+        if logger:
+            logger.frame(outcomes)
+
+    report, results = evaluate_dataset(source, params, modes, frames, _workers(args), not args.quiet,
+                                       on_outcome=on_outcome, diagnose=diagnose, **_engine(args))
     diagnosis = results.pop("diagnosis", None)
+    line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
+    if line:
+        print(f"hazviz eval: {line}", file=sys.stderr)
     text = rep.markdown_report(report)
     if diagnosis is not None:
         from hazviz.eval.diagnose import summarize
@@ -147,7 +231,7 @@ def main_eval(args: argparse.Namespace) -> int:
 class _EvalLogger:
     """``--log``: per-frame detections of each mode and the final plot, to a rerun recording."""
 
-    def __init__(self, path: str, dataset: Dataset):
+    def __init__(self, path: str, dataset: FrameSource):
         import rerun as rr
 
         from hazviz.viz import rerun_log
@@ -190,7 +274,7 @@ class _EvalLogger:
 # ----------------------------------------------------------------------------- sweep
 
 def configure_sweep(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", help="dataset folder with annotations.json")
+    add_source_arguments(parser, required=True)
     parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
                         help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
                              "or a unique bare name such as virtual_distance); repeatable")
@@ -241,50 +325,78 @@ def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict
     return keys, points
 
 
-def sweep(dataset: str | Path, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
+def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
           modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
-          detector: Any = None) -> list[dict[str, Any]]:
+          detector: Any = None, engine: str = "local", address: str | None = None,
+          on_runs: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
     """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
 
-    Frames go to the workers; each worker runs all points on its frame, so RANSAC results are
-    shared between points that change only view, tile, detector or merge parameters.
+    Locally, frames go to the workers and each worker runs all points on its frame, so RANSAC
+    results are shared between points that change only view, tile, detector or merge parameters.
+    On Ray every (point, frame chunk) is its own task, so a cluster runs the whole grid at once.
+    ``on_runs`` sees the finished points (in grid order) each time one more is scored.
     """
-    ds, gt = _open(str(dataset))
+    ds, gt = _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
     param_sets = [base.update(p) for p in points]
-    per_frame = evaluate_frames(ds.root, frames, param_sets, modes, base.detector.model, workers, progress,
-                                detector=detector)
-    runs = []
-    for j, point in enumerate(points):
-        outcomes = [o[j] for o in per_frame]
-        runs.append({"point": {k: point[k] for k in keys},
-                     "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}})
-    return runs
+    runs: dict[int, dict[str, Any]] = {}
+
+    def score(j: int, outcomes: list[FrameOutcome]) -> None:
+        runs[j] = {"point": {k: points[j][k] for k in keys},
+                   "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
+        if on_runs is not None:
+            on_runs([runs[i] for i in sorted(runs)])
+
+    evaluate_param_sets(_ref(dataset), frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
+                        on_cell=score, engine=engine, address=address)
+    return [runs[j] for j in sorted(runs)]
 
 
 def main_sweep(args: argparse.Namespace) -> int:
     base = from_cli(args)
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
-    ds, _ = _open(args.dataset)
+    source = source_ref(args)
+    ds, _ = _open(source)
     frames = select_frames(args.frames, len(ds))
+    check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     print(f"sweep: {len(points)} points x {len(frames)} frames x {len(modes)} mode(s)", file=sys.stderr)
-    runs = sweep(ds.root, base, keys, points, modes, frames, _workers(args), not args.quiet)
+    finished: list[dict[str, Any]] = []
+
+    def write_tables(runs: list[dict[str, Any]]) -> list[Path]:
+        """JSON and CSV of the points finished so far: rewritten as each one finishes, so a stopped
+        sweep keeps them ("runs" then holds fewer than "points")."""
+        written = []
+        if args.csv:
+            written.append(Path(args.csv))
+            rep.write_csv(rep.sweep_rows(runs, keys), args.csv)
+        if args.json:
+            doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
+                   "params": base.to_dict(), "grid": keys, "points": len(points), "runs": runs}
+            written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
+        return written
+
+    def on_runs(runs: list[dict[str, Any]]) -> None:
+        finished[:] = runs
+        write_tables(runs)
+
+    interrupted = False
+    try:
+        runs = sweep(source, base, keys, points, modes, frames, _workers(args), not args.quiet, on_runs=on_runs,
+                     **_engine(args))
+    except KeyboardInterrupt:
+        interrupted, runs = True, list(finished)
+        print(f"sweep: interrupted; {len(runs)} of {len(points)} points finished", file=sys.stderr)
+        if not runs:
+            return INTERRUPTED_EXIT
     rows = rep.sweep_rows(runs, keys)
     text = rep.markdown_rows(rows)
     print(text)
-    written = []
-    if args.csv:
-        written.append(Path(args.csv))
-        rep.write_csv(rows, args.csv)
+    written = write_tables(runs)
     if args.markdown:
         written.append(_write(args.markdown, text))
     if args.plot:
         written.append(rep.plot_sweep(runs, keys, args.plot))
-    if args.json:
-        doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
-               "params": base.to_dict(), "grid": keys, "runs": runs}
-        written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
-    return 0
+    return INTERRUPTED_EXIT if interrupted else 0

@@ -16,9 +16,9 @@ from typing import Iterable
 
 import rerun as rr
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
-from hazviz.viz.recording import Recording, open_recording
+from hazviz.viz.recording import FLUSH_TIMEOUT_S, Recording, open_recording
 from hazviz.viz.rerun_log import FRAME_TIMELINE, REVISION_TIMELINE, log_frame, log_static
 from hazviz.viz.worker import AppWorker
 
@@ -44,15 +44,15 @@ class RerunSink:
         self.errors = 0
 
     @classmethod
-    def on(cls, recording: Recording, dataset: Dataset | None = None) -> RerunSink:
+    def on(cls, recording: Recording, dataset: FrameSource | None = None) -> RerunSink:
         return cls(recording.rec, dataset.categories if dataset is not None else None, recording)
 
     @classmethod
-    def to_file(cls, path: str | Path, dataset: Dataset | None = None) -> RerunSink:
+    def to_file(cls, path: str | Path, dataset: FrameSource | None = None) -> RerunSink:
         return cls.on(open_recording("app", save=path), dataset)
 
     @classmethod
-    def in_memory(cls, dataset: Dataset | None = None) -> RerunSink:
+    def in_memory(cls, dataset: FrameSource | None = None) -> RerunSink:
         return cls.on(open_recording("app"), dataset)
 
     @property
@@ -89,12 +89,15 @@ class RerunSink:
         self.rec.log(APP_LOG, rr.TextLog(message, level=rr.TextLogLevel.ERROR))
         self.errors += 1
 
-    def close(self) -> None:
+    def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
+        """Flush (waiting at most ``timeout`` s; RecordingError past it) and close the recording."""
         if self.recording is not None:
-            self.recording.close()
+            self.recording.close(timeout)
         else:
-            self.rec.flush()
-            self.rec.disconnect()
+            try:
+                self.rec.flush(timeout_sec=timeout)
+            finally:
+                self.rec.disconnect()
 
 
 def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:

@@ -22,7 +22,8 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
-from hazviz.data.dataset import Dataset, Frame
+from hazviz.data.dataset import Frame
+from hazviz.data.sources import FrameSource
 from hazviz.errors import USER_ERRORS, ModelError
 from hazviz.params import ParamError, Params
 from hazviz.params import STAGES
@@ -97,6 +98,7 @@ class Status:
     result: FrameResult | None = None     # the last good result (the one on screen)
     error: str | None = None              # why the newest request could not replace it, if it failed
     note: str | None = None               # a non-fatal remark, e.g. "no model: ..."
+    alert: str | None = None              # a lasting problem of the app itself, e.g. "viewer stopped"
     processed: int = 0                    # requests the worker has finished
     skipped: int = 0                      # requests overwritten before the worker got to them
     busy: bool = False
@@ -106,7 +108,7 @@ class Status:
     def markdown(self) -> str:
         """The status line: revision, per-stage times, tile count, cache hits, any error."""
         req = self.requested
-        lines = []
+        lines = [f"**{self.alert}**"] if self.alert else []
         if self.error:
             lines.append(f"**error:** {self.error}")
         shown = self.shown
@@ -149,7 +151,7 @@ class AppWorker:
     meant for tests that run no thread).
     """
 
-    def __init__(self, dataset: Dataset, params: Params | None = None, *, pipeline: Pipeline | None = None,
+    def __init__(self, dataset: FrameSource, params: Params | None = None, *, pipeline: Pipeline | None = None,
                  sinks: tuple[Any, ...] = (), frame: int = 0):
         self.dataset = dataset
         self.loader = DetectorLoader()
@@ -248,6 +250,13 @@ class AppWorker:
     # ---- sinks and listeners ------------------------------------------------------------------
     def add_sink(self, sink: Any) -> None:
         self.sinks.append(sink if hasattr(sink, "log_result") else _CallableSink(sink))
+
+    def drop_sink(self, sink: Any, alert: str) -> None:
+        """Stop sending to ``sink`` (its receiver is gone) and show ``alert`` in the status from now on."""
+        with self._cond:
+            self.sinks = [s for s in self.sinks if s is not sink]
+            self.status.alert = alert
+        self.refresh()  # the listeners (the panel's status line) hear of it at once
 
     def add_listener(self, fn: Callable[[Status], Any]) -> None:
         """``fn(status)`` runs on the worker thread after every processed request."""
