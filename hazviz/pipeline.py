@@ -32,6 +32,8 @@ from hazviz.params import STAGES, ParamError, Params, spec_for
 
 log = logging.getLogger(__name__)
 
+SKIP_WORDS = {"magnified": "over-magnified", "blank": "blank", "budget": "over budget"}
+
 # The detector runs at this score floor (or lower, when the confidence is set lower) and the
 # confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
 # then re-runs only the merge, never the CNN.
@@ -96,7 +98,13 @@ class FrameResult:
             parts[0] += f" ({len(rejected)} rejected: {', '.join(sorted(set(rejected)))})"
         if self.planes.reason:
             parts.append(f"no plane: {self.planes.reason}")
-        parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
+        skipped = self.tiles.skipped_by_reason()
+        if skipped:
+            parts.append(f"{len(self.tiles)} of {self.tiles.requested} tiles (skipped "
+                         + ", ".join(f"{n} {SKIP_WORDS[r]}" for r, n in skipped.items()) + ")")
+        else:
+            parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
+        parts.append(f"up from {self.planes.up_source}")
         if self.detections is not None:
             parts.append(f"{len(self.detections)} detections")
         if self.baseline is not None:
@@ -104,6 +112,16 @@ class FrameResult:
         if self.baseline_tiled is not None:
             parts.append(f"{len(self.baseline_tiled)} baseline (tiled)")
         return ", ".join(parts)
+
+
+def frame_gravity(frame: Frame) -> np.ndarray | None:
+    """(3,) gravity in the camera frame when the frame's source measured it (an IMU; a synthetic
+    frame's ``gravity`` record), else None."""
+    g = frame.meta.get("gravity") if frame.meta else None
+    if g is None:
+        return None
+    g = np.asarray(g, np.float64).reshape(-1)
+    return g if g.shape == (3,) and np.all(np.isfinite(g)) and np.linalg.norm(g) > 0 else None
 
 
 def detection_floor(params: Params) -> float:
@@ -292,10 +310,11 @@ class Pipeline:
             return value
 
         cloud = stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
-        planes = stage("planes", lambda: find_planes(cloud, params.planes))
+        planes = stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
         views = stage("view", lambda: tuple(
-            virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
-        tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
+            virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
+        tiles = stage("tiles", lambda: make_tiles(
+            views, frame.size, params.tiles, frame.rgb, [(p.support, p.support_stride) for p in planes.planes]))
         tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
                              tile_images=tile_images, timings_ms=timings)

@@ -55,7 +55,7 @@ def test_readme_python_api_example_runs(tmp_path):
     script.write_text("\n".join(blocks), encoding="utf-8")
     proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert re.search(r"\d+ planes? .*tiles, \d+ detections", proc.stdout), proc.stdout
+    assert re.search(r"\d+ planes? .*tiles.*, \d+ detections", proc.stdout), proc.stdout
 
 
 @pytest.mark.slow

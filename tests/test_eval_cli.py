@@ -245,9 +245,13 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     # the entities of hazviz run, plus the plot; the report joins the method description
     assert {E.RGB, E.GT, E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
     assert not {p for p in paths if p.startswith("/eval/") and p != "/eval/plot"}
-    text = [chunk.to_record_batch().column("TextDocument:text")[0].as_py()[0] for chunk in reader.stream()
-            if chunk.entity_path == E.DESCRIPTION and "TextDocument:text" in chunk.to_record_batch().schema.names]
-    assert "# Evaluation" in text[-1] and "paper ours (rectified)" in text[-1]
+    # The viewer shows the static value with the newest row id, whatever the order of the chunks.
+    versions = sorted((batch.column("rerun.controls.RowId")[0].as_py(), batch.column("TextDocument:text")[0].as_py()[0])
+                      for batch in (chunk.to_record_batch() for chunk in reader.stream()
+                                    if chunk.entity_path == E.DESCRIPTION)
+                      if "TextDocument:text" in batch.schema.names)
+    shown = versions[-1][1]
+    assert "# Evaluation" in shown and "paper ours (rectified)" in shown
     assert (tmp_path / "eval.png").is_file()
 
 
@@ -262,8 +266,9 @@ def test_a_bad_model_stops_the_workers_with_one_line(red_dataset, tmp_path, caps
 def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
     from hazviz.eval.diagnose import summarize
 
-    _, results = evaluate_dataset(red_dataset, Params(), ["rectified"], progress=False, detector=RedBoxDetector(),
-                                  diagnose=True)
+    # the structure skip off: every sign keeps its whole tile, so the detector stage is reached
+    _, results = evaluate_dataset(red_dataset, Params().replace(tiles__min_structure=0.0), ["rectified"],
+                                  progress=False, detector=RedBoxDetector(), diagnose=True)
     records = results["diagnosis"]
     assert len(records) == 9  # every GT sign of the six frames
     for r in records:
@@ -275,6 +280,13 @@ def test_diagnosis_follows_each_sign_through_the_stages(red_dataset):
     assert len(lost) == 2 and all(r["cause"] in ("detector", "scale") and r["tile_iou"] == 0 for r in lost)
     rows = {row["angle_deg"]: row for row in summarize(records)}
     assert rows[0]["R50"] == 1.0 and rows[60]["signs"] == 3 and rows[60]["R50"] == pytest.approx(1 / 3, abs=1e-3)
+    # with the default budget the painted-over signs' tiles hold no structure: skipped as blank, and said so
+    _, results = evaluate_dataset(red_dataset, Params(), ["rectified"], progress=False, detector=RedBoxDetector(),
+                                  diagnose=True)
+    lost = [r for r in results["diagnosis"] if r["image_id"] == 6]
+    assert len(lost) == 2 and all(r["whole_tiles"] == 0 and r["skipped_as"] == "blank" for r in lost)
+    assert all(r["cause"] == "found" for r in results["diagnosis"] if r["image_id"] != 6)
+    assert {row["angle_deg"]: row for row in summarize(results["diagnosis"])}[60]["whole tile skipped"] == "2 blank"
 
 
 def test_negative_frame_slices_reach_the_frames_option(tmp_path):

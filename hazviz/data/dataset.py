@@ -198,6 +198,12 @@ class GroundTruth:
                     raise DatasetError(f"{path}: image id {img['id']} appears twice")
                 by_id[int(img["id"])] = stem
                 records[stem] = (int(img["id"]), img, [])
+                if "intrinsic_matrix" in img:  # a frame taken by another camera than the source's
+                    m = np.asarray(img["intrinsic_matrix"], np.float64)
+                    K = m.reshape(3, 3).T if m.shape == (9,) else None
+                    if K is None or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1:
+                        raise DatasetError(f"{path}: image id {img.get('id')} has an implausible intrinsic_matrix "
+                                           f"{img['intrinsic_matrix']!r} (9 numbers, column-major)")
             seen_ids: set[Any] = set()
             clipped: list[Any] = []
             for ann in annotations:
@@ -239,7 +245,15 @@ class GroundTruth:
         entry = self._records.get(stem)
         if entry is None:
             return {}
-        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height")}
+        return {k: v for k, v in entry[1].items() if k not in ("id", "file_name", "width", "height", "intrinsic_matrix")}
+
+    def intrinsics_of(self, stem: str, default: np.ndarray) -> np.ndarray:
+        """(3, 3) intrinsics of the frame ``stem``: its image record's ``intrinsic_matrix`` when it
+        has one (a frame of another camera), else ``default`` (the source's)."""
+        entry = self._records.get(stem)
+        if entry is None or "intrinsic_matrix" not in entry[1]:
+            return np.array(default, np.float64)
+        return np.asarray(entry[1]["intrinsic_matrix"], np.float64).reshape(3, 3).T.copy()
 
     def image_id(self, stem: str) -> int | None:
         entry = self._records.get(stem)
@@ -258,7 +272,7 @@ class GroundTruth:
             for a in anns:
                 seg = a.get("segmentation")
                 polys.append(np.asarray(seg[0], np.float64).reshape(-1, 2) if isinstance(seg, list) and seg else np.zeros((0, 2)))
-        return Frame(index=index, stem=stem, rgb=rgb, depth=depth, K=np.array(K, np.float64), gt_boxes=boxes,
+        return Frame(index=index, stem=stem, rgb=rgb, depth=depth, K=self.intrinsics_of(stem, K), gt_boxes=boxes,
                      gt_classes=classes, gt_polygons=tuple(polys), meta=self.image_meta(stem),
                      image_id=self.image_id(stem), source=source)
 
