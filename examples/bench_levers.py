@@ -11,7 +11,8 @@ Levers (each line prints p50 / p95 ms per frame, cold caches):
 - logging: the full-size mosaic encoded inline, the half-size mosaic inline, and the half-size
   mosaic with the frame's JPEGs encoded in parallel (the default);
 - stage overlap: frames per second one after another vs with run_overlapped, without and with
-  logging each frame to an in-memory rerun recording (what ``hazviz run`` does).
+  logging each frame to an in-memory rerun recording (what ``hazviz run`` does);
+- CPU time per frame over all threads, before (float, tiles) and at the defaults.
 
 On a shared machine every figure is noisy; the interleaving keeps the comparisons fair.
 """
@@ -148,15 +149,38 @@ def overlap_lever(frames, categories, repeat: int) -> None:
         print(f"  {k:40} {np.median(v):6.1f}")
 
 
+def cpu_lever(frames, repeat: int) -> None:
+    """CPU time per frame over all threads (less sensitive to other jobs than wall time): the
+    geometry alone, then detector and merge, before (float, tiles) and at the defaults."""
+    configs = {"float model on tiles": (Params().update({"tiles.dense": False, "detector.baseline": False}), FLOAT_MODEL),
+               "int8 model on dense regions": (Params().update({"detector.baseline": False}), DEFAULT_MODEL)}
+    print("CPU time per frame, all threads, median ms")
+    for name, (params, model) in configs.items():
+        pipe = Pipeline(params, detector=load_detector(model))
+        pipe.run(frames[0])
+        geometry, total = [], []
+        for _ in range(repeat):
+            for f in frames:
+                pipe.clear()
+                c0 = time.process_time()
+                pipe.run(f, outputs=())
+                c1 = time.process_time()
+                pipe.run(f)
+                geometry.append((c1 - c0) * 1e3)
+                total.append((time.process_time() - c0) * 1e3)
+        g, t = np.median(geometry), np.median(total)
+        print(f"  {name:28} geometry {g:6.1f}   detector + merge {t - g:6.1f}   total {t:6.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset", nargs="?", default=None)
     parser.add_argument("--frames", type=int, default=12)
     parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--only", choices=("detector", "session", "logging", "overlap"), nargs="+",
+    parser.add_argument("--only", choices=("detector", "session", "logging", "overlap", "cpu"), nargs="+",
                         help="measure only these levers (session and logging run the detector lever first)")
     args = parser.parse_args()
-    only = set(args.only or ("detector", "session", "logging", "overlap"))
+    only = set(args.only or ("detector", "session", "logging", "overlap", "cpu"))
     ds = Dataset(args.dataset)
     idx = np.linspace(0, len(ds) - 1, min(args.frames, len(ds))).round().astype(int)
     frames = [ds[int(i)] for i in idx]
@@ -168,6 +192,8 @@ def main() -> None:
             logging_levers(results, ds.categories, args.repeat)
     if "overlap" in only:
         overlap_lever(frames, ds.categories, args.repeat)
+    if "cpu" in only:
+        cpu_lever(frames, args.repeat)
 
 
 if __name__ == "__main__":
