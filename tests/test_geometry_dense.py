@@ -5,9 +5,9 @@ import pytest
 
 import scenes
 from hazviz.geometry.cloud import backproject
-from hazviz.geometry.dense import CONTEXT, STRIDE, cut_tiles, dense_regions, pixels, warp_regions
+from hazviz.geometry.dense import CONTEXT, STRIDE, cut_tiles, dense_regions, pixels, rectangular_blocks, warp_regions
 from hazviz.geometry.planes import find_planes
-from hazviz.geometry.tiles import make_tiles, warp_tiles
+from hazviz.geometry.tiles import Tile, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import virtual_view
 from hazviz.params import Params
 
@@ -56,3 +56,29 @@ def test_region_pixels_are_the_tile_warps_pixels(board_and_wall):
     assert covered.mean() > 0.5
     diff = np.abs(cut.astype(np.int16) - warped.astype(np.int16))[covered]
     assert np.percentile(diff, 99) <= 2  # the same homography, warped over another window
+
+
+def _tile(tid: int, x: float, y: float) -> Tile:
+    return Tile(id=tid, view=0, origin=np.array([x, y]), size=(320, 320), H=np.eye(3),
+                footprint=np.zeros((4, 2)), valid_fraction=1.0)
+
+
+def test_an_l_shaped_cluster_is_split_into_row_blocks_that_cover_it():
+    # three tiles in the top row, one below its left end: the box would hold 2.0x their union's rows
+    step = 160
+    cluster = [_tile(0, 0, 0), _tile(1, step, 0), _tile(2, 2 * step, 0), _tile(3, 4 * step, 0),
+               _tile(4, 0, step), _tile(5, 0, 2 * step), _tile(6, 0, 3 * step)]
+    blocks = rectangular_blocks(cluster)
+    assert sorted(t.id for b in blocks for t in b) == list(range(7))  # every tile in exactly one block
+    assert len(blocks) >= 2
+
+    def box(tiles):
+        o = np.array([t.origin for t in tiles])
+        return np.concatenate([o.min(0), o.max(0) + 320])
+
+    whole = box(cluster)
+    area = sum(float(np.prod(box(b)[2:] - box(b)[:2])) for b in blocks)
+    assert area < float(np.prod(whole[2:] - whole[:2]))
+    # a compact cluster (a full 2 x 2 grid) stays one block
+    grid = [_tile(i, x, y) for i, (x, y) in enumerate([(0, 0), (step, 0), (0, step), (step, step)])]
+    assert rectangular_blocks(grid) == [grid]

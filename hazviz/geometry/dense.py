@@ -21,6 +21,9 @@ from hazviz.geometry.viewpoint import VirtualView
 
 CONTEXT = 16  # px of image kept around a view's box: the CNN sees a sign at the box edge with some surround
 STRIDE = 8  # region sides are multiples of the detector's output stride, so it needs no padding
+# A cluster whose box holds more than this times its tiles' union (an L or a staircase the tile
+# cap or skipped tiles left) is split into blocks of whole tile rows, each one rectangle.
+SPLIT_RATIO = 1.2
 
 
 def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = STRIDE) -> TileSet:
@@ -42,7 +45,7 @@ def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = 
     for t in tiles.tiles:
         by_view.setdefault(t.view, []).append(t)
     for vi, group in by_view.items():
-        for cluster in overlapping_clusters(group):
+        for cluster in (block for c in overlapping_clusters(group) for block in rectangular_blocks(c)):
             origins = np.array([t.origin for t in cluster], np.float64)
             lo = origins.min(axis=0)
             hi = (origins + np.array([t.size for t in cluster], np.float64)).max(axis=0)
@@ -63,6 +66,48 @@ def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = 
                                 valid_fraction=float(np.average([t.valid_fraction for t in cluster], weights=areas)),
                                 plane_fraction=float(np.average([t.plane_fraction for t in cluster], weights=areas))))
     return TileSet(tiles=tuple(regions), requested=tiles.requested, capped=tiles.capped, size=(0, 0))
+
+
+def rectangular_blocks(cluster: list[Tile]) -> list[list[Tile]]:
+    """``cluster`` itself when its box is nearly its tiles' union, else its tiles in blocks whose
+    boxes are their unions: each row of tiles is cut at its gaps into runs, and the runs of
+    consecutive rows with the same horizontal extent make one block.
+
+    Neighbouring blocks overlap by the tiles' own overlap, so a sign that fits in a tile still
+    fits whole in one block.
+    """
+    if len(cluster) < 3:
+        return [cluster]
+    origins = np.array([t.origin for t in cluster], np.float64)
+    sizes = np.array([t.size for t in cluster], np.float64)
+    lo, hi = origins.min(axis=0), (origins + sizes).max(axis=0)
+    cell = 8.0
+    mask = np.zeros((int(np.ceil((hi[1] - lo[1]) / cell)), int(np.ceil((hi[0] - lo[0]) / cell))), bool)
+    for o, sz in zip(origins - lo, sizes):
+        x0, y0 = int(o[0] // cell), int(o[1] // cell)
+        mask[y0:y0 + int(np.ceil(sz[1] / cell)), x0:x0 + int(np.ceil(sz[0] / cell))] = True
+    if mask.size <= SPLIT_RATIO * mask.sum():
+        return [cluster]
+    runs: list[tuple[float, tuple[float, float], list[Tile]]] = []  # (row y, x extent, tiles)
+    for y in sorted({float(t.origin[1]) for t in cluster}):
+        row = sorted((t for t in cluster if float(t.origin[1]) == y), key=lambda t: float(t.origin[0]))
+        run = [row[0]]
+        for t in row[1:]:
+            if t.origin[0] < run[-1].origin[0] + run[-1].size[0]:
+                run.append(t)
+            else:
+                runs.append((y, (float(run[0].origin[0]), float(run[-1].origin[0] + run[-1].size[0])), run))
+                run = [t]
+        runs.append((y, (float(run[0].origin[0]), float(run[-1].origin[0] + run[-1].size[0])), run))
+    blocks: list[tuple[float, tuple[float, float], list[Tile]]] = []  # (last row y, x extent, tiles)
+    for y, extent, tiles in runs:
+        for k, (last_y, block_extent, block) in enumerate(blocks):
+            if block_extent == extent and y - last_y < block[0].size[1]:
+                blocks[k] = (y, extent, block + tiles)
+                break
+        else:
+            blocks.append((y, extent, list(tiles)))
+    return [block for _, _, block in blocks]
 
 
 def warp_regions(rgb: np.ndarray, regions: TileSet) -> list[np.ndarray]:
