@@ -167,7 +167,7 @@ def compare_open3d(frames: int, out: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=1000)
+    parser.add_argument("--count", type=int, default=1000, help="frames per written recording")
     parser.add_argument("--size", default="640x480", help="WxH of the part-1 recordings")
     parser.add_argument("--formats", default="ros1,sqlite3,mcap,realsense", help="comma list, or none")
     parser.add_argument("--fetches", type=int, default=100, help="random frames fetched per source")
@@ -182,8 +182,8 @@ def main() -> int:
     try:
         for fmt in [f for f in args.formats.split(",") if f and f != "none"]:
             t = time.perf_counter()
-            path = write_recording(fmt, out, args.frames, size)
-            print(f"\n{fmt}: {args.frames} frames {size[0]}x{size[1]}, {size_of(path):.0f} MB, written in {time.perf_counter() - t:.0f} s")
+            path = write_recording(fmt, out, args.count, size)
+            print(f"\n{fmt}: {args.count} frames {size[0]}x{size[1]}, {size_of(path):.0f} MB, written in {time.perf_counter() - t:.0f} s")
             time_source(path, args.fetches)
             if not args.keep:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()

@@ -152,14 +152,16 @@ class TileParams:
     min_structure: float = param(2.0, "skip tiles whose strongest image gradient (grey levels per px at 1/4 size) stays below this: bare wall; 0 = off", min=0.0, max=50.0, step=0.1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
+    dense: bool = param(True, "run the detector once over each cluster of overlapping tiles, clipped to the plane's box, instead of on every tile (each pixel once; paper: off; a fixed-input model always runs on tiles)")
 
 
 @dataclass(frozen=True)
 class DetectorParams:
     """The CNN detector."""
 
-    model: str = param("", "ONNX model file; empty = the shipped model")
+    model: str = param("", "ONNX model file; empty = the shipped model (int8)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
+    provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"))
     confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")

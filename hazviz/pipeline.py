@@ -15,16 +15,19 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Callable, Collection
+from typing import Any, Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
 from hazviz.data.dataset import DatasetError, Frame
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
+from hazviz.geometry.dense import cut_tiles, dense_regions, warp_regions
 from hazviz.geometry.planes import PlaneSet, find_planes
 from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
@@ -40,7 +43,7 @@ SKIP_WORDS = {"magnified": "over-magnified", "blank": "blank", "budget": "over b
 CONFIDENCE_FLOOR = 0.05
 
 _GEOMETRY = ("cloud", "planes", "view", "tiles")
-_DETECTOR_RUN = ("detector.model", "detector.names", "detector.nms_iou", "detection_floor")
+_DETECTOR_RUN = ("detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor")
 
 # Stage name -> what its output depends on, upstream included: a parameter block, one
 # "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
@@ -49,7 +52,7 @@ STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "planes": ("cloud", "planes"),
     "view": ("cloud", "planes", "view"),
     "tiles": _GEOMETRY,
-    "warp": _GEOMETRY,
+    "warp": _GEOMETRY + ("detector.model",),  # a fixed-input model is never run dense
     "detector": _GEOMETRY + _DETECTOR_RUN,
     "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
     "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
@@ -66,7 +69,9 @@ class FrameResult:
     """Everything the pipeline produced for one frame with one parameter set.
 
     ``detections`` are in original-image pixels after the cross-tile merge; ``tile_detections[t]``
-    are in tile ``t``'s pixels; ``baseline`` and ``baseline_tiled`` are in original-image pixels.
+    are in tile ``t``'s pixels. With ``tiles.dense`` the detector runs on ``regions`` (see
+    :mod:`hazviz.geometry.dense`), ``region_detections[r]`` are in region ``r``'s pixels, and
+    ``tile_detections[t]`` are the region detections lying inside tile ``t``, for the tile view; ``baseline`` and ``baseline_tiled`` are in original-image pixels.
     Detector-dependent fields are None when no detector was given or their stage was not asked for.
     """
 
@@ -76,14 +81,27 @@ class FrameResult:
     planes: PlaneSet
     views: tuple[VirtualView, ...]
     tiles: TileSet
-    tile_images: np.ndarray  # (T, h, w, 3) uint8
+    warped_tiles: np.ndarray | None  # (T, h, w, 3) uint8 tile images; None with tiles.dense (see tile_images)
+    regions: TileSet | None = None  # with tiles.dense: what the detector ran on, one region per tile cluster
+    region_images: list[np.ndarray] | None = None  # with tiles.dense: (h_r, w_r, 3) uint8 per region
     tile_detections: list[Detections] | None = None
+    region_detections: list[Detections] | None = None  # with tiles.dense: per region, in its pixels
     detections: Detections | None = None
     baseline: Detections | None = None
     baseline_tiled: Detections | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)  # time spent in this run; 0 when cached
     cached: frozenset[str] = frozenset()  # stages served from the cache
     model: str | None = None  # the detector's model path
+
+    @property
+    def tile_images(self) -> np.ndarray:
+        """(T, h, w, 3) uint8 tile images. With ``tiles.dense`` they are cut out of the region
+        images on first use: only displays need them, so the pipeline does not pay for it."""
+        if self.warped_tiles is None:
+            if self.regions is None or self.region_images is None:
+                raise ValueError("a FrameResult needs warped_tiles or regions with their images")
+            self.warped_tiles = cut_tiles(self.region_images, self.regions, self.tiles)
+        return self.warped_tiles
 
     @property
     def rectify_ms(self) -> float:
@@ -218,18 +236,21 @@ class _StageCache:
     def __init__(self, size: int):
         self.size = size
         self.entries: OrderedDict[Any, Any] = OrderedDict()
+        self._lock = threading.Lock()  # run_overlapped fills it from a second thread
 
     def get(self, key: Any) -> Any:
-        if key in self.entries:
-            self.entries.move_to_end(key)
-            return self.entries[key]
-        return _MISS
+        with self._lock:
+            if key in self.entries:
+                self.entries.move_to_end(key)
+                return self.entries[key]
+            return _MISS
 
     def put(self, key: Any, value: Any) -> None:
-        self.entries[key] = value
-        self.entries.move_to_end(key)
-        while len(self.entries) > self.size:
-            self.entries.popitem(last=False)
+        with self._lock:
+            self.entries[key] = value
+            self.entries.move_to_end(key)
+            while len(self.entries) > self.size:
+                self.entries.popitem(last=False)
 
 
 _MISS = object()
@@ -241,17 +262,18 @@ class Pipeline:
     Args:
         params: default parameters for :meth:`run`.
         detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
-            model named by ``detector.model`` (called with ``names=`` too when ``detector.names``
-            is set); None runs the geometry only. A fixed-input detector sets the tile size
-            (:func:`tiles_for_detector`).
+            model named by ``detector.model`` (called with ``names=`` when ``detector.names`` is set
+            and ``provider=`` when ``detector.provider`` is not cpu); None runs the geometry only.
+            A fixed-input detector sets the tile size (:func:`tiles_for_detector`).
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
 
-    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str], Detector] | None = None,
+    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str, str], Detector] | None = None,
                  cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
         self._detectors: dict[tuple[str, str], Detector] = {}
+        self._detector_lock = threading.Lock()
         self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
 
@@ -261,11 +283,14 @@ class Pipeline:
             return None
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
-        model, names = params.detector.model, params.detector.names
-        if (model, names) not in self._detectors:
-            self._detectors.clear()  # keep one model in memory
-            self._detectors[(model, names)] = src(model, names=names) if names else src(model)
-        return self._detectors[(model, names)]
+        model, names, provider = params.detector.model, params.detector.names, params.detector.provider
+        key = (model, names, provider)
+        options = {**({"names": names} if names else {}), **({"provider": provider} if provider != "cpu" else {})}
+        with self._detector_lock:
+            if key not in self._detectors:
+                self._detectors.clear()  # keep one model in memory
+                self._detectors[key] = src(model, **options)
+            return self._detectors[key]
 
     def clear(self) -> None:
         for cache in self._caches.values():
@@ -315,21 +340,33 @@ class Pipeline:
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(
             views, frame.size, params.tiles, frame.rgb, [(p.support, p.support_stride) for p in planes.planes]))
-        tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
+        regions, region_images, tile_images = None, None, None
+        # A model with a fixed input size would letterbox (rescale) a region: the scale the
+        # rectification fixed is kept only on tiles of its input size.
+        if params.tiles.dense and getattr(detector, "dynamic", True):
+            regions, region_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
+        else:
+            tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
-                             tile_images=tile_images, timings_ms=timings)
+                             warped_tiles=tile_images, regions=regions, region_images=region_images,
+                             timings_ms=timings)
 
         if detector is not None:
-            from hazviz.detect.merge import back_project_and_merge, detect_baseline
+            from hazviz.detect.merge import back_project_and_merge, detect_baseline, detections_in_tiles
 
             det = params.detector
             floor = detection_floor(params)
             result.model = getattr(detector, "path", None)
             if "merge" in outputs:
-                raw = stage("detector", lambda: detector.detect(list(tile_images), floor, det.nms_iou))
-                result.tile_detections = [d.above(det.confidence) for d in raw]
+                inputs = region_images if region_images is not None else list(tile_images)
+                raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
+                if regions is not None:
+                    result.region_detections = raw
+                    result.tile_detections = detections_in_tiles(raw, regions, tiles)
+                else:
+                    result.tile_detections = raw
                 result.detections = stage("merge", lambda: back_project_and_merge(
-                    result.tile_detections, tiles, views, frame.size, params.merge))
+                    raw, regions if regions is not None else tiles, views, frame.size, params.merge))
             if "baseline" in outputs:
                 result.baseline = stage("baseline", lambda: detect_baseline(
                     detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
@@ -337,6 +374,42 @@ class Pipeline:
                 result.baseline_tiled = stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
         result.cached = frozenset(cached)
         return result
+
+
+def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,
+                   outputs: Collection[str] | None = None) -> Iterator[FrameResult]:
+    """:meth:`Pipeline.run` over ``frames``, in order, with frame t+1 read and its geometry
+    (cloud .. warp) computed in a second thread while frame t's detector, merge and whatever the
+    caller does with the result (logging) run in this one.
+
+    onnxruntime, OpenCV and most numpy kernels release the GIL, so the two threads overlap on two
+    cores. Each result carries the geometry's real stage times (not the cache hits of the second
+    call).
+    """
+    frames = iter(frames)
+
+    def advance() -> tuple[Frame | None, FrameResult | None]:
+        # the next frame is read (decoded) in the geometry thread too
+        frame = next(frames, None)
+        return frame, None if frame is None else pipeline.run(frame, params, outputs=())
+
+    with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") as pool:
+        pending = pool.submit(advance)
+        while True:
+            frame, geo = pending.result()
+            if frame is None:
+                return
+            pending = pool.submit(advance)
+            result = pipeline.run(frame, params, outputs)
+            result.timings_ms.update(geo.timings_ms)
+            result.cached = (result.cached - set(geo.timings_ms)) | geo.cached
+            yield result
+
+
+def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]) -> tuple[TileSet, list[np.ndarray]]:
+    """Dense mode's warp: the regions and their images."""
+    regions = dense_regions(tiles, views)
+    return regions, warp_regions(rgb, regions)
 
 
 def _baseline_tiled(detector: Detector, frame: Frame, params: Params) -> Detections:

@@ -184,7 +184,7 @@ def test_hazviz_eval_on_the_bundled_sample(tmp_path, capsys):
     assert rc == 0
     report = json.loads(out.read_text())
     check_schema(report, list(MODES))
-    assert report["frames"] == 4 and report["model"].endswith("hazmat_centernet.onnx")
+    assert report["frames"] == 4 and report["model"].endswith("hazmat_centernet_int8.onnx")
     for key in ("baseline", "baseline_tiled", "rectified"):
         res = json.loads(results_path(out, key).read_text())
         assert isinstance(res, list) and all(set(r) == {"image_id", "category_id", "bbox", "score"} for r in res)
@@ -245,11 +245,13 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     # the entities of hazviz run, plus the plot; the report joins the method description
     assert {E.RGB, E.GT, E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
     assert not {p for p in paths if p.startswith("/eval/") and p != "/eval/plot"}
-    # The viewer shows the static value with the newest row id, whatever the order of the chunks.
-    versions = sorted((batch.column("rerun.controls.RowId")[0].as_py(), batch.column("TextDocument:text")[0].as_py()[0])
+    # The viewer shows the static value with the newest row id, whatever the chunks and their order.
+    versions = sorted((row_id, texts[0])
                       for batch in (chunk.to_record_batch() for chunk in reader.stream()
                                     if chunk.entity_path == E.DESCRIPTION)
-                      if "TextDocument:text" in batch.schema.names)
+                      if "TextDocument:text" in batch.schema.names
+                      for row_id, texts in zip(batch.column("rerun.controls.RowId").to_pylist(),
+                                               batch.column("TextDocument:text").to_pylist()))
     shown = versions[-1][1]
     assert "# Evaluation" in shown and "paper ours (rectified)" in shown
     assert (tmp_path / "eval.png").is_file()

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.ray
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = [0, 1, 2]
-GRID = "view.virtual_distance=1.0,1.2 tiles.overlap=0.25,0.5"
+GRID = "view.virtual_distance=1.0,1.2 detector.confidence=0.3,0.9"
 SWEEP_FRAMES = "0:2"
 
 

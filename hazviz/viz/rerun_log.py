@@ -15,6 +15,7 @@ import functools
 import math
 import time
 import weakref
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib.resources import files
 from typing import Callable, Mapping
 
@@ -65,6 +66,33 @@ DESCRIPTION = "/description"
 # clearing an entity and re-logging it at the same time makes rerun's transform tree drop a
 # Pinhole ("does not form the root of a 2D subspace").
 _LOGGED_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LOGGED_PARAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the Params last logged
+_LOGGED_VIEWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the views tuple last logged
+
+
+@functools.cache
+def _encoder() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(JPEG_THREADS, thread_name_prefix="hazviz-jpeg")
+
+
+class _Images:
+    """The JPEG images of one :func:`log_frame` call: encoded in :data:`JPEG_THREADS` threads while
+    the rest of the frame is logged, then logged in the order they were posted."""
+
+    def __init__(self, rec: rr.RecordingStream):
+        self.rec = rec
+        self.pending: list[tuple[str, Future]] = []
+
+    def post(self, path: str, rgb: np.ndarray, quality: int) -> None:
+        if JPEG_THREADS < 1:
+            self.rec.log(path, _jpeg(rgb, quality))
+            return
+        self.pending.append((path, _encoder().submit(_jpeg, rgb, quality)))
+
+    def flush(self) -> None:
+        for path, future in self.pending:
+            self.rec.log(path, future.result())
+        self.pending.clear()
 
 
 def plane_path(k: int) -> str:
@@ -73,7 +101,7 @@ def plane_path(k: int) -> str:
 
 
 def view_path(k: int) -> str:
-    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``detections``."""
+    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``regions``, ``detections``."""
     return f"{VIRTUAL}/{k}"
 
 
@@ -109,6 +137,7 @@ UNASSIGNED_COLOR = (140, 140, 140)
 REJECTED_COLOR = (120, 30, 30)
 CAMERA_COLOR = (200, 200, 200)
 VIEW_COLOR = (255, 140, 0)
+REGION_COLOR = (255, 255, 255)  # dense-mode detector regions on the rectified views
 VIEW_FRUSTUM_DEPTH = 0.3  # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
 # --- display budget: what one frame costs the viewer -----------------------------------------------
@@ -116,6 +145,8 @@ DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit
 MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
 MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
+MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
+JPEG_THREADS = 2            # images of one frame are JPEG-encoded in parallel (OpenCV releases the GIL); 0: inline
 JPEG_QUALITY = 80           # colour, rectified and tile images
 
 
@@ -191,13 +222,15 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     _clear_vanished(rec, "views", len(result.views),
                     _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), JPEG_QUALITY))
 
+    images = _Images(rec)
     if log_inputs:
-        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names)
+        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names, images)
+    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names, images)
+    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES, images)
     _log_cloud_and_planes(rec, result, MAX_CLOUD_POINTS)
-    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names)
-    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES)
     _log_detections(rec, result, names)
     _log_numbers(rec, result)
+    images.flush()
 
     ms = (time.perf_counter() - t0) * 1e3
     rec.log(timing_path("logging"), rr.Scalars(ms))
@@ -226,6 +259,7 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], jpeg_quality: i
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
         rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, jpeg_quality))
         rec.log(f"{path}/image/tiles", rr.LineStrips2D([]))
+        rec.log(f"{path}/image/regions", rr.LineStrips2D([]))
         rec.log(f"{path}/image/detections", _boxes(np.zeros((0, 4))))
         return None
 
@@ -268,12 +302,12 @@ def _closed(quads: np.ndarray) -> np.ndarray:
 
 
 def _log_camera(rec: rr.RecordingStream, result: FrameResult, depth_step: int, jpeg_quality: int,
-                names: Mapping[int, str]) -> None:
+                names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     w, h = frame.size
     rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
                               color=CAMERA_COLOR))
-    rec.log(RGB, _jpeg(frame.rgb, jpeg_quality))
+    images.post(RGB, frame.rgb, jpeg_quality)
     # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
     s = max(1, int(depth_step))
     depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
@@ -345,24 +379,34 @@ def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.nd
 
 
 def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg_quality: int,
-               names: Mapping[int, str]) -> None:
+               names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     cw, ch = view_canvas(frame.size, max_side)
+    # The pipeline's cache hands out the same views object while only tile, detector or merge
+    # parameters move: their pose, pinhole and rectified image are on screen already.
+    unchanged = _LOGGED_VIEWS.get(rec) is result.views
+    _LOGGED_VIEWS[rec] = result.views
     for k, view in enumerate(result.views):
         path = view_path(k)
         A, (w, h) = view_image_transform(view.box, (cw, ch))
-        rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
-        # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
-        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
-                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
-        canvas = np.zeros((ch, cw, 3), np.uint8)
-        canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
-                                             flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-        rec.log(f"{path}/image/rectified", _jpeg(canvas, jpeg_quality))
+        if not unchanged:
+            rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
+            # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
+            rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
+                                                image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
+            canvas = np.zeros((ch, cw, 3), np.uint8)
+            canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
+                                                 flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
+            images.post(f"{path}/image/rectified", canvas, jpeg_quality)
         tiles = [t for t in result.tiles.tiles if t.view == k]
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
                                                        labels=[f"t{t.id}" for t in tiles], show_labels=True))
+        # dense mode: the rectangles the detector really ran on (empty on tiles)
+        regions = [r for r in result.regions.tiles if r.view == k] if result.regions is not None else []
+        rec.log(f"{path}/image/regions", rr.LineStrips2D(
+            _rect_strips(np.array([r.origin for r in regions]), np.array([r.size for r in regions]), A),
+            colors=REGION_COLOR, radii=2.0, labels=[f"region {r.id}" for r in regions], show_labels=False))
         # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
         dets = _gather(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names, label_tile=True)
         rec.log(f"{path}/image/detections", _boxes(dets[0] * A[0, 0] + np.tile(A[:2, 2], 2), class_ids=dets[1],
@@ -377,7 +421,7 @@ def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
 
 
 def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str],
-               max_mosaic_tiles: int) -> None:
+               max_mosaic_tiles: int, jpegs: _Images) -> None:
     tiles = result.tiles.tiles
     footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
     rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
@@ -391,6 +435,7 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
+    tw, th = max(1, round(tw * MOSAIC_SCALE)), max(1, round(th * MOSAIC_SCALE))  # mosaic cell
     # The mosaic's size depends on the parameters only, not on this frame's tile count: rerun
     # shows JPEG entities as a video stream, which warns when the size changes and ignores Clear.
     cells = max(1, min(result.params.tiles.max_tiles, max_mosaic_tiles))
@@ -405,24 +450,25 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
     offsets = offsets[:len(tiles)]
     mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
     for img, (x, y) in zip(images, offsets):
-        mosaic[y:y + th, x:x + tw] = img
-    rec.log(TILE_MOSAIC, _jpeg(mosaic, jpeg_quality))
+        mosaic[y:y + th, x:x + tw] = img if img.shape[:2] == (th, tw) else cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
+    jpegs.post(TILE_MOSAIC, mosaic, jpeg_quality)
     rec.log(TILE_GRID, rr.LineStrips2D(
         _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=1.0,
         colors=[_palette(t.view) for t in tiles], show_labels=True,
         labels=[f"t{t.id} view {t.view} ({t.valid_fraction:.0%} seen)" for t in tiles]))
-    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False)
+    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False, scale=MOSAIC_SCALE)
     rec.log(TILE_DETECTIONS, _boxes(boxes, class_ids=classes, labels=labels, show_labels=True))
 
 
 def _gather(result: FrameResult, tiles, offsets, names: Mapping[int, str],
-            label_tile: bool) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
+            label_tile: bool, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The detections of ``tiles``, each scaled by ``scale`` and shifted by its (2,) offset -> (D, 4)
+    boxes, (D,) class ids, labels."""
     boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
     for t, offset in zip(tiles, offsets):
         d = result.tile_detections[t.id] if result.tile_detections is not None else None
         if d is not None and len(d):
-            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
+            boxes.append(np.asarray(d.boxes, np.float64) * scale + np.tile(offset, 2))
             classes.append(np.asarray(d.classes, np.uint16))
             labels += _det_labels(d, names, prefix=f"t{t.id} " if label_tile else "")
     return np.concatenate(boxes), np.concatenate(classes), labels
@@ -475,7 +521,9 @@ def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
     warn = result.tiles.capped or not result.planes.accepted
     level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
     rec.log(LOG, rr.TextLog(f"frame {result.frame.index} ({result.frame.stem}): {result.summary()}", level=level))
-    rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+    if _LOGGED_PARAMS.get(rec) != result.params:  # a document that has not changed is not logged again
+        rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+        _LOGGED_PARAMS[rec] = result.params
 
 
 @functools.lru_cache(maxsize=16)

@@ -73,7 +73,8 @@ def load_run_detector(params: Params, required: bool, dataset: Dataset | None = 
 
     try:
         return load_detector(params.detector.model, names=params.detector.names,
-                             categories=dataset.categories if dataset is not None else None)
+                             categories=dataset.categories if dataset is not None else None,
+                             provider=params.detector.provider)
     except ModelError as exc:
         if required or params.detector.model:
             raise
