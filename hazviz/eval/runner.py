@@ -117,7 +117,7 @@ class FrameEvaluator:
             if "rectified" in self.modes:
                 out.summary = result.summary()
                 if self.diagnose:
-                    from hazviz.eval.diagnose import diagnose_result
+                    from hazviz.detect.diagnose import diagnose_result
 
                     out.diagnosis = diagnose_result(result)
             outcomes.append(out)

@@ -1,0 +1,122 @@
+"""Why a ground-truth sign was missed by the rectified pipeline: plane, tiles, scale or detector.
+
+For each GT sign of a :class:`~hazviz.pipeline.FrameResult`, follow it through the stages:
+
+1. **plane**: did RANSAC put most of the sign's cloud points on one accepted plane, and how far
+   is that plane's yaw from the board's (``angle_deg``)?
+2. **scale**: how wide is the sign (tip to tip) in that virtual view, against the detector's
+   training range of 60-200 px?
+3. **tiles**: does one tile hold the whole sign?
+4. **detector**: in such a tile, does the detector find it (IoU ≥ 0.5 in tile pixels, right class)?
+5. **merge**: after back-projection and the cross-tile merge, does a detection of its class
+   overlap the GT box by IoU ≥ 0.5 (≥ 0.3)?
+
+The first stage that fails is the sign's ``cause``. The eval summarises these records per angle;
+the viewers label each missed sign with its cause. The functions read a
+:class:`~hazviz.pipeline.FrameResult` by its fields only (this module sits below the pipeline).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Collection
+
+import numpy as np
+
+from hazviz.detect.merge import inside_polygon
+from hazviz.detect.boxes import best_iou, box_iou
+from hazviz.geometry.homography import apply_homography
+
+TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
+CAUSES = ("no plane", "scale", "no whole tile", "detector", "merge", "found")
+
+
+def _box_of(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([points.min(0), points.max(0)])
+
+
+def diagnose_result(result: Any, signs: Collection[int] | None = None) -> list[dict[str, Any]]:
+    """One record per GT sign of the frame of ``result`` (a FrameResult with detections), or per
+    sign index in ``signs`` only."""
+    frame = result.frame
+    angle = frame.meta.get("angle_deg")
+    records = []
+    for k in range(len(frame.gt_boxes)):
+        if signs is not None and k not in signs:
+            continue
+        gt_box = np.asarray(frame.gt_boxes[k], np.float64)
+        cls = int(frame.gt_classes[k])
+        poly = frame.gt_polygons[k] if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]) else None
+        outline = poly if poly is not None else np.array([gt_box[:2], [gt_box[2], gt_box[1]], gt_box[2:], [gt_box[0], gt_box[3]]])
+        rec: dict[str, Any] = {"image_id": frame.image_id, "sign": k, "angle_deg": angle, "category_id": cls,
+                               "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
+                               "virtual_width_px": None, "whole_tiles": 0, "tile_iou": 0.0}
+        label = sign_plane(result, outline)
+        rec["plane_rejected"] = result.planes.planes[label].rejected if label is not None else None
+        for j, view in enumerate(result.views):
+            if view.plane == label:
+                rec["plane"] = int(view.plane)
+                n = result.planes.planes[view.plane].normal
+                yaw = float(np.degrees(np.arctan2(n[0], n[2])))
+                if angle is not None:
+                    rec["yaw_error_deg"] = round(abs(abs(yaw) - abs(float(angle))), 2)
+                v_poly = apply_homography(view.H, outline)
+                rec["virtual_width_px"] = round(float(np.ptp(v_poly[:, 0])), 1)
+                # tiles of this view that hold the whole sign, and the detector's best match there
+                for t, tile in enumerate(result.tiles.tiles):
+                    if tile.view != j:
+                        continue
+                    t_poly = apply_homography(tile.H, outline)
+                    w, h = tile.size
+                    if np.isfinite(t_poly).all() and t_poly.min() >= 0 and (t_poly[:, 0] <= w).all() and (t_poly[:, 1] <= h).all():
+                        rec["whole_tiles"] += 1
+                        dets = result.tile_detections[t] if result.tile_detections is not None else None
+                        if dets is not None and len(dets):
+                            rec["tile_iou"] = max(rec["tile_iou"], best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
+                break
+        dets = result.detections
+        rec["iou"] = best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
+        rec["iou_any_class"] = (float(box_iou(gt_box[None], np.asarray(dets.boxes, np.float64)).max())
+                                if dets is not None and len(dets) else 0.0)
+        rec["cause"] = cause_of(rec)
+        rec["tile_iou"] = round(rec["tile_iou"], 3)
+        rec["iou"] = round(rec["iou"], 3)
+        rec["iou_any_class"] = round(rec["iou_any_class"], 3)
+        records.append(rec)
+    return records
+
+
+def sign_plane(result: Any, outline: np.ndarray) -> int | None:
+    """The plane RANSAC gave most of the sign's cloud points (accepted or not), or None.
+
+    ``outline`` is the sign's (P, 2) polygon in image pixels.
+    """
+    cloud, labels = result.cloud, result.planes.labels
+    px = np.asarray(cloud.pixels, np.float64)
+    x0, y0 = outline.min(0)
+    x1, y1 = outline.max(0)
+    near = np.flatnonzero((px[:, 0] >= x0) & (px[:, 0] <= x1) & (px[:, 1] >= y0) & (px[:, 1] <= y1))
+    if len(near) == 0:
+        return None
+    near = near[inside_polygon(px[near], outline)]
+    assigned = labels[near][labels[near] >= 0]
+    # a sign is flat on its board: a plane that holds under half its points is another surface
+    if len(assigned) == 0 or len(assigned) < 0.5 * len(near):
+        return None
+    values, counts = np.unique(assigned, return_counts=True)
+    return int(values[np.argmax(counts)])
+
+
+def cause_of(rec: dict[str, Any]) -> str:
+    """The first stage that lost the sign (see the module docstring), or ``found``."""
+    if rec["iou"] >= 0.5:
+        return "found"
+    if rec["plane"] is None:
+        return "no plane"  # ``plane_rejected`` says when RANSAC found it but dropped it
+    width = rec["virtual_width_px"] or 0.0
+    if not TRAINED_WIDTH_PX[0] <= width <= TRAINED_WIDTH_PX[1] * 1.25:
+        return "scale"
+    if rec["whole_tiles"] == 0:
+        return "no whole tile"
+    if rec["tile_iou"] < 0.5:
+        return "detector"
+    return "merge"

@@ -1,0 +1,151 @@
+"""What a frame's result means, for every viewer: hits, false positives, misses and their causes,
+the views in order of meaning, and the before/after caption.
+
+Computed once per logged frame and shared by the rerun recording, the viser panel and
+``hazviz export``, so the three never disagree on what counts as a hit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import numpy as np
+
+from hazviz.detect import Detections
+from hazviz.detect.boxes import Match, match_to_ground_truth
+from hazviz.detect.diagnose import diagnose_result, sign_plane
+from hazviz.pipeline import FrameResult
+
+
+@dataclass(frozen=True, eq=False)
+class Judged:
+    """One method's detections judged against the frame's ground truth.
+
+    Attributes:
+        detections: the detections (empty when the method did not run).
+        match: the greedy per-frame match (see :func:`hazviz.detect.boxes.match_to_ground_truth`).
+        ran: False when the method has no detections at all (no detector, or not asked for).
+    """
+
+    detections: Detections
+    match: Match
+    ran: bool
+
+    @property
+    def hits(self) -> int:
+        return int(self.match.tp.sum())
+
+    @property
+    def false_positives(self) -> int:
+        return int((~self.match.tp).sum())
+
+    @property
+    def missed(self) -> np.ndarray:
+        """(M,) bool: ground-truth signs no detection matched."""
+        return ~self.match.gt_matched
+
+
+@dataclass(frozen=True, eq=False)
+class Outcomes:
+    """The meaning of one FrameResult.
+
+    Attributes:
+        has_gt: the frame is annotated (possibly with zero signs).
+        signs: number of ground-truth signs.
+        ours: the rectified pipeline's detections, judged.
+        baseline: the raw-image baseline's detections, judged.
+        causes: ground-truth index -> why the rectified pipeline missed it (from the diagnosis).
+        view_order: view indices, most meaningful first (see :func:`view_order`).
+        view_signs: per view, how many ground-truth signs lie on its plane.
+        view_hits: per view, how many of our detections came from its tiles.
+    """
+
+    has_gt: bool
+    signs: int
+    ours: Judged
+    baseline: Judged
+    causes: dict[int, str]
+    view_order: tuple[int, ...]
+    view_signs: tuple[int, ...]
+    view_hits: tuple[int, ...]
+
+
+def _judge(dets: Detections | None, result: FrameResult) -> Judged:
+    frame = result.frame
+    d = dets if dets is not None else Detections.empty()
+    match = match_to_ground_truth(d.boxes, d.scores, d.classes, frame.gt_boxes, frame.gt_classes)
+    return Judged(d, match, dets is not None)
+
+
+def _gt_outline(result: FrameResult, k: int) -> np.ndarray:
+    frame = result.frame
+    if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]):
+        return np.asarray(frame.gt_polygons[k], np.float64)
+    x0, y0, x1, y1 = (float(v) for v in frame.gt_boxes[k])
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
+    """Judge ``result``'s detections and baseline, diagnose each sign we missed, order the views."""
+    frame = result.frame
+    has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
+    ours, baseline = _judge(result.detections, result), _judge(result.baseline, result)
+    causes: dict[int, str] = {}
+    if diagnose and ours.ran and has_gt and ours.missed.any():
+        for rec in diagnose_result(result, signs=set(np.flatnonzero(ours.missed).tolist())):
+            causes[int(rec["sign"])] = rec["cause"]
+    plane_of_view = [v.plane for v in result.views]
+    signs_per_view = [0] * len(result.views)
+    for k in range(len(frame.gt_boxes)):
+        plane = sign_plane(result, _gt_outline(result, k))
+        if plane is not None and plane in plane_of_view:
+            signs_per_view[plane_of_view.index(plane)] += 1
+    hits_per_view = [0] * len(result.views)
+    tile_view = {t.id: t.view for t in result.tiles.tiles}
+    for tile in ours.detections.tiles:
+        v = tile_view.get(int(tile), -1)
+        if v >= 0:
+            hits_per_view[v] += 1
+    return Outcomes(has_gt, len(frame.gt_boxes), ours, baseline, causes,
+                    view_order(result, signs_per_view, hits_per_view), tuple(signs_per_view), tuple(hits_per_view))
+
+
+def view_order(result: FrameResult, signs_per_view, hits_per_view) -> tuple[int, ...]:
+    """Views whose plane holds ground truth or detections first (most first), then the rest by
+    plane size: a board comes before the wall behind it."""
+    def key(j: int):
+        plane = result.planes.planes[result.views[j].plane]
+        return (-(signs_per_view[j] + hits_per_view[j]), -signs_per_view[j], -len(plane.inliers), j)
+
+    return tuple(sorted(range(len(result.views)), key=key))
+
+
+def caption(result: FrameResult, outcomes: Outcomes) -> str:
+    """``"60° · 1.5 m · baseline 3/13 · ours 13/13 · 1 FP"``: the before/after line of a frame."""
+    meta = result.frame.meta
+    parts = []
+    if meta.get("angle_deg") is not None:
+        parts.append(f"{float(meta['angle_deg']):g}°")
+    if meta.get("distance_m") is not None:
+        parts.append(f"{float(meta['distance_m']):g} m")
+    if outcomes.has_gt:
+        for name, judged in (("baseline", outcomes.baseline), ("ours", outcomes.ours)):
+            if judged.ran:
+                text = f"{name} {judged.hits}/{outcomes.signs}"
+                if judged.false_positives:
+                    text += f" · {judged.false_positives} FP"
+                parts.append(text)
+    else:
+        for name, judged in (("baseline", outcomes.baseline), ("ours", outcomes.ours)):
+            if judged.ran:
+                parts.append(f"{name} {len(judged.detections)} detections")
+    return " · ".join(parts) if parts else result.frame.stem
+
+
+def counts_line(outcomes: Outcomes) -> str:
+    """``"11 hits · 1 FP · 2 missed"`` for our detections (or the detection count without ground truth)."""
+    ours = outcomes.ours
+    if not ours.ran:
+        return "no detector"
+    if not outcomes.has_gt:
+        return f"{len(ours.detections)} detections"
+    return f"{ours.hits} hits · {ours.false_positives} FP · {int(ours.missed.sum())} missed"

@@ -1,0 +1,158 @@
+"""The one visual language of hazviz, shared by the rerun recording, the viser panel and exported frames.
+
+Colours:
+
+- **Outcomes** own three colours and nothing else may use them: green = a hit (a detection
+  matched to ground truth), red = a false positive, yellow = a missed sign.
+- **Planes** own one colour each. A plane's points, outline and normal, its virtual camera, the
+  border of its rectified view, its tiles and their footprints on the original image all carry
+  it, in rerun and viser alike, so the eye follows one plane through every stage.
+- **Classes** are told by short labels, not colours: a placard class colour (red flammable,
+  yellow oxidizer, green gas) would read as an outcome.
+- Everything else (cloud points on no plane, rejected planes, the real camera, ground truth,
+  detections without ground truth) is neutral grey or white.
+
+Labels: short class names, never wrapped mid-word (boxes are drawn as line strips, whose labels
+rerun does not wrap), shown on misses and false positives by default (``LABELS_ERRORS``) and on
+everything on demand (``LABELS_ALL``). A miss is labelled with the diagnosed cause, e.g.
+``"flammable missed: no plane"``.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from typing import Any, Mapping
+
+RGB = tuple[int, int, int]
+
+# --- outcomes: reserved --------------------------------------------------------------------------
+HIT: RGB = (40, 210, 90)
+FALSE_POSITIVE: RGB = (240, 50, 50)
+MISSED: RGB = (255, 215, 0)
+OUTCOME_COLORS: tuple[RGB, ...] = (HIT, FALSE_POSITIVE, MISSED)
+
+# --- neutral -------------------------------------------------------------------------------------
+UNASSIGNED: RGB = (150, 150, 150)      # cloud points on no plane
+REJECTED: RGB = (85, 85, 95)           # planes rejected as ground or ceiling
+CAMERA: RGB = (230, 230, 230)          # the real camera's frustum
+GROUND_TRUTH: RGB = (255, 255, 255)    # thin outlines under the outcome colours
+DETECTION: RGB = (235, 235, 235)       # a detection with no ground truth to judge it by
+TEXT: RGB = (245, 245, 245)
+CAPTION_BACKGROUND: RGB = (24, 24, 28)
+
+# Hue bands (degrees) that read as an outcome: red, yellow-orange-yellow, green. Planes and
+# series take their hues outside these.
+_RESERVED_HUES = ((0.0, 18.0), (40.0, 75.0), (85.0, 160.0), (335.0, 360.0))
+# Plane colours: eight hues outside the reserved bands, ordered so neighbours differ most.
+_PLANE_HUES = (205.0, 290.0, 180.0, 320.0, 240.0, 265.0, 305.0, 28.0)
+
+
+def _hsv(hue_deg: float, saturation: float, value: float) -> RGB:
+    r, g, b = colorsys.hsv_to_rgb((hue_deg % 360.0) / 360.0, saturation, value)
+    return int(round(r * 255)), int(round(g * 255)), int(round(b * 255))
+
+
+def hue_of(color: RGB) -> float:
+    """The hue of an RGB colour in degrees [0, 360)."""
+    h, _, _ = colorsys.rgb_to_hsv(*(c / 255.0 for c in color[:3]))
+    return h * 360.0
+
+
+def is_outcome_hue(color: RGB) -> bool:
+    """True when a saturated ``color`` would read as hit, false positive or missed."""
+    _, s, v = colorsys.rgb_to_hsv(*(c / 255.0 for c in color[:3]))
+    if s < 0.35 or v < 0.35:  # greys and near-blacks read as neutral
+        return False
+    h = hue_of(color)
+    return any(lo <= h < hi for lo, hi in _RESERVED_HUES)
+
+
+def plane_color(plane: int) -> RGB:
+    """The colour of plane ``plane`` (its index in the frame's PlaneSet), and of everything derived from it."""
+    k = int(plane)
+    hue = _PLANE_HUES[k % len(_PLANE_HUES)]
+    value = 1.0 if (k // len(_PLANE_HUES)) % 2 == 0 else 0.75
+    return _hsv(hue, 0.8, value)
+
+
+def series_color(i: int) -> RGB:
+    """Colours for the i-th line of a time-series plot (stage times), outside the outcome hues."""
+    hues = (200.0, 280.0, 30.0, 175.0, 310.0, 230.0, 255.0, 190.0, 325.0, 215.0, 170.0)
+    value = (1.0, 0.8)[(i // len(hues)) % 2]
+    return _hsv(hues[i % len(hues)], 0.65, value)
+
+
+# Precision/recall of ours against the baseline: a colour per method, a marker per metric.
+OURS: RGB = (40, 150, 255)
+BASELINE: RGB = (230, 90, 230)
+METRIC_MARKERS = {"recall": "circle", "precision": "diamond"}
+
+# --- labels --------------------------------------------------------------------------------------
+LABELS_ERRORS = "errors"   # misses and false positives only (the default)
+LABELS_ALL = "all"         # every detection, tile and plane
+LABELS_NONE = "none"
+LABEL_MODES = (LABELS_ERRORS, LABELS_ALL, LABELS_NONE)
+
+SHORT_CLASS_NAMES: dict[str, str] = {
+    "explosive": "explosive",
+    "flammable": "flammable",
+    "non-flammable-gas": "gas",
+    "inhalation-hazard": "inhalation",
+    "flammable-solid": "flam. solid",
+    "spontaneously-combustible": "spont. comb.",
+    "dangerous-when-wet": "when wet",
+    "oxidizer": "oxidizer",
+    "organic-peroxide": "peroxide",
+    "poison": "poison",
+    "infectious-substance": "infectious",
+    "radioactive": "radioactive",
+    "corrosive": "corrosive",
+}
+
+
+def short_class(name: str) -> str:
+    """A placard class name short enough for a label (at most 12 characters)."""
+    return SHORT_CLASS_NAMES.get(name, name if len(name) <= 12 else name[:11] + ".")
+
+
+def class_label(names: Mapping[int, str], cid: int) -> str:
+    return short_class(names.get(int(cid), str(int(cid))))
+
+
+def detection_label(names: Mapping[int, str], cid: int, score: float) -> str:
+    """``"flammable .87"``: the short class and the score."""
+    return f"{class_label(names, cid)} {score:.2f}".replace(" 0.", " .")
+
+
+def missed_label(names: Mapping[int, str], cid: int, cause: str | None) -> str:
+    """``"flammable missed: no plane"``; ``cause`` from :mod:`hazviz.detect.diagnose`."""
+    base = f"{class_label(names, cid)} missed"
+    # "found" means a detection overlaps it by IoU >= 0.5 but the matcher gave that detection to
+    # another sign: the cross-tile merge left too few boxes
+    if cause == "found":
+        cause = "merge"
+    return f"{base}: {cause}" if cause else base
+
+
+def show_label(is_error: bool, mode: str) -> bool:
+    """Whether a label is drawn under label ``mode``: errors (misses, FPs) by default, all on demand."""
+    if mode not in LABEL_MODES:
+        raise ValueError(f"labels: {mode!r} is not one of {', '.join(LABEL_MODES)}")
+    return mode == LABELS_ALL or (mode == LABELS_ERRORS and is_error)
+
+
+# --- per-frame colours ---------------------------------------------------------------------------
+def view_color(result: Any, view: int) -> RGB:
+    """The colour of virtual view ``view`` of a FrameResult: its plane's."""
+    return plane_color(result.views[view].plane)
+
+
+def tile_colors(result: Any, tiles: Any | None = None) -> list[RGB]:
+    """One colour per tile (default: every tile of the result): its view's plane's."""
+    tiles = result.tiles.tiles if tiles is None else tiles
+    return [view_color(result, t.view) for t in tiles]
+
+
+def cloud_plane_color(plane: Any, k: int) -> RGB:
+    """Plane k's colour in the cloud: its own, or the neutral rejected grey."""
+    return REJECTED if plane.rejected else plane_color(k)
