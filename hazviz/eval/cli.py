@@ -34,7 +34,8 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
     parser.add_argument("--frames", metavar="A:B",
                         help="evaluate only these frames: A:B, A:B:STEP or N (Python slice rules; -3: is the last three)")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
-    parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle as a PNG")
+    parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle (.png, or .svg / .pdf for slides)")
+    parser.add_argument("--dpi", type=float, default=120, help="resolution of a PNG plot (default 120)")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -135,7 +136,7 @@ def main_eval(args: argparse.Namespace) -> int:
         written.append(_write(args.markdown, text))
     plot = args.plot
     if plot or logger:
-        plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"))
+        plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"), dpi=args.dpi)
         written.append(plot)
     if logger:
         written.append(logger.finish(report, plot))
@@ -280,7 +281,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     if args.markdown:
         written.append(_write(args.markdown, text))
     if args.plot:
-        written.append(rep.plot_sweep(runs, keys, args.plot))
+        written.append(rep.plot_sweep(runs, keys, args.plot, dpi=args.dpi))
     if args.json:
         doc = {"dataset": str(ds.root), "frames": len(frames), "model": _model_path(base.detector.model),
                "params": base.to_dict(), "grid": keys, "runs": runs}

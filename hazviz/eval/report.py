@@ -210,14 +210,16 @@ def _pyplot():
 
 def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
                   title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None,
-                  colors: Mapping[str, str] | None = None) -> Path:
+                  colors: Mapping[str, str] | None = None, dpi: float = 120) -> Path:
     """One line per series of ``{angle: value}``; ``reference`` adds cross markers (the paper's cells).
 
-    ``colors`` maps a series or reference label to a matplotlib colour. Returns the written PNG path.
+    ``colors`` maps a series or reference label to a matplotlib colour. The format follows the
+    suffix of ``path`` (``.png``, ``.svg``, ``.pdf``); ``dpi`` sets a raster's resolution. Returns
+    the written path.
     """
     plt = _pyplot()
     colors = colors or {}
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=dpi)
     for label, values in series.items():
         pts = sorted(((float(a), v) for a, v in values.items() if v is not None), key=lambda p: p[0])
         if pts:
@@ -236,13 +238,15 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
 
-def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", paper: bool = True) -> Path:
-    """``metric`` against angle, one line per mode, with the paper's known AP50 cells as markers."""
+def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", paper: bool = True,
+                dpi: float = 120) -> Path:
+    """``metric`` against angle, one line per mode, with the paper's known AP50 cells as markers
+    (PNG, SVG or PDF by the suffix of ``path``)."""
     series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
     colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
@@ -251,7 +255,7 @@ def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50
         reference = {f"paper {MODE_LABELS[k]}": {a: v[k] for a, v in PAPER_AP50.items()} for k in ("baseline", "rectified")}
         colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in ("baseline", "rectified")})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
-                         reference=reference, colors=colors)
+                         reference=reference, colors=colors, dpi=dpi)
 
 
 def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
@@ -287,7 +291,8 @@ def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50") -> Path:
+def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50",
+               dpi: float = 120) -> Path:
     """``metric`` against angle, one line per grid point (and mode when several)."""
     series: dict[str, dict[str, float | None]] = {}
     for run in runs:
@@ -295,4 +300,4 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
         for mode, m in run["modes"].items():
             label = point if len(run["modes"]) == 1 else f"{MODE_LABELS.get(mode, mode)}: {point}"
             series[label] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
-    return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle")
+    return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)

@@ -1,0 +1,124 @@
+"""``hazviz export``: what a slide needs, without a viewer.
+
+- PNG stills of chosen frames, each composed side by side (raw + baseline | rectified view +
+  tiles | ours, back-projected) over the caption "60° · 1.5 m · baseline 3/13 · ours 13/13";
+- an MP4 of the same frames (OpenCV's bundled FFmpeg, codec ``mp4v``);
+- the AP50-vs-angle plot of an eval report as PNG at ``--dpi``, or as SVG/PDF.
+
+The frames are drawn by :mod:`hazviz.viz.compose` from the pipeline's results, not captured
+from a GUI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.frames import select_frames
+from hazviz.errors import DatasetError
+from hazviz.params import ParamError, add_cli_arguments, from_cli
+from hazviz.pipeline import Pipeline
+from hazviz.viz import style
+from hazviz.viz.compose import compose_frame
+
+VIDEO_CODEC = "mp4v"  # encodes with the FFmpeg inside opencv-python; H.264 needs an external encoder
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
+                        help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
+    parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (default: all)")
+    parser.add_argument("--out", metavar="DIR", default="out/export", help="folder for the stills (default out/export)")
+    parser.add_argument("--no-stills", action="store_true", help="write no PNG stills")
+    parser.add_argument("--video", metavar="FILE.mp4", help="also write the frames as an MP4")
+    parser.add_argument("--fps", type=float, default=1.0, help="video frames per second (default 1: one frame per slide beat)")
+    parser.add_argument("--panel-height", type=int, default=360, help="height of each panel in pixels (default 360)")
+    parser.add_argument("--labels", choices=style.LABEL_MODES, default=style.LABELS_ERRORS,
+                        help="errors: label misses and false positives (default); all: every box; none")
+    parser.add_argument("--no-zoom", action="store_true", help="show the whole raw image, not the part with the signs")
+    parser.add_argument("--report", metavar="REPORT.json", help="an eval report (hazviz eval --json): write its AP50-vs-angle plot")
+    parser.add_argument("--plot-format", choices=("png", "svg", "pdf"), default="png", help="format of the plot (default png)")
+    parser.add_argument("--dpi", type=float, default=200, help="resolution of a PNG plot (default 200)")
+    parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
+    add_cli_arguments(parser)
+
+
+def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) -> Path:
+    """Write RGB ``frames`` (all of one size, even sides) as an MP4; raises when the codec is missing."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*VIDEO_CODEC), float(fps), (w, h))
+    if not writer.isOpened():
+        raise OSError(f"{path}: OpenCV cannot write {VIDEO_CODEC} video here")
+    try:
+        for f in frames:
+            if f.shape[:2] != (h, w):
+                raise ValueError(f"{path}: frame of size {f.shape[1]}x{f.shape[0]}, expected {w}x{h}")
+            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+    return path
+
+
+def export_frames(dataset: Dataset, indices, pipeline: Pipeline, panel_height: int = 360,
+                  labels: str = style.LABELS_ERRORS, zoom: bool = True):
+    """Yield ``(index, stem, composed RGB frame)`` for each frame index."""
+    names = {int(c): (v if isinstance(v, str) else v[0]) for c, v in dataset.categories.items()}
+    for i in indices:
+        frame = dataset[i]
+        result = pipeline.run(frame, outputs=("merge", "baseline"))
+        yield i, frame.stem, compose_frame(result, names, panel_height, labels, zoom=zoom)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.panel_height < 64:
+        raise ParamError(f"--panel-height {args.panel_height}: at least 64 pixels")
+    if args.fps <= 0:
+        raise ParamError(f"--fps {args.fps}: must be positive")
+    written: list[Path] = []
+    if args.report:
+        written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
+    if not args.report or args.video or args.frames:
+        from hazviz.viz.run import detector_source
+
+        params = from_cli(args)
+        dataset = Dataset(args.dataset)
+        pipeline = Pipeline(params, detector=detector_source(params, required=False))
+        out = Path(args.out)
+        frames = []
+        for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,
+                                          args.panel_height, args.labels, zoom=not args.no_zoom):
+            if not args.no_stills:
+                out.mkdir(parents=True, exist_ok=True)
+                path = out / f"{i:04d}_{stem}.png"
+                cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+                written.append(path)
+            if args.video:
+                frames.append(img)
+        if args.video and frames:
+            try:
+                written.append(write_video(frames, args.video, args.fps))
+            except OSError as exc:
+                raise ParamError(f"--video: {exc}") from None
+    for p in written:
+        print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
+def _plot(report_path: Path, out: Path, fmt: str, dpi: float) -> Path:
+    from hazviz.eval.report import plot_report
+
+    try:
+        report = json.loads(report_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{report_path}: not a readable eval report ({exc})") from None
+    if not isinstance(report, dict) or "modes" not in report:
+        raise DatasetError(f"{report_path}: not an eval report (no 'modes'; write one with hazviz eval --json)")
+    return plot_report(report, out / f"{report_path.stem}_ap50_vs_angle.{fmt}", dpi=dpi)
