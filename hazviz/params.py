@@ -153,7 +153,7 @@ class DetectorParams:
     """The CNN detector."""
 
     model: str = param("", "ONNX model file; empty = the shipped model")
-    confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
+    confidence: float = param(0.55, "minimum detection score (0.55 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
     baseline_size: int = param(640, "long side the raw image is resized to for the baseline", min=160, max=1920, step=32, unit="px")
