@@ -1,53 +1,65 @@
-"""Screenshot a recording's default layout with rerun's native viewer, headless.
+"""Screenshot a recording's layout in rerun's web viewer, driven by headless Chromium.
 
-    WGPU_BACKEND=vulkan python examples/rerun_screenshot.py recordings/talk.rrd \
-        examples/assets/rerun_default_layout.png --frame 2
+    .venv/bin/python examples/rerun_screenshot.py recordings/talk.rrd \
+        examples/assets/rerun_default_layout.png [--frame 10] [--size 1600x1000]
 
-Needs Debian's ``mesa-vulkan-drivers`` (lavapipe) on a machine without a GPU. Keep the recording
-small: the viewer renders in software.
+Serves the file with rerun's own binary on 127.0.0.1 and photographs the page through the
+DevTools protocol. The viewer renders in software here: allow a minute (``--settle``) on a busy
+machine. ``--frame`` opens the recording at that frame (the layout itself starts paused on the
+first one).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
+from urllib.parse import quote
 
-from rerun.experimental import ViewerClient
+import cv2
+import numpy as np
 
-from hazviz.viz.server import port_is_free, rerun_binary
+from hazviz.viz import server as rerun_server
+from hazviz.viz.browser import cdp_screenshot, launch
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recording", type=Path)
-    parser.add_argument("out", type=Path, help="PNG to write (1920x1080)")
-    parser.add_argument("--frame", type=int, default=0, help="frame to show")
-    parser.add_argument("--port", type=int, default=9878, help="the viewer's local gRPC port (or the next free one)")
-    parser.add_argument("--settle", type=float, default=8.0, help="seconds to let the viewer load and render")
+    parser.add_argument("out", type=Path, help="PNG to write")
+    parser.add_argument("--frame", type=int, default=None, help="frame to show (default: where the layout starts)")
+    parser.add_argument("--size", default="1600x1000", help="browser viewport, WIDTHxHEIGHT (default 1600x1000)")
+    parser.add_argument("--settle", type=float, default=60.0, help="seconds to let the viewer load and render")
+    parser.add_argument("--max-width", type=int, default=1600, help="downscale the PNG to at most this width")
     args = parser.parse_args()
-    port = next((p for p in range(args.port, args.port + 20) if port_is_free("127.0.0.1", p)), None)
-    if port is None:
-        sys.exit(f"ports {args.port}-{args.port + 19} are busy: pass --port")
-    os.environ.setdefault("WGPU_BACKEND", "vulkan")
-    viewer = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
-                                executable_path=str(rerun_binary()))
+    width, height = (int(v) for v in args.size.lower().split("x"))
+
+    from playwright.sync_api import sync_playwright
+
+    server = rerun_server.start(recording=args.recording, grpc_port=9897, web_port=9197)
     try:
-        viewer.open(str(args.recording.resolve()))
-        time.sleep(args.settle)
-        viewer.set_time("frame", sequence=args.frame, play_state="paused")
-        time.sleep(args.settle / 2)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        viewer.save_screenshot(str(args.out.resolve()))
-        problems = [f"{v.name}: {r.summary}" for v in viewer.get_state().views for r in v.reports]
+        data_url = server.grpc_url
+        if args.frame is not None:
+            data_url += f"#when=frame@{args.frame}"
+        url = f"http://{server.host}:{server.web_port}/?url={quote(data_url, safe='')}"
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(url)
+            time.sleep(args.settle)
+            png = cdp_screenshot(page)
+            browser.close()
     finally:
-        viewer.quit()
-    print(f"wrote {args.out}")
-    for p in problems:
-        print(f"view report: {p}")
-    return 1 if problems else 0
+        server.stop()
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    scale = min(1.0, args.max_width / img.shape[1])
+    if scale < 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(args.out), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    print(f"wrote {args.out} ({img.shape[1]}x{img.shape[0]}, {args.out.stat().st_size // 1024} KiB)")
+    return 0
 
 
 if __name__ == "__main__":

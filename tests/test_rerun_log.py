@@ -18,6 +18,8 @@ from hazviz.pipeline import Pipeline
 from hazviz.viz import rerun_log as E
 from hazviz.viz.recording import open_recording
 from hazviz.detect.boxes import match_to_ground_truth
+from hazviz.viz import style
+from hazviz.viz.outcomes import judge
 
 SIZE = (640, 360)
 
@@ -96,20 +98,23 @@ def test_every_entity_family_is_recorded_with_its_archetype(recording):
     expected = {
         E.IMAGE: "Pinhole", E.RGB: "EncodedImage", E.DEPTH_CAMERA: "Pinhole", E.DEPTH: "DepthImage",
         E.GT: "Boxes2D", E.CLOUD: "Points3D", E.TILE_FOOTPRINTS: "LineStrips2D", E.TILE_MOSAIC: "EncodedImage",
-        E.TILE_GRID: "LineStrips2D", E.TILE_DETECTIONS: "Boxes2D", E.DETECTION_BOXES: "Boxes2D",
-        E.DETECTION_QUADS: "LineStrips2D", E.BASELINE: "Boxes2D", E.LOG: "TextLog", E.PARAMS: "TextDocument",
+        E.TILE_GRID: "LineStrips2D", E.TILE_DETECTIONS: "LineStrips2D", E.DETECTIONS: "LineStrips2D",
+        E.MISSED: "LineStrips2D", E.BASELINE: "LineStrips2D", E.BASELINE_MISSED: "LineStrips2D",
+        E.CAPTION: "TextDocument", E.LOG: "TextLog", E.PARAMS: "TextDocument",
         E.PLANE_TABLE: "TextDocument", E.DESCRIPTION: "TextDocument", E.WORLD: "ViewCoordinates",
         "/": "AnnotationContext", f"{E.plane_path(0)}/inliers": "Points3D", f"{E.plane_path(0)}/polygon": "LineStrips3D",
         f"{E.plane_path(0)}/normal": "Arrows3D", E.view_path(0): "Transform3D", f"{E.view_path(0)}/image": "Pinhole",
         f"{E.view_path(0)}/image/rectified": "EncodedImage", f"{E.view_path(0)}/image/tiles": "LineStrips2D",
-        f"{E.view_path(0)}/image/detections": "Boxes2D", E.timing_path("planes"): "Scalars",
-        E.timing_path("logging"): "Scalars", f"{E.METRICS}/tiles": "Scalars", f"{E.METRICS}/precision": "Scalars",
-        f"{E.METRICS}/recall": "Scalars",
+        f"{E.view_path(0)}/image/border": "LineStrips2D", f"{E.view_path(0)}/image/detections": "LineStrips2D",
+        f"{E.crop_path(0)}/image": "EncodedImage", f"{E.crop_path(0)}/border": "LineStrips2D",
+        E.timing_path("planes"): "Scalars", E.timing_path("logging"): "Scalars", f"{E.METRICS}/tiles": "Scalars",
+        E.metric_path("ours", "precision"): "Scalars", E.metric_path("ours", "recall"): "Scalars",
+        E.metric_path("baseline", "recall"): "Scalars", E.talk_step_path(0): "TextDocument",
     }
     for entity, archetype in expected.items():
         assert archetype in arch.get(entity, set()), f"{entity}: expected {archetype}, got {arch.get(entity)}"
     # a few batches, never one entity per box or tile
-    assert len(rows) < 80, sorted(rows)
+    assert len(rows) < 90, sorted(rows)
     assert RrdReader(path).blueprints(), "the default blueprint is stored in the recording"
 
 
@@ -118,24 +123,28 @@ def test_counts_match_the_pipeline_results(recording):
     rows, _ = read(path)
     for r in results:
         i = r.frame.index
+        outcomes = judge(r)
         strips = at(rows, E.TILE_FOOTPRINTS, i, "LineStrips2D:strips")
         assert len(strips) == len(r.tiles)
         if len(r.tiles):
             assert len(at(rows, E.TILE_GRID, i, "LineStrips2D:strips")) == len(r.tiles)
             tile_dets = sum(len(d) for d in r.tile_detections)
-            assert len(at(rows, E.TILE_DETECTIONS, i, "Boxes2D:half_sizes")) == tile_dets > 0
-        assert len(at(rows, E.DETECTION_BOXES, i, "Boxes2D:half_sizes") or []) == len(r.detections)
-        assert len(at(rows, E.BASELINE, i, "Boxes2D:half_sizes") or []) == len(r.baseline)
+            assert len(at(rows, E.TILE_DETECTIONS, i, "LineStrips2D:strips")) == tile_dets > 0
+        assert len(at(rows, E.DETECTIONS, i, "LineStrips2D:strips") or []) == len(r.detections)
+        assert len(at(rows, E.BASELINE, i, "LineStrips2D:strips") or []) == len(r.baseline)
+        assert len(at(rows, E.MISSED, i, "LineStrips2D:strips") or []) == int(outcomes.ours.missed.sum())
         assert at(rows, E.GT, i, "Boxes2D:class_ids") == r.frame.gt_classes.tolist()
         # the cloud is split into unassigned points and each plane's inliers, with nothing twice
         shown = len(at(rows, E.CLOUD, i, "Points3D:positions"))
         for k in range(len(r.planes.planes)):
             shown += len(at(rows, f"{E.plane_path(k)}/inliers", i, "Points3D:positions"))
         assert shown == len(r.cloud)
-        for k in range(len(r.views)):
-            assert len(at(rows, f"{E.view_path(k)}/image/tiles", i, "LineStrips2D:strips")) == \
-                sum(t.view == k for t in r.tiles.tiles)
-        assert at(rows, E.LOG, i, "TextLog:text") == [f"frame {i} ({r.frame.stem}): {r.summary()}"]
+        # view slots follow the order of meaning
+        for slot, j in enumerate(outcomes.view_order):
+            assert len(at(rows, f"{E.view_path(slot)}/image/tiles", i, "LineStrips2D:strips")) == \
+                sum(t.view == j for t in r.tiles.tiles)
+        assert at(rows, E.LOG, i, "TextLog:text") == [E.frame_log_line(r, outcomes)]
+        assert at(rows, E.LOG, i, "TextLog:level") == ["INFO"]
         assert at(rows, f"{E.METRICS}/tiles", i, "Scalars:scalars") == [len(r.tiles)]
         assert at(rows, E.timing_path("planes"), i, "Scalars:scalars") == pytest.approx([r.timings_ms["planes"]])
     assert len(results[0].views) >= 1 and len(results[2].views) == 0
@@ -153,18 +162,23 @@ def test_vanished_planes_and_views_are_cleared(recording):
     for k in range(len(results[1].views)):  # a vanished view is parked: invisible frustum, black, empty
         view = f"{E.view_path(k)}/image"
         assert at(rows, view, 2, "Pinhole:line_width") == [0.0] and at(rows, view, 2, "Pinhole:color") == [0]
-        assert at(rows, f"{view}/tiles", 2, "LineStrips2D:strips") == []
-        assert at(rows, f"{view}/detections", 2, "Boxes2D:half_sizes") == []
+        for child in ("tiles", "detections", "border"):
+            assert at(rows, f"{view}/{child}", 2, "LineStrips2D:strips") == []
+        assert at(rows, f"{E.crop_path(k)}/border", 2, "LineStrips2D:strips") == []
     # entities that exist every frame are re-logged (empty when absent), never cleared: clearing
     # and re-logging a Pinhole at one time breaks rerun's transform tree
-    for entity in (E.IMAGE, E.TILE_FOOTPRINTS, E.DETECTION_BOXES, E.BASELINE, E.MISSED):
+    for entity in (E.IMAGE, E.TILE_FOOTPRINTS, E.DETECTIONS, E.BASELINE, E.MISSED):
         assert all("Clear:is_recursive" not in row for _, row in rows[entity]), entity
     assert at(rows, E.TILE_FOOTPRINTS, 2, "LineStrips2D:strips") == []
-    assert at(rows, E.TILE_DETECTIONS, 2, "Boxes2D:half_sizes") == []
+    assert at(rows, E.TILE_DETECTIONS, 2, "LineStrips2D:strips") == []
     assert at(rows, E.TILE_MOSAIC, 2, "EncodedImage:blob") is not None  # a black mosaic: JPEG streams ignore Clear
 
 
-def test_detections_are_coloured_tp_fp_against_ground_truth(recording, tmp_path):
+def rgba(color) -> int:
+    return int.from_bytes(bytes((*color, 255)), "big")
+
+
+def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(recording, tmp_path):
     """Known boxes against the frame's one ground-truth sign (flammable): the expected TP/FP/missed
     are counted by hand, not by the matcher under test."""
     _, results = recording
@@ -182,17 +196,19 @@ def test_detections_are_coloured_tp_fp_against_ground_truth(recording, tmp_path)
     E.log_frame(known.rec, dataclasses.replace(r, detections=none), frame_time=1)
     known.close()
     rows, _ = read(path)
-    tp, fp = (int.from_bytes(bytes((*c, 255)), "big") for c in (E.TP_COLOR, E.FP_COLOR))
-    assert at(rows, E.DETECTION_BOXES, 0, "Boxes2D:colors") == [tp, fp, fp, fp]
-    assert at(rows, f"{E.METRICS}/precision", 0, "Scalars:scalars") == pytest.approx([0.25])
-    assert at(rows, f"{E.METRICS}/recall", 0, "Scalars:scalars") == pytest.approx([1.0])
-    assert at(rows, E.MISSED, 0, "Boxes2D:half_sizes") == []
+    tp, fp = rgba(style.HIT), rgba(style.FALSE_POSITIVE)
+    assert at(rows, E.DETECTIONS, 0, "LineStrips2D:colors") == [tp, fp, fp, fp]
+    assert at(rows, E.metric_path("ours", "precision"), 0, "Scalars:scalars") == pytest.approx([0.25])
+    assert at(rows, E.metric_path("ours", "recall"), 0, "Scalars:scalars") == pytest.approx([1.0])
+    assert at(rows, E.MISSED, 0, "LineStrips2D:strips") == []
     # frame 1: only the off-target box, so the sign is missed and drawn as such
-    assert at(rows, E.DETECTION_BOXES, 1, "Boxes2D:colors") == [fp]
-    assert at(rows, f"{E.METRICS}/recall", 1, "Scalars:scalars") == pytest.approx([0.0])
-    half = at(rows, E.MISSED, 1, "Boxes2D:half_sizes")
-    assert half is not None and len(half) == 1
-    assert half[0] == pytest.approx([(gt[2] - gt[0]) / 2, (gt[3] - gt[1]) / 2], abs=1e-3)
+    assert at(rows, E.DETECTIONS, 1, "LineStrips2D:colors") == [fp]
+    assert at(rows, E.metric_path("ours", "recall"), 1, "Scalars:scalars") == pytest.approx([0.0])
+    strips = at(rows, E.MISSED, 1, "LineStrips2D:strips")
+    assert strips is not None and len(strips) == 1
+    outline = np.array(strips[0])
+    assert np.concatenate([outline.min(0), outline.max(0)]) == pytest.approx(gt, abs=1e-3)
+    assert at(rows, E.MISSED, 1, "LineStrips2D:colors") == [rgba(style.MISSED)]
 
 
 def box_corners_of(box: np.ndarray) -> np.ndarray:
@@ -212,13 +228,12 @@ def test_matching_is_one_to_one_same_class_and_best_score_first():
     assert empty.precision is None and empty.recall == 0.0
 
 
-def test_annotation_context_gives_each_category_its_placard_colour(recording):
+def test_annotation_context_names_every_category_without_an_outcome_colour(recording):
     path, _ = recording
     rows, _ = read(path)
     ctx = rows["/"][0][1]["AnnotationContext:context"][0]
     by_id = {c["class_id"]: c["class_description"]["info"] for c in ctx}
     assert set(by_id) == {0, *CATEGORIES}
     assert by_id[2]["label"] == "flammable"
-    assert by_id[2]["color"] == int.from_bytes(bytes((*E.PLACARD_COLORS["flammable"], 255)), "big")
-    colours = {by_id[c]["color"] for c in CATEGORIES}
-    assert len(colours) == len(CATEGORIES), "every class has its own colour"
+    reserved = {rgba(c) for c in style.OUTCOME_COLORS}
+    assert not reserved & {info["color"] for info in by_id.values()}

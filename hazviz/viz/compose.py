@@ -171,14 +171,11 @@ def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def focus_box(result: FrameResult, outcomes: Outcomes, aspect: float, margin: float = 0.35) -> np.ndarray:
-    """(4,) the part of the original image worth a slide: every sign and detection of both methods
-    with a margin, widened to ``aspect`` (w / h), inside the image; the whole image when empty."""
-    frame = result.frame
-    w, h = frame.size
-    boxes = [np.asarray(frame.gt_boxes, np.float64).reshape(-1, 4)]
-    boxes += [np.asarray(j.detections.boxes, np.float64).reshape(-1, 4) for j in (outcomes.ours, outcomes.baseline)]
-    b = np.concatenate(boxes)
+def focus_region(boxes: np.ndarray, image_size: tuple[int, int], aspect: float, margin: float = 0.35) -> np.ndarray:
+    """(4,) the part of an image worth a slide: the union of (N, 4) ``boxes`` with a margin,
+    widened to ``aspect`` (w / h), inside the image; the whole image when there is no box."""
+    w, h = image_size
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
     if not len(b):
         return np.array([0, 0, w, h], np.float64)
     x0, y0 = b[:, :2].min(0)
@@ -189,6 +186,13 @@ def focus_box(result: FrameResult, outcomes: Outcomes, aspect: float, margin: fl
     bw, bh = min(bw, w), min(bh, h)
     cx, cy = np.clip((x0 + x1) / 2, bw / 2, w - bw / 2), np.clip((y0 + y1) / 2, bh / 2, h - bh / 2)
     return np.array([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2])
+
+
+def result_boxes(result: FrameResult) -> np.ndarray:
+    """(N, 4) every ground-truth sign and every detection of ours and the baseline."""
+    boxes = [np.asarray(result.frame.gt_boxes, np.float64).reshape(-1, 4)]
+    boxes += [np.asarray(d.boxes, np.float64).reshape(-1, 4) for d in (result.detections, result.baseline) if d is not None]
+    return np.concatenate(boxes)
 
 
 def raw_panel(result: FrameResult, outcomes: Outcomes, judged: Judged, names: Mapping[int, str],
@@ -249,14 +253,14 @@ def compose_frame(result: FrameResult, names: Mapping[int, str], panel_height: i
                   zoom: bool = True) -> np.ndarray:
     """(H, W, 3) uint8 RGB: raw + baseline | rectified + tiles | ours, titled, over the caption.
 
-    ``zoom`` crops both raw panels to the signs and detections (:func:`focus_box`), the same crop
+    ``zoom`` crops both raw panels to the signs and detections (:func:`focus_region`), the same crop
     for before and after. The size depends on the image size and ``panel_height`` only, so every
     frame of a video matches, and both sides are even, as video encoders want.
     """
     outcomes = outcomes or judge(result)
     fw, fh = result.frame.size
     size = (2 * int(round(panel_height * fw / fh / 2)), 2 * int(round(panel_height / 2)))
-    region = focus_box(result, outcomes, size[0] / size[1]) if zoom else None
+    region = focus_region(result_boxes(result), result.frame.size, size[0] / size[1]) if zoom else None
     panels = [
         raw_panel(result, outcomes, outcomes.baseline, names, size, labels, False, None, region),
         rectified_panel(result, outcomes, names, size, labels),

@@ -148,4 +148,4 @@ def counts_line(outcomes: Outcomes) -> str:
         return "no detector"
     if not outcomes.has_gt:
         return f"{len(ours.detections)} detections"
-    return f"{ours.hits} hits · {ours.false_positives} FP · {int(ours.missed.sum())} missed"
+    return f"{ours.hits} hit{'s' if ours.hits != 1 else ''} · {ours.false_positives} FP · {int(ours.missed.sum())} missed"

@@ -61,7 +61,8 @@ class Recording:
 def open_recording(name: str, *, viewer: str = "none", save: str | Path | None = None, connect: str | None = None,
                    host: str = rerun_server.DEFAULT_HOST, grpc_port: int = rerun_server.DEFAULT_GRPC_PORT,
                    web_port: int = rerun_server.DEFAULT_WEB_PORT, memory_limit: str | None = None,
-                   frames: int | None = None, detach: bool = False, with_blueprint: bool = True) -> Recording:
+                   frames: int | None = None, detach: bool = False, with_blueprint: bool = True,
+                   layout: str = "default", step: int = 1) -> Recording:
     """Open a stream named ``name`` and attach every sink asked for; memory when none is.
 
     Args:
@@ -76,6 +77,7 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         detach: leave a native viewer open after this process (and :meth:`Recording.close`) ends.
         with_blueprint: send the pipeline's blueprint (:func:`~hazviz.viz.blueprint.blueprint`); off
             for recordings of other entities, which the viewer then lays out itself.
+        layout, step: which blueprint (``default`` or ``talk``, opened at talk step ``step``).
 
     Raises:
         ValueError: an unknown ``viewer``.
@@ -99,7 +101,7 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         out.path.parent.mkdir(parents=True, exist_ok=True)
         out.urls["recording"] = str(out.path)
     footer = frames is None or frames <= FOOTER_MAX_FRAMES
-    bp = blueprint() if with_blueprint else None
+    bp = blueprint(layout=layout, step=step) if with_blueprint else None
     try:
         if out.path is not None and not grpc_urls:
             if not footer:

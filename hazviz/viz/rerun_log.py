@@ -2,15 +2,20 @@
 
 The world frame is the camera frame (OpenCV: x right, y down, z forward); the camera is static.
 Entity paths live in the constants below and nowhere else. :func:`log_static` writes what never
-changes (coordinates, class colours, series styles, the method description); :func:`log_frame`
+changes (coordinates, class labels, series styles, the method description); :func:`log_frame`
 writes one frame on the ``frame`` timeline. Entities whose number varies from frame to frame
 (planes, virtual views, tiles, detections) are cleared before each frame is written, so a frame
 re-logged with other parameters (the live app) never shows stale planes.
+
+Colours and labels follow :mod:`hazviz.viz.style`: green hit, red false positive, yellow missed,
+one colour per plane for everything derived from it. Virtual views are logged in order of
+meaning (:func:`hazviz.viz.outcomes.view_order`): slot 0 is the view of the plane with the most
+signs, so the board comes before its wall; each slot has the raw crop of the same plane region
+beside it under :func:`crop_path`.
 """
 
 from __future__ import annotations
 
-import colorsys
 import functools
 import math
 import time
@@ -22,11 +27,12 @@ import cv2
 import numpy as np
 import rerun as rr
 
-from hazviz.detect import Detections
 from hazviz.params import Params
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
-from hazviz.detect.boxes import match_to_ground_truth
+from hazviz.viz import style
+from hazviz.viz.compose import plane_region, rectify, view_canvas, view_image_transform
+from hazviz.viz.outcomes import Judged, Outcomes, caption, counts_line, judge
 
 FRAME_TIMELINE = "frame"        # the dataset frame index
 REVISION_TIMELINE = "revision"  # the live app: parameter sets requested so far (before/after a change)
@@ -35,28 +41,40 @@ REVISION_TIMELINE = "revision"  # the live app: parameter sets requested so far 
 WORLD = "/world"
 IMAGE = "/world/camera/image"                 # Pinhole(K): 2D views of the original image start here
 RGB = f"{IMAGE}/rgb"
-GT = f"{IMAGE}/gt"
-DETECTIONS = f"{IMAGE}/detections"            # merged, back-projected: boxes + quads below
-DETECTION_BOXES = f"{DETECTIONS}/boxes"
-DETECTION_QUADS = f"{DETECTIONS}/quads"
-MISSED = f"{IMAGE}/missed"                    # ground truth no detection matched (FN)
-BASELINE = f"{IMAGE}/baseline"
+GT = f"{IMAGE}/gt"                            # thin white outlines; class in the hover/selection info
+DETECTIONS = f"{IMAGE}/detections"            # ours: merged, back-projected quadrilaterals
+MISSED = f"{IMAGE}/missed"                    # ground truth we missed, labelled with the diagnosed cause
+BASELINE = f"{IMAGE}/baseline"                # the raw-image baseline's boxes
+BASELINE_MISSED = f"{IMAGE}/baseline_missed"  # ground truth the baseline missed
 TILE_FOOTPRINTS = f"{IMAGE}/tile_footprints"
 DEPTH_CAMERA = "/world/camera/depth"          # Pinhole at the depth's (reduced) resolution
 DEPTH = f"{DEPTH_CAMERA}/image"
 CLOUD = "/world/cloud"                        # points of no plane; plane points live under PLANES
 PLANES = "/world/planes"
 VIRTUAL = "/world/virtual"
+CROPS = "/crops"                              # per view slot: the raw image's region of that plane
 TILES = "/tiles"                              # every tile image in one mosaic
 TILE_MOSAIC = f"{TILES}/images"
 TILE_GRID = f"{TILES}/grid"
 TILE_DETECTIONS = f"{TILES}/detections"
+CAPTION = "/caption"                          # "60° · 1.5 m · baseline 3/13 · ours 13/13 · 1 FP"
 TIMINGS = "/timings"
 METRICS = "/metrics"
 LOG = "/log"
 PARAMS = "/params"
 PLANE_TABLE = "/plane_table"
 DESCRIPTION = "/description"
+TALK = "/talk"                                # the talk layout's step texts and the eval plot
+EVAL_PLOT = f"{TALK}/ap50_vs_angle"
+
+# --- display budget: what one frame costs the viewer -----------------------------------------------
+DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
+MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
+MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
+MAX_CROP_SIDE = 480         # long side of the fixed canvas of every raw plane crop
+MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
+JPEG_QUALITY = 80           # colour, rectified and tile images
+VIEW_FRUSTUM_DEPTH = 0.3    # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
 # Per recording: how many planes and views were ever logged, so that those beyond this frame's
 # count get cleared. Everything else is re-logged every frame, as an empty batch when absent:
@@ -70,61 +88,27 @@ def plane_path(k: int) -> str:
     return f"{PLANES}/{k}"
 
 
-def view_path(k: int) -> str:
-    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``detections``."""
-    return f"{VIRTUAL}/{k}"
+def view_path(slot: int) -> str:
+    """``/world/virtual/{slot}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``border``,
+    ``tiles``, ``detections``. Slot 0 is the most meaningful view of the frame."""
+    return f"{VIRTUAL}/{slot}"
 
 
-VIEW_IMAGE_CHILDREN = ("rectified", "tiles", "detections")  # under view_path(k)/image
+VIEW_IMAGE_CHILDREN = ("rectified", "border", "tiles", "detections")  # under view_path(k)/image
+
+
+def crop_path(slot: int) -> str:
+    """``/crops/{slot}``: ``image`` (the raw image's region of slot's plane) and its ``border``."""
+    return f"{CROPS}/{slot}"
 
 
 def timing_path(stage: str) -> str:
     return f"{TIMINGS}/{stage}"
 
 
-# --- colours ------------------------------------------------------------------------------------
-# Placard background colours of the 13 DOT classes, by dataset category name.
-PLACARD_COLORS: dict[str, tuple[int, int, int]] = {
-    "explosive": (255, 130, 0),                 # orange
-    "flammable": (225, 30, 30),                 # red
-    "non-flammable-gas": (0, 160, 80),          # green
-    "inhalation-hazard": (245, 245, 245),       # white
-    "flammable-solid": (255, 140, 140),         # red and white stripes
-    "spontaneously-combustible": (190, 0, 70),  # white over red
-    "dangerous-when-wet": (30, 100, 230),       # blue
-    "oxidizer": (255, 225, 0),                  # yellow
-    "organic-peroxide": (255, 170, 60),         # red over yellow
-    "poison": (185, 185, 200),                  # white, skull
-    "infectious-substance": (210, 180, 255),    # white, biohazard
-    "radioactive": (250, 245, 150),             # yellow over white
-    "corrosive": (110, 110, 130),               # white over black
-}
-TP_COLOR = (40, 230, 90)
-FP_COLOR = (255, 40, 40)
-FN_COLOR = (255, 230, 0)
-BASELINE_COLOR = (0, 200, 255)
-UNASSIGNED_COLOR = (140, 140, 140)
-REJECTED_COLOR = (120, 30, 30)
-CAMERA_COLOR = (200, 200, 200)
-VIEW_COLOR = (255, 140, 0)
-VIEW_FRUSTUM_DEPTH = 0.3  # m; the rectified image itself is shown in 2D only (its canvas is padded)
-
-# --- display budget: what one frame costs the viewer -----------------------------------------------
-DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
-MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
-MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
-MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
-JPEG_QUALITY = 80           # colour, rectified and tile images
-
-
-def _palette(i: int) -> tuple[int, int, int]:
-    """Distinct bright colours for planes and views (golden-ratio hues)."""
-    r, g, b = colorsys.hsv_to_rgb((0.13 + 0.618034 * i) % 1.0, 0.75, 1.0)
-    return int(r * 255), int(g * 255), int(b * 255)
-
-
-def class_color(name: str, cid: int) -> tuple[int, int, int]:
-    return PLACARD_COLORS.get(name, _palette(cid))
+def metric_path(method: str, metric: str) -> str:
+    """``/metrics/{ours|baseline}/{precision|recall}``: per-frame precision/recall of a method."""
+    return f"{METRICS}/{method}/{metric}"
 
 
 def _names(categories: Mapping[int, str | tuple[str, str]]) -> dict[int, str]:
@@ -137,38 +121,70 @@ def description() -> str:
     return files("hazviz.viz").joinpath("description.md").read_text(encoding="utf-8")
 
 
+# The talk layout's steps: (tab title, two lines for the audience).
+TALK_STEPS: tuple[tuple[str, str], ...] = (
+    ("1 · RGB-D in", "One RGB-D frame: a colour image and a metric depth image from the same camera. "
+                     "A detector trained on fronto-parallel signs sees the boards at a steep angle."),
+    ("2 · cloud and planes", "The depth becomes a point cloud; RANSAC peels off planes, one colour each. "
+                             "Floor and ceiling are rejected (grey)."),
+    ("3 · virtual camera", "For each plane a virtual camera looks straight at it from 1.2 m, in the plane's "
+                           "colour. The plane-induced homography maps the image into that camera."),
+    ("4 · rectified view + tiles", "Left: the raw image of the plane. Right: the same plane rectified, "
+                                   "signs at their canonical shape, covered with 320 px tiles at 50 % overlap."),
+    ("5 · detections on the tiles", "The canonical-view detector runs on every tile (white boxes), "
+                                    "exactly as it was trained."),
+    ("6 · result vs baseline", "The tile boxes are warped back and merged. Green: hit, red: false positive, "
+                               "yellow: missed. Left the detector on the raw image, right ours."),
+    ("7 · AP50 vs angle", "Over the benchmark: the baseline collapses beyond ±45°, the rectified pipeline "
+                          "stays flat."),
+)
+
+
+def talk_step_path(i: int) -> str:
+    return f"{TALK}/step{i + 1}"
+
+
 def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str, str]], *,
-               description_md: str | None = None) -> None:
+               description_md: str | None = None, eval_plot: np.ndarray | None = None) -> None:
     """Log what holds for the whole recording.
 
     Args:
         rec: the recording.
         categories: category id -> name (or ``(name, artwork)`` as in ``dataset.CATEGORIES``).
         description_md: markdown for the description document; default the shipped one.
+        eval_plot: (H, W, 3) uint8 RGB image of the eval's AP50-vs-angle plot for the talk layout.
     """
     rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
     names = _names(categories)
+    # Classes get labels, not colours: a placard colour would read as an outcome (see style).
     rec.log("/", rr.AnnotationContext(
-        [rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="background", color=UNASSIGNED_COLOR))]
-        + [rr.ClassDescription(info=rr.AnnotationInfo(id=cid, label=name, color=class_color(name, cid)))
+        [rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="background", color=style.UNASSIGNED))]
+        + [rr.ClassDescription(info=rr.AnnotationInfo(id=cid, label=name, color=style.GROUND_TRUTH))
            for cid, name in sorted(names.items())]), static=True)
     rec.log(DESCRIPTION, rr.TextDocument(description_md or description(), media_type=rr.MediaType.MARKDOWN),
             static=True)
+    for i, (title, text) in enumerate(TALK_STEPS):
+        rec.log(talk_step_path(i), rr.TextDocument(f"**{title}**: {text}", media_type=rr.MediaType.MARKDOWN),
+                static=True)
+    if eval_plot is not None:
+        rec.log(EVAL_PLOT, _jpeg(eval_plot, 90), static=True)
     for i, stage in enumerate((*(s.name for s in STAGES), "total", "logging")):
-        rec.log(timing_path(stage), rr.SeriesLines(colors=_palette(i), names=f"{stage} ms", widths=2), static=True)
+        rec.log(timing_path(stage), rr.SeriesLines(colors=style.series_color(i), names=f"{stage} ms", widths=2),
+                static=True)
     rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=(255, 255, 255), names="tiles", widths=2), static=True)
-    rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(180, 180, 180), names="accepted planes", widths=1), static=True)
-    # colour = metric, marker = method (filled circle: rectified tiles; cross: raw-image baseline)
-    for name, color in (("precision", TP_COLOR), ("recall", FN_COLOR)):
-        rec.log(f"{METRICS}/{name}", rr.SeriesPoints(colors=color, names=f"rectified {name}", markers="circle",
-                                                     marker_sizes=5), static=True)
-        rec.log(f"{METRICS}/baseline_{name}", rr.SeriesPoints(colors=color, names=f"baseline {name}",
-                                                              markers="cross", marker_sizes=5), static=True)
+    rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(150, 150, 150), names="accepted planes", widths=1), static=True)
+    # colour = method (ours blue, baseline magenta), marker = metric; names say both
+    for method, color in (("ours", style.OURS), ("baseline", style.BASELINE)):
+        for metric, marker in style.METRIC_MARKERS.items():
+            rec.log(metric_path(method, metric), rr.SeriesPoints(colors=color, names=f"{method} {metric}",
+                                                                 markers=marker, marker_sizes=6 if metric == "recall" else 4),
+                    static=True)
 
 
 # --- per frame -------------------------------------------------------------------------------------
 def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int | None = None,
-              class_names: Mapping[int, str] | None = None, log_inputs: bool = True) -> float:
+              class_names: Mapping[int, str] | None = None, log_inputs: bool = True,
+              labels: str = style.LABELS_ERRORS, outcomes: Outcomes | None = None) -> float:
     """Log every stage of ``result`` at ``frame_time`` (default: the frame's dataset index).
 
     Args:
@@ -177,25 +193,29 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
         class_names: category id -> name for labels; default the detector's/dataset's 13 classes.
         log_inputs: log the camera's colour, depth and ground truth. The live app passes False when it
             re-logs the same frame with new parameters: those inputs have not changed.
+        labels: ``errors`` (misses and false positives, the default), ``all`` or ``none``.
+        outcomes: the judged result, when the caller already has it.
 
     Returns:
         the time this call took, in ms (also logged as ``/timings/logging``).
     """
     t0 = time.perf_counter()
+    style.show_label(True, labels)  # a bad mode fails before anything is logged
     frame = result.frame
     names = dict(class_names) if class_names is not None else _default_names()
+    outcomes = outcomes or judge(result)
     rec.set_time(FRAME_TIMELINE, sequence=frame.index if frame_time is None else frame_time)
     _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
     _clear_vanished(rec, "views", len(result.views),
-                    _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), JPEG_QUALITY))
+                    _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), view_canvas(frame.size, MAX_CROP_SIDE)))
 
     if log_inputs:
-        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names)
-    _log_cloud_and_planes(rec, result, MAX_CLOUD_POINTS)
-    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names)
-    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES)
-    _log_detections(rec, result, names)
-    _log_numbers(rec, result)
+        _log_camera(rec, result, names)
+    _log_cloud_and_planes(rec, result, labels)
+    _log_views(rec, result, outcomes, names, labels)
+    _log_tiles(rec, result, outcomes, names, labels)
+    _log_detections(rec, result, outcomes, names, labels)
+    _log_numbers(rec, result, outcomes)
 
     ms = (time.perf_counter() - t0) * 1e3
     rec.log(timing_path("logging"), rr.Scalars(ms))
@@ -214,7 +234,12 @@ def _clear_vanished(rec: rr.RecordingStream, kind: str, count: int,
     counts[kind] = max(count, counts.get(kind, 0))
 
 
-def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], jpeg_quality: int):
+def logged_view_slots(rec: rr.RecordingStream) -> int:
+    """The most view slots any frame logged to ``rec`` so far (the layout shows that many)."""
+    return _LOGGED_COUNTS.get(rec, {}).get("views", 0)
+
+
+def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], crop_canvas: tuple[int, int]):
     """A vanished virtual view keeps an invisible Pinhole and empty children: with its Pinhole
     cleared, the 3D view reports "2D visualizers require a pinhole ancestor" for the children."""
 
@@ -222,9 +247,11 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], jpeg_quality: i
         path = view_path(k)
         rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
-        rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, jpeg_quality))
-        rec.log(f"{path}/image/tiles", rr.LineStrips2D([]))
-        rec.log(f"{path}/image/detections", _boxes(np.zeros((0, 4))))
+        rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, JPEG_QUALITY))
+        for child in ("border", "tiles", "detections"):
+            rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
+        rec.log(f"{crop_path(k)}/image", _black_jpeg(*crop_canvas, JPEG_QUALITY))
+        rec.log(f"{crop_path(k)}/border", rr.LineStrips2D([]))
         return None
 
     return park
@@ -250,56 +277,64 @@ def _black_jpeg(width: int, height: int, quality: int) -> rr.EncodedImage:
     return _jpeg(np.zeros((height, width, 3), np.uint8), quality)
 
 
-def _det_labels(dets: Detections, names: Mapping[int, str], prefix: str = "") -> list[str]:
-    return [f"{prefix}{names.get(int(c), str(int(c)))} {s:.2f}" for c, s in zip(dets.classes, dets.scores)]
-
-
-def _boxes(boxes: np.ndarray, **kwargs) -> rr.Boxes2D:
-    b = np.asarray(boxes, np.float32).reshape(-1, 4)
-    return rr.Boxes2D(array=b, array_format=rr.Box2DFormat.XYXY, **kwargs)
-
-
 def _closed(quads: np.ndarray) -> np.ndarray:
     """(N, P, 2|3) polygons -> (N, P + 1, 2|3) closed strips."""
     quads = np.asarray(quads, np.float32)
     return np.concatenate([quads, quads[:, :1]], axis=1) if len(quads) else quads
 
 
-def _log_camera(rec: rr.RecordingStream, result: FrameResult, depth_step: int, jpeg_quality: int,
-                names: Mapping[int, str]) -> None:
+def _box_strips(boxes: np.ndarray) -> np.ndarray:
+    """(N, 4) ``x0, y0, x1, y1`` boxes -> (N, 5, 2) closed strips. Outlines are line strips, not
+    Boxes2D: rerun wraps a box's label to the box's width, mid-word; a strip's label stays on one line."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    return _closed(np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], axis=1))
+
+
+def _outlines(strips: np.ndarray, colors, labels: list[str], shown: list[bool], radius: float,
+              class_ids: np.ndarray | None = None) -> rr.LineStrips2D:
+    """Outlines with a label only where ``shown`` (the style's label rule); others get an empty label."""
+    text = [lab if show else "" for lab, show in zip(labels, shown)]
+    return rr.LineStrips2D(strips, colors=colors, radii=radius, labels=text if any(shown) else None,
+                           show_labels=any(shown), class_ids=class_ids)
+
+
+def _log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
     frame = result.frame
     w, h = frame.size
     rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
-                              color=CAMERA_COLOR))
-    rec.log(RGB, _jpeg(frame.rgb, jpeg_quality))
+                              color=style.CAMERA))
+    rec.log(RGB, _jpeg(frame.rgb, JPEG_QUALITY))
     # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
-    s = max(1, int(depth_step))
+    s = DEPTH_STEP
     depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
     K_depth = np.diag([1.0 / s, 1.0 / s, 1.0]) @ frame.K
     rec.log(DEPTH_CAMERA, rr.Pinhole(image_from_camera=K_depth, width=depth_mm.shape[1], height=depth_mm.shape[0],
-                                     image_plane_distance=0.4, color=CAMERA_COLOR))
-    rec.log(DEPTH, rr.DepthImage(depth_mm, meter=1000.0, colormap="turbo", point_fill_ratio=0.5))
-    gt_names = [names.get(int(c), str(int(c))) for c in frame.gt_classes]
-    rec.log(GT, _boxes(frame.gt_boxes, class_ids=np.asarray(frame.gt_classes, np.uint16), labels=gt_names,
-                       show_labels=False, radii=1.0))
+                                     image_plane_distance=0.4, color=style.CAMERA))
+    # a fixed metric colour range (the cloud's depth limits): the same colour is the same distance in every frame
+    cloud = result.params.cloud
+    rec.log(DEPTH, rr.DepthImage(depth_mm, meter=1000.0, colormap="turbo", point_fill_ratio=0.5,
+                                 depth_range=(cloud.depth_min * 1000.0, cloud.depth_max * 1000.0)))
+    gt_names = [style.class_label(names, c) for c in frame.gt_classes]
+    rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
+                           array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),
+                           labels=gt_names, show_labels=False, colors=style.GROUND_TRUTH, radii=0.5))
 
 
-def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_points: int) -> None:
+def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: str) -> None:
     cloud, planeset = result.cloud, result.planes
     n = len(cloud)
-    step = max(1, math.ceil(n / max(1, max_points)))
+    step = max(1, math.ceil(n / max(1, MAX_CLOUD_POINTS)))
     shown = np.zeros(n, bool)
     shown[::step] = True
-    labels = np.asarray(planeset.labels)
-    free = shown & (labels < 0)
-    rec.log(CLOUD, rr.Points3D(cloud.points[free], colors=UNASSIGNED_COLOR, radii=0.004))
+    point_labels = np.asarray(planeset.labels)
+    free = shown & (point_labels < 0)
+    rec.log(CLOUD, rr.Points3D(cloud.points[free], colors=style.UNASSIGNED, radii=0.004))
     rows = ["# Planes", "", "| plane | normal n | d (m) | inliers | status |", "|---|---|---|---|---|"]
     for k, plane in enumerate(planeset.planes):
-        color = REJECTED_COLOR if plane.rejected else _palette(k)
+        color = style.cloud_plane_color(plane, k)
         status = f"rejected: {plane.rejected}" if plane.rejected else "accepted"
         nx, ny, nz = (float(v) for v in plane.normal)
-        # short in 3D (labels overlap); n and d are in the plane table
-        text = f"plane {k}: {len(plane.inliers)} pts" + (f", {status}" if plane.rejected else "")
+        text = f"plane {k}" + (f" ({plane.rejected})" if plane.rejected else "")
         rows.append(f"| {k} | ({nx:+.3f}, {ny:+.3f}, {nz:+.3f}) | {plane.offset:+.3f} | {len(plane.inliers)} | {status} |")
         path = plane_path(k)
         members = np.asarray(plane.inliers, np.int64)
@@ -308,30 +343,13 @@ def _log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, max_poin
                                                radii=0.004 if plane.rejected else 0.006))
         polygon = _closed(np.asarray(plane.polygon, np.float32).reshape(1, -1, 3)) if len(plane.polygon) else []
         rec.log(f"{path}/polygon", rr.LineStrips3D(polygon, colors=color, radii=0.006))
+        # the colour links a plane to its view; its name is there on demand
         rec.log(f"{path}/normal", rr.Arrows3D(origins=[plane.centroid], vectors=[np.asarray(plane.normal) * -0.25],
                                               colors=color, radii=0.008, labels=text,
-                                              show_labels=plane.rejected is None))
+                                              show_labels=labels == style.LABELS_ALL))
     if not planeset.planes:
         rows.append(f"| - | | | | {planeset.reason or 'no plane'} |")
     rec.log(PLANE_TABLE, rr.TextDocument("\n".join(rows) + "\n", media_type=rr.MediaType.MARKDOWN))
-
-
-def view_canvas(image_size: tuple[int, int], max_side: int) -> tuple[int, int]:
-    """(width, height) of the fixed canvas every rectified view is drawn on: the original image's
-    aspect with its long side ``max_side``."""
-    w, h = image_size
-    s = max_side / max(w, h)
-    return max(1, int(round(w * s))), max(1, int(round(h * s)))
-
-
-def view_image_transform(view_box: np.ndarray, canvas: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
-    """The affine (3, 3) virtual px -> canvas px (crop to the box, then downscale to fit the canvas),
-    and the (width, height) the box covers on the canvas."""
-    x0, y0, x1, y1 = (float(v) for v in view_box)
-    w, h = max(1.0, x1 - x0), max(1.0, y1 - y0)
-    s = min(1.0, canvas[0] / w, canvas[1] / h)
-    A = np.array([[s, 0, -s * x0], [0, s, -s * y0], [0, 0, 1]], np.float64)
-    return A, (min(canvas[0], max(1, int(round(w * s)))), min(canvas[1], max(1, int(round(h * s)))))
 
 
 def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -342,29 +360,54 @@ def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.nd
     return _closed(mapped)
 
 
-def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg_quality: int,
-               names: Mapping[int, str]) -> None:
+def _tile_detections(result: FrameResult, tiles, offsets, names: Mapping[int, str]
+                     ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
+    boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
+    for t, offset in zip(tiles, offsets):
+        d = result.tile_detections[t.id] if result.tile_detections is not None else None
+        if d is not None and len(d):
+            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
+            classes.append(np.asarray(d.classes, np.uint16))
+            labels += [style.detection_label(names, c, s) for c, s in zip(d.classes, d.scores)]
+    return np.concatenate(boxes), np.concatenate(classes), labels
+
+
+def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
+               labels: str) -> None:
     frame = result.frame
-    cw, ch = view_canvas(frame.size, max_side)
-    for k, view in enumerate(result.views):
-        path = view_path(k)
+    cw, ch = view_canvas(frame.size, MAX_VIEW_SIDE)
+    crop_canvas = view_canvas(frame.size, MAX_CROP_SIDE)
+    show_all = labels == style.LABELS_ALL
+    for slot, j in enumerate(outcomes.view_order):
+        view = result.views[j]
+        color = style.view_color(result, j)
+        path = view_path(slot)
         A, (w, h) = view_image_transform(view.box, (cw, ch))
         rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
         # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
         rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
-                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
+                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=color))
         canvas = np.zeros((ch, cw, 3), np.uint8)
-        canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
-                                             flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-        rec.log(f"{path}/image/rectified", _jpeg(canvas, jpeg_quality))
-        tiles = [t for t in result.tiles.tiles if t.view == k]
+        canvas[:h, :w] = rectify(frame.rgb, view.H, A, (w, h))
+        rec.log(f"{path}/image/rectified", _jpeg(canvas, JPEG_QUALITY))
+        rec.log(f"{path}/image/border", rr.LineStrips2D(_box_strips([[0, 0, w, h]]), colors=color, radii=3.0))
+        tiles = [t for t in result.tiles.tiles if t.view == j]
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
-        rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
-                                                       labels=[f"t{t.id}" for t in tiles], show_labels=True))
+        rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=color, radii=1.0,
+                                                       labels=[f"t{t.id}" for t in tiles] if show_all else None,
+                                                       show_labels=show_all))
         # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
-        dets = _gather(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names, label_tile=True)
-        rec.log(f"{path}/image/detections", _boxes(dets[0] * A[0, 0] + np.tile(A[:2, 2], 2), class_ids=dets[1],
-                                                   labels=dets[2], show_labels=False))
+        boxes, classes, texts = _tile_detections(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names)
+        rec.log(f"{path}/image/detections", _outlines(_box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
+                                                      style.DETECTION, texts, [show_all] * len(texts), 1.5, classes))
+        # the raw image's region of the same plane, beside its rectified view
+        region = plane_region(result, j)
+        Ac, (wc, hc) = view_image_transform(region, crop_canvas, upscale=True)
+        crop = np.zeros((crop_canvas[1], crop_canvas[0], 3), np.uint8)
+        crop[:hc, :wc] = cv2.warpAffine(frame.rgb, Ac[:2], (wc, hc), flags=cv2.INTER_AREA if Ac[0, 0] < 1 else cv2.INTER_LINEAR)
+        rec.log(f"{crop_path(slot)}/image", _jpeg(crop, JPEG_QUALITY))
+        rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[0, 0, wc, hc]]), colors=color, radii=3.0))
 
 
 def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
@@ -374,101 +417,112 @@ def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
     return cols, np.stack([(i % cols) * cell[0], (i // cols) * cell[1]], axis=1)
 
 
-def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str],
-               max_mosaic_tiles: int) -> None:
-    tiles = result.tiles.tiles
-    footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
-    rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
-                                             colors=[_palette(t.view) for t in tiles],
-                                             labels=[f"t{t.id}" for t in tiles], show_labels=False))
+def mosaic_tiles(result: FrameResult, outcomes: Outcomes, limit: int) -> list:
+    """The tiles the mosaic shows: those of the most meaningful views first, at most ``limit``."""
+    rank = {j: r for r, j in enumerate(outcomes.view_order)}
+    return sorted(result.tiles.tiles, key=lambda t: (rank.get(t.view, len(rank)), t.id))[:limit]
+
+
+def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
+               labels: str) -> None:
+    all_tiles = result.tiles.tiles
+    show_all = labels == style.LABELS_ALL
+    footprints = np.array([t.footprint for t in all_tiles], np.float32).reshape(-1, 4, 2)
+    rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=0.75, colors=style.tile_colors(result),
+                                             labels=[f"t{t.id}" for t in all_tiles] if show_all else None,
+                                             show_labels=show_all))
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
     # The mosaic's size depends on the parameters only, not on this frame's tile count: rerun
     # shows JPEG entities as a video stream, which warns when the size changes and ignores Clear.
-    cells = max(1, min(result.params.tiles.max_tiles, max_mosaic_tiles))
+    cells = max(1, min(result.params.tiles.max_tiles, MAX_MOSAIC_TILES))
     cols, offsets = mosaic_layout(cells, (tw, th))
     mosaic_size = (cols * tw, math.ceil(cells / cols) * th)
-    if not have_images or not len(tiles):
-        rec.log(TILE_MOSAIC, _black_jpeg(*mosaic_size, jpeg_quality))
+    if not have_images or not len(all_tiles):
+        rec.log(TILE_MOSAIC, _black_jpeg(*mosaic_size, JPEG_QUALITY))
         rec.log(TILE_GRID, rr.LineStrips2D([]))
-        rec.log(TILE_DETECTIONS, _boxes(np.zeros((0, 4))))
+        rec.log(TILE_DETECTIONS, rr.LineStrips2D([]))
         return
-    tiles, images = tiles[:cells], images[:cells]
+    tiles = mosaic_tiles(result, outcomes, cells)
     offsets = offsets[:len(tiles)]
     mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
-    for img, (x, y) in zip(images, offsets):
-        mosaic[y:y + th, x:x + tw] = img
-    rec.log(TILE_MOSAIC, _jpeg(mosaic, jpeg_quality))
+    for t, (x, y) in zip(tiles, offsets):
+        mosaic[y:y + th, x:x + tw] = images[t.id]
+    rec.log(TILE_MOSAIC, _jpeg(mosaic, JPEG_QUALITY))
     rec.log(TILE_GRID, rr.LineStrips2D(
-        _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=1.0,
-        colors=[_palette(t.view) for t in tiles], show_labels=True,
-        labels=[f"t{t.id} view {t.view} ({t.valid_fraction:.0%} seen)" for t in tiles]))
-    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False)
-    rec.log(TILE_DETECTIONS, _boxes(boxes, class_ids=classes, labels=labels, show_labels=True))
+        _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=2.0,
+        colors=style.tile_colors(result, tiles), show_labels=show_all,
+        labels=[f"t{t.id} ({t.valid_fraction:.0%} seen)" for t in tiles] if show_all else None))
+    boxes, classes, texts = _tile_detections(result, tiles, offsets, names)
+    rec.log(TILE_DETECTIONS, _outlines(_box_strips(boxes), style.DETECTION, texts, [show_all] * len(texts), 2.0,
+                                       classes))
 
 
-def _gather(result: FrameResult, tiles, offsets, names: Mapping[int, str],
-            label_tile: bool) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
-    boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
-    for t, offset in zip(tiles, offsets):
-        d = result.tile_detections[t.id] if result.tile_detections is not None else None
-        if d is not None and len(d):
-            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
-            classes.append(np.asarray(d.classes, np.uint16))
-            labels += _det_labels(d, names, prefix=f"t{t.id} " if label_tile else "")
-    return np.concatenate(boxes), np.concatenate(classes), labels
-
-
-def _log_detections(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
+def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, judged: Judged,
+                names: Mapping[int, str], labels: str, path: str, missed_path: str,
+                quads: bool, causes: Mapping[int, str] | None) -> None:
+    """One method's outlines (green hit / red FP, white without ground truth) and its misses (yellow)."""
     frame = result.frame
-    has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
-    missed = np.zeros(len(frame.gt_boxes), bool)
-    merged_labels: list[str] = []
-    for dets, path, is_baseline in ((result.detections, DETECTION_BOXES, False), (result.baseline, BASELINE, True)):
-        if dets is None:  # no detector (or no baseline): an empty layer
-            rec.log(path, _boxes(np.zeros((0, 4))))
+    d = judged.detections
+    if outcomes.has_gt:
+        colors = np.where(judged.match.tp[:, None], style.HIT, style.FALSE_POSITIVE).astype(np.uint8).reshape(-1, 3)
+        errors = [not tp for tp in judged.match.tp]
+    else:
+        colors, errors = style.DETECTION, [False] * len(d)
+    texts = [style.detection_label(names, c, s) for c, s in zip(d.classes, d.scores)]
+    strips = _closed(d.quads) if quads else _box_strips(d.boxes)
+    rec.log(path, _outlines(strips, colors, texts, [style.show_label(e, labels) for e in errors], 2.0,
+                            np.asarray(d.classes, np.uint16)))
+    missed = np.flatnonzero(judged.missed) if outcomes.has_gt else np.zeros(0, np.int64)
+    # a miss is labelled where its cause is known: yellow alone already says "missed"
+    missed_texts = [style.missed_label(names, int(frame.gt_classes[k]), causes.get(int(k))) if causes is not None else ""
+                    for k in missed]
+    shown = [causes is not None and style.show_label(True, labels) for _ in missed]
+    rec.log(missed_path, _outlines(_box_strips(np.asarray(frame.gt_boxes).reshape(-1, 4)[missed]), style.MISSED,
+                                   missed_texts, shown, 2.0))
+
+
+def _log_detections(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
+                    labels: str) -> None:
+    _log_judged(rec, result, outcomes, outcomes.ours, names, labels, DETECTIONS, MISSED, True, outcomes.causes)
+    _log_judged(rec, result, outcomes, outcomes.baseline, names, labels, BASELINE, BASELINE_MISSED, False, None)
+    for method, judged in (("ours", outcomes.ours), ("baseline", outcomes.baseline)):
+        if not judged.ran or not outcomes.has_gt:
             continue
-        match = match_to_ground_truth(dets.boxes, dets.scores, dets.classes, frame.gt_boxes, frame.gt_classes)
-        labels = _det_labels(dets, names)
-        if is_baseline:
-            colors = BASELINE_COLOR
-        elif has_gt:
-            colors = np.where(match.tp[:, None], TP_COLOR, FP_COLOR).astype(np.uint8)
-            labels = [f"{lab} {'TP' if tp else 'FP'}" for lab, tp in zip(labels, match.tp)]
-            missed = ~match.gt_matched
-        else:
-            colors = None
-        if not is_baseline:
-            merged_labels = labels
-        # rerun wraps a box's label to the box's width; the quads (below) show the merged labels unwrapped
-        rec.log(path, _boxes(dets.boxes, class_ids=dets.classes.astype(np.uint16), colors=colors, labels=labels,
-                             show_labels=is_baseline, radii=2.0 if not is_baseline else 1.0))
-        prefix = "baseline_" if is_baseline else ""
-        if match.precision is not None and has_gt:
-            rec.log(f"{METRICS}/{prefix}precision", rr.Scalars(match.precision))
-        if match.recall is not None:
-            rec.log(f"{METRICS}/{prefix}recall", rr.Scalars(match.recall))
-    quads = result.detections.quads if result.detections is not None else np.zeros((0, 4, 2))
-    rec.log(DETECTION_QUADS, rr.LineStrips2D(_closed(quads), radii=1.0, labels=merged_labels, show_labels=True,
-                                             class_ids=result.detections.classes.astype(np.uint16)
-                                             if result.detections is not None else None))
-    gt_names = [f"missed {names.get(int(c), str(int(c)))}" for c in frame.gt_classes[missed]]
-    rec.log(MISSED, _boxes(frame.gt_boxes[missed], colors=FN_COLOR, labels=gt_names, show_labels=True, radii=2.0))
+        if judged.match.precision is not None:
+            rec.log(metric_path(method, "precision"), rr.Scalars(judged.match.precision))
+        if judged.match.recall is not None:
+            rec.log(metric_path(method, "recall"), rr.Scalars(judged.match.recall))
+    text = f"**{caption(result, outcomes)}**"
+    if outcomes.ours.ran and outcomes.has_gt:
+        text += f"  \nours: {counts_line(outcomes)}"
+    rec.log(CAPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
 
 
-def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
+def _log_numbers(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes) -> None:
     for stage in (s.name for s in STAGES):
         if stage in result.timings_ms:
             rec.log(timing_path(stage), rr.Scalars(result.timings_ms[stage]))
     rec.log(timing_path("total"), rr.Scalars(sum(result.timings_ms.values())))
     rec.log(f"{METRICS}/tiles", rr.Scalars(len(result.tiles)))
     rec.log(f"{METRICS}/planes", rr.Scalars(len(result.planes.accepted)))
-    warn = result.tiles.capped or not result.planes.accepted
-    level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
-    rec.log(LOG, rr.TextLog(f"frame {result.frame.index} ({result.frame.stem}): {result.summary()}", level=level))
+    rec.log(LOG, rr.TextLog(frame_log_line(result, outcomes), level=rr.TextLogLevel.INFO))
     rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+
+
+def frame_log_line(result: FrameResult, outcomes: Outcomes) -> str:
+    """One short line per frame, most telling first (the log view shows the frame beside it):
+    ``"11 hits · 0 FP · 2 missed · 2 planes · 24/31 tiles"``.
+
+    Routine events (a tile cap, a frame without a plane) are INFO: they are what the viewer shows."""
+    planes = len(result.planes.accepted)
+    parts = [counts_line(outcomes)] if outcomes.ours.ran else []
+    parts.append(f"{planes} plane{'s' if planes != 1 else ''}" if planes
+                 else f"no plane ({result.planes.reason or 'none found'})")
+    parts.append(f"{len(result.tiles)}/{result.tiles.requested} tiles" if result.tiles.capped
+                 else f"{len(result.tiles)} tiles")
+    return " · ".join(parts)
 
 
 @functools.lru_cache(maxsize=16)

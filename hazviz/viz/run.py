@@ -15,17 +15,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
+import cv2
+import numpy as np
 import rerun as rr
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
 from hazviz.errors import ModelError
-from hazviz.params import Params, add_cli_arguments, from_cli
+from hazviz.params import ParamError, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.viz import server as rerun_server
+from hazviz.viz import style
+from hazviz.viz.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.rerun_log import log_frame, log_static, logged_view_slots
 
 RECORDINGS_DIR = Path("recordings")
 DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
@@ -57,10 +61,17 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
 
 
 def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
-           progress: bool = True) -> RunStats:
-    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
-    log_static(rec, dataset.categories)
+           progress: bool = True, layout: str | None = "default", labels: str = style.LABELS_ERRORS,
+           eval_plot: np.ndarray | None = None, step: int = 1) -> RunStats:
+    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
+
+    With a ``layout``, the layout is sent again at the end fitted to what the run showed: as many
+    view slots as any frame used (no empty view), the 3D eye on every plane and both cameras, the
+    before/after pair on the signs, the time axis on the frames.
+    """
+    log_static(rec, dataset.categories, eval_plot=eval_plot)
     frames = list(frames)
+    bounds = RunBounds()
     stats = RunStats(0, [], [])
     iterator: Iterable[int] = frames
     if progress:
@@ -71,11 +82,30 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         t0 = time.perf_counter()
         result = pipeline.run(dataset[i])
         stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
-        stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories))
+        stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories, labels=labels))
+        bounds.add(result)
         stats.frames += 1
         del result
+    if layout is not None and stats.frames:
+        rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     rec.flush()
     return stats
+
+
+def run_blueprint(rec: rr.RecordingStream, bounds: RunBounds, layout: str, params: Params, step: int = 1):
+    """The layout for what ``rec`` holds: its view slots, its scene, the cloud's depth range."""
+    return blueprint(max(1, logged_view_slots(rec)), layout, bounds=bounds,
+                     depth_range=(params.cloud.depth_min, params.cloud.depth_max), step=step)
+
+
+def read_plot(path: str | None) -> np.ndarray | None:
+    """The eval plot PNG for the talk layout's last step, as RGB; None without a path."""
+    if path is None:
+        return None
+    img = cv2.imread(str(path))
+    if img is None:
+        raise ParamError(f"--plot {path}: not a readable image (write one with hazviz eval --plot)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 # --------------------------------------------------------------------------- hazviz run
@@ -96,6 +126,14 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-port", type=int, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
     parser.add_argument("--memory-limit", metavar="SIZE", default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
+    parser.add_argument("--layout", choices=LAYOUTS, default="default",
+                        help="default: the method at a glance; talk: the method step by step, one tab per step")
+    parser.add_argument("--step", type=int, default=1, metavar="N",
+                        help=f"talk layout: the step (tab) it opens at, 1-{len(TALK_STEPS)} (default 1)")
+    parser.add_argument("--labels", choices=style.LABEL_MODES, default=style.LABELS_ERRORS,
+                        help="errors: label misses and false positives (default); all: every box and tile; none")
+    parser.add_argument("--plot", metavar="PLOT.png",
+                        help="the AP50-vs-angle plot (hazviz eval --plot) shown in the talk layout's last step")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -105,6 +143,9 @@ def main_run(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.model}: no such model file")
     dataset = Dataset(args.dataset) if args.dataset else Dataset()
     frames = select_frames(args.frames, len(dataset))
+    if not 1 <= args.step <= len(TALK_STEPS):
+        raise ParamError(f"--step {args.step}: the talk has steps 1 to {len(TALK_STEPS)}")
+    eval_plot = read_plot(args.plot)
     pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         print(f"hazviz run: warning: --bind {args.bind} exposes the rerun viewer to other machines", file=sys.stderr)
@@ -119,12 +160,13 @@ def main_run(args: argparse.Namespace) -> int:
             print(f"hazviz run: no display; saving to {save}", file=sys.stderr)
     recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
                                grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
-                               frames=len(frames), detach=True)
+                               frames=len(frames), detach=True, layout=args.layout, step=args.step)
     server = recording.viewer if args.serve else None
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     try:
-        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress)
+        stats = record(recording.rec, dataset, frames, pipeline, progress=not args.no_progress, layout=args.layout,
+                       labels=args.labels, eval_plot=eval_plot, step=args.step)
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame"
               + (f", {save} ({save.stat().st_size / 1e6:.1f} MB)" if save is not None and save.exists() else ""))
         if server is not None:
