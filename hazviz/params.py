@@ -42,6 +42,7 @@ class ParamSpec:
     unit: str
     help: str
     choices: tuple[str, ...] | None = None
+    choice_labels: tuple[str, ...] | None = None  # what a person reads for each choice, same order
 
     @property
     def key(self) -> str:
@@ -93,11 +94,13 @@ def param(
     step: float | None = None,
     unit: str = "",
     choices: tuple[str, ...] | None = None,
+    choice_labels: tuple[str, ...] | None = None,
 ) -> Any:
     """Declare one parameter as a dataclass field (see the module docstring)."""
     return field(
         default=default,
-        metadata={"min": min, "max": max, "step": step, "unit": unit, "help": help, "choices": choices},
+        metadata={"min": min, "max": max, "step": step, "unit": unit, "help": help, "choices": choices,
+                  "choice_labels": choice_labels},
     )
 
 
@@ -134,7 +137,7 @@ class ViewParams:
 
     virtual_distance: float = param(1.2, "distance of the virtual camera from the plane centroid (paper: 1.2)", min=0.3, max=4.0, step=0.05, unit="m")
     focal_scale: float = param(1.0, "virtual focal length as a multiple of the camera's (sets px per metre)", min=0.25, max=4.0, step=0.05, unit="x")
-    homography: str = param("closed_form", "how H is built: closed form, or the paper's 4-point DLT", choices=("closed_form", "dlt"))
+    homography: str = param("closed_form", "how H is built: closed form, or the paper's 4-point DLT", choices=("closed_form", "dlt"), choice_labels=("closed form", "4-point DLT (paper)"))
 
 
 @dataclass(frozen=True)
@@ -145,7 +148,7 @@ class TileParams:
     overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
     max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
-    cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
+    cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"), choice_labels=("fewest tiles that cover", "floor(2W/w) + 1 (original code)"))
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,7 @@ class MergeParams:
     iou: float = param(0.4, "IoU above which back-projected boxes of one class are merged", min=0.05, max=1.0, step=0.05)
     edge_margin: float = param(8.0, "a box closer than this to a tile edge counts as cut by it", min=0.0, max=64.0, step=1.0, unit="px")
     inside_plane: bool = param(True, "drop detections whose centre falls outside the plane's outline")
-    box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"))
+    box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"), choice_labels=("diamond tips", "quad corners"))
 
 
 @dataclass(frozen=True)
@@ -326,7 +329,7 @@ def _all_declarations() -> tuple[ParamSpec, ...]:
     return tuple(
         ParamSpec(stage=block_name, name=f.name, type=typing.get_type_hints(block)[f.name], default=f.default,
                   min=f.metadata["min"], max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"],
-                  help=f.metadata["help"], choices=f.metadata["choices"])
+                  help=f.metadata["help"], choices=f.metadata["choices"], choice_labels=f.metadata["choice_labels"])
         for block_name, block in _blocks().items() for f in dataclasses.fields(block)
     )
 

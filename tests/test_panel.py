@@ -15,8 +15,11 @@ import viser
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.cli import build_parser
-from hazviz.params import Params, declarations, from_cli
-from hazviz.viz.panel import STAGE_FOLDERS, Panel, control_label, gui_value, uses_slider
+from hazviz.params import Params, declarations, from_cli, spec_for
+from hazviz.viz import style
+from hazviz.viz.outcomes import judge
+from hazviz.viz.panel import (MAX_PREVIEW_TILES, STAGE_FOLDERS, TILE_THUMB, Panel, choice_label, control_label, gui_value,
+                              uses_slider)
 from hazviz.viz.worker import AppWorker
 
 
@@ -59,10 +62,12 @@ def test_controls_are_generated_from_the_declarations(server, dataset):
     assert kinds["planes.seed"] == "GuiNumberHandle"  # 2**31 steps are no slider
     assert kinds["detector.baseline"] == "GuiCheckboxHandle"
     assert kinds["view.homography"] == "GuiDropdownHandle"
+    assert kinds["tiles.max_tiles"] == "GuiNumberHandle"  # 1-1000: a slider could not land on 24
+    assert panel.controls["view.homography"].options == ("closed form", "4-point DLT (paper)")  # human labels
     assert kinds["detector.model"] == "GuiTextHandle"
     for spec in specs:  # every control shows its default and carries the declaration's help
         h = panel.controls[spec.key]
-        assert h.value == spec.default
+        assert h.value == choice_label(spec, spec.default)
         assert spec.help in h.hint and spec.key in h.hint
 
 
@@ -73,18 +78,18 @@ def test_setting_a_handle_value_fires_its_callback_into_the_worker(server, datas
     panel.controls["view.virtual_distance"].value = 2.05
     panel.controls["tiles.overlap"].value = 0.30000000000000004  # what a browser slider sends
     panel.controls["detector.baseline"].value = False
-    panel.controls["view.homography"].value = "dlt"
+    panel.controls["view.homography"].value = "4-point DLT (paper)"  # a dropdown sends the label it shows
     assert worker.params.view.virtual_distance == 2.05 and worker.params.tiles.overlap == 0.3
     assert worker.params.detector.baseline is False and worker.params.view.homography == "dlt"
     assert worker.status.requested.revision == 4
     assert "parameter revision 4" in panel.revision.content
 
     panel.next_button.value = True  # a button's value setter fires on_click
-    assert worker.frame == 1 and panel.frame_slider.value == 1 and panel.jump.value == 1
+    assert worker.frame == 1 and panel.frame_slider.value == 1
     panel.prev_button.value = True
     panel.prev_button.value = True  # wraps around
     assert worker.frame == len(dataset) - 1
-    panel.jump.value = 0
+    panel.frame_slider.value = 0  # its number box types an index
     assert worker.frame == 0 and panel.frame_slider.value == 0
 
     worker.process_pending()  # the panel listens: status line and scene follow the result
@@ -92,13 +97,17 @@ def test_setting_a_handle_value_fires_its_callback_into_the_worker(server, datas
     assert res.params.view.virtual_distance == 2.05
     assert f"{len(res.tiles)} tiles" in panel.status.content and "rev 4" in panel.status.content
     assert len(panel.scene.virtual) == len(res.views) > 0
+    assert "plane of view 1" in " ".join(label.text for label in panel.scene.labels)
     # dragging a virtual camera 0.3 m closer to its plane sets the virtual distance (and the slider)
     view = res.views[0]
     assert len(panel.scene.gizmos) == len(res.views)
     moved = panel.scene.drag_virtual(0, view.center + 0.3 * view.R[:, 2])
     assert abs(moved - 1.75) < 1e-6
     assert worker.params.view.virtual_distance == 1.75 == panel.controls["view.virtual_distance"].value
-    assert panel.tiles_preview.image.shape[0] == 80 * -(-min(len(res.tiles), 12) // 4)
+    preview = panel.tiles_preview.image  # two columns of the most meaningful view's tiles, boxes drawn
+    assert preview.shape[:2] == (TILE_THUMB * -(-min(len(res.tiles), MAX_PREVIEW_TILES) // 2), 2 * TILE_THUMB)
+    first = judge(res).view_order[0]
+    assert tuple(preview[2, 2]) == style.view_color(res, first)  # bordered in its plane's colour
 
 
 def test_an_invalid_value_is_refused_and_the_control_reset(server, dataset):
@@ -114,7 +123,7 @@ def test_save_load_and_reset_buttons(server, dataset, tmp_path):
     worker = AppWorker(dataset)
     panel = Panel(server, worker, scene=False, params_file=tmp_path / "tuned.toml")
     panel.controls["planes.distance_threshold"].value = 0.03 if Params().planes.distance_threshold != 0.03 else 0.05
-    panel.controls["tiles.cover"].value = "original"
+    panel.controls["tiles.cover"].value = choice_label(spec_for("tiles.cover"), "original")
     panel.save_button.value = True
     assert Params.load(tmp_path / "tuned.toml") == worker.params
     for command in ("run", "eval", "sweep", "bench", "app"):  # every command's --params reads it
@@ -172,7 +181,7 @@ def random_value(spec, rng: random.Random):
     if spec.type is bool:
         return rng.random() < 0.5
     if spec.choices:
-        return rng.choice(spec.choices)
+        return rng.choice(spec.choice_labels or spec.choices)
     steps = int(round((spec.max - spec.min) / spec.step))
     return gui_value(spec, spec.min + spec.step * rng.randint(0, steps))
 
@@ -226,7 +235,7 @@ def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset, tm
         st = worker.status
         runs = st.processed - runs
         assert worker._thread.is_alive()
-        expected = {k: panel.controls[k].value for k in LOAD_KEYS}
+        expected = {k: gui_value(specs[k], panel.controls[k].value) for k in LOAD_KEYS}
         assert {k: st.requested.params.get(k) for k in LOAD_KEYS} == expected  # the controls and the state agree
         assert st.shown == st.requested  # the last request is what was computed and shown
         assert st.result.params == worker.params and st.error is None and "no model" in st.note

@@ -2,8 +2,12 @@
 
 Every control comes from :func:`hazviz.params.declarations`, one folder per stage, so the panel
 never drifts from the pipeline: ranged numbers become sliders (number boxes when the range has
-too many steps for a slider), bools checkboxes, choices dropdowns, free strings text boxes; the
-hint is the declaration's help and unit.
+too many steps for a slider), bools checkboxes, choices dropdowns showing the declared human
+labels, free strings text boxes; the hint is the declaration's help and unit.
+
+The status (hits / false positives / missed when there is ground truth, and the stage times) is
+pinned on every client's screen as a notification that no scroll hides, and repeated at the top
+of the panel. Colours follow :mod:`hazviz.viz.style`, the same as the rerun recording.
 
 Callbacks never compute. Each one validates its value and hands it to the
 :class:`~hazviz.viz.worker.AppWorker` (latest wins); the worker thread runs the pipeline and calls
@@ -28,6 +32,9 @@ import viser.transforms as vtf
 from hazviz.params import STAGES, ParamError, Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
 from hazviz.viz.rerun_sink import export_recording
+from hazviz.viz import style
+from hazviz.viz.compose import Labels
+from hazviz.viz.outcomes import Outcomes, counts_line, judge
 from hazviz.viz.worker import AppWorker, Status
 
 # (worker, path, frame indices) -> summary; runs on the worker thread
@@ -37,13 +44,10 @@ log = logging.getLogger(__name__)
 
 # Params block -> folder title, in the order the pipeline runs them.
 STAGE_FOLDERS: dict[str, str] = {s.block: s.title for s in STAGES if s.block is not None}
-MAX_SLIDER_STEPS = 1000  # above this a slider cannot hit single steps: use a number box
-PLANE_COLORS = np.array([(230, 60, 60), (60, 160, 230), (90, 200, 90), (240, 180, 40), (180, 90, 220),
-                         (40, 200, 190), (240, 120, 180), (150, 150, 60)], np.uint8)
-UNASSIGNED_COLOR = (150, 150, 150)
-MAX_SCENE_POINTS = 60_000
-TILE_THUMB = 80  # px per tile in the panel's tile preview
-MAX_PREVIEW_TILES = 12  # the viser cloud is an overview; the full cloud goes to rerun
+MAX_SLIDER_STEPS = 200  # above this a slider's thumb cannot be put on one value: use a number box
+MAX_SCENE_POINTS = 60_000  # the viser cloud is an overview; the full cloud goes to rerun
+TILE_THUMB = 150  # px per tile in the panel's tile preview (two columns fill the panel)
+MAX_PREVIEW_TILES = 6  # the most meaningful view's tiles first
 
 
 def control_label(spec: ParamSpec) -> str:
@@ -75,7 +79,16 @@ def gui_value(spec: ParamSpec, value: Any) -> Any:
         return round(float(value), _decimals(spec.step) + 2)
     if spec.type is int:
         return int(round(float(value)))
+    if spec.choices and spec.choice_labels and value in spec.choice_labels:
+        return spec.choices[spec.choice_labels.index(value)]
     return spec.validate(value)
+
+
+def choice_label(spec: ParamSpec, value: Any) -> Any:
+    """What a dropdown shows for ``value``: the declared human label of a choice."""
+    if spec.choices and spec.choice_labels and value in spec.choices:
+        return spec.choice_labels[spec.choices.index(value)]
+    return value
 
 
 def uses_slider(spec: ParamSpec) -> bool:
@@ -90,7 +103,8 @@ def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
     if spec.type is bool:
         return gui.add_checkbox(label, bool(value), hint=hint)
     if spec.choices:
-        return gui.add_dropdown(label, spec.choices, initial_value=value, hint=hint)
+        return gui.add_dropdown(label, spec.choice_labels or spec.choices, initial_value=choice_label(spec, value),
+                                hint=hint)
     if spec.type is str:
         return gui.add_text(label, str(value), hint=hint)
     cast = int if spec.type is int else float
@@ -102,22 +116,56 @@ def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
                           step=None if spec.step is None else cast(spec.step), hint=hint)
 
 
-def tile_mosaic(tile_images: np.ndarray, cols: int = 4) -> np.ndarray:
-    """(T, h, w, 3) tiles -> one small RGB mosaic for the panel (first MAX_PREVIEW_TILES tiles)."""
-    tiles = [cv2.resize(t, (TILE_THUMB, TILE_THUMB), interpolation=cv2.INTER_AREA)
-             for t in np.asarray(tile_images)[:MAX_PREVIEW_TILES]]
-    if not tiles:
-        return np.zeros((TILE_THUMB, TILE_THUMB, 3), np.uint8)
+def tile_preview(result: FrameResult, outcomes: Outcomes | None = None, cols: int = 2) -> np.ndarray:
+    """The first tiles of the most meaningful views, each bordered in its plane's colour with the
+    detector's boxes and short labels drawn on it, in a ``cols``-wide RGB mosaic."""
+    outcomes = outcomes or judge(result, diagnose=False)
+    rank = {j: r for r, j in enumerate(outcomes.view_order)}
+    tiles = sorted(result.tiles.tiles, key=lambda t: (rank.get(t.view, len(rank)), t.id))[:MAX_PREVIEW_TILES]
+    if not tiles or result.tile_images is None or not len(result.tile_images):
+        return np.full((TILE_THUMB // 2, TILE_THUMB * cols, 3), 40, np.uint8)
+    names = _class_names()
     rows = -(-len(tiles) // cols)
-    mosaic = np.full((rows * TILE_THUMB, min(cols, len(tiles)) * TILE_THUMB, 3), 40, np.uint8)
-    for i, t in enumerate(tiles):
+    mosaic = np.full((rows * TILE_THUMB, cols * TILE_THUMB, 3), 40, np.uint8)
+    for i, tile in enumerate(tiles):
+        img = np.ascontiguousarray(result.tile_images[tile.id])
+        s = TILE_THUMB / max(img.shape[:2])
+        thumb = cv2.resize(img, (TILE_THUMB, TILE_THUMB), interpolation=cv2.INTER_AREA)
+        dets = result.tile_detections[tile.id] if result.tile_detections is not None else None
+        placer = Labels(thumb, 0.4)
+        for box, cid, score in zip(*(dets.boxes, dets.classes, dets.scores) if dets is not None else ((), (), ())):
+            b = np.asarray(box, np.float64) * s
+            cv2.rectangle(thumb, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), style.DETECTION, 2)
+            placer.add(style.detection_label(names, int(cid), float(score)), b, style.DETECTION)
+        cv2.rectangle(thumb, (0, 0), (TILE_THUMB - 1, TILE_THUMB - 1), style.view_color(result, tile.view), 4)
         r, c = divmod(i, cols)
-        mosaic[r * TILE_THUMB:(r + 1) * TILE_THUMB, c * TILE_THUMB:(c + 1) * TILE_THUMB] = t
+        mosaic[r * TILE_THUMB:(r + 1) * TILE_THUMB, c * TILE_THUMB:(c + 1) * TILE_THUMB] = thumb
     return mosaic
 
 
+def _split_status(markdown: str) -> tuple[str, str]:
+    """A notification's (title, body) from the status markdown: its first line, then the rest, as plain text."""
+    lines = [line.replace("**", "").replace("_", "").strip() for line in markdown.split("  \n")]
+    return lines[0], "\n".join(lines[1:])
+
+
+def _class_names() -> dict[int, str]:
+    from hazviz.data.dataset import CLASS_NAMES
+
+    return dict(CLASS_NAMES)
+
+
+def status_text(status: Status, outcomes: Outcomes | None) -> str:
+    """The status markdown: the outcome of the shown result first, then the worker's status."""
+    head = ""
+    if outcomes is not None and outcomes.ours.ran:
+        head = f"**{counts_line(outcomes)}**" + (f" of {outcomes.signs} signs" if outcomes.has_gt else "") + "  \n"
+    return head + status.markdown()
+
+
 class SceneView:
-    """The viser 3D scene: cloud coloured by plane, plane outlines, camera and virtual cameras.
+    """The viser 3D scene: cloud coloured by plane, plane outlines, camera and virtual cameras,
+    each plane and camera named, in the colours of :mod:`hazviz.viz.style`.
 
     World = the camera frame (OpenCV: x right, y down, z forward), so the scene's up is -y.
     """
@@ -135,11 +183,13 @@ class SceneView:
                 client.camera.position = (0.8, -1.0, -1.6)
                 client.camera.look_at = (0.0, 0.0, 1.8)
         scene.add_frame("/camera_axes", axes_length=0.15, axes_radius=0.005)
+        scene.add_label("/camera_axes/label", "camera", position=(0.0, -0.08, 0.0), anchor="bottom-center")
         self.camera = None
         self._camera_frame: str | None = None
         self.cloud = None
         self.outlines = None
-        self.virtual: list[Any] = []
+        self.virtual: list[Any] = []  # the virtual cameras' frustums (each with its label as a child)
+        self.labels: list[Any] = []  # the planes' names
         self._shown: FrameResult | None = None
 
     def show(self, result: FrameResult) -> None:
@@ -160,15 +210,17 @@ class SceneView:
             if self.camera is not None:
                 self.camera.remove()
             self.camera = self.scene.add_camera_frustum("/camera", fov=fov, aspect=w / h, scale=0.25,
-                                                        color=(30, 30, 30), image=thumb, format="jpeg")
+                                                        color=style.CAMERA, image=thumb, format="jpeg")
         pts, labels = cloud.points, planes.labels
         if len(pts) > MAX_SCENE_POINTS:
             keep = np.linspace(0, len(pts) - 1, MAX_SCENE_POINTS).astype(np.int64)
             pts, labels = pts[keep], labels[keep]
+        palette = np.array([style.cloud_plane_color(p, k) for k, p in enumerate(planes.planes)] or [style.UNASSIGNED],
+                           np.uint8)
         colors = np.empty((len(pts), 3), np.uint8)
-        colors[:] = UNASSIGNED_COLOR
+        colors[:] = style.UNASSIGNED
         assigned = labels >= 0
-        colors[assigned] = PLANE_COLORS[labels[assigned] % len(PLANE_COLORS)]
+        colors[assigned] = palette[labels[assigned]]
         if self.cloud is None:
             self.cloud = self.scene.add_point_cloud("/cloud", points=pts.astype(np.float32), colors=colors,
                                                     point_size=0.008)
@@ -181,31 +233,45 @@ class SceneView:
                 continue
             seg = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
             segments.append(seg)
-            color = UNASSIGNED_COLOR if plane.rejected else tuple(int(c) for c in PLANE_COLORS[k % len(PLANE_COLORS)])
-            seg_colors.append(np.broadcast_to(np.array(color, np.uint8), seg.shape).copy())
+            seg_colors.append(np.broadcast_to(np.array(palette[k], np.uint8), seg.shape).copy())
         if self.outlines is not None:
             self.outlines.remove()
             self.outlines = None
         if segments:
             self.outlines = self.scene.add_line_segments("/planes", np.concatenate(segments),
                                                          np.concatenate(seg_colors), thickness=0.01)
-        for handle in self.virtual + self.gizmos:
+        for handle in self.virtual + self.gizmos + self.labels:
             handle.remove()
-        self.virtual, self.gizmos = [], []
-        for i, view in enumerate(result.views):
+        self.virtual, self.gizmos, self.labels = [], [], []
+        outcomes = judge(result, diagnose=False)
+        for k, plane in enumerate(planes.planes):
+            if plane.rejected:
+                self.labels.append(self.scene.add_label(f"/plane_labels/{k}", f"{plane.rejected} (rejected)",
+                                                         position=np.asarray(plane.centroid, np.float64)))
+        for slot, i in enumerate(outcomes.view_order):
+            view = result.views[i]
             x0, y0, x1, y1 = (float(v) for v in view.box)
             vw, vh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
-            color = tuple(int(c) for c in PLANE_COLORS[view.plane % len(PLANE_COLORS)])
+            color = style.view_color(result, i)
+            wxyz = vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz
+            centre = np.asarray(view.center, np.float64)
+            signs = outcomes.view_signs[i]
+            # named as in the rerun layout: view 1 is the most meaningful
+            self.labels.append(self.scene.add_label(
+                f"/plane_labels/{view.plane}", f"plane of view {slot + 1}" + (f": {signs} signs" if signs else ""),
+                position=np.asarray(result.planes.planes[view.plane].centroid, np.float64)))
             self.virtual.append(self.scene.add_camera_frustum(
                 f"/virtual/{i}", fov=2 * math.atan(vh / (2 * view.K[1, 1])), aspect=vw / vh, scale=0.2,
-                color=color, wxyz=vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz,
-                position=np.asarray(view.center, np.float64)))
+                color=color, wxyz=wxyz, position=centre))
+            self.scene.add_label(f"/virtual/{i}/label", f"virtual camera {slot + 1}", position=(0.0, -0.12, 0.0),
+                                 anchor="bottom-center")
             if self.on_distance is not None:
-                # a gizmo that slides the virtual camera along its optical axis, i.e. the plane normal
+                # a gizmo that slides the virtual camera along its optical axis, i.e. the plane normal;
+                # drawn over the frustum (no depth test), with a ball in the plane's colour to grab
                 gizmo = self.scene.add_transform_controls(
-                    f"/virtual_drag/{i}", scale=0.15, active_axes=(False, False, True), disable_rotations=True,
-                    disable_sliders=True, wxyz=vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz,
-                    position=np.asarray(view.center, np.float64))
+                    f"/virtual_drag/{i}", scale=0.3, line_width=4.0, active_axes=(False, False, True),
+                    disable_rotations=True, disable_sliders=True, depth_test=False, wxyz=wxyz, position=centre)
+                self.scene.add_icosphere(f"/virtual_drag/{i}/handle", radius=0.035, color=color)
                 gizmo.on_update(lambda event, i=i, g=gizmo: self.drag_virtual(i, g.position)
                                 if getattr(event, "phase", "end") == "end" else None)
                 self.gizmos.append(gizmo)
@@ -245,23 +311,29 @@ class Panel:
         self._player: threading.Thread | None = None
         self._frame_seen = worker.frame  # the frame the panel last requested or showed
         self._previewed: FrameResult | None = None
+        self._outcomes: Outcomes | None = None
+        self._status_text = "starting…"
         self._play_stop = threading.Event()
         gui = server.gui
         n = max(worker.n_frames, 1)
         self.status = gui.add_markdown("**status:** starting…")
         self.message = gui.add_markdown("")
-        self.tiles_preview = gui.add_image(np.zeros((TILE_THUMB, TILE_THUMB, 3), np.uint8), label="tiles",
-                                           format="jpeg")
+        self.tiles_preview = gui.add_image(np.zeros((TILE_THUMB // 2, 2 * TILE_THUMB, 3), np.uint8),
+                                           label="tiles + detections", format="jpeg")
+        self._pinned: dict[int, Any] = {}  # client id -> its pinned status notification
+        self._pinned_lock = threading.Lock()
+        server.on_client_connect(self._pin_status)
+        server.on_client_disconnect(lambda client: self._pinned.pop(client.client_id, None))
         with gui.add_folder("Frame"):
+            # one frame control: the slider, whose number box takes a typed index
             self.frame_slider = gui.add_slider("frame", min=0, max=max(n - 1, 1), step=1, initial_value=worker.frame,
-                                               hint=f"frame index, 0–{n - 1}", disabled=n < 2)
+                                               hint=f"frame index, 0–{n - 1}: drag, or type it in the box",
+                                               disabled=n < 2)
             self.prev_button = gui.add_button("prev frame", icon=viser.Icon.ARROW_LEFT)
             self.next_button = gui.add_button("next frame", icon=viser.Icon.ARROW_RIGHT)
             self.play = gui.add_checkbox("play", False, hint="step through the frames at the fps below")
             self.fps = gui.add_slider("fps", min=0.5, max=30.0, step=0.5, initial_value=2.0,
                                       hint="playback speed; a frame is never skipped, so slow stages slow it down")
-            self.jump = gui.add_number("jump to frame", worker.frame, min=0, max=n - 1, step=1,
-                                       hint="type a frame index and press Enter")
         for stage, title in STAGE_FOLDERS.items():
             with gui.add_folder(title, expand_by_default=stage in ("planes", "view", "tiles")):
                 for spec in declarations(stage):
@@ -281,7 +353,6 @@ class Panel:
             self.export_button = gui.add_button("export recording", icon=viser.Icon.DOWNLOAD,
                                                 hint="run the current parameters over the frame range into one .rrd")
         self.frame_slider.on_update(self._on_frame)
-        self.jump.on_update(lambda _: self._set_frame_control(int(self.jump.value)))
         self.prev_button.on_click(lambda _: self._set_frame_control(self.worker.frame - 1))
         self.next_button.on_click(lambda _: self._set_frame_control(self.worker.frame + 1))
         self.play.on_update(self._on_play)
@@ -307,7 +378,7 @@ class Panel:
                 self.worker.update({spec.key: gui_value(spec, handle.value)})
             except ParamError as exc:
                 self.say(f"**not applied:** {exc}")
-                self._write(handle, self.worker.params.get(spec.key))  # show the value in force
+                self._write(handle, choice_label(spec, self.worker.params.get(spec.key)))  # the value in force
                 return
             self._show_revision()
         return callback
@@ -315,9 +386,7 @@ class Panel:
     def _on_frame(self, event: Any) -> None:
         if self._quiet():
             return
-        index = self.worker.set_frame(int(round(self.frame_slider.value)))
-        self._frame_seen = index
-        self._write(self.jump, index)
+        self._frame_seen = self.worker.set_frame(int(round(self.frame_slider.value)))
 
     def _set_frame_control(self, index: int) -> None:
         n = max(self.worker.n_frames, 1)
@@ -343,7 +412,7 @@ class Panel:
 
     def sync_controls(self, params: Params) -> None:
         for key, handle in self.controls.items():
-            self._write(handle, params.get(key))
+            self._write(handle, choice_label(self.specs[key], params.get(key)))
 
     def apply(self, params: Params) -> None:
         """Show ``params`` in every control and request them as one change (one revision)."""
@@ -401,6 +470,21 @@ class Panel:
         self._play_stop.set()
 
     # ---- worker -> GUI -------------------------------------------------------------------------
+    def _pin_status(self, client: Any) -> None:
+        """Pin the status on a new client's screen: a notification no scroll of the panel hides."""
+        title, body = _split_status(self._status_text)
+        handle = client.add_notification(title, body, with_close_button=False, auto_close_seconds=None)
+        with self._pinned_lock:
+            self._pinned[client.client_id] = handle
+
+    def _update_pinned(self, text: str) -> None:
+        self._status_text = text
+        title, body = _split_status(text)
+        with self._pinned_lock:
+            handles = list(self._pinned.values())
+        for handle in handles:
+            handle.title, handle.body = title, body
+
     def _show_revision(self) -> None:
         params, req = self.worker.params, self.worker.status.requested
         changed = params.diff()
@@ -410,15 +494,17 @@ class Panel:
 
     def show(self, status: Status) -> None:
         """Worker listener: the status line, the frame controls and the scene."""
-        self.status.content = status.markdown()
+        if status.result is not None and status.result is not self._previewed:
+            self._previewed = status.result
+            self._outcomes = judge(status.result, diagnose=False)
+            self.tiles_preview.image = tile_preview(status.result, self._outcomes)
+        text = status_text(status, self._outcomes if status.result is not None else None)
+        self.status.content = text
+        self._update_pinned(text)
         frame = status.requested.frame
         if frame != self._frame_seen:  # moved by code, not by the frame controls: follow it
             self._frame_seen = frame
             self._write(self.frame_slider, frame)
-            self._write(self.jump, frame)
-        if status.result is not None and status.result is not self._previewed:
-            self._previewed = status.result
-            self.tiles_preview.image = tile_mosaic(status.result.tile_images)
         if self.scene is not None and status.result is not None:
             try:
                 self.scene.show(status.result)
