@@ -86,11 +86,11 @@ def main(args: argparse.Namespace) -> int:
     if args.report:
         written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
     if not args.report or args.video or args.frames:
-        from hazviz.viz.run import detector_source
+        from hazviz.viz.run import load_run_detector
 
         params = from_cli(args)
         dataset = Dataset(args.dataset)
-        pipeline = Pipeline(params, detector=detector_source(params, required=False))
+        pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
         out = Path(args.out)
         frames = []
         for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,

@@ -21,7 +21,7 @@ from hazviz.viz.app import start_app
 from hazviz.viz.browser import CHROMIUM, launch
 from hazviz.viz.panel import control_label
 from hazviz.viz.rerun_log import METRICS
-from hazviz.viz.rerun_sink import APP_LOG
+from hazviz.viz.rerun_log import LOG
 
 
 pytestmark = [pytest.mark.browser,
@@ -99,7 +99,7 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
         if chunk.is_static:
             continue
         rb = chunk.to_record_batch()
-        if chunk.entity_path == APP_LOG:
+        if chunk.entity_path == LOG:
             logged += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
                           [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
         elif chunk.entity_path == f"{METRICS}/tiles":  # written by the rerun logger for each result

@@ -13,7 +13,7 @@ from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import ParamError, Params
 from hazviz.viz import rerun_log
-from hazviz.viz.rerun_sink import APP_LOG, RerunSink, export_recording
+from hazviz.viz.rerun_sink import RerunSink, export_recording
 from hazviz.viz.worker import AppWorker
 
 
@@ -181,7 +181,7 @@ def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset,
     path = record_overlap_change_then_frame(dataset, tmp_path / "app.rrd", 2)  # frame 2 fails to load
     rows = []
     for chunk in RrdReader(str(path)).stream():
-        if chunk.entity_path == APP_LOG and not chunk.is_static:
+        if chunk.entity_path == rerun_log.LOG and not chunk.is_static:
             rb = chunk.to_record_batch()
             rows += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
                         [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])

@@ -62,7 +62,7 @@ def test_run_saves_the_selected_frames_with_detections_and_blueprint(dataset, mo
         if chunk.entity_path == E.PARAMS:
             assert "tiles.max_tiles` | 8" in rb.column("TextDocument:text")[0].as_py()[0]
     assert frames == {1, 2}
-    assert {E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.RGB, E.DEPTH} <= paths
+    assert {E.DETECTIONS, E.BASELINE, E.TILE_DETECTIONS, E.RGB, E.DEPTH} <= paths
 
 
 def test_run_without_sink_or_display_saves_under_recordings(dataset, model, tmp_path, monkeypatch):
@@ -161,7 +161,7 @@ def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
     reader = RrdReader(out)
     assert reader.blueprints()
     paths = {chunk.entity_path for chunk in reader.stream()}
-    assert {E.DETECTION_BOXES, E.BASELINE, E.GT, E.TILE_FOOTPRINTS} <= paths
+    assert {E.DETECTIONS, E.BASELINE, E.GT, E.TILE_FOOTPRINTS} <= paths
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")

@@ -513,14 +513,14 @@ def _log_numbers(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcome
 
 def frame_log_line(result: FrameResult, outcomes: Outcomes) -> str:
     """One short line per frame, most telling first (the log view shows the frame beside it):
-    ``"11 hits · 0 FP · 2 missed · 2 planes · 24/31 tiles"``.
+    ``"11 hits · 0 FP · 2 missed · 2 planes · 24 tiles of 31"``.
 
     Routine events (a tile cap, a frame without a plane) are INFO: they are what the viewer shows."""
     planes = len(result.planes.accepted)
     parts = [counts_line(outcomes)] if outcomes.ours.ran else []
     parts.append(f"{planes} plane{'s' if planes != 1 else ''}" if planes
                  else f"no plane ({result.planes.reason or 'none found'})")
-    parts.append(f"{len(result.tiles)}/{result.tiles.requested} tiles" if result.tiles.capped
+    parts.append(f"{len(result.tiles)} tiles of {result.tiles.requested}" if result.tiles.capped
                  else f"{len(result.tiles)} tiles")
     return " · ".join(parts)
 

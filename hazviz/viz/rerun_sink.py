@@ -1,9 +1,9 @@
 """The app's rerun sink: logs each worker result at (``frame``, ``revision``) in one recording.
 
 The frame's content goes through :mod:`hazviz.viz.rerun_log`, the same entities ``hazviz run``
-writes; on top of it this sink sets the ``revision`` timeline beside ``frame`` before anything is
-logged (so the viewer can scrub revisions of one frame to compare before and after), adds a one-line
-text log per result and puts errors in the text log. Static data goes out once per recording, never
+writes, its one-line text log per result included; on top of it this sink sets the ``revision``
+timeline beside ``frame`` before anything is logged (so the viewer can scrub revisions of one frame to
+compare before and after) and puts errors in the same text log, one line each. Static data goes out once per recording, never
 per result, so a long tuning session does not make the viewer lag.
 
 Only the worker thread calls a sink (rerun's time context is per thread).
@@ -19,10 +19,8 @@ import rerun as rr
 from hazviz.data.dataset import Dataset
 from hazviz.pipeline import FrameResult
 from hazviz.viz.recording import Recording, open_recording
-from hazviz.viz.rerun_log import FRAME_TIMELINE, REVISION_TIMELINE, log_frame, log_static
+from hazviz.viz.rerun_log import FRAME_TIMELINE, LOG, REVISION_TIMELINE, log_frame, log_static
 from hazviz.viz.worker import AppWorker
-
-APP_LOG = "/log/app"  # the app's own text log: one line per shown result, and every error
 
 
 class RerunSink:
@@ -79,14 +77,12 @@ class RerunSink:
         log_inputs = result.frame.key != self._inputs_of
         log_frame(self.rec, result, class_names=self.categories or None, log_inputs=log_inputs)
         self._inputs_of = result.frame.key
-        self.rec.log(APP_LOG, rr.TextLog(
-            f"frame {result.frame.index} rev {revision}: {result.summary()}", level=rr.TextLogLevel.INFO))
         self.results += 1
 
     def log_error(self, message: str, frame: int, revision: int) -> None:
         self._ensure_static()
         self._set_time(frame, revision)
-        self.rec.log(APP_LOG, rr.TextLog(message, level=rr.TextLogLevel.ERROR))
+        self.rec.log(LOG, rr.TextLog(message, level=rr.TextLogLevel.ERROR))
         self.errors += 1
 
     def close(self) -> None:
