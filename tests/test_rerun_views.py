@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
@@ -23,7 +23,7 @@ from hazviz.viz.recording import open_recording
 from hazviz.viz.run import record
 
 FRAMES = (4, 10)
-OUTCOME_ENTITIES = {E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_MISSED}
+OUTCOME_ENTITIES = {p for e in (E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_MISSED) for p in (e, E.label_path(e))}
 
 
 def rgba(color) -> int:
@@ -100,10 +100,10 @@ def test_the_layouts_hold_the_depth_view_and_the_before_after_pair_and_start_pau
             views = views_of(bp)
             depth = [v for v in views.values() if v[2] == E.DEPTH_CAMERA and f"+ {E.DEPTH}" in v[3]]
             assert depth and " m" in depth[0][1]  # named with its metric range
-            before = [k for k, v in views.items() if v[2] == E.IMAGE and f"+ {E.BASELINE}" in v[3]]
-            after = [k for k, v in views.items() if v[2] == E.IMAGE and f"+ {E.DETECTIONS}" in v[3]]
+            before = [k for k, v in views.items() if v[2] == E.IMAGE and f"+ {E.BASELINE}/**" in v[3]]
+            after = [k for k, v in views.items() if v[2] == E.IMAGE and f"+ {E.DETECTIONS}/**" in v[3]]
             assert len(before) == 1 and len(after) == 1
-            assert f"+ {E.DETECTIONS}" not in views[before[0]][3] and f"+ {E.BASELINE}" not in views[after[0]][3]
+            assert f"+ {E.DETECTIONS}/**" not in views[before[0]][3] and f"+ {E.BASELINE}/**" not in views[after[0]][3]
             # side by side in one container, under the caption
             pair = [c for p, c in bp.items() if p.startswith("/container/")
                     and c.get("ContainerBlueprint:contents") == [before[0], after[0]]]
@@ -200,20 +200,25 @@ def test_default_labels_only_on_misses_and_false_positives(sample):
     labelled = set()
     for entity, entries in rows.items():
         for frame, row in entries:
-            labels = [t for t in (row.get(next((c for c in row if c.endswith(":labels")), ""), None) or []) if t]
+            labels = [t for c in row if c.endswith(":labels") for t in (row[c] or []) if t]
             show = next((row[c] for c in row if c.endswith(":show_labels")), [True])
             if labels and show and show[0]:
                 labelled.add(entity)
-    assert labelled <= {E.DETECTIONS, E.MISSED, E.BASELINE}, labelled
+    allowed = {E.label_path(p) for p in (E.DETECTIONS, E.MISSED, E.BASELINE)}
+    assert labelled <= allowed, labelled - allowed
     for r in results:
         i, outcomes = r.frame.index, judge(r)
         for entity, judged in ((E.DETECTIONS, outcomes.ours), (E.BASELINE, outcomes.baseline)):
-            texts = at(rows, entity, i, "LineStrips2D:labels") or [""] * len(judged.detections)
-            assert [bool(t) for t in texts] == [not tp for tp in judged.match.tp], entity
-            assert all(" " in t and len(t) <= 20 for t in texts if t)  # short: "flammable .48"
-        missed = at(rows, E.MISSED, i, "LineStrips2D:labels") or []
+            texts = at(rows, E.label_path(entity), i, "Points2D:labels") or []
+            fps = [k for k, tp in enumerate(judged.match.tp) if not tp]
+            assert len(texts) == len(fps), entity  # one label per false positive, none on hits
+            d = judged.detections
+            assert texts == [style.detection_label(dict(CLASS_NAMES), d.classes[k], d.scores[k]) for k in fps]
+            assert all(len(t) <= 20 for t in texts)  # short: "flammable .48"
+        missed = at(rows, E.label_path(E.MISSED), i, "Points2D:labels") or []
         assert len(missed) == int(outcomes.ours.missed.sum())
-        assert all(": " in t for t in missed)  # "poison missed: detector"
+        assert all(" missed: " in t for t in missed)  # "poison missed: detector"
+        assert not at(rows, E.label_path(E.BASELINE_MISSED), i, "Points2D:labels")
     assert any(outcomes.baseline.missed.any() for outcomes in map(judge, results))
 
 

@@ -70,12 +70,12 @@ class RunBounds:
         position = target + d * radius * 1.4
         return rrb.EyeControls3D(position=tuple(position), look_target=tuple(target), eye_up=(0, -1, 0))
 
-    def image_bounds(self) -> rrb.VisualBounds2D | None:
-        """The original-image region holding every sign and detection of the run, for before/after."""
+    def image_bounds(self, aspect: float) -> rrb.VisualBounds2D | None:
+        """The original-image region holding every sign and detection of the run, widened to a
+        view's ``aspect`` (w / h), for the before/after pair."""
         if self.image_size is None or not self._boxes:
             return None
-        w, h = self.image_size
-        x0, y0, x1, y1 = focus_region(np.concatenate(self._boxes), self.image_size, w / h)
+        x0, y0, x1, y1 = focus_region(np.concatenate(self._boxes), self.image_size, aspect, margin=0.12)
         return rrb.VisualBounds2D(x_range=(x0, x1), y_range=(y0, y1))
 
     def time_axis(self) -> rrb.TimeAxis | None:
@@ -90,22 +90,22 @@ class RunBounds:
 def _scene(name: str, eye: rrb.EyeControls3D, contents: Iterable[str] | None = None) -> rrb.Spatial3DView:
     # The half-resolution depth back-projects to ~200k points: off (the cloud is shown). The
     # rectified images are padded canvases: shown in 2D, their frustums only in 3D.
-    hidden = [f"- {E.DEPTH}", *(f"- {E.view_path(k)}/image/{child}" for k in range(MAX_VIEWS)
+    hidden = [f"- {E.DEPTH}", *(f"- {E.view_path(k)}/image/{child}/**" for k in range(MAX_VIEWS)
                                 for child in E.VIEW_IMAGE_CHILDREN)]
     return rrb.Spatial3DView(origin=E.WORLD, name=name, contents=[*(contents or ["+ $origin/**"]), *hidden],
                              eye_controls=eye)
 
 
-def _before(bounds: RunBounds | None) -> rrb.Spatial2DView:
+def _before(bounds: RunBounds | None, aspect: float) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=E.IMAGE, name="Before: the detector on the raw image",
-                             contents=[f"+ {E.RGB}", f"+ {E.BASELINE}", f"+ {E.BASELINE_MISSED}"],
-                             visual_bounds=bounds.image_bounds() if bounds else None)
+                             contents=[f"+ {E.RGB}", f"+ {E.BASELINE}/**", f"+ {E.BASELINE_MISSED}/**"],
+                             visual_bounds=bounds.image_bounds(aspect) if bounds else None)
 
 
-def _after(bounds: RunBounds | None) -> rrb.Spatial2DView:
+def _after(bounds: RunBounds | None, aspect: float) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=E.IMAGE, name="After: rectified tiles, back-projected",
-                             contents=[f"+ {E.RGB}", f"+ {E.TILE_FOOTPRINTS}", f"+ {E.DETECTIONS}", f"+ {E.MISSED}"],
-                             visual_bounds=bounds.image_bounds() if bounds else None)
+                             contents=[f"+ {E.RGB}", f"+ {E.TILE_FOOTPRINTS}", f"+ {E.DETECTIONS}/**", f"+ {E.MISSED}/**"],
+                             visual_bounds=bounds.image_bounds(aspect) if bounds else None)
 
 
 def _caption() -> rrb.TextDocumentView:
@@ -187,7 +187,7 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
         rrb.Horizontal(
             rrb.Vertical(_scene("3D: cloud, planes, camera + virtual cameras", eye),
                          rrb.Horizontal(_depth(depth_range), _mosaic()), numbers, row_shares=[3, 2, 2]),
-            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), _view_grid(views),
+            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds, 1.0), _after(bounds, 1.0)), _view_grid(views),
                          row_shares=[0.6, 3, 3]),
             rrb.Vertical(docs, rrb.TextLogView(origin=E.LOG, name="Log"), row_shares=[3, 1]),
             column_shares=[3, 5, 2.6],
@@ -218,7 +218,7 @@ def _talk(views: int, eye: rrb.EyeControls3D, depth_range: tuple[float, float], 
         rrb.Horizontal(_crop(0), rrb.Spatial2DView(origin=f"{E.view_path(0)}/image", name="Rectified + tiles",
                                                    contents=["+ $origin/rectified", "+ $origin/border", "+ $origin/tiles"])),
         rrb.Horizontal(_rectified(0, "Rectified view with the tile detections"), _mosaic("Every tile, as the detector sees it")),
-        rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), row_shares=[1, 8]),
+        rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds, 1.35), _after(bounds, 1.35)), row_shares=[1, 8]),
         rrb.Horizontal(rrb.Spatial2DView(origin=E.EVAL_PLOT, name="AP50 vs board angle (hazviz eval)"),
                        rrb.TextDocumentView(origin=E.DESCRIPTION, name="Method"), column_shares=[3, 2]),
     ]

@@ -248,8 +248,9 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], crop_canvas: tu
         rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
         rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, JPEG_QUALITY))
-        for child in ("border", "tiles", "detections"):
+        for child in ("border", "tiles"):
             rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
+        _outlines(rec, f"{path}/image/detections", np.zeros((0, 5, 2)), style.DETECTION, [], [], 1.5)
         rec.log(f"{crop_path(k)}/image", _black_jpeg(*crop_canvas, JPEG_QUALITY))
         rec.log(f"{crop_path(k)}/border", rr.LineStrips2D([]))
         return None
@@ -290,12 +291,27 @@ def _box_strips(boxes: np.ndarray) -> np.ndarray:
     return _closed(np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]]], axis=1))
 
 
-def _outlines(strips: np.ndarray, colors, labels: list[str], shown: list[bool], radius: float,
-              class_ids: np.ndarray | None = None) -> rr.LineStrips2D:
-    """Outlines with a label only where ``shown`` (the style's label rule); others get an empty label."""
-    text = [lab if show else "" for lab, show in zip(labels, shown)]
-    return rr.LineStrips2D(strips, colors=colors, radii=radius, labels=text if any(shown) else None,
-                           show_labels=any(shown), class_ids=class_ids)
+def label_path(path: str) -> str:
+    """``{path}/labels``: Points2D carrying the labels of the outlines at ``path``."""
+    return f"{path}/labels"
+
+
+def _outlines(rec: rr.RecordingStream, path: str, strips: np.ndarray, colors, labels: list[str], shown: list[bool],
+              radius: float, class_ids: np.ndarray | None = None, below: bool = False) -> None:
+    """Outlines at ``path`` and, at :func:`label_path`, a label for each outline where ``shown`` (the
+    style's label rule). A label hangs off a corner of its outline, above it (``below`` for misses),
+    so a false positive and the miss it sits on are both readable; rerun wraps a box's label to the
+    box's width, mid-word, and centres a strip's on it, over the sign."""
+    rec.log(path, rr.LineStrips2D(strips, colors=colors, radii=radius, class_ids=class_ids))
+    keep = [i for i, show in enumerate(shown) if show]
+    strips = np.asarray(strips, np.float32).reshape(len(shown), -1, 2) if len(shown) else np.zeros((0, 5, 2))
+    corners = np.stack([strips[keep, :, 0].min(1), strips[keep, :, 1].max(1) if below else strips[keep, :, 1].min(1)],
+                       axis=1) if keep else np.zeros((0, 2))
+    point_colors = np.asarray(colors, np.uint8)
+    if point_colors.ndim == 2:
+        point_colors = point_colors[keep]
+    rec.log(label_path(path), rr.Points2D(corners, radii=0.5, colors=point_colors if keep else None,
+                                          labels=[labels[i] for i in keep] if keep else None, show_labels=bool(keep)))
 
 
 def _log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
@@ -399,8 +415,8 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
                                                        show_labels=show_all))
         # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
         boxes, classes, texts = _tile_detections(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names)
-        rec.log(f"{path}/image/detections", _outlines(_box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
-                                                      style.DETECTION, texts, [show_all] * len(texts), 1.5, classes))
+        _outlines(rec, f"{path}/image/detections", _box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
+                  style.DETECTION, texts, [show_all] * len(texts), 1.5, classes)
         # the raw image's region of the same plane, beside its rectified view
         region = plane_region(result, j)
         Ac, (wc, hc) = view_image_transform(region, crop_canvas, upscale=True)
@@ -442,7 +458,7 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
     if not have_images or not len(all_tiles):
         rec.log(TILE_MOSAIC, _black_jpeg(*mosaic_size, JPEG_QUALITY))
         rec.log(TILE_GRID, rr.LineStrips2D([]))
-        rec.log(TILE_DETECTIONS, rr.LineStrips2D([]))
+        _outlines(rec, TILE_DETECTIONS, np.zeros((0, 5, 2)), style.DETECTION, [], [], 2.0)
         return
     tiles = mosaic_tiles(result, outcomes, cells)
     offsets = offsets[:len(tiles)]
@@ -455,8 +471,7 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
         colors=style.tile_colors(result, tiles), show_labels=show_all,
         labels=[f"t{t.id} ({t.valid_fraction:.0%} seen)" for t in tiles] if show_all else None))
     boxes, classes, texts = _tile_detections(result, tiles, offsets, names)
-    rec.log(TILE_DETECTIONS, _outlines(_box_strips(boxes), style.DETECTION, texts, [show_all] * len(texts), 2.0,
-                                       classes))
+    _outlines(rec, TILE_DETECTIONS, _box_strips(boxes), style.DETECTION, texts, [show_all] * len(texts), 2.0, classes)
 
 
 def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, judged: Judged,
@@ -472,15 +487,15 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
         colors, errors = style.DETECTION, [False] * len(d)
     texts = [style.detection_label(names, c, s) for c, s in zip(d.classes, d.scores)]
     strips = _closed(d.quads) if quads else _box_strips(d.boxes)
-    rec.log(path, _outlines(strips, colors, texts, [style.show_label(e, labels) for e in errors], 2.0,
-                            np.asarray(d.classes, np.uint16)))
+    _outlines(rec, path, strips, colors, texts, [style.show_label(e, labels) for e in errors], 2.0,
+              np.asarray(d.classes, np.uint16))
     missed = np.flatnonzero(judged.missed) if outcomes.has_gt else np.zeros(0, np.int64)
     # a miss is labelled where its cause is known: yellow alone already says "missed"
     missed_texts = [style.missed_label(names, int(frame.gt_classes[k]), causes.get(int(k))) if causes is not None else ""
                     for k in missed]
     shown = [causes is not None and style.show_label(True, labels) for _ in missed]
-    rec.log(missed_path, _outlines(_box_strips(np.asarray(frame.gt_boxes).reshape(-1, 4)[missed]), style.MISSED,
-                                   missed_texts, shown, 2.0))
+    _outlines(rec, missed_path, _box_strips(np.asarray(frame.gt_boxes).reshape(-1, 4)[missed]), style.MISSED,
+              missed_texts, shown, 2.0, below=True)
 
 
 def _log_detections(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],

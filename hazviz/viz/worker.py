@@ -119,9 +119,10 @@ class Status:
         r = self.result
         if r is not None:
             lines.append(r.summary())
-            ran = [f"{s.name} {r.timings_ms[s.name]:.0f}" for s in STAGES if s.name in r.timings_ms and s.name not in r.cached]
-            lines.append("ms: " + (", ".join(ran) if ran else "all cached") + f" · total {self.result_ms:.0f}")
-            lines.append(f"cache hits: {', '.join(s.name for s in STAGES if s.name in r.cached) or 'none'}")
+            ran = [f"{s.title} {r.timings_ms[s.name]:.0f} ms" for s in STAGES
+                   if s.name in r.timings_ms and s.name not in r.cached]
+            lines.append((" · ".join(ran) if ran else "all cached") + f" · total {self.result_ms:.0f} ms")
+            lines.append(f"cached: {', '.join(s.title for s in STAGES if s.name in r.cached) or 'nothing'}")
         if self.note:
             lines.append(f"_{self.note}_")
         return "  \n".join(lines)
