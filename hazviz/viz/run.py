@@ -22,7 +22,7 @@ from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
 from hazviz.errors import ModelError
 from hazviz.params import Params, add_cli_arguments, from_cli
-from hazviz.pipeline import Pipeline
+from hazviz.pipeline import Pipeline, run_overlapped
 from hazviz.viz import server as rerun_server
 from hazviz.viz.recording import has_display, open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
@@ -58,7 +58,11 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
 
 def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pipeline: Pipeline, *,
            progress: bool = True) -> RunStats:
-    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result."""
+    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
+
+    The next frame's geometry runs in a second thread while this one's detector runs and it is
+    logged (:func:`~hazviz.pipeline.run_overlapped`); ``pipeline_ms`` is each frame's stage time.
+    """
     log_static(rec, dataset.categories)
     frames = list(frames)
     stats = RunStats(0, [], [])
@@ -67,10 +71,8 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         from tqdm import tqdm
 
         iterator = tqdm(frames, desc="hazviz run", unit="frame")
-    for i in iterator:
-        t0 = time.perf_counter()
-        result = pipeline.run(dataset[i])
-        stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
+    for result in run_overlapped(pipeline, (dataset[i] for i in iterator)):
+        stats.pipeline_ms.append(sum(result.timings_ms.values()))
         stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories))
         stats.frames += 1
         del result
