@@ -70,10 +70,8 @@ def test_a_change_reruns_only_the_stages_it_affects(dataset):
     assert "planes" not in worker.status.result.cached
 
 
-def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_path):
+def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_path, constant_model):
     import numpy as np
-
-    from test_detect_onnx import constant_model
 
     out = np.zeros((1, 3, 6), np.float32)
     out[0, 0] = (40, 40, 160, 160, 0.9, 1)   # flammable, in detector-input pixels
