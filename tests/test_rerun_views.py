@@ -32,7 +32,8 @@ def rgba(color) -> int:
 
 def _record(path, layout):
     ds = Dataset(SAMPLE_DIR)
-    pipeline = Pipeline(Params(), detector=load_detector)
+    # below the display default, so the two frames hold hits, false positives and misses alike
+    pipeline = Pipeline(Params().update({"detector.confidence": 0.3}), detector=load_detector)
     recording = open_recording(f"test-views-{layout}", save=path, layout=layout)
     record(recording.rec, ds, FRAMES, pipeline, progress=False, layout=layout)
     recording.close()

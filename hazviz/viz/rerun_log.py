@@ -20,6 +20,7 @@ import functools
 import math
 import time
 import weakref
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib.resources import files
 from typing import Callable, Mapping
 
@@ -73,6 +74,8 @@ MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
 MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
 MAX_CROP_SIDE = 480         # long side of the fixed canvas of every raw plane crop
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
+MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
+JPEG_THREADS = 2            # images of one frame are JPEG-encoded in parallel (OpenCV releases the GIL); 0: inline
 JPEG_QUALITY = 80           # colour, rectified and tile images
 VIEW_FRUSTUM_DEPTH = 0.3    # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
@@ -81,6 +84,35 @@ VIEW_FRUSTUM_DEPTH = 0.3    # m; the rectified image itself is shown in 2D only 
 # clearing an entity and re-logging it at the same time makes rerun's transform tree drop a
 # Pinhole ("does not form the root of a 2D subspace").
 _LOGGED_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LOGGED_PARAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the Params last logged
+# rec -> (views tuple, slot order) last logged: while only tile, detector or merge parameters move,
+# the pipeline's cache hands out the same views, whose poses and images are on screen already
+_LOGGED_VIEWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+@functools.cache
+def _encoder() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(JPEG_THREADS, thread_name_prefix="hazviz-jpeg")
+
+
+class _Images:
+    """The JPEG images of one :func:`log_frame` call: encoded in :data:`JPEG_THREADS` threads while
+    the rest of the frame is logged, then logged in the order they were posted."""
+
+    def __init__(self, rec: rr.RecordingStream):
+        self.rec = rec
+        self.pending: list[tuple[str, Future]] = []
+
+    def post(self, path: str, rgb: np.ndarray, quality: int) -> None:
+        if JPEG_THREADS < 1:
+            self.rec.log(path, _jpeg(rgb, quality))
+            return
+        self.pending.append((path, _encoder().submit(_jpeg, rgb, quality)))
+
+    def flush(self) -> None:
+        for path, future in self.pending:
+            self.rec.log(path, future.result())
+        self.pending.clear()
 
 
 def plane_path(k: int) -> str:
@@ -209,13 +241,15 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     _clear_vanished(rec, "views", len(result.views),
                     _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), view_canvas(frame.size, MAX_CROP_SIDE)))
 
+    images = _Images(rec)
     if log_inputs:
-        _log_camera(rec, result, names)
+        _log_camera(rec, result, names, images)
+    _log_views(rec, result, outcomes, names, labels, images)
+    _log_tiles(rec, result, outcomes, names, labels, images)
     _log_cloud_and_planes(rec, result, labels)
-    _log_views(rec, result, outcomes, names, labels)
-    _log_tiles(rec, result, outcomes, names, labels)
     _log_detections(rec, result, outcomes, names, labels)
     _log_numbers(rec, result, outcomes)
+    images.flush()
 
     ms = (time.perf_counter() - t0) * 1e3
     rec.log(timing_path("logging"), rr.Scalars(ms))
@@ -314,12 +348,12 @@ def _outlines(rec: rr.RecordingStream, path: str, strips: np.ndarray, colors, la
                                           labels=[labels[i] for i in keep] if keep else None, show_labels=bool(keep)))
 
 
-def _log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str]) -> None:
+def _log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     w, h = frame.size
     rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
                               color=style.CAMERA))
-    rec.log(RGB, _jpeg(frame.rgb, JPEG_QUALITY))
+    images.post(RGB, frame.rgb, JPEG_QUALITY)
     # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
     s = DEPTH_STEP
     depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
@@ -376,38 +410,43 @@ def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.nd
     return _closed(mapped)
 
 
-def _tile_detections(result: FrameResult, tiles, offsets, names: Mapping[int, str]
+def _tile_detections(result: FrameResult, tiles, offsets, names: Mapping[int, str], scale: float = 1.0
                      ) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
+    """The detections of ``tiles``, each scaled by ``scale`` and shifted by its (2,) offset -> (D, 4)
+    boxes, (D,) class ids, labels."""
     boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
     for t, offset in zip(tiles, offsets):
         d = result.tile_detections[t.id] if result.tile_detections is not None else None
         if d is not None and len(d):
-            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
+            boxes.append(np.asarray(d.boxes, np.float64) * scale + np.tile(offset, 2))
             classes.append(np.asarray(d.classes, np.uint16))
             labels += [style.detection_label(names, c, s) for c, s in zip(d.classes, d.scores)]
     return np.concatenate(boxes), np.concatenate(classes), labels
 
 
 def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
-               labels: str) -> None:
+               labels: str, images: _Images) -> None:
     frame = result.frame
     cw, ch = view_canvas(frame.size, MAX_VIEW_SIDE)
     crop_canvas = view_canvas(frame.size, MAX_CROP_SIDE)
     show_all = labels == style.LABELS_ALL
+    logged = _LOGGED_VIEWS.get(rec)
+    unchanged = logged is not None and logged[0] is result.views and logged[1] == outcomes.view_order
+    _LOGGED_VIEWS[rec] = (result.views, outcomes.view_order)
     for slot, j in enumerate(outcomes.view_order):
         view = result.views[j]
         color = style.view_color(result, j)
         path = view_path(slot)
         A, (w, h) = view_image_transform(view.box, (cw, ch))
-        rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
-        # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
-        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
-                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=color))
-        canvas = np.zeros((ch, cw, 3), np.uint8)
-        canvas[:h, :w] = rectify(frame.rgb, view.H, A, (w, h))
-        rec.log(f"{path}/image/rectified", _jpeg(canvas, JPEG_QUALITY))
-        rec.log(f"{path}/image/border", rr.LineStrips2D(_box_strips([[0, 0, w, h]]), colors=color, radii=3.0))
+        if not unchanged:
+            rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
+            # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
+            rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
+                                                image_plane_distance=VIEW_FRUSTUM_DEPTH, color=color))
+            canvas = np.zeros((ch, cw, 3), np.uint8)
+            canvas[:h, :w] = rectify(frame.rgb, view.H, A, (w, h))
+            images.post(f"{path}/image/rectified", canvas, JPEG_QUALITY)
+            rec.log(f"{path}/image/border", rr.LineStrips2D(_box_strips([[0, 0, w, h]]), colors=color, radii=3.0))
         tiles = [t for t in result.tiles.tiles if t.view == j]
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=color, radii=1.0,
@@ -417,13 +456,14 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
         boxes, classes, texts = _tile_detections(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names)
         _outlines(rec, f"{path}/image/detections", _box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
                   style.DETECTION, texts, [show_all] * len(texts), 1.5, classes)
-        # the raw image's region of the same plane, beside its rectified view
-        region = plane_region(result, j)
-        Ac, (wc, hc) = view_image_transform(region, crop_canvas, upscale=True)
-        crop = np.zeros((crop_canvas[1], crop_canvas[0], 3), np.uint8)
-        crop[:hc, :wc] = cv2.warpAffine(frame.rgb, Ac[:2], (wc, hc), flags=cv2.INTER_AREA if Ac[0, 0] < 1 else cv2.INTER_LINEAR)
-        rec.log(f"{crop_path(slot)}/image", _jpeg(crop, JPEG_QUALITY))
-        rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[0, 0, wc, hc]]), colors=color, radii=3.0))
+        if not unchanged:  # the raw image's region of the same plane, beside its rectified view
+            region = plane_region(result, j)
+            Ac, (wc, hc) = view_image_transform(region, crop_canvas, upscale=True)
+            crop = np.zeros((crop_canvas[1], crop_canvas[0], 3), np.uint8)
+            crop[:hc, :wc] = cv2.warpAffine(frame.rgb, Ac[:2], (wc, hc),
+                                            flags=cv2.INTER_AREA if Ac[0, 0] < 1 else cv2.INTER_LINEAR)
+            images.post(f"{crop_path(slot)}/image", crop, JPEG_QUALITY)
+            rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[0, 0, wc, hc]]), colors=color, radii=3.0))
 
 
 def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
@@ -440,7 +480,7 @@ def mosaic_tiles(result: FrameResult, outcomes: Outcomes, limit: int) -> list:
 
 
 def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
-               labels: str) -> None:
+               labels: str, jpegs: _Images) -> None:
     all_tiles = result.tiles.tiles
     show_all = labels == style.LABELS_ALL
     footprints = np.array([t.footprint for t in all_tiles], np.float32).reshape(-1, 4, 2)
@@ -450,6 +490,7 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
+    tw, th = max(1, round(tw * MOSAIC_SCALE)), max(1, round(th * MOSAIC_SCALE))  # mosaic cell
     # The mosaic's size depends on the parameters only, not on this frame's tile count: rerun
     # shows JPEG entities as a video stream, which warns when the size changes and ignores Clear.
     cells = max(1, min(result.params.tiles.max_tiles, MAX_MOSAIC_TILES))
@@ -464,13 +505,15 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
     offsets = offsets[:len(tiles)]
     mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
     for t, (x, y) in zip(tiles, offsets):
-        mosaic[y:y + th, x:x + tw] = images[t.id]
-    rec.log(TILE_MOSAIC, _jpeg(mosaic, JPEG_QUALITY))
+        img = images[t.id]
+        mosaic[y:y + th, x:x + tw] = img if img.shape[:2] == (th, tw) else cv2.resize(img, (tw, th),
+                                                                                      interpolation=cv2.INTER_AREA)
+    jpegs.post(TILE_MOSAIC, mosaic, JPEG_QUALITY)
     rec.log(TILE_GRID, rr.LineStrips2D(
         _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=2.0,
         colors=style.tile_colors(result, tiles), show_labels=show_all,
         labels=[f"t{t.id} ({t.valid_fraction:.0%} seen)" for t in tiles] if show_all else None))
-    boxes, classes, texts = _tile_detections(result, tiles, offsets, names)
+    boxes, classes, texts = _tile_detections(result, tiles, offsets, names, scale=MOSAIC_SCALE)
     _outlines(rec, TILE_DETECTIONS, _box_strips(boxes), style.DETECTION, texts, [show_all] * len(texts), 2.0, classes)
 
 
@@ -523,7 +566,9 @@ def _log_numbers(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcome
     rec.log(f"{METRICS}/tiles", rr.Scalars(len(result.tiles)))
     rec.log(f"{METRICS}/planes", rr.Scalars(len(result.planes.accepted)))
     rec.log(LOG, rr.TextLog(frame_log_line(result, outcomes), level=rr.TextLogLevel.INFO))
-    rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+    if _LOGGED_PARAMS.get(rec) != result.params:  # a document that has not changed is not logged again
+        rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+        _LOGGED_PARAMS[rec] = result.params
 
 
 def frame_log_line(result: FrameResult, outcomes: Outcomes) -> str:

@@ -24,7 +24,7 @@ from hazviz.data.frames import select_frames
 from hazviz.detect import Detector
 from hazviz.errors import ModelError
 from hazviz.params import ParamError, Params, add_cli_arguments, from_cli
-from hazviz.pipeline import Pipeline
+from hazviz.pipeline import Pipeline, run_overlapped
 from hazviz.viz import server as rerun_server
 from hazviz.viz import style
 from hazviz.viz.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
@@ -52,7 +52,7 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
     from hazviz.detect.onnx import load_detector
 
     try:
-        return load_detector(params.detector.model)
+        return load_detector(params.detector.model, provider=params.detector.provider)
     except ModelError as exc:
         if required or params.detector.model:
             raise
@@ -68,6 +68,9 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
     With a ``layout``, the layout is sent again at the end fitted to what the run showed: as many
     view slots as any frame used (no empty view), the 3D eye on every plane and both cameras, the
     before/after pair on the signs, the time axis on the frames.
+
+    The next frame's geometry runs in a second thread while this one's detector runs and it is
+    logged (:func:`~hazviz.pipeline.run_overlapped`); ``pipeline_ms`` is each frame's stage time.
     """
     log_static(rec, dataset.categories, eval_plot=eval_plot)
     frames = list(frames)
@@ -78,10 +81,8 @@ def record(rec: rr.RecordingStream, dataset: Dataset, frames: Iterable[int], pip
         from tqdm import tqdm
 
         iterator = tqdm(frames, desc="hazviz run", unit="frame")
-    for i in iterator:
-        t0 = time.perf_counter()
-        result = pipeline.run(dataset[i])
-        stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
+    for result in run_overlapped(pipeline, (dataset[i] for i in iterator)):
+        stats.pipeline_ms.append(sum(result.timings_ms.values()))
         stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories, labels=labels))
         bounds.add(result)
         stats.frames += 1
