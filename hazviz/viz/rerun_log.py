@@ -72,7 +72,7 @@ EVAL_PLOT = f"{TALK}/ap50_vs_angle"
 DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
 MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
 MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
-MAX_CROP_SIDE = 480         # long side of the fixed canvas of every raw plane crop
+MAX_CROP_SIDE = 400         # long side of the fixed canvas of every raw plane crop
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
 MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
 JPEG_THREADS = 2            # images of one frame are JPEG-encoded in parallel (OpenCV releases the GIL); 0: inline
@@ -457,11 +457,12 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
         _outlines(rec, f"{path}/image/detections", _box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
                   style.DETECTION, texts, [show_all] * len(texts), 1.5, classes)
         if not unchanged:  # the raw image's region of the same plane, beside its rectified view
-            region = plane_region(result, j)
-            Ac, (wc, hc) = view_image_transform(region, crop_canvas, upscale=True)
+            x0, y0, x1, y1 = (int(round(v)) for v in plane_region(result, j))
+            x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
+            _, (wc, hc) = view_image_transform(np.array([x0, y0, x1, y1]), crop_canvas, upscale=True)
             crop = np.zeros((crop_canvas[1], crop_canvas[0], 3), np.uint8)
-            crop[:hc, :wc] = cv2.warpAffine(frame.rgb, Ac[:2], (wc, hc),
-                                            flags=cv2.INTER_AREA if Ac[0, 0] < 1 else cv2.INTER_LINEAR)
+            crop[:hc, :wc] = cv2.resize(frame.rgb[y0:y1, x0:x1], (wc, hc),
+                                        interpolation=cv2.INTER_AREA if wc < x1 - x0 else cv2.INTER_LINEAR)
             images.post(f"{crop_path(slot)}/image", crop, JPEG_QUALITY)
             rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[0, 0, wc, hc]]), colors=color, radii=3.0))
 
