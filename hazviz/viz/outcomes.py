@@ -100,7 +100,9 @@ def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
         if plane is not None and plane in plane_of_view:
             signs_per_view[plane_of_view.index(plane)] += 1
     hits_per_view = [0] * len(result.views)
-    tile_view = {t.id: t.view for t in result.tiles.tiles}
+    # detections name the detector input they came from: a tile, or with dense tiles a region
+    sources = result.regions if result.regions is not None else result.tiles
+    tile_view = {t.id: t.view for t in sources.tiles}
     for tile in ours.detections.tiles:
         v = tile_view.get(int(tile), -1)
         if v >= 0:
@@ -110,11 +112,11 @@ def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
 
 
 def view_order(result: FrameResult, signs_per_view, hits_per_view) -> tuple[int, ...]:
-    """Views whose plane holds ground truth or detections first (most first), then the rest by
-    plane size: a board comes before the wall behind it."""
+    """Views whose plane holds ground-truth signs first (most first), then those holding our
+    detections, then the rest by plane size: a board comes before the wall behind it."""
     def key(j: int):
         plane = result.planes.planes[result.views[j].plane]
-        return (-(signs_per_view[j] + hits_per_view[j]), -signs_per_view[j], -len(plane.inliers), j)
+        return (-signs_per_view[j], -hits_per_view[j], -len(plane.inliers), j)
 
     return tuple(sorted(range(len(result.views)), key=key))
 
