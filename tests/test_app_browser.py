@@ -88,6 +88,19 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
                 page.get_by_text("frame 1").first.wait_for(timeout=30_000)
                 page.get_by_text(status).first.wait_for(timeout=30_000)
                 assert "rev 5" in page.locator("body").inner_text()
+
+                # the status is pinned: a notification that stays on screen however far the panel scrolls
+                pinned = page.locator(".mantine-Notification-root").filter(has_text="frame 1")
+                pinned.first.wait_for(timeout=30_000)
+                assert status in pinned.first.inner_text()
+                label = page.get_by_text(overlap_label).first
+                before = label.bounding_box()["y"]
+                label.hover()
+                page.mouse.wheel(0, 5000)  # scroll the panel to its end
+                time.sleep(0.5)
+                assert label.bounding_box()["y"] < before - 100  # the panel did scroll
+                box = pinned.first.bounding_box()
+                assert box is not None and 0 <= box["y"] and box["y"] + box["height"] <= 900
             finally:
                 browser.close()
     finally:

@@ -79,13 +79,27 @@ def _rgb(color) -> tuple[int, int, int]:
     return int(color[0]), int(color[1]), int(color[2])
 
 
+def _text_size(text: str, scale: float) -> tuple[int, int, int]:
+    """(width, height, baseline) of the dark box :func:`draw_text` draws for ``text``."""
+    (tw, th), base = cv2.getTextSize(text, FONT, scale, max(1, int(round(scale * 2))))
+    return tw + 4, th + base + 4, base
+
+
+def draw_text(img: np.ndarray, text: str, xy: tuple[float, float], color, scale: float = 0.5) -> None:
+    """Draw ``text`` on one line on a dark box with its top-left at ``xy``."""
+    w, h, base = _text_size(text, scale)
+    x, y = int(xy[0]), int(xy[1])
+    cv2.rectangle(img, (x, y), (x + w, y + h), (20, 20, 20), -1)
+    cv2.putText(img, text, (x + 2, y + h - base - 2), FONT, scale, _rgb(color), max(1, int(round(scale * 2))),
+                cv2.LINE_AA)
+
+
 class Labels:
     """Single-line labels placed without overlap: each tries above, below, right and left of its
     box and is left out when all four are taken (a slide never shows a label over a label)."""
 
     def __init__(self, img: np.ndarray, scale: float):
         self.img, self.scale = img, scale
-        self.thickness = max(1, int(round(scale * 2)))
         self.placed: list[tuple[int, int, int, int]] = []
 
     def _free(self, r: tuple[int, int, int, int]) -> bool:
@@ -93,8 +107,7 @@ class Labels:
 
     def add(self, text: str, box: np.ndarray, color) -> bool:
         """Place ``text`` next to ``box`` (x0, y0, x1, y1 in ``img`` pixels); False when no room."""
-        (tw, th), base = cv2.getTextSize(text, FONT, self.scale, self.thickness)
-        w, h = tw + 4, th + base + 4
+        w, h, _ = _text_size(text, self.scale)
         x0, y0, x1, y1 = (float(v) for v in box)
         H, W = self.img.shape[:2]
         for x, y in ((x0, y0 - h - 1), (x0, y1 + 1), (x1 + 2, y0), (x0 - w - 2, y0)):
@@ -102,16 +115,9 @@ class Labels:
             r = (x, y, x + w, y + h)
             if self._free(r):
                 self.placed.append(r)
-                cv2.rectangle(self.img, (x, y), (x + w, y + h), (20, 20, 20), -1)
-                cv2.putText(self.img, text, (x + 2, y + th + 2), FONT, self.scale, _rgb(color), self.thickness,
-                            cv2.LINE_AA)
+                draw_text(self.img, text, (x, y), color, self.scale)
                 return True
         return False
-
-
-def draw_text(img: np.ndarray, text: str, xy: tuple[float, float], color, scale: float = 0.5) -> None:
-    """Draw ``text`` on one line on a dark box with its top-left at ``xy``."""
-    Labels(img, scale).add(text, np.array([xy[0], xy[1], xy[0], xy[1]], np.float64) + [0, 0, 0, 0], color)
 
 
 def _poly(img: np.ndarray, pts: np.ndarray, color, thickness: int) -> None:
