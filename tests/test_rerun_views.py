@@ -205,6 +205,9 @@ def test_default_labels_only_on_misses_and_false_positives(sample):
             show = next((row[c] for c in row if c.endswith(":show_labels")), [True])
             if labels and show and show[0]:
                 labelled.add(entity)
+            # rerun prints the annotation context's class name on anything with class ids unless told not to
+            if any(c.endswith(":class_ids") and row[c] for c in row):
+                assert show == [False], (entity, "class ids without show_labels=False")
     allowed = {E.label_path(p) for p in (E.DETECTIONS, E.MISSED, E.BASELINE)}
     assert labelled <= allowed, labelled - allowed
     for r in results:

@@ -336,7 +336,8 @@ def _outlines(rec: rr.RecordingStream, path: str, strips: np.ndarray, colors, la
     style's label rule). A label hangs off a corner of its outline, above it (``below`` for misses),
     so a false positive and the miss it sits on are both readable; rerun wraps a box's label to the
     box's width, mid-word, and centres a strip's on it, over the sign."""
-    rec.log(path, rr.LineStrips2D(strips, colors=colors, radii=radius, class_ids=class_ids))
+    # class ids for the selection panel; show_labels off, or rerun prints the class name over each outline
+    rec.log(path, rr.LineStrips2D(strips, colors=colors, radii=radius, class_ids=class_ids, show_labels=False))
     keep = [i for i, show in enumerate(shown) if show]
     strips = np.asarray(strips, np.float32).reshape(len(shown), -1, 2) if len(shown) else np.zeros((0, 5, 2))
     corners = np.stack([strips[keep, :, 0].min(1), strips[keep, :, 1].max(1) if below else strips[keep, :, 1].min(1)],
