@@ -462,10 +462,12 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
             x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
             _, (wc, hc) = view_image_transform(np.array([x0, y0, x1, y1]), crop_canvas, upscale=True)
             crop = np.zeros((crop_canvas[1], crop_canvas[0], 3), np.uint8)
-            crop[:hc, :wc] = cv2.resize(frame.rgb[y0:y1, x0:x1], (wc, hc),
-                                        interpolation=cv2.INTER_AREA if wc < x1 - x0 else cv2.INTER_LINEAR)
+            ox, oy = (crop_canvas[0] - wc) // 2, (crop_canvas[1] - hc) // 2  # centred on its canvas
+            crop[oy:oy + hc, ox:ox + wc] = cv2.resize(frame.rgb[y0:y1, x0:x1], (wc, hc),
+                                                      interpolation=cv2.INTER_AREA if wc < x1 - x0 else cv2.INTER_LINEAR)
             images.post(f"{crop_path(slot)}/image", crop, JPEG_QUALITY)
-            rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[0, 0, wc, hc]]), colors=color, radii=3.0))
+            rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(_box_strips([[ox, oy, ox + wc, oy + hc]]), colors=color,
+                                                                 radii=3.0))
 
 
 def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
