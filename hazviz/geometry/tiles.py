@@ -226,7 +226,7 @@ def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
     for t in tiles.tiles:
         by_view.setdefault(t.view, []).append(t)
     for group in by_view.values():
-        for cluster in _overlapping_clusters(group):
+        for cluster in overlapping_clusters(group):
             origins = np.array([t.origin for t in cluster], np.int64)
             lo, hi = origins.min(axis=0), origins.max(axis=0) + (w, h)
             union_w, union_h = int(hi[0] - lo[0]), int(hi[1] - lo[1])
@@ -241,7 +241,7 @@ def warp_tiles(rgb: np.ndarray, tiles: TileSet) -> np.ndarray:
     return out
 
 
-def _overlapping_clusters(tiles: list[Tile]) -> list[list[Tile]]:
+def overlapping_clusters(tiles: list[Tile]) -> list[list[Tile]]:
     """The tiles of one view grouped into clusters connected by overlap (union-find)."""
     parent = list(range(len(tiles)))
 

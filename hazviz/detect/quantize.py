@@ -1,0 +1,195 @@
+"""int8 static quantisation of an ONNX detector, calibrated on canonical crops the generator renders.
+
+    python -m hazviz.detect.quantize IN.onnx OUT.onnx [--crops 200] [--seed 7] [--check 100]
+
+onnxruntime's QDQ tooling (``quantize_static``) inserts QuantizeLinear/DequantizeLinear pairs
+around the convolutions; onnxruntime then fuses them into int8 kernels (VNNI/AMX where the CPU has
+them). Only the network is quantised: the in-graph decoding (sigmoid, peak max-pool, top-K, box
+arithmetic) stays float, because its comparisons and exponentials lose more than they save.
+
+Calibration crops are rendered in memory by :mod:`hazviz.data.synth.yolo` exactly as the training
+crops are (fronto-parallel boards, photometric augmentation), from a seed of their own, so the
+same command on the same model writes the same file on any machine. After writing, the command
+runs both models on ``--check`` fresh crops and prints how well their detections agree
+(:func:`agreement`), so a quantisation that broke the model is visible at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from hazviz.errors import ModelError
+
+CALIBRATION_SEED = 7  # not the training seed: calibration crops are new to the model
+CHECK_SEED = 8
+# Tensors fed to the network: the op types whose weights and activations become int8.
+QUANTISED_OPS = ("Conv", "Relu", "Resize", "Add")
+
+
+def canonical_crops(count: int, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
+    """``count`` (320, 320, 3) uint8 RGB canonical crops rendered like the training set's."""
+    from hazviz.data.synth.render import render
+    from hazviz.data.synth.yolo import augment, crop_jobs, crop_scene
+
+    crops = []
+    for job in crop_jobs(Path("."), "val", count, seed):
+        rng = np.random.default_rng(job.seed)
+        scene = crop_scene(job, rng)
+        crops.append(augment(render(scene, rng).rgb, rng))
+    return crops
+
+
+@dataclass
+class _Reader:
+    """onnxruntime's CalibrationDataReader protocol over a list of crops, one per batch."""
+
+    name: str
+    crops: list[np.ndarray]
+    position: int = 0
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        if self.position >= len(self.crops):
+            return None
+        self.position += 1
+        from hazviz.detect.onnx import to_input
+
+        return {self.name: to_input([self.crops[self.position - 1]])}
+
+    def rewind(self) -> None:
+        self.position = 0
+
+    def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
+        self.rewind()
+        while (item := self.get_next()) is not None:
+            yield item
+
+
+def network_nodes(model_path: Path, heads: bool = False) -> list[str]:
+    """Names of the network's nodes of :data:`QUANTISED_OPS`, the decoding's excluded.
+
+    A *head* is a Conv whose output no network op reads (the heatmap logits and the box
+    regression feed the decoding). Everything upstream of the heads' inputs is the network.
+    With ``heads`` False the head convolutions stay float: their outputs are scores and box
+    sizes, where int8 steps would show directly in the detections.
+    """
+    import onnx
+
+    graph = onnx.load(str(model_path)).graph
+    producers = {out: node for node in graph.node for out in node.output}
+    network_ops = {"Conv", "Relu", "Resize", "Add"}
+    readers: dict[str, set[str]] = {}
+    for node in graph.node:
+        for tensor in node.input:
+            readers.setdefault(tensor, set()).add(node.op_type)
+    head_nodes = [n for n in graph.node if n.op_type == "Conv" and not (readers.get(n.output[0], set()) & network_ops)]
+    seen: set[str] = {n.name for n in head_nodes} if heads else set()
+    stack = [t for n in head_nodes for t in n.input]
+    while stack:
+        node = producers.get(stack.pop())
+        if node is None or node.name in seen:
+            continue
+        seen.add(node.name)
+        stack.extend(node.input)
+    return [n.name for n in graph.node if n.name in seen and n.op_type in QUANTISED_OPS]
+
+
+def quantize(src: Path, dst: Path, crops: int = 200, seed: int = CALIBRATION_SEED, heads: bool = False) -> Path:
+    """Write the int8 QDQ copy of the detector ``src`` to ``dst`` (see the module docstring)."""
+    import onnx
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise ModelError(f"model {src}: no such file")
+    model = onnx.load(str(src))
+    name = model.graph.input[0].name
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    pre = dst.with_suffix(".pre.onnx")
+    try:
+        # Shape inference and the float optimisations (BatchNorm folding, constant folding) first,
+        # as onnxruntime recommends: calibration then sees the tensors the int8 kernels will get.
+        quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
+        quantize_static(str(pre), str(dst), _Reader(name, canonical_crops(crops, seed)),
+                        quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, per_channel=True,
+                        calibrate_method=CalibrationMethod.MinMax,
+                        nodes_to_quantize=network_nodes(pre, heads), op_types_to_quantize=list(QUANTISED_OPS))
+    finally:
+        pre.unlink(missing_ok=True)
+    # quantize_static drops custom metadata on some versions: the detector needs names/stride/layout
+    out = onnx.load(str(dst))
+    have = {p.key for p in out.metadata_props}
+    for prop in model.metadata_props:
+        if prop.key not in have:
+            out.metadata_props.add(key=prop.key, value=prop.value)
+    entry = {p.key: p for p in out.metadata_props}.get("description")
+    note = f" (int8 QDQ, calibrated on {crops} canonical crops, seed {seed})"
+    if entry is not None and not entry.value.endswith(note):
+        entry.value += note
+    onnx.save(out, str(dst))
+    return dst
+
+
+def agreement(reference: object, candidate: object, images: Sequence[np.ndarray], confidence: float = 0.3,
+              iou: float = 0.5) -> dict[str, float]:
+    """How well ``candidate``'s detections reproduce ``reference``'s on ``images``.
+
+    Returns the share of reference boxes matched by a candidate box of the same class at IoU >=
+    ``iou`` (``recall``), the share of candidate boxes matching a reference box (``precision``),
+    and the median and largest score difference of the matched pairs.
+    """
+    from hazviz.detect.boxes import box_iou
+
+    ref = reference.detect(list(images), confidence, 0.5)  # type: ignore[attr-defined]
+    new = candidate.detect(list(images), confidence, 0.5)  # type: ignore[attr-defined]
+    n_ref = n_new = hit_ref = hit_new = 0
+    diffs: list[float] = []
+    for a, b in zip(ref, new):
+        n_ref, n_new = n_ref + len(a), n_new + len(b)
+        if not len(a) or not len(b):
+            continue
+        overlap = box_iou(a.boxes, b.boxes) * (a.classes[:, None] == b.classes[None, :])
+        best = overlap.argmax(1)
+        ok = overlap[np.arange(len(a)), best] >= iou
+        hit_ref += int(ok.sum())
+        hit_new += int((overlap.max(0) >= iou).sum())
+        diffs += list(np.abs(a.scores[ok] - b.scores[best[ok]]))
+    return {"recall": hit_ref / max(n_ref, 1), "precision": hit_new / max(n_new, 1),
+            "score_diff_median": float(np.median(diffs)) if diffs else 0.0,
+            "score_diff_max": float(np.max(diffs)) if diffs else 0.0, "boxes": float(n_ref)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hazviz.detect.quantize", description=__doc__.splitlines()[0])
+    parser.add_argument("model", type=Path, help="float ONNX detector")
+    parser.add_argument("out", type=Path, help="int8 QDQ model to write")
+    parser.add_argument("--crops", type=int, default=200, help="calibration crops")
+    parser.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="calibration crops' seed")
+    parser.add_argument("--check", type=int, default=100, help="fresh crops to compare both models on (0: skip)")
+    args = parser.parse_args(argv)
+    from hazviz.detect.onnx import load_detector
+
+    try:
+        load_detector(args.model)
+        quantize(args.model, args.out, args.crops, args.seed)
+        print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, from {args.model.stat().st_size / 1e6:.2f} MB)")
+        if args.check:
+            a = agreement(load_detector(args.model), load_detector(args.out), canonical_crops(args.check, CHECK_SEED))
+            print(f"on {args.check} fresh canonical crops, int8 vs float: {a['recall']:.3f} of {a['boxes']:.0f} boxes "
+                  f"found again (same class, IoU >= 0.5), precision {a['precision']:.3f}, score difference median "
+                  f"{a['score_diff_median']:.3f}, max {a['score_diff_max']:.3f}")
+    except ModelError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
