@@ -283,7 +283,7 @@ def main(args: argparse.Namespace) -> int:
         from hazviz.detect.onnx import load_detector
 
         # loaded once, here: a bad model fails naming the file before minutes of timing
-        detector = load_detector(params.detector.model)
+        detector = load_detector(params.detector.model, provider=params.detector.provider)
     report = run_bench(dataset, params, args.frames, args.repeat, detector_loader=detector,
                        app_latency=not args.no_app_latency)
     print(format_report(report))

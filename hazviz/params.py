@@ -148,13 +148,15 @@ class TileParams:
     max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
+    dense: bool = param(True, "run the detector once over each cluster of overlapping tiles, clipped to the plane's box, instead of on every tile (each pixel once; paper: off)")
 
 
 @dataclass(frozen=True)
 class DetectorParams:
     """The CNN detector."""
 
-    model: str = param("", "ONNX model file; empty = the shipped model")
+    model: str = param("", "ONNX model file; empty = the shipped model (int8)")
+    provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"))
     confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")

@@ -14,16 +14,19 @@ merge over the raw image at native resolution with no plane and no warp.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Callable, Collection
+from typing import Any, Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
 from hazviz.data.dataset import DatasetError, Frame
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
+from hazviz.geometry.dense import cut_tiles, dense_regions, warp_regions
 from hazviz.geometry.planes import PlaneSet, find_planes
 from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
@@ -35,7 +38,7 @@ from hazviz.params import STAGES, Params
 CONFIDENCE_FLOOR = 0.05
 
 _GEOMETRY = ("cloud", "planes", "view", "tiles")
-_DETECTOR_RUN = ("detector.model", "detector.nms_iou", "detection_floor")
+_DETECTOR_RUN = ("detector.model", "detector.provider", "detector.nms_iou", "detection_floor")
 
 # Stage name -> what its output depends on, upstream included: a parameter block, one
 # "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
@@ -61,7 +64,9 @@ class FrameResult:
     """Everything the pipeline produced for one frame with one parameter set.
 
     ``detections`` are in original-image pixels after the cross-tile merge; ``tile_detections[t]``
-    are in tile ``t``'s pixels; ``baseline`` and ``baseline_tiled`` are in original-image pixels.
+    are in tile ``t``'s pixels. With ``tiles.dense`` the detector runs on ``regions`` (see
+    :mod:`hazviz.geometry.dense`), ``region_detections[r]`` are in region ``r``'s pixels, and
+    ``tile_detections[t]`` are the region detections lying inside tile ``t``, for the tile view; ``baseline`` and ``baseline_tiled`` are in original-image pixels.
     Detector-dependent fields are None when no detector was given or their stage was not asked for.
     """
 
@@ -72,7 +77,9 @@ class FrameResult:
     views: tuple[VirtualView, ...]
     tiles: TileSet
     tile_images: np.ndarray  # (T, h, w, 3) uint8
+    regions: TileSet | None = None  # with tiles.dense: what the detector ran on, one region per tile cluster
     tile_detections: list[Detections] | None = None
+    region_detections: list[Detections] | None = None  # with tiles.dense: per region, in its pixels
     detections: Detections | None = None
     baseline: Detections | None = None
     baseline_tiled: Detections | None = None
@@ -163,18 +170,21 @@ class _StageCache:
     def __init__(self, size: int):
         self.size = size
         self.entries: OrderedDict[Any, Any] = OrderedDict()
+        self._lock = threading.Lock()  # run_overlapped fills it from a second thread
 
     def get(self, key: Any) -> Any:
-        if key in self.entries:
-            self.entries.move_to_end(key)
-            return self.entries[key]
-        return _MISS
+        with self._lock:
+            if key in self.entries:
+                self.entries.move_to_end(key)
+                return self.entries[key]
+            return _MISS
 
     def put(self, key: Any, value: Any) -> None:
-        self.entries[key] = value
-        self.entries.move_to_end(key)
-        while len(self.entries) > self.size:
-            self.entries.popitem(last=False)
+        with self._lock:
+            self.entries[key] = value
+            self.entries.move_to_end(key)
+            while len(self.entries) > self.size:
+                self.entries.popitem(last=False)
 
 
 _MISS = object()
@@ -185,16 +195,18 @@ class Pipeline:
 
     Args:
         params: default parameters for :meth:`run`.
-        detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
-            model named by ``detector.model``; None runs the geometry only.
+        detector: a :class:`Detector`, or a callable ``(model_path, provider=...) -> Detector`` used to
+            (re)load the model named by ``detector.model`` on ``detector.provider``; None runs the
+            geometry only.
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
 
-    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str], Detector] | None = None,
+    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str, str], Detector] | None = None,
                  cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
-        self._detectors: dict[str, Detector] = {}
+        self._detectors: dict[tuple[str, str], Detector] = {}
+        self._detector_lock = threading.Lock()
         self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
 
@@ -204,11 +216,12 @@ class Pipeline:
             return None
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
-        model = params.detector.model
-        if model not in self._detectors:
-            self._detectors.clear()  # keep one model in memory
-            self._detectors[model] = src(model)
-        return self._detectors[model]
+        key = (params.detector.model, params.detector.provider)
+        with self._detector_lock:
+            if key not in self._detectors:
+                self._detectors.clear()  # keep one model in memory
+                self._detectors[key] = src(key[0], provider=key[1])
+            return self._detectors[key]
 
     def clear(self) -> None:
         for cache in self._caches.values():
@@ -256,22 +269,31 @@ class Pipeline:
         views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
-        tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
+        if params.tiles.dense:
+            regions, region_images, tile_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
+        else:
+            regions, region_images = None, None
+            tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
-                             tile_images=tile_images, timings_ms=timings)
+                             tile_images=tile_images, regions=regions, timings_ms=timings)
 
         detector = self.detector(params)
         if detector is not None:
-            from hazviz.detect.merge import back_project_and_merge, detect_baseline
+            from hazviz.detect.merge import back_project_and_merge, detect_baseline, detections_in_tiles
 
             det = params.detector
             floor = detection_floor(params)
             result.model = getattr(detector, "path", None)
             if "merge" in outputs:
-                raw = stage("detector", lambda: detector.detect(list(tile_images), floor, det.nms_iou))
-                result.tile_detections = [d.above(det.confidence) for d in raw]
+                inputs = region_images if regions is not None else list(tile_images)
+                raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
+                if regions is not None:
+                    result.region_detections = raw
+                    result.tile_detections = detections_in_tiles(raw, regions, tiles)
+                else:
+                    result.tile_detections = raw
                 result.detections = stage("merge", lambda: back_project_and_merge(
-                    result.tile_detections, tiles, views, frame.size, params.merge))
+                    raw, regions if regions is not None else tiles, views, frame.size, params.merge))
             if "baseline" in outputs:
                 result.baseline = stage("baseline", lambda: detect_baseline(
                     detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
@@ -279,6 +301,43 @@ class Pipeline:
                 result.baseline_tiled = stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
         result.cached = frozenset(cached)
         return result
+
+
+def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,
+                   outputs: Collection[str] | None = None) -> Iterator[FrameResult]:
+    """:meth:`Pipeline.run` over ``frames``, in order, with the geometry of frame t+1 (cloud ..
+    warp) running in a second thread while frame t's detector, merge and whatever the caller
+    does with the result (logging) run in this one.
+
+    onnxruntime, OpenCV and most numpy kernels release the GIL, so the two threads overlap on two
+    cores. Each result carries the geometry's real stage times (not the cache hits of the second
+    call).
+    """
+    frames = iter(frames)
+
+    def geometry(frame: Frame | None):
+        return None if frame is None else pipeline.run(frame, params, outputs=())
+
+    with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") as pool:
+        frame = next(frames, None)
+        pending = pool.submit(geometry, frame)
+        while frame is not None:
+            geo = pending.result()
+            upcoming = next(frames, None)
+            pending = pool.submit(geometry, upcoming)
+            result = pipeline.run(frame, params, outputs)
+            result.timings_ms.update(geo.timings_ms)
+            result.cached = (result.cached - set(geo.timings_ms)) | geo.cached
+            yield result
+            frame = upcoming
+
+
+def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]
+                ) -> tuple[TileSet, list[np.ndarray], np.ndarray]:
+    """Dense mode's warp: the regions, their images, and the tile images cut out of them (display)."""
+    regions = dense_regions(tiles, views)
+    images = warp_regions(rgb, regions)
+    return regions, images, cut_tiles(images, regions, tiles)
 
 
 def _baseline_tiled(detector: Detector, frame: Frame, params: Params) -> Detections:

@@ -1,4 +1,5 @@
-"""The shipped model through the full pipeline on the bundled sample's fronto-parallel frames."""
+"""The shipped models (the int8 default and the float model it was quantised from) through the
+full pipeline on the bundled sample's fronto-parallel frames, tiled and dense."""
 
 from __future__ import annotations
 
@@ -6,26 +7,36 @@ import pytest
 
 from hazviz.data.dataset import CATEGORIES, SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import match_to_ground_truth
-from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 
 
-def test_shipped_model_loads_with_hazmat_classes():
-    det = load_detector()
-    assert det.path == DEFAULT_MODEL and det.layout == "xyxy_score_class" and det.dynamic
+SHIPPED = pytest.mark.parametrize("model", [DEFAULT_MODEL, FLOAT_MODEL], ids=["int8", "float"])
+
+
+def test_the_default_is_the_int8_model():
+    assert load_detector().path == DEFAULT_MODEL
+
+
+@SHIPPED
+def test_shipped_model_loads_with_hazmat_classes(model):
+    det = load_detector(model)
+    assert det.path == model and det.layout == "xyxy_score_class" and det.dynamic
     assert det.class_names == {cid: name for cid, (name, _) in CATEGORIES.items()}
-    assert DEFAULT_MODEL.stat().st_size <= 15 * 2**20
+    assert model.stat().st_size <= 15 * 2**20
 
 
 @pytest.mark.slow
-def test_shipped_model_finds_the_signs_of_the_sample_fronto_parallel_frames():
+@SHIPPED
+@pytest.mark.parametrize("dense", [True, False], ids=["dense", "tiles"])
+def test_shipped_model_finds_the_signs_of_the_sample_fronto_parallel_frames(model, dense):
     if not (SAMPLE_DIR / "annotations.json").exists():
         pytest.skip(f"no bundled sample at {SAMPLE_DIR}")
     ds = Dataset(SAMPLE_DIR)
     frames = [i for i in range(len(ds)) if ds.image_meta(i).get("angle_deg") == 0]
     assert frames, "the sample has no 0 degree frames"
-    pipe = Pipeline(Params(), detector=load_detector)
+    pipe = Pipeline(Params().update({"detector.model": str(model), "tiles.dense": dense}), detector=load_detector)
     total = found = 0
     for i in frames:
         frame = ds[i]

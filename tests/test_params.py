@@ -75,7 +75,7 @@ def test_presets_load_and_paper_matches_the_original_code():
     assert paper.planes.max_planes == 1
     assert (paper.planes.outlier_removal, paper.planes.sor_neighbors, paper.planes.sor_sigma) == (True, 100, 3.0)
     assert paper.view.virtual_distance == 1.2
-    assert paper.tiles.overlap == 0.5 and paper.tiles.cover == "original"
+    assert paper.tiles.overlap == 0.5 and paper.tiles.cover == "original" and not paper.tiles.dense
     assert paper.cloud.stride == 1
 
 

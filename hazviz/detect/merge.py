@@ -108,6 +108,35 @@ def back_project_and_merge(tile_dets: Sequence[Detections], tiles: TileSet, view
                       tiles=tile_ids[keep])
 
 
+def detections_in_tiles(region_dets: Sequence[Detections], regions: TileSet, tiles: TileSet) -> list[Detections]:
+    """Dense-mode detections seen per tile: for each tile, the region detections of its view that
+    lie wholly inside it, in that tile's pixels (what the tile view and the diagnosis show).
+
+    Args:
+        region_dets: one :class:`Detections` per region, in that region's pixels.
+        regions: the dense regions (:func:`hazviz.geometry.dense.dense_regions`).
+        tiles: the tiles the regions were made from.
+    """
+    out = []
+    for t in tiles.tiles:
+        w, h = t.size
+        parts = []
+        for r, dets in zip(regions.tiles, region_dets):
+            if r.view != t.view or not len(dets):
+                continue
+            boxes = dets.boxes + np.tile(np.asarray(r.origin - t.origin, np.float32), 2)
+            inside = (boxes[:, 0] >= -0.5) & (boxes[:, 1] >= -0.5) & (boxes[:, 2] <= w + 0.5) & (boxes[:, 3] <= h + 0.5)
+            if inside.any():
+                parts.append(plain_detections(np.clip(boxes[inside], 0, [w, h, w, h]), dets.scores[inside],
+                                              dets.classes[inside], np.full(int(inside.sum()), t.id)))
+        if not parts:
+            out.append(Detections.empty())
+            continue
+        d = Detections(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("boxes", "scores", "classes", "quads", "tiles")))
+        out.append(d.select(np.argsort(-d.scores, kind="stable")))
+    return out
+
+
 def inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """(N,) True for (N, 2) points inside or on the (P, 2) polygon (even-odd rule).
 

@@ -32,7 +32,9 @@ from hazviz.detect.boxes import letterbox, nms, plain_detections
 from hazviz.errors import ModelError
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
-DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"
+FLOAT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"  # the trained model, as exported
+# The shipped default: FLOAT_MODEL quantised to int8 by ``python -m hazviz.detect.quantize``
+DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet_int8.onnx"
 LAYOUT_E2E = "xyxy_score_class"
 LAYOUT_V5 = "yolov5"
 LAYOUT_V8 = "yolov8"
@@ -267,7 +269,7 @@ def _layout(shape: tuple[int, ...], meta: dict[str, str], nc: int) -> str | None
 
 
 def load_detector(model: str | Path = "", threads: int = THREADS, provider: str = "cpu") -> OnnxDetector:
-    """The detector for ``model`` ("" = the shipped ``hazmat_centernet.onnx``) on ``threads``
+    """The detector for ``model`` ("" = the shipped ``hazmat_centernet_int8.onnx``) on ``threads``
     intra-op threads (1 per worker when several processes share the cores) with the execution
     provider ``provider`` (``cpu`` or ``cuda``, :data:`PROVIDERS`); raises ModelError."""
     return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads, provider=provider)

@@ -5,11 +5,12 @@
 onnxruntime's QDQ tooling (``quantize_static``) inserts QuantizeLinear/DequantizeLinear pairs
 around the convolutions; onnxruntime then fuses them into int8 kernels (VNNI/AMX where the CPU has
 them). Only the network is quantised: the in-graph decoding (sigmoid, peak max-pool, top-K, box
-arithmetic) stays float, because its comparisons and exponentials lose more than they save.
+arithmetic) stays float, and so do the two head convolutions, whose outputs are the scores and
+box sizes (``--heads`` quantises them too).
 
 Calibration crops are rendered in memory by :mod:`hazviz.data.synth.yolo` exactly as the training
 crops are (fronto-parallel boards, photometric augmentation), from a seed of their own, so the
-same command on the same model writes the same file on any machine. After writing, the command
+same command on the same model calibrates on the same pixels everywhere. After writing, the command
 runs both models on ``--check`` fresh crops and prints how well their detections agree
 (:func:`agreement`), so a quantisation that broke the model is visible at once.
 """
@@ -17,7 +18,9 @@ runs both models on ``--check`` fresh crops and prints how well their detections
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -28,6 +31,7 @@ from hazviz.errors import ModelError
 
 CALIBRATION_SEED = 7  # not the training seed: calibration crops are new to the model
 CHECK_SEED = 8
+SOURCE_KEY = "quantized_from_sha256"  # metadata: the float model this copy was made from
 # Tensors fed to the network: the op types whose weights and activations become int8.
 QUANTISED_OPS = ("Conv", "Relu", "Resize", "Add")
 
@@ -99,6 +103,10 @@ def network_nodes(model_path: Path, heads: bool = False) -> list[str]:
     return [n.name for n in graph.node if n.name in seen and n.op_type in QUANTISED_OPS]
 
 
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def quantize(src: Path, dst: Path, crops: int = 200, seed: int = CALIBRATION_SEED, heads: bool = False) -> Path:
     """Write the int8 QDQ copy of the detector ``src`` to ``dst`` (see the module docstring)."""
     import onnx
@@ -111,8 +119,8 @@ def quantize(src: Path, dst: Path, crops: int = 200, seed: int = CALIBRATION_SEE
     model = onnx.load(str(src))
     name = model.graph.input[0].name
     dst.parent.mkdir(parents=True, exist_ok=True)
-    pre = dst.with_suffix(".pre.onnx")
-    try:
+    with tempfile.TemporaryDirectory() as tmp:
+        pre = Path(tmp) / "pre.onnx"
         # Shape inference and the float optimisations (BatchNorm folding, constant folding) first,
         # as onnxruntime recommends: calibration then sees the tensors the int8 kernels will get.
         quant_pre_process(str(src), str(pre), skip_symbolic_shape=True)
@@ -121,14 +129,14 @@ def quantize(src: Path, dst: Path, crops: int = 200, seed: int = CALIBRATION_SEE
                         weight_type=QuantType.QInt8, per_channel=True,
                         calibrate_method=CalibrationMethod.MinMax,
                         nodes_to_quantize=network_nodes(pre, heads), op_types_to_quantize=list(QUANTISED_OPS))
-    finally:
-        pre.unlink(missing_ok=True)
     # quantize_static drops custom metadata on some versions: the detector needs names/stride/layout
     out = onnx.load(str(dst))
     have = {p.key for p in out.metadata_props}
     for prop in model.metadata_props:
         if prop.key not in have:
             out.metadata_props.add(key=prop.key, value=prop.value)
+    # A copy that names its source: a test tells a stale int8 model (float model retrained) by this
+    out.metadata_props.add(key=SOURCE_KEY, value=file_sha256(src))
     entry = {p.key: p for p in out.metadata_props}.get("description")
     note = f" (int8 QDQ, calibrated on {crops} canonical crops, seed {seed})"
     if entry is not None and not entry.value.endswith(note):
@@ -173,12 +181,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--crops", type=int, default=200, help="calibration crops")
     parser.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="calibration crops' seed")
     parser.add_argument("--check", type=int, default=100, help="fresh crops to compare both models on (0: skip)")
+    parser.add_argument("--heads", action="store_true", help="also quantise the head convolutions")
     args = parser.parse_args(argv)
     from hazviz.detect.onnx import load_detector
 
     try:
         load_detector(args.model)
-        quantize(args.model, args.out, args.crops, args.seed)
+        quantize(args.model, args.out, args.crops, args.seed, args.heads)
         print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, from {args.model.stat().st_size / 1e6:.2f} MB)")
         if args.check:
             a = agreement(load_detector(args.model), load_detector(args.out), canonical_crops(args.check, CHECK_SEED))

@@ -89,7 +89,8 @@ class FrameEvaluator:
         if detector is None:
             from hazviz.detect.onnx import THREADS, load_detector
 
-            detector = load_detector(model, threads or THREADS)
+            provider = self.param_sets[0].detector.provider if self.param_sets else "cpu"
+            detector = load_detector(model, threads or THREADS, provider)
         self.detector = detector
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.

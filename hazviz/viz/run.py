@@ -66,7 +66,7 @@ def load_run_detector(params: Params, required: bool) -> Detector | None:
     from hazviz.detect.onnx import load_detector
 
     try:
-        return load_detector(params.detector.model)
+        return load_detector(params.detector.model, provider=params.detector.provider)
     except ModelError as exc:
         if required or params.detector.model:
             raise

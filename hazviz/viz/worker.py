@@ -57,7 +57,7 @@ class _CallableSink:
 
 
 class DetectorLoader:
-    """``model path -> Detector | None`` for :class:`Pipeline`: a missing model never raises.
+    """``(model path, provider) -> Detector | None`` for :class:`Pipeline`: a missing model never raises.
 
     The pipeline calls this when ``detector.model`` changes. When the model file is missing or
     unreadable, it returns None (the pipeline then runs the geometry only) and remembers why,
@@ -67,11 +67,11 @@ class DetectorLoader:
     def __init__(self) -> None:
         self.errors: dict[str, str] = {}
 
-    def __call__(self, model: str) -> Any:
+    def __call__(self, model: str, provider: str = "cpu") -> Any:
         from hazviz.detect.onnx import load_detector
 
         try:
-            detector = load_detector(model)
+            detector = load_detector(model, provider=provider)
         except (ModelError, OSError, ValueError) as exc:
             self.errors[model] = str(exc)
             return None
