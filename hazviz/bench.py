@@ -20,7 +20,7 @@ import numpy as np
 from hazviz.flags import positive_int
 from hazviz.data.dataset import Dataset
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
-from hazviz.pipeline import RECTIFY_STAGES, Pipeline
+from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
@@ -98,7 +98,35 @@ def _time_detector(detector: Any, result: Any, repeat: int) -> dict[str, Any]:
     out["batch_tiles"] = len(tiles)
     out["raw_image_ms"] = percentiles(timed(lambda: detect_baseline(detector, result.frame.rgb, p)))
     out["raw_image_size"] = p.baseline_size
+    if result.regions is not None:
+        from hazviz.geometry.dense import pixels, warp_regions
+
+        images = warp_regions(result.frame.rgb, result.regions)
+        out["dense_frame_ms"] = percentiles(timed(lambda: detector.detect(images, p.confidence, p.nms_iou)))
+        out["dense_regions"] = len(images)
+        out["dense_pixels"] = pixels(result.regions)
+        out["tile_pixels"] = pixels(result.tiles)
     return out
+
+
+def _time_throughput(pipeline: Pipeline, frames: list[Any], params: Params, repeat: int) -> dict[str, Any]:
+    """Frames per second over ``frames``, one after another and with :func:`run_overlapped`
+    (geometry of frame t+1 beside the detector of frame t), alternating, cold caches."""
+    serial: list[float] = []
+    overlapped: list[float] = []
+    for _ in range(max(1, repeat)):
+        pipeline.clear()
+        t0 = time.perf_counter()
+        for frame in frames:
+            pipeline.run(frame, params)
+        serial.append(len(frames) / (time.perf_counter() - t0))
+        pipeline.clear()
+        t0 = time.perf_counter()
+        for _ in run_overlapped(pipeline, frames, params):
+            pass
+        overlapped.append(len(frames) / (time.perf_counter() - t0))
+    return {"serial": round(float(np.median(serial)), 2), "overlapped": round(float(np.median(overlapped)), 2),
+            "frames": len(frames), "repeat": max(1, repeat)}
 
 
 def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_loader: Any = None,
@@ -134,11 +162,13 @@ def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_l
         "stages_ms": stages_ms,
         "rectify_ms_p50": percentiles(default_t.rectify)["p50"],
         "end_to_end_ms_p50": percentiles(default_t.end_to_end)["p50"],
+        "end_to_end_ms_p95": percentiles(default_t.end_to_end)["p95"],
         "tiles_p50": float(np.median(default_t.tiles)) if default_t.tiles else 0.0,
         "peak_rss_mb": 0.0,
         "paper_faithful": {
             "rectify_ms_p50": percentiles(paper_t.rectify)["p50"],
             "end_to_end_ms_p50": percentiles(paper_t.end_to_end)["p50"],
+            "end_to_end_ms_p95": percentiles(paper_t.end_to_end)["p95"],
             "stages_ms": {name: percentiles(v) for name, v in paper_t.stages.items() if v},
             "tiles_p50": float(np.median(paper_t.tiles)) if paper_t.tiles else 0.0,
         },
@@ -148,10 +178,14 @@ def run_bench(dataset: Any, params: Params, frames: int, repeat: int, detector_l
     if results:
         log_ms, mb_per_frame = _time_logging(results, dataset.categories)
         report["stages_ms"]["logging"] = percentiles(log_ms)
+        report["logging_ms_p50"] = report["stages_ms"]["logging"]["p50"]
         report["recording_mb_per_frame"] = round(mb_per_frame, 3)
         detector = pipeline.detector(params)
         if detector is not None:
             report["detector"] = _time_detector(detector, results[len(results) // 2], repeat)
+        throughput = _time_throughput(pipeline, loaded, params, repeat)
+        report["throughput"] = throughput
+        report["throughput_fps"] = max(throughput["serial"], throughput["overlapped"])
     if app_latency and loaded:
         # The latency of a typical frame: the one with the median tile count, not the emptiest.
         typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
@@ -180,6 +214,7 @@ def format_report(report: dict[str, Any]) -> str:
               f"   speed-up {report['speedup_rectify']}x",
               f"end to end (+det+merge) {report['end_to_end_ms_p50']:8.2f} ms   paper-faithful {pf['end_to_end_ms_p50']:9.2f} ms"
               f"   speed-up {report['speedup_end_to_end']}x",
+              f"end to end p95          {report['end_to_end_ms_p95']:8.2f} ms   paper-faithful {pf['end_to_end_ms_p95']:9.2f} ms",
               f"tiles per frame (p50)   {report['tiles_p50']:g} (paper-faithful {pf['tiles_p50']:g})",
               f"peak RSS                {report['peak_rss_mb']} MB"]
     if "recording_mb_per_frame" in report:
@@ -189,6 +224,13 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"detector alone          {det['per_tile_single_ms']['p50']:.2f} ms/tile single, "
                      f"{det['per_tile_batched_ms']['p50']:.2f} ms/tile in a batch of {det['batch_tiles']}, "
                      f"{det['raw_image_ms']['p50']:.2f} ms per raw image at {det['raw_image_size']} px")
+        if "dense_frame_ms" in det:
+            lines.append(f"dense detector          {det['dense_frame_ms']['p50']:.2f} ms for {det['dense_regions']} regions, "
+                         f"{det['dense_pixels'] / 1e3:.0f}k px (the tiles: {det['tile_pixels'] / 1e3:.0f}k px)")
+    tp = report.get("throughput")
+    if tp:
+        lines.append(f"throughput              {tp['serial']:.1f} frames/s one after another, {tp['overlapped']:.1f} "
+                     f"with the next frame's geometry beside the detector ({tp['frames']} frames)")
     lat = report.get("app_latency_ms")
     if lat:
         for kind, v in lat.items():
@@ -196,6 +238,48 @@ def format_report(report: dict[str, Any]) -> str:
                 lines.append(f"app latency {kind:<26} p50 {v['p50']:6.1f} ms, p95 {v['p95']:6.1f} ms "
                              f"(frame {report['app_latency_frame']}; re-runs {v.get('stages', '?')})")
     return "\n".join(lines)
+
+
+# The README's targets, beside which markdown_tables prints the measured figures.
+TARGETS = {"end_to_end_p50": 33.0, "end_to_end_p95": 50.0, "logging_p50": 10.0, "recording_mb": 1.0,
+           "latency_tiles_p95": 100.0, "latency_planes_p95": 150.0}
+STAGE_TITLES = {"cloud": "cloud", "planes": "planes", "view": "view", "tiles": "tiles", "warp": "warp",
+                "detector": "detector", "merge": "back-projection + merge", "logging": "rerun logging"}
+
+
+def markdown_tables(report: dict[str, Any]) -> str:
+    """The README's performance tables (stages, targets), generated from one bench report."""
+    pf = report["paper_faithful"]
+    cell = lambda s: f"{s['p50']:.1f} ({s['p95']:.1f})" if s else "–"
+    lines = ["| stage (ms) | defaults p50 (p95) | paper-faithful p50 (p95) |", "|---|---:|---:|"]
+    for name in list(BENCH_STAGES) + ["logging"]:
+        lines.append(f"| {STAGE_TITLES.get(name, name)} | {cell(report['stages_ms'].get(name))} | "
+                     f"{cell(pf['stages_ms'].get(name))} |")
+    lat = report.get("app_latency_ms", {})
+    lat_cell = lambda k: f"{lat[k]['p50']:.1f} / **{lat[k]['p95']:.1f}**" if k in lat else "–"
+    t = TARGETS
+    ok = lambda value, goal: "met" if value <= goal else "missed"
+    e2e, e2e95 = report["end_to_end_ms_p50"], report["end_to_end_ms_p95"]
+    lines += ["", "| target | goal | measured | |", "|---|---|---:|---|",
+              f"| end to end (cloud → merged boxes), p50 | ≤ {t['end_to_end_p50']:g} ms | **{e2e:.1f} ms** | {ok(e2e, t['end_to_end_p50'])} |",
+              f"| end to end, p95 | ≤ {t['end_to_end_p95']:g} ms | **{e2e95:.1f} ms** | {ok(e2e95, t['end_to_end_p95'])} |",
+              f"| rerun logging, p50 | ≤ {t['logging_p50']:g} ms | **{report.get('logging_ms_p50', float('nan')):.1f} ms** | "
+              f"{ok(report.get('logging_ms_p50', float('inf')), t['logging_p50'])} |",
+              f"| recording size per frame | ≤ {t['recording_mb']:g} MB | **{report.get('recording_mb_per_frame', float('nan')):.2f} MB** | "
+              f"{ok(report.get('recording_mb_per_frame', float('inf')), t['recording_mb'])} |"]
+    for key, goal in (("tiles.overlap", "latency_tiles_p95"), ("planes.distance_threshold", "latency_planes_p95")):
+        if key in lat:
+            lines.append(f"| app latency, `{key}`, p50 / p95 | p95 ≤ {t[goal]:g} ms | {lat_cell(key)} ms | {ok(lat[key]['p95'], t[goal])} |")
+    if "detector.confidence" in lat:
+        lines.append(f"| app latency, `detector.confidence`, p50 / p95 | | {lat_cell('detector.confidence')} ms | |")
+    lines += [f"| rectify speed-up over the paper-faithful configuration, same run | | **{report['speedup_rectify']:.1f}×** "
+              f"({report['rectify_ms_p50']:.1f} vs {pf['rectify_ms_p50']:.0f} ms) | |",
+              f"| end-to-end speed-up over the paper-faithful configuration, same run | | **{report['speedup_end_to_end']:.1f}×** "
+              f"({e2e:.1f} vs {pf['end_to_end_ms_p50']:.0f} ms) | |"]
+    tp = report.get("throughput")
+    if tp:
+        lines.append(f"| throughput, one frame after another / overlapped | | **{tp['serial']:.1f}** / {tp['overlapped']:.1f} frames/s | |")
+    return "\n".join(lines) + "\n"
 
 
 def measure_latency(dataset: Dataset | None = None, params: Params | None = None, *,
@@ -266,6 +350,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=positive_int, default=6, help="frames to measure, spread over the dataset")
     parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
+    parser.add_argument("--markdown", metavar="OUT", help="write the README's performance tables (markdown)")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
     parser.add_argument("--no-detector", action="store_true", help="geometry only")
     parser.add_argument("--no-app-latency", action="store_true", help="skip the app latency measurement")
@@ -275,9 +360,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     dataset = Dataset(args.dataset)
-    if args.json:  # before minutes of timing, not after
-        refuse_input_overwrite([args.json], dataset.root)
-        check_writable(args.json)
+    outputs = [out for out in (args.json, args.markdown) if out]
+    if outputs:  # before minutes of timing, not after
+        refuse_input_overwrite(outputs, dataset.root)
+        for out in outputs:
+            check_writable(out)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
@@ -290,4 +377,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         write_text(args.json, json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}")
+    if args.markdown:
+        write_text(args.markdown, markdown_tables(report))
+        print(f"wrote {args.markdown}")
     return 0

@@ -76,8 +76,9 @@ class FrameResult:
     planes: PlaneSet
     views: tuple[VirtualView, ...]
     tiles: TileSet
-    tile_images: np.ndarray  # (T, h, w, 3) uint8
+    warped_tiles: np.ndarray | None  # (T, h, w, 3) uint8 tile images; None with tiles.dense (see tile_images)
     regions: TileSet | None = None  # with tiles.dense: what the detector ran on, one region per tile cluster
+    region_images: list[np.ndarray] | None = None  # with tiles.dense: (h_r, w_r, 3) uint8 per region
     tile_detections: list[Detections] | None = None
     region_detections: list[Detections] | None = None  # with tiles.dense: per region, in its pixels
     detections: Detections | None = None
@@ -86,6 +87,16 @@ class FrameResult:
     timings_ms: dict[str, float] = field(default_factory=dict)  # time spent in this run; 0 when cached
     cached: frozenset[str] = frozenset()  # stages served from the cache
     model: str | None = None  # the detector's model path
+
+    @property
+    def tile_images(self) -> np.ndarray:
+        """(T, h, w, 3) uint8 tile images. With ``tiles.dense`` they are cut out of the region
+        images on first use: only displays need them, so the pipeline does not pay for it."""
+        if self.warped_tiles is None:
+            if self.regions is None or self.region_images is None:
+                raise ValueError("a FrameResult needs warped_tiles or regions with their images")
+            self.warped_tiles = cut_tiles(self.region_images, self.regions, self.tiles)
+        return self.warped_tiles
 
     @property
     def rectify_ms(self) -> float:
@@ -269,13 +280,14 @@ class Pipeline:
         views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
+        regions, region_images, tile_images = None, None, None
         if params.tiles.dense:
-            regions, region_images, tile_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
+            regions, region_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
         else:
-            regions, region_images = None, None
             tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
         result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
-                             tile_images=tile_images, regions=regions, timings_ms=timings)
+                             warped_tiles=tile_images, regions=regions, region_images=region_images,
+                             timings_ms=timings)
 
         detector = self.detector(params)
         if detector is not None:
@@ -285,7 +297,7 @@ class Pipeline:
             floor = detection_floor(params)
             result.model = getattr(detector, "path", None)
             if "merge" in outputs:
-                inputs = region_images if regions is not None else list(tile_images)
+                inputs = region_images if region_images is not None else list(tile_images)
                 raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
                 if regions is not None:
                     result.region_detections = raw
@@ -305,9 +317,9 @@ class Pipeline:
 
 def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,
                    outputs: Collection[str] | None = None) -> Iterator[FrameResult]:
-    """:meth:`Pipeline.run` over ``frames``, in order, with the geometry of frame t+1 (cloud ..
-    warp) running in a second thread while frame t's detector, merge and whatever the caller
-    does with the result (logging) run in this one.
+    """:meth:`Pipeline.run` over ``frames``, in order, with frame t+1 read and its geometry
+    (cloud .. warp) computed in a second thread while frame t's detector, merge and whatever the
+    caller does with the result (logging) run in this one.
 
     onnxruntime, OpenCV and most numpy kernels release the GIL, so the two threads overlap on two
     cores. Each result carries the geometry's real stage times (not the cache hits of the second
@@ -315,29 +327,28 @@ def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params |
     """
     frames = iter(frames)
 
-    def geometry(frame: Frame | None):
-        return None if frame is None else pipeline.run(frame, params, outputs=())
+    def advance() -> tuple[Frame | None, FrameResult | None]:
+        # the next frame is read (decoded) in the geometry thread too
+        frame = next(frames, None)
+        return frame, None if frame is None else pipeline.run(frame, params, outputs=())
 
     with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") as pool:
-        frame = next(frames, None)
-        pending = pool.submit(geometry, frame)
-        while frame is not None:
-            geo = pending.result()
-            upcoming = next(frames, None)
-            pending = pool.submit(geometry, upcoming)
+        pending = pool.submit(advance)
+        while True:
+            frame, geo = pending.result()
+            if frame is None:
+                return
+            pending = pool.submit(advance)
             result = pipeline.run(frame, params, outputs)
             result.timings_ms.update(geo.timings_ms)
             result.cached = (result.cached - set(geo.timings_ms)) | geo.cached
             yield result
-            frame = upcoming
 
 
-def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]
-                ) -> tuple[TileSet, list[np.ndarray], np.ndarray]:
-    """Dense mode's warp: the regions, their images, and the tile images cut out of them (display)."""
+def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]) -> tuple[TileSet, list[np.ndarray]]:
+    """Dense mode's warp: the regions and their images."""
     regions = dense_regions(tiles, views)
-    images = warp_regions(rgb, regions)
-    return regions, images, cut_tiles(images, regions, tiles)
+    return regions, warp_regions(rgb, regions)
 
 
 def _baseline_tiled(detector: Detector, frame: Frame, params: Params) -> Detections:

@@ -27,7 +27,8 @@ def test_report_has_the_documented_schema(report):
     assert set(report["stages_ms"]) == STAGE_KEYS
     for stage in report["stages_ms"].values():
         assert set(stage) == {"p50", "p95"} and 0 <= stage["p50"] <= stage["p95"]
-    for key in ("rectify_ms_p50", "end_to_end_ms_p50", "tiles_p50", "peak_rss_mb", "speedup_rectify", "speedup_end_to_end"):
+    for key in ("rectify_ms_p50", "end_to_end_ms_p50", "end_to_end_ms_p95", "logging_ms_p50", "throughput_fps",
+                "tiles_p50", "peak_rss_mb", "speedup_rectify", "speedup_end_to_end"):
         assert isinstance(report[key], (int, float)) and report[key] > 0, key
     assert set(report["paper_faithful"]) >= {"rectify_ms_p50", "end_to_end_ms_p50"}
 
@@ -39,10 +40,20 @@ def test_figures_are_consistent(report):
     assert report["rectify_ms_p50"] == pytest.approx(sum(stages[s]["p50"] for s in rectify), abs=0.01)
     assert report["end_to_end_ms_p50"] == pytest.approx(
         sum(stages[s]["p50"] for s in (*rectify, "detector", "merge")), abs=0.01)
+    assert report["end_to_end_ms_p50"] <= report["end_to_end_ms_p95"]
+    assert report["rectify_ms_p50"] < report["end_to_end_ms_p50"]
+    assert report["logging_ms_p50"] == stages["logging"]["p50"]
     pf = report["paper_faithful"]
     assert report["speedup_rectify"] == pytest.approx(pf["rectify_ms_p50"] / report["rectify_ms_p50"], rel=0.01)
+    assert report["speedup_end_to_end"] == pytest.approx(pf["end_to_end_ms_p50"] / report["end_to_end_ms_p50"], rel=0.01)
+    tp = report["throughput"]
+    assert report["throughput_fps"] == max(tp["serial"], tp["overlapped"]) and tp["frames"] == 2
+    # frames/s cannot beat one frame's own pipeline time by more than the two cores can overlap
+    assert report["throughput_fps"] <= 2.5 * 1000 / report["end_to_end_ms_p50"]
     det = report["detector"]
     assert det["per_tile_single_ms"]["p50"] > 0 and det["raw_image_ms"]["p50"] > 0
+    # dense by default: the regions hold fewer pixels than the overlapping tiles
+    assert det["dense_frame_ms"]["p50"] > 0 and 0 < det["dense_pixels"] < det["tile_pixels"]
     assert set(report["app_latency_ms"]) and all(v["p50"] > 0 for v in report["app_latency_ms"].values())
 
 

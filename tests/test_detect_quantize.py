@@ -9,8 +9,8 @@ import pytest
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
 from hazviz.detect.quantize import CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, file_sha256, quantize
 
-# Measured on 100 fresh crops: every float box found again, score differences median 0.003,
-# largest 0.02. The bounds leave room for another CPU's int8 kernels.
+# Measured on 100 fresh crops: 0.992 of the float boxes found again, score differences median 0.003,
+# largest 0.016. The bounds leave room for another CPU's int8 kernels.
 MIN_AGREEMENT = 0.97
 MAX_MEDIAN_SCORE_DIFF = 0.02
 MAX_SCORE_DIFF = 0.1

@@ -15,6 +15,7 @@ import functools
 import math
 import time
 import weakref
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib.resources import files
 from typing import Callable, Mapping
 
@@ -63,6 +64,32 @@ DESCRIPTION = "/description"
 # clearing an entity and re-logging it at the same time makes rerun's transform tree drop a
 # Pinhole ("does not form the root of a 2D subspace").
 _LOGGED_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_LOGGED_PARAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the Params last logged
+
+
+@functools.cache
+def _encoder() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(JPEG_THREADS, thread_name_prefix="hazviz-jpeg")
+
+
+class _Images:
+    """The JPEG images of one :func:`log_frame` call: encoded in :data:`JPEG_THREADS` threads while
+    the rest of the frame is logged, then logged in the order they were posted."""
+
+    def __init__(self, rec: rr.RecordingStream):
+        self.rec = rec
+        self.pending: list[tuple[str, Future]] = []
+
+    def post(self, path: str, rgb: np.ndarray, quality: int) -> None:
+        if JPEG_THREADS < 1:
+            self.rec.log(path, _jpeg(rgb, quality))
+            return
+        self.pending.append((path, _encoder().submit(_jpeg, rgb, quality)))
+
+    def flush(self) -> None:
+        for path, future in self.pending:
+            self.rec.log(path, future.result())
+        self.pending.clear()
 
 
 def plane_path(k: int) -> str:
@@ -114,6 +141,8 @@ DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit
 MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
 MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
+MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
+JPEG_THREADS = 2            # images of one frame are JPEG-encoded in parallel (OpenCV releases the GIL); 0: inline
 JPEG_QUALITY = 80           # colour, rectified and tile images
 
 
@@ -189,13 +218,15 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     _clear_vanished(rec, "views", len(result.views),
                     _park_view(rec, view_canvas(frame.size, MAX_VIEW_SIDE), JPEG_QUALITY))
 
+    images = _Images(rec)
     if log_inputs:
-        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names)
+        _log_camera(rec, result, DEPTH_STEP, JPEG_QUALITY, names, images)
+    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names, images)
+    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES, images)
     _log_cloud_and_planes(rec, result, MAX_CLOUD_POINTS)
-    _log_views(rec, result, MAX_VIEW_SIDE, JPEG_QUALITY, names)
-    _log_tiles(rec, result, JPEG_QUALITY, names, MAX_MOSAIC_TILES)
     _log_detections(rec, result, names)
     _log_numbers(rec, result)
+    images.flush()
 
     ms = (time.perf_counter() - t0) * 1e3
     rec.log(timing_path("logging"), rr.Scalars(ms))
@@ -266,12 +297,12 @@ def _closed(quads: np.ndarray) -> np.ndarray:
 
 
 def _log_camera(rec: rr.RecordingStream, result: FrameResult, depth_step: int, jpeg_quality: int,
-                names: Mapping[int, str]) -> None:
+                names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     w, h = frame.size
     rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
                               color=CAMERA_COLOR))
-    rec.log(RGB, _jpeg(frame.rgb, jpeg_quality))
+    images.post(RGB, frame.rgb, jpeg_quality)
     # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
     s = max(1, int(depth_step))
     depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
@@ -343,7 +374,7 @@ def _rect_strips(origins: np.ndarray, sizes: np.ndarray, A: np.ndarray) -> np.nd
 
 
 def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg_quality: int,
-               names: Mapping[int, str]) -> None:
+               names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     cw, ch = view_canvas(frame.size, max_side)
     for k, view in enumerate(result.views):
@@ -356,7 +387,7 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg
         canvas = np.zeros((ch, cw, 3), np.uint8)
         canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
                                              flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-        rec.log(f"{path}/image/rectified", _jpeg(canvas, jpeg_quality))
+        images.post(f"{path}/image/rectified", canvas, jpeg_quality)
         tiles = [t for t in result.tiles.tiles if t.view == k]
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
@@ -375,7 +406,7 @@ def mosaic_layout(count: int, cell: tuple[int, int]) -> tuple[int, np.ndarray]:
 
 
 def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, names: Mapping[int, str],
-               max_mosaic_tiles: int) -> None:
+               max_mosaic_tiles: int, jpegs: _Images) -> None:
     tiles = result.tiles.tiles
     footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
     rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(_closed(footprints), radii=1.0,
@@ -384,6 +415,7 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
+    tw, th = max(1, round(tw * MOSAIC_SCALE)), max(1, round(th * MOSAIC_SCALE))  # mosaic cell
     # The mosaic's size depends on the parameters only, not on this frame's tile count: rerun
     # shows JPEG entities as a video stream, which warns when the size changes and ignores Clear.
     cells = max(1, min(result.params.tiles.max_tiles, max_mosaic_tiles))
@@ -398,24 +430,25 @@ def _log_tiles(rec: rr.RecordingStream, result: FrameResult, jpeg_quality: int, 
     offsets = offsets[:len(tiles)]
     mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
     for img, (x, y) in zip(images, offsets):
-        mosaic[y:y + th, x:x + tw] = img
-    rec.log(TILE_MOSAIC, _jpeg(mosaic, jpeg_quality))
+        mosaic[y:y + th, x:x + tw] = img if img.shape[:2] == (th, tw) else cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
+    jpegs.post(TILE_MOSAIC, mosaic, jpeg_quality)
     rec.log(TILE_GRID, rr.LineStrips2D(
         _rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=1.0,
         colors=[_palette(t.view) for t in tiles], show_labels=True,
         labels=[f"t{t.id} view {t.view} ({t.valid_fraction:.0%} seen)" for t in tiles]))
-    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False)
+    boxes, classes, labels = _gather(result, tiles, offsets, names, label_tile=False, scale=MOSAIC_SCALE)
     rec.log(TILE_DETECTIONS, _boxes(boxes, class_ids=classes, labels=labels, show_labels=True))
 
 
 def _gather(result: FrameResult, tiles, offsets, names: Mapping[int, str],
-            label_tile: bool) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The detections of ``tiles``, each shifted by its (2,) offset -> (D, 4) boxes, (D,) class ids, labels."""
+            label_tile: bool, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The detections of ``tiles``, each scaled by ``scale`` and shifted by its (2,) offset -> (D, 4)
+    boxes, (D,) class ids, labels."""
     boxes, classes, labels = [np.zeros((0, 4))], [np.zeros(0, np.uint16)], []
     for t, offset in zip(tiles, offsets):
         d = result.tile_detections[t.id] if result.tile_detections is not None else None
         if d is not None and len(d):
-            boxes.append(np.asarray(d.boxes, np.float64) + np.tile(offset, 2))
+            boxes.append(np.asarray(d.boxes, np.float64) * scale + np.tile(offset, 2))
             classes.append(np.asarray(d.classes, np.uint16))
             labels += _det_labels(d, names, prefix=f"t{t.id} " if label_tile else "")
     return np.concatenate(boxes), np.concatenate(classes), labels
@@ -468,7 +501,9 @@ def _log_numbers(rec: rr.RecordingStream, result: FrameResult) -> None:
     warn = result.tiles.capped or not result.planes.accepted
     level = rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO
     rec.log(LOG, rr.TextLog(f"frame {result.frame.index} ({result.frame.stem}): {result.summary()}", level=level))
-    rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+    if _LOGGED_PARAMS.get(rec) != result.params:  # a document that has not changed is not logged again
+        rec.log(PARAMS, rr.TextDocument(_params_markdown(result.params), media_type=rr.MediaType.MARKDOWN))
+        _LOGGED_PARAMS[rec] = result.params
 
 
 @functools.lru_cache(maxsize=16)
