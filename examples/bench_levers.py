@@ -10,7 +10,8 @@ Levers (each line prints p50 / p95 ms per frame, cold caches):
   basic optimisation only and no arena;
 - logging: the full-size mosaic encoded inline, the half-size mosaic inline, and the half-size
   mosaic with the frame's JPEGs encoded in parallel (the default);
-- stage overlap: frames per second one after another vs with run_overlapped.
+- stage overlap: frames per second one after another vs with run_overlapped, without and with
+  logging each frame to an in-memory rerun recording (what ``hazviz run`` does).
 
 On a shared machine every figure is noisy; the interleaving keeps the comparisons fair.
 """
@@ -120,24 +121,31 @@ def logging_levers(results, categories, repeat: int) -> None:
         print(f"  {k:32} {p50_p95(ms[k])}   {len(sink.drain_as_bytes()) / 1e6 / len(ms[k]):.2f} MB")
 
 
-def overlap_lever(frames, repeat: int) -> None:
+def overlap_lever(frames, categories, repeat: int) -> None:
+    import rerun as rr
+
+    from hazviz.viz.rerun_log import log_frame, log_static
+
     pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector(DEFAULT_MODEL))
     pipe.run(frames[0])
-    fps = {"one after another": [], "overlapped": []}
+    rec = rr.RecordingStream("hazviz-levers", recording_id="overlap")
+    sink = rec.memory_recording()  # noqa: F841 (kept: a dropped sink discards what is logged)
+    log_static(rec, categories)
+    fps: dict[str, list[float]] = {}
     for _ in range(repeat):
-        pipe.clear()
-        t0 = time.perf_counter()
-        for f in frames:
-            pipe.run(f)
-        fps["one after another"].append(len(frames) / (time.perf_counter() - t0))
-        pipe.clear()
-        t0 = time.perf_counter()
-        for _ in run_overlapped(pipe, frames):
-            pass
-        fps["overlapped"].append(len(frames) / (time.perf_counter() - t0))
+        for logged in (False, True):
+            for name, results in (("one after another", lambda: (pipe.run(f) for f in frames)),
+                                  ("overlapped", lambda: run_overlapped(pipe, frames))):
+                pipe.clear()
+                t0 = time.perf_counter()
+                for r in results():
+                    if logged:
+                        log_frame(rec, r)
+                key = f"{name}{', logged to rerun' if logged else ''}"
+                fps.setdefault(key, []).append(len(frames) / (time.perf_counter() - t0))
     print("throughput, frames/s (median of the repeats)")
     for k, v in fps.items():
-        print(f"  {k:20} {np.median(v):6.1f}")
+        print(f"  {k:40} {np.median(v):6.1f}")
 
 
 def main() -> None:
@@ -145,14 +153,21 @@ def main() -> None:
     parser.add_argument("dataset", nargs="?", default=None)
     parser.add_argument("--frames", type=int, default=12)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--only", choices=("detector", "session", "logging", "overlap"), nargs="+",
+                        help="measure only these levers (session and logging run the detector lever first)")
     args = parser.parse_args()
+    only = set(args.only or ("detector", "session", "logging", "overlap"))
     ds = Dataset(args.dataset)
     idx = np.linspace(0, len(ds) - 1, min(args.frames, len(ds))).round().astype(int)
     frames = [ds[int(i)] for i in idx]
-    results = detector_levers(frames, args.repeat)
-    session_levers(results, args.repeat)
-    logging_levers(results, ds.categories, args.repeat)
-    overlap_lever(frames, args.repeat)
+    if only & {"detector", "session", "logging"}:
+        results = detector_levers(frames, args.repeat)
+        if "session" in only:
+            session_levers(results, args.repeat)
+        if "logging" in only:
+            logging_levers(results, ds.categories, args.repeat)
+    if "overlap" in only:
+        overlap_lever(frames, ds.categories, args.repeat)
 
 
 if __name__ == "__main__":
