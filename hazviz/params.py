@@ -148,7 +148,7 @@ class TileParams:
     max_tiles: int = param(24, "cap on tiles per frame; a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
     cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
-    dense: bool = param(True, "run the detector once over each cluster of overlapping tiles, clipped to the plane's box, instead of on every tile (each pixel once; paper: off)")
+    dense: bool = param(True, "run the detector once over each cluster of overlapping tiles, clipped to the plane's box, instead of on every tile (each pixel once; paper: off; a fixed-input model always runs on tiles)")
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "planes": ("cloud", "planes"),
     "view": ("cloud", "planes", "view"),
     "tiles": _GEOMETRY,
-    "warp": _GEOMETRY,
+    "warp": _GEOMETRY + ("detector.model",),  # a fixed-input model is never run dense
     "detector": _GEOMETRY + _DETECTOR_RUN,
     "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
     "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
@@ -280,8 +280,11 @@ class Pipeline:
         views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(views, frame.size, params.tiles))
+        detector = self.detector(params)
         regions, region_images, tile_images = None, None, None
-        if params.tiles.dense:
+        # A model with a fixed input size would letterbox (rescale) a region: the scale the
+        # rectification fixed is kept only on tiles of its input size.
+        if params.tiles.dense and getattr(detector, "dynamic", True):
             regions, region_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
         else:
             tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
@@ -289,7 +292,6 @@ class Pipeline:
                              warped_tiles=tile_images, regions=regions, region_images=region_images,
                              timings_ms=timings)
 
-        detector = self.detector(params)
         if detector is not None:
             from hazviz.detect.merge import back_project_and_merge, detect_baseline, detections_in_tiles
 

@@ -222,3 +222,40 @@ def test_annotation_context_gives_each_category_its_placard_colour(recording):
     assert by_id[2]["color"] == int.from_bytes(bytes((*E.PLACARD_COLORS["flammable"], 255)), "big")
     colours = {by_id[c]["color"] for c in CATEGORIES}
     assert len(colours) == len(CATEGORIES), "every class has its own colour"
+
+
+def test_a_tile_change_does_not_relog_the_unchanged_rectified_views(tmp_path):
+    """The live app re-logs one frame per slider move: a tile change leaves the views (a pipeline
+    cache hit) as they are, so their images are not encoded again; a plane change re-logs them."""
+    K = scenes.intrinsics(*SIZE)
+    frame = board_frame(0, 30.0, K)
+    pipeline = Pipeline()
+    path = tmp_path / "moves.rrd"
+    recording = open_recording("test-moves", save=path)
+    rec = recording.rec
+    E.log_static(rec, CATEGORIES)
+    moves = [{}, {"tiles.overlap": 0.25}, {"planes.distance_threshold": 0.03}]
+    params = pipeline.params
+    for revision, change in enumerate(moves):
+        params = params.update(change) if change else params
+        rec.set_time("revision", sequence=revision)
+        E.log_frame(rec, pipeline.run(frame, params), log_inputs=revision == 0)
+    recording.close()
+    rectified = f"{E.view_path(0)}/image/rectified"
+    logged = [row for chunk in RrdReader(path).stream() if chunk.entity_path == rectified
+              for row in chunk.to_record_batch().column("revision").to_pylist()]
+    assert logged == [0, 2]
+    tiles = [row for chunk in RrdReader(path).stream() if chunk.entity_path == f"{E.view_path(0)}/image/tiles"
+             for row in chunk.to_record_batch().column("revision").to_pylist()]
+    assert tiles == [0, 1, 2]  # the tile grid itself follows every move
+
+
+def test_a_fixed_input_model_runs_on_tiles_even_in_dense_mode(constant_model, tmp_path):
+    out = np.zeros((1, 1, 6), np.float32)
+    out[0, 0] = (110, 110, 210, 210, 0.9, 1)
+    model = constant_model(tmp_path / "fixed.onnx", out, input_shape=(1, 3, 320, 320),
+                           extra_meta={"layout": "xyxy_score_class"})
+    frame = board_frame(0, 0.0, scenes.intrinsics(*SIZE))
+    result = Pipeline(detector=load_detector(model)).run(frame)
+    assert result.params.tiles.dense and result.regions is None
+    assert len(result.tile_detections) == len(result.tiles) > 0

@@ -65,6 +65,7 @@ DESCRIPTION = "/description"
 # Pinhole ("does not form the root of a 2D subspace").
 _LOGGED_COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _LOGGED_PARAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the Params last logged
+_LOGGED_VIEWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # rec -> the views tuple last logged
 
 
 @functools.cache
@@ -377,17 +378,22 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg
                names: Mapping[int, str], images: _Images) -> None:
     frame = result.frame
     cw, ch = view_canvas(frame.size, max_side)
+    # The pipeline's cache hands out the same views object while only tile, detector or merge
+    # parameters move: their pose, pinhole and rectified image are on screen already.
+    unchanged = _LOGGED_VIEWS.get(rec) is result.views
+    _LOGGED_VIEWS[rec] = result.views
     for k, view in enumerate(result.views):
         path = view_path(k)
         A, (w, h) = view_image_transform(view.box, (cw, ch))
-        rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
-        # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
-        rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
-                                            image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
-        canvas = np.zeros((ch, cw, 3), np.uint8)
-        canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
-                                             flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-        images.post(f"{path}/image/rectified", canvas, jpeg_quality)
+        if not unchanged:
+            rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
+            # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
+            rec.log(f"{path}/image", rr.Pinhole(image_from_camera=A @ view.K, width=cw, height=ch,
+                                                image_plane_distance=VIEW_FRUSTUM_DEPTH, color=VIEW_COLOR))
+            canvas = np.zeros((ch, cw, 3), np.uint8)
+            canvas[:h, :w] = cv2.warpPerspective(frame.rgb, A @ view.H, (w, h),
+                                                 flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
+            images.post(f"{path}/image/rectified", canvas, jpeg_quality)
         tiles = [t for t in result.tiles.tiles if t.view == k]
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
