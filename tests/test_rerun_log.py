@@ -248,6 +248,9 @@ def test_a_tile_change_does_not_relog_the_unchanged_rectified_views(tmp_path):
     tiles = [row for chunk in RrdReader(path).stream() if chunk.entity_path == f"{E.view_path(0)}/image/tiles"
              for row in chunk.to_record_batch().column("revision").to_pylist()]
     assert tiles == [0, 1, 2]  # the tile grid itself follows every move
+    regions = [len(strips) for chunk in RrdReader(path).stream() if chunk.entity_path == f"{E.view_path(0)}/image/regions"
+               for strips in chunk.to_record_batch().column("LineStrips2D:strips").to_pylist()]
+    assert len(regions) == 3 and all(n >= 1 for n in regions)  # dense by default: the detector's regions are drawn
 
 
 def test_a_fixed_input_model_runs_on_tiles_even_in_dense_mode(constant_model, tmp_path):

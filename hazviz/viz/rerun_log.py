@@ -99,7 +99,7 @@ def plane_path(k: int) -> str:
 
 
 def view_path(k: int) -> str:
-    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``detections``."""
+    """``/world/virtual/{k}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``tiles``, ``regions``, ``detections``."""
     return f"{VIRTUAL}/{k}"
 
 
@@ -135,6 +135,7 @@ UNASSIGNED_COLOR = (140, 140, 140)
 REJECTED_COLOR = (120, 30, 30)
 CAMERA_COLOR = (200, 200, 200)
 VIEW_COLOR = (255, 140, 0)
+REGION_COLOR = (255, 255, 255)  # dense-mode detector regions on the rectified views
 VIEW_FRUSTUM_DEPTH = 0.3  # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
 # --- display budget: what one frame costs the viewer -----------------------------------------------
@@ -256,6 +257,7 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], jpeg_quality: i
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
         rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, jpeg_quality))
         rec.log(f"{path}/image/tiles", rr.LineStrips2D([]))
+        rec.log(f"{path}/image/regions", rr.LineStrips2D([]))
         rec.log(f"{path}/image/detections", _boxes(np.zeros((0, 4))))
         return None
 
@@ -398,6 +400,11 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, max_side: int, jpeg
         strips = _rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=_palette(k), radii=1.0,
                                                        labels=[f"t{t.id}" for t in tiles], show_labels=True))
+        # dense mode: the rectangles the detector really ran on (empty on tiles)
+        regions = [r for r in result.regions.tiles if r.view == k] if result.regions is not None else []
+        rec.log(f"{path}/image/regions", rr.LineStrips2D(
+            _rect_strips(np.array([r.origin for r in regions]), np.array([r.size for r in regions]), A),
+            colors=REGION_COLOR, radii=2.0, labels=[f"region {r.id}" for r in regions], show_labels=False))
         # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
         dets = _gather(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names, label_tile=True)
         rec.log(f"{path}/image/detections", _boxes(dets[0] * A[0, 0] + np.tile(A[:2, 2], 2), class_ids=dets[1],
