@@ -9,9 +9,10 @@ import pytest
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
 from hazviz.detect.quantize import CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, file_sha256, quantize
 
-# Measured on 100 fresh crops: 0.992 of the float boxes found again, score differences median 0.003,
-# largest 0.016. The bounds leave room for another CPU's int8 kernels.
-MIN_AGREEMENT = 0.97
+# Measured on 100 fresh crops: every box either model scores >= 0.35 is found by the other (same
+# class, IoU >= 0.5, score >= 0.25); score differences median 0.003, largest 0.016. The bounds
+# leave room for another CPU's int8 kernels and for a retrained float model.
+MIN_AGREEMENT = 0.98
 MAX_MEDIAN_SCORE_DIFF = 0.02
 MAX_SCORE_DIFF = 0.1
 

@@ -146,29 +146,35 @@ def quantize(src: Path, dst: Path, crops: int = 200, seed: int = CALIBRATION_SEE
 
 
 def agreement(reference: object, candidate: object, images: Sequence[np.ndarray], confidence: float = 0.3,
-              iou: float = 0.5) -> dict[str, float]:
+              iou: float = 0.5, margin: float = 0.05) -> dict[str, float]:
     """How well ``candidate``'s detections reproduce ``reference``'s on ``images``.
 
-    Returns the share of reference boxes matched by a candidate box of the same class at IoU >=
-    ``iou`` (``recall``), the share of candidate boxes matching a reference box (``precision``),
-    and the median and largest score difference of the matched pairs.
+    A box either model is sure of (score >= ``confidence + margin``) must be found by the other
+    model at IoU >= ``iou`` with the same class and a score of at least ``confidence - margin``:
+    a box scoring right at the threshold may fall on either side of it after quantisation, and
+    that is not a disagreement. Returns the share of the reference's sure boxes found
+    (``recall``), the share of the candidate's sure boxes found (``precision``), the median and
+    largest score difference of the matched pairs, and the count of the reference's sure boxes.
     """
     from hazviz.detect.boxes import box_iou
 
-    ref = reference.detect(list(images), confidence, 0.5)  # type: ignore[attr-defined]
-    new = candidate.detect(list(images), confidence, 0.5)  # type: ignore[attr-defined]
+    low = max(confidence - margin, 0.0)
+    ref = reference.detect(list(images), low, 0.5)  # type: ignore[attr-defined]
+    new = candidate.detect(list(images), low, 0.5)  # type: ignore[attr-defined]
+    sure = confidence + margin
     n_ref = n_new = hit_ref = hit_new = 0
     diffs: list[float] = []
     for a, b in zip(ref, new):
-        n_ref, n_new = n_ref + len(a), n_new + len(b)
+        strong_a, strong_b = a.scores >= sure, b.scores >= sure
+        n_ref, n_new = n_ref + int(strong_a.sum()), n_new + int(strong_b.sum())
         if not len(a) or not len(b):
             continue
         overlap = box_iou(a.boxes, b.boxes) * (a.classes[:, None] == b.classes[None, :])
         best = overlap.argmax(1)
-        ok = overlap[np.arange(len(a)), best] >= iou
-        hit_ref += int(ok.sum())
-        hit_new += int((overlap.max(0) >= iou).sum())
-        diffs += list(np.abs(a.scores[ok] - b.scores[best[ok]]))
+        found_a = overlap[np.arange(len(a)), best] >= iou
+        hit_ref += int((found_a & strong_a).sum())
+        hit_new += int(((overlap.max(0) >= iou) & strong_b).sum())
+        diffs += list(np.abs(a.scores[found_a] - b.scores[best[found_a]]))
     return {"recall": hit_ref / max(n_ref, 1), "precision": hit_new / max(n_new, 1),
             "score_diff_median": float(np.median(diffs)) if diffs else 0.0,
             "score_diff_max": float(np.max(diffs)) if diffs else 0.0, "boxes": float(n_ref)}
