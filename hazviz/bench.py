@@ -13,14 +13,15 @@ import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hazviz.flags import positive_int
 from hazviz.data.dataset import Dataset
 from hazviz.params import STAGES, Params, add_cli_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
+from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
 from hazviz.viz.rerun_sink import RerunSink
@@ -346,8 +347,8 @@ LATENCY_CHANGES: dict[str, list[Any]] = {
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
-    parser.add_argument("--frames", type=int, default=6, help="frames to measure, spread over the dataset")
-    parser.add_argument("--repeat", type=int, default=3, help="cold runs per frame and configuration")
+    parser.add_argument("--frames", type=positive_int, default=6, help="frames to measure, spread over the dataset")
+    parser.add_argument("--repeat", type=positive_int, default=3, help="cold runs per frame and configuration")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
     parser.add_argument("--markdown", metavar="OUT", help="write the README's performance tables (markdown)")
     parser.add_argument("--model", help="ONNX model (default: the shipped model)")
@@ -359,6 +360,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     params = from_cli(args)
     dataset = Dataset(args.dataset)
+    outputs = [out for out in (args.json, args.markdown) if out]
+    if outputs:  # before minutes of timing, not after
+        refuse_input_overwrite(outputs, dataset.root)
+        for out in outputs:
+            check_writable(out)
     detector = None
     if not args.no_detector:
         from hazviz.detect.onnx import load_detector
@@ -369,11 +375,9 @@ def main(args: argparse.Namespace) -> int:
                        app_latency=not args.no_app_latency)
     print(format_report(report))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_text(args.json, json.dumps(report, indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.markdown:
-        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.markdown).write_text(markdown_tables(report), encoding="utf-8")
+        write_text(args.markdown, markdown_tables(report))
         print(f"wrote {args.markdown}")
     return 0

@@ -24,6 +24,7 @@ from hazviz.data.frames import select_frames
 from hazviz.errors import DatasetError
 from hazviz.params import ParamError, add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
+from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
 from hazviz.viz.compose import compose_frame
 
@@ -50,11 +51,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) -> Path:
-    """Write RGB ``frames`` (all of one size, even sides) as an MP4; raises when the codec is missing."""
+    """Write RGB ``frames`` (all of one size, even sides) as an MP4; raises when the codec is missing.
+
+    The video is encoded beside ``path`` and moved into place when complete, so a failed export
+    never leaves a truncated file under the name asked for."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
     h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*VIDEO_CODEC), float(fps), (w, h))
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*VIDEO_CODEC), float(fps), (w, h))
     if not writer.isOpened():
         raise OSError(f"{path}: OpenCV cannot write {VIDEO_CODEC} video here")
     try:
@@ -62,8 +67,11 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) ->
             if f.shape[:2] != (h, w):
                 raise ValueError(f"{path}: frame of size {f.shape[1]}x{f.shape[0]}, expected {w}x{h}")
             writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+        writer.release()
+        tmp.replace(path)
     finally:
         writer.release()
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -90,16 +98,15 @@ def main(args: argparse.Namespace) -> int:
 
         params = from_cli(args)
         dataset = Dataset(args.dataset)
+        refuse_input_overwrite([args.out, args.video], dataset.root)
         pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
         out = Path(args.out)
         frames = []
         for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,
                                           args.panel_height, args.labels, zoom=not args.no_zoom):
             if not args.no_stills:
-                out.mkdir(parents=True, exist_ok=True)
-                path = out / f"{i:04d}_{stem}.png"
-                cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
-                written.append(path)
+                ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+                written.append(write_bytes(out / f"{i:04d}_{stem}.png", png.tobytes()))
             if args.video:
                 frames.append(img)
         if args.video and frames:

@@ -10,6 +10,7 @@ import pytest
 
 from hazviz.cli import main
 from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
+from hazviz.errors import USER_ERROR_EXIT
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
@@ -107,6 +108,6 @@ def test_export_writes_the_eval_plot_as_svg_and_png_at_the_dpi(tmp_path):
 def test_export_names_a_bad_report(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
-    assert main(["export", "--report", str(bad), "--out", str(tmp_path)]) == 2
+    assert main(["export", "--report", str(bad), "--out", str(tmp_path)]) == USER_ERROR_EXIT
     err = capsys.readouterr().err
     assert "bad.json" in err and err.count("\n") == 1

@@ -122,11 +122,11 @@ def plane_path(k: int) -> str:
 
 def view_path(slot: int) -> str:
     """``/world/virtual/{slot}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``border``,
-    ``tiles``, ``detections``. Slot 0 is the most meaningful view of the frame."""
+    ``tiles``, ``regions``, ``detections``. Slot 0 is the most meaningful view of the frame."""
     return f"{VIRTUAL}/{slot}"
 
 
-VIEW_IMAGE_CHILDREN = ("rectified", "border", "tiles", "detections")  # under view_path(k)/image
+VIEW_IMAGE_CHILDREN = ("rectified", "border", "tiles", "regions", "detections")  # under view_path(k)/image
 
 
 def crop_path(slot: int) -> str:
@@ -282,7 +282,7 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], crop_canvas: tu
         rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
         rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, JPEG_QUALITY))
-        for child in ("border", "tiles"):
+        for child in ("border", "tiles", "regions"):
             rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
         _outlines(rec, f"{path}/image/detections", np.zeros((0, 5, 2)), style.DETECTION, [], [], 1.5)
         rec.log(f"{crop_path(k)}/image", _black_jpeg(*crop_canvas, JPEG_QUALITY))
@@ -453,6 +453,12 @@ def _log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes,
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=color, radii=1.0,
                                                        labels=[f"t{t.id}" for t in tiles] if show_all else None,
                                                        show_labels=show_all))
+        # dense mode: the rectangles the detector really ran on (empty on tiles)
+        regions = [r for r in result.regions.tiles if r.view == j] if result.regions is not None else []
+        rec.log(f"{path}/image/regions", rr.LineStrips2D(
+            _rect_strips(np.array([r.origin for r in regions]), np.array([r.size for r in regions]), A),
+            colors=style.REGION, radii=2.0, labels=[f"region {r.id}" for r in regions] if show_all else None,
+            show_labels=show_all))
         # tile px -> virtual px is a shift by the tile's origin, then A to the canvas
         boxes, classes, texts = _tile_detections(result, tiles, [np.asarray(t.origin, np.float64) for t in tiles], names)
         _outlines(rec, f"{path}/image/detections", _box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),

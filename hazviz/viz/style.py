@@ -37,6 +37,7 @@ REJECTED: RGB = (85, 85, 95)           # planes rejected as ground or ceiling
 CAMERA: RGB = (230, 230, 230)          # the real camera's frustum
 GROUND_TRUTH: RGB = (255, 255, 255)    # thin outlines under the outcome colours
 DETECTION: RGB = (235, 235, 235)       # a detection with no ground truth to judge it by
+REGION: RGB = (170, 170, 180)          # the rectangles the dense detector ran on
 TEXT: RGB = (245, 245, 245)
 CAPTION_BACKGROUND: RGB = (24, 24, 28)
 
