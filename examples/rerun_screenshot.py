@@ -28,7 +28,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recording", type=Path)
     parser.add_argument("out", type=Path, help="PNG to write")
-    parser.add_argument("--frame", type=int, default=None, help="frame to show (default: where the layout starts)")
+    parser.add_argument("--frame", type=int, default=None,
+                        help="ask the viewer for this frame (a URL fragment the web viewer may ignore; default: where the layout starts)")
     parser.add_argument("--size", default="1600x1000", help="browser viewport, WIDTHxHEIGHT (default 1600x1000)")
     parser.add_argument("--settle", type=float, default=60.0, help="seconds to let the viewer load and render")
     parser.add_argument("--max-width", type=int, default=1600, help="downscale the PNG to at most this width")
