@@ -1,12 +1,11 @@
 """Screenshot a recording's layout in rerun's web viewer, driven by headless Chromium.
 
     .venv/bin/python examples/rerun_screenshot.py recordings/talk.rrd \
-        examples/assets/rerun_default_layout.png [--frame 10] [--size 1600x1000]
+        examples/assets/rerun_default_layout.png [--size 1600x1000]
 
 Serves the file with rerun's own binary on 127.0.0.1 and photographs the page through the
 DevTools protocol. The viewer renders in software here: allow a minute (``--settle``) on a busy
-machine. ``--frame`` opens the recording at that frame (the layout itself starts paused on the
-first one).
+machine. The layout starts paused on the recording's first frame: record the frame to show first.
 """
 
 from __future__ import annotations
@@ -28,8 +27,6 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recording", type=Path)
     parser.add_argument("out", type=Path, help="PNG to write")
-    parser.add_argument("--frame", type=int, default=None,
-                        help="ask the viewer for this frame (a URL fragment the web viewer may ignore; default: where the layout starts)")
     parser.add_argument("--size", default="1600x1000", help="browser viewport, WIDTHxHEIGHT (default 1600x1000)")
     parser.add_argument("--settle", type=float, default=60.0, help="seconds to let the viewer load and render")
     parser.add_argument("--max-width", type=int, default=1600, help="downscale the PNG to at most this width")
@@ -40,10 +37,7 @@ def main() -> int:
 
     server = rerun_server.start(recording=args.recording, grpc_port=9897, web_port=9197)
     try:
-        data_url = server.grpc_url
-        if args.frame is not None:
-            data_url += f"#when=frame@{args.frame}"
-        url = f"http://{server.host}:{server.web_port}/?url={quote(data_url, safe='')}"
+        url = f"http://{server.host}:{server.web_port}/?url={quote(server.grpc_url, safe='')}"
         with sync_playwright() as p:
             browser = launch(p)
             page = browser.new_page(viewport={"width": width, "height": height})
