@@ -36,7 +36,9 @@ def test_shipped_model_finds_the_signs_of_the_sample_fronto_parallel_frames(mode
     ds = Dataset(SAMPLE_DIR)
     frames = [i for i in range(len(ds)) if ds.image_meta(i).get("angle_deg") == 0]
     assert frames, "the sample has no 0 degree frames"
-    pipe = Pipeline(Params().update({"detector.model": str(model), "tiles.dense": dense}), detector=load_detector)
+    # at the detection threshold this check was set for; the display default (F1-tuned) is stricter
+    pipe = Pipeline(Params().update({"detector.model": str(model), "tiles.dense": dense, "detector.confidence": 0.3}),
+                    detector=load_detector)
     total = found = 0
     for i in frames:
         frame = ds[i]

@@ -86,7 +86,8 @@ def test_outputs_select_the_detection_stages_and_baseline_tiled_is_the_raw_image
 
     frame = Dataset()[0]
     detector = load_detector()
-    params = Params().update({"detector.baseline": False})
+    # a low threshold, so the raw-image tiling of this steep frame keeps some boxes to compare
+    params = Params().update({"detector.baseline": False, "detector.confidence": 0.3})
     pipe = Pipeline(params, detector=detector)
     only = pipe.run(frame, outputs=("baseline_tiled",))
     assert only.detections is None and only.baseline is None and only.tile_detections is None

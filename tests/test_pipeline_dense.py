@@ -29,8 +29,10 @@ def runs():
         pytest.skip(f"no bundled sample at {SAMPLE_DIR}")
     ds = Dataset(SAMPLE_DIR)
     det = load_detector()
-    tiled = Pipeline(Params().update({"tiles.dense": False, "detector.baseline": False}), detector=det)
-    dense = Pipeline(Params().update({"detector.baseline": False}), detector=det)
+    # both at the detection threshold these comparisons were set for (the display default is stricter)
+    base = Params().update({"detector.baseline": False, "detector.confidence": 0.3})
+    tiled = Pipeline(base.update({"tiles.dense": False}), detector=det)
+    dense = Pipeline(base, detector=det)
     return [(ds[i], tiled.run(ds[i]), dense.run(ds[i])) for i in range(0, len(ds), 2)]
 
 
