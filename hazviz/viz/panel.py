@@ -148,7 +148,7 @@ def tile_preview(result: FrameResult, outcomes: Outcomes | None = None, cols: in
 def _split_status(markdown: str) -> tuple[str, str]:
     """A notification's (title, body) from the status markdown: its first line, then the rest, as plain text."""
     lines = [line.replace("**", "").replace("_", "").strip() for line in markdown.split("  \n")]
-    return lines[0], "\n".join(lines[1:])
+    return lines[0], " · ".join(lines[1:])  # a notification's body is one paragraph
 
 
 def _class_names() -> dict[int, str]:
