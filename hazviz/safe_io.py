@@ -95,7 +95,9 @@ def refuse_input_overwrite(outputs: Iterable[str | Path | None], dataset_root: s
                            inputs: Iterable[str] = ("camera_intrinsic.json", "annotations.json", "color", "depth")) -> None:
     """Raise :class:`OutputError` when an output would land on the input dataset's own files."""
     root = Path(dataset_root).resolve()
-    protected = [root / name for name in inputs]
+    # A recording file (a bag) is its own input, with its ground truth beside it.
+    protected = ([root, root.with_name(f"{root.stem}.annotations.json")] if root.is_file()
+                 else [root / name for name in inputs])
     for out in outputs:
         if out is None:
             continue

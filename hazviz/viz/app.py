@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources import FrameSource, SourceRef, as_source
+from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.flags import port_number
 from hazviz.params import Params, add_cli_arguments, from_cli
 from hazviz.viz.panel import DEFAULT_OUT_DIR, Panel
@@ -34,7 +35,7 @@ DEFAULT_VISER_PORT = 8080
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=None, help="dataset folder (default: the bundled sample)")
+    add_source_arguments(parser)
     add_cli_arguments(parser)
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (same as --set detector.model=FILE)")
     parser.add_argument("--frame", type=int, default=0, help="frame to start on")
@@ -66,6 +67,7 @@ class App:
     viewer: Any = None
     urls: dict[str, str] = field(default_factory=dict)
     token: str | None = None  # the panel's session token (in its URL)
+    opened: Any = None  # the source start_app opened itself (closed with the app; a caller's stays open)
     _closing: threading.Event = field(default_factory=threading.Event)
     _watcher: threading.Thread | None = None
 
@@ -116,6 +118,8 @@ class App:
             self._quietly("stop the viser server", self.server.stop)
         if self.viewer is not None:
             self._quietly("stop the rerun viewer", self.viewer.stop)
+        if self.opened is not None:
+            self._quietly("close the frame source", self.opened.close)
 
     def __enter__(self) -> App:
         return self
@@ -124,7 +128,7 @@ class App:
         self.close()
 
 
-def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web_port: int,
+def start_rerun(dataset: FrameSource, *, viewer: str, host: str, grpc_port: int, web_port: int,
                 record: str | Path | None = None) -> tuple[RerunSink, Any, dict[str, str]]:
     """A :class:`RerunSink` on a viewer and/or ``record``; returns (sink, viewer process or None, urls)."""
     recording = open_recording("app", viewer=viewer, save=record, host=host, grpc_port=grpc_port,
@@ -132,7 +136,7 @@ def start_rerun(dataset: Dataset, *, viewer: str, host: str, grpc_port: int, web
     return RerunSink.on(recording, dataset), recording.viewer, dict(recording.urls)
 
 
-def start_app(dataset: str | Path | Dataset | None = None, params: Params | None = None, *, frame: int = 0,
+def start_app(dataset: FrameSource | SourceRef | str | Path | None = None, params: Params | None = None, *, frame: int = 0,
               host: str = LOCALHOST, port: int = DEFAULT_VISER_PORT, rerun_port: int = DEFAULT_GRPC_PORT,
               web_port: int = DEFAULT_WEB_PORT,
               viewer: str = "auto", record: str | Path | None = None, sinks: Iterable[Any] = (),
@@ -140,12 +144,13 @@ def start_app(dataset: str | Path | Dataset | None = None, params: Params | None
               gui: bool = True) -> App:
     """Start the worker, the rerun side and (with ``gui``) the viser server and panel.
 
-    Extra ``sinks`` receive every result too (tests read results from them). The panel answers only
-    the URL in ``urls["viser"]``, which carries a fresh session token, and writes only in ``out_dir``.
+    ``dataset`` is any frame source, or what opens one (a path, a bag, ``"realsense"``). Extra
+    ``sinks`` receive every result too (tests read results from them). The panel answers only the
+    URL in ``urls["viser"]``, which carries a fresh session token, and writes only in ``out_dir``.
     """
-    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    ds = as_source(dataset)
     worker = AppWorker(ds, params, frame=frame)
-    app = App(worker=worker)
+    app = App(worker=worker, opened=ds if ds is not dataset else None)
     try:
         if viewer != "none" or record:
             app.sink, app.viewer, urls = start_rerun(ds, viewer=viewer, host=host, grpc_port=rerun_port,
@@ -178,7 +183,7 @@ def main(args: argparse.Namespace) -> int:
     if args.host != LOCALHOST:
         print(f"hazviz app: warning: binding to {args.host} exposes the panel and the viewer to other machines",
               file=sys.stderr)
-    app = start_app(args.dataset, params, frame=args.frame, host=args.host, port=args.port,
+    app = start_app(source_ref(args), params, frame=args.frame, host=args.host, port=args.port,
                     rerun_port=args.rerun_port, web_port=args.web_port, viewer=args.viewer, record=args.record,
                     params_file=args.params_file, out_dir=args.out_dir)
     with app:
