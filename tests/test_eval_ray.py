@@ -70,7 +70,8 @@ def test_eval_on_ray_equals_local(cluster, local_outcomes, tmp_path):
         assert remote["modes"][key]["by"] == local["modes"][key]["by"], key
         assert remote["modes"][key]["ms_per_frame"] > 0
     assert remote["modes"]["rectified"]["overall"]["AP50"] > 0.5  # real detections, not an empty agreement
-    assert sum(len(json.loads(results_path(outs["ray"], k).read_text())) for k in map(mode_key, MODES)) >= 6
+    # at least one box per frame over the modes (the F1-tuned display confidence keeps few at 0.45)
+    assert sum(len(json.loads(results_path(outs["ray"], k).read_text())) for k in map(mode_key, MODES)) >= 3
 
 
 @pytest.mark.parametrize("chunk_size", [1, 2])

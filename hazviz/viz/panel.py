@@ -401,7 +401,7 @@ class Panel:
     def _set_frame_control(self, index: int) -> None:
         n = max(self.worker.n_frames, 1)
         if n - 1 > self.frame_slider.max:  # a live camera: one more frame is always there to capture
-            self.frame_slider.max = self.jump.max = n - 1
+            self.frame_slider.max = n - 1
             self.frame_slider.disabled = False
         self.frame_slider.value = int(index) % n  # fires _on_frame
 
