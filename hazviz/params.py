@@ -45,6 +45,7 @@ class ParamSpec:
     unit: str
     help: str
     choices: tuple[str, ...] | None = None
+    choice_labels: tuple[str, ...] | None = None  # what a person reads for each choice, same order
 
     @property
     def key(self) -> str:
@@ -96,11 +97,13 @@ def param(
     step: float | None = None,
     unit: str = "",
     choices: tuple[str, ...] | None = None,
+    choice_labels: tuple[str, ...] | None = None,
 ) -> Any:
     """Declare one parameter as a dataclass field (see the module docstring)."""
     return field(
         default=default,
-        metadata={"min": min, "max": max, "step": step, "unit": unit, "help": help, "choices": choices},
+        metadata={"min": min, "max": max, "step": step, "unit": unit, "help": help, "choices": choices,
+                  "choice_labels": choice_labels},
     )
 
 
@@ -138,7 +141,7 @@ class ViewParams:
 
     virtual_distance: float = param(1.2, "distance of the virtual camera from the plane centroid (paper: 1.2)", min=0.3, max=4.0, step=0.05, unit="m")
     focal_scale: float = param(1.0, "virtual focal length as a multiple of the camera's (sets px per metre)", min=0.25, max=4.0, step=0.05, unit="x")
-    homography: str = param("closed_form", "how H is built: closed form, or the paper's 4-point DLT", choices=("closed_form", "dlt"))
+    homography: str = param("closed_form", "how H is built: closed form, or the paper's 4-point DLT", choices=("closed_form", "dlt"), choice_labels=("closed form", "4-point DLT (paper)"))
 
 
 @dataclass(frozen=True)
@@ -151,7 +154,7 @@ class TileParams:
     max_magnification: float = param(8.0, "skip tiles the warp stretched more than this along an axis everywhere (a sign there had under ~15 camera px); 0 = off", min=0.0, max=50.0, step=0.5, unit="x")
     min_structure: float = param(2.0, "skip tiles whose strongest image gradient (grey levels per px at 1/4 size) stays below this: bare wall; 0 = off", min=0.0, max=50.0, step=0.1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
-    cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"))
+    cover: str = param("minimal", "tile count rule: minimal cover, or the original's floor(2W/w)+1", choices=("minimal", "original"), choice_labels=("fewest tiles that cover", "floor(2W/w) + 1 (original code)"))
     dense: bool = param(True, "run the detector once over each cluster of overlapping tiles, clipped to the plane's box, instead of on every tile (each pixel once; paper: off; a fixed-input model always runs on tiles)")
 
 
@@ -161,8 +164,8 @@ class DetectorParams:
 
     model: str = param("", "ONNX model file; empty = the shipped model (int8)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
-    provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"))
-    confidence: float = param(0.3, "minimum detection score", min=0.0, max=1.0, step=0.01)
+    provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))
+    confidence: float = param(0.45, "minimum detection score (0.45 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
     baseline_size: int = param(640, "long side the raw image is resized to for the baseline", min=160, max=1920, step=32, unit="px")
@@ -175,7 +178,7 @@ class MergeParams:
     iou: float = param(0.4, "IoU above which back-projected boxes of one class are merged", min=0.05, max=1.0, step=0.05)
     edge_margin: float = param(8.0, "a box closer than this to a tile edge counts as cut by it", min=0.0, max=64.0, step=1.0, unit="px")
     inside_plane: bool = param(True, "drop detections whose centre falls outside the plane's outline")
-    box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"))
+    box_from: str = param("tips", "original-image box: around the back-projected edge midpoints (a diamond's tips) or corners", choices=("tips", "corners"), choice_labels=("diamond tips", "quad corners"))
 
 
 @dataclass(frozen=True)
@@ -335,7 +338,7 @@ def _all_declarations() -> tuple[ParamSpec, ...]:
     return tuple(
         ParamSpec(stage=block_name, name=f.name, type=typing.get_type_hints(block)[f.name], default=f.default,
                   min=f.metadata["min"], max=f.metadata["max"], step=f.metadata["step"], unit=f.metadata["unit"],
-                  help=f.metadata["help"], choices=f.metadata["choices"])
+                  help=f.metadata["help"], choices=f.metadata["choices"], choice_labels=f.metadata["choice_labels"])
         for block_name, block in _blocks().items() for f in dataclasses.fields(block)
     )
 

@@ -24,7 +24,7 @@ from hazviz.viz.app import start_app
 from hazviz.viz.browser import CHROMIUM, launch
 from hazviz.viz.panel import control_label
 from hazviz.viz.rerun_log import METRICS
-from hazviz.viz.rerun_sink import APP_LOG
+from hazviz.viz.rerun_log import LOG
 
 
 pytestmark = [pytest.mark.browser,
@@ -102,6 +102,19 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
                 page.get_by_text("frame 1").first.wait_for(timeout=30_000)
                 page.get_by_text(status).first.wait_for(timeout=30_000)
                 assert "rev 5" in page.locator("body").inner_text()
+
+                # the status is pinned: a notification that stays on screen however far the panel scrolls
+                pinned = page.locator(".mantine-Notification-root").filter(has_text="frame 1")
+                pinned.first.wait_for(timeout=30_000)
+                assert status in pinned.first.inner_text()
+                label = page.get_by_text(overlap_label).first
+                before = label.bounding_box()["y"]
+                label.hover()
+                page.mouse.wheel(0, 5000)  # scroll the panel to its end
+                time.sleep(0.5)
+                assert label.bounding_box()["y"] < before - 100  # the panel did scroll
+                box = pinned.first.bounding_box()
+                assert box is not None and 0 <= box["y"] and box["y"] + box["height"] <= 900
             finally:
                 browser.close()
     finally:
@@ -113,7 +126,7 @@ def test_the_browser_moves_sliders_steps_a_frame_and_rerun_gets_the_new_result(t
         if chunk.is_static:
             continue
         rb = chunk.to_record_batch()
-        if chunk.entity_path == APP_LOG:
+        if chunk.entity_path == LOG:
             logged += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
                           [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
         elif chunk.entity_path == f"{METRICS}/tiles":  # written by the rerun logger for each result

@@ -243,7 +243,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     assert reader.blueprints()  # the layout of hazviz run
     paths = set(reader.store().schema().entity_paths())
     # the entities of hazviz run, plus the plot; the report joins the method description
-    assert {E.RGB, E.GT, E.DETECTION_BOXES, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
+    assert {E.RGB, E.GT, E.DETECTIONS, E.BASELINE, E.TILE_DETECTIONS, E.DESCRIPTION, "/eval/plot"} <= paths
     assert not {p for p in paths if p.startswith("/eval/") and p != "/eval/plot"}
     # The viewer shows the static value with the newest row id, whatever the chunks and their order.
     versions = sorted((row_id, texts[0])

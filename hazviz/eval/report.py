@@ -215,14 +215,16 @@ def _pyplot():
 
 def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
                   title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None,
-                  colors: Mapping[str, str] | None = None) -> Path:
+                  colors: Mapping[str, str] | None = None, dpi: float = 120) -> Path:
     """One line per series of ``{angle: value}``; ``reference`` adds cross markers (the paper's cells).
 
-    ``colors`` maps a series or reference label to a matplotlib colour. Returns the written PNG path.
+    ``colors`` maps a series or reference label to a matplotlib colour. The format follows the
+    suffix of ``path`` (``.png``, ``.svg``, ``.pdf``); ``dpi`` sets a raster's resolution. Returns
+    the written path.
     """
     plt = _pyplot()
     colors = colors or {}
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=dpi)
     for label, values in series.items():
         pts = sorted(((float(a), v) for a, v in values.items() if v is not None), key=lambda p: p[0])
         if pts:
@@ -241,13 +243,15 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     fig.tight_layout()
     path = Path(path)
     buf = io.BytesIO()
-    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png")
+    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", dpi=dpi)
     plt.close(fig)
     return write_bytes(path, buf.getvalue())
 
 
-def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", with_paper: bool = True) -> Path:
-    """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers."""
+def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", with_paper: bool = True,
+                dpi: float = 120) -> Path:
+    """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers
+    (PNG, SVG or PDF by the suffix of ``path``)."""
     series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
     colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
@@ -257,7 +261,7 @@ def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50
                      for k in paper.PAPER_MODES}
         colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in paper.PAPER_MODES})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
-                         reference=reference, colors=colors)
+                         reference=reference, colors=colors, dpi=dpi)
 
 
 def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
@@ -293,7 +297,8 @@ def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50") -> Path:
+def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50",
+               dpi: float = 120) -> Path:
     """``metric`` against angle, one line per grid point (and mode when several)."""
     series: dict[str, dict[str, float | None]] = {}
     for run in runs:
@@ -301,4 +306,4 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
         for mode, m in run["modes"].items():
             label = point if len(run["modes"]) == 1 else f"{MODE_LABELS.get(mode, mode)}: {point}"
             series[label] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
-    return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle")
+    return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)

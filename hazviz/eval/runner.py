@@ -78,7 +78,7 @@ class FrameEvaluator:
         model: ONNX model file ("" = the shipped model).
         threads: onnxruntime intra-op threads (0 = the detector's default, 2).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
-        diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.eval.diagnose`).
+        diagnose: follow every GT sign through the rectified stages (:mod:`hazviz.detect.diagnose`).
         on_result: called with each frame's :class:`~hazviz.pipeline.FrameResult` of the first
             parameter set (``eval --log`` records it as ``hazviz run`` does).
     """
@@ -128,7 +128,7 @@ class FrameEvaluator:
                 out.summary = result.summary()
                 out.plane_reason = result.planes.reason
                 if self.diagnose:
-                    from hazviz.eval.diagnose import diagnose_result
+                    from hazviz.detect.diagnose import diagnose_result
 
                     out.diagnosis = diagnose_result(result)
             outcomes.append(out)

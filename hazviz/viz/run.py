@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
+import cv2
+import numpy as np
 import rerun as rr
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
@@ -25,12 +27,14 @@ from hazviz.data.sources.cli import add_source_arguments, live_frames, source_fr
 from hazviz.detect import Detector
 from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
 from hazviz.flags import memory_size, port_number
-from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import ParamError, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz import server as rerun_server
+from hazviz.viz import style
+from hazviz.viz.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static
+from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static, logged_view_slots
 
 RUN_LOG = "/log/run"  # a frame that could not be recorded says why here, at its frame
 
@@ -83,14 +87,20 @@ def load_run_detector(params: Params, required: bool, dataset: Dataset | None = 
 
 
 def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int], pipeline: Pipeline, *,
-           progress: bool = True, fail_fast: bool = False) -> RunStats:
+           progress: bool = True, fail_fast: bool = False, layout: str | None = "default",
+           labels: str = style.LABELS_ERRORS, eval_plot: np.ndarray | None = None, step: int = 1) -> RunStats:
     """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
 
     A frame that cannot be read or run (a corrupt file, inconsistent sizes) is logged as an error at
     its frame and skipped, and the run goes on; with ``fail_fast`` its error is raised instead.
+
+    With a ``layout``, the layout is sent again at the end fitted to what the run showed: as many
+    view slots as any frame used (no empty view), the 3D eye on every plane and both cameras, the
+    before/after pair on the signs, the time axis on the frames.
     """
-    log_static(rec, dataset.categories)
+    log_static(rec, dataset.categories, eval_plot=eval_plot)
     frames = list(frames)
+    bounds = RunBounds()
     stats = RunStats(0, [], [], requested=len(frames))
     iterator: Iterable[int] = frames
     if progress:
@@ -110,11 +120,30 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
             rec.log(RUN_LOG, rr.TextLog(f"frame {i} not recorded: {why}", level=rr.TextLogLevel.ERROR))
             continue
         stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
-        stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories))
+        stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories, labels=labels))
+        bounds.add(result)
         stats.tally.add(i, result.planes.reason)
         stats.frames += 1
         del result
+    if layout is not None and stats.frames:
+        rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     return stats
+
+
+def run_blueprint(rec: rr.RecordingStream, bounds: RunBounds, layout: str, params: Params, step: int = 1):
+    """The layout for what ``rec`` holds: its view slots, its scene, the cloud's depth range."""
+    return blueprint(max(1, logged_view_slots(rec)), layout, bounds=bounds,
+                     depth_range=(params.cloud.depth_min, params.cloud.depth_max), step=step)
+
+
+def read_plot(path: str | None) -> np.ndarray | None:
+    """The eval plot PNG for the talk layout's last step, as RGB; None without a path."""
+    if path is None:
+        return None
+    img = cv2.imread(str(path))
+    if img is None:
+        raise ParamError(f"--plot {path}: not a readable image (write one with hazviz eval --plot)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 # --------------------------------------------------------------------------- hazviz run
@@ -135,6 +164,14 @@ def configure_run(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web-port", type=port_number, default=rerun_server.DEFAULT_WEB_PORT, help="--serve: web viewer port (next free one if busy)")
     parser.add_argument("--memory-limit", metavar="SIZE", type=memory_size, default=None,
                         help="viewer/server memory limit, e.g. 2GB or 25%% (oldest data is dropped when reached)")
+    parser.add_argument("--layout", choices=LAYOUTS, default="default",
+                        help="default: the method at a glance; talk: the method step by step, one tab per step")
+    parser.add_argument("--step", type=int, default=1, metavar="N",
+                        help=f"talk layout: the step (tab) it opens at, 1-{len(TALK_STEPS)} (default 1)")
+    parser.add_argument("--labels", choices=style.LABEL_MODES, default=style.LABELS_ERRORS,
+                        help="errors: label misses and false positives (default); all: every box and tile; none")
+    parser.add_argument("--plot", metavar="PLOT.png",
+                        help="the AP50-vs-angle plot (hazviz eval --plot) shown in the talk layout's last step")
     parser.add_argument("--fail-fast", action="store_true",
                         help="stop at the first frame that cannot be recorded (default: skip it, report it, exit 1)")
 
@@ -157,6 +194,9 @@ def main_run(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.model}: no such model file")
     dataset = source_from_args(args)
     frames = live_frames(dataset, args.frames) or select_frames(args.frames, len(dataset))
+    if not 1 <= args.step <= len(TALK_STEPS):
+        raise ParamError(f"--step {args.step}: the talk has steps 1 to {len(TALK_STEPS)}")
+    eval_plot = read_plot(args.plot)
     pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
@@ -172,14 +212,15 @@ def main_run(args: argparse.Namespace) -> int:
             log.info("no display; saving to %s", save)
     recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
                                grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
-                               frames=len(frames), detach=True)
+                               frames=len(frames), detach=True, layout=args.layout, step=args.step)
     server = recording.viewer if args.serve else None
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     stats: RunStats | None = None
     try:
         stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
-                       fail_fast=args.fail_fast)
+                       fail_fast=args.fail_fast, layout=args.layout, labels=args.labels, eval_plot=eval_plot,
+                       step=args.step)
         recording.flush()  # within a timeout: a viewer that went away fails here, naming it
         print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame")
         if server is not None:
