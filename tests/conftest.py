@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -65,3 +66,26 @@ def check_provenance():
     """``check_provenance(doc, model_path)``: assert a JSON report records the hazviz version, its
     date, the model file and its SHA-256, and every parameter."""
     return _check_provenance
+
+
+def _read_recording(path: str | Path) -> tuple[dict[str, list], dict[str, set]]:
+    """entity -> list of (frame or None for static, {column: value of the row}) in log order, and
+    entity -> the archetypes logged there, read back with rerun's own reader."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, list] = defaultdict(list)
+    archetypes: dict[str, set] = defaultdict(set)
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        names = [n for n in rb.schema.names if ":" in n]
+        frames = rb.column("frame").to_pylist() if "frame" in rb.schema.names else [None] * rb.num_rows
+        for r in range(rb.num_rows):
+            rows[chunk.entity_path].append((frames[r], {n: rb.column(n)[r].as_py() for n in names}))
+            archetypes[chunk.entity_path] |= {n.split(":")[0] for n in names}
+    return rows, archetypes
+
+
+@pytest.fixture(scope="session")
+def read_recording():
+    """``read_recording(path) -> (rows, archetypes)``: every row of an .rrd by entity (see above)."""
+    return _read_recording

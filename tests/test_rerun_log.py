@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-from collections import defaultdict
 
 import numpy as np
 import pytest
-import rerun as rr
 from rerun.chunk import RrdReader
 
 import scenes
@@ -71,20 +69,6 @@ def recording(tmp_path_factory, constant_model):
     return path, results
 
 
-def read(path):
-    """entity -> list of (frame or None for static, {column: value of the row}) in log order."""
-    rows: dict[str, list] = defaultdict(list)
-    archetypes: dict[str, set] = defaultdict(set)
-    for chunk in RrdReader(path).stream():
-        rb = chunk.to_record_batch()
-        names = [n for n in rb.schema.names if ":" in n]
-        frames = rb.column("frame").to_pylist() if "frame" in rb.schema.names else [None] * rb.num_rows
-        for r in range(rb.num_rows):
-            row = {n: rb.column(n)[r].as_py() for n in names}
-            rows[chunk.entity_path].append((frames[r], row))
-            archetypes[chunk.entity_path] |= {n.split(":")[0] for n in names}
-    return rows, archetypes
-
 
 def at(rows, path, frame, column):
     """The last value of ``column`` logged to ``path`` at ``frame`` (None when absent)."""
@@ -92,9 +76,9 @@ def at(rows, path, frame, column):
     return values[-1] if values else None
 
 
-def test_every_entity_family_is_recorded_with_its_archetype(recording):
+def test_every_entity_family_is_recorded_with_its_archetype(recording, read_recording):
     path, results = recording
-    rows, arch = read(path)
+    rows, arch = read_recording(path)
     expected = {
         E.IMAGE: "Pinhole", E.RGB: "EncodedImage", E.DEPTH_CAMERA: "Pinhole", E.DEPTH: "DepthImage",
         E.GT: "Boxes2D", E.CLOUD: "Points3D", E.TILE_FOOTPRINTS: "LineStrips2D", E.TILE_MOSAIC: "EncodedImage",
@@ -118,9 +102,9 @@ def test_every_entity_family_is_recorded_with_its_archetype(recording):
     assert RrdReader(path).blueprints(), "the default blueprint is stored in the recording"
 
 
-def test_counts_match_the_pipeline_results(recording):
+def test_counts_match_the_pipeline_results(recording, read_recording):
     path, results = recording
-    rows, _ = read(path)
+    rows, _ = read_recording(path)
     for r in results:
         i = r.frame.index
         outcomes = judge(r)
@@ -150,10 +134,10 @@ def test_counts_match_the_pipeline_results(recording):
     assert len(results[0].views) >= 1 and len(results[2].views) == 0
 
 
-def test_vanished_planes_and_views_are_cleared(recording):
+def test_vanished_planes_and_views_are_cleared(recording, read_recording):
     """Frame 2 has fewer planes and no view: their entities are cleared, not left over from frame 1."""
     path, results = recording
-    rows, _ = read(path)
+    rows, _ = read_recording(path)
     n1, n2 = len(results[1].planes.planes), len(results[2].planes.planes)
     assert n1 > n2 and len(results[1].views) >= 1 and not results[2].views
     for k in range(n2, n1):
@@ -178,7 +162,7 @@ def rgba(color) -> int:
     return int.from_bytes(bytes((*color, 255)), "big")
 
 
-def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(recording, tmp_path):
+def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(recording, tmp_path, read_recording):
     """Known boxes against the frame's one ground-truth sign (flammable): the expected TP/FP/missed
     are counted by hand, not by the matcher under test."""
     _, results = recording
@@ -195,7 +179,7 @@ def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(reco
     E.log_frame(known.rec, dataclasses.replace(r, detections=dets), frame_time=0)
     E.log_frame(known.rec, dataclasses.replace(r, detections=none), frame_time=1)
     known.close()
-    rows, _ = read(path)
+    rows, _ = read_recording(path)
     tp, fp = rgba(style.HIT), rgba(style.FALSE_POSITIVE)
     assert at(rows, E.DETECTIONS, 0, "LineStrips2D:colors") == [tp, fp, fp, fp]
     assert at(rows, E.metric_path("ours", "precision"), 0, "Scalars:scalars") == pytest.approx([0.25])
@@ -228,9 +212,9 @@ def test_matching_is_one_to_one_same_class_and_best_score_first():
     assert empty.precision is None and empty.recall == 0.0
 
 
-def test_annotation_context_names_every_category_without_an_outcome_colour(recording):
+def test_annotation_context_names_every_category_without_an_outcome_colour(recording, read_recording):
     path, _ = recording
-    rows, _ = read(path)
+    rows, _ = read_recording(path)
     ctx = rows["/"][0][1]["AnnotationContext:context"][0]
     by_id = {c["class_id"]: c["class_description"]["info"] for c in ctx}
     assert set(by_id) == {0, *CATEGORIES}

@@ -48,16 +48,6 @@ def sample(tmp_path_factory):
     return tmp / "default.rrd", tmp / "talk.rrd", results
 
 
-def read(path):
-    rows: dict[str, list] = defaultdict(list)
-    for chunk in RrdReader(path).stream():
-        rb = chunk.to_record_batch()
-        names = [n for n in rb.schema.names if ":" in n]
-        frames = rb.column("frame").to_pylist() if "frame" in rb.schema.names else [None] * rb.num_rows
-        for r in range(rb.num_rows):
-            rows[chunk.entity_path].append((frames[r], {n: rb.column(n)[r].as_py() for n in names}))
-    return rows
-
 
 def at(rows, path, frame, column):
     values = [row[column] for f, row in rows.get(path, []) if f == frame and column in row]
@@ -158,9 +148,9 @@ def colour_uses(rows):
     return uses
 
 
-def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample):
+def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample, read_recording):
     default, talk, results = sample
-    rows = read(default)
+    rows, _ = read_recording(default)
     uses = colour_uses(rows)
     reserved = {rgba(c) for c in style.OUTCOME_COLORS}
     for color in reserved:
@@ -176,9 +166,9 @@ def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample):
     assert not reserved & {c["class_description"]["info"]["color"] for c in ctx}
 
 
-def test_a_views_tiles_border_camera_and_footprints_carry_its_planes_colour(sample):
+def test_a_views_tiles_border_camera_and_footprints_carry_its_planes_colour(sample, read_recording):
     default, _, results = sample
-    rows = read(default)
+    rows, _ = read_recording(default)
     for r in results:
         i, outcomes = r.frame.index, judge(r)
         for slot, j in enumerate(outcomes.view_order):
@@ -195,9 +185,9 @@ def test_a_views_tiles_border_camera_and_footprints_carry_its_planes_colour(samp
         assert len(set(footprints)) == len({t.view for t in r.tiles.tiles})
 
 
-def test_default_labels_only_on_misses_and_false_positives(sample):
+def test_default_labels_only_on_misses_and_false_positives(sample, read_recording):
     default, _, results = sample
-    rows = read(default)
+    rows, _ = read_recording(default)
     labelled = set()
     for entity, entries in rows.items():
         for frame, row in entries:
@@ -226,9 +216,9 @@ def test_default_labels_only_on_misses_and_false_positives(sample):
     assert any(outcomes.baseline.missed.any() for outcomes in map(judge, results))
 
 
-def test_the_caption_reads_baseline_against_ours(sample):
+def test_the_caption_reads_baseline_against_ours(sample, read_recording):
     default, _, results = sample
-    rows = read(default)
+    rows, _ = read_recording(default)
     for r in results:
         text = at(rows, E.CAPTION, r.frame.index, "TextDocument:text")[0]
         n = len(r.frame.gt_boxes)

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, clipped_area, d435, floor_plane, layout_signs,
-                                     rotation, sign_tips_image, visible_fraction, wall_plane)
+from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane, layout_signs,
+                                     rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane)
 from hazviz.data.synth.textures import BACKGROUNDS
 
 PROTOCOLS = ("paper", "canonical", "wild")
@@ -137,11 +137,5 @@ def ground_truth(scene: Scene) -> list[dict]:
         tips = sign_tips_image(scene, sign)
         if visible_fraction(tips, W, H) < MIN_VISIBLE:
             continue
-        x0, y0 = np.clip(tips.min(axis=0), 0, [W - 1, H - 1])  # pixel centres span [0, W-1] x [0, H-1]
-        x1, y1 = np.clip(tips.max(axis=0), 0, [W - 1, H - 1])
-        out.append({"category_id": int(sign.category_id),
-                    "bbox": [round(float(x0), 2), round(float(y0), 2), round(float(x1 - x0), 2), round(float(y1 - y0), 2)],
-                    "area": round(clipped_area(tips, W, H), 2),
-                    "segmentation": [[round(float(c), 2) for c in tips.reshape(-1)]],
-                    "iscrowd": 0})
+        out.append(sign_annotation(sign.category_id, tips, W, H))
     return out

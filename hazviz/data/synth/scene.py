@@ -127,6 +127,19 @@ def clipped_area(polygon: np.ndarray, width: int, height: int) -> float:
     return float(inter)
 
 
+def sign_annotation(category_id: int, tips: np.ndarray, width: int, height: int) -> dict:
+    """The COCO annotation of a sign whose (4, 2) projected diamond ``tips`` (clockwise from the
+    top) lie at least partly in the image: ``bbox`` the tips' box clipped to the pixel centres
+    [0, W-1] x [0, H-1], ``area`` the clipped diamond's, ``segmentation`` the tips."""
+    x0, y0 = np.clip(tips.min(axis=0), 0, [width - 1, height - 1])
+    x1, y1 = np.clip(tips.max(axis=0), 0, [width - 1, height - 1])
+    return {"category_id": int(category_id),
+            "bbox": [round(float(x0), 2), round(float(y0), 2), round(float(x1 - x0), 2), round(float(y1 - y0), 2)],
+            "area": round(clipped_area(tips, width, height), 2),
+            "segmentation": [[round(float(c), 2) for c in tips.reshape(-1)]],
+            "iscrowd": 0}
+
+
 # ----------------------------------------------------------------------------------------- layouts
 ALL13_ROWS = (5, 4, 4)
 PITCH_U, PITCH_V, MARGIN = 0.18, 0.19, 0.05

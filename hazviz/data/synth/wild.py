@@ -31,8 +31,9 @@ import numpy as np
 
 from hazviz.data import photometric
 from hazviz.data.synth.render import Rendered, camera_response, ray_grid, render
-from hazviz.data.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, clipped_area, d435,
-                                     layout_signs, project, rotation, visible_fraction, wall_plane)
+from hazviz.data.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, d435,
+                                     layout_signs, project, rotation, sign_annotation, visible_fraction,
+                                     wall_plane)
 
 CONDITIONS = ("far", "pitch_roll", "tilted_back", "wall", "corner", "two_boards", "occluded", "low_light", "glare",
               "wide_camera")
@@ -245,13 +246,7 @@ def wild_ground_truth(scene: WildScene, layer_labels: list[np.ndarray], winner: 
             n_own = int(own.sum())
             if n_own == 0 or (own & (winner == li)).sum() < MIN_VISIBLE * n_own:
                 continue
-            x0, y0 = np.clip(tips.min(axis=0), 0, [W - 1, H - 1])
-            x1, y1 = np.clip(tips.max(axis=0), 0, [W - 1, H - 1])
-            out.append({"category_id": int(sign.category_id),
-                        "bbox": [round(float(x0), 2), round(float(y0), 2), round(float(x1 - x0), 2), round(float(y1 - y0), 2)],
-                        "area": round(clipped_area(tips, W, H), 2),
-                        "segmentation": [[round(float(c), 2) for c in tips.reshape(-1)]],
-                        "iscrowd": 0})
+            out.append(sign_annotation(sign.category_id, tips, W, H))
     return out
 
 
