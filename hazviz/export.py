@@ -19,10 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
+from hazviz.data.sources import FrameSource
+from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.errors import DatasetError
-from hazviz.params import ParamError, add_cli_arguments, from_cli
+from hazviz.params import ParamError, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
@@ -32,8 +33,7 @@ VIDEO_CODEC = "mp4v"  # encodes with the FFmpeg inside opencv-python; H.264 need
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", nargs="?", default=str(SAMPLE_DIR),
-                        help=f"dataset folder (default: the bundled sample {SAMPLE_DIR.name})")
+    add_source_arguments(parser)
     parser.add_argument("--frames", metavar="A:B", help="frame indices, Python slice style (default: all)")
     parser.add_argument("--out", metavar="DIR", default="out/export", help="folder for the stills (default out/export)")
     parser.add_argument("--no-stills", action="store_true", help="write no PNG stills")
@@ -46,7 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="REPORT.json", help="an eval report (hazviz eval --json): write its AP50-vs-angle plot")
     parser.add_argument("--plot-format", choices=("png", "svg", "pdf"), default="png", help="format of the plot (default png)")
     parser.add_argument("--dpi", type=float, default=200, help="resolution of a PNG plot (default 200)")
-    parser.add_argument("--model", metavar="FILE", help="ONNX detector (sets detector.model; default the shipped model)")
+    add_model_arguments(parser)
     add_cli_arguments(parser)
 
 
@@ -75,7 +75,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) ->
     return path
 
 
-def export_frames(dataset: Dataset, indices, pipeline: Pipeline, panel_height: int = 360,
+def export_frames(dataset: FrameSource, indices, pipeline: Pipeline, panel_height: int = 360,
                   labels: str = style.LABELS_ERRORS, zoom: bool = True):
     """Yield ``(index, stem, composed RGB frame)`` for each frame index."""
     names = {int(c): (v if isinstance(v, str) else v[0]) for c, v in dataset.categories.items()}
@@ -97,23 +97,26 @@ def main(args: argparse.Namespace) -> int:
         from hazviz.viz.run import load_run_detector
 
         params = from_cli(args)
-        dataset = Dataset(args.dataset)
-        refuse_input_overwrite([args.out, args.video], dataset.root)
-        pipeline = Pipeline(params, detector=load_run_detector(params, required=False))
-        out = Path(args.out)
-        frames = []
-        for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,
-                                          args.panel_height, args.labels, zoom=not args.no_zoom):
-            if not args.no_stills:
-                ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
-                written.append(write_bytes(out / f"{i:04d}_{stem}.png", png.tobytes()))
-            if args.video:
-                frames.append(img)
-        if args.video and frames:
-            try:
-                written.append(write_video(frames, args.video, args.fps))
-            except OSError as exc:
-                raise ParamError(f"--video: {exc}") from None
+        dataset = source_from_args(args)
+        try:
+            refuse_input_overwrite([args.out, args.video], dataset.root)
+            pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
+            out = Path(args.out)
+            frames = []
+            for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,
+                                              args.panel_height, args.labels, zoom=not args.no_zoom):
+                if not args.no_stills:
+                    ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+                    written.append(write_bytes(out / f"{i:04d}_{stem}.png", png.tobytes()))
+                if args.video:
+                    frames.append(img)
+            if args.video and frames:
+                try:
+                    written.append(write_video(frames, args.video, args.fps))
+                except OSError as exc:
+                    raise ParamError(f"--video: {exc}") from None
+        finally:
+            dataset.close()
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
     return 0

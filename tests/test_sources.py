@@ -457,6 +457,19 @@ def test_run_records_a_bag_source(frames, tmp_path):
     assert frames_logged == {1, 2}
 
 
+def test_export_composes_the_frames_of_a_bag_source(frames, tmp_path):
+    import cv2
+
+    path = bags.write_rgbd_bag(tmp_path / "slides.bag", "ros1", frames[:3], K)
+    video = tmp_path / "slides.mp4"
+    assert cli_main(["export", str(path), "--frames", "0:2", "--out", str(tmp_path / "stills"), "--video", str(video),
+                     "--quiet"]) == 0
+    assert len(list((tmp_path / "stills").glob("*.png"))) == 2
+    cap = cv2.VideoCapture(str(video))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
+    cap.release()
+
+
 def test_live_run_needs_a_frame_count(capsys, monkeypatch):
     import hazviz.data.sources.live as live
 
