@@ -82,11 +82,6 @@ def _open(dataset: str | Path | SourceRef) -> tuple[FrameSource, dict[str, Any]]
     return ds, ds.coco
 
 
-def _ref(dataset: str | Path | SourceRef) -> SourceRef:
-    """What each worker process opens: the same source, with the same options."""
-    return dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset))
-
-
 def _workers(args: argparse.Namespace) -> int:
     if args.workers < 0:
         raise ParamError(f"--workers {args.workers}: must be 0 (one per core) or more")
@@ -144,7 +139,7 @@ def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Seq
     """
     ds, gt = _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
-    outcomes = evaluate_param_sets(_ref(dataset), frames, [params], modes, params.detector.model, workers, progress,
+    outcomes = evaluate_param_sets(SourceRef.of(dataset), frames, [params], modes, params.detector.model, workers, progress,
                                    detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
                                    address=address, on_result=on_result)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
@@ -358,7 +353,7 @@ def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], po
         if on_runs is not None:
             on_runs([runs[i] for i in sorted(runs)])
 
-    evaluate_param_sets(_ref(dataset), frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
+    evaluate_param_sets(SourceRef.of(dataset), frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
                         on_cell=score, engine=engine, address=address)
     return [runs[j] for j in sorted(runs)]
 

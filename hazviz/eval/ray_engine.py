@@ -187,7 +187,7 @@ def put_job(dataset: SourceRef | str | Path, param_sets: Sequence[Params], modes
 
     model_path = Path(model) if model else DEFAULT_MODEL
     load_detector(model_path, threads=1)
-    ref = dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset))
+    ref = SourceRef.of(dataset)
     ref = SourceRef(str(Path(ref.spec).resolve() if ref.spec else SAMPLE_DIR), ref.options)
     return ray.put(_Job(dataset=ref, param_dicts=tuple(p.to_dict() for p in param_sets),
                         modes=tuple(modes), model_name=model_path.name, model_bytes=model_path.read_bytes(),

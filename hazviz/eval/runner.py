@@ -198,7 +198,7 @@ def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], para
             os.environ["OMP_NUM_THREADS"] = "1"  # read by the children at start-up
             try:
                 pool = ctx.Pool(workers, initializer=_init_worker,
-                                initargs=(dataset if isinstance(dataset, SourceRef) else SourceRef(str(dataset)), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
+                                initargs=(SourceRef.of(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
             finally:
                 for k, v in saved.items():
                     if v is None:

@@ -86,6 +86,11 @@ class SourceRef:
     def open(self) -> FrameSource:
         return open_source(self.spec, **self.options)
 
+    @classmethod
+    def of(cls, source: SourceRef | str | Path | None) -> SourceRef:
+        """``source`` itself when it is a SourceRef, else the ref of that spec with no options."""
+        return source if isinstance(source, SourceRef) else cls(None if source is None else str(source))
+
 
 def as_source(source: FrameSource | SourceRef | str | Path | None) -> FrameSource:
     """A source from whatever a caller holds: an open source, a :class:`SourceRef`, or a spec."""
