@@ -96,15 +96,16 @@ class Frame:
         return f"{self.source}:{self.index}:{self.stem}"
 
 
-def read_intrinsics(path: Path) -> Intrinsics:
-    """Read an Open3D ``PinholeCameraIntrinsic`` JSON (column-major matrix) plus ``depth_scale``."""
+def read_intrinsics(path: Path, default_depth_scale: float = 1000.0) -> Intrinsics:
+    """Read an Open3D ``PinholeCameraIntrinsic`` JSON (column-major matrix) plus ``depth_scale``
+    (``default_depth_scale`` when the file has none)."""
     if not path.is_file():
         raise DatasetError(f"{path}: missing intrinsics file (expected Open3D camera_intrinsic.json)")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         width, height = int(data["width"]), int(data["height"])
         m = np.asarray(data["intrinsic_matrix"], dtype=np.float64)
-        depth_scale = float(data.get("depth_scale", 1000.0))
+        depth_scale = float(data.get("depth_scale", default_depth_scale))
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
     except KeyError as exc:
@@ -124,6 +125,35 @@ def read_intrinsics(path: Path) -> Intrinsics:
 def jpeg_is_truncated(data: bytes) -> bool:
     """True for JPEG bytes (FF D8 ...) that lack the end-of-image marker FF D9 (some cameras pad after it)."""
     return data[:2] == b"\xff\xd8" and not data[-4096:].rstrip(b"\x00").endswith(b"\xff\xd9")
+
+
+def read_color_file(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an 8-bit colour image file (grey and alpha converted)."""
+    data = path.read_bytes()
+    if jpeg_is_truncated(data):
+        # libjpeg decodes a cut file anyway, grey below the cut, with only a warning on stderr
+        raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker); the file is incomplete")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if img is None:
+        raise DatasetError(f"{path}: cannot decode the colour image (corrupt or not an image)")
+    if img.dtype != np.uint8:
+        raise DatasetError(f"{path}: colour must be 8-bit, got {img.dtype}")
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_file(path: Path, depth_scale: float) -> np.ndarray:
+    """(H, W) float32 metres of a single-channel 16-bit depth PNG holding ``depth_scale`` units per metre."""
+    data = path.read_bytes()
+    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if raw is None:
+        raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise DatasetError(f"{path}: depth must be a single-channel uint16 PNG, got {raw.dtype} with shape {raw.shape}")
+    return raw.astype(np.float32) / np.float32(depth_scale)
 
 
 def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_scale: float = 1000.0) -> None:
@@ -164,12 +194,15 @@ class GroundTruth:
 
     @classmethod
     def read(cls, path: Path, frame_of_file_name: Callable[[str], str | None],
-             size: tuple[int, int] | None = None) -> GroundTruth:
-        """Parse and validate ``path``; an empty GroundTruth when the file does not exist.
+             size: tuple[int, int] | None = None, required: bool = False) -> GroundTruth:
+        """Parse and validate ``path``; an empty GroundTruth when the file does not exist, an error
+        when it is ``required`` (the user named it).
 
         With the frames' ``(width, height)``, boxes reaching past the border are clipped to it
         (with one warning) and boxes wholly outside it are refused.
         """
+        if required and not path.is_file():
+            raise DatasetError(f"{path}: no such annotations file")
         if not path.exists():
             return cls()
         try:
@@ -288,16 +321,16 @@ class Dataset:
         self.root = Path(root) if root is not None else SAMPLE_DIR
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: dataset folder does not exist")
+        self._resolved_root = str(self.root.resolve())  # every frame's source
         if (self.root / INCOMPLETE_MARKER).exists():
             raise DatasetError(f"{self.root}: incomplete dataset (its writer was interrupted; "
                                f"{INCOMPLETE_MARKER} is still there): write it again")
         self.intrinsics = read_intrinsics(self.root / "camera_intrinsic.json")
         self.stems, self._color_paths = self._pair_frames()
-        if annotations is not None and not Path(annotations).is_file():
-            raise DatasetError(f"{annotations}: no such annotations file")
         ann_path = Path(annotations) if annotations is not None else self.root / "annotations.json"
         self.ground_truth = GroundTruth.read(ann_path, self._frame_of_file_name,
-                                             (self.intrinsics.width, self.intrinsics.height))
+                                             (self.intrinsics.width, self.intrinsics.height),
+                                             required=annotations is not None)
         self.coco = self.ground_truth.coco
         self.categories = self.ground_truth.categories
 
@@ -375,36 +408,17 @@ class Dataset:
         stem = self.stems[i]
         rgb = self._read_color(self.color_path(i))
         depth = self._read_depth(self.depth_path(i), rgb.shape[:2])
-        return self.ground_truth.frame(i, stem, rgb, depth, self.intrinsics.K, str(self.root.resolve()))
+        return self.ground_truth.frame(i, stem, rgb, depth, self.intrinsics.K, self._resolved_root)
 
     def _read_color(self, path: Path) -> np.ndarray:
-        data = path.read_bytes()
-        if jpeg_is_truncated(data):
-            # libjpeg decodes a cut file anyway, grey below the cut, with only a warning on stderr
-            raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker); the file is incomplete")
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-        if img is None:
-            raise DatasetError(f"{path}: cannot decode the colour image (corrupt or not an image)")
-        if img.dtype != np.uint8:
-            raise DatasetError(f"{path}: colour must be 8-bit, got {img.dtype}")
-        if img.ndim == 2:
-            img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-        elif img.shape[2] == 4:
-            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-        else:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        img = read_color_file(path)
         w, h = self.intrinsics.width, self.intrinsics.height
         if img.shape[:2] != (h, w):
             raise DatasetError(f"{path}: colour is {img.shape[1]}x{img.shape[0]}, but camera_intrinsic.json says {w}x{h}")
         return img
 
     def _read_depth(self, path: Path, shape: tuple[int, int]) -> np.ndarray:
-        data = path.read_bytes()
-        raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-        if raw is None:
-            raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")
-        if raw.dtype != np.uint16 or raw.ndim != 2:
-            raise DatasetError(f"{path}: depth must be a single-channel uint16 PNG, got {raw.dtype} with shape {raw.shape}")
-        if raw.shape != shape:
-            raise DatasetError(f"{path}: depth is {raw.shape[1]}x{raw.shape[0]}, but its colour frame is {shape[1]}x{shape[0]}")
-        return raw.astype(np.float32) / np.float32(self.intrinsics.depth_scale)
+        depth = read_depth_file(path, self.intrinsics.depth_scale)
+        if depth.shape != shape:
+            raise DatasetError(f"{path}: depth is {depth.shape[1]}x{depth.shape[0]}, but its colour frame is {shape[1]}x{shape[0]}")
+        return depth

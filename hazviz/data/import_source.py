@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -27,6 +25,7 @@ from hazviz.data.dataset import DatasetError, write_intrinsics
 from hazviz.data.sources import FrameSource
 from hazviz.data.frames import select_frames
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
+from hazviz.safe_io import staged_folder
 
 UINT16_MAX = 65535
 
@@ -65,19 +64,16 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
     """Write ``frames`` (default: all) of ``source`` to ``out`` in the folder layout.
 
     Returns (frames written, depth pixels set to 0 because the 16-bit PNG cannot hold them).
+    A non-empty ``out`` is refused unless ``force``.
     """
-    check_out(out, force)
     frames = frames if frames is not None else range(len(source))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.importing-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "color").mkdir(parents=True)
-    (tmp / "depth").mkdir()
     scale = float(source.intrinsics.depth_scale)
     clipped = 0
-    try:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
+    with staged_folder(out, force=force) as tmp:
+        (tmp / "color").mkdir()
+        (tmp / "depth").mkdir()
         rows = ["stem,source_stem"]
         stems: dict[str, str] = {}
         for n, i in enumerate(tqdm(frames, desc="hazviz import", unit="frame", disable=not progress, file=sys.stderr)):
@@ -97,10 +93,6 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
         if source.coco is not None:
             coco = _renamed_ground_truth(source.coco, stems)
             (tmp / "annotations.json").write_text(json.dumps(coco, indent=1) + "\n", encoding="utf-8")
-        _replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return len(frames), clipped
 
 
@@ -120,18 +112,3 @@ def _renamed_ground_truth(coco: dict[str, Any], stems: dict[str, str]) -> dict[s
     annotations = [a for a in coco.get("annotations", []) if int(a["image_id"]) in ids]
     return {**coco, "images": images, "annotations": annotations}
 
-
-def _replace(tmp: Path, out: Path) -> None:
-    """Rename the finished ``tmp`` to ``out``; an old ``out`` (``--force``) goes only after that."""
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.replaced-{os.getpid()}"
-        out.rename(old)
-    try:
-        tmp.rename(out)
-    except BaseException:
-        if old is not None:
-            old.rename(out)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -338,18 +338,18 @@ class BagSource(RecordedSource):
     """A ROS 1 or ROS 2 bag with aligned colour and depth image topics and a CameraInfo."""
 
     pairing_basis = "record time"  # or "header stamps": see _pair
+    depth_unit = 0.001  # metres per count of a 16-bit depth image
 
     def __init__(self, path: str | Path, *, color_topic: str | None = None, depth_topic: str | None = None,
                  info_topic: str | None = None, tolerance_s: float = DEFAULT_TOLERANCE_S,
                  intrinsics: str | Path | None = None, annotations: str | Path | None = None,
-                 depth_unit: float = 0.001, bag: BagIndex | None = None):
+                 bag: BagIndex | None = None):
         self.root = Path(path)
         if not self.root.exists():
             raise DatasetError(f"{self.root}: no such bag")
         self.kind = "ros2 bag" if is_ros2_bag(self.root) else "ros1 bag"
         self.bag = bag if bag is not None else BagIndex(self.root)
         try:
-            self.depth_unit = depth_unit
             self.color_topic, self.depth_topic = choose_image_topics(self.bag, color_topic, depth_topic)
             if intrinsics is not None:
                 intr = read_intrinsics(Path(intrinsics))

@@ -78,13 +78,13 @@ class RecordedSource:
                                f"(plumb_bob, rational_polynomial, equidistant, and librealsense's Brown Conrady, "
                                f"Modified and Inverse Brown Conrady, Kannala Brandt4)")
         self._undistort = Undistorter(self.camera) if self.camera.distorted else None
+        self._resolved_root = str(self.root.resolve())  # every frame's source
         self.intrinsics = Intrinsics(self.camera.width, self.camera.height, np.asarray(self.camera.K, np.float64), self.depth_scale)
         stems = set(self.stems)
         path = annotations if annotations is not None else sidecar_annotations(self.root)
-        if annotations is not None and not path.is_file():
-            raise DatasetError(f"{path}: no such annotations file")
         self.ground_truth = GroundTruth.read(path, lambda rel: Path(rel).stem if Path(rel).stem in stems else None,
-                                             (self.intrinsics.width, self.intrinsics.height))
+                                             (self.intrinsics.width, self.intrinsics.height),
+                                             required=annotations is not None)
         self.annotations_path = path if self.ground_truth.coco is not None else None
         self.coco = self.ground_truth.coco
         self.categories = self.ground_truth.categories
@@ -123,7 +123,7 @@ class RecordedSource:
                                f"colour {w}x{h}: the depth is not registered to colour")
         if self._undistort is not None:
             rgb, depth = self._undistort.color(rgb), self._undistort.depth(depth)
-        return self.ground_truth.frame(i, self.stems[i], rgb, depth, self.intrinsics.K, str(self.root.resolve()))
+        return self.ground_truth.frame(i, self.stems[i], rgb, depth, self.intrinsics.K, self._resolved_root)
 
     def _common_lines(self) -> list[str]:
         K = self.intrinsics.K

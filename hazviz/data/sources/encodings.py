@@ -19,7 +19,6 @@ IMAGE_TYPES = (IMAGE, COMPRESSED)
 COLOR_ENCODINGS = {"rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "rgba8": (4, cv2.COLOR_RGBA2RGB),
                    "bgra8": (4, cv2.COLOR_BGRA2RGB), "mono8": (1, cv2.COLOR_GRAY2RGB), "8uc1": (1, cv2.COLOR_GRAY2RGB),
                    "8uc3": (3, cv2.COLOR_BGR2RGB)}  # OpenCV's unnamed 3-channel images are BGR
-DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 COMPRESSED_DEPTH_HEADER = 12  # image_transport's compressedDepth: int32 format, float32 quant A, B
 
 

@@ -100,7 +100,7 @@ class LiveSource:
             raise IndexError(f"frame {i}: the live source keeps the last {self.keep} frames "
                              f"({self.oldest()}..{self._next - 1}); the next is {self._next}")
         _, rgb, depth = self._frames[i - self.oldest()]
-        return Frame(index=i, stem=f"{i:06d}", rgb=rgb, depth=depth, K=self.intrinsics.K.copy(), source=self._name)
+        return self.ground_truth.frame(i, f"{i:06d}", rgb, depth, self.intrinsics.K, self._name)
 
     def image_meta(self, i: int) -> dict[str, Any]:
         return {}

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -51,7 +50,7 @@ class RealSenseBagSource(BagSource):
 
     def __init__(self, path: str | Path, *, tolerance_s: float = DEFAULT_TOLERANCE_S,
                  annotations: str | Path | None = None, bag: BagIndex | None = None,
-                 color_topic: str | None = None, depth_topic: str | None = None, **_ignored: Any):
+                 color_topic: str | None = None, depth_topic: str | None = None):
         self.root = Path(path)
         self.bag = bag if bag is not None else BagIndex(self.root)
         try:
@@ -61,7 +60,6 @@ class RealSenseBagSource(BagSource):
                                           for t in (self.color_topic, self.depth_topic))
             self.camera = self._camera(color_prefix)
             self.depth_camera = self._camera(depth_prefix)
-            self.info_topic = None
             if self.depth_camera.distorted and not undistortion_supported(self.depth_camera):
                 raise DatasetError(f"{self.root}: the depth camera's distortion model {self.depth_camera.model!r} is not supported")
             self._undistort_depth = Undistorter(self.depth_camera) if self.depth_camera.distorted else None

@@ -12,10 +12,9 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from hazviz.data.dataset import DatasetError, read_intrinsics
+from hazviz.data.dataset import DatasetError, read_color_file, read_depth_file, read_intrinsics
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S, associate
 from hazviz.data.sources.base import RecordedSource
 from hazviz.data.sources.camera import CameraModel
@@ -68,7 +67,7 @@ class TumSource(RecordedSource):
     pairing_basis = "the rgb.txt and depth.txt stamps"
 
     def __init__(self, path: str | Path, *, intrinsics: str | Path | None = None,
-                 tolerance_s: float = DEFAULT_TOLERANCE_S, annotations: str | Path | None = None, **_ignored):
+                 tolerance_s: float = DEFAULT_TOLERANCE_S, annotations: str | Path | None = None):
         self.root = Path(path)
         if not is_tum(self.root):
             raise DatasetError(f"{self.root}: not a TUM RGB-D sequence (needs rgb.txt and depth.txt)")
@@ -97,10 +96,8 @@ class TumSource(RecordedSource):
             return preset_camera(str(intrinsics)), f"preset {intrinsics}", TUM_DEPTH_FACTOR
         path = Path(intrinsics) if intrinsics is not None else self.root / "camera_intrinsic.json"
         if intrinsics is not None or path.is_file():
-            data = read_intrinsics(path)
-            # read_intrinsics defaults a missing depth_scale to 1000; TUM's depth factor is 5000.
-            scale = data.depth_scale if '"depth_scale"' in path.read_text(encoding="utf-8") else TUM_DEPTH_FACTOR
-            return CameraModel(data.width, data.height, data.K), str(path), scale
+            data = read_intrinsics(path, default_depth_scale=TUM_DEPTH_FACTOR)
+            return CameraModel(data.width, data.height, data.K), str(path), data.depth_scale
         m = re.search(r"freiburg([123])", self.root.resolve().name)
         if m is None:
             raise DatasetError(f"{self.root}: no camera_intrinsic.json and the folder name names no Freiburg sensor; "
@@ -109,14 +106,7 @@ class TumSource(RecordedSource):
         return preset_camera(name), f"preset {name} (from the folder name)", TUM_DEPTH_FACTOR
 
     def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        cpath, dpath = self._color_files[i], self._depth_files[i]
-        bgr = cv2.imread(str(cpath), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"{cpath}: cannot decode the colour image (corrupt or not an image)")
-        raw = cv2.imread(str(dpath), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-            raise DatasetError(f"{dpath}: depth must be a single-channel uint16 PNG")
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), raw.astype(np.float32) / np.float32(self.depth_scale)
+        return read_color_file(self._color_files[i]), read_depth_file(self._depth_files[i], self.depth_scale)
 
     def describe(self) -> list[str]:
         return [f"{self.kind:<11} {self.root}",

@@ -18,7 +18,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane, layout_signs,
-                                     rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane)
+                                     rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane,
+                                     MIN_VISIBLE)
 from hazviz.data.synth.textures import BACKGROUNDS
 
 PROTOCOLS = ("paper", "canonical", "wild")
@@ -27,7 +28,6 @@ PAPER_DISTANCES = (1.25, 1.50, 1.75)
 PAPER_SINGLE_SHARE = 130 / 360
 PAPER_BACKGROUNDS = ("plain", "plywood")
 DEFAULT_FRAMES = {"paper": 360, "canonical": 100, "wild": 200}
-MIN_VISIBLE = 0.5  # a sign less than half inside the image is dropped from the ground truth
 CATEGORY_IDS = list(range(1, 14))
 
 

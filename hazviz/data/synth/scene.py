@@ -113,6 +113,11 @@ def sign_tips_image(scene: Scene, sign: Sign) -> np.ndarray:
     return project(scene.camera.K, scene.board.points(sign.tips_uv()))
 
 
+# A sign less than half inside the image is dropped from the ground truth; in composited scenes
+# the same share of it must also be unoccluded.
+MIN_VISIBLE = 0.5
+
+
 def visible_fraction(polygon: np.ndarray, width: int, height: int) -> float:
     """Fraction of a convex polygon's area inside the image [-0.5, W-0.5] x [-0.5, H-0.5]."""
     area = abs(cv2.contourArea(np.asarray(polygon, np.float32).reshape(-1, 2)))

@@ -32,13 +32,12 @@ import numpy as np
 from hazviz.data import photometric
 from hazviz.data.synth.render import Rendered, camera_response, ray_grid, render
 from hazviz.data.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, d435,
-                                     layout_signs, project, rotation, sign_annotation, visible_fraction,
+                                     MIN_VISIBLE, layout_signs, project, rotation, sign_annotation, visible_fraction,
                                      wall_plane)
 
 CONDITIONS = ("far", "pitch_roll", "tilted_back", "wall", "corner", "two_boards", "occluded", "low_light", "glare",
               "wide_camera")
 WIDE_K = np.array([[600.0, 0.0, 640.0], [0.0, 600.0, 360.0], [0.0, 0.0, 1.0]])
-MIN_VISIBLE = 0.5  # a sign less than half visible (outside the image or occluded) is not ground truth
 NORMAL_UP = np.array([0.0, -1.0, 0.0])  # the floor's normal in the level frame (towards the camera)
 
 
