@@ -381,10 +381,10 @@ def main(args: argparse.Namespace) -> int:
             check_writable(out)
     detector = None
     if not args.no_detector:
-        from hazviz.detect.onnx import load_detector
+        from hazviz.viz.run import load_run_detector
 
         # loaded once, here: a bad model fails naming the file before minutes of timing
-        detector = load_detector(params.detector.model, names=params.detector.names, provider=params.detector.provider)
+        detector = load_run_detector(params, required=True, dataset=dataset)
     report = run_bench(dataset, params, args.count, args.repeat, detector_loader=detector,
                        app_latency=not args.no_app_latency, progress=not args.quiet,
                        candidates=select_frames(args.frames, len(dataset)))

@@ -78,7 +78,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) ->
 def export_frames(dataset: FrameSource, indices, pipeline: Pipeline, panel_height: int = 360,
                   labels: str = style.LABELS_ERRORS, zoom: bool = True):
     """Yield ``(index, stem, composed RGB frame)`` for each frame index."""
-    names = {int(c): (v if isinstance(v, str) else v[0]) for c, v in dataset.categories.items()}
+    names = style.class_names(dataset.categories)
     for i in indices:
         frame = dataset[i]
         result = pipeline.run(frame, outputs=("merge", "baseline"))

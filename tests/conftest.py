@@ -89,3 +89,13 @@ def _read_recording(path: str | Path) -> tuple[dict[str, list], dict[str, set]]:
 def read_recording():
     """``read_recording(path) -> (rows, archetypes)``: every row of an .rrd by entity (see above)."""
     return _read_recording
+
+
+def _rgba(color) -> int:
+    return int.from_bytes(bytes((*color, 255)), "big")
+
+
+@pytest.fixture(scope="session")
+def rgba():
+    """``rgba((r, g, b)) -> int``: an opaque colour as rerun stores it (0xRRGGBBAA)."""
+    return _rgba

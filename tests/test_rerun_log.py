@@ -158,11 +158,7 @@ def test_vanished_planes_and_views_are_cleared(recording, read_recording):
     assert at(rows, E.TILE_MOSAIC, 2, "EncodedImage:blob") is not None  # a black mosaic: JPEG streams ignore Clear
 
 
-def rgba(color) -> int:
-    return int.from_bytes(bytes((*color, 255)), "big")
-
-
-def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(recording, tmp_path, read_recording):
+def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(recording, tmp_path, read_recording, rgba):
     """Known boxes against the frame's one ground-truth sign (flammable): the expected TP/FP/missed
     are counted by hand, not by the matcher under test."""
     _, results = recording
@@ -212,7 +208,7 @@ def test_matching_is_one_to_one_same_class_and_best_score_first():
     assert empty.precision is None and empty.recall == 0.0
 
 
-def test_annotation_context_names_every_category_without_an_outcome_colour(recording, read_recording):
+def test_annotation_context_names_every_category_without_an_outcome_colour(recording, read_recording, rgba):
     path, _ = recording
     rows, _ = read_recording(path)
     ctx = rows["/"][0][1]["AnnotationContext:context"][0]

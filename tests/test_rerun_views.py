@@ -26,10 +26,6 @@ FRAMES = (4, 10)
 OUTCOME_ENTITIES = {p for e in (E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_MISSED) for p in (e, E.label_path(e))}
 
 
-def rgba(color) -> int:
-    return int.from_bytes(bytes((*color, 255)), "big")
-
-
 def _record(path, layout):
     ds = Dataset(SAMPLE_DIR)
     # below the display default, so the two frames hold hits, false positives and misses alike
@@ -148,7 +144,7 @@ def colour_uses(rows):
     return uses
 
 
-def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample, read_recording):
+def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample, read_recording, rgba):
     default, talk, results = sample
     rows, _ = read_recording(default)
     uses = colour_uses(rows)
@@ -166,7 +162,7 @@ def test_hit_false_positive_and_missed_colours_are_used_by_nothing_else(sample, 
     assert not reserved & {c["class_description"]["info"]["color"] for c in ctx}
 
 
-def test_a_views_tiles_border_camera_and_footprints_carry_its_planes_colour(sample, read_recording):
+def test_a_views_tiles_border_camera_and_footprints_carry_its_planes_colour(sample, read_recording, rgba):
     default, _, results = sample
     rows, _ = read_recording(default)
     for r in results:

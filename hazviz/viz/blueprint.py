@@ -47,7 +47,7 @@ class RunBounds:
         self.image_size: tuple[int, int] | None = None
         self._boxes: list[np.ndarray] = []
 
-    def add(self, result: FrameResult, frame_time: int | None = None) -> None:
+    def add(self, result: FrameResult) -> None:
         pts = [np.zeros((1, 3))]
         for view in result.views:
             plane = result.planes.planes[view.plane]
@@ -55,7 +55,7 @@ class RunBounds:
         p = np.concatenate(pts)
         p = p[np.isfinite(p).all(1)]
         self.lo, self.hi = np.minimum(self.lo, p.min(0)), np.maximum(self.hi, p.max(0))
-        t = result.frame.index if frame_time is None else frame_time
+        t = result.frame.index
         self.frames = (t, t) if self.frames is None else (min(self.frames[0], t), max(self.frames[1], t))
         self.image_size = result.frame.size
         boxes = result_boxes(result)

@@ -89,7 +89,7 @@ def draw_text(img: np.ndarray, text: str, xy: tuple[float, float], color, scale:
     """Draw ``text`` on one line on a dark box with its top-left at ``xy``."""
     w, h, base = _text_size(text, scale)
     x, y = int(xy[0]), int(xy[1])
-    cv2.rectangle(img, (x, y), (x + w, y + h), (20, 20, 20), -1)
+    cv2.rectangle(img, (x, y), (x + w, y + h), style.LABEL_BACKGROUND, -1)
     cv2.putText(img, text, (x + 2, y + h - base - 2), FONT, scale, _rgb(color), max(1, int(round(scale * 2))),
                 cv2.LINE_AA)
 

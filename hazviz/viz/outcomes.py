@@ -1,8 +1,10 @@
 """What a frame's result means, for every viewer: hits, false positives, misses and their causes,
 the views in order of meaning, and the before/after caption.
 
-Computed once per logged frame and shared by the rerun recording, the viser panel and
-``hazviz export``, so the three never disagree on what counts as a hit.
+The rerun recording, the viser panel and ``hazviz export`` all judge with :func:`judge`, so the
+three never disagree on what counts as a hit. Each viewer judges a result once and hands the
+:class:`Outcomes` to its drawing code (``outcomes=`` arguments); the panel judges without the
+miss diagnosis, which it does not show.
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ from hazviz.viz.rerun_sink import export_recording
 from hazviz.viz import style
 from hazviz.viz.compose import Labels
 from hazviz.viz.outcomes import Outcomes, counts_line, judge
+from hazviz.viz.rerun_log import mosaic_tiles
 from hazviz.viz.worker import AppWorker, Status
 
 # (worker, path, frame indices) -> summary; runs on the worker thread
@@ -122,13 +123,12 @@ def tile_preview(result: FrameResult, outcomes: Outcomes | None = None, cols: in
     """The first tiles of the most meaningful views, each bordered in its plane's colour with the
     detector's boxes and short labels drawn on it, in a ``cols``-wide RGB mosaic."""
     outcomes = outcomes or judge(result, diagnose=False)
-    rank = {j: r for r, j in enumerate(outcomes.view_order)}
-    tiles = sorted(result.tiles.tiles, key=lambda t: (rank.get(t.view, len(rank)), t.id))[:MAX_PREVIEW_TILES]
+    tiles = mosaic_tiles(result, outcomes, MAX_PREVIEW_TILES)
     if not tiles or result.tile_images is None or not len(result.tile_images):
-        return np.full((TILE_THUMB // 2, TILE_THUMB * cols, 3), 40, np.uint8)
-    names = _class_names()
+        return np.full((TILE_THUMB // 2, TILE_THUMB * cols, 3), style.PREVIEW_BACKGROUND, np.uint8)
+    names = style.class_names()
     rows = -(-len(tiles) // cols)
-    mosaic = np.full((rows * TILE_THUMB, cols * TILE_THUMB, 3), 40, np.uint8)
+    mosaic = np.full((rows * TILE_THUMB, cols * TILE_THUMB, 3), style.PREVIEW_BACKGROUND, np.uint8)
     for i, tile in enumerate(tiles):
         img = np.ascontiguousarray(result.tile_images[tile.id])
         s = TILE_THUMB / max(img.shape[:2])
@@ -149,12 +149,6 @@ def _split_status(markdown: str) -> tuple[str, str]:
     """A notification's (title, body) from the status markdown: its first line, then the rest, as plain text."""
     lines = [line.replace("**", "").replace("_", "").strip() for line in markdown.split("  \n")]
     return lines[0], " · ".join(lines[1:])  # a notification's body is one paragraph
-
-
-def _class_names() -> dict[int, str]:
-    from hazviz.data.dataset import CLASS_NAMES
-
-    return dict(CLASS_NAMES)
 
 
 def status_text(status: Status, outcomes: Outcomes | None) -> str:
@@ -194,15 +188,16 @@ class SceneView:
         self.labels: list[Any] = []  # the planes' names
         self._shown: FrameResult | None = None
 
-    def show(self, result: FrameResult) -> None:
+    def show(self, result: FrameResult, outcomes: Outcomes | None = None) -> None:
+        """Draw ``result``; ``outcomes`` is its judgement when the caller already has it."""
         if result is self._shown:
             return
         self._shown = result
         # one message batch: a client never draws the new cloud beside the old planes and views
         with self.server.atomic() if self.server is not None else contextlib.nullcontext():
-            self._draw(result)
+            self._draw(result, outcomes or judge(result, diagnose=False))
 
-    def _draw(self, result: FrameResult) -> None:
+    def _draw(self, result: FrameResult, outcomes: Outcomes) -> None:
         frame, cloud, planes = result.frame, result.cloud, result.planes
         w, h = frame.size
         fov = 2 * math.atan(h / (2 * frame.K[1, 1]))
@@ -245,7 +240,6 @@ class SceneView:
         for handle in self.virtual + self.gizmos + self.labels:
             handle.remove()
         self.virtual, self.gizmos, self.labels = [], [], []
-        outcomes = judge(result, diagnose=False)
         for k, plane in enumerate(planes.planes):
             if plane.rejected:
                 self.labels.append(self.scene.add_label(f"/plane_labels/{k}", f"{plane.rejected} (rejected)",
@@ -578,6 +572,6 @@ class Panel:
             self._write(self.frame_slider, frame)
         if self.scene is not None and status.result is not None:
             try:
-                self.scene.show(status.result)
+                self.scene.show(status.result, self._outcomes)
             except Exception:  # the scene is a view; never let it stop the worker
                 log.exception("viser scene update failed")

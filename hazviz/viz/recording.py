@@ -110,7 +110,7 @@ class Recording:
 def open_recording(name: str, *, viewer: str = "none", save: str | Path | None = None, connect: str | None = None,
                    host: str = rerun_server.DEFAULT_HOST, grpc_port: int = rerun_server.DEFAULT_GRPC_PORT,
                    web_port: int = rerun_server.DEFAULT_WEB_PORT, memory_limit: str | None = None,
-                   frames: int | None = None, detach: bool = False, with_blueprint: bool = True,
+                   frames: int | None = None, detach: bool = False,
                    layout: str = "default", step: int = 1) -> Recording:
     """Open a stream named ``name`` and attach every sink asked for; memory when none is.
 
@@ -124,9 +124,8 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         frames: how many frames will be logged, when known: a saved file beyond
             :data:`FOOTER_MAX_FRAMES` frames is written without its index footer.
         detach: leave a native viewer open after this process (and :meth:`Recording.close`) ends.
-        with_blueprint: send the pipeline's blueprint (:func:`~hazviz.viz.blueprint.blueprint`); off
-            for recordings of other entities, which the viewer then lays out itself.
-        layout, step: which blueprint (``default`` or ``talk``, opened at talk step ``step``).
+        layout, step: which of the pipeline's blueprints (:func:`~hazviz.viz.blueprint.blueprint`) to
+            send: ``default`` or ``talk``, opened at talk step ``step``.
 
     Raises:
         ValueError: an unknown ``viewer``.
@@ -146,7 +145,7 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         out.urls["rerun"] = str(out.viewer.web_url)
     grpc_urls = ([out.viewer.grpc_url] if out.viewer is not None else []) + ([connect] if connect else [])
     footer = frames is None or frames <= FOOTER_MAX_FRAMES
-    bp = blueprint(layout=layout, step=step) if with_blueprint else None
+    bp = blueprint(layout=layout, step=step)
     try:
         if connect:
             check_viewer_url(connect)  # rerun itself would wait forever

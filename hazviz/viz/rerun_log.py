@@ -63,6 +63,7 @@ CAPTION = "/caption"                          # "60° · 1.5 m · baseline 3/13 
 TIMINGS = "/timings"
 METRICS = "/metrics"
 LOG = "/log"
+RUN_LOG = f"{LOG}/run"                        # a frame that could not be recorded says why here, at its frame
 PARAMS = "/params"
 PLANE_TABLE = "/plane_table"
 DESCRIPTION = "/description"
@@ -127,7 +128,8 @@ def view_path(slot: int) -> str:
     return f"{VIRTUAL}/{slot}"
 
 
-VIEW_IMAGE_CHILDREN = ("rectified", "border", "tiles", "regions", "detections")  # under view_path(k)/image
+VIEW_OUTLINES = ("border", "tiles", "regions")  # the view image's children that are plain line strips
+VIEW_IMAGE_CHILDREN = ("rectified", *VIEW_OUTLINES, "detections")  # under view_path(k)/image
 
 
 def crop_path(slot: int) -> str:
@@ -142,10 +144,6 @@ def timing_path(stage: str) -> str:
 def metric_path(method: str, metric: str) -> str:
     """``/metrics/{ours|baseline}/{precision|recall}``: per-frame precision/recall of a method."""
     return f"{METRICS}/{method}/{metric}"
-
-
-def _names(categories: Mapping[int, str | tuple[str, str]]) -> dict[int, str]:
-    return {int(c): (v if isinstance(v, str) else v[0]) for c, v in categories.items()}
 
 
 # --- static ---------------------------------------------------------------------------------------
@@ -188,7 +186,7 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
         eval_plot: (H, W, 3) uint8 RGB image of the eval's AP50-vs-angle plot for the talk layout.
     """
     rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
-    names = _names(categories)
+    names = style.class_names(categories)
     # Classes get labels, not colours: a placard colour would read as an outcome (see style).
     rec.log("/", rr.AnnotationContext(
         [rr.ClassDescription(info=rr.AnnotationInfo(id=0, label="background", color=style.UNASSIGNED))]
@@ -204,8 +202,9 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
     for i, stage in enumerate((*(s.name for s in STAGES), "total", "logging")):
         rec.log(timing_path(stage), rr.SeriesLines(colors=style.series_color(i), names=f"{stage} ms", widths=2),
                 static=True)
-    rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=(255, 255, 255), names="tiles", widths=2), static=True)
-    rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=(150, 150, 150), names="accepted planes", widths=1), static=True)
+    rec.log(f"{METRICS}/tiles", rr.SeriesLines(colors=style.TILES_SERIES, names="tiles", widths=2), static=True)
+    rec.log(f"{METRICS}/planes", rr.SeriesLines(colors=style.PLANES_SERIES, names="accepted planes", widths=1),
+            static=True)
     # colour = method (ours blue, baseline magenta), marker = metric; names say both
     for method, color in (("ours", style.OURS), ("baseline", style.BASELINE)):
         for metric, marker in style.METRIC_MARKERS.items():
@@ -235,7 +234,7 @@ def log_frame(rec: rr.RecordingStream, result: FrameResult, *, frame_time: int |
     t0 = time.perf_counter()
     style.show_label(True, labels)  # a bad mode fails before anything is logged
     frame = result.frame
-    names = dict(class_names) if class_names is not None else _default_names()
+    names = style.class_names(class_names)
     outcomes = outcomes or judge(result)
     rec.set_time(FRAME_TIMELINE, sequence=frame.index if frame_time is None else frame_time)
     _clear_vanished(rec, "planes", len(result.planes.planes), plane_path)
@@ -283,7 +282,7 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], crop_canvas: tu
         rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                             image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
         rec.log(f"{path}/image/rectified", _black_jpeg(*canvas, JPEG_QUALITY))
-        for child in ("border", "tiles", "regions"):
+        for child in VIEW_OUTLINES:
             rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
         _outlines(rec, f"{path}/image/detections", np.zeros((0, 5, 2)), style.DETECTION, [], [], 1.5)
         rec.log(f"{crop_path(k)}/image", _black_jpeg(*crop_canvas, JPEG_QUALITY))
@@ -291,12 +290,6 @@ def _park_view(rec: rr.RecordingStream, canvas: tuple[int, int], crop_canvas: tu
         return None
 
     return park
-
-
-def _default_names() -> dict[int, str]:
-    from hazviz.data.dataset import CLASS_NAMES
-
-    return dict(CLASS_NAMES)
 
 
 def _jpeg(rgb: np.ndarray, quality: int) -> rr.EncodedImage:

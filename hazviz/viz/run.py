@@ -34,9 +34,8 @@ from hazviz.viz import server as rerun_server
 from hazviz.viz import style
 from hazviz.viz.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import FRAME_TIMELINE, log_frame, log_static, logged_view_slots
+from hazviz.viz.rerun_log import FRAME_TIMELINE, RUN_LOG, log_frame, log_static, logged_view_slots
 
-RUN_LOG = "/log/run"  # a frame that could not be recorded says why here, at its frame
 
 log = logging.getLogger(__name__)
 

@@ -23,6 +23,8 @@ from __future__ import annotations
 import colorsys
 from typing import Any, Mapping
 
+from hazviz.data.dataset import CLASS_NAMES
+
 RGB = tuple[int, int, int]
 
 # --- outcomes: reserved --------------------------------------------------------------------------
@@ -42,6 +44,8 @@ REGION: RGB = (170, 170, 180)          # the rectangles the dense detector ran o
 SKIPPED: dict[str, RGB] = {"magnified": (150, 120, 200), "blank": (100, 100, 105), "budget": (120, 140, 190)}
 TEXT: RGB = (245, 245, 245)
 CAPTION_BACKGROUND: RGB = (24, 24, 28)
+LABEL_BACKGROUND: RGB = (20, 20, 20)   # the dark box under a label drawn on an image
+PREVIEW_BACKGROUND: RGB = (40, 40, 40)  # the panel's tile preview where no tile is
 
 # Hue bands (degrees) that read as an outcome: red, yellow-orange-yellow, green. Planes and
 # series take their hues outside these.
@@ -89,6 +93,9 @@ def series_color(i: int) -> RGB:
 OURS: RGB = (40, 150, 255)
 BASELINE: RGB = (230, 90, 230)
 METRIC_MARKERS = {"recall": "circle", "precision": "diamond"}
+# the per-frame counts plotted beside them: neutral, so they never read as a method or an outcome
+TILES_SERIES: RGB = (255, 255, 255)
+PLANES_SERIES: RGB = (150, 150, 150)
 
 # --- labels --------------------------------------------------------------------------------------
 LABELS_ERRORS = "errors"   # misses and false positives only (the default)
@@ -116,6 +123,14 @@ SHORT_CLASS_NAMES: dict[str, str] = {
 def short_class(name: str) -> str:
     """A placard class name short enough for a label (at most 12 characters)."""
     return SHORT_CLASS_NAMES.get(name, name if len(name) <= 12 else name[:11] + ".")
+
+
+def class_names(categories: Mapping[int, Any] | None = None) -> dict[int, str]:
+    """Category id -> name, from ``categories`` whose values are names or ``(name, artwork)`` pairs
+    (as in ``dataset.CATEGORIES``); None gives the dataset's classes."""
+    if categories is None:
+        categories = CLASS_NAMES
+    return {int(c): (v if isinstance(v, str) else v[0]) for c, v in categories.items()}
 
 
 def class_label(names: Mapping[int, str], cid: int) -> str:
