@@ -207,18 +207,6 @@ def test_targets_pass_and_fail():
                        "|angle| ≥ 60°: rectified > baseline-tiled": True, "rectified AP50 ≥ 0.6 at ±75°": False}
 
 
-def test_paper_comparison_gives_the_papers_cells_at_every_angle():
-    r = fake_report({"baseline": {"-75": 0.1, "-60": 0.1, "30": 0.4, "60": 0.1, "75": 0.1},
-                     "rectified": {"-75": 0.7, "-60": 0.6, "30": 0.6, "60": 0.6, "75": 0.7}})
-    rows = {(c[0], c[1]): c[2:] for c in ([x.strip() for x in ln.split("|")[1:-1]]
-                                          for ln in rep.paper_comparison(r).splitlines()[2:])}
-    assert rows[("60", "paper ours (rectified)")][0] == "0.586"
-    assert rows[("-75", "paper baseline")][0] == "0.009" and rows[("75", "paper baseline")][0] == "0.026"
-    assert rows[("-75", "paper ours (rectified)")][0] == "0.132" and rows[("75", "paper ours (rectified)")][0] == "0.530"
-    assert rows[("-60", "paper ours (rectified)")] == ["0.477", "0.055", "0.158", "0.216"]
-    assert rows[("30", "ours (rectified)")][0] == "0.600"
-
-
 def test_csv_and_plot(tmp_path):
     r = fake_report({"baseline": {"-75": 0.1, "0": 0.5}, "rectified": {"-75": 0.7, "0": 0.65}})
     text = rep.write_csv(rep.csv_rows(r), tmp_path / "t.csv")

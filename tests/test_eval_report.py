@@ -41,7 +41,11 @@ def test_paper_tables_hold_every_published_cell():
 
 
 def test_comparison_shows_all_four_metrics_of_the_paper_at_every_angle():
-    rows = table_rows(paper_comparison(fake_report()))
+    report = fake_report()
+    ours = {a: round(0.5 + i / 100, 3) for i, a in enumerate(ANGLES)}  # a different value per angle
+    for a, v in ours.items():
+        report["modes"]["rectified"]["by"]["angle_deg"][a]["AP50"] = v
+    rows = table_rows(paper_comparison(report))
     header, body = rows[0], rows[2:]
     assert header == ["angle (°)", "method", "AP50", "AP75", "AP", "AR"]
     got = {(r[0], r[1]): r[2:] for r in body}
@@ -49,7 +53,7 @@ def test_comparison_shows_all_four_metrics_of_the_paper_at_every_angle():
         for mode, cells in modes.items():
             label = "paper baseline" if mode == "baseline" else "paper ours (rectified)"
             assert got[(str(angle), label)] == [f"{cells[m]:.3f}" for m in ("AP50", "AP75", "AP", "AR")]
-        assert got[(str(angle), "ours (rectified)")][0] == "0.700"
+        assert got[(str(angle), "ours (rectified)")][0] == f"{ours[str(angle)]:.3f}"  # each angle's own row
     assert got[("all", "paper baseline")] == ["0.236", "0.053", "0.088", "0.150"]
 
 

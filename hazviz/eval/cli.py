@@ -131,13 +131,15 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
 def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
                      diagnose: bool = False, engine: str = "local", address: str | None = None,
-                     on_result: Any = None) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+                     on_result: Any = None, opened: tuple[FrameSource, dict[str, Any]] | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
     With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
-    ``engine`` and ``address``: as :func:`evaluate_param_sets`.
+    ``engine`` and ``address``: as :func:`evaluate_param_sets`. ``opened``: the ``(source, ground
+    truth)`` of ``dataset`` when the caller has opened it already.
     """
-    ds, gt = _open(dataset)
+    ds, gt = opened if opened is not None else _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
     outcomes = evaluate_param_sets(SourceRef.of(dataset), frames, [params], modes, params.detector.model, workers, progress,
                                    detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
@@ -157,10 +159,6 @@ def results_path(json_path: str | Path, key: str) -> Path:
     return p.with_name(f"{p.stem}.{key}.results.json")
 
 
-def _write(path: str | Path, text: str) -> Path:
-    return write_text(path, text)
-
-
 def check_outputs(paths: Sequence[str | Path | None], dataset_root: Path) -> None:
     """Before minutes of computing: every output path is writable and none is the input dataset's."""
     refuse_input_overwrite(paths, dataset_root)
@@ -173,7 +171,8 @@ def main_eval(args: argparse.Namespace) -> int:
     params = from_cli(args)
     modes = parse_modes(args.mode)
     source = source_ref(args)
-    ds, _ = _open(source)
+    opened = _open(source)
+    ds = opened[0]
     frames = select_frames(args.frames, len(ds))
     diagnose = args.diagnose and "rectified" in modes
     outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
@@ -194,7 +193,7 @@ def main_eval(args: argparse.Namespace) -> int:
 
     report, results = evaluate_dataset(source, params, modes, frames, _workers(args), not args.quiet,
                                        on_outcome=on_outcome, diagnose=diagnose,
-                                       on_result=logger.frame if logger else None, **_engine(args))
+                                       on_result=logger.frame if logger else None, opened=opened, **_engine(args))
     diagnosis = results.pop("diagnosis", None)
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
@@ -207,17 +206,17 @@ def main_eval(args: argparse.Namespace) -> int:
     print(text)
     written = []
     if args.json:
-        written.append(_write(args.json, json.dumps(report, indent=2) + "\n"))
+        written.append(write_text(args.json, json.dumps(report, indent=2) + "\n"))
         for key, res in results.items():
-            written.append(_write(results_path(args.json, key), json.dumps(res) + "\n"))
+            written.append(write_text(results_path(args.json, key), json.dumps(res) + "\n"))
         if diagnosis is not None:
             p = Path(args.json)
-            written.append(_write(p.with_name(f"{p.stem}.diagnosis.json"), json.dumps(diagnosis) + "\n"))
+            written.append(write_text(p.with_name(f"{p.stem}.diagnosis.json"), json.dumps(diagnosis) + "\n"))
     if args.csv:
         written.append(Path(args.csv))
         rep.write_csv(rep.csv_rows(report), args.csv)
     if args.markdown:
-        written.append(_write(args.markdown, text))
+        written.append(write_text(args.markdown, text))
     plot = args.plot
     if plot or logger:
         plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"), dpi=args.dpi)
@@ -334,15 +333,17 @@ def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict
 def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
           modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
           detector: Any = None, engine: str = "local", address: str | None = None,
-          on_runs: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+          on_runs: Callable[[list[dict[str, Any]]], None] | None = None,
+          opened: tuple[FrameSource, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
 
     Locally, frames go to the workers and each worker runs all points on its frame, so RANSAC
     results are shared between points that change only view, tile, detector or merge parameters.
     On Ray every (point, frame chunk) is its own task, so a cluster runs the whole grid at once.
-    ``on_runs`` sees the finished points (in grid order) each time one more is scored.
+    ``on_runs`` sees the finished points (in grid order) each time one more is scored. ``opened``:
+    as :func:`evaluate_dataset`.
     """
-    ds, gt = _open(dataset)
+    ds, gt = opened if opened is not None else _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
     param_sets = [base.update(p) for p in points]
     runs: dict[int, dict[str, Any]] = {}
@@ -363,11 +364,13 @@ def main_sweep(args: argparse.Namespace) -> int:
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
     source = source_ref(args)
-    ds, _ = _open(source)
+    opened = _open(source)
+    ds = opened[0]
     frames = select_frames(args.frames, len(ds))
     check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
     finished: list[dict[str, Any]] = []
+    header = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys, "points": len(points)}
 
     def write_tables(runs: list[dict[str, Any]]) -> list[Path]:
         """JSON and CSV of the points finished so far: rewritten as each one finishes, so a stopped
@@ -377,9 +380,8 @@ def main_sweep(args: argparse.Namespace) -> int:
             written.append(Path(args.csv))
             rep.write_csv(rep.sweep_rows(runs, keys), args.csv)
         if args.json:
-            doc = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys,
-                   "points": len(points), "runs": runs}
-            written.append(_write(args.json, json.dumps(doc, indent=2) + "\n"))
+            doc = {**header, "runs": runs}
+            written.append(write_text(args.json, json.dumps(doc, indent=2) + "\n"))
         return written
 
     def on_runs(runs: list[dict[str, Any]]) -> None:
@@ -389,7 +391,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     interrupted = False
     try:
         runs = sweep(source, base, keys, points, modes, frames, _workers(args), not args.quiet, on_runs=on_runs,
-                     **_engine(args))
+                     opened=opened, **_engine(args))
     except KeyboardInterrupt:
         interrupted, runs = True, list(finished)
         print(f"sweep: interrupted; {len(runs)} of {len(points)} points finished", file=sys.stderr)
@@ -400,7 +402,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     print(text)
     written = write_tables(runs)
     if args.markdown:
-        written.append(_write(args.markdown, text))
+        written.append(write_text(args.markdown, text))
     if args.plot:
         written.append(rep.plot_sweep(runs, keys, args.plot, dpi=args.dpi))
     for p in written:

@@ -35,10 +35,6 @@ TABLE2: dict[int, dict[str, dict[str, float]]] = {
     for angle, base, ours in _TABLE2_ROWS
 }
 
-# Speed: single-threaded CPU, per image.
-SECONDS_PER_IMAGE = {"ransac": 5.7, "ahc": 1.5}
-
-
 def table2_cell(angle: str | float, mode: str, metric: str) -> float | None:
     """The paper's value at a report's angle key (``"-75"``, ``"60.0"``), or None where it has none."""
     try:

@@ -24,11 +24,16 @@ def file_sha256(path: str | Path) -> str | None:
     return digest.hexdigest()
 
 
-def model_path(params: Params) -> Path:
-    """The model file ``params`` runs: ``detector.model``, or the shipped model when empty."""
+def model_file(model: str | Path) -> Path:
+    """The model file ``model`` names, or the shipped model when it is empty."""
     from hazviz.detect.onnx import DEFAULT_MODEL
 
-    return Path(params.detector.model) if params.detector.model else DEFAULT_MODEL
+    return Path(model) if str(model) else DEFAULT_MODEL
+
+
+def model_path(params: Params) -> Path:
+    """The model file ``params`` runs: ``detector.model``, or the shipped model when empty."""
+    return model_file(params.detector.model)
 
 
 def provenance(params: Params | None, model: str | Path | None = None) -> dict[str, Any]:

@@ -43,7 +43,8 @@ from ray.exceptions import RayTaskError
 from hazviz.data.dataset import SAMPLE_DIR, DatasetError
 from hazviz.data.sources import SourceRef, as_source
 from hazviz.errors import USER_ERRORS
-from hazviz.eval.runner import FrameEvaluator, FrameOutcome
+from hazviz.eval.provenance import model_file
+from hazviz.eval.runner import FrameEvaluator, FrameOutcome, load_eval_detector
 from hazviz.params import ParamError, Params
 
 LOCAL = "local"            # --address default: start a private Ray instance on this machine
@@ -121,15 +122,16 @@ class _WorkerJob:
     """A worker process's state for one job: the detector, and an evaluator per parameter set."""
 
     def __init__(self, job: _Job):
-        from hazviz.detect.onnx import load_detector
-
         self.job = job
         root = Path(job.dataset.spec)
         if not root.exists():
             raise DatasetError(f"{root}: the dataset is not there on Ray node {ray.util.get_node_ip_address()}; "
                                "workers read the dataset at the driver's path, so put it on a filesystem every node mounts")
-        as_source(job.dataset).close()  # validate here, once, with the file-naming error a local run gives
-        self.detector = load_detector(_model_file(job.model_name, job.model_bytes), threads=1)
+        source = as_source(job.dataset)  # validate here, once, with the file-naming error a local run gives
+        categories = source.categories
+        source.close()
+        self.detector = load_eval_detector(_model_file(job.model_name, job.model_bytes), 1,
+                                           Params.from_dict(job.param_dicts[0]), categories)
         self.evaluators: OrderedDict[int, FrameEvaluator] = OrderedDict()
 
     def evaluator(self, cell: int) -> FrameEvaluator:
@@ -183,9 +185,9 @@ def put_job(dataset: SourceRef | str | Path, param_sets: Sequence[Params], modes
 
     The model is loaded here first, so a missing or broken one fails in one line before any task.
     """
-    from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
+    from hazviz.detect.onnx import load_detector
 
-    model_path = Path(model) if model else DEFAULT_MODEL
+    model_path = model_file(model)
     load_detector(model_path, threads=1)
     ref = SourceRef.of(dataset)
     ref = SourceRef(str(Path(ref.spec).resolve() if ref.spec else SAMPLE_DIR), ref.options)

@@ -104,8 +104,8 @@ def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_M
             cell = report["modes"][mode]["by"].get("angle_deg", {}).get(angle)
             if cell is not None:
                 lines.append(_row(angle, mode, cell, metrics))
-        paper_rows(angle, {m: {k: paper.table2_cell(angle, m, k) for k in metrics} for m in paper.PAPER_MODES
-                           if paper.table2_cell(angle, m, metrics[0]) is not None})
+        cells = {m: {k: paper.table2_cell(angle, m, k) for k in metrics} for m in paper.PAPER_MODES}
+        paper_rows(angle, {m: c for m, c in cells.items() if c[metrics[0]] is not None})
     for mode in modes:
         lines.append(_row("all", mode, report["modes"][mode]["overall"], metrics))
     paper_rows("all", paper.TABLE1)

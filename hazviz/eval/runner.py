@@ -21,7 +21,7 @@ import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from hazviz.data.dataset import DatasetError
 from hazviz.data.sources import SourceRef, as_source
@@ -68,6 +68,19 @@ class FrameOutcome:
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
 
 
+def load_eval_detector(model: str | Path, threads: int, params: Params, categories: Mapping[int, str] | None) -> Any:
+    """The detector an evaluation runs, loaded the same way by the local and the Ray engine, so both
+    map the model's classes to ``categories`` (the dataset's) alike.
+
+    ``params`` gives ``detector.names`` and ``detector.provider``; ``model`` ("" = the shipped model)
+    is passed apart because a Ray worker loads its local copy of the file.
+    """
+    from hazviz.detect.onnx import load_detector
+
+    return load_detector(model, threads, names=params.detector.names, categories=categories,
+                         provider=params.detector.provider)
+
+
 class FrameEvaluator:
     """Holds a dataset, a detector and one pipeline per parameter set; evaluates frames.
 
@@ -92,11 +105,9 @@ class FrameEvaluator:
         self.diagnose = diagnose
         self.on_result = on_result
         if detector is None:
-            from hazviz.detect.onnx import THREADS, load_detector
+            from hazviz.detect.onnx import THREADS
 
-            detector = load_detector(model, threads or THREADS, names=self.param_sets[0].detector.names,
-                                     categories=self.dataset.categories,
-                                     provider=self.param_sets[0].detector.provider if self.param_sets else "cpu")
+            detector = load_eval_detector(model, threads or THREADS, self.param_sets[0], self.dataset.categories)
         self.detector = detector
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.

@@ -32,6 +32,7 @@ import numpy as np
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
+from hazviz.safe_io import write_bytes, write_text
 from hazviz.data.photometric import random_degradation
 
 NUM_CLASSES = len(CATEGORIES)
@@ -415,14 +416,15 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
 
 def val_ground_truth(val: "CanonicalSet") -> dict[str, Any]:
     """The validation crops' boxes as a COCO ground-truth dict (image ids 1..N)."""
+    from hazviz.data.synth.writer import coco_categories
+
     images, anns = [], []
     for i, (img, gt) in enumerate(zip(val.images, val.boxes)):
         images.append({"id": i + 1, "width": img.shape[1], "height": img.shape[0], "file_name": val.paths[i].name})
         for c, x0, y0, x1, y1 in gt.tolist():
             anns.append({"id": len(anns) + 1, "image_id": i + 1, "category_id": int(c),
                          "bbox": [x0, y0, x1 - x0, y1 - y0], "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
-    cats = [{"id": cid, "name": name, "supercategory": "hazmat"} for cid, (name, _) in CATEGORIES.items()]
-    return {"images": images, "annotations": anns, "categories": cats}
+    return {"images": images, "annotations": anns, "categories": coco_categories()}
 
 
 def validate_onnx(path: Path, val: "CanonicalSet", confidence: float = 0.05) -> tuple[float, dict[int, float]]:
@@ -491,7 +493,7 @@ def evaluate_models(models: list[Path], data: Path, strength: float) -> int:
     degraded = degraded_copy(val, strength)
     for model in models:
         clean, _ = validate_onnx(model, val)
-        bad, per_class = validate_onnx(model, degraded)
+        bad, _ = validate_onnx(model, degraded)
         print(f"{model}: val mAP50 {clean:.4f} clean, {bad:.4f} degraded (strength {strength}, {len(val)} crops)", flush=True)
     return 0
 
@@ -635,10 +637,7 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
     history.append(record)
     if map50 > best:
         best = map50
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".copy.tmp")
-        tmp.write_bytes(latest.read_bytes())
-        os.replace(tmp, args.out)
+        write_bytes(args.out, latest.read_bytes())
         record["shipped"] = True
     torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "elapsed_s": elapsed, "step": step,
                 "best": best, "history": history, "frozen_bn": frozen_bn}, args.workdir / "checkpoint.pt")
@@ -646,7 +645,7 @@ def checkpoint_and_export(model, opt, args, val: CanonicalSet, meta: dict[str, s
 
     doc = {**provenance(None, args.out if args.out.is_file() else None), "data": str(args.data),
            "arguments": {k: str(v) for k, v in vars(args).items() if k not in ("command",)}, "history": history}
-    (args.workdir / "history.json").write_text(json.dumps(doc, indent=1) + "\n")
+    write_text(args.workdir / "history.json", json.dumps(doc, indent=1) + "\n")
     print(f"export at {elapsed / 60:.1f} min: val mAP50 {map50:.4f} (best {best:.4f}); ort-torch {diffs}; "
           f"per class {record['per_class_ap50']}", flush=True)
     return best
