@@ -23,10 +23,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the
 
 from hazviz.data.dataset import Dataset  # noqa: E402
 from hazviz.geometry.cloud import backproject  # noqa: E402
+from hazviz.geometry.dense import dense_regions, warp_regions  # noqa: E402
 from hazviz.geometry.planes import find_planes  # noqa: E402
 from hazviz.geometry.tiles import make_tiles, warp_tiles  # noqa: E402
 from hazviz.geometry.viewpoint import virtual_view  # noqa: E402
 from hazviz.params import Params, add_cli_arguments, from_cli  # noqa: E402
+from hazviz.pipeline import frame_gravity  # noqa: E402
 
 
 def rendered_frame(yaw: float):
@@ -58,11 +60,17 @@ def timed(fn, repeat: int, name: str = ""):
 def bench(frame, params: Params, repeat: int) -> dict[str, float]:
     ms: dict[str, float] = {}
     cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat, "cloud")
-    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes), repeat, "planes")
-    views, ms["views"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view)
-                                             for i in planes.accepted), repeat, "views")
-    tiles, ms["tiles"] = timed(lambda: make_tiles(views, frame.size, params.tiles), repeat, "tiles")
-    _, ms["warps"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat, "warps")
+    # the stages' arguments are those Pipeline.run passes (geometry only, so dense follows tiles.dense)
+    gravity = frame_gravity(frame)
+    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes, gravity), repeat, "planes")
+    views, ms["view"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view,
+                                                         planes.up) for i in planes.accepted), repeat, "view")
+    surfaces = [(p.support, p.support_stride) for p in planes.planes]
+    tiles, ms["tiles"] = timed(lambda: make_tiles(views, frame.size, params.tiles, frame.rgb, surfaces), repeat, "tiles")
+    if params.tiles.dense:
+        _, ms["warp"] = timed(lambda: warp_regions(frame.rgb, dense_regions(tiles, views)), repeat, "warp")
+    else:
+        _, ms["warp"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat, "warp")
     print(f"cloud {len(cloud)} points; {len(planes.accepted)} planes accepted of {len(planes.planes)}"
           f"{' (' + planes.reason + ')' if planes.reason else ''}; {len(tiles)} tiles"
           f"{f' (capped from {tiles.requested})' if tiles.capped else ''}")
@@ -147,7 +155,7 @@ def main() -> None:
     for stage, value in ms.items():
         print(f"  {stage:<7} {value:9.2f} {MIN_MS[stage]:9.2f} {CPU_MS[stage]:9.2f}")
     print(f"  {'total':<7} {sum(ms.values()):9.2f} {sum(MIN_MS.values()):9.2f} {sum(CPU_MS.values()):9.2f}"
-          "   cloud + planes + views + tiles + warps")
+          "   cloud + planes + view + tiles + warp")
     if args.open3d:
         compare_open3d(frame, params, args.repeat)
 

@@ -77,4 +77,4 @@ print(f"  {'all':>6} {total['signs']:6d} {total['on a plane']:11d} {total['insid
 if sizes:
     p10, p50, p90 = np.percentile(sizes, [10, 50, 90])
     print(f"rectified sign size (tip to tip): median {p50:.1f} px, 10-90 % {p10:.1f}-{p90:.1f} px")
-print(f"median geometry time {np.median(rectify_ms):.1f} ms per frame (cloud..warps, this machine now)")
+print(f"median geometry time {np.median(rectify_ms):.1f} ms per frame (cloud..warp, this machine now)")

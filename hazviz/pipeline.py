@@ -84,7 +84,8 @@ class FrameResult:
     warped_tiles: np.ndarray | None  # (T, h, w, 3) uint8 tile images; None with tiles.dense (see tile_images)
     regions: TileSet | None = None  # with tiles.dense: what the detector ran on, one region per tile cluster
     region_images: list[np.ndarray] | None = None  # with tiles.dense: (h_r, w_r, 3) uint8 per region
-    tile_detections: list[Detections] | None = None
+    # per tile, in its pixels; with tiles.dense derived from region_detections (see tile_detections)
+    _tile_detections: list[Detections] | None = field(default=None, repr=False)
     region_detections: list[Detections] | None = None  # with tiles.dense: per region, in its pixels
     detections: Detections | None = None
     baseline: Detections | None = None
@@ -102,6 +103,21 @@ class FrameResult:
                 raise ValueError("a FrameResult needs warped_tiles or regions with their images")
             self.warped_tiles = cut_tiles(self.region_images, self.regions, self.tiles)
         return self.warped_tiles
+
+    @property
+    def tile_detections(self) -> list[Detections] | None:
+        """Per-tile detections, in each tile's pixels; None without a detector. With ``tiles.dense``
+        they are picked out of ``region_detections`` on first use: only displays and the diagnosis
+        read them, so the pipeline does not pay for it."""
+        if self._tile_detections is None and self.region_detections is not None and self.regions is not None:
+            from hazviz.detect.merge import detections_in_tiles
+
+            self._tile_detections = detections_in_tiles(self.region_detections, self.regions, self.tiles)
+        return self._tile_detections
+
+    @tile_detections.setter
+    def tile_detections(self, value: list[Detections] | None) -> None:
+        self._tile_detections = value
 
     @property
     def rectify_ms(self) -> float:
@@ -268,7 +284,7 @@ class Pipeline:
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
 
-    def __init__(self, params: Params | None = None, detector: Detector | Callable[[str, str], Detector] | None = None,
+    def __init__(self, params: Params | None = None, detector: Detector | Callable[..., Detector] | None = None,
                  cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
@@ -310,8 +326,9 @@ class Pipeline:
                 finite (3, 3) matrix with positive focal lengths.
         """
         check_frame(frame)
-        detector = self.detector(params or self.params)
-        params = tiles_for_detector(params or self.params, detector)
+        params = params or self.params
+        detector = self.detector(params)
+        params = tiles_for_detector(params, detector)
         if outputs is None:
             outputs = ("merge", "baseline") if params.detector.baseline else ("merge",)
         unknown = set(outputs) - set(OUTPUT_STAGES)
@@ -352,7 +369,7 @@ class Pipeline:
                              timings_ms=timings)
 
         if detector is not None:
-            from hazviz.detect.merge import back_project_and_merge, detect_baseline, detections_in_tiles
+            from hazviz.detect.merge import back_project_and_merge, detect_baseline
 
             det = params.detector
             floor = detection_floor(params)
@@ -361,8 +378,7 @@ class Pipeline:
                 inputs = region_images if region_images is not None else list(tile_images)
                 raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
                 if regions is not None:
-                    result.region_detections = raw
-                    result.tile_detections = detections_in_tiles(raw, regions, tiles)
+                    result.region_detections = raw  # tile_detections follow on first read
                 else:
                     result.tile_detections = raw
                 result.detections = stage("merge", lambda: back_project_and_merge(

@@ -133,3 +133,27 @@ def write_dataset(root: Path, frames: list[tuple[np.ndarray, np.ndarray]], K: np
 
         (root / "annotations.json").write_text(json.dumps(annotations), encoding="utf-8")
     return root
+
+
+def v8_output(rows, nc: int = 13, n: int = 32, background: float = 0.0) -> np.ndarray:
+    """A YOLOv8 raw head's (1, 4 + nc, n) output holding ``rows`` of ``(cx, cy, w, h, class
+    index, score)`` in input pixels; the other anchors score ``background`` for every class."""
+    out = np.zeros((1, 4 + nc, n), np.float32)
+    for j, (cx, cy, w, h, c, s) in enumerate(rows):
+        out[0, :4, j] = (cx, cy, w, h)
+        out[0, 4 + c % nc, j] = s
+    out[0, 4:, len(rows):] = background
+    return out
+
+
+def v5_output(rows, nc: int = 13, n: int = 32, split_score: bool = False) -> np.ndarray:
+    """A YOLOv5 raw head's (1, n, 5 + nc) output holding ``rows`` (as :func:`v8_output`). The
+    objectness is 1, or with ``split_score`` 0.5 for a score up to 0.5, so that objectness times
+    class score is still the row's score."""
+    out = np.zeros((1, n, 5 + nc), np.float32)
+    for j, (cx, cy, w, h, c, s) in enumerate(rows):
+        low = split_score and s <= 0.5
+        out[0, j, :4] = (cx, cy, w, h)
+        out[0, j, 4] = 0.5 if low else 1.0
+        out[0, j, 5 + c % nc] = s * 2 if low else s
+    return out

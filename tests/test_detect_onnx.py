@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import scenes
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.boxes import nms
 from hazviz.detect.onnx import load_detector
@@ -26,21 +27,11 @@ EXPECTED = {  # category id -> box in image pixels
 
 
 def v8_output(nc=13, n=32):
-    out = np.zeros((1, 4 + nc, n), np.float32)
-    for j, (cx, cy, w, h, c, s) in enumerate(PREDICTIONS):
-        out[0, :4, j] = (cx, cy, w, h)
-        out[0, 4 + c, j] = s
-    out[0, 4:, len(PREDICTIONS):] = 0.01  # background anchors
-    return out
+    return scenes.v8_output(PREDICTIONS, nc, n, background=0.01)
 
 
 def v5_output(nc=13, n=32):
-    out = np.zeros((1, n, 5 + nc), np.float32)
-    for j, (cx, cy, w, h, c, s) in enumerate(PREDICTIONS):
-        out[0, j, :4] = (cx, cy, w, h)
-        out[0, j, 4] = 1.0 if s > 0.5 else 0.5      # objectness ...
-        out[0, j, 5 + c] = s if s > 0.5 else s * 2   # ... times class score = s
-    return out
+    return scenes.v5_output(PREDICTIONS, nc, n, split_score=True)
 
 
 def check_expected(det):

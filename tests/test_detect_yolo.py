@@ -94,20 +94,11 @@ def raw_rows():
 
 
 def v8_output(nc, n):
-    out = np.zeros((1, 4 + nc, n), np.float32)
-    for j, (cx, cy, w, h, c, s) in enumerate(raw_rows()):
-        out[0, :4, j] = (cx, cy, w, h)
-        out[0, 4 + c % nc, j] = s
-    return out
+    return scenes.v8_output(raw_rows(), nc, n)
 
 
 def v5_output(nc, n):
-    out = np.zeros((1, n, 5 + nc), np.float32)
-    for j, (cx, cy, w, h, c, s) in enumerate(raw_rows()):
-        out[0, j, :4] = (cx, cy, w, h)
-        out[0, j, 4] = 1.0
-        out[0, j, 5 + c % nc] = s
-    return out
+    return scenes.v5_output(raw_rows(), nc, n)
 
 
 @pytest.mark.parametrize("make,nc,n,layout", [

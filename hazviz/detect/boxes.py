@@ -126,11 +126,11 @@ def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
                       tiles=np.full(len(boxes), -1, np.int64) if tiles is None else np.asarray(tiles, np.int64))
 
 
-def box_corners(boxes: np.ndarray) -> np.ndarray:
-    """(D, 4) ``x0, y0, x1, y1`` -> (D, 4, 2) corners TL, TR, BR, BL."""
+def box_corners(boxes: np.ndarray, dtype: type = np.float32) -> np.ndarray:
+    """(D, 4) ``x0, y0, x1, y1`` -> (D, 4, 2) corners TL, TR, BR, BL, of ``dtype``."""
     x0, y0, x1, y1 = (boxes[:, i] for i in range(4))
     return np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1), np.stack([x0, y1], 1)],
-                    1).astype(np.float32)
+                    1).astype(dtype)
 
 
 MATCH_IOU = 0.5

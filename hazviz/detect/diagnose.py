@@ -23,7 +23,7 @@ from typing import Any, Collection, Sequence
 import numpy as np
 
 from hazviz.detect.merge import inside_polygon
-from hazviz.detect.boxes import best_iou, box_iou
+from hazviz.detect.boxes import best_iou, box_corners, box_iou
 from hazviz.geometry.homography import apply_homography
 
 TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
@@ -46,7 +46,7 @@ def diagnose_result(result: Any, signs: Collection[int] | None = None) -> list[d
         gt_box = np.asarray(frame.gt_boxes[k], np.float64)
         cls = int(frame.gt_classes[k])
         poly = frame.gt_polygons[k] if k < len(frame.gt_polygons) and len(frame.gt_polygons[k]) else None
-        outline = poly if poly is not None else np.array([gt_box[:2], [gt_box[2], gt_box[1]], gt_box[2:], [gt_box[0], gt_box[3]]])
+        outline = poly if poly is not None else box_corners(gt_box[None], np.float64)[0]
         rec: dict[str, Any] = {"image_id": frame.image_id, "sign": k, "angle_deg": angle,
                                "condition": frame.meta.get("condition"), "category_id": cls, "skipped_as": None,
                                "gt_width_px": float(gt_box[2] - gt_box[0]), "plane": None, "yaw_error_deg": None,
@@ -74,7 +74,7 @@ def diagnose_result(result: Any, signs: Collection[int] | None = None) -> list[d
                         if dets is not None and len(dets):
                             rec["tile_iou"] = max(rec["tile_iou"], best_iou(_box_of(t_poly), dets.boxes, dets.classes, cls))
                 if rec["whole_tiles"] == 0:
-                    rec["skipped_as"] = _skipped_whole_tile(result.tiles.skipped, j, view.H, outline, result.tiles.size)
+                    rec["skipped_as"] = _skipped_whole_tile(result.tiles.skipped, j, v_poly, result.tiles.size)
                 break
         dets = result.detections
         rec["iou"] = best_iou(gt_box, dets.boxes, dets.classes, cls) if dets is not None and len(dets) else 0.0
@@ -88,10 +88,10 @@ def diagnose_result(result: Any, signs: Collection[int] | None = None) -> list[d
     return records
 
 
-def _skipped_whole_tile(skipped: Sequence[Any], view_index: int, H: np.ndarray, outline: np.ndarray,
+def _skipped_whole_tile(skipped: Sequence[Any], view_index: int, v_poly: np.ndarray,
                         size: tuple[int, int]) -> str | None:
-    """The reason the budget skipped a tile of view ``view_index`` that holds the whole sign, if it did."""
-    v_poly = apply_homography(H, outline)
+    """The reason the budget skipped a tile of view ``view_index`` that holds the whole sign, if it
+    did; ``v_poly`` is the sign's outline in that view's pixels."""
     if not np.isfinite(v_poly).all():
         return None
     for t in skipped:

@@ -86,7 +86,7 @@ def network_nodes(model_path: Path, heads: bool = False) -> list[str]:
 
     graph = onnx.load(str(model_path)).graph
     producers = {out: node for node in graph.node for out in node.output}
-    network_ops = {"Conv", "Relu", "Resize", "Add"}
+    network_ops = set(QUANTISED_OPS)
     readers: dict[str, set[str]] = {}
     for node in graph.node:
         for tensor in node.input:
@@ -192,11 +192,11 @@ def main(argv: list[str] | None = None) -> int:
     from hazviz.detect.onnx import load_detector
 
     try:
-        load_detector(args.model)
+        reference = load_detector(args.model)  # a bad model fails here, before the calibration
         quantize(args.model, args.out, args.crops, args.seed, args.heads)
         print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, from {args.model.stat().st_size / 1e6:.2f} MB)")
         if args.check:
-            a = agreement(load_detector(args.model), load_detector(args.out), canonical_crops(args.check, CHECK_SEED))
+            a = agreement(reference, load_detector(args.out), canonical_crops(args.check, CHECK_SEED))
             print(f"on {args.check} fresh canonical crops, int8 vs float: {a['recall']:.3f} of {a['boxes']:.0f} boxes "
                   f"found again (same class, IoU >= 0.5), precision {a['precision']:.3f}, score difference median "
                   f"{a['score_diff_median']:.3f}, max {a['score_diff_max']:.3f}")

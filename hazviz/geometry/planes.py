@@ -329,13 +329,7 @@ def _noise_residue(grid: _Grid, inliers: np.ndarray, candidates: np.ndarray, dis
                    threshold: float) -> np.ndarray:
     """Mask (K,) of the ``candidates`` (K,) that are depth noise of the plane just peeled.
 
-    "Up" comes from the scene where it can (``PlaneParams.up``): the frame's gravity (an IMU) when the
-source provides one, else the floor, the first large peeled plane whose normal lies within
-:data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera; planes accepted
-before the floor was found are judged again against it. Without either, up is the camera's -y.
-:attr:`PlaneSet.up_source` says which rule gave it.
-
-Noise puts a share of a surface's points just beyond the threshold, scattered among its
+    Noise puts a share of a surface's points just beyond the threshold, scattered among its
     inliers; left in the pool they come back as a ghost plane. They are the points within
     RESIDUE_BAND thresholds whose grid cell lies inside the closed inlier mask. A board in front
     of a wall sits in a hole of the wall's mask too big to close, so it stays.

@@ -52,8 +52,6 @@ class Tile:
         valid_fraction: share of the tile's area that the original image actually sees.
         plane_fraction: share of the tile's area that sees its plane (not what stands in front of
             it, not beyond its region); 1 for tiles of the raw image.
-        structure: the strongest image structure beyond its plane's texture in the part of the
-            plane it holds whole (see :func:`structure_map`); 0 when not measured.
     """
 
     id: int
@@ -64,7 +62,6 @@ class Tile:
     footprint: np.ndarray
     valid_fraction: float
     plane_fraction: float = 1.0
-    structure: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,7 +156,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     strongest: list[np.ndarray] = []
     yield_: list[np.ndarray] = []
     structure = structure_map(rgb) if rgb is not None and (params.min_structure > 0 or params.max_magnification > 0) else None
-    claimed = _support_union(surfaces)
+    claimed = _support_union(surfaces) if structure is not None else None
     if structure is not None and len(surfaces) > 1:
         # where two planes meet (a wall and the floor, a board's rim) the image has an edge that is no sign
         structure[_between_planes(surfaces, structure.shape)] = 0
@@ -182,7 +179,8 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
         keep = (valid > 0) & (valid >= params.min_valid_fraction) & ((on_plane > 0) | (params.min_valid_fraction == 0))
         for origin, frac, on in zip(origins[keep], valid[keep], on_plane[keep]):
             candidates.append((vi, origin, float(frac), float(on)))
-        magnification.append(least_magnification(view, origins[keep], size))
+        if params.max_magnification > 0:
+            magnification.append(least_magnification(view, origins[keep], size))
         if structure is not None:
             # Structure beyond the plane's own texture (its median), in the part of the view that
             # this tile holds whole: the cell nearer its centre than any other tile's. Samples off
@@ -342,7 +340,7 @@ def _budget(candidates: list[tuple[int, np.ndarray, float, float]], params: Tile
     reason[over_cap], value[over_cap] = SKIP_REASONS.index("budget"), score[over_cap]
     kept = np.sort(order[:params.max_tiles])
     built = _build([candidates[i] for i in kept], dataclasses.replace(params, max_tiles=max(len(kept), 1)), view_H,
-                   lambda vi: np.zeros(2), structure=strongest[kept] if strongest is not None else None)
+                   lambda vi: np.zeros(2))
     skipped_ids = np.flatnonzero(reason >= 0)
     footprints = _footprints([candidates[i] for i in skipped_ids], params.tile_size, view_H)
     skipped = tuple(SkippedTile(view=candidates[i][0], origin=np.asarray(candidates[i][1], np.float64), footprint=fp,
@@ -378,7 +376,7 @@ def grid_tiles(image_size: tuple[int, int], params: TileParams) -> TileSet:
 
 
 def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileParams, view_H, view_centre,
-           unchecked: int = 0, structure: np.ndarray | None = None) -> TileSet:
+           unchecked: int = 0) -> TileSet:
     """Apply the plain cap (:func:`_plain_priority`) and make the Tile records; kept tiles stay
     in cover order. The plain cap serves the views that ask for the fewest tiles first, whole, so
     that a board keeps all its tiles next to a wall that asks for a hundred; it is what the paper's
@@ -395,8 +393,7 @@ def _build(candidates: list[tuple[int, np.ndarray, float, float]], params: TileP
     for tid, (vi, origin, frac, on) in enumerate(candidates):
         H = translation(-origin[0], -origin[1]) @ view_H(vi)
         tiles.append(Tile(id=tid, view=vi, origin=origin.astype(np.float64), size=(size, size), H=H,
-                          footprint=footprints[tid], valid_fraction=frac, plane_fraction=on,
-                          structure=float(structure[tid]) if structure is not None else 0.0))
+                          footprint=footprints[tid], valid_fraction=frac, plane_fraction=on))
     return TileSet(tiles=tuple(tiles), requested=requested + unchecked, capped=capped, size=(size, size))
 
 
