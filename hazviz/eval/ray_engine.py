@@ -217,8 +217,11 @@ def evaluate_cells(dataset: SourceRef | str | Path, frames: Sequence[int], param
         Per parameter set, one :class:`FrameOutcome` per frame, in ``frames`` order.
 
     A user error raised in a worker (a dataset it cannot read, a bad model) is raised here as
-    itself, in one line. On any exception, Ctrl-C included, the tasks still pending are cancelled;
-    the cells already handed to ``on_cell`` are complete.
+    itself, in one line. On any exception, Ctrl-C included, the wait stops; the cells already handed
+    to ``on_cell`` are complete. The tasks still pending are not cancelled one by one: cancelling
+    tasks that are finishing at that moment can abort the driver inside Ray's task manager, while
+    the ``ray.shutdown`` of :func:`ray_session` (or the end of the driver's job, on a cluster)
+    stops them anyway. In a Ray session the caller started itself they run to their end.
     """
     from tqdm import tqdm
 
@@ -252,8 +255,6 @@ def evaluate_cells(dataset: SourceRef | str | Path, frames: Sequence[int], param
                     on_cell(cell, done[cell])
     finally:
         bar.close()
-        for ref in pending:
-            ray.cancel(ref, force=True)  # frees the cluster now, not when the tasks would have ended
     return [d if d is not None else [] for d in done]
 
 
