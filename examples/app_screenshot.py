@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.viz.app import start_app
-from hazviz.viz.browser import cdp_screenshot, launch
+from hazviz.viz.app.launch import start_app
+from hazviz.viz.app.browser import cdp_screenshot, launch
 
 
 def decode(png: bytes) -> np.ndarray:

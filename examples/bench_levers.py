@@ -98,7 +98,7 @@ def session_levers(results, repeat: int) -> None:
 def logging_levers(results, categories, repeat: int) -> None:
     import rerun as rr
 
-    from hazviz.viz import rerun_log
+    from hazviz.viz.recording import frame_logger as rerun_log
 
     variants = {"full mosaic, inline": (1.0, 0), "half mosaic, inline": (0.5, 0), "half mosaic, 2 encoder threads": (0.5, 2)}
     defaults = rerun_log.MOSAIC_SCALE, rerun_log.JPEG_THREADS
@@ -125,7 +125,7 @@ def logging_levers(results, categories, repeat: int) -> None:
 def overlap_lever(frames, categories, repeat: int) -> None:
     import rerun as rr
 
-    from hazviz.viz.rerun_log import log_frame, log_static
+    from hazviz.viz.recording.frame_logger import log_frame, log_static
 
     pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector(DEFAULT_MODEL))
     pipe.run(frames[0])

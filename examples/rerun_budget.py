@@ -20,8 +20,8 @@ from hazviz.data.dataset import Dataset
 from hazviz.errors import ModelError
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
-from hazviz.viz.recording import open_recording
-from hazviz.viz.rerun_log import log_frame, log_static
+from hazviz.viz.recording.stream import open_recording
+from hazviz.viz.recording.frame_logger import log_frame, log_static
 
 
 def main() -> None:

@@ -19,8 +19,8 @@ from urllib.parse import quote
 import cv2
 import numpy as np
 
-from hazviz.viz import server as rerun_server
-from hazviz.viz.browser import cdp_screenshot, launch
+from hazviz.viz.recording import viewer as rerun_server
+from hazviz.viz.app.browser import cdp_screenshot, launch
 
 
 def main() -> int:

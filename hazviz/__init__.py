@@ -30,10 +30,10 @@ _API: dict[str, str] = {
     "FrameResult": "hazviz.pipeline",
     "Detections": "hazviz.detect",
     "load_detector": "hazviz.detect.onnx",
-    "log_static": "hazviz.viz.rerun_log",
-    "log_frame": "hazviz.viz.rerun_log",
-    "blueprint": "hazviz.viz.blueprint",
-    "new_stream": "hazviz.viz.recording",
+    "log_static": "hazviz.viz.recording.frame_logger",
+    "log_frame": "hazviz.viz.recording.frame_logger",
+    "blueprint": "hazviz.viz.recording.blueprint",
+    "new_stream": "hazviz.viz.recording.stream",
 }
 
 __all__ = ["__version__", *_API]

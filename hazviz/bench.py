@@ -26,10 +26,10 @@ from hazviz.flags import positive_int
 from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
-from hazviz.viz.recording import open_recording
-from hazviz.viz.rerun_log import log_frame, log_static
-from hazviz.viz.rerun_sink import RerunSink
-from hazviz.viz.worker import AppWorker
+from hazviz.viz.recording.stream import open_recording
+from hazviz.viz.recording.frame_logger import log_frame, log_static
+from hazviz.viz.recording.sink import RerunSink
+from hazviz.viz.app.worker import AppWorker
 
 log = logging.getLogger(__name__)
 
@@ -381,7 +381,7 @@ def main(args: argparse.Namespace) -> int:
             check_writable(out)
     detector = None
     if not args.no_detector:
-        from hazviz.viz.run import load_run_detector
+        from hazviz.viz.recording.run import load_run_detector
 
         # loaded once, here: a bad model fails naming the file before minutes of timing
         detector = load_run_detector(params, required=True, dataset=dataset)

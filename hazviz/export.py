@@ -5,7 +5,7 @@
 - an MP4 of the same frames (OpenCV's bundled FFmpeg, codec ``mp4v``);
 - the AP50-vs-angle plot of an eval report as PNG at ``--dpi``, or as SVG/PDF.
 
-The frames are drawn by :mod:`hazviz.viz.compose` from the pipeline's results, not captured
+The frames are drawn by :mod:`hazviz.viz.slides.compose` from the pipeline's results, not captured
 from a GUI.
 """
 
@@ -27,7 +27,7 @@ from hazviz.params import ParamError, add_cli_arguments, add_model_arguments, fr
 from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
-from hazviz.viz.compose import compose_frame
+from hazviz.viz.slides.compose import compose_frame
 
 VIDEO_CODEC = "mp4v"  # encodes with the FFmpeg inside opencv-python; H.264 needs an external encoder
 
@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     if args.report:
         written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
     if not args.report or args.video or args.frames:
-        from hazviz.viz.run import load_run_detector
+        from hazviz.viz.recording.run import load_run_detector
 
         params = from_cli(args)
         dataset = source_from_args(args)

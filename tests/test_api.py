@@ -28,7 +28,7 @@ def test_every_public_name_resolves_to_its_defining_object():
     from hazviz.detect.onnx import load_detector
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
-    from hazviz.viz.rerun_log import log_frame
+    from hazviz.viz.recording.frame_logger import log_frame
 
     assert (hazviz.Dataset, hazviz.Params, hazviz.Pipeline, hazviz.load_detector, hazviz.log_frame) == \
         (Dataset, Params, Pipeline, load_detector, log_frame)

@@ -20,11 +20,11 @@ import bags
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import Params, spec_for
-from hazviz.viz.app import start_app
-from hazviz.viz.browser import CHROMIUM, launch
-from hazviz.viz.panel import control_label
-from hazviz.viz.rerun_log import METRICS
-from hazviz.viz.rerun_log import LOG
+from hazviz.viz.app.launch import start_app
+from hazviz.viz.app.browser import CHROMIUM, launch
+from hazviz.viz.app.panel import control_label
+from hazviz.viz.recording.frame_logger import METRICS
+from hazviz.viz.recording.frame_logger import LOG
 
 
 pytestmark = [pytest.mark.browser,

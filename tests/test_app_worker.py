@@ -12,9 +12,10 @@ from rerun.chunk import RrdReader
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import ParamError, Params
-from hazviz.viz import rerun_log
-from hazviz.viz.rerun_sink import RerunSink, export_recording
-from hazviz.viz.worker import AppWorker
+from hazviz.viz.recording import frame_logger as rerun_log
+from hazviz.viz.app.export import export_recording
+from hazviz.viz.recording.sink import RerunSink
+from hazviz.viz.app.worker import AppWorker
 
 
 class Recorder:

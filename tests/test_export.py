@@ -15,7 +15,7 @@ from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz import style
-from hazviz.viz.compose import compose_frame
+from hazviz.viz.slides.compose import compose_frame
 from hazviz.viz.outcomes import caption, judge
 
 

@@ -13,8 +13,8 @@ from hazviz.data.dataset import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
 from hazviz.pipeline import Pipeline
-from hazviz.viz import rerun_log as E
-from hazviz.viz.recording import open_recording
+from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.recording.stream import open_recording
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge

@@ -20,9 +20,9 @@ from hazviz.cli import main as cli_main
 from hazviz.data.dataset import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
-from hazviz.viz import rerun_log as E
-from hazviz.viz import recording
-from hazviz.viz import server as rerun_server
+from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.recording import stream as recording
+from hazviz.viz.recording import viewer as rerun_server
 from hazviz.data.frames import select_frames as parse_frames
 
 SIZE = (480, 270)

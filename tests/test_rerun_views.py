@@ -16,11 +16,11 @@ from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
-from hazviz.viz import rerun_log as E
+from hazviz.viz.recording import frame_logger as E
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge
-from hazviz.viz.recording import open_recording
-from hazviz.viz.run import record
+from hazviz.viz.recording.stream import open_recording
+from hazviz.viz.recording.run import record
 
 FRAMES = (4, 10)
 OUTCOME_ENTITIES = {p for e in (E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_MISSED) for p in (e, E.label_path(e))}

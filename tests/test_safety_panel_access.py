@@ -11,7 +11,7 @@ import viser
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from hazviz.viz.viser_server import RefusedClient, check_request, guard, new_token, panel_url
+from hazviz.viz.app.viser_server import RefusedClient, check_request, guard, new_token, panel_url
 
 
 @pytest.fixture
@@ -86,8 +86,8 @@ def test_check_request_rules():
 
 
 def test_viser_start_fails_fast_on_a_bad_port():
-    from hazviz.viz.server import ServerError
-    from hazviz.viz.viser_server import start_viser
+    from hazviz.viz.recording.viewer import ServerError
+    from hazviz.viz.app.viser_server import start_viser
 
     t0 = time.monotonic()
     with pytest.raises(ServerError, match="99999"):
@@ -101,8 +101,8 @@ def panel(tmp_path):
     from app_scene import write_dataset
 
     from hazviz.data.dataset import Dataset
-    from hazviz.viz.panel import Panel
-    from hazviz.viz.worker import AppWorker
+    from hazviz.viz.app.panel import Panel
+    from hazviz.viz.app.worker import AppWorker
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     worker = AppWorker(Dataset(write_dataset(tmp_path / "ds")))
@@ -148,7 +148,7 @@ def _free_port() -> int:
 def test_app_says_viewer_stopped_and_closes_cleanly(tmp_path):
     from app_scene import write_dataset
 
-    from hazviz.viz.app import start_app
+    from hazviz.viz.app.launch import start_app
 
     app = start_app(write_dataset(tmp_path / "ds"), viewer="web", port=0, rerun_port=_free_port(),
                     web_port=_free_port(), out_dir=tmp_path / "out")
@@ -178,7 +178,7 @@ def test_viser_start_is_bounded_when_its_thread_dies():
     import socket
 
     from hazviz.errors import ServerError
-    from hazviz.viz.viser_server import start_viser
+    from hazviz.viz.app.viser_server import start_viser
 
     blocker = socket.socket()
     try:

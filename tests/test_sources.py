@@ -483,8 +483,8 @@ def test_live_run_needs_a_frame_count(capsys, monkeypatch):
 def test_the_panel_steps_a_live_camera_forward_and_back_through_its_ring_buffer():
     import viser
 
-    from hazviz.viz.panel import Panel
-    from hazviz.viz.worker import AppWorker
+    from hazviz.viz.app.panel import Panel
+    from hazviz.viz.app.worker import AppWorker
 
     renders = [scenes.render(bags.board_scene(yaw), K, SIZE)[:2] for yaw in (-20, 0, 20, 30)]
     captured = []

@@ -248,8 +248,8 @@ class _EvalLogger:
     PLOT = "/eval/plot"
 
     def __init__(self, path: str, dataset: FrameSource):
-        from hazviz.viz import rerun_log
-        from hazviz.viz.recording import open_recording
+        from hazviz.viz.recording import frame_logger as rerun_log
+        from hazviz.viz.recording.stream import open_recording
 
         self.dataset = dataset
         self.recording = open_recording("eval", save=path)
@@ -257,7 +257,7 @@ class _EvalLogger:
         rerun_log.log_static(self.rec, dataset.categories)
 
     def frame(self, result: Any) -> None:
-        from hazviz.viz.rerun_log import log_frame
+        from hazviz.viz.recording.frame_logger import log_frame
 
         log_frame(self.rec, result, class_names=self.dataset.categories)
 
@@ -265,7 +265,7 @@ class _EvalLogger:
         import cv2
         import rerun as rr
 
-        from hazviz.viz import rerun_log
+        from hazviz.viz.recording import frame_logger as rerun_log
 
         img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
         self.rec.log(self.PLOT, rr.Image(img).compress(jpeg_quality=90), static=True)

@@ -24,8 +24,8 @@ import rerun.blueprint as rrb
 
 from hazviz.params import spec_for
 from hazviz.pipeline import FrameResult
-from hazviz.viz import rerun_log as E
-from hazviz.viz.compose import focus_region, result_boxes
+from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.slides.compose import focus_region, result_boxes
 
 LAYOUTS = ("default", "talk")
 TALK_STEPS = E.TALK_STEPS

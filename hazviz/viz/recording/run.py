@@ -1,6 +1,6 @@
 """``hazviz run`` and ``hazviz demo``: run the pipeline over frames and record every stage to rerun.
 
-Sinks: ``--save FILE.rrd``, ``--serve`` (rerun's web viewer on 127.0.0.1 via :mod:`hazviz.viz.server`),
+Sinks: ``--save FILE.rrd``, ``--serve`` (rerun's web viewer on 127.0.0.1 via :mod:`hazviz.viz.recording.viewer`),
 ``--connect URL`` (a running viewer). Without one, the native viewer is spawned where a display
 exists, else the recording goes to ``recordings/<dataset>.rrd``. No FrameResult outlives its
 frame, so long runs stay flat in memory.
@@ -30,11 +30,11 @@ from hazviz.flags import memory_size, port_number
 from hazviz.params import ParamError, Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
-from hazviz.viz import server as rerun_server
+from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
-from hazviz.viz.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
-from hazviz.viz.recording import has_display, open_recording
-from hazviz.viz.rerun_log import FRAME_TIMELINE, RUN_LOG, log_frame, log_static, logged_view_slots
+from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
+from hazviz.viz.recording.stream import has_display, open_recording
+from hazviz.viz.recording.frame_logger import FRAME_TIMELINE, RUN_LOG, log_frame, log_static, logged_view_slots
 
 
 log = logging.getLogger(__name__)

@@ -3,7 +3,7 @@
 Move a slider in the panel and the worker re-runs only the stages that parameter affects, then logs
 the new result to rerun at (``frame``, ``revision``). Both servers bind 127.0.0.1 unless ``--host``
 says otherwise. Where a display exists the native rerun viewer is spawned; elsewhere rerun's web
-viewer is served on localhost (:mod:`hazviz.viz.server`).
+viewer is served on localhost (:mod:`hazviz.viz.recording.viewer`).
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.flags import port_number
 from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
-from hazviz.viz.panel import DEFAULT_OUT_DIR, Panel
-from hazviz.viz.recording import VIEWERS, open_recording
-from hazviz.viz.rerun_sink import RerunSink, export_recording
-from hazviz.viz.server import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT
-from hazviz.viz.viser_server import new_token, panel_url, start_viser
-from hazviz.viz.worker import AppWorker
+from hazviz.viz.app.panel import DEFAULT_OUT_DIR, Panel
+from hazviz.viz.recording.stream import VIEWERS, open_recording
+from hazviz.viz.app.export import export_recording
+from hazviz.viz.recording.sink import RerunSink
+from hazviz.viz.recording.viewer import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT
+from hazviz.viz.app.viser_server import new_token, panel_url, start_viser
+from hazviz.viz.app.worker import AppWorker
 
 log = logging.getLogger(__name__)
 

@@ -22,8 +22,8 @@ import rerun as rr
 
 from hazviz.errors import RecordingError
 from hazviz.safe_io import check_writable
-from hazviz.viz import server as rerun_server
-from hazviz.viz.blueprint import blueprint
+from hazviz.viz.recording import viewer as rerun_server
+from hazviz.viz.recording.blueprint import blueprint
 
 APPLICATION_ID = "hazviz"
 VIEWERS = ("auto", "native", "web", "none")
@@ -124,7 +124,7 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
         frames: how many frames will be logged, when known: a saved file beyond
             :data:`FOOTER_MAX_FRAMES` frames is written without its index footer.
         detach: leave a native viewer open after this process (and :meth:`Recording.close`) ends.
-        layout, step: which of the pipeline's blueprints (:func:`~hazviz.viz.blueprint.blueprint`) to
+        layout, step: which of the pipeline's blueprints (:func:`~hazviz.viz.recording.blueprint.blueprint`) to
             send: ``default`` or ``talk``, opened at talk step ``step``.
 
     Raises:

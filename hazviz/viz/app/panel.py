@@ -10,7 +10,7 @@ pinned on every client's screen as a notification that no scroll hides, and repe
 of the panel. Colours follow :mod:`hazviz.viz.style`, the same as the rerun recording.
 
 Callbacks never compute. Each one validates its value and hands it to the
-:class:`~hazviz.viz.worker.AppWorker` (latest wins); the worker thread runs the pipeline and calls
+:class:`~hazviz.viz.app.worker.AppWorker` (latest wins); the worker thread runs the pipeline and calls
 :meth:`Panel.show` with the outcome.
 """
 
@@ -32,12 +32,12 @@ import viser.transforms as vtf
 from hazviz.params import STAGES, ParamError, Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
 from hazviz.safe_io import OutputError, confined
-from hazviz.viz.rerun_sink import export_recording
+from hazviz.viz.app.export import export_recording
 from hazviz.viz import style
-from hazviz.viz.compose import Labels
+from hazviz.viz.slides.compose import Labels
 from hazviz.viz.outcomes import Outcomes, counts_line, judge
-from hazviz.viz.rerun_log import mosaic_tiles
-from hazviz.viz.worker import AppWorker, Status
+from hazviz.viz.recording.frame_logger import mosaic_tiles
+from hazviz.viz.app.worker import AppWorker, Status
 
 # (worker, path, frame indices) -> summary; runs on the worker thread
 Exporter = Callable[[AppWorker, Path, Iterable[int]], str]
@@ -295,7 +295,7 @@ class Panel:
         out_dir: the one folder the panel reads and writes: every name typed into it resolves inside
             (no absolute paths, no ``..``, no symlink out), and an existing file is overwritten only
             after a confirm in the panel.
-        export: writes the recording of a frame range (default: :func:`~hazviz.viz.rerun_sink.export_recording`).
+        export: writes the recording of a frame range (default: :func:`~hazviz.viz.app.export.export_recording`).
         scene: also draw the 3D scene.
     """
 

@@ -1,6 +1,6 @@
 """The app's rerun sink: logs each worker result at (``frame``, ``revision``) in one recording.
 
-The frame's content goes through :mod:`hazviz.viz.rerun_log`, the same entities ``hazviz run``
+The frame's content goes through :mod:`hazviz.viz.recording.frame_logger`, the same entities ``hazviz run``
 writes, its one-line text log per result included; on top of it this sink sets the ``revision``
 timeline beside ``frame`` before anything is logged (so the viewer can scrub revisions of one frame to
 compare before and after) and puts errors in the same text log, one line each. Static data goes out once per recording, never
@@ -12,15 +12,13 @@ Only the worker thread calls a sink (rerun's time context is per thread).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Iterable
 
 import rerun as rr
 
 from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
-from hazviz.viz.recording import FLUSH_TIMEOUT_S, Recording, open_recording
-from hazviz.viz.rerun_log import FRAME_TIMELINE, LOG, REVISION_TIMELINE, log_frame, log_static
-from hazviz.viz.worker import AppWorker
+from hazviz.viz.recording.stream import FLUSH_TIMEOUT_S, Recording, open_recording
+from hazviz.viz.recording.frame_logger import FRAME_TIMELINE, LOG, REVISION_TIMELINE, log_frame, log_static
 
 
 class RerunSink:
@@ -94,29 +92,3 @@ class RerunSink:
                 self.rec.flush(timeout_sec=timeout)
             finally:
                 self.rec.disconnect()
-
-
-def export_recording(worker: AppWorker, path: str | Path, frames: Iterable[int]) -> str:
-    """Run the worker's current parameters over ``frames`` into a new .rrd at ``path``.
-
-    Runs on the worker thread (the panel submits it as a job), so it shares the pipeline cache and
-    rerun's per-thread time context stays with the thread that owns it. Frames that fail are logged
-    as errors in the recording and skipped. Returns a summary like ``"12 frames (1 failed)"``.
-    """
-    path = Path(path).expanduser()
-    params, revision = worker.params, worker.status.requested.revision
-    sink = RerunSink.to_file(path, worker.dataset)
-    done = failed = 0
-    try:
-        for index in frames:
-            try:
-                result = worker.pipeline.run(worker.dataset[index], params)
-            except Exception as exc:  # one bad frame must not lose the export
-                sink.log_error(f"frame {index}: {exc}", index, revision)
-                failed += 1
-                continue
-            sink.log_result(result, revision)
-            done += 1
-    finally:
-        sink.close()
-    return f"{done} frames" + (f" ({failed} failed)" if failed else "")

@@ -32,7 +32,7 @@ from hazviz.params import Params
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
-from hazviz.viz.compose import plane_region, rectify, view_canvas, view_image_transform
+from hazviz.viz.slides.compose import plane_region, rectify, view_canvas, view_image_transform
 from hazviz.viz.outcomes import Judged, Outcomes, caption, counts_line, judge
 
 FRAME_TIMELINE = "frame"        # the dataset frame index
@@ -148,8 +148,8 @@ def metric_path(method: str, metric: str) -> str:
 
 # --- static ---------------------------------------------------------------------------------------
 def description() -> str:
-    """The method description shipped as ``hazviz/viz/description.md``."""
-    return files("hazviz.viz").joinpath("description.md").read_text(encoding="utf-8")
+    """The method description shipped as ``hazviz/viz/recording/description.md``."""
+    return files("hazviz.viz.recording").joinpath("description.md").read_text(encoding="utf-8")
 
 
 # The talk layout's steps: (tab title, two lines for the audience).
