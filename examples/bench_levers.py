@@ -98,24 +98,25 @@ def session_levers(results, repeat: int) -> None:
 def logging_levers(results, categories, repeat: int) -> None:
     import rerun as rr
 
-    from hazviz.viz.recording import frame_logger as rerun_log
+    from hazviz.viz.recording.frame_logger import FrameLogger
+    from hazviz.viz.recording.static import log_static
 
     variants = {"full mosaic, inline": (1.0, 0), "half mosaic, inline": (0.5, 0), "half mosaic, 2 encoder threads": (0.5, 2)}
-    defaults = rerun_log.MOSAIC_SCALE, rerun_log.JPEG_THREADS
-    recs = {}
-    for k in variants:
+    recs, loggers = {}, {}
+    for k, (scale, threads) in variants.items():
         rec = rr.RecordingStream("hazviz-levers", recording_id=k)
         recs[k] = (rec, rec.memory_recording())
-        rerun_log.log_static(rec, categories)
+        loggers[k] = FrameLogger(rec, jpeg_threads=threads, mosaic_scale=scale)
+        log_static(rec, categories)
     ms = {k: [] for k in variants}
     try:
         for i in range(repeat):
             for j, r in enumerate(results):
-                for k, (scale, threads) in variants.items():
-                    rerun_log.MOSAIC_SCALE, rerun_log.JPEG_THREADS = scale, threads
-                    ms[k].append(rerun_log.log_frame(recs[k][0], r, frame_time=i * len(results) + j))
+                for k, logger in loggers.items():
+                    ms[k].append(logger.log(r, frame_time=i * len(results) + j))
     finally:
-        rerun_log.MOSAIC_SCALE, rerun_log.JPEG_THREADS = defaults
+        for logger in loggers.values():
+            logger.close()
     print("rerun logging per frame, p50 / p95 ms, and MB per frame")
     for k, (rec, sink) in recs.items():
         rec.flush()
@@ -125,7 +126,8 @@ def logging_levers(results, categories, repeat: int) -> None:
 def overlap_lever(frames, categories, repeat: int) -> None:
     import rerun as rr
 
-    from hazviz.viz.recording.frame_logger import log_frame, log_static
+    from hazviz.viz.recording.frame_logger import log_frame
+    from hazviz.viz.recording.static import log_static
 
     pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector(DEFAULT_MODEL))
     pipe.run(frames[0])

@@ -21,7 +21,8 @@ from hazviz.errors import ModelError
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording.stream import open_recording
-from hazviz.viz.recording.frame_logger import log_frame, log_static
+from hazviz.viz.recording.frame_logger import log_frame
+from hazviz.viz.recording.static import log_static
 
 
 def main() -> None:

@@ -30,7 +30,7 @@ _API: dict[str, str] = {
     "FrameResult": "hazviz.pipeline",
     "Detections": "hazviz.detect",
     "load_detector": "hazviz.detect.onnx",
-    "log_static": "hazviz.viz.recording.frame_logger",
+    "log_static": "hazviz.viz.recording.static",
     "log_frame": "hazviz.viz.recording.frame_logger",
     "blueprint": "hazviz.viz.recording.blueprint",
     "new_stream": "hazviz.viz.recording.stream",

@@ -27,7 +27,8 @@ from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording.stream import open_recording
-from hazviz.viz.recording.frame_logger import log_frame, log_static
+from hazviz.viz.recording.frame_logger import log_frame
+from hazviz.viz.recording.static import log_static
 from hazviz.viz.recording.sink import RerunSink
 from hazviz.viz.app.worker import AppWorker
 

@@ -22,9 +22,8 @@ from hazviz.data.dataset import Dataset
 from hazviz.params import Params, spec_for
 from hazviz.viz.app.launch import start_app
 from hazviz.viz.app.browser import CHROMIUM, launch
-from hazviz.viz.app.panel import control_label
-from hazviz.viz.recording.frame_logger import METRICS
-from hazviz.viz.recording.frame_logger import LOG
+from hazviz.viz.app.controls import control_label
+from hazviz.viz.recording.paths import LOG, METRICS
 
 
 pytestmark = [pytest.mark.browser,

@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.params import ParamError, Params
-from hazviz.viz.recording import frame_logger as rerun_log
+from hazviz.viz.recording import paths as rerun_paths
 from hazviz.viz.app.export import export_recording
 from hazviz.viz.recording.sink import RerunSink
 from hazviz.viz.app.worker import AppWorker
@@ -180,7 +180,7 @@ def test_results_and_errors_reach_rerun_on_frame_and_revision_timelines(dataset,
     path = record_overlap_change_then_frame(dataset, tmp_path / "app.rrd", 2)  # frame 2 fails to load
     rows = []
     for chunk in RrdReader(str(path)).stream():
-        if chunk.entity_path == rerun_log.LOG and not chunk.is_static:
+        if chunk.entity_path == rerun_paths.LOG and not chunk.is_static:
             rb = chunk.to_record_batch()
             rows += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist(),
                         [t[0] if isinstance(t, list) else t for t in rb.column("TextLog:text").to_pylist()])
@@ -193,10 +193,10 @@ def test_a_parameter_change_does_not_log_the_camera_image_again(dataset, tmp_pat
     path = record_overlap_change_then_frame(dataset, tmp_path / "app.rrd", 1)
     image_rows, tile_rows = [], []
     for chunk in RrdReader(str(path)).stream():
-        if chunk.is_static or chunk.entity_path not in (rerun_log.RGB, rerun_log.TILE_FOOTPRINTS):
+        if chunk.is_static or chunk.entity_path not in (rerun_paths.RGB, rerun_paths.TILE_FOOTPRINTS):
             continue
         rb = chunk.to_record_batch()
-        rows = image_rows if chunk.entity_path == rerun_log.RGB else tile_rows
+        rows = image_rows if chunk.entity_path == rerun_paths.RGB else tile_rows
         rows += zip(rb.column("frame").to_pylist(), rb.column("revision").to_pylist())
     assert sorted(image_rows) == [(0, 0), (1, 1)]
     assert sorted(tile_rows) == [(0, 0), (0, 1), (1, 1)]

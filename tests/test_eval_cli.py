@@ -220,7 +220,7 @@ def test_parallel_workers_match_one_process_and_log_to_rerun(red_dataset, tmp_pa
     from rerun.chunk import RrdReader
 
     from hazviz.cli import main
-    from hazviz.viz.recording import frame_logger as E
+    from hazviz.viz.recording import paths as E
 
     model = constant_onnx(tmp_path / "constant.onnx")
     outs = {}

@@ -18,8 +18,9 @@ from hazviz.cli import build_parser
 from hazviz.params import Params, declarations, from_cli, spec_for
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge
-from hazviz.viz.app.panel import (MAX_PREVIEW_TILES, STAGE_FOLDERS, TILE_THUMB, Panel, choice_label, control_label, gui_value,
-                              uses_slider)
+from hazviz.viz.app.controls import STAGE_FOLDERS, choice_label, control_label, gui_value, uses_slider
+from hazviz.viz.app.panel import Panel
+from hazviz.viz.app.tile_preview import MAX_PREVIEW_TILES, TILE_THUMB
 from hazviz.viz.app.worker import AppWorker
 
 

@@ -13,7 +13,10 @@ from hazviz.data.dataset import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
 from hazviz.pipeline import Pipeline
-from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.recording import paths as E
+from hazviz.viz.recording.frame_entities import frame_log_line
+from hazviz.viz.recording.frame_logger import log_frame
+from hazviz.viz.recording.static import log_static
 from hazviz.viz.recording.stream import open_recording
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.viz import style
@@ -59,11 +62,11 @@ def recording(tmp_path_factory, constant_model):
     path = tmp / "three.rrd"
     recording = open_recording("test-three", save=path)
     rec = recording.rec
-    E.log_static(rec, CATEGORIES)
+    log_static(rec, CATEGORIES)
     results, ms = [], []
     for f in frames:
         results.append(pipeline.run(f))
-        ms.append(E.log_frame(rec, results[-1]))
+        ms.append(log_frame(rec, results[-1]))
     recording.close()
     print(f"logging {np.mean(ms):.1f} ms/frame, {path.stat().st_size / 1e3 / len(frames):.0f} kB/frame at {SIZE}")
     return path, results
@@ -127,7 +130,7 @@ def test_counts_match_the_pipeline_results(recording, read_recording):
         for slot, j in enumerate(outcomes.view_order):
             assert len(at(rows, f"{E.view_path(slot)}/image/tiles", i, "LineStrips2D:strips")) == \
                 sum(t.view == j for t in r.tiles.tiles)
-        assert at(rows, E.LOG, i, "TextLog:text") == [E.frame_log_line(r, outcomes)]
+        assert at(rows, E.LOG, i, "TextLog:text") == [frame_log_line(r, outcomes)]
         assert at(rows, E.LOG, i, "TextLog:level") == ["INFO"]
         assert at(rows, f"{E.METRICS}/tiles", i, "Scalars:scalars") == [len(r.tiles)]
         assert at(rows, E.timing_path("planes"), i, "Scalars:scalars") == pytest.approx([r.timings_ms["planes"]])
@@ -172,8 +175,8 @@ def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(reco
     none = Detections(boxes[2:3], scores[2:3], classes[2:3], dets.quads[2:3], dets.tiles[2:3])
     path = tmp_path / "known.rrd"
     known = open_recording("test-known", save=path)
-    E.log_frame(known.rec, dataclasses.replace(r, detections=dets), frame_time=0)
-    E.log_frame(known.rec, dataclasses.replace(r, detections=none), frame_time=1)
+    log_frame(known.rec, dataclasses.replace(r, detections=dets), frame_time=0)
+    log_frame(known.rec, dataclasses.replace(r, detections=none), frame_time=1)
     known.close()
     rows, _ = read_recording(path)
     tp, fp = rgba(style.HIT), rgba(style.FALSE_POSITIVE)
@@ -228,13 +231,13 @@ def test_a_tile_change_does_not_relog_the_unchanged_rectified_views(tmp_path):
     path = tmp_path / "moves.rrd"
     recording = open_recording("test-moves", save=path)
     rec = recording.rec
-    E.log_static(rec, CATEGORIES)
+    log_static(rec, CATEGORIES)
     moves = [{}, {"tiles.overlap": 0.25}, {"planes.distance_threshold": 0.03}]
     params = pipeline.params
     for revision, change in enumerate(moves):
         params = params.update(change) if change else params
         rec.set_time("revision", sequence=revision)
-        E.log_frame(rec, pipeline.run(frame, params), log_inputs=revision == 0)
+        log_frame(rec, pipeline.run(frame, params), log_inputs=revision == 0)
     recording.close()
     rectified = f"{E.view_path(0)}/image/rectified"
     logged = [row for chunk in RrdReader(path).stream() if chunk.entity_path == rectified

@@ -20,7 +20,7 @@ from hazviz.cli import main as cli_main
 from hazviz.data.dataset import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.params import ParamError
-from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.recording import paths as E
 from hazviz.viz.recording import stream as recording
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.data.frames import select_frames as parse_frames

@@ -16,7 +16,8 @@ from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
-from hazviz.viz.recording import frame_logger as E
+from hazviz.viz.recording import paths as E
+from hazviz.viz.recording.talk import TALK_STEPS
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge
 from hazviz.viz.recording.stream import open_recording
@@ -105,7 +106,7 @@ def test_the_layouts_hold_the_depth_view_and_the_before_after_pair_and_start_pau
     # the talk: one tab per step of the method, the first one open
     bp = blueprints(talk)[-1]
     tabs = [c for p, c in bp.items() if p.startswith("/container/") and c.get("ContainerBlueprint:container_kind") == [1]]
-    assert len(tabs) == 1 and len(tabs[0]["ContainerBlueprint:contents"]) == len(E.TALK_STEPS)
+    assert len(tabs) == 1 and len(tabs[0]["ContainerBlueprint:contents"]) == len(TALK_STEPS)
     assert tabs[0]["ContainerBlueprint:active_tab"] == tabs[0]["ContainerBlueprint:contents"][:1]
 
 

@@ -248,13 +248,13 @@ class _EvalLogger:
     PLOT = "/eval/plot"
 
     def __init__(self, path: str, dataset: FrameSource):
-        from hazviz.viz.recording import frame_logger as rerun_log
+        from hazviz.viz.recording.static import log_static
         from hazviz.viz.recording.stream import open_recording
 
         self.dataset = dataset
         self.recording = open_recording("eval", save=path)
         self.rec, self.path = self.recording.rec, self.recording.path
-        rerun_log.log_static(self.rec, dataset.categories)
+        log_static(self.rec, dataset.categories)
 
     def frame(self, result: Any) -> None:
         from hazviz.viz.recording.frame_logger import log_frame
@@ -265,12 +265,13 @@ class _EvalLogger:
         import cv2
         import rerun as rr
 
-        from hazviz.viz.recording import frame_logger as rerun_log
+        from hazviz.viz.recording.paths import DESCRIPTION
+        from hazviz.viz.recording.talk import description
 
         img = cv2.cvtColor(cv2.imread(str(plot)), cv2.COLOR_BGR2RGB)
         self.rec.log(self.PLOT, rr.Image(img).compress(jpeg_quality=90), static=True)
-        text = rerun_log.description() + "\n\n# Evaluation\n\n" + rep.markdown_report(report)
-        self.rec.log(rerun_log.DESCRIPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+        text = description() + "\n\n# Evaluation\n\n" + rep.markdown_report(report)
+        self.rec.log(DESCRIPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         self.recording.close()  # flushes and closes the file
         return self.path
 

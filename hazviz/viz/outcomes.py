@@ -1,5 +1,5 @@
 """What a frame's result means, for every viewer: hits, false positives, misses and their causes,
-the views in order of meaning, and the before/after caption.
+the views (and tiles) in order of meaning, and the before/after caption.
 
 The rerun recording, the viser panel and ``hazviz export`` all judge with :func:`judge`, so the
 three never disagree on what counts as a hit. Each viewer judges a result once and hands the
@@ -121,6 +121,13 @@ def view_order(result: FrameResult, signs_per_view, hits_per_view) -> tuple[int,
         return (-signs_per_view[j], -hits_per_view[j], -len(plane.inliers), j)
 
     return tuple(sorted(range(len(result.views)), key=key))
+
+
+def meaningful_tiles(result: FrameResult, outcomes: Outcomes, limit: int) -> list:
+    """At most ``limit`` tiles, those of the most meaningful views first (then by id): what a tile
+    mosaic shows when it cannot show every tile."""
+    rank = {j: r for r, j in enumerate(outcomes.view_order)}
+    return sorted(result.tiles.tiles, key=lambda t: (rank.get(t.view, len(rank)), t.id))[:limit]
 
 
 def caption(result: FrameResult, outcomes: Outcomes) -> str:

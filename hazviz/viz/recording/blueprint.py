@@ -24,11 +24,11 @@ import rerun.blueprint as rrb
 
 from hazviz.params import spec_for
 from hazviz.pipeline import FrameResult
-from hazviz.viz.recording import frame_logger as E
-from hazviz.viz.slides.compose import focus_region, result_boxes
+from hazviz.viz.canvas import focus_region, result_boxes
+from hazviz.viz.recording import paths as E
+from hazviz.viz.recording.talk import TALK_STEPS
 
 LAYOUTS = ("default", "talk")
-TALK_STEPS = E.TALK_STEPS
 SHOWN_VIEWS = 2  # view slots before the run says how many it used
 MAX_VIEWS = int(spec_for("planes.max_planes").max)  # one view per accepted plane at most
 DEFAULT_EYE = rrb.EyeControls3D(position=(1.3, -0.9, -0.9), look_target=(0.0, 0.1, 1.5), eye_up=(0, -1, 0))
@@ -167,14 +167,14 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
         depth_range = (float(spec_for("cloud.depth_min").default), float(spec_for("cloud.depth_max").default))
     views = int(np.clip(views, 1, MAX_VIEWS))
     if layout == "talk":
-        if not 1 <= step <= len(E.TALK_STEPS):
-            raise ValueError(f"step {step}: the talk has steps 1 to {len(E.TALK_STEPS)}")
+        if not 1 <= step <= len(TALK_STEPS):
+            raise ValueError(f"step {step}: the talk has steps 1 to {len(TALK_STEPS)}")
         return _talk(views, eye, depth_range, step - 1, bounds)
     numbers = rrb.Tabs(
         _precision_recall(bounds),
         rrb.TimeSeriesView(origin=E.TIMINGS, name="Stage times (ms)", axis_x=bounds.time_axis() if bounds else None),
         rrb.TimeSeriesView(origin=E.METRICS, name="Tiles and planes",
-                           contents=[f"+ {E.METRICS}/tiles", f"+ {E.METRICS}/planes"]),
+                           contents=[f"+ {E.TILE_COUNT}", f"+ {E.PLANE_COUNT}"]),
         active_tab=0,
     )
     docs = rrb.Tabs(
@@ -199,7 +199,7 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
 
 
 def _step(i: int, content: rrb.Container | rrb.View) -> rrb.Container:
-    title, _ = E.TALK_STEPS[i]
+    title, _ = TALK_STEPS[i]
     text = rrb.TextDocumentView(origin=E.talk_step_path(i), name=title)
     return rrb.Vertical(text, content, row_shares=[1, 7], name=title)
 

@@ -34,7 +34,9 @@ from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import has_display, open_recording
-from hazviz.viz.recording.frame_logger import FRAME_TIMELINE, RUN_LOG, log_frame, log_static, logged_view_slots
+from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
+from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
+from hazviz.viz.recording.static import log_static
 
 
 log = logging.getLogger(__name__)

@@ -18,7 +18,9 @@ import rerun as rr
 from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
 from hazviz.viz.recording.stream import FLUSH_TIMEOUT_S, Recording, open_recording
-from hazviz.viz.recording.frame_logger import FRAME_TIMELINE, LOG, REVISION_TIMELINE, log_frame, log_static
+from hazviz.viz.recording.frame_logger import FrameLogger
+from hazviz.viz.recording.paths import FRAME_TIMELINE, LOG, REVISION_TIMELINE
+from hazviz.viz.recording.static import log_static
 
 
 class RerunSink:
@@ -35,7 +37,7 @@ class RerunSink:
         self.categories = dict(categories or {})
         self.recording = recording  # closed with the sink (it may hold a viewer)
         self._static_logged = False
-        self._inputs_of: str | None = None  # key of the frame whose camera inputs were logged last
+        self.logger = FrameLogger.of(rec)
         self.results = 0
         self.errors = 0
 
@@ -72,9 +74,8 @@ class RerunSink:
         self._set_time(result.frame.index, revision)
         # A parameter change leaves the camera image and depth as they are: the viewer's latest-at
         # query still finds them, and re-encoding them cost ~18 ms of every slider move.
-        log_inputs = result.frame.key != self._inputs_of
-        log_frame(self.rec, result, class_names=self.categories or None, log_inputs=log_inputs)
-        self._inputs_of = result.frame.key
+        self.logger.log(result, class_names=self.categories or None,
+                        log_inputs=result.frame.key != self.logger.inputs_of)
         self.results += 1
 
     def log_error(self, message: str, frame: int, revision: int) -> None:
@@ -92,3 +93,4 @@ class RerunSink:
                 self.rec.flush(timeout_sec=timeout)
             finally:
                 self.rec.disconnect()
+                FrameLogger.release(self.rec)

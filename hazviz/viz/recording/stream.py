@@ -24,6 +24,7 @@ from hazviz.errors import RecordingError
 from hazviz.safe_io import check_writable
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz.recording.blueprint import blueprint
+from hazviz.viz.recording.frame_logger import FrameLogger
 
 APPLICATION_ID = "hazviz"
 VIEWERS = ("auto", "native", "web", "none")
@@ -99,6 +100,7 @@ class Recording:
         finally:
             try:
                 self.rec.disconnect()
+                FrameLogger.release(self.rec)
                 if self.writing is not None and self.writing.exists():
                     os.replace(self.writing, self.path)
                     self.writing = None
@@ -133,19 +135,11 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
     """
     if viewer not in VIEWERS:
         raise ValueError(f"viewer {viewer!r}: expected one of {', '.join(VIEWERS)}")
-    rec = new_stream(name)
     if viewer == "auto":
         viewer = "native" if has_display() else "web"
-    out = Recording(rec, stop_viewer=not (detach and viewer == "native"))
-    if viewer == "native":
-        out.viewer = rerun_server.start_native_viewer(host, grpc_port, memory_limit=memory_limit, detach=detach)
-        out.urls["rerun"] = f"native viewer, listening on {out.viewer.grpc_url}"
-    elif viewer == "web":
-        out.viewer = rerun_server.start(host, grpc_port, web_port, memory_limit=memory_limit)
-        out.urls["rerun"] = str(out.viewer.web_url)
-    grpc_urls = ([out.viewer.grpc_url] if out.viewer is not None else []) + ([connect] if connect else [])
-    footer = frames is None or frames <= FOOTER_MAX_FRAMES
-    bp = blueprint(layout=layout, step=step)
+    bp = blueprint(layout=layout, step=step)  # a bad layout fails before a viewer starts
+    out = Recording(new_stream(name), stop_viewer=not (detach and viewer == "native"))
+    _start_viewer(out, viewer, host, grpc_port, web_port, memory_limit, detach)
     try:
         if connect:
             check_viewer_url(connect)  # rerun itself would wait forever
@@ -155,18 +149,7 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
             out.writing = out.path.with_name(f".{out.path.name}.{uuid.uuid4().hex[:8]}.partial")
             out.urls["recording"] = str(out.path)
         try:
-            if out.path is not None and not grpc_urls:
-                if not footer:
-                    print(f"hazviz: {frames} frames: writing {out.path} without its index footer to keep memory flat",
-                          file=sys.stderr)
-                rec.save(out.writing, default_blueprint=bp, write_footer=footer)
-            elif out.path is None and len(grpc_urls) == 1:
-                rec.connect_grpc(grpc_urls[0], default_blueprint=bp)
-            elif grpc_urls:
-                sinks = [rr.GrpcSink(url) for url in grpc_urls] + ([rr.FileSink(str(out.writing))] if out.path else [])
-                rec.set_sinks(*sinks, default_blueprint=bp)
-            else:
-                out.memory = rec.memory_recording()
+            _attach_sinks(out, connect, frames, bp)
         except RuntimeError as exc:  # rerun's own refusal: a malformed URL, a file it cannot create
             raise RecordingError(f"{connect or out.path or 'recording'}: {exc}") from None
     except BaseException:
@@ -177,3 +160,34 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
                 out.writing.unlink()
         raise
     return out
+
+
+def _start_viewer(out: Recording, viewer: str, host: str, grpc_port: int, web_port: int,
+                  memory_limit: str | None, detach: bool) -> None:
+    """Start the ``native`` or ``web`` viewer (none for ``none``) for ``out``."""
+    if viewer == "native":
+        out.viewer = rerun_server.start_native_viewer(host, grpc_port, memory_limit=memory_limit, detach=detach)
+        out.urls["rerun"] = f"native viewer, listening on {out.viewer.grpc_url}"
+    elif viewer == "web":
+        out.viewer = rerun_server.start(host, grpc_port, web_port, memory_limit=memory_limit)
+        out.urls["rerun"] = str(out.viewer.web_url)
+
+
+def _attach_sinks(out: Recording, connect: str | None, frames: int | None, bp: Any) -> None:
+    """Send ``out``'s stream, with the blueprint ``bp``, to its viewer, ``connect`` and its file;
+    to memory when there is none of them."""
+    rec = out.rec
+    grpc_urls = ([out.viewer.grpc_url] if out.viewer is not None else []) + ([connect] if connect else [])
+    if out.path is not None and not grpc_urls:
+        footer = frames is None or frames <= FOOTER_MAX_FRAMES
+        if not footer:
+            print(f"hazviz: {frames} frames: writing {out.path} without its index footer to keep memory flat",
+                  file=sys.stderr)
+        rec.save(out.writing, default_blueprint=bp, write_footer=footer)
+    elif out.path is None and len(grpc_urls) == 1:
+        rec.connect_grpc(grpc_urls[0], default_blueprint=bp)
+    elif grpc_urls:
+        sinks = [rr.GrpcSink(url) for url in grpc_urls] + ([rr.FileSink(str(out.writing))] if out.path else [])
+        rec.set_sinks(*sinks, default_blueprint=bp)
+    else:
+        out.memory = rec.memory_recording()

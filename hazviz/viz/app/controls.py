@@ -1,0 +1,82 @@
+"""The panel's controls, generated from the parameter declarations.
+
+Ranged numbers become sliders (number boxes when the range has too many steps for a slider), bools
+checkboxes, choices dropdowns showing the declared human labels, free strings text boxes; the hint
+is the declaration's help, range and unit.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hazviz.params import STAGES, ParamSpec
+
+# Params block -> folder title, in the order the pipeline runs them.
+STAGE_FOLDERS: dict[str, str] = {s.block: s.title for s in STAGES if s.block is not None}
+MAX_SLIDER_STEPS = 200  # above this a slider's thumb cannot be put on one value: use a number box
+
+
+def control_label(spec: ParamSpec) -> str:
+    """The GUI label of a parameter, e.g. ``virtual distance (m)``; unique across the panel."""
+    return spec.name.replace("_", " ") + (f" ({spec.unit})" if spec.unit else "")
+
+
+def control_hint(spec: ParamSpec) -> str:
+    rng = ""
+    if spec.min is not None and spec.max is not None:
+        rng = f" Range {spec.min:g}–{spec.max:g}{' ' + spec.unit if spec.unit else ''}."
+    return f"{spec.help.rstrip('.')}.{rng} [{spec.key}]"
+
+
+def _decimals(step: float | None) -> int:
+    if not step:
+        return 6
+    text = f"{step:.10g}"
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+def gui_value(spec: ParamSpec, value: Any) -> Any:
+    """A GUI value coerced to the parameter's type, floats rounded to its step's precision.
+
+    A browser slider reports 0.30000000000000004 for 0.3; without rounding, the params file and the
+    cache key would carry that noise.
+    """
+    if spec.type is float:
+        return round(float(value), _decimals(spec.step) + 2)
+    if spec.type is int:
+        return int(round(float(value)))
+    if spec.choices and spec.choice_labels and value in spec.choice_labels:
+        return spec.choices[spec.choice_labels.index(value)]
+    return spec.validate(value)
+
+
+def choice_label(spec: ParamSpec, value: Any) -> Any:
+    """What a dropdown shows for ``value``: the declared human label of a choice."""
+    if spec.choices and spec.choice_labels and value in spec.choices:
+        return spec.choice_labels[spec.choices.index(value)]
+    return value
+
+
+def uses_slider(spec: ParamSpec) -> bool:
+    if spec.type not in (int, float) or spec.min is None or spec.max is None or not spec.step:
+        return False
+    return (spec.max - spec.min) / spec.step <= MAX_SLIDER_STEPS
+
+
+def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
+    """Add the control a declaration asks for, showing ``value``."""
+    label, hint = control_label(spec), control_hint(spec)
+    if spec.type is bool:
+        return gui.add_checkbox(label, bool(value), hint=hint)
+    if spec.choices:
+        return gui.add_dropdown(label, spec.choice_labels or spec.choices, initial_value=choice_label(spec, value),
+                                hint=hint)
+    if spec.type is str:
+        return gui.add_text(label, str(value), hint=hint)
+    cast = int if spec.type is int else float
+    if uses_slider(spec):
+        return gui.add_slider(label, min=cast(spec.min), max=cast(spec.max), step=cast(spec.step),
+                              initial_value=cast(value), hint=hint)
+    return gui.add_number(label, cast(value), min=None if spec.min is None else cast(spec.min),
+                          max=None if spec.max is None else cast(spec.max),
+                          step=None if spec.step is None else cast(spec.step), hint=hint)
