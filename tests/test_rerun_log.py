@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -12,11 +14,13 @@ import scenes
 from hazviz.data.dataset import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
+from hazviz.params import ParamError, spec_for
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.frame_entities import frame_log_line
-from hazviz.viz.recording.frame_logger import log_frame
+from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
 from hazviz.viz.recording.static import log_static
+from hazviz.viz.recording.talk import TALK_STEPS, description, with_defaults
 from hazviz.viz.recording.stream import open_recording
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.viz import style
@@ -260,3 +264,88 @@ def test_a_fixed_input_model_runs_on_tiles_even_in_dense_mode(constant_model, tm
     result = Pipeline(detector=load_detector(model)).run(frame)
     assert result.params.tiles.dense and result.regions is None
     assert len(result.tile_detections) == len(result.tiles) > 0
+
+
+def frames_with_rows(rows) -> dict[str, set]:
+    """entity -> the frames it has rows at (static rows left out)."""
+    return {path: {f for f, _ in entity_rows if f is not None} for path, entity_rows in rows.items()
+            if any(f is not None for f, _ in entity_rows)}
+
+
+def test_two_recordings_in_one_process_keep_what_each_holds(recording, tmp_path, read_recording):
+    """What a recording already holds is its own: the very result logged to a second recording is
+    logged there in full (views, images, parameters), and a frame that empties the first recording's
+    planes and view slots clears nothing in the second."""
+    _, results = recording
+    board, floor = results[0], results[2]
+    assert board.views and not floor.views and len(board.planes.planes) > len(floor.planes.planes)
+    first, second = (open_recording(f"test-{name}", save=tmp_path / f"{name}.rrd") for name in ("first", "second"))
+    log_frame(first.rec, board, frame_time=0)
+    log_frame(second.rec, board, frame_time=0)  # the same views and parameters, on screen in the first only
+    log_frame(first.rec, floor, frame_time=1)
+    assert logged_view_slots(first.rec) == logged_view_slots(second.rec) == len(board.views)
+    first.close()
+    second.close()
+    rows_first, _ = read_recording(first.path)
+    rows_second, _ = read_recording(second.path)
+    at_zero = {path for path, frames in frames_with_rows(rows_first).items() if 0 in frames}
+    assert at_zero == set(frames_with_rows(rows_second))
+    for path in (E.PARAMS, E.view_path(0), f"{E.view_path(0)}/image/rectified", f"{E.crop_path(0)}/image", E.RGB):
+        assert path in at_zero, path
+    assert all(frames == {0} for frames in frames_with_rows(rows_second).values())
+    assert at(rows_first, E.plane_path(len(floor.planes.planes)), 1, "Clear:is_recursive") == [True]
+    assert at(rows_first, f"{E.view_path(0)}/image", 1, "Pinhole:line_width") == [0.0]
+
+
+def test_a_view_slot_emptied_and_filled_again_shows_its_view(recording, tmp_path, read_recording):
+    """Views 1..n, then none (every slot parked), then the same views again: they are drawn anew."""
+    _, results = recording
+    board, floor = results[0], results[2]
+    rec_path = tmp_path / "slots.rrd"
+    rec = open_recording("test-slots", save=rec_path)
+    for t, result in enumerate((board, floor, board, floor)):
+        log_frame(rec.rec, result, frame_time=t)
+    rec.close()
+    rows, _ = read_recording(rec_path)
+    for slot in range(len(board.views)):
+        image = f"{E.view_path(slot)}/image"
+        widths = [at(rows, image, t, "Pinhole:line_width") for t in range(4)]
+        assert widths[1] == widths[3] == [0.0] and widths[0] == widths[2] != [0.0], widths
+        assert at(rows, f"{image}/rectified", 2, "EncodedImage:blob") == at(rows, f"{image}/rectified", 0,
+                                                                             "EncodedImage:blob")
+        assert at(rows, E.view_path(slot), 2, "Transform3D:translation") is not None
+    assert not any("Clear:is_recursive" in row for _, row in rows[f"{E.view_path(0)}/image"])
+
+
+def test_a_closed_recording_ends_its_jpeg_threads(recording, tmp_path):
+    _, results = recording
+
+    def encoders() -> int:
+        return sum(t.name.startswith("hazviz-jpeg") for t in threading.enumerate())
+
+    before = encoders()
+    rec = open_recording("test-threads", save=tmp_path / "threads.rrd")
+    log_frame(rec.rec, results[0])
+    assert encoders() > before  # the recording's own encoder threads
+    rec.close()
+    deadline = time.monotonic() + 5.0
+    while encoders() > before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert encoders() == before
+
+
+def test_the_description_and_talk_texts_take_their_numbers_from_the_declarations():
+    from importlib.resources import files
+
+    size, overlap, distance = (spec_for(k) for k in ("tiles.tile_size", "tiles.overlap", "view.virtual_distance"))
+    stated = (f"{size.default:g} {size.unit}", f"{overlap.default * 100:g} %", f"{distance.default:g} {distance.unit}")
+    text = description()
+    talk = " ".join(t for _, t in TALK_STEPS)
+    for value in stated:
+        assert value in text and value in talk, value
+    assert "{" not in text + talk
+    shipped = files("hazviz.viz.recording").joinpath("description.md").read_text(encoding="utf-8")
+    assert not any(value in shipped for value in stated)  # the file holds placeholders, not the numbers
+    assert with_defaults("{tiles.tile_size} at {tiles.overlap:%}") == f"{stated[0]} at {stated[1]}"
+    with pytest.raises(ParamError, match="tiles.tile_sides"):
+        with_defaults("{tiles.tile_sides}")
