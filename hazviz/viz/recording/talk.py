@@ -24,7 +24,7 @@ def _default_text(match: re.Match) -> str:
 
 def with_defaults(text: str) -> str:
     """``text`` with every ``{stage.name}`` placeholder replaced by that parameter's declared default
-    and unit (``1.2 m``, ``320 px``); ``{stage.name:%}`` says a fraction as a percentage (``50 %``).
+    and unit (``2 m``, ``256 px``); ``{stage.name:%}`` says a fraction as a percentage (``25 %``).
 
     Raises:
         ParamError: a placeholder names no declared parameter.
