@@ -10,12 +10,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_import_layers_contract_is_kept():
-    """params -> data -> geometry -> detect -> pipeline -> viz -> eval -> bench/training -> cli, never up."""
+    """params -> data -> geometry -> detect -> pipeline -> viz -> eval -> bench/training -> cli, never up;
+    inside viz, app -> recording | slides -> outcomes | canvas -> style."""
     lint = Path(sys.executable).with_name("lint-imports")
     proc = subprocess.run([str(lint), "--no-cache", str(ROOT / "pyproject.toml")], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "2 kept, 0 broken" in proc.stdout, proc.stdout
+    assert "3 kept, 0 broken" in proc.stdout, proc.stdout
 
 
 def test_pipeline_import_loads_no_viewer_or_runtime():
