@@ -17,10 +17,10 @@ import rerun as rr
 
 from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
-from hazviz.viz.recording.stream import FLUSH_TIMEOUT_S, Recording, open_recording
 from hazviz.viz.recording.frame_logger import FrameLogger
 from hazviz.viz.recording.paths import FRAME_TIMELINE, LOG, REVISION_TIMELINE
 from hazviz.viz.recording.static import log_static
+from hazviz.viz.recording.stream import FLUSH_TIMEOUT_S, Recording, open_recording
 
 
 class RerunSink:
