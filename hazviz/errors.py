@@ -1,18 +1,45 @@
-"""The errors a user can cause by bad input. The CLI prints them in one line, never a traceback.
+"""Every error a user can cause, and the exit codes. The CLI prints one of these in one line, never a traceback.
 
-Exit codes: 0 success, 1 a user error (bad input, a bad path, an unreachable viewer), 2 argparse's
-usage error (an unknown flag, a malformed flag value), 3 ``eval --check`` found a target not met,
-130 Ctrl-C.
+Which type means what (each message names the file, flag, parameter or URL at fault):
+
+- :class:`DatasetError`: an input the user pointed at cannot be read as what it should be: a
+  dataset folder, a recording (bag, TUM sequence), an annotations file, a frame's pixels, an eval
+  report, a live camera that is not there.
+- :class:`ParamError`: a parameter or option is invalid or does not apply: a ``stage.name`` value
+  or key, a params file, a command-line flag's value, a source option the source does not take.
+- :class:`OutputError`: an output path cannot or must not be written.
+- :class:`ModelError`: a detector model cannot be loaded or run as asked: a missing or unreadable
+  file, an unexpected input or output layout, class names that do not fit, an execution provider
+  this onnxruntime lacks.
+- :class:`RecordingError`: rerun refused a recording: a malformed or unreachable viewer URL, a
+  file it cannot write, a flush that timed out.
+- :class:`ServerError`: a server hazviz starts or a cluster it joins could not be started or
+  reached (rerun's viewer, the viser panel, a Ray cluster).
+
+Every OSError is the user's to fix too (a path that is missing, unreadable, a folder, read-only).
+
+Exit codes: 0 success, 1 a user error (any of the above), 2 argparse's usage error (an unknown
+flag, a malformed flag value), 3 ``eval --check`` found a target not met, 130 Ctrl-C.
 """
 
-from hazviz.data.dataset import DatasetError
-from hazviz.params import ParamError
-from hazviz.safe_io import OutputError
+from __future__ import annotations
 
 USER_ERROR_EXIT = 1
 USAGE_ERROR_EXIT = 2  # what argparse exits with
 TARGET_MISSED_EXIT = 3
 INTERRUPTED_EXIT = 130
+
+
+class DatasetError(ValueError):
+    """An input (dataset, recording, annotations, report) is missing or invalid. The message names the file and the problem."""
+
+
+class ParamError(ValueError):
+    """A parameter value, key, params file or command-line option is invalid. The message names it."""
+
+
+class OutputError(ValueError):
+    """An output path cannot or must not be written; the message names it and says why."""
 
 
 class ModelError(ValueError):
@@ -25,13 +52,12 @@ class RecordingError(RuntimeError):
 
 
 class ServerError(RuntimeError):
-    """A server (rerun's viewer, the viser panel) could not start; the message says why (binary
-    missing, ports busy, exited, no answer in time)."""
+    """A server (rerun's viewer, the viser panel) or a Ray cluster could not be started or reached;
+    the message says why (binary missing, ports busy, exited, no answer in time, no cluster there)."""
 
 
 USER_ERRORS: tuple[type[BaseException], ...] = (DatasetError, ParamError, ModelError, OutputError, RecordingError,
                                                 ServerError, OSError)
-"""Every OS error is the user's to fix (a path that is missing, unreadable, a folder, read-only)."""
 
 
 def user_message(exc: BaseException) -> str:

@@ -22,13 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from hazviz.errors import ParamError
 from hazviz.safe_io import write_text
 
 PRESET_DIR = Path(__file__).parent / "presets"
-
-
-class ParamError(ValueError):
-    """A parameter value, key or params file is invalid. The message names it."""
 
 
 @dataclass(frozen=True)
@@ -273,7 +270,7 @@ class Params:
 
     def save(self, path: str | Path) -> Path:
         """Write every value to ``path`` as TOML, or JSON when it ends in ``.json`` (atomically;
-        :class:`~hazviz.safe_io.OutputError` when it cannot)."""
+        :class:`~hazviz.errors.OutputError` when it cannot)."""
         path = Path(path)
         text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix.lower() == ".json" else self.to_toml()
         return write_text(path, text)

@@ -24,14 +24,15 @@ from typing import Any, Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
-from hazviz.data.dataset import DatasetError, Frame
+from hazviz.data.dataset import Frame
+from hazviz.errors import DatasetError, ParamError
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.dense import cut_tiles, dense_regions, warp_regions
 from hazviz.geometry.planes import PlaneSet, find_planes
 from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
-from hazviz.params import STAGES, ParamError, Params, spec_for
+from hazviz.params import STAGES, Params, spec_for
 
 log = logging.getLogger(__name__)
 

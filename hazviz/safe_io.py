@@ -21,12 +21,10 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from hazviz.errors import OutputError
+
 INCOMPLETE_MARKER = ".hazviz-incomplete"
 """File inside a dataset folder that is still being written (or whose writer was killed)."""
-
-
-class OutputError(ValueError):
-    """An output path cannot or must not be written; the message names it and says why."""
 
 
 def _describe(exc: OSError) -> str:

@@ -11,7 +11,8 @@ from rerun.chunk import RrdReader
 
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
-from hazviz.params import ParamError, Params
+from hazviz.errors import ParamError
+from hazviz.params import Params
 from hazviz.viz import rerun_log
 from hazviz.viz.rerun_sink import RerunSink, export_recording
 from hazviz.viz.worker import AppWorker

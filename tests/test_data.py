@@ -10,9 +10,9 @@ import pytest
 
 import scenes
 from hazviz.cli import main as cli_main
-from hazviz.data.dataset import CATEGORIES, Dataset, DatasetError, read_intrinsics
+from hazviz.data.dataset import CATEGORIES, Dataset, read_intrinsics
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.frames import default_workers, select_frames
-from hazviz.params import ParamError
 
 SIZE = (96, 64)
 K = scenes.intrinsics(*SIZE, f=80.0)

@@ -12,12 +12,13 @@ import cv2
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
+from hazviz.data.dataset import SAMPLE_DIR, write_intrinsics
+from hazviz.errors import DatasetError, ParamError
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS
 from hazviz.eval.runner import MODES, parse_modes
-from hazviz.params import ParamError, Params
+from hazviz.params import Params
 
 W, H, F = 320, 240, 300.0
 ANGLES = (-60, 0, 60)

@@ -17,7 +17,8 @@ import pytest
 ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
-from hazviz.data.dataset import SAMPLE_DIR, DatasetError  # noqa: E402
+from hazviz.data.dataset import SAMPLE_DIR  # noqa: E402
+from hazviz.errors import DatasetError  # noqa: E402
 from hazviz.errors import INTERRUPTED_EXIT  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402
 from hazviz.eval.cli import results_path, sweep  # noqa: E402

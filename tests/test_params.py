@@ -7,7 +7,8 @@ import json
 
 import pytest
 
-from hazviz.params import STAGES, ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.errors import ParamError
+from hazviz.params import STAGES, Params, add_cli_arguments, declarations, from_cli, spec_for
 
 
 def test_every_declaration_is_complete_and_its_default_valid():

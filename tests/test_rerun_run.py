@@ -19,7 +19,7 @@ import scenes
 from hazviz.cli import main as cli_main
 from hazviz.data.dataset import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
-from hazviz.params import ParamError
+from hazviz.errors import ParamError, ServerError
 from hazviz.viz import rerun_log as E
 from hazviz.viz import recording
 from hazviz.viz import server as rerun_server
@@ -141,7 +141,7 @@ def test_server_takes_the_next_free_port_or_says_the_port_is_busy():
     busy.listen()
     port = busy.getsockname()[1]
     try:
-        with pytest.raises(rerun_server.ServerError, match=f"port {port} on 127.0.0.1 is busy"):
+        with pytest.raises(ServerError, match=f"port {port} on 127.0.0.1 is busy"):
             rerun_server.start(grpc_port=port, web_port=free_port(), pick_free=False)
         with rerun_server.start(grpc_port=port, web_port=free_port()) as srv:
             assert srv.grpc_port != port and srv.running

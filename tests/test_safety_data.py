@@ -17,8 +17,9 @@ import pytest
 
 from app_scene import write_dataset
 from hazviz.cli import main
-from hazviz.data.dataset import Dataset, DatasetError
-from hazviz.safe_io import INCOMPLETE_MARKER, OutputError, confined, staged_folder, write_text
+from hazviz.data.dataset import Dataset
+from hazviz.errors import DatasetError, OutputError
+from hazviz.safe_io import INCOMPLETE_MARKER, confined, staged_folder, write_text
 
 REPO = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}

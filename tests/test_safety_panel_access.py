@@ -86,7 +86,7 @@ def test_check_request_rules():
 
 
 def test_viser_start_fails_fast_on_a_bad_port():
-    from hazviz.viz.server import ServerError
+    from hazviz.errors import ServerError
     from hazviz.viz.viser_server import start_viser
 
     t0 = time.monotonic()

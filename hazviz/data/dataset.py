@@ -17,6 +17,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
+from hazviz.errors import DatasetError
 from hazviz.safe_io import INCOMPLETE_MARKER, write_text
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -41,10 +42,6 @@ CATEGORIES: dict[int, tuple[str, str]] = {
     13: ("corrosive", "class8.svg"),
 }
 CLASS_NAMES: dict[int, str] = {cid: name for cid, (name, _) in CATEGORIES.items()}
-
-
-class DatasetError(ValueError):
-    """The dataset on disk is invalid. The message names the file and the problem."""
 
 
 @dataclass(frozen=True)

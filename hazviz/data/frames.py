@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from hazviz.params import ParamError
+from hazviz.errors import ParamError
 
 
 def select_frames(spec: str | None, count: int) -> list[int]:

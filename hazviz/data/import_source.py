@@ -21,7 +21,8 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import DatasetError, write_intrinsics
+from hazviz.data.dataset import write_intrinsics
+from hazviz.errors import DatasetError
 from hazviz.data.sources import FrameSource
 from hazviz.data.frames import select_frames
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.errors import DatasetError
 from hazviz.data.sources import FrameSource, open_source
 from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec
 

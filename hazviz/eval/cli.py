@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.data.dataset import Dataset, DatasetError
+from hazviz.data.dataset import Dataset
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.base import sidecar_annotations
@@ -27,8 +28,7 @@ from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
 from hazviz.eval import report as rep
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
-from hazviz.params import (ParamError, Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean,
-                           from_cli, spec_for)
+from hazviz.params import Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean, from_cli, spec_for
 from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 

@@ -40,12 +40,13 @@ from typing import Any, Callable, Iterator, Sequence
 import ray
 from ray.exceptions import RayTaskError
 
-from hazviz.data.dataset import SAMPLE_DIR, DatasetError
+from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources import SourceRef, as_source
 from hazviz.errors import USER_ERRORS
 from hazviz.eval.provenance import model_file
 from hazviz.eval.runner import FrameEvaluator, FrameOutcome, load_eval_detector
-from hazviz.params import ParamError, Params
+from hazviz.params import Params
 
 LOCAL = "local"            # --address default: start a private Ray instance on this machine
 TASKS_PER_CPU = 4          # chunks are sized so the cluster gets about this many tasks per CPU

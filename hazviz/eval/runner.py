@@ -23,11 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from hazviz.data.dataset import DatasetError
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources import SourceRef, as_source
 from hazviz.detect import Detections
 from hazviz.eval.coco import detections_to_results
-from hazviz.params import ParamError, Params
+from hazviz.params import Params
 from hazviz.pipeline import RECTIFIED_STAGES, FrameResult, Pipeline
 
 MODES = ("baseline", "baseline-tiled", "rectified")

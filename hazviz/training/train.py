@@ -31,7 +31,7 @@ import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
-from hazviz.params import ParamError
+from hazviz.errors import ParamError
 from hazviz.safe_io import write_bytes, write_text
 from hazviz.data.photometric import random_degradation
 

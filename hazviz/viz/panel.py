@@ -29,9 +29,10 @@ import numpy as np
 import viser
 import viser.transforms as vtf
 
-from hazviz.params import STAGES, ParamError, Params, ParamSpec, declarations
+from hazviz.errors import OutputError, ParamError
+from hazviz.params import STAGES, Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
-from hazviz.safe_io import OutputError, confined
+from hazviz.safe_io import confined
 from hazviz.viz.rerun_sink import export_recording
 from hazviz.viz import style
 from hazviz.viz.compose import Labels

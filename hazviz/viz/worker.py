@@ -24,8 +24,8 @@ from typing import Any, Callable, Mapping, Protocol
 
 from hazviz.data.dataset import Frame
 from hazviz.data.sources import FrameSource
-from hazviz.errors import USER_ERRORS, ModelError
-from hazviz.params import ParamError, Params
+from hazviz.errors import USER_ERRORS, ModelError, ParamError
+from hazviz.params import Params
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult, Pipeline
 

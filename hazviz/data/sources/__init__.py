@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.errors import DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 from hazviz.data.sources.base import FrameSource
 

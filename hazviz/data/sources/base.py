@@ -16,7 +16,8 @@ from typing import Any, Iterator, Protocol, runtime_checkable
 
 import numpy as np
 
-from hazviz.data.dataset import DatasetError, Frame, GroundTruth, Intrinsics
+from hazviz.data.dataset import Frame, GroundTruth, Intrinsics
+from hazviz.errors import DatasetError
 from hazviz.data.sources.association import Association
 from hazviz.data.sources.camera import CameraModel, Undistorter, undistortion_supported
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from hazviz.data.dataset import SAMPLE_DIR, DatasetError
+from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.errors import DatasetError
 from hazviz.data.sources import FrameSource, SourceRef, open_source
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 

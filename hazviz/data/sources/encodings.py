@@ -11,7 +11,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import DatasetError
+from hazviz.errors import DatasetError
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"

@@ -15,7 +15,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hazviz.data.dataset import CLASS_NAMES, DatasetError, Frame, GroundTruth, Intrinsics
+from hazviz.data.dataset import CLASS_NAMES, Frame, GroundTruth, Intrinsics
+from hazviz.errors import DatasetError
 
 LIVE_SPEC = "realsense"
 DEFAULT_KEEP = 64

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hazviz.data.dataset import DatasetError
+from hazviz.errors import DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 from hazviz.data.sources.bag import BagIndex, BagSource, camera_model
 from hazviz.data.sources.base import RecordedSource

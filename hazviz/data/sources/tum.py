@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hazviz.data.dataset import DatasetError, read_color_file, read_depth_file, read_intrinsics
+from hazviz.data.dataset import read_color_file, read_depth_file, read_intrinsics
+from hazviz.errors import DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S, associate
 from hazviz.data.sources.base import RecordedSource
 from hazviz.data.sources.camera import CameraModel

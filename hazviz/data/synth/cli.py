@@ -10,7 +10,7 @@ import json
 import time
 from pathlib import Path
 
-from hazviz.data.dataset import DatasetError
+from hazviz.errors import DatasetError
 from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
 from hazviz.data.synth.textures import BACKGROUNDS
 from hazviz.data.frames import default_workers
