@@ -2,11 +2,12 @@
 
 Which type means what (each message names the file, flag, parameter or URL at fault):
 
-- :class:`DatasetError`: an input the user pointed at cannot be read as what it should be: a
-  dataset folder, a recording (bag, TUM sequence), an annotations file, a frame's pixels, an eval
-  report, a live camera that is not there.
-- :class:`ParamError`: a parameter or option is invalid or does not apply: a ``stage.name`` value
-  or key, a params file, a command-line flag's value, a source option the source does not take.
+- :class:`DatasetError`: an input the user pointed at cannot be read as what it should be, or
+  lacks what an option names: a dataset folder, a recording (bag, TUM sequence) and its topics, an
+  annotations file, a frame's pixels, an eval report or plot, a live camera that is not there.
+- :class:`ParamError`: a parameter or option is invalid in itself or does not apply: a
+  ``stage.name`` value or key, a params file, a command-line flag's value, a source option the
+  source does not take.
 - :class:`OutputError`: an output path cannot or must not be written.
 - :class:`ModelError`: a detector model cannot be loaded or run as asked: a missing or unreadable
   file, an unexpected input or output layout, class names that do not fit, an execution provider

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from hazviz.data.dataset import write_intrinsics
-from hazviz.errors import DatasetError
+from hazviz.errors import OutputError
 from hazviz.data.sources import FrameSource
 from hazviz.data.frames import select_frames
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
@@ -55,9 +55,9 @@ def main(args: argparse.Namespace) -> int:
 
 def check_out(out: Path, force: bool) -> None:
     if out.exists() and not out.is_dir():
-        raise DatasetError(f"{out}: exists and is not a folder")
+        raise OutputError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
-        raise DatasetError(f"{out}: not empty; pass --force to replace it")
+        raise OutputError(f"{out}: not empty; pass --force to replace it")
 
 
 def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | None = None, force: bool = False,
@@ -99,7 +99,7 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
 
 def _write(path: Path, image: np.ndarray) -> None:
     if not cv2.imwrite(str(path), image):
-        raise DatasetError(f"{path}: cannot write it")
+        raise OutputError(f"{path}: cannot write it")
 
 
 def _renamed_ground_truth(coco: dict[str, Any], stems: dict[str, str]) -> dict[str, Any]:

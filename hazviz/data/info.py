@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
-from hazviz.errors import DatasetError
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources import FrameSource, open_source
 from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec
 
@@ -36,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
     if spec is None and not SAMPLE_DIR.is_dir():
         raise DatasetError(f"{SAMPLE_DIR}: the bundled sample dataset is not there yet; pass a source: hazviz info SOURCE")
     if args.sample < 0:
-        raise DatasetError(f"--sample {args.sample}: must be 0 (all frames) or more")
+        raise ParamError(f"--sample {args.sample}: must be 0 (all frames) or more")
     source = open_source(SAMPLE_DIR if spec is None else spec, **source_options(args))
     try:
         print(describe(source, args.sample))

@@ -41,9 +41,8 @@ import ray
 from ray.exceptions import RayTaskError
 
 from hazviz.data.dataset import SAMPLE_DIR
-from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources import SourceRef, as_source
-from hazviz.errors import USER_ERRORS
+from hazviz.errors import USER_ERRORS, DatasetError, ServerError
 from hazviz.eval.provenance import model_file
 from hazviz.eval.runner import FrameEvaluator, FrameOutcome, load_eval_detector
 from hazviz.params import Params
@@ -68,7 +67,7 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
             running on this machine (``ray start``); ``HOST:PORT`` or ``ray://HOST:PORT`` joins that one.
         num_cpus: CPUs of a local instance; ignored when joining a cluster.
 
-    Raises ParamError (one line) when the cluster cannot be reached. An already connected Ray
+    Raises ServerError (one line) when the cluster cannot be reached. An already connected Ray
     (``ray.init`` called by the caller) is used as it is and left running.
     """
     if ray.is_initialized():
@@ -81,7 +80,7 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
                  runtime_env={"env_vars": dict(WORKER_ENV)})
     except (ConnectionError, ValueError, RuntimeError) as exc:
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise ParamError(f"--address {address}: cannot connect to Ray ({first})") from None
+        raise ServerError(f"--address {address}: cannot connect to Ray ({first})") from None
     try:
         yield _cluster_cpus()
     finally:

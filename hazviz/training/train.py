@@ -31,7 +31,7 @@ import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
-from hazviz.errors import ParamError
+from hazviz.errors import DatasetError, ModelError, OutputError
 from hazviz.safe_io import write_bytes, write_text
 from hazviz.data.photometric import random_degradation
 
@@ -272,11 +272,11 @@ def load_onnx_weights(model, path: Path) -> None:
     pairs = [(m[0], m[1]) for m in model.modules()
              if isinstance(m, nn.Sequential) and len(m) == 3 and isinstance(m[1], nn.BatchNorm2d)]
     if len(folded) != 2 * len(pairs):
-        raise ValueError(f"{path}: {len(folded) // 2} folded conv+BatchNorm layers, the model has {len(pairs)}")
+        raise ModelError(f"{path}: {len(folded) // 2} folded conv+BatchNorm layers, the model has {len(pairs)}")
     with torch.no_grad():
         for (conv, bn), w, b in zip(pairs, folded[0::2], folded[1::2]):
             if tuple(conv.weight.shape) != w.shape:
-                raise ValueError(f"{path}: a folded conv of shape {w.shape} where the model has {tuple(conv.weight.shape)}")
+                raise ModelError(f"{path}: a folded conv of shape {w.shape} where the model has {tuple(conv.weight.shape)}")
             conv.weight.copy_(torch.from_numpy(np.array(w)))
             bn.weight.fill_(1.0)
             bn.bias.copy_(torch.from_numpy(np.array(b)))
@@ -285,7 +285,7 @@ def load_onnx_weights(model, path: Path) -> None:
         state = model.state_dict()
         for k, v in named.items():
             if k not in state or tuple(state[k].shape) != v.shape:
-                raise ValueError(f"{path}: initializer {k} {v.shape} does not match the model")
+                raise ModelError(f"{path}: initializer {k} {v.shape} does not match the model")
             state[k].copy_(torch.from_numpy(np.array(v)))
 
 
@@ -489,7 +489,7 @@ def evaluate_models(models: list[Path], data: Path, strength: float) -> int:
     """Print each model's validation mAP50 on the clean and the degraded crops."""
     val = CanonicalSet(data, "val")
     if not len(val):
-        raise FileNotFoundError(f"{data}: no YOLO validation crops (images/val)")
+        raise DatasetError(f"{data}: no YOLO validation crops (images/val)")
     degraded = degraded_copy(val, strength)
     for model in models:
         clean, _ = validate_onnx(model, val)
@@ -501,12 +501,12 @@ def evaluate_models(models: list[Path], data: Path, strength: float) -> int:
 def output_path(out: Path | None, workdir: Path) -> Path:
     """Where ``hazviz train`` writes its best model: ``out``, or ``workdir/best.onnx``.
 
-    Raises ParamError for the shipped model's own file: a run would replace it in the installed
+    Raises OutputError for the shipped model's own file: a run would replace it in the installed
     package, and with it every result that names it.
     """
     path = Path(out) if out is not None else Path(workdir) / DEFAULT_OUT_NAME
     if path.resolve() == DEFAULT_MODEL.resolve():
-        raise ParamError(f"--out {path}: that is the shipped model inside the package; train to another file "
+        raise OutputError(f"--out {path}: that is the shipped model inside the package; train to another file "
                          f"(default {Path(workdir) / DEFAULT_OUT_NAME}), try it with --model, and copy it over "
                          f"the shipped one by hand to ship it")
     return path
@@ -530,7 +530,7 @@ def main(args: argparse.Namespace) -> int:
     train = CanonicalSet(args.data, "train")
     val = CanonicalSet(args.data, "val")
     if not len(train):
-        raise FileNotFoundError(f"{args.data}: no YOLO training crops (expected {args.data}/images/train/*.jpg "
+        raise DatasetError(f"{args.data}: no YOLO training crops (expected {args.data}/images/train/*.jpg "
                                 f"with labels/train/*.txt; write them with hazviz synth --protocol canonical)")
     n_boxes = sum(len(b) for b in train.boxes)
     print(f"data {args.data}: {len(train)} train images ({n_boxes} signs), {len(val)} val images, "

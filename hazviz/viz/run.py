@@ -25,7 +25,8 @@ from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
 from hazviz.detect import Detector
-from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, ParamError, user_message
+from hazviz.errors import (INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, DatasetError, ModelError, ParamError,
+                           user_message)
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
@@ -141,7 +142,7 @@ def read_plot(path: str | None) -> np.ndarray | None:
         return None
     img = cv2.imread(str(path))
     if img is None:
-        raise ParamError(f"--plot {path}: not a readable image (write one with hazviz eval --plot)")
+        raise DatasetError(f"--plot {path}: not a readable image (write one with hazviz eval --plot)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 

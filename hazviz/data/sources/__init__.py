@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
-from hazviz.errors import DatasetError
+from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 from hazviz.data.sources.base import FrameSource
 
@@ -37,7 +37,7 @@ def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
     found is an error naming its flag, never silently ignored."""
     unknown = set(options) - set(SOURCE_OPTIONS)
     if unknown:
-        raise TypeError(f"unknown source options {sorted(unknown)}")
+        raise ParamError(f"unknown source options {sorted(unknown)}; choose from {', '.join(SOURCE_OPTIONS)}")
     opts = {k: v for k, v in options.items() if v is not None}
     if spec is None:
         spec = SAMPLE_DIR
@@ -107,8 +107,8 @@ FLAGS = {"color_topic": "--color-topic", "depth_topic": "--depth-topic", "info_t
 
 
 def _only(opts: dict[str, Any], where: Any, kind: str, *keys: str) -> dict[str, Any]:
-    """The options ``keys`` of ``opts``; DatasetError naming the flag of any other one given."""
+    """The options ``keys`` of ``opts``; ParamError naming the flag of any other one given."""
     extra = [k for k in opts if k not in keys]
     if extra:
-        raise DatasetError(f"{where}: {', '.join(FLAGS[k] for k in extra)} does not apply to {kind}")
+        raise ParamError(f"{where}: {', '.join(FLAGS[k] for k in extra)} does not apply to {kind}")
     return dict(opts)

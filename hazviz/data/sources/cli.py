@@ -10,7 +10,7 @@ import argparse
 from typing import Any
 
 from hazviz.data.dataset import SAMPLE_DIR
-from hazviz.errors import DatasetError
+from hazviz.errors import ParamError
 from hazviz.data.sources import FrameSource, SourceRef, open_source
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 
@@ -41,14 +41,14 @@ def add_source_arguments(parser: argparse.ArgumentParser, positional: bool = Tru
 def source_spec(args: argparse.Namespace) -> str | None:
     positional, flag = getattr(args, "source", None), getattr(args, "source_flag", None)
     if positional is not None and flag is not None and positional != flag:
-        raise DatasetError(f"two sources given: {positional} and --source {flag}; pass one")
+        raise ParamError(f"two sources given: {positional} and --source {flag}; pass one")
     return flag if flag is not None else positional
 
 
 def source_options(args: argparse.Namespace) -> dict[str, Any]:
     """The :func:`open_source` options the flags name (a worker process reopens the source with them)."""
     if args.tolerance_ms is not None and args.tolerance_ms < 0:
-        raise DatasetError(f"--tolerance-ms {args.tolerance_ms:g}: must be 0 or more")
+        raise ParamError(f"--tolerance-ms {args.tolerance_ms:g}: must be 0 or more")
     return {"color_topic": args.color_topic, "depth_topic": args.depth_topic, "info_topic": args.info_topic,
             "intrinsics": args.intrinsics, "annotations": args.annotations,
             "tolerance_s": None if args.tolerance_ms is None else args.tolerance_ms / 1e3, "keep": args.keep}
@@ -73,5 +73,5 @@ def live_frames(source: FrameSource, spec: str | None) -> list[int] | None:
     if not isinstance(source, LiveSource):
         return None
     if not spec or ":" not in spec or not spec.split(":")[1].strip():
-        raise DatasetError("a live camera has no last frame: pass --frames 0:N to capture N frames")
+        raise ParamError("a live camera has no last frame: pass --frames 0:N to capture N frames")
     return select_frames(spec, int(spec.split(":")[1]))

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from hazviz.data.dataset import CLASS_NAMES, Frame, GroundTruth, Intrinsics
-from hazviz.errors import DatasetError
+from hazviz.errors import DatasetError, ParamError
 
 LIVE_SPEC = "realsense"
 DEFAULT_KEEP = 64
@@ -60,7 +60,7 @@ class LiveSource:
     def __init__(self, intrinsics: Intrinsics, grab: Grab, stop: Callable[[], None] = lambda: None,
                  keep: int = DEFAULT_KEEP, name: str = LIVE_SPEC):
         if keep < 1:
-            raise DatasetError(f"--keep {keep}: the ring buffer must keep at least one frame")
+            raise ParamError(f"--keep {keep}: the ring buffer must keep at least one frame")
         self.intrinsics, self._grab, self._stop, self.keep = intrinsics, grab, stop, keep
         self.root = Path(name)
         self._name = name

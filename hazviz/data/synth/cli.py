@@ -10,7 +10,7 @@ import json
 import time
 from pathlib import Path
 
-from hazviz.errors import DatasetError
+from hazviz.errors import ParamError
 from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
 from hazviz.data.synth.textures import BACKGROUNDS
 from hazviz.data.frames import default_workers
@@ -52,13 +52,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.workers < 1:
-        raise DatasetError(f"--workers must be at least 1, got {args.workers}")
+        raise ParamError(f"--workers must be at least 1, got {args.workers}")
     if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:
-        raise DatasetError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
+        raise ParamError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
     try:
         specs = frame_specs(args.protocol, frames, args.seed, tuple(args.backgrounds) if args.backgrounds else None)
     except ValueError as exc:
-        raise DatasetError(str(exc)) from None
+        raise ParamError(str(exc)) from None
     out: Path = args.out
     # Written into a hidden sibling and renamed into place when complete: an interrupted run leaves
     # nothing at OUT, and an existing dataset there survives until the new one is whole.
