@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.bench import LATENCY_CHANGES, measure_latency
 
 TARGETS_MS = {"tiles": 150, "detector": 150, "view": 150, "merge": 150, "planes": 300, "cloud": 300}

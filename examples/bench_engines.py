@@ -17,7 +17,7 @@ import argparse
 import statistics
 import time
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.eval.runner import evaluate_frames, parse_modes
 from hazviz.params import Params

@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # the tests' tiny renderer
 
-from hazviz.data.dataset import Dataset  # noqa: E402
+from hazviz.data.sources.folder import Dataset  # noqa: E402
 from hazviz.geometry.cloud import backproject  # noqa: E402
 from hazviz.geometry.dense import dense_regions, warp_regions  # noqa: E402
 from hazviz.geometry.planes import find_planes  # noqa: E402

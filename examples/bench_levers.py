@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
 from hazviz.params import Params
 from hazviz.pipeline import RECTIFIED_STAGES, Pipeline, run_overlapped

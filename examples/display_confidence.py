@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.detect.onnx import load_detector

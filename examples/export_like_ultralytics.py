@@ -26,7 +26,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 from hazviz.detect.onnx import DEFAULT_MODEL
 
 NAMES = [CLASS_NAMES[c] for c in sorted(CLASS_NAMES)]

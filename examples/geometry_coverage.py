@@ -15,7 +15,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.detect.merge import inside_polygon
 from hazviz.geometry.homography import apply_homography
 from hazviz.params import add_cli_arguments, from_cli

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.geometry.cloud import backproject
 from hazviz.geometry.planes import find_planes
 from hazviz.geometry.tiles import make_tiles, warp_tiles

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import psutil
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.errors import ModelError
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline

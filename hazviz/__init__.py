@@ -23,8 +23,8 @@ __version__ = "0.1.0"
 # public name -> the module that defines it
 _API: dict[str, str] = {
     "Params": "hazviz.params",
-    "Dataset": "hazviz.data.dataset",
-    "Frame": "hazviz.data.dataset",
+    "Dataset": "hazviz.data.sources.folder",
+    "Frame": "hazviz.data.frame",
     "open_source": "hazviz.data.sources",
     "Pipeline": "hazviz.pipeline",
     "FrameResult": "hazviz.pipeline",

@@ -24,7 +24,7 @@ from typing import Any, Callable, Collection, Iterable, Iterator
 
 import numpy as np
 
-from hazviz.data.dataset import Frame
+from hazviz.data.frame import Frame
 from hazviz.errors import DatasetError, ParamError
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import write_intrinsics
+from hazviz.data.sources.folder import write_intrinsics
 
 W, H, F = 320, 240, 260.0
 

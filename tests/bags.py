@@ -239,7 +239,7 @@ def write_tum(root: Path, frames, *, depth_offsets_s=(0.0,), K: np.ndarray | Non
               period_s: float = 1 / 30) -> Path:
     """A TUM RGB-D folder: rgb.txt, depth.txt, rgb/*.png, depth/*.png (5000 per metre);
     ``camera_intrinsic.json`` when ``K`` is given."""
-    from hazviz.data.dataset import write_intrinsics
+    from hazviz.data.sources.folder import write_intrinsics
 
     (root / "rgb").mkdir(parents=True, exist_ok=True)
     (root / "depth").mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import CATEGORIES
+from hazviz.data.frame import CATEGORIES
 
 HAZMAT_NAMES = {i: CATEGORIES[i + 1][0] for i in range(13)}
 

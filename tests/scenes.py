@@ -13,7 +13,8 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import Frame, write_intrinsics
+from hazviz.data.frame import Frame
+from hazviz.data.sources.folder import write_intrinsics
 
 FX = 920.0
 

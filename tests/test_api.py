@@ -24,7 +24,7 @@ def test_import_hazviz_stays_light():
 
 
 def test_every_public_name_resolves_to_its_defining_object():
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
     from hazviz.detect.onnx import load_detector
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline

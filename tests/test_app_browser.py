@@ -18,7 +18,7 @@ from rerun.chunk import RrdReader
 
 import bags
 from app_scene import write_dataset
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.params import Params, spec_for
 from hazviz.viz.app import start_app
 from hazviz.viz.browser import CHROMIUM, launch

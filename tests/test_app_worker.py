@@ -10,7 +10,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from app_scene import write_dataset
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.errors import ParamError
 from hazviz.params import Params
 from hazviz.viz import rerun_log

@@ -8,7 +8,7 @@ import pytest
 from app_scene import write_dataset
 from hazviz.bench import measure_latency
 from hazviz.cli import main
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 

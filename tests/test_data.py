@@ -10,7 +10,8 @@ import pytest
 
 import scenes
 from hazviz.cli import main as cli_main
-from hazviz.data.dataset import CATEGORIES, Dataset, read_intrinsics
+from hazviz.data.frame import CATEGORIES
+from hazviz.data.sources.folder import Dataset, read_intrinsics
 from hazviz.errors import DatasetError, ParamError
 from hazviz.data.frames import default_workers, select_frames
 
@@ -147,7 +148,8 @@ def test_malformed_annotations(dataset_dir, mutate, fragment):
     data = coco(3)
     mutate(data)
     (dataset_dir / "annotations.json").write_text(json.dumps(data))
-    expect_error(dataset_dir, "annotations.json", fragment)
+    message = expect_error(dataset_dir, "annotations.json", fragment)
+    assert message.count("annotations.json") == 1, message  # one error, not one wrapped in another
 
 
 def test_missing_folders_and_empty_colour(dataset_dir, tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import scenes
-from hazviz.data.dataset import CATEGORIES
+from hazviz.data.frame import CATEGORIES
 from hazviz.detect.boxes import nms
 from hazviz.detect.onnx import load_detector
 from hazviz.detect.yolo import map_names_to_categories, parse_names

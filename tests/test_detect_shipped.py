@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from hazviz.data.dataset import CATEGORIES, SAMPLE_DIR, Dataset
+from hazviz.data.frame import CATEGORIES
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
 from hazviz.params import Params

@@ -12,7 +12,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 import scenes
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 from hazviz.detect import yolo
 from hazviz.detect.onnx import load_detector
 from hazviz.errors import ModelError
@@ -224,7 +224,7 @@ def test_a_real_detector_in_each_ultralytics_layout_finds_what_the_shipped_one_f
     import runpy
     import sys
 
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
 
     script = Path(__file__).resolve().parents[1] / "examples" / "export_like_ultralytics.py"
     argv, sys.argv = sys.argv, [str(script), str(tmp_path / "best.onnx"), "--layout", layout, "--no-names"]

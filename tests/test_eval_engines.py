@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.data.sources.folder import SAMPLE_DIR
 from hazviz.errors import USER_ERROR_EXIT
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,7 +17,7 @@ import pytest
 ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
-from hazviz.data.dataset import SAMPLE_DIR  # noqa: E402
+from hazviz.data.sources.folder import SAMPLE_DIR  # noqa: E402
 from hazviz.errors import DatasetError  # noqa: E402
 from hazviz.errors import INTERRUPTED_EXIT  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hazviz.cli import main
-from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
+from hazviz.data.frame import CLASS_NAMES
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.errors import USER_ERROR_EXIT
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params

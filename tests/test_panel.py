@@ -13,7 +13,7 @@ import pytest
 import viser
 
 from app_scene import write_dataset
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.cli import build_parser
 from hazviz.params import Params, declarations, from_cli, spec_for
 from hazviz.viz import style

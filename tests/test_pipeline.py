@@ -55,7 +55,7 @@ def test_degenerate_frames_run_through(board_frame):
 
 
 def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
     from hazviz.detect.onnx import load_detector
 
     frame = Dataset()[0]  # the bundled sample, with the shipped model
@@ -79,7 +79,7 @@ def test_stage_names_are_the_params_vocabulary():
 
 
 def test_outputs_select_the_detection_stages_and_baseline_tiled_is_the_raw_image_tiling():
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
     from hazviz.detect.merge import back_project_and_merge
     from hazviz.detect.onnx import load_detector
     from hazviz.geometry.tiles import grid_tiles, warp_tiles

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import box_iou, match_to_ground_truth
 from hazviz.detect.onnx import load_detector
 from hazviz.geometry.dense import pixels

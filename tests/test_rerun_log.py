@@ -9,7 +9,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 import scenes
-from hazviz.data.dataset import CATEGORIES, Frame
+from hazviz.data.frame import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
 from hazviz.pipeline import Pipeline

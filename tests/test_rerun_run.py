@@ -17,7 +17,7 @@ from rerun.chunk import RrdReader
 
 import scenes
 from hazviz.cli import main as cli_main
-from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.data.sources.folder import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import ParamError, ServerError
 from hazviz.viz import rerun_log as E

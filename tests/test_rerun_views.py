@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
+from hazviz.data.frame import CLASS_NAMES
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.detect.onnx import load_detector
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline

@@ -17,7 +17,7 @@ import pytest
 
 from app_scene import write_dataset
 from hazviz.cli import main
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.errors import DatasetError, OutputError
 from hazviz.safe_io import INCOMPLETE_MARKER, confined, staged_folder, write_text
 

@@ -100,7 +100,7 @@ def test_viser_start_fails_fast_on_a_bad_port():
 def panel(tmp_path):
     from app_scene import write_dataset
 
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
     from hazviz.viz.panel import Panel
     from hazviz.viz.worker import AppWorker
 

@@ -17,7 +17,8 @@ import bags
 import scenes
 from hazviz.errors import USER_ERROR_EXIT, DatasetError
 from hazviz.cli import main as cli_main
-from hazviz.data.dataset import Dataset, Intrinsics, write_intrinsics
+from hazviz.data.frame import Intrinsics
+from hazviz.data.sources.folder import Dataset, write_intrinsics
 from hazviz.data.sources import open_source
 from hazviz.data.sources.association import associate
 from hazviz.data.sources.camera import CameraModel, Undistorter, register_depth

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 from hazviz.params import spec_for
 from hazviz.viz import style
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import resvg_py
 
-from hazviz.data.dataset import CATEGORIES, Dataset
+from hazviz.data.frame import CATEGORIES
+from hazviz.data.sources.folder import Dataset
 from hazviz.data.synth.depth import DepthModel, sensor_depth
 from hazviz.data.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
 from hazviz.data.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
@@ -258,7 +259,7 @@ def test_yolo_crops_are_canonical_balanced_and_labelled(tmp_path):
 
 # ------------------------------------------------------------------------------ sample and CLI
 def test_bundled_sample_covers_the_protocol_and_fits_the_budget():
-    from hazviz.data.dataset import SAMPLE_DIR
+    from hazviz.data.sources.folder import SAMPLE_DIR
 
     ds = Dataset(SAMPLE_DIR)
     assert 18 <= len(ds) <= 27

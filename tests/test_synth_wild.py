@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.data.synth.protocols import frame_specs
 from hazviz.data.synth.scene import d435
 from hazviz.data.synth.wild import CONDITIONS, WIDE_K, build_wild_scene

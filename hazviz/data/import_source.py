@@ -21,7 +21,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import write_intrinsics
+from hazviz.data.sources.folder import write_intrinsics
 from hazviz.errors import OutputError
 from hazviz.data.sources import FrameSource
 from hazviz.data.frames import select_frames

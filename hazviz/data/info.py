@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources import FrameSource, open_source
 from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec

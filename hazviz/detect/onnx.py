@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 from hazviz.detect import Detections, yolo
 from hazviz.detect.boxes import letterbox, nms, plain_detections
 from hazviz.errors import ModelError

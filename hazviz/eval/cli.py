@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 from hazviz.errors import DatasetError, ParamError
 from hazviz.data.frames import default_workers, select_frames
 from hazviz.data.sources import FrameSource, SourceRef, as_source

@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterator, Sequence
 import ray
 from ray.exceptions import RayTaskError
 
-from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.data.sources.folder import SAMPLE_DIR
 from hazviz.data.sources import SourceRef, as_source
 from hazviz.errors import USER_ERRORS, DatasetError, ServerError
 from hazviz.eval.provenance import model_file

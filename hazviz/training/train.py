@@ -29,7 +29,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CATEGORIES
+from hazviz.data.frame import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import DatasetError, ModelError, OutputError
 from hazviz.safe_io import write_bytes, write_text

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import rerun as rr
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args

@@ -23,7 +23,7 @@ from __future__ import annotations
 import colorsys
 from typing import Any, Mapping
 
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 
 RGB = tuple[int, int, int]
 

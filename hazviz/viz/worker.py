@@ -22,7 +22,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol
 
-from hazviz.data.dataset import Frame
+from hazviz.data.frame import Frame
 from hazviz.data.sources import FrameSource
 from hazviz.errors import USER_ERRORS, ModelError, ParamError
 from hazviz.params import Params

@@ -5,7 +5,7 @@
 | path | source |
 |---|---|
 | ``realsense`` (``--source realsense``) | a live RealSense camera (:mod:`.live`) |
-| folder with ``camera_intrinsic.json`` and ``color/`` | the folder layout (:class:`~hazviz.data.dataset.Dataset`) |
+| folder with ``camera_intrinsic.json`` and ``color/`` | the folder layout (:mod:`.folder`) |
 | folder with ``rgb.txt`` and ``depth.txt`` | a TUM RGB-D sequence (:mod:`.tum`) |
 | folder with ``metadata.yaml``, or a ``.db3``/``.mcap`` file | a ROS 2 bag (:mod:`.bag`) |
 | a bag (either kind) with ``/device_0/.../image/data`` topics | a RealSense recording (:mod:`.realsense_bag`) |
@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hazviz.data.dataset import SAMPLE_DIR, Dataset
-from hazviz.errors import DatasetError, ParamError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S
 from hazviz.data.sources.base import FrameSource
+from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
+from hazviz.errors import DatasetError, ParamError
 
 __all__ = ["FrameSource", "SourceRef", "as_source", "open_source", "SOURCE_OPTIONS", "DEFAULT_TOLERANCE_S"]
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from hazviz.data.dataset import read_intrinsics
+from hazviz.data.sources.folder import read_intrinsics
 from hazviz.errors import DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S, associate
 from hazviz.data.sources.base import RecordedSource, stamp_stem

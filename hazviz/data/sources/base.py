@@ -4,9 +4,8 @@ A source is what every command reads frames from: ``len(source)``, ``source[i] -
 ``source.intrinsics``, ``source.categories``, ``source.coco`` (None without ground truth),
 ``source.image_meta(i)``, ``source.image_id(i)``, ``source.stems``, ``source.name``, ``source.root``
 (the file or folder read), ``source.describe()`` (the lines ``hazviz info`` prints before its
-depth statistics) and ``source.close()``. The folder layout's
-:class:`hazviz.data.dataset.Dataset` has all of them; the recorded formats derive from
-:class:`RecordedSource`.
+depth statistics) and ``source.close()``. Every format read from disk (the folder layout's
+:class:`~hazviz.data.sources.folder.Dataset` and the recordings) derives from :class:`RecordedSource`.
 """
 
 from __future__ import annotations
@@ -16,7 +15,7 @@ from typing import Any, Iterator, Protocol, runtime_checkable
 
 import numpy as np
 
-from hazviz.data.dataset import Frame, GroundTruth, Intrinsics
+from hazviz.data.frame import Frame, GroundTruth, Intrinsics
 from hazviz.errors import DatasetError
 from hazviz.data.sources.association import Association
 from hazviz.data.sources.camera import CameraModel, Undistorter, undistortion_supported
@@ -58,11 +57,12 @@ def sidecar_annotations(path: Path) -> Path:
 
 
 class RecordedSource:
-    """Shared machinery of the recorded formats: stems, ground truth, undistortion and the frame.
+    """Shared machinery of the formats read from disk: stems, ground truth, undistortion and the frame.
 
     A subclass sets ``root``, ``kind``, ``camera`` (the colour camera), ``stems``, ``depth_scale``
     and ``association`` and implements ``_read(i) -> (rgb, depth)`` with depth already in the
-    colour camera; then calls :meth:`_finish_open`.
+    colour camera; then calls :meth:`_finish_open`. It may override :meth:`_frame_of_file_name`
+    (which image records of the ground truth name which frame).
     """
 
     kind = "recording"
@@ -81,14 +81,18 @@ class RecordedSource:
         self._undistort = Undistorter(self.camera) if self.camera.distorted else None
         self._resolved_root = str(self.root.resolve())  # every frame's source
         self.intrinsics = Intrinsics(self.camera.width, self.camera.height, np.asarray(self.camera.K, np.float64), self.depth_scale)
-        stems = set(self.stems)
+        self._stem_set = set(self.stems)
         path = annotations if annotations is not None else sidecar_annotations(self.root)
-        self.ground_truth = GroundTruth.read(path, lambda rel: Path(rel).stem if Path(rel).stem in stems else None,
-                                             (self.intrinsics.width, self.intrinsics.height),
+        self.ground_truth = GroundTruth.read(path, self._frame_of_file_name, (self.intrinsics.width, self.intrinsics.height),
                                              required=annotations is not None)
         self.annotations_path = path if self.ground_truth.coco is not None else None
         self.coco = self.ground_truth.coco
         self.categories = self.ground_truth.categories
+
+    def _frame_of_file_name(self, rel: str) -> str | None:
+        """The stem of the frame an image record's ``file_name`` names: its own stem; None when no frame has it."""
+        stem = Path(rel).stem
+        return stem if stem in self._stem_set else None
 
     def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
@@ -126,11 +130,16 @@ class RecordedSource:
             rgb, depth = self._undistort.color(rgb), self._undistort.depth(depth)
         return self.ground_truth.frame(i, self.stems[i], rgb, depth, self.intrinsics.K, self._resolved_root)
 
-    def _common_lines(self) -> list[str]:
+    def _frame_lines(self) -> list[str]:
+        """What ``hazviz info`` says of every source: the frames, the image size and the intrinsics."""
         K = self.intrinsics.K
-        lines = [f"frames      {len(self)} ({self.stems[0]} .. {self.stems[-1]})" if self.stems else "frames      0",
-                 f"image       {self.camera.width} x {self.camera.height}",
-                 f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"]
+        return [f"frames      {len(self)} ({self.stems[0]} .. {self.stems[-1]})" if self.stems else "frames      0",
+                f"image       {self.camera.width} x {self.camera.height}",
+                f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}"]
+
+    def _common_lines(self) -> list[str]:
+        """The frame lines, then how the recording was undistorted and paired."""
+        lines = self._frame_lines()
         if self.camera.distorted:
             lines.append(f"distortion  {self.camera.describe()}: colour undistorted bilinearly, depth by nearest neighbour")
         else:

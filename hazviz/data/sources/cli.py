@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.data.sources.folder import SAMPLE_DIR
 from hazviz.errors import ParamError
 from hazviz.data.sources import FrameSource, SourceRef, open_source
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S

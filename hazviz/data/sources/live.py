@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hazviz.data.dataset import CLASS_NAMES, Frame, GroundTruth, Intrinsics
+from hazviz.data.frame import CLASS_NAMES, Frame, GroundTruth, Intrinsics
 from hazviz.errors import DatasetError, ParamError
 
 LIVE_SPEC = "realsense"

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hazviz.data.dataset import read_color_file, read_depth_file, read_intrinsics
+from hazviz.data.sources.folder import read_color_file, read_depth_file, read_intrinsics
 from hazviz.errors import DatasetError
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S, associate
 from hazviz.data.sources.base import RecordedSource

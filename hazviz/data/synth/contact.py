@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 
 
 def colourise_depth(depth_m: np.ndarray, near: float = 0.5, far: float = 4.0) -> np.ndarray:

@@ -23,7 +23,7 @@ import ghs_hazard_pictogram
 import numpy as np
 import resvg_py
 
-from hazviz.data.dataset import CATEGORIES
+from hazviz.data.frame import CATEGORIES
 
 PICTOGRAM_DIR = Path(ghs_hazard_pictogram.__file__).resolve().parent / "pictograms"
 SANS_FAMILY = "Liberation Sans"

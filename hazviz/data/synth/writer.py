@@ -17,7 +17,8 @@ from typing import Callable, Iterable, TypeVar
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CATEGORIES, write_intrinsics
+from hazviz.data.frame import CATEGORIES
+from hazviz.data.sources.folder import write_intrinsics
 from hazviz.data.synth.depth import DepthModel, sensor_depth
 from hazviz.data.synth.protocols import FrameSpec, build_scene, ground_truth
 from hazviz.data.synth.render import render

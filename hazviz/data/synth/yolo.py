@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CATEGORIES
+from hazviz.data.frame import CATEGORIES
 from hazviz.data.synth.protocols import CATEGORY_IDS, ground_truth, frame_seed
 from hazviz.data.synth.render import render
 from hazviz.data.synth.scene import (POSITIONS, SIGN_SIZE_M, Camera, Scene, board_plane, floor_plane, layout_signs,
