@@ -14,12 +14,12 @@ import time
 
 import numpy as np
 
-from hazviz.data.synth.depth import sensor_depth
-from hazviz.data.synth.placards import placard_rgba
-from hazviz.data.synth.protocols import build_scene, frame_specs
-from hazviz.data.synth.render import render
-from hazviz.data.synth.writer import encode_depth_png, encode_jpeg
-from hazviz.data.synth.yolo import crop_jobs, crop_scene
+from hazviz.synth.depth import sensor_depth
+from hazviz.synth.placards import placard_rgba
+from hazviz.synth.protocols import build_scene, frame_specs
+from hazviz.synth.render import render
+from hazviz.synth.writer import encode_depth_png, encode_jpeg
+from hazviz.synth.yolo import crop_jobs, crop_scene
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("hazviz.data.info", "validate a dataset, bag or other source and print what it holds"),
     "import": ("hazviz.data.import_source", "convert a bag, TUM sequence or other source to the dataset folder layout"),
-    "synth": ("hazviz.data.synth.cli", "generate a synthetic RGB-D hazmat dataset"),
+    "synth": ("hazviz.synth.cli", "generate a synthetic RGB-D hazmat dataset"),
     "run": ("hazviz.viz.run", "run the pipeline over frames and record every stage to rerun"),
     "demo": ("hazviz.viz.run", "record the bundled sample with the shipped model to recordings/demo.rrd"),
     "app": ("hazviz.viz.app", "live tuning app: viser panel + rerun viewer"),

@@ -93,7 +93,7 @@ def test_training_smoke_learns_and_exports(tmp_path):
     import sys
     from pathlib import Path
 
-    from hazviz.data.synth.yolo import write_yolo
+    from hazviz.synth.yolo import write_yolo
 
     data = tmp_path / "yolo"
     write_yolo(data, 12, 4, seed=0, workers=1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hazviz.data import photometric as P
+from hazviz.synth import photometric as P
 
 
 def edges() -> np.ndarray:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import scenes
-from hazviz.data.synth.scene import rotation
+from hazviz.synth.scene import rotation
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 

@@ -11,13 +11,13 @@ import resvg_py
 
 from hazviz.data.frame import CATEGORIES
 from hazviz.data.sources.folder import Dataset
-from hazviz.data.synth.depth import DepthModel, sensor_depth
-from hazviz.data.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
-from hazviz.data.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
-from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import Camera, sign_tips_image
-from hazviz.data.synth.writer import coco_categories, write_dataset
-from hazviz.data.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
+from hazviz.synth.depth import DepthModel, sensor_depth
+from hazviz.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
+from hazviz.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
+from hazviz.synth.render import render
+from hazviz.synth.scene import Camera, sign_tips_image
+from hazviz.synth.writer import coco_categories, write_dataset
+from hazviz.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
 
 FORMAT_TABLE = {  # docs/dataset-format.md, copied by hand so a change to either side fails here
     1: ("explosive", "division11.svg"), 2: ("flammable", "class3.svg"), 3: ("non-flammable-gas", "division22.svg"),

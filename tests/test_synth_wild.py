@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from hazviz.data.sources.folder import Dataset
-from hazviz.data.synth.protocols import frame_specs
-from hazviz.data.synth.scene import d435
-from hazviz.data.synth.wild import CONDITIONS, WIDE_K, build_wild_scene
-from hazviz.data.synth.writer import render_frame, write_dataset
+from hazviz.synth.protocols import frame_specs
+from hazviz.synth.scene import d435
+from hazviz.synth.wild import CONDITIONS, WIDE_K, build_wild_scene
+from hazviz.synth.writer import render_frame, write_dataset
 
 
 def scene_of(condition: str, seed: int = 0):

@@ -8,7 +8,7 @@ them). Only the network is quantised: the in-graph decoding (sigmoid, peak max-p
 arithmetic) stays float, and so do the two head convolutions, whose outputs are the scores and
 box sizes (``--heads`` quantises them too).
 
-Calibration crops are rendered in memory by :mod:`hazviz.data.synth.yolo` exactly as the training
+Calibration crops are rendered in memory by :mod:`hazviz.synth.yolo` exactly as the training
 crops are (fronto-parallel boards, photometric augmentation), from a seed of their own, so the
 same command on the same model calibrates on the same pixels everywhere. After writing, the command
 runs both models on ``--check`` fresh crops and prints how well their detections agree
@@ -38,8 +38,8 @@ QUANTISED_OPS = ("Conv", "Relu", "Resize", "Add")
 
 def canonical_crops(count: int, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
     """``count`` (320, 320, 3) uint8 RGB canonical crops rendered like the training set's."""
-    from hazviz.data.synth.render import render
-    from hazviz.data.synth.yolo import augment, crop_jobs, crop_scene
+    from hazviz.synth.render import render
+    from hazviz.synth.yolo import augment, crop_jobs, crop_scene
 
     crops = []
     for job in crop_jobs(Path("."), "val", count, seed):

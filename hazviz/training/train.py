@@ -9,7 +9,7 @@ H and W (multiples of 8).
 
 Training data are the synthetic generator's canonical 320² crops in YOLO format
 (``data/canonical/yolo/``). Augmentation jitters scale and position, and degrades the pixels as
-real cameras and placards do (:mod:`hazviz.data.photometric`). It never flips (placards carry
+real cameras and placards do (:mod:`hazviz.synth.photometric`). It never flips (placards carry
 digits and text) and never warps perspective: the method's premise is that the detector never has to learn it.
 
 torch is imported only inside the functions here (the ``[train]`` extra); nothing at run time
@@ -33,7 +33,7 @@ from hazviz.data.frame import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import DatasetError, ModelError, OutputError
 from hazviz.safe_io import write_bytes, write_text
-from hazviz.data.photometric import random_degradation
+from hazviz.synth.photometric import random_degradation
 
 NUM_CLASSES = len(CATEGORIES)
 STRIDE = 8
@@ -114,7 +114,7 @@ def augment(rgb: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, size: 
             photometric: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Photometric and scale/position jitter; no flips, no rotation, no perspective.
 
-    The photometric part is :func:`hazviz.data.photometric.random_degradation` (exposure, gain
+    The photometric part is :func:`hazviz.synth.photometric.random_degradation` (exposure, gain
     noise, motion and defocus blur, JPEG, glare, colour cast, print fading) at ``photometric``
     strength.
 
@@ -416,7 +416,7 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
 
 def val_ground_truth(val: "CanonicalSet") -> dict[str, Any]:
     """The validation crops' boxes as a COCO ground-truth dict (image ids 1..N)."""
-    from hazviz.data.synth.writer import coco_categories
+    from hazviz.synth.writer import coco_categories
 
     images, anns = [], []
     for i, (img, gt) in enumerate(zip(val.images, val.boxes)):
@@ -475,7 +475,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def degraded_copy(val: CanonicalSet, strength: float, seed: int = 0) -> CanonicalSet:
-    """The validation crops through :func:`~hazviz.data.photometric.random_degradation` (a fixed
+    """The validation crops through :func:`~hazviz.synth.photometric.random_degradation` (a fixed
     draw per seed), boxes unchanged: how a model holds up in bad light and blur."""
     rng = np.random.default_rng(seed)
     out = CanonicalSet.__new__(CanonicalSet)

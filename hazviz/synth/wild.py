@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hazviz.data import photometric
-from hazviz.data.synth.render import Rendered, camera_response, ray_grid, render
-from hazviz.data.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, d435,
+from hazviz.synth import photometric
+from hazviz.synth.render import Rendered, camera_response, ray_grid, render
+from hazviz.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, d435,
                                      MIN_VISIBLE, layout_signs, project, rotation, sign_annotation, visible_fraction,
                                      wall_plane)
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hazviz.data.synth.render import Rendered
-from hazviz.data.synth.textures import smooth_noise
+from hazviz.synth.render import Rendered
+from hazviz.synth.textures import smooth_noise
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,11 @@ import numpy as np
 
 from hazviz.data.frame import CATEGORIES
 from hazviz.data.sources.folder import write_intrinsics
-from hazviz.data.synth.depth import DepthModel, sensor_depth
-from hazviz.data.synth.protocols import FrameSpec, build_scene, ground_truth
-from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import Scene, d435
-from hazviz.data.synth.wild import WildScene, build_wild_scene, render_wild
+from hazviz.synth.depth import DepthModel, sensor_depth
+from hazviz.synth.protocols import FrameSpec, build_scene, ground_truth
+from hazviz.synth.render import render
+from hazviz.synth.scene import Scene, d435
+from hazviz.synth.wild import WildScene, build_wild_scene, render_wild
 
 T = TypeVar("T")
 R = TypeVar("R")

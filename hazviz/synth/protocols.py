@@ -6,7 +6,7 @@
 * ``canonical``: fronto-parallel boards at 0.8-1.5 m (the paper's training distances), small jitter.
 * ``wild``: the scenes the paper's protocol leaves out (walls, corners, far planes, a pitched or
   rolled camera, occluders, bad light, a wide-angle camera), one ``condition`` per frame
-  (:mod:`hazviz.data.synth.wild`).
+  (:mod:`hazviz.synth.wild`).
 
 A frame is fully determined by its :class:`FrameSpec` (the design cell) and its seed.
 """
@@ -17,10 +17,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane, layout_signs,
+from hazviz.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane, layout_signs,
                                      rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane,
                                      MIN_VISIBLE)
-from hazviz.data.synth.textures import BACKGROUNDS
+from hazviz.synth.textures import BACKGROUNDS
 
 PROTOCOLS = ("paper", "canonical", "wild")
 PAPER_ANGLES = (-75, -60, -45, -30, 0, 30, 45, 60, 75)
@@ -41,7 +41,7 @@ class FrameSpec:
     background: str
     layout: str
     category_id: int  # the sign of a single-sign layout (0 for all13)
-    condition: str = ""  # the wild protocol's scene condition (see hazviz.data.synth.wild.CONDITIONS)
+    condition: str = ""  # the wild protocol's scene condition (see hazviz.synth.wild.CONDITIONS)
 
     def meta(self) -> dict:
         d = asdict(self)
@@ -86,7 +86,7 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
             cid = CATEGORY_IDS[(j * 7) % 13] if single else 0  # stride 7 is coprime to 13 and to 5 positions
             specs.append(FrameSpec(i, frame_seed(seed, i), protocol, angle, dist, bg, layout, cid))
     elif protocol == "wild":
-        from hazviz.data.synth.wild import CONDITIONS
+        from hazviz.synth.wild import CONDITIONS
 
         for i in range(frames):
             sweep = i // len(CONDITIONS)

@@ -1,6 +1,6 @@
 """A contact sheet of a dataset: colour with its ground truth next to the colourised depth.
 
-    python -m hazviz.data.synth.contact hazviz/samples/hazmat_sample examples/assets/contact_sheet.png
+    python -m hazviz.synth.contact hazviz/samples/hazmat_sample examples/assets/contact_sheet.png
 """
 
 from __future__ import annotations

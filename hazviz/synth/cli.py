@@ -11,10 +11,10 @@ import time
 from pathlib import Path
 
 from hazviz.errors import ParamError
-from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
-from hazviz.data.synth.textures import BACKGROUNDS
+from hazviz.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
+from hazviz.synth.textures import BACKGROUNDS
 from hazviz.data.frames import default_workers
-from hazviz.data.synth.writer import write_dataset
+from hazviz.synth.writer import write_dataset
 from hazviz.safe_io import staged_folder
 
 
@@ -65,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
     with staged_folder(out, force=args.force) as stage:
         # the detector's training crops first: they are what a canonical run is usually for
         if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
-            from hazviz.data.synth.yolo import write_yolo
+            from hazviz.synth.yolo import write_yolo
 
             t0 = time.perf_counter()
             stats = write_yolo(stage / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers,

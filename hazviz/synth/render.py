@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hazviz.data.synth.placards import placard_level, printed_look
-from hazviz.data.synth.scene import SIGN_SIZE_M, Camera, Plane, Scene, Sign
-from hazviz.data.synth.textures import far_scene, smooth_noise, surface
+from hazviz.synth.placards import placard_level, printed_look
+from hazviz.synth.scene import SIGN_SIZE_M, Camera, Plane, Scene, Sign
+from hazviz.synth.textures import far_scene, smooth_noise, surface
 
 PLANE_IDS = {"board": 0, "floor": 1, "wall": 2}
 FLOOR_WALL_PX_PER_M = {"floor": 100.0, "wall": 80.0}

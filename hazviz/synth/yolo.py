@@ -26,12 +26,12 @@ import cv2
 import numpy as np
 
 from hazviz.data.frame import CATEGORIES
-from hazviz.data.synth.protocols import CATEGORY_IDS, ground_truth, frame_seed
-from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import (POSITIONS, SIGN_SIZE_M, Camera, Scene, board_plane, floor_plane, layout_signs,
+from hazviz.synth.protocols import CATEGORY_IDS, ground_truth, frame_seed
+from hazviz.synth.render import render
+from hazviz.synth.scene import (POSITIONS, SIGN_SIZE_M, Camera, Scene, board_plane, floor_plane, layout_signs,
                                      rotation, wall_plane)
-from hazviz.data.synth.textures import BACKGROUNDS
-from hazviz.data.synth.writer import encode_jpeg, parallel_map
+from hazviz.synth.textures import BACKGROUNDS
+from hazviz.synth.writer import encode_jpeg, parallel_map
 
 CROP = 320
 BOX_RANGE = (60.0, 200.0)
