@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "params": ("hazviz.params", "list every parameter with its default, range, unit and help"),
     "export": ("hazviz.export", "PNG stills, an MP4 and eval plots for slides, drawn without a viewer"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
-    "train": ("hazviz.training.train", "train the canonical-view detector (needs the [train] extra)"),
+    "train": ("hazviz.training.cli", "train the canonical-view detector (needs the [train] extra)"),
 }
 
 

@@ -27,7 +27,7 @@ def test_version_and_verbosity_flags(capsys):
 def test_train_writes_outside_the_package_and_never_over_the_shipped_model(tmp_path, capsys):
     from hazviz.detect.onnx import DEFAULT_MODEL
     from hazviz.errors import OutputError
-    from hazviz.training.train import output_path
+    from hazviz.training.cli import output_path
 
     assert output_path(None, tmp_path) == tmp_path / "best.onnx"
     assert output_path(tmp_path / "mine.onnx", Path("data/train")) == tmp_path / "mine.onnx"

@@ -7,20 +7,23 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hazviz.training import train as T  # noqa: E402
+from hazviz.data.frame import CATEGORIES  # noqa: E402
 from hazviz.detect.onnx import load_detector  # noqa: E402
+from hazviz.training.data import CanonicalSet, augment  # noqa: E402
+from hazviz.training.export import export_onnx, load_onnx_weights  # noqa: E402
+from hazviz.training.model import INPUT, build_model, decode_topk, focal_loss, freeze_batchnorm, make_targets  # noqa: E402
 
 BOXES = np.array([[4, 40, 60, 130, 150], [10, 200, 180, 300, 290], [7, 230, 30, 290, 90]], np.float32)
 
 
-def perfect_outputs(boxes, size=T.INPUT):
-    heat, reg, _ = T.make_targets(boxes, size)
+def perfect_outputs(boxes, size=INPUT):
+    heat, reg, _ = make_targets(boxes, size)
     logits = np.log(np.clip(heat, 1e-6, 1 - 1e-6) / np.clip(1 - heat, 1e-6, 1))
     return torch.from_numpy(logits[None]), torch.from_numpy(reg[None])
 
 
 def test_targets_decode_back_to_the_boxes():
-    out = T.decode_topk(*perfect_outputs(BOXES))[0].numpy()
+    out = decode_topk(*perfect_outputs(BOXES))[0].numpy()
     found = out[out[:, 4] > 0.5]
     assert len(found) == len(BOXES)
     for cid, x0, y0, x1, y1 in BOXES:
@@ -35,7 +38,7 @@ def test_augment_keeps_boxes_on_the_signs_and_never_flips():
     img[130:150, 40:60] = 255  # a bright block in the left half of the first box
     box = np.array([[1, 40, 130, 80, 150]], np.float32)
     for _ in range(20):
-        out, boxes = T.augment(img, box, rng, size=256)
+        out, boxes = augment(img, box, rng, size=256)
         assert out.shape == (256, 256, 3)
         if len(boxes):
             _, x0, y0, x1, y1 = boxes[0]
@@ -48,7 +51,7 @@ def test_augment_keeps_boxes_on_the_signs_and_never_flips():
 
 def test_weights_recovered_from_an_export_compute_what_the_file_does(tmp_path):
     torch.manual_seed(1)
-    trained = T.build_model(decode=True)
+    trained = build_model(decode=True)
     with torch.no_grad():  # BatchNorm statistics that are not the identity, as after training
         for m in trained.modules():
             if isinstance(m, torch.nn.BatchNorm2d):
@@ -57,26 +60,26 @@ def test_weights_recovered_from_an_export_compute_what_the_file_does(tmp_path):
                 m.weight.uniform_(0.5, 1.5)
     trained.eval()
     path = tmp_path / "m.onnx"
-    T.export_onnx(trained, path, {"names": "{}"})
-    copy = T.build_model(decode=False)
-    T.load_onnx_weights(copy, path)
+    export_onnx(trained, path, {"names": "{}"})
+    copy = build_model(decode=False)
+    load_onnx_weights(copy, path)
     copy.train()
-    T.freeze_batchnorm(copy)  # fine-tuning mode: the folded statistics stay
+    freeze_batchnorm(copy)  # fine-tuning mode: the folded statistics stay
     x = torch.rand(2, 3, 64, 96)
     with torch.no_grad():
         trained.decode = False
         for a, b in zip(trained(x), copy(x)):
             np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="folded"):
-        T.load_onnx_weights(T.build_model(decode=False, width=32), path)
+        load_onnx_weights(build_model(decode=False, width=32), path)
 
 
 def test_export_matches_torch_and_loads_in_the_detector(tmp_path):
     torch.manual_seed(0)
-    model = T.build_model(decode=True).eval()
-    meta = {"names": repr({c - 1: n for c, (n, _) in T.CATEGORIES.items()}), "imgsz": "[320, 320]",
+    model = build_model(decode=True).eval()
+    meta = {"names": repr({c - 1: n for c, (n, _) in CATEGORIES.items()}), "imgsz": "[320, 320]",
             "stride": "8", "layout": "xyxy_score_class"}
-    diffs = T.export_onnx(model, tmp_path / "m.onnx", meta)
+    diffs = export_onnx(model, tmp_path / "m.onnx", meta)
     assert diffs["heads"] <= 1e-4
     det = load_detector(tmp_path / "m.onnx")
     assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320) and det.stride == 8
@@ -98,16 +101,16 @@ def test_training_smoke_learns_and_exports(tmp_path):
     data = tmp_path / "yolo"
     write_yolo(data, 12, 4, seed=0, workers=1)
     torch.manual_seed(0)
-    train = T.CanonicalSet(data, "train")
+    train = CanonicalSet(data, "train")
     rng = np.random.default_rng(0)
-    batch = [T.augment(train.images[i], train.boxes[i], rng, size=128) for i in range(4)]
+    batch = [augment(train.images[i], train.boxes[i], rng, size=128) for i in range(4)]
     x = torch.from_numpy(np.stack([b[0] for b in batch]).transpose(0, 3, 1, 2).astype(np.float32) / 255)
-    heat = torch.from_numpy(np.stack([T.make_targets(b[1], size=128)[0] for b in batch]))
-    model = T.build_model(decode=False)
+    heat = torch.from_numpy(np.stack([make_targets(b[1], size=128)[0] for b in batch]))
+    model = build_model(decode=False)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     losses = []
     for _ in range(25):
-        loss = T.focal_loss(model(x)[0], heat)
+        loss = focal_loss(model(x)[0], heat)
         opt.zero_grad()
         loss.backward()
         opt.step()
