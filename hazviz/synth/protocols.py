@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hazviz.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane, layout_signs,
-                                     rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane,
-                                     MIN_VISIBLE)
+                                rotation, sign_annotation, sign_tips_image, visible_fraction, wall_plane,
+                                MIN_VISIBLE)
 from hazviz.synth.textures import BACKGROUNDS
 
 PROTOCOLS = ("paper", "canonical", "wild")

@@ -175,9 +175,43 @@ def render(scene: Scene, rng: np.random.Generator, *, ss: int = 2, with_labels: 
         photometric: apply lighting, white balance, vignetting, blur and sensor noise.
     """
     cam = scene.camera
-    H, W, K = cam.height, cam.width, cam.K
+    K = cam.K
     rx, ry = ray_grid(cam)
+    colour, z_bg, plane_id, cos_inc, normals = _floor_and_wall(scene, rx, ry, rng)
 
+    board, signs = _visible_window(scene.board, cam, scene.signs)
+    z_board_full, cos_board = plane_depth(board, rx, ry)
+    texels = board_texels(board, K, ss)
+    tex, tex_labels = board_texture(board, signs, texels, rng, with_text=with_text)
+    alpha = _paint_board(colour, board, tex, texels, K, ss, z_board_full, z_bg)
+    on_board = alpha >= 0.5
+    z_board = np.where(alpha > 0, z_board_full, np.inf).astype(np.float32)
+    z = np.where(on_board, z_board_full, z_bg).astype(np.float32)
+    plane_id[on_board] = 0
+    cos_inc[on_board] = cos_board[on_board]
+    normals[on_board] = _towards_camera(board.normal)
+
+    labels = None
+    if with_labels:
+        M1 = texel_to_image(board, K, texels, 1)
+        labels = _warp(tex_labels, M1, (cam.width, cam.height), cv2.INTER_NEAREST)
+        labels[~on_board] = 0
+
+    if photometric:
+        colour = camera_response(colour, z, normals, rx, ry, scene, rng, behind_board=~on_board & np.isfinite(z))
+    rgb = np.clip(colour * 255 + 0.5, 0, 255).astype(np.uint8)
+    return Rendered(rgb, z, z_board, z_bg, alpha, plane_id, cos_inc, labels)
+
+
+def _floor_and_wall(scene: Scene, rx: np.ndarray, ry: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """The scene without its board: the far background, then the floor and the wall z-tested over it.
+
+    Returns (H, W, 3) float32 colour in 0..1, (H, W) float32 depth (inf where only the far
+    background is seen), (H, W) int8 plane ids (-1 none), (H, W) float32 cosine of incidence and
+    (H, W, 3) float32 normals facing the camera.
+    """
+    cam = scene.camera
+    H, W, K = cam.height, cam.width, cam.K
     colour = far_scene(rng, H, W)
     z_bg = np.full((H, W), np.inf, np.float32)
     plane_id = np.full((H, W), -1, np.int8)
@@ -196,45 +230,35 @@ def render(scene: Scene, rng: np.random.Generator, *, ss: int = 2, with_labels: 
         colour[sel] = warped[..., :3][sel].astype(np.float32) / 255.0
         z_bg[sel], cos_inc[sel], plane_id[sel] = z[sel], cos[sel], PLANE_IDS[plane.kind]
         normals[sel] = _towards_camera(plane.normal)
+    return colour, z_bg, plane_id, cos_inc, normals
 
-    board, signs = _visible_window(scene.board, cam, scene.signs)
-    z_board_full, cos_board = plane_depth(board, rx, ry)
+
+def _paint_board(colour: np.ndarray, board: Plane, tex: np.ndarray, texels: tuple[int, int], K: np.ndarray, ss: int,
+                 z_board: np.ndarray, z_bg: np.ndarray) -> np.ndarray:
+    """Paint the board's texture over ``colour`` ((H, W, 3), in place) where the board is nearer
+    than ``z_bg``, warped at ``ss``-fold supersampling and averaged down; returns its (H, W)
+    float32 coverage."""
+    H, W = colour.shape[:2]
     alpha = np.zeros((H, W), np.float32)
-    texels = board_texels(board, K, ss)
-    tex, tex_labels = board_texture(board, signs, texels, rng, with_text=with_text)
     corners = (K @ board.corners().T).T
-    if np.all(corners[:, 2] > 1e-3):
-        p = corners[:, :2] / corners[:, 2:3]
-        x0, y0 = (int(np.clip(np.floor(p[:, i].min()) - 2, 0, n)) for i, n in ((0, W), (1, H)))
-        x1, y1 = (int(np.clip(np.ceil(p[:, i].max()) + 3, 0, n)) for i, n in ((0, W), (1, H)))
-        if x1 > x0 and y1 > y0:
-            M = texel_to_image(board, K, texels, ss, (x0, y0))
-            big = _warp(_with_alpha(tex), M, ((x1 - x0) * ss, (y1 - y0) * ss))
-            small = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA) if ss > 1 else big
-            small = small.astype(np.float32) / 255.0
-            a = small[..., 3]
-            in_front = z_board_full[y0:y1, x0:x1] < z_bg[y0:y1, x0:x1]  # z-test against floor and wall
-            a = np.where(in_front, a, 0).astype(np.float32)
-            alpha[y0:y1, x0:x1] = a
-            # premultiplied board over the background
-            colour[y0:y1, x0:x1] = small[..., :3] * in_front[..., None] + (1 - a[..., None]) * colour[y0:y1, x0:x1]
-    on_board = alpha >= 0.5
-    z_board = np.where(alpha > 0, z_board_full, np.inf).astype(np.float32)
-    z = np.where(on_board, z_board_full, z_bg).astype(np.float32)
-    plane_id[on_board] = 0
-    cos_inc[on_board] = cos_board[on_board]
-    normals[on_board] = _towards_camera(board.normal)
-
-    labels = None
-    if with_labels:
-        M1 = texel_to_image(board, K, texels, 1)
-        labels = _warp(tex_labels, M1, (W, H), cv2.INTER_NEAREST)
-        labels[~on_board] = 0
-
-    if photometric:
-        colour = camera_response(colour, z, normals, rx, ry, scene, rng, behind_board=~on_board & np.isfinite(z))
-    rgb = np.clip(colour * 255 + 0.5, 0, 255).astype(np.uint8)
-    return Rendered(rgb, z, z_board, z_bg, alpha, plane_id, cos_inc, labels)
+    if not np.all(corners[:, 2] > 1e-3):
+        return alpha
+    p = corners[:, :2] / corners[:, 2:3]
+    x0, y0 = (int(np.clip(np.floor(p[:, i].min()) - 2, 0, n)) for i, n in ((0, W), (1, H)))
+    x1, y1 = (int(np.clip(np.ceil(p[:, i].max()) + 3, 0, n)) for i, n in ((0, W), (1, H)))
+    if x1 <= x0 or y1 <= y0:
+        return alpha
+    M = texel_to_image(board, K, texels, ss, (x0, y0))
+    big = _warp(_with_alpha(tex), M, ((x1 - x0) * ss, (y1 - y0) * ss))
+    small = cv2.resize(big, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA) if ss > 1 else big
+    small = small.astype(np.float32) / 255.0
+    a = small[..., 3]
+    in_front = z_board[y0:y1, x0:x1] < z_bg[y0:y1, x0:x1]  # z-test against floor and wall
+    a = np.where(in_front, a, 0).astype(np.float32)
+    alpha[y0:y1, x0:x1] = a
+    # premultiplied board over the background
+    colour[y0:y1, x0:x1] = small[..., :3] * in_front[..., None] + (1 - a[..., None]) * colour[y0:y1, x0:x1]
+    return alpha
 
 
 def _towards_camera(n: np.ndarray) -> np.ndarray:

@@ -32,8 +32,8 @@ import numpy as np
 from hazviz.synth import photometric
 from hazviz.synth.render import Rendered, camera_response, ray_grid, render
 from hazviz.synth.scene import (SIGN_SIZE_M, Camera, Plane, Scene, Sign, board_plane, d435,
-                                     MIN_VISIBLE, layout_signs, project, rotation, sign_annotation, visible_fraction,
-                                     wall_plane)
+                                MIN_VISIBLE, layout_signs, project, rotation, sign_annotation, visible_fraction,
+                                wall_plane)
 
 CONDITIONS = ("far", "pitch_roll", "tilted_back", "wall", "corner", "two_boards", "occluded", "low_light", "glare",
               "wide_camera")
@@ -115,101 +115,132 @@ def _scatter_signs(plane: Plane, cam: Camera, R_cl: np.ndarray, count: int, rng:
     return signs
 
 
+@dataclass(frozen=True)
+class _Planes:
+    """The planes of one wild frame in the level frame, before the camera's pitch and roll.
+
+    Attributes:
+        main: the main board or wall; main_signs its signs.
+        extra: further planes with their signs (a second board or wall, an occluder).
+        floor_height: the floor's height below the camera in metres, None without a floor.
+        back_wall: whether a wall stands behind the main board.
+        pose: the frame's pose metadata (yaw, distance).
+    """
+
+    main: Plane
+    main_signs: list[Sign]
+    extra: list[tuple[Plane, list[Sign]]]
+    floor_height: float | None
+    back_wall: bool
+    pose: dict
+
+
 def build_wild_scene(condition: str, layout: str, background: str, rng: np.random.Generator) -> WildScene:
     """The scene of one ``wild`` frame (see the module docstring for the conditions)."""
     if condition not in CONDITIONS:
         raise ValueError(f"unknown wild condition {condition!r}; choose from {CONDITIONS}")
     cam = Camera(1280, 720, WIDE_K.copy()) if condition == "wide_camera" else d435()
-    pitch, roll = 0.0, 0.0
-    if condition == "pitch_roll":
-        pitch, roll = rng.uniform(15, 35), rng.choice([-1, 1]) * rng.uniform(10, 25)
-    elif condition == "tilted_back":
-        pitch, roll = rng.uniform(15, 30), rng.uniform(-4, 4)
-    else:
-        pitch, roll = rng.uniform(-4, 6), rng.uniform(-3, 3)
+    pitch, roll = _camera_tilt(condition, rng)
     R_lc = _camera_pose(pitch, roll)
     R_cl = R_lc.T
     W, H = cam.width, cam.height
     layout_rng = np.random.default_rng(int(rng.integers(2**31)))
-    cx, cy = W / 2 + rng.uniform(-0.12, 0.12) * W, H / 2 + rng.uniform(-0.1, 0.1) * H
-    extra: list[tuple[Plane, list[Sign]]] = []
-    floor_height = None
-    back_wall = False
+    aim = (W / 2 + rng.uniform(-0.12, 0.12) * W, H / 2 + rng.uniform(-0.1, 0.1) * H)
     meta: dict = {"condition": condition, "layout": layout, "background": background}
-    pose: dict = {}
-
     if condition in ("wall", "corner"):
-        layout = meta["layout"] = "scattered"
-        dist = rng.uniform(1.6, 2.6)
-        if condition == "wall":
-            yaw = rng.choice([-1, 1]) * rng.uniform(40, 70)
-            pose["yaw_deg"] = round(float(yaw), 1)
-            R = rotation(yaw, 0, 0)
-            ex = R[:, 0] if yaw < 0 else -R[:, 0]  # along the wall, away from the camera
-            # long enough to leave the view, short enough to stay in front of the camera
-            near = min(4.0, (dist - 0.3) / np.sin(np.radians(abs(yaw))))
-            far = 6.0
-            anchor = np.array([0.0, -1.6, dist])
-            start = anchor - ex * near if yaw < 0 else anchor + ex * far
-            main = Plane("board", str(rng.choice(["painted", "concrete", "plain"])), start,
-                         ex if yaw < 0 else -ex, np.array([0.0, 1.0, 0.0]), (float(near + far), 3.2))
-            main_signs = _scatter_signs(main, cam, R_cl, int(rng.integers(5, 9)), rng)
-        else:
-            # the corner edge is a vertical line ahead; each wall recedes from it towards the camera
-            phi, psi = rng.uniform(30, 60), rng.uniform(30, 60)
-            pose["yaw_deg"] = round(float(phi), 1)
-            corner = np.array([rng.uniform(-0.3, 0.3), -1.6, dist + 0.8])
-            texture = str(rng.choice(["painted", "concrete", "plain"]))
-            left_dir = np.array([-np.sin(np.radians(phi)), 0.0, -np.cos(np.radians(phi))])
-            right_dir = np.array([np.sin(np.radians(psi)), 0.0, -np.cos(np.radians(psi))])
-            down = np.array([0.0, 1.0, 0.0])
-            # long enough to leave the view, short enough to stay in front of the camera
-            left_len = min(5.0, (corner[2] - 0.3) / np.cos(np.radians(phi)))
-            right_len = min(5.0, (corner[2] - 0.3) / np.cos(np.radians(psi)))
-            main = Plane("board", texture, corner + left_dir * left_len, -left_dir, down, (float(left_len), 3.2))
-            right = Plane("board", texture, corner.copy(), right_dir, down, (float(right_len), 3.2))
-            main_signs = _scatter_signs(main, cam, R_cl, int(rng.integers(3, 5)), rng)
-            extra.append((right, _scatter_signs(right, cam, R_cl, int(rng.integers(3, 5)), rng)))
-        floor_height = 1.6
+        meta["layout"] = "scattered"
+        planes = _walls(condition, cam, R_cl, rng)
     else:
-        if condition == "far":
-            dist = rng.uniform(2.5, 4.0)
-        elif condition == "wide_camera":
-            dist = rng.uniform(0.9, 2.2)
-        else:
-            dist = rng.uniform(1.2, 2.0)
-        yaw = rng.uniform(-45, 45) if condition not in ("pitch_roll", "tilted_back") else rng.uniform(-30, 30)
-        lean = rng.uniform(20, 40) if condition == "tilted_back" else rng.uniform(-3, 3)
-        pose["distance_m"] = round(float(dist), 2)
-        if condition == "two_boards":
-            main_px, other_px = (W * rng.uniform(0.25, 0.35), cy), (W * rng.uniform(0.65, 0.75), cy)
-            yaw = rng.uniform(-50, 0)
-            other_yaw = yaw + rng.uniform(30, 60)
-            other_rng_layout = "all13" if rng.random() < 0.5 else "single-centre"
-            other_centre = _board_in_view(cam, R_lc, other_px, dist + rng.uniform(-0.3, 0.3))
-            extra.append(_board(layout_rng, rng, other_rng_layout, background, other_centre, rotation(other_yaw, 0, 0)))
-        else:
-            main_px = (cx, cy)
-        pose["yaw_deg"] = round(float(yaw), 1)
-        centre = _board_in_view(cam, R_lc, main_px, dist)
-        main, main_signs = _board(layout_rng, rng, layout, background, centre, rotation(yaw, -lean, 0))
-        lowest = max(float(c[1]) for c in main.corners())
-        floor_height = max(0.5, lowest + rng.uniform(0.05, 0.5)) if (pitch > 10 or rng.random() < 0.6) else None
-        back_wall = condition != "two_boards" and rng.random() < 0.5
-        if condition == "occluded":
-            extra.append(_occluder(main, rng))
-    pose["camera_pitch_deg"] = round(float(pitch), 1)
-    pose["camera_roll_deg"] = round(float(roll), 1)
-    meta["pose"] = pose  # a dict: the eval groups by scalar keys only
+        planes = _boards(condition, layout, background, cam, R_lc, aim, pitch, layout_rng, rng)
+    # a dict: the eval groups by scalar keys only
+    meta["pose"] = {**planes.pose, "camera_pitch_deg": round(float(pitch), 1), "camera_roll_deg": round(float(roll), 1)}
 
-    floor = _turn(level_floor(floor_height, rng), R_cl) if floor_height is not None else None
-    main_cam = _turn(main, R_cl)
-    wall = wall_plane(main_cam, rng) if back_wall else None
-    layers = [Scene(cam, main_cam, main_signs, floor, wall, {})]
-    for plane, signs in extra:
+    floor = _turn(level_floor(planes.floor_height, rng), R_cl) if planes.floor_height is not None else None
+    main_cam = _turn(planes.main, R_cl)
+    wall = wall_plane(main_cam, rng) if planes.back_wall else None
+    layers = [Scene(cam, main_cam, planes.main_signs, floor, wall, {})]
+    for plane, signs in planes.extra:
         layers.append(Scene(cam, _turn(plane, R_cl), signs, None, None, {}))
     gravity = R_cl @ np.array([0.0, 1.0, 0.0])
     return WildScene(cam, layers, gravity, meta)
+
+
+def _camera_tilt(condition: str, rng: np.random.Generator) -> tuple[float, float]:
+    """(pitch, roll) of the camera in degrees: looking down and rolled for ``pitch_roll``, looking
+    down at a leaning board for ``tilted_back``, nearly level otherwise."""
+    if condition == "pitch_roll":
+        return rng.uniform(15, 35), rng.choice([-1, 1]) * rng.uniform(10, 25)
+    if condition == "tilted_back":
+        return rng.uniform(15, 30), rng.uniform(-4, 4)
+    return rng.uniform(-4, 6), rng.uniform(-3, 3)
+
+
+def _walls(condition: str, cam: Camera, R_cl: np.ndarray, rng: np.random.Generator) -> _Planes:
+    """A long wall turned 40-70 degrees away (``wall``) or two walls meeting in a room corner
+    (``corner``), 1.6-2.6 m ahead, with scattered signs, over a floor 1.6 m down."""
+    dist = rng.uniform(1.6, 2.6)
+    if condition == "wall":
+        yaw = rng.choice([-1, 1]) * rng.uniform(40, 70)
+        R = rotation(yaw, 0, 0)
+        ex = R[:, 0] if yaw < 0 else -R[:, 0]  # along the wall, away from the camera
+        # long enough to leave the view, short enough to stay in front of the camera
+        near = min(4.0, (dist - 0.3) / np.sin(np.radians(abs(yaw))))
+        far = 6.0
+        anchor = np.array([0.0, -1.6, dist])
+        start = anchor - ex * near if yaw < 0 else anchor + ex * far
+        main = Plane("board", str(rng.choice(["painted", "concrete", "plain"])), start,
+                     ex if yaw < 0 else -ex, np.array([0.0, 1.0, 0.0]), (float(near + far), 3.2))
+        main_signs = _scatter_signs(main, cam, R_cl, int(rng.integers(5, 9)), rng)
+        return _Planes(main, main_signs, [], 1.6, False, {"yaw_deg": round(float(yaw), 1)})
+    # the corner edge is a vertical line ahead; each wall recedes from it towards the camera
+    phi, psi = rng.uniform(30, 60), rng.uniform(30, 60)
+    corner = np.array([rng.uniform(-0.3, 0.3), -1.6, dist + 0.8])
+    texture = str(rng.choice(["painted", "concrete", "plain"]))
+    left_dir = np.array([-np.sin(np.radians(phi)), 0.0, -np.cos(np.radians(phi))])
+    right_dir = np.array([np.sin(np.radians(psi)), 0.0, -np.cos(np.radians(psi))])
+    down = np.array([0.0, 1.0, 0.0])
+    # long enough to leave the view, short enough to stay in front of the camera
+    left_len = min(5.0, (corner[2] - 0.3) / np.cos(np.radians(phi)))
+    right_len = min(5.0, (corner[2] - 0.3) / np.cos(np.radians(psi)))
+    main = Plane("board", texture, corner + left_dir * left_len, -left_dir, down, (float(left_len), 3.2))
+    right = Plane("board", texture, corner.copy(), right_dir, down, (float(right_len), 3.2))
+    main_signs = _scatter_signs(main, cam, R_cl, int(rng.integers(3, 5)), rng)
+    extra = [(right, _scatter_signs(right, cam, R_cl, int(rng.integers(3, 5)), rng))]
+    return _Planes(main, main_signs, extra, 1.6, False, {"yaw_deg": round(float(phi), 1)})
+
+
+def _boards(condition: str, layout: str, background: str, cam: Camera, R_lc: np.ndarray, aim: tuple[float, float],
+            pitch: float, layout_rng: np.random.Generator, rng: np.random.Generator) -> _Planes:
+    """The main board centred on the image point ``aim`` (and for ``two_boards`` a second one),
+    its distance and yaw by condition, with a floor below it and maybe a wall behind it."""
+    if condition == "far":
+        dist = rng.uniform(2.5, 4.0)
+    elif condition == "wide_camera":
+        dist = rng.uniform(0.9, 2.2)
+    else:
+        dist = rng.uniform(1.2, 2.0)
+    yaw = rng.uniform(-45, 45) if condition not in ("pitch_roll", "tilted_back") else rng.uniform(-30, 30)
+    lean = rng.uniform(20, 40) if condition == "tilted_back" else rng.uniform(-3, 3)
+    pose = {"distance_m": round(float(dist), 2)}
+    extra: list[tuple[Plane, list[Sign]]] = []
+    if condition == "two_boards":
+        main_px, other_px = (cam.width * rng.uniform(0.25, 0.35), aim[1]), (cam.width * rng.uniform(0.65, 0.75), aim[1])
+        yaw = rng.uniform(-50, 0)
+        other_yaw = yaw + rng.uniform(30, 60)
+        other_rng_layout = "all13" if rng.random() < 0.5 else "single-centre"
+        other_centre = _board_in_view(cam, R_lc, other_px, dist + rng.uniform(-0.3, 0.3))
+        extra.append(_board(layout_rng, rng, other_rng_layout, background, other_centre, rotation(other_yaw, 0, 0)))
+    else:
+        main_px = aim
+    pose["yaw_deg"] = round(float(yaw), 1)
+    centre = _board_in_view(cam, R_lc, main_px, dist)
+    main, main_signs = _board(layout_rng, rng, layout, background, centre, rotation(yaw, -lean, 0))
+    lowest = max(float(c[1]) for c in main.corners())
+    floor_height = max(0.5, lowest + rng.uniform(0.05, 0.5)) if (pitch > 10 or rng.random() < 0.6) else None
+    back_wall = condition != "two_boards" and rng.random() < 0.5
+    if condition == "occluded":
+        extra.append(_occluder(main, rng))
+    return _Planes(main, main_signs, extra, floor_height, back_wall, pose)
 
 
 def _occluder(board: Plane, rng: np.random.Generator) -> tuple[Plane, list[Sign]]:

@@ -29,7 +29,7 @@ from hazviz.data.frame import CATEGORIES
 from hazviz.synth.protocols import CATEGORY_IDS, ground_truth, frame_seed
 from hazviz.synth.render import render
 from hazviz.synth.scene import (POSITIONS, SIGN_SIZE_M, Camera, Scene, board_plane, floor_plane, layout_signs,
-                                     rotation, wall_plane)
+                                rotation, wall_plane)
 from hazviz.synth.textures import BACKGROUNDS
 from hazviz.synth.writer import encode_jpeg, parallel_map
 

@@ -157,6 +157,26 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
         (H, W) float32 metres, 0 where no depth pixel lands.
     """
     W, H = color_size
+    x0, x1, y0, y1, xc, yc, zc = _project_footprints(depth, K_depth, K_color, T_color_depth)
+    # The colour pixels whose centres the footprint [x0, x1) x [y0, y1) covers (plus the slack),
+    # and at least the one under its centre (a footprint smaller than a pixel may cover none).
+    cx, cy = np.rint(xc), np.rint(yc)
+    e = FOOTPRINT_SLACK_PX
+    lo_x, hi_x = np.minimum(np.ceil(np.minimum(x0, x1) - e), cx), np.maximum(np.ceil(np.maximum(x0, x1) + e) - 1, cx)
+    lo_y, hi_y = np.minimum(np.ceil(np.minimum(y0, y1) - e), cy), np.maximum(np.ceil(np.maximum(y0, y1) + e) - 1, cy)
+    # Clip the footprints to the image; a footprint wholly outside is dropped.
+    lo_x, lo_y = np.maximum(lo_x, 0), np.maximum(lo_y, 0)
+    hi_x, hi_y = np.minimum(hi_x, W - 1), np.minimum(hi_y, H - 1)
+    keep = (lo_x <= hi_x) & (lo_y <= hi_y)
+    lo_x, hi_x, lo_y, hi_y = (a[keep].astype(np.int64) for a in (lo_x, hi_x, lo_y, hi_y))
+    return _nearest_per_pixel(lo_x, hi_x, lo_y, hi_y, zc[keep].astype(np.float32), (W, H))
+
+
+def _project_footprints(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray,
+                        T_color_depth: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Each valid depth pixel's footprint in the colour camera: its corners' colour pixel
+    coordinates ``x0, x1, y0, y1`` (at -0.5 and +0.5 px), its centre's ``xc, yc`` and colour-camera
+    depth ``zc``, all (N,) float32 over the N pixels that land in front of the colour camera."""
     v, u = np.nonzero(depth > 0)
     # float32 throughout: pixel coordinates below 10^4 keep 10^-3 px, and it halves the time.
     z = depth[v, u].astype(np.float32)
@@ -179,19 +199,14 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
     x1, y1, _ = to_color(0.5, 0.5)
     xc, yc, zc = to_color(0.0, 0.0)
     ok = (zc > 0) & np.isfinite(x0 + x1 + y0 + y1 + xc + yc)
-    x0, x1, y0, y1, xc, yc, zc = (a[ok] for a in (x0, x1, y0, y1, xc, yc, zc))
-    # The colour pixels whose centres the footprint [x0, x1) x [y0, y1) covers (plus the slack),
-    # and at least the one under its centre (a footprint smaller than a pixel may cover none).
-    cx, cy = np.rint(xc), np.rint(yc)
-    e = FOOTPRINT_SLACK_PX
-    lo_x, hi_x = np.minimum(np.ceil(np.minimum(x0, x1) - e), cx), np.maximum(np.ceil(np.maximum(x0, x1) + e) - 1, cx)
-    lo_y, hi_y = np.minimum(np.ceil(np.minimum(y0, y1) - e), cy), np.maximum(np.ceil(np.maximum(y0, y1) + e) - 1, cy)
-    # Clip the footprints to the image; a footprint wholly outside is dropped.
-    lo_x, lo_y = np.maximum(lo_x, 0), np.maximum(lo_y, 0)
-    hi_x, hi_y = np.minimum(hi_x, W - 1), np.minimum(hi_y, H - 1)
-    keep = (lo_x <= hi_x) & (lo_y <= hi_y)
-    lo_x, hi_x, lo_y, hi_y = (a[keep].astype(np.int64) for a in (lo_x, hi_x, lo_y, hi_y))
-    zc = zc[keep].astype(np.float32)
+    return tuple(a[ok] for a in (x0, x1, y0, y1, xc, yc, zc))
+
+
+def _nearest_per_pixel(lo_x: np.ndarray, hi_x: np.ndarray, lo_y: np.ndarray, hi_y: np.ndarray, z: np.ndarray,
+                       size: tuple[int, int]) -> np.ndarray:
+    """(H, W) float32: the nearest ``z`` of the pixel rectangles ``[lo_x, hi_x] x [lo_y, hi_y]``
+    (each (N,) int64, inclusive, inside the ``(W, H)`` image) covering each pixel, 0 where none does."""
+    W, H = size
     out = np.full(H * W, np.inf, np.float32)
     # Footprints are a few pixels wide (depth and colour resolutions differ by small factors); a
     # loop over offsets inside the largest keeps every step vectorised. A footprint stretched
@@ -200,6 +215,6 @@ def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_color: np.ndarray, 
     for oy in range(int(span_y.max(initial=-1)) + 1):
         for ox in range(int(span_x.max(initial=-1)) + 1):
             m = (span_x >= ox) & (span_y >= oy)
-            np.minimum.at(out, (lo_y[m] + oy) * W + lo_x[m] + ox, zc[m])
+            np.minimum.at(out, (lo_y[m] + oy) * W + lo_x[m] + ox, z[m])
     out[~np.isfinite(out)] = 0
     return out.reshape(H, W)
