@@ -15,7 +15,7 @@ import pytest
 
 import bags
 import scenes
-from hazviz.errors import USER_ERROR_EXIT, DatasetError
+from hazviz.errors import USER_ERROR_EXIT, DatasetError, ParamError
 from hazviz.cli import main as cli_main
 from hazviz.data.frame import Intrinsics
 from hazviz.data.sources.folder import Dataset, write_intrinsics
@@ -518,6 +518,11 @@ def test_a_flag_that_does_not_apply_is_an_error_not_ignored(frames, folder, tmp_
     assert str(tum) in err and "--color-topic does not apply to a TUM sequence" in err
     err = info_error(capsys, folder.root, "--tolerance-ms", "5")
     assert "--tolerance-ms does not apply to a dataset folder" in err
+    # through the API: an option that does not apply and one that does not exist are both ParamErrors
+    with pytest.raises(ParamError, match="--tolerance-ms does not apply to a dataset folder"):
+        open_source(folder.root, tolerance_s=0.005)
+    with pytest.raises(ParamError, match=r"unknown source options \['colour_topic'\]"):
+        open_source(folder.root, colour_topic="/camera/color/image_raw")
     # --annotations does apply to a folder: ground truth from elsewhere.
     coco = {"images": [{"id": 9, "file_name": "color/000001.png", "width": SIZE[0], "height": SIZE[1]}], "annotations": []}
     (tmp_path / "elsewhere.json").write_text(json.dumps(coco), encoding="utf-8")
