@@ -19,7 +19,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("hazviz.data.info", "validate a dataset, bag or other source and print what it holds"),
     "import": ("hazviz.data.import_source", "convert a bag, TUM sequence or other source to the dataset folder layout"),
-    "synth": ("hazviz.data.synth.cli", "generate a synthetic RGB-D hazmat dataset"),
+    "synth": ("hazviz.synth.cli", "generate a synthetic RGB-D hazmat dataset"),
     "run": ("hazviz.viz.recording.run", "run the pipeline over frames and record every stage to rerun"),
     "demo": ("hazviz.viz.recording.run", "record the bundled sample with the shipped model to recordings/demo.rrd"),
     "app": ("hazviz.viz.app.launch", "live tuning app: viser panel + rerun viewer"),
@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "params": ("hazviz.params", "list every parameter with its default, range, unit and help"),
     "export": ("hazviz.export", "PNG stills, an MP4 and eval plots for slides, drawn without a viewer"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
-    "train": ("hazviz.training.train", "train the canonical-view detector (needs the [train] extra)"),
+    "train": ("hazviz.training.cli", "train the canonical-view detector (needs the [train] extra)"),
 }
 
 

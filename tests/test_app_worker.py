@@ -10,8 +10,9 @@ import pytest
 from rerun.chunk import RrdReader
 
 from app_scene import write_dataset
-from hazviz.data.dataset import Dataset
-from hazviz.params import ParamError, Params
+from hazviz.data.sources.folder import Dataset
+from hazviz.errors import ParamError
+from hazviz.params import Params
 from hazviz.viz.recording import paths as rerun_paths
 from hazviz.viz.app.export import export_recording
 from hazviz.viz.recording.sink import RerunSink

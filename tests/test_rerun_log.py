@@ -11,10 +11,11 @@ import pytest
 from rerun.chunk import RrdReader
 
 import scenes
-from hazviz.data.dataset import CATEGORIES, Frame
+from hazviz.data.frame import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.onnx import load_detector
-from hazviz.params import ParamError, spec_for
+from hazviz.errors import ParamError
+from hazviz.params import spec_for
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.frame_entities import frame_log_line

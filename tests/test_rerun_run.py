@@ -17,9 +17,9 @@ from rerun.chunk import RrdReader
 
 import scenes
 from hazviz.cli import main as cli_main
-from hazviz.data.dataset import SAMPLE_DIR
+from hazviz.data.sources.folder import SAMPLE_DIR
 from hazviz.detect.onnx import DEFAULT_MODEL
-from hazviz.params import ParamError
+from hazviz.errors import ParamError, ServerError
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording import stream as recording
 from hazviz.viz.recording import viewer as rerun_server
@@ -141,7 +141,7 @@ def test_server_takes_the_next_free_port_or_says_the_port_is_busy():
     busy.listen()
     port = busy.getsockname()[1]
     try:
-        with pytest.raises(rerun_server.ServerError, match=f"port {port} on 127.0.0.1 is busy"):
+        with pytest.raises(ServerError, match=f"port {port} on 127.0.0.1 is busy"):
             rerun_server.start(grpc_port=port, web_port=free_port(), pick_free=False)
         with rerun_server.start(grpc_port=port, web_port=free_port()) as srv:
             assert srv.grpc_port != port and srv.running

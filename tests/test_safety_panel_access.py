@@ -86,7 +86,7 @@ def test_check_request_rules():
 
 
 def test_viser_start_fails_fast_on_a_bad_port():
-    from hazviz.viz.recording.viewer import ServerError
+    from hazviz.errors import ServerError
     from hazviz.viz.app.viser_server import start_viser
 
     t0 = time.monotonic()
@@ -100,7 +100,7 @@ def test_viser_start_fails_fast_on_a_bad_port():
 def panel(tmp_path):
     from app_scene import write_dataset
 
-    from hazviz.data.dataset import Dataset
+    from hazviz.data.sources.folder import Dataset
     from hazviz.viz.app.panel import Panel
     from hazviz.viz.app.worker import AppWorker
 

@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 import resvg_py
 
-from hazviz.data.dataset import CATEGORIES, Dataset
-from hazviz.data.synth.depth import DepthModel, sensor_depth
-from hazviz.data.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
-from hazviz.data.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
-from hazviz.data.synth.render import render
-from hazviz.data.synth.scene import Camera, sign_tips_image
-from hazviz.data.synth.writer import coco_categories, write_dataset
-from hazviz.data.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
+from hazviz.data.frame import CATEGORIES
+from hazviz.data.sources.folder import Dataset
+from hazviz.synth.depth import DepthModel, sensor_depth
+from hazviz.synth.placards import PICTOGRAM_DIR, fix_svg, placard_rgba, rasterize_svg
+from hazviz.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_seed, frame_specs, ground_truth
+from hazviz.synth.render import render
+from hazviz.synth.scene import Camera, sign_tips_image
+from hazviz.synth.writer import coco_categories, write_dataset
+from hazviz.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
 
 FORMAT_TABLE = {  # docs/dataset-format.md, copied by hand so a change to either side fails here
     1: ("explosive", "division11.svg"), 2: ("flammable", "class3.svg"), 3: ("non-flammable-gas", "division22.svg"),
@@ -258,7 +259,7 @@ def test_yolo_crops_are_canonical_balanced_and_labelled(tmp_path):
 
 # ------------------------------------------------------------------------------ sample and CLI
 def test_bundled_sample_covers_the_protocol_and_fits_the_budget():
-    from hazviz.data.dataset import SAMPLE_DIR
+    from hazviz.data.sources.folder import SAMPLE_DIR
 
     ds = Dataset(SAMPLE_DIR)
     assert 18 <= len(ds) <= 27

@@ -23,9 +23,10 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import viser
 
-from hazviz.params import ParamError, Params, ParamSpec, declarations
+from hazviz.errors import OutputError, ParamError
+from hazviz.params import Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
-from hazviz.safe_io import OutputError, confined
+from hazviz.safe_io import confined
 from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value
 from hazviz.viz.app.export import export_recording
 from hazviz.viz.app.scene import SceneView

@@ -22,10 +22,10 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Protocol
 
-from hazviz.data.dataset import Frame
+from hazviz.data.frame import Frame
 from hazviz.data.sources import FrameSource
-from hazviz.errors import USER_ERRORS, ModelError
-from hazviz.params import ParamError, Params
+from hazviz.errors import USER_ERRORS, ModelError, ParamError
+from hazviz.params import Params
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult, Pipeline
 

@@ -1,6 +1,6 @@
 """A contact sheet of a dataset: colour with its ground truth next to the colourised depth.
 
-    python -m hazviz.data.synth.contact hazviz/samples/hazmat_sample examples/assets/contact_sheet.png
+    python -m hazviz.synth.contact hazviz/samples/hazmat_sample examples/assets/contact_sheet.png
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import Dataset
+from hazviz.data.sources.folder import Dataset
 
 
 def colourise_depth(depth_m: np.ndarray, near: float = 0.5, far: float = 4.0) -> np.ndarray:

@@ -10,11 +10,11 @@ import json
 import time
 from pathlib import Path
 
-from hazviz.data.dataset import DatasetError
-from hazviz.data.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
-from hazviz.data.synth.textures import BACKGROUNDS
+from hazviz.errors import ParamError
+from hazviz.synth.protocols import DEFAULT_FRAMES, PROTOCOLS, frame_specs
+from hazviz.synth.textures import BACKGROUNDS
 from hazviz.data.frames import default_workers
-from hazviz.data.synth.writer import write_dataset
+from hazviz.synth.writer import write_dataset
 from hazviz.safe_io import staged_folder
 
 
@@ -52,20 +52,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.workers < 1:
-        raise DatasetError(f"--workers must be at least 1, got {args.workers}")
+        raise ParamError(f"--workers must be at least 1, got {args.workers}")
     if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:
-        raise DatasetError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
+        raise ParamError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
     try:
         specs = frame_specs(args.protocol, frames, args.seed, tuple(args.backgrounds) if args.backgrounds else None)
     except ValueError as exc:
-        raise DatasetError(str(exc)) from None
+        raise ParamError(str(exc)) from None
     out: Path = args.out
     # Written into a hidden sibling and renamed into place when complete: an interrupted run leaves
     # nothing at OUT, and an existing dataset there survives until the new one is whole.
     with staged_folder(out, force=args.force) as stage:
         # the detector's training crops first: they are what a canonical run is usually for
         if args.protocol == "canonical" and (args.yolo_train or args.yolo_val):
-            from hazviz.data.synth.yolo import write_yolo
+            from hazviz.synth.yolo import write_yolo
 
             t0 = time.perf_counter()
             stats = write_yolo(stage / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers,
