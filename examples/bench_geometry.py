@@ -27,7 +27,8 @@ from hazviz.geometry.dense import dense_regions, warp_regions  # noqa: E402
 from hazviz.geometry.planes import find_planes  # noqa: E402
 from hazviz.geometry.tiles import make_tiles, warp_tiles  # noqa: E402
 from hazviz.geometry.viewpoint import virtual_view  # noqa: E402
-from hazviz.params import Params, add_cli_arguments, from_cli  # noqa: E402
+from hazviz.params import Params  # noqa: E402
+from hazviz.params_cli import add_cli_arguments, from_cli  # noqa: E402
 from hazviz.pipeline import frame_gravity  # noqa: E402
 
 

@@ -23,7 +23,7 @@ from hazviz.data.dataset import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.detect.onnx import load_detector
-from hazviz.params import add_cli_arguments, from_cli
+from hazviz.params_cli import add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 
 THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)

@@ -18,7 +18,7 @@ import numpy as np
 from hazviz.data.dataset import Dataset
 from hazviz.detect.merge import inside_polygon
 from hazviz.geometry.homography import apply_homography
-from hazviz.params import add_cli_arguments, from_cli
+from hazviz.params_cli import add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 
 DEPTH_TOLERANCE = 0.05  # metres between the plane and the measured depth at the sign's centre

@@ -23,7 +23,8 @@ from hazviz.data.sources import FrameSource, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.flags import positive_int
-from hazviz.params import STAGES, Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import STAGES, Params
+from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording

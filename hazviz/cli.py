@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "app": ("hazviz.viz.app", "live tuning app: viser panel + rerun viewer"),
     "eval": ("hazviz.eval.cli", "COCO evaluation: baseline vs. baseline-tiled vs. rectified"),
     "sweep": ("hazviz.eval.cli", "evaluate a parameter grid"),
-    "params": ("hazviz.params", "list every parameter with its default, range, unit and help"),
+    "params": ("hazviz.params_cli", "list every parameter with its default, range, unit and help"),
     "export": ("hazviz.export", "PNG stills, an MP4 and eval plots for slides, drawn without a viewer"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),
     "train": ("hazviz.training.train", "train the canonical-view detector (needs the [train] extra)"),

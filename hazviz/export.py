@@ -23,7 +23,8 @@ from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.errors import DatasetError
-from hazviz.params import ParamError, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import ParamError
+from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style

@@ -283,16 +283,7 @@ class Params:
         for stage, values in self.to_dict().items():
             lines.append(f"\n[{stage}]")
             for spec in declarations(stage):
-                lines.append(f"{spec.name} = {_toml_value(values[spec.name])}  # {spec.help}")
-        return "\n".join(lines) + "\n"
-
-    def markdown(self) -> str:
-        """The parameters as a markdown table, marking values changed from the defaults."""
-        changed = self.diff()
-        lines = ["# Parameters", "", "| parameter | value | unit | |", "|---|---|---|---|"]
-        for spec in declarations():
-            mark = "**changed**" if spec.key in changed else ""
-            lines.append(f"| `{spec.key}` | {markdown_cell(repr(self.get(spec.key)))} | {spec.unit} | {mark} |")
+                lines.append(f"{spec.name} = {toml_value(values[spec.name])}  # {spec.help}")
         return "\n".join(lines) + "\n"
 
 
@@ -325,7 +316,8 @@ def _blocks() -> dict[str, type]:
     return {f.name: hints[f.name] for f in dataclasses.fields(Params)}
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """``value`` as a TOML literal."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
@@ -372,91 +364,3 @@ def did_you_mean(word: str, known: Any) -> str:
     if not close:
         return ""
     return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"
-
-
-def markdown_cell(text: Any) -> str:
-    """``text`` safe inside a markdown table cell: a ``|`` would end the cell, a newline the row."""
-    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
-
-
-def _range_text(spec: ParamSpec) -> str:
-    if spec.choices:
-        return " / ".join(spec.choices)
-    if spec.type is bool:
-        return "true / false"
-    if spec.min is None and spec.max is None:
-        return ""
-    text = f"{_toml_value(spec.min)} .. {_toml_value(spec.max)}"
-    return text + (f" (step {_toml_value(spec.step)})" if spec.step is not None else "")
-
-
-def describe(markdown: bool = False, params: "Params | None" = None) -> str:
-    """Every declaration with its default (or its value in ``params``), range, unit and help:
-    an aligned text listing, or a markdown table."""
-    specs = list(declarations())
-    value_head = "default" if params is None else "value"
-
-    def value(spec: ParamSpec) -> str:
-        return _toml_value(spec.default if params is None else params.get(spec.key))
-
-    if markdown:
-        lines = [f"| parameter | {value_head} | range | unit | help |", "|---|---|---|---|---|"]
-        lines += [f"| `{s.key}` | {markdown_cell(value(s))} | {markdown_cell(_range_text(s))} | "
-                  f"{markdown_cell(s.unit)} | {markdown_cell(s.help)} |" for s in specs]
-        return "\n".join(lines) + "\n"
-    rows = [("parameter", value_head, "range", "unit", "help")]
-    rows += [(s.key, value(s), _range_text(s), s.unit, s.help) for s in specs]
-    widths = [max(len(r[i]) for r in rows) for i in range(4)]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4] for r in rows) + "\n"
-
-
-def configure_params(parser: Any) -> None:
-    """``hazviz params``: list every parameter."""
-    parser.add_argument("--markdown", action="store_true", help="print a markdown table instead of aligned text")
-    parser.add_argument("--params", metavar="FILE",
-                        help="show the values of this params file or preset (paper, default) instead of the defaults")
-
-
-def main_params(args: Any) -> int:
-    print(describe(args.markdown, Params.load(args.params) if args.params else None), end="")
-    return 0
-
-
-def parse_assignment(text: str) -> tuple[str, Any]:
-    """Parse a CLI ``stage.name=value`` assignment (the value is validated by :meth:`Params.update`)."""
-    key, sep, value = text.partition("=")
-    if not sep:
-        raise ParamError(f"--set {text!r}: expected stage.name=value")
-    return key.strip(), value.strip()
-
-
-def add_cli_arguments(parser: Any) -> None:
-    """Add ``--params FILE`` and repeatable ``--set stage.name=value`` to an argparse parser."""
-    parser.add_argument("--params", metavar="FILE", help="params file (.toml/.json) or preset name: paper, default")
-    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="set_params",
-                        help="override one parameter, repeatable, e.g. tiles.overlap=0.25; "
-                             "`hazviz params` lists every key with its default, range and unit")
-
-
-def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model`` and ``--names`` describe.
-
-    ``args.model`` and ``args.names`` (when the command has those flags and they were given)
-    override ``detector.model`` and ``detector.names`` after the params file and the ``--set`` overrides.
-    """
-    params = Params.load(args.params) if getattr(args, "params", None) else Params()
-    overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
-    for flag, key in (("model", "detector.model"), ("names", "detector.names")):
-        value = getattr(args, flag, None)
-        if value is not None:
-            overrides[key] = str(value)
-    return params.update(overrides) if overrides else params
-
-
-def add_model_arguments(parser: Any) -> None:
-    """``--model FILE`` and ``--names FILE``: the detector, and class names for a model without them."""
-    parser.add_argument("--model", metavar="FILE", default=None,
-                        help="ONNX detector: the shipped one by default, or your own YOLO export (see the README)")
-    parser.add_argument("--names", metavar="FILE", default=None,
-                        help="class names for a model whose metadata has none: an Ultralytics data.yaml "
-                             "or a text file with one name per line")

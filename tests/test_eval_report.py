@@ -8,7 +8,7 @@ import pytest
 
 from hazviz.eval import paper
 from hazviz.eval.report import markdown_report, paper_comparison, targets_markdown
-from hazviz.params import markdown_cell as md_cell
+from hazviz.params_text import markdown_cell as md_cell
 
 ANGLES = ("-75", "-60", "-45", "-30", "0", "30", "45", "60", "75")
 

@@ -15,7 +15,8 @@ import viser
 from app_scene import write_dataset
 from hazviz.data.dataset import Dataset
 from hazviz.cli import build_parser
-from hazviz.params import Params, declarations, from_cli, spec_for
+from hazviz.params import Params, declarations, spec_for
+from hazviz.params_cli import from_cli
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge
 from hazviz.viz.panel import (MAX_PREVIEW_TILES, STAGE_FOLDERS, TILE_THUMB, Panel, choice_label, control_label, gui_value,

@@ -7,7 +7,9 @@ import json
 
 import pytest
 
-from hazviz.params import STAGES, ParamError, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.params import STAGES, ParamError, Params, declarations, spec_for
+from hazviz.params_cli import add_cli_arguments, from_cli
+from hazviz.params_text import describe
 
 
 def test_every_declaration_is_complete_and_its_default_valid():
@@ -112,10 +114,11 @@ def test_stage_vocabulary_names_real_blocks_and_keeps_the_file_sections():
 
 
 def test_markdown_marks_changed_values():
-    md = Params().update({"tiles.overlap": 0.25}).markdown()
+    md = describe(markdown=True, params=Params().update({"tiles.overlap": 0.25}))
+    assert md.splitlines()[0] == "| parameter | value | default | range | unit | help |"
     line = next(l for l in md.splitlines() if "`tiles.overlap`" in l)
-    assert "0.25" in line and "changed" in line
-    assert "changed" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
+    assert "| **0.25** | 0.5 |" in line
+    assert "**" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
     assert spec_for("tiles.overlap").unit == ""
     json.dumps(Params().to_dict())  # serialisable
 
@@ -132,8 +135,6 @@ def test_unknown_keys_suggest_the_closest(key, suggestion):
 
 
 def test_params_listing_has_every_declaration_with_default_range_unit_and_help():
-    from hazviz.params import describe
-
     text = describe()
     lines = text.splitlines()
     assert len(lines) == 1 + len(list(declarations()))
@@ -147,10 +148,10 @@ def test_params_listing_has_every_declaration_with_default_range_unit_and_help()
     choice = next(r for r in table if "`view.homography`" in r)
     assert "closed_form / dlt" in choice
     paper = describe(params=Params.load("paper"))
-    assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1] == "0.9"
+    assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1:3] == ["0.9", "0.995"]
 
 
 def test_params_markdown_escapes_a_pipe_in_a_value():
-    table = Params().update({"detector.model": "runs/a|b.onnx"}).markdown()
+    table = describe(markdown=True, params=Params().update({"detector.model": "runs/a|b.onnx"}))
     row = next(line for line in table.splitlines() if "`detector.model`" in line)
-    assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 6
+    assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 8

@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval import paper
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
-from hazviz.params import markdown_cell as md_cell
+from hazviz.params_text import markdown_cell as md_cell
 from hazviz.safe_io import write_bytes, write_text
 
 MODE_KEYS = ("baseline", "baseline_tiled", "rectified")

@@ -20,7 +20,8 @@ from typing import Any, Iterable
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.flags import port_number
-from hazviz.params import Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import Params
+from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.viz.panel import DEFAULT_OUT_DIR, Panel
 from hazviz.viz.recording import VIEWERS, open_recording
 from hazviz.viz.rerun_sink import RerunSink, export_recording

@@ -30,6 +30,7 @@ import rerun as rr
 
 from hazviz.params import Params
 from hazviz.params import STAGES
+from hazviz.params_text import describe
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.compose import plane_region, rectify, view_canvas, view_image_transform
@@ -596,4 +597,4 @@ def frame_log_line(result: FrameResult, outcomes: Outcomes) -> str:
 
 @functools.lru_cache(maxsize=16)
 def _params_markdown(params: Params) -> str:
-    return params.markdown()  # ~25 ms (it walks every declaration per key); params repeat frame after frame
+    return describe(True, params)  # ~25 ms (it walks every declaration per key); params repeat frame after frame

@@ -27,7 +27,8 @@ from hazviz.data.sources.cli import add_source_arguments, live_frames, source_fr
 from hazviz.detect import Detector
 from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
 from hazviz.flags import memory_size, port_number
-from hazviz.params import ParamError, Params, add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params import ParamError, Params
+from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz import server as rerun_server
