@@ -25,8 +25,9 @@ import time
 import numpy as np
 
 from hazviz.data.dataset import Dataset
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
-from hazviz.params import Params
+from hazviz.detect.loading import load_detector_for
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
+from hazviz.params import DetectorParams, Params
 from hazviz.pipeline import RECTIFIED_STAGES, Pipeline, run_overlapped
 
 
@@ -36,7 +37,7 @@ def p50_p95(values: list[float]) -> str:
 
 
 def detector_levers(frames, repeat: int) -> list:
-    models = {"float": load_detector(FLOAT_MODEL), "int8": load_detector(DEFAULT_MODEL)}
+    models = {"float": load_detector_for(DetectorParams(model=str(FLOAT_MODEL))), "int8": load_detector_for(DetectorParams(model=str(DEFAULT_MODEL)))}
     configs = {f"{mode:5} {name:5}": (Params().update({"tiles.dense": mode == "dense", "detector.baseline": False}),
                                       det) for mode in ("tiles", "dense") for name, det in models.items()}
     pipes = {k: Pipeline(p, detector=d) for k, (p, d) in configs.items()}
@@ -127,7 +128,7 @@ def overlap_lever(frames, categories, repeat: int) -> None:
 
     from hazviz.viz.rerun_log import log_frame, log_static
 
-    pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector(DEFAULT_MODEL))
+    pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))))
     pipe.run(frames[0])
     rec = rr.RecordingStream("hazviz-levers", recording_id="overlap")
     sink = rec.memory_recording()  # noqa: F841 (kept: a dropped sink discards what is logged)
@@ -156,7 +157,7 @@ def cpu_lever(frames, repeat: int) -> None:
                "int8 model on dense regions": (Params().update({"detector.baseline": False}), DEFAULT_MODEL)}
     print("CPU time per frame, all threads, median ms")
     for name, (params, model) in configs.items():
-        pipe = Pipeline(params, detector=load_detector(model))
+        pipe = Pipeline(params, detector=load_detector_for(DetectorParams(model=str(model))))
         pipe.run(frames[0])
         geometry, total = [], []
         for _ in range(repeat):

@@ -22,7 +22,7 @@ import numpy as np
 from hazviz.data.dataset import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect.boxes import match_to_ground_truth
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.params_cli import add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 
@@ -34,7 +34,7 @@ parser.add_argument("--frames", default=None, help="A:B[:STEP] frame indices (de
 add_cli_arguments(parser)
 args = parser.parse_args()
 dataset, base = Dataset(args.dataset), from_cli(args)
-pipeline = Pipeline(base, detector=load_detector)
+pipeline = Pipeline(base, detector=load_detector_for)
 
 counts = {mode: np.zeros((len(THRESHOLDS), 3), np.int64) for mode in ("rectified", "baseline")}  # TP, FP, FN
 for index in select_frames(args.frames, len(dataset)):

@@ -18,7 +18,7 @@ import psutil
 
 from hazviz.data.dataset import Dataset
 from hazviz.errors import ModelError
-from hazviz.params import Params
+from hazviz.params import DetectorParams, Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
@@ -33,9 +33,9 @@ def main() -> None:
 
     dataset = Dataset(args.dataset) if args.dataset else Dataset()
     try:
-        from hazviz.detect.onnx import load_detector
+        from hazviz.detect.loading import load_detector_for
 
-        detector = load_detector("")
+        detector = load_detector_for(DetectorParams())
     except ModelError as exc:
         print(f"no detector ({exc}): geometry only")
         detector = None

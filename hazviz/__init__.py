@@ -5,7 +5,7 @@ stays fast and loads neither rerun nor onnxruntime)::
 
     import hazviz
     source = hazviz.open_source()                # a folder, bag or TUM sequence; none = the bundled sample
-    pipeline = hazviz.Pipeline(detector=hazviz.load_detector)
+    pipeline = hazviz.Pipeline(detector=hazviz.load_detector_for)
     result = pipeline.run(source[0], hazviz.Params().replace(tiles__overlap=0.25))
     print(result.summary())
 
@@ -29,7 +29,7 @@ _API: dict[str, str] = {
     "Pipeline": "hazviz.pipeline",
     "FrameResult": "hazviz.pipeline",
     "Detections": "hazviz.detect",
-    "load_detector": "hazviz.detect.onnx",
+    "load_detector_for": "hazviz.detect.loading",
     "log_static": "hazviz.viz.rerun_log",
     "log_frame": "hazviz.viz.rerun_log",
     "blueprint": "hazviz.viz.blueprint",

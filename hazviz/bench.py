@@ -85,7 +85,8 @@ def _time_logging(results: list[Any], categories: dict[int, str]) -> tuple[list[
 def _time_detector(detector: Any, result: Any, repeat: int) -> dict[str, Any]:
     """Detector alone: one tile, a batch of the frame's tiles, and the raw image for the baseline."""
     p = result.params.detector
-    tiles = list(result.tile_images) or [np.zeros((320, 320, 3), np.uint8)]
+    side = result.params.tiles.tile_size
+    tiles = list(result.tile_images) or [np.zeros((side, side, 3), np.uint8)]
     out: dict[str, Any] = {}
 
     def timed(fn) -> list[float]:
@@ -382,10 +383,10 @@ def main(args: argparse.Namespace) -> int:
             check_writable(out)
     detector = None
     if not args.no_detector:
-        from hazviz.viz.run import load_run_detector
+        from hazviz.detect.loading import load_detector_for
 
         # loaded once, here: a bad model fails naming the file before minutes of timing
-        detector = load_run_detector(params, required=True, dataset=dataset)
+        detector = load_detector_for(params.detector, dataset.categories)
     report = run_bench(dataset, params, args.count, args.repeat, detector_loader=detector,
                        app_latency=not args.no_app_latency, progress=not args.quiet,
                        candidates=select_frames(args.frames, len(dataset)))

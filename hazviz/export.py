@@ -95,13 +95,13 @@ def main(args: argparse.Namespace) -> int:
     if args.report:
         written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
     if not args.report or args.video or args.frames:
-        from hazviz.viz.run import load_run_detector
+        from hazviz.viz.run import run_detector
 
         params = from_cli(args)
         dataset = source_from_args(args)
         try:
             refuse_input_overwrite([args.out, args.video], dataset.root)
-            pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
+            pipeline = Pipeline(params, detector=run_detector(params, dataset.categories))
             out = Path(args.out)
             frames = []
             for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,

@@ -289,24 +289,69 @@ class Params:
 
 @dataclass(frozen=True)
 class Stage:
-    """One pipeline stage: its name, its human title and the parameter block it reads."""
+    """One pipeline stage, declared once: the cache rule, the panel's folders, the timings and the
+    bench all read this record.
 
-    name: str          # pipeline stage name, also the key in FrameResult.timings_ms
-    title: str         # human title: viser panel folder, report headings
-    block: str | None  # the Params block holding its parameters (None: warp, baseline)
+    Attributes:
+        name: pipeline stage name, also the key in ``FrameResult.timings_ms``.
+        title: human title: viser panel folder, status line, bench tables.
+        block: the Params block holding its parameters (None: warp and the baselines have none).
+        deps: what its output depends on besides its upstream's output: a parameter block
+            (``"tiles"``), one ``"block.field"`` parameter, or ``"detection_floor"`` (the score the
+            detector runs at, :func:`hazviz.pipeline.detection_floor`).
+        upstream: the stage whose output it reads; None when it reads only the frame.
+        output: for a detection output :meth:`~hazviz.pipeline.Pipeline.run` can be asked for, the
+            ``FrameResult`` field it fills; else None.
+    """
 
+    name: str
+    title: str
+    block: str | None
+    deps: tuple[str, ...]
+    upstream: str | None = None
+    output: str | None = None
+
+
+# What a loaded detector's run depends on: the model as loaded and the thresholds it runs at.
+_DETECTOR_RUN = ("detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor")
 
 STAGES: tuple[Stage, ...] = (
-    Stage("cloud", "Point cloud", "cloud"),
-    Stage("planes", "RANSAC planes", "planes"),
-    Stage("view", "Virtual camera", "view"),
-    Stage("tiles", "Tiles", "tiles"),
-    Stage("warp", "Warp", None),
-    Stage("detector", "Detector", "detector"),
-    Stage("merge", "Merge", "merge"),
-    Stage("baseline", "Baseline", None),
-    Stage("baseline_tiled", "Baseline (tiled)", None),
+    Stage("cloud", "Point cloud", "cloud", ("cloud",)),
+    Stage("planes", "RANSAC planes", "planes", ("planes",), upstream="cloud"),
+    Stage("view", "Virtual camera", "view", ("view",), upstream="planes"),
+    Stage("tiles", "Tiles", "tiles", ("tiles",), upstream="view"),
+    Stage("warp", "Warp", None, ("detector.model",), upstream="tiles"),  # a fixed-input model is never run dense
+    Stage("detector", "Detector", "detector", _DETECTOR_RUN, upstream="warp"),
+    Stage("merge", "Merge", "merge", ("detector.confidence", "merge"), upstream="detector", output="detections"),
+    Stage("baseline", "Baseline", None, _DETECTOR_RUN + ("detector.baseline_size",), output="baseline"),
+    Stage("baseline_tiled", "Baseline (tiled)", None, ("tiles", "merge") + _DETECTOR_RUN + ("detector.confidence",),
+          output="baseline_tiled"),
 )  # in pipeline order
+
+
+def stage(name: str) -> Stage:
+    """The :data:`STAGES` entry called ``name``."""
+    for s in STAGES:
+        if s.name == name:
+            return s
+    raise KeyError(f"no pipeline stage {name!r}; stages are {', '.join(s.name for s in STAGES)}")
+
+
+@functools.cache
+def stage_chain(name: str) -> tuple[str, ...]:
+    """The stages that produce stage ``name``'s output, upstream first, ``name`` last: what it costs
+    from the frame on (``stage_chain("merge")`` is the rectified detections' whole path)."""
+    chain = [name]
+    while (up := stage(chain[-1]).upstream) is not None:
+        chain.append(up)
+    return tuple(reversed(chain))
+
+
+@functools.cache
+def stage_dependencies(name: str) -> tuple[str, ...]:
+    """Everything stage ``name``'s output depends on, upstream included, each once, upstream first:
+    the whole cache-invalidation rule for that stage."""
+    return tuple(dict.fromkeys(dep for s in stage_chain(name) for dep in stage(s).deps))
 
 
 @functools.cache

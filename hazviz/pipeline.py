@@ -3,7 +3,7 @@
 Each stage is a pure function of its upstream results and its own parameter block. The
 pipeline memoises every stage by (frame, the parameter blocks it depends on), so moving a tile
 slider re-runs tiles -> warp -> detector -> merge and never RANSAC. Stage names are those of
-:data:`hazviz.params.STAGES`.
+:data:`hazviz.params.STAGES`, whose entries also say what each depends on.
 
 Besides the rectified detections (``detector`` -> ``merge``) the pipeline runs two references on
 the raw image: ``baseline``, the paper's baseline (the detector on the whole image resized to
@@ -26,42 +26,29 @@ import numpy as np
 
 from hazviz.data.dataset import DatasetError, Frame
 from hazviz.detect import Detections, Detector
+from hazviz.detect.loading import TileFit, fit_tiles
 from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.dense import cut_tiles, dense_regions, warp_regions
 from hazviz.geometry.planes import PlaneSet, find_planes
-from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
+from hazviz.geometry.tiles import grid_tiles, make_tiles, warp_tiles
+from hazviz.geometry.tileset import TileSet
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
-from hazviz.params import STAGES, ParamError, Params, spec_for
+from hazviz.params import STAGES, DetectorParams, Params, stage_chain, stage_dependencies
 
 log = logging.getLogger(__name__)
-
-SKIP_WORDS = {"magnified": "over-magnified", "blank": "blank", "budget": "over budget"}
 
 # The detector runs at this score floor (or lower, when the confidence is set lower) and the
 # confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
 # then re-runs only the merge, never the CNN.
 CONFIDENCE_FLOOR = 0.05
 
-_GEOMETRY = ("cloud", "planes", "view", "tiles")
-_DETECTOR_RUN = ("detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor")
-
-# Stage name -> what its output depends on, upstream included: a parameter block, one
-# "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
-STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
-    "cloud": ("cloud",),
-    "planes": ("cloud", "planes"),
-    "view": ("cloud", "planes", "view"),
-    "tiles": _GEOMETRY,
-    "warp": _GEOMETRY + ("detector.model",),  # a fixed-input model is never run dense
-    "detector": _GEOMETRY + _DETECTOR_RUN,
-    "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
-    "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
-    "baseline_tiled": ("tiles", "merge") + _DETECTOR_RUN + ("detector.confidence",),
-}
-RECTIFY_STAGES = ("cloud", "planes", "view", "tiles", "warp")
-RECTIFIED_STAGES = RECTIFY_STAGES + ("detector", "merge")  # everything the rectified detections cost
+RECTIFY_STAGES = stage_chain("warp")      # the rectification: cloud .. warp
+RECTIFIED_STAGES = stage_chain("merge")   # everything the rectified detections cost
 # The detection outputs Pipeline.run can be asked for, by the stage that produces each.
-OUTPUT_STAGES = ("merge", "baseline", "baseline_tiled")
+OUTPUT_STAGES = tuple(s.name for s in STAGES if s.output)
+
+# A ready Detector, or a loader called with the detector parameters (see Pipeline).
+DetectorSource = Detector | Callable[[DetectorParams], Detector | None]
 
 
 @dataclass(eq=False)
@@ -93,6 +80,7 @@ class FrameResult:
     timings_ms: dict[str, float] = field(default_factory=dict)  # time spent in this run; 0 when cached
     cached: frozenset[str] = frozenset()  # stages served from the cache
     model: str | None = None  # the detector's model path
+    tile_fit: TileFit | None = None  # how a fixed-input model's input met tiles.tile_size (see fit_tiles)
 
     @property
     def tile_images(self) -> np.ndarray:
@@ -135,7 +123,7 @@ class FrameResult:
         skipped = self.tiles.skipped_by_reason()
         if skipped:
             parts.append(f"{len(self.tiles)} of {self.tiles.requested} tiles (skipped "
-                         + ", ".join(f"{n} {SKIP_WORDS[r]}" for r, n in skipped.items()) + ")")
+                         + ", ".join(f"{n} {r.words}" for r, n in skipped.items()) + ")")
         else:
             parts.append(f"{len(self.tiles)} tiles" + (f" (capped from {self.tiles.requested})" if self.tiles.capped else ""))
         parts.append(f"up from {self.planes.up_source}")
@@ -167,40 +155,6 @@ def _dependency_value(params: Params, dependency: str) -> Any:
     if dependency == "detection_floor":
         return detection_floor(params)
     return params.get(dependency) if "." in dependency else getattr(params, dependency)
-
-
-_tile_notices: set[tuple[str, int, int]] = set()  # (model, tile side, input side) already said once
-
-
-def tiles_for_detector(params: Params, detector: Detector | None) -> Params:
-    """The params a frame runs with for ``detector``: tiles at its fixed input side.
-
-    A fixed-input model letterboxes every tile to its input, so 320 px tiles into a 640 model are
-    upscaled 2x and the sign's pixel size no longer matches the canonical views. While
-    ``tiles.tile_size`` is at its default, the tiles take the model's input side; a size set on
-    purpose is kept, with one warning per model and size.
-    """
-    fixed = getattr(detector, "fixed_input", None)
-    size = params.tiles.tile_size
-    if not fixed or min(fixed) == size:
-        return params
-    side = int(min(fixed))
-    notice = (str(getattr(detector, "path", "")), size, side)
-    if size == spec_for("tiles.tile_size").default:
-        try:
-            fitted = params.update({"tiles.tile_size": side})
-        except ParamError:
-            fitted = None
-        if fitted is not None:
-            if notice not in _tile_notices:
-                _tile_notices.add(notice)
-                log.info("model %s takes a fixed %dx%d input: tiles are %d px to match", notice[0], *fixed, side)
-            return fitted
-    if notice not in _tile_notices:
-        _tile_notices.add(notice)
-        log.warning("model %s takes a fixed %dx%d input: each %d px tile is scaled %.2fx to it "
-                    "(set tiles.tile_size=%d to match)", notice[0], fixed[0], fixed[1], size, side / size, side)
-    return params
 
 
 def check_frame(frame: Frame) -> None:
@@ -277,35 +231,37 @@ class Pipeline:
 
     Args:
         params: default parameters for :meth:`run`.
-        detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
-            model named by ``detector.model`` (called with ``names=`` when ``detector.names`` is set
-            and ``provider=`` when ``detector.provider`` is not cpu); None runs the geometry only.
-            A fixed-input detector sets the tile size (:func:`tiles_for_detector`).
+        detector: a :class:`Detector`, or a loader called with the ``detector`` parameter block
+            whenever ``detector.model``, ``detector.names`` or ``detector.provider`` changes
+            (:func:`~hazviz.detect.loading.load_detector_for`, or one that returns None when the
+            model is missing); None runs the geometry only. A fixed-input detector sets the tile
+            size (:func:`~hazviz.detect.loading.fit_tiles`), said once per pipeline.
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
 
-    def __init__(self, params: Params | None = None, detector: Detector | Callable[..., Detector] | None = None,
-                 cache_size: int = 4):
+    def __init__(self, params: Params | None = None, detector: DetectorSource | None = None, cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
-        self._detectors: dict[tuple[str, str], Detector] = {}
+        self._detectors: dict[tuple[str, str, str], Detector | None] = {}
         self._detector_lock = threading.Lock()
         self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
+        self._tile_fits_told: set[TileFit] = set()
 
     def detector(self, params: Params) -> Detector | None:
+        """The detector ``params`` run with: the given one, or the loader's for ``params.detector``
+        (one model kept in memory)."""
         src = self._detector_source
         if src is None:
             return None
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
-        model, names, provider = params.detector.model, params.detector.names, params.detector.provider
-        key = (model, names, provider)
-        options = {**({"names": names} if names else {}), **({"provider": provider} if provider != "cpu" else {})}
+        det = params.detector
+        key = (det.model, det.names, det.provider)
         with self._detector_lock:
             if key not in self._detectors:
                 self._detectors.clear()  # keep one model in memory
-                self._detectors[key] = src(model, **options)
+                self._detectors[key] = src(det)
             return self._detectors[key]
 
     def clear(self) -> None:
@@ -328,68 +284,107 @@ class Pipeline:
         check_frame(frame)
         params = params or self.params
         detector = self.detector(params)
-        params = tiles_for_detector(params, detector)
-        if outputs is None:
-            outputs = ("merge", "baseline") if params.detector.baseline else ("merge",)
-        unknown = set(outputs) - set(OUTPUT_STAGES)
-        if unknown:
-            raise ValueError(f"unknown pipeline outputs {sorted(unknown)}; choose from {', '.join(OUTPUT_STAGES)}")
-        timings: dict[str, float] = {}
-        cached: set[str] = set()
+        params, tile_fit = fit_tiles(params, detector)
+        self._tell(tile_fit)
+        outputs = _check_outputs(params, outputs)
+        run = _Run(self, frame, params)
+        result = self._rectify(run, detector)
+        result.tile_fit = tile_fit
+        if detector is not None:
+            self._detect(run, detector, result, outputs)
+        result.cached = frozenset(run.cached)
+        return result
 
-        def stage(name: str, fn: Callable[[], Any]) -> Any:
-            key = (frame.key, tuple(_dependency_value(params, dep) for dep in STAGE_DEPENDENCIES[name]))
-            hit = self._caches[name].get(key)
-            if hit is not _MISS:
-                timings[name] = 0.0
-                cached.add(name)
-                return hit
-            t0 = time.perf_counter()
-            value = fn()
-            timings[name] = (time.perf_counter() - t0) * 1e3
-            self.stage_runs[name] += 1
-            self._caches[name].put(key, value)
-            return value
+    def _tell(self, fit: TileFit | None) -> None:
+        """Log how a fixed-input model met the tile size, once per pipeline and fit."""
+        with self._detector_lock:
+            if fit is None or fit in self._tile_fits_told:
+                return
+            self._tile_fits_told.add(fit)
+        if fit.fitted:
+            log.info("%s", fit.message())
+        else:
+            log.warning("%s", fit.message())
 
-        cloud = stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
-        planes = stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
-        views = stage("view", lambda: tuple(
+    def _rectify(self, run: _Run, detector: Detector | None) -> FrameResult:
+        """The geometry stages, cloud .. warp, into a new result."""
+        frame, params = run.frame, run.params
+        cloud = run.stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
+        planes = run.stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
+        views = run.stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
-        tiles = stage("tiles", lambda: make_tiles(
+        tiles = run.stage("tiles", lambda: make_tiles(
             views, frame.size, params.tiles, frame.rgb, [(p.support, p.support_stride) for p in planes.planes]))
         regions, region_images, tile_images = None, None, None
         # A model with a fixed input size would letterbox (rescale) a region: the scale the
         # rectification fixed is kept only on tiles of its input size.
         if params.tiles.dense and getattr(detector, "dynamic", True):
-            regions, region_images = stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
+            regions, region_images = run.stage("warp", lambda: _warp_dense(frame.rgb, tiles, views))
         else:
-            tile_images = stage("warp", lambda: warp_tiles(frame.rgb, tiles))
-        result = FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
-                             warped_tiles=tile_images, regions=regions, region_images=region_images,
-                             timings_ms=timings)
+            tile_images = run.stage("warp", lambda: warp_tiles(frame.rgb, tiles))
+        return FrameResult(frame=frame, params=params, cloud=cloud, planes=planes, views=views, tiles=tiles,
+                           warped_tiles=tile_images, regions=regions, region_images=region_images,
+                           timings_ms=run.timings)
 
-        if detector is not None:
-            from hazviz.detect.merge import back_project_and_merge, detect_baseline
+    def _detect(self, run: _Run, detector: Detector, result: FrameResult, outputs: Collection[str]) -> None:
+        """The detection stages ``outputs`` asks for, into ``result``."""
+        from hazviz.detect.merge import back_project_and_merge, detect_baseline
 
-            det = params.detector
-            floor = detection_floor(params)
-            result.model = getattr(detector, "path", None)
-            if "merge" in outputs:
-                inputs = region_images if region_images is not None else list(tile_images)
-                raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
-                if regions is not None:
-                    result.region_detections = raw  # tile_detections follow on first read
-                else:
-                    result.tile_detections = raw
-                result.detections = stage("merge", lambda: back_project_and_merge(
-                    raw, regions if regions is not None else tiles, views, frame.size, params.merge))
-            if "baseline" in outputs:
-                result.baseline = stage("baseline", lambda: detect_baseline(
-                    detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
-            if "baseline_tiled" in outputs:
-                result.baseline_tiled = stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
-        result.cached = frozenset(cached)
-        return result
+        frame, params = run.frame, run.params
+        det = params.detector
+        floor = detection_floor(params)
+        result.model = getattr(detector, "path", None)
+        if "merge" in outputs:
+            regions = result.regions
+            inputs = result.region_images if regions is not None else list(result.warped_tiles)
+            raw = [d.above(det.confidence) for d in run.stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
+            if regions is not None:
+                result.region_detections = raw  # tile_detections follow on first read
+            else:
+                result.tile_detections = raw
+            result.detections = run.stage("merge", lambda: back_project_and_merge(
+                raw, regions if regions is not None else result.tiles, result.views, frame.size, params.merge))
+        if "baseline" in outputs:
+            result.baseline = run.stage("baseline", lambda: detect_baseline(
+                detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
+        if "baseline_tiled" in outputs:
+            result.baseline_tiled = run.stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
+
+
+class _Run:
+    """One :meth:`Pipeline.run` call: its frame and parameters, and the stages it ran or found cached."""
+
+    def __init__(self, pipeline: Pipeline, frame: Frame, params: Params):
+        self.pipeline, self.frame, self.params = pipeline, frame, params
+        self.timings: dict[str, float] = {}
+        self.cached: set[str] = set()
+
+    def stage(self, name: str, fn: Callable[[], Any]) -> Any:
+        """Stage ``name``'s output: from the cache when the frame and everything the stage depends
+        on (:func:`~hazviz.params.stage_dependencies`) are unchanged, else ``fn()``, timed."""
+        key = (self.frame.key, tuple(_dependency_value(self.params, dep) for dep in stage_dependencies(name)))
+        cache = self.pipeline._caches[name]
+        hit = cache.get(key)
+        if hit is not _MISS:
+            self.timings[name] = 0.0
+            self.cached.add(name)
+            return hit
+        t0 = time.perf_counter()
+        value = fn()
+        self.timings[name] = (time.perf_counter() - t0) * 1e3
+        self.pipeline.stage_runs[name] += 1
+        cache.put(key, value)
+        return value
+
+
+def _check_outputs(params: Params, outputs: Collection[str] | None) -> Collection[str]:
+    """``outputs`` checked against :data:`OUTPUT_STAGES`; None: merge, and the baseline when on."""
+    if outputs is None:
+        return ("merge", "baseline") if params.detector.baseline else ("merge",)
+    unknown = set(outputs) - set(OUTPUT_STAGES)
+    if unknown:
+        raise ValueError(f"unknown pipeline outputs {sorted(unknown)}; choose from {', '.join(OUTPUT_STAGES)}")
+    return outputs
 
 
 def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,

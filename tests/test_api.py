@@ -25,13 +25,13 @@ def test_import_hazviz_stays_light():
 
 def test_every_public_name_resolves_to_its_defining_object():
     from hazviz.data.dataset import Dataset
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
     from hazviz.viz.rerun_log import log_frame
 
-    assert (hazviz.Dataset, hazviz.Params, hazviz.Pipeline, hazviz.load_detector, hazviz.log_frame) == \
-        (Dataset, Params, Pipeline, load_detector, log_frame)
+    assert (hazviz.Dataset, hazviz.Params, hazviz.Pipeline, hazviz.load_detector_for, hazviz.log_frame) == \
+        (Dataset, Params, Pipeline, load_detector_for, log_frame)
     for name in hazviz.__all__:
         assert getattr(hazviz, name) is not None
     assert set(hazviz.__all__) <= set(dir(hazviz))

@@ -9,14 +9,14 @@ import pytest
 from hazviz.detect.merge import back_project, back_project_and_merge, detect_baseline, inside_polygon
 from hazviz.detect.boxes import plain_detections
 from hazviz.geometry.homography import translation
-from hazviz.geometry.tiles import Tile, TileSet
+from hazviz.geometry.tileset import Tile, TileSet
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import DetectorParams, MergeParams
 
 TILE = 320
 
 
-def make_tile(tid: int, view_H: np.ndarray, origin=(0.0, 0.0), view: int = 0) -> Tile:
+def make_tile(tid: int, view_H: np.ndarray, origin=(0.0, 0.0), view: int | None = 0) -> Tile:
     H = translation(-origin[0], -origin[1]) @ view_H
     corners = np.array([[0, 0], [TILE, 0], [TILE, TILE], [0, TILE]], np.float32)
     footprint = cv2.perspectiveTransform(corners[None], np.linalg.inv(H))[0]
@@ -114,7 +114,7 @@ def test_inside_plane_drops_boxes_centred_off_the_plane():
     everything = back_project_and_merge([dets], tiles, (view,), (640, 480), MergeParams(inside_plane=False))
     assert len(everything) == 2
     # grid tiles (view -1) have no plane to test against
-    grid = TileSet((make_tile(0, view_H, view=-1),), 1, False)
+    grid = TileSet((make_tile(0, view_H, view=None),), 1, False)
     assert len(back_project_and_merge([dets], grid, (), (640, 480), MergeParams(inside_plane=True))) == 2
 
 

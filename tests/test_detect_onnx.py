@@ -8,7 +8,8 @@ import pytest
 import scenes
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.boxes import nms
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
+from hazviz.params import DetectorParams
 from hazviz.detect.yolo import map_names_to_categories, parse_names
 from hazviz.errors import ModelError
 
@@ -49,7 +50,7 @@ def check_expected(det):
 @pytest.mark.parametrize("make_output,layout", [(v8_output, "yolov8"), (v5_output, "yolov5")])
 def test_ultralytics_layouts_decode_to_image_boxes(constant_model, tmp_path, make_output, layout):
     path = constant_model(tmp_path / f"{layout}.onnx", make_output())
-    det = load_detector(path)
+    det = load_detector_for(DetectorParams(model=str(path)))
     assert det.layout == layout
     assert det.input_size == (640, 640) and not det.dynamic
     assert det.class_names[1] == "explosive" and det.class_names[13] == "corrosive"
@@ -67,7 +68,7 @@ def test_end_to_end_layout_with_dynamic_input(constant_model, tmp_path):
     out[0, 2] = (100, 100, 150, 150, 0.6, 0)  # explosive
     path = constant_model(tmp_path / "e2e.onnx", out, input_shape=(1, 3, "height", "width"),
                           extra_meta={"layout": "xyxy_score_class", "imgsz": "[320, 320]", "stride": "8"})
-    det = load_detector(path)
+    det = load_detector_for(DetectorParams(model=str(path)))
     assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320)
     # a 320x200 image runs at its own scale, padded to 320x200 (a multiple of 8): boxes are unchanged
     r = det.detect([np.zeros((200, 320, 3), np.uint8)], confidence=0.3, nms_iou=0.5)[0]
@@ -91,7 +92,7 @@ def test_class_names_from_metadata_reorder_classes(constant_model, tmp_path):
     out[0, :4, 0] = (100, 100, 50, 50)
     out[0, 4 + 1, 0] = 0.9  # class index 1 = 'explosive' -> category 1
     path = constant_model(tmp_path / "two.onnx", out, names={0: "poison", 1: "explosive"})
-    det = load_detector(path)
+    det = load_detector_for(DetectorParams(model=str(path)))
     assert det.class_names == {10: "poison", 1: "explosive"}
     r = det.detect([np.zeros((640, 640, 3), np.uint8)], 0.3, 0.5)[0]
     assert r.classes.tolist() == [1]
@@ -99,14 +100,14 @@ def test_class_names_from_metadata_reorder_classes(constant_model, tmp_path):
 
 def test_missing_model_names_the_file(tmp_path):
     with pytest.raises(ModelError, match=r"nothere\.onnx.*no such file"):
-        load_detector(tmp_path / "nothere.onnx")
+        load_detector_for(DetectorParams(model=str(tmp_path / "nothere.onnx")))
 
 
 def test_unreadable_model_names_the_file(tmp_path):
     path = tmp_path / "garbage.onnx"
     path.write_bytes(b"not a model")
     with pytest.raises(ModelError, match=r"garbage\.onnx"):
-        load_detector(path)
+        load_detector_for(DetectorParams(model=str(path)))
 
 
 @pytest.mark.parametrize("shape,message", [
@@ -117,13 +118,13 @@ def test_unreadable_model_names_the_file(tmp_path):
 def test_wrong_output_shape_names_file_and_what_was_expected(constant_model, tmp_path, shape, message):
     path = constant_model(tmp_path / "wrong.onnx", np.zeros(shape, np.float32))
     with pytest.raises(ModelError, match=r"wrong\.onnx.*" + message):
-        load_detector(path)
+        load_detector_for(DetectorParams(model=str(path)))
 
 
 def test_wrong_input_shape_names_the_file(constant_model, tmp_path):
     path = constant_model(tmp_path / "gray.onnx", v8_output(), input_shape=(1, 1, 640, 640))
     with pytest.raises(ModelError, match=r"gray\.onnx.*\[B, 3, H, W\]"):
-        load_detector(path)
+        load_detector_for(DetectorParams(model=str(path)))
 
 
 def test_nms_is_class_aware_and_greedy():

@@ -6,7 +6,9 @@ from __future__ import annotations
 import onnx
 import pytest
 
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
+from hazviz.detect.loading import load_detector_for
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
+from hazviz.params import DetectorParams
 from hazviz.detect.quantize import CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, file_sha256, quantize
 
 # Measured on 100 fresh crops: every box either model scores >= 0.35 is found by the other (same
@@ -34,7 +36,7 @@ def test_the_int8_model_was_made_from_the_shipped_float_model():
 
 
 def test_int8_detections_agree_with_float_on_canonical_crops(crops):
-    a = agreement(load_detector(FLOAT_MODEL), load_detector(DEFAULT_MODEL), crops)
+    a = agreement(load_detector_for(DetectorParams(model=str(FLOAT_MODEL))), load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))), crops)
     assert a["boxes"] >= 30  # the crops hold signs: the comparison is not vacuous
     assert a["recall"] >= MIN_AGREEMENT and a["precision"] >= MIN_AGREEMENT, a
     assert a["score_diff_median"] <= MAX_MEDIAN_SCORE_DIFF and a["score_diff_max"] <= MAX_SCORE_DIFF, a
@@ -44,7 +46,7 @@ def test_agreement_sees_a_different_model(crops):
     """The check can fail: a model's detections against the same crops shifted by half a sign disagree."""
     import numpy as np
 
-    float_det = load_detector(FLOAT_MODEL)
+    float_det = load_detector_for(DetectorParams(model=str(FLOAT_MODEL)))
 
     class Shifted:
         def detect(self, images, confidence, nms_iou):
@@ -65,8 +67,8 @@ def test_quantize_writes_a_loadable_int8_model_that_names_its_source(tmp_path, c
     assert meta["names"] == _metadata(FLOAT_MODEL)["names"] and "int8" in meta["description"]
     graph_ops = {n.op_type for n in onnx.load(str(out)).graph.node}
     assert {"QuantizeLinear", "DequantizeLinear"} <= graph_ops
-    det = load_detector(out)
-    assert det.class_names == load_detector(FLOAT_MODEL).class_names
+    det = load_detector_for(DetectorParams(model=str(out)))
+    assert det.class_names == load_detector_for(DetectorParams(model=str(FLOAT_MODEL))).class_names
     # 8 calibration crops give coarser ranges than the shipped 200: a looser bound
-    assert agreement(load_detector(FLOAT_MODEL), det, crops[:8])["recall"] >= 0.8
+    assert agreement(load_detector_for(DetectorParams(model=str(FLOAT_MODEL))), det, crops[:8])["recall"] >= 0.8
     assert out.parent == tmp_path and sorted(p.name for p in tmp_path.iterdir()) == ["q.onnx"]

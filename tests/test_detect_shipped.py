@@ -7,8 +7,9 @@ import pytest
 
 from hazviz.data.dataset import CATEGORIES, SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import match_to_ground_truth
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, load_detector
-from hazviz.params import Params
+from hazviz.detect.loading import load_detector_for
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
+from hazviz.params import DetectorParams, Params
 from hazviz.pipeline import Pipeline
 
 
@@ -16,12 +17,12 @@ SHIPPED = pytest.mark.parametrize("model", [DEFAULT_MODEL, FLOAT_MODEL], ids=["i
 
 
 def test_the_default_is_the_int8_model():
-    assert load_detector().path == DEFAULT_MODEL
+    assert load_detector_for(DetectorParams()).path == DEFAULT_MODEL
 
 
 @SHIPPED
 def test_shipped_model_loads_with_hazmat_classes(model):
-    det = load_detector(model)
+    det = load_detector_for(DetectorParams(model=str(model)))
     assert det.path == model and det.layout == "xyxy_score_class" and det.dynamic
     assert det.class_names == {cid: name for cid, (name, _) in CATEGORIES.items()}
     assert model.stat().st_size <= 15 * 2**20
@@ -38,7 +39,7 @@ def test_shipped_model_finds_the_signs_of_the_sample_fronto_parallel_frames(mode
     assert frames, "the sample has no 0 degree frames"
     # at the detection threshold this check was set for; the display default (F1-tuned) is stricter
     pipe = Pipeline(Params().update({"detector.model": str(model), "tiles.dense": dense, "detector.confidence": 0.3}),
-                    detector=load_detector)
+                    detector=load_detector_for)
     total = found = 0
     for i in frames:
         frame = ds[i]

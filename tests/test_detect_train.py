@@ -8,7 +8,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hazviz.training import train as T  # noqa: E402
-from hazviz.detect.onnx import load_detector  # noqa: E402
+from hazviz.detect.loading import load_detector_for  # noqa: E402
+from hazviz.params import DetectorParams  # noqa: E402
 
 BOXES = np.array([[4, 40, 60, 130, 150], [10, 200, 180, 300, 290], [7, 230, 30, 290, 90]], np.float32)
 
@@ -78,7 +79,7 @@ def test_export_matches_torch_and_loads_in_the_detector(tmp_path):
             "stride": "8", "layout": "xyxy_score_class"}
     diffs = T.export_onnx(model, tmp_path / "m.onnx", meta)
     assert diffs["heads"] <= 1e-4
-    det = load_detector(tmp_path / "m.onnx")
+    det = load_detector_for(DetectorParams(model=str(tmp_path / "m.onnx")))
     assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320) and det.stride == 8
     assert det.class_names[4] == "inhalation-hazard"
     # dynamic H, W: a 640x360 image runs at 640x360 (padded to 640x368), boxes in its pixels
@@ -121,6 +122,6 @@ def test_training_smoke_learns_and_exports(tmp_path):
                           cwd=root, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "val mAP50" in proc.stdout
-    det = load_detector(out)
+    det = load_detector_for(DetectorParams(model=str(out)))
     assert det.layout == "xyxy_score_class" and det.class_names[1] == "explosive" and det.input_size == (320, 320)
     assert len(det.detect([np.zeros((320, 320, 3), np.uint8)], 0.0, 0.5)) == 1

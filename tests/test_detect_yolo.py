@@ -14,10 +14,10 @@ from onnx import TensorProto, helper, numpy_helper
 import scenes
 from hazviz.data.dataset import CLASS_NAMES
 from hazviz.detect import yolo
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import fit_tiles, load_detector_for
 from hazviz.errors import ModelError
-from hazviz.params import Params
-from hazviz.pipeline import Pipeline, tiles_for_detector
+from hazviz.params import DetectorParams, Params
+from hazviz.pipeline import Pipeline
 
 HAZMAT = [CLASS_NAMES[i] for i in range(1, 14)]
 ULTRALYTICS_NMS_META = {  # what Ultralytics 8.3 writes for model.export(format="onnx", nms=True)
@@ -79,7 +79,7 @@ WIDE = np.zeros((720, 1280, 3), np.uint8)
 ], ids=["nms-true", "end2end-head", "names-only"])
 def test_ultralytics_end_to_end_export_is_read(model_file, tmp_path, meta):
     rows = [(100, 200, 180, 320, 0.9, 1), (300, 250, 360, 310, 0.6, 9), (10, 150, 20, 160, 0.1, 4)]
-    det = load_detector(model_file(tmp_path / "e2e.onnx", e2e_output(rows), meta=meta))
+    det = load_detector_for(DetectorParams(model=str(model_file(tmp_path / "e2e.onnx", e2e_output(rows), meta=meta))))
     assert det.layout == yolo.LAYOUT_E2E and det.fixed_input == (640, 640)
     assert det.class_names[2] == "flammable" and len(det.class_names) == 13
     r = det.detect([WIDE], confidence=0.3, nms_iou=0.5)[0]
@@ -113,7 +113,7 @@ def test_raw_heads_are_told_apart_and_decoded(model_file, tmp_path, make, nc, n,
     names = HAZMAT[:nc] if nc < 13 else HAZMAT
     path = model_file(tmp_path / "raw.onnx", make(nc, n), meta=names_meta(names) if with_names else {})
     with caplog.at_level(logging.WARNING):
-        det = load_detector(path)
+        det = load_detector_for(DetectorParams(model=str(path)))
     assert det.layout == layout
     assert ("no class names" in caplog.text) is not with_names
     r = det.detect([WIDE], confidence=0.3, nms_iou=0.5)[0]
@@ -139,13 +139,13 @@ def dynamic_v8_model(path, nc, box, class_index, score):
 
 
 def test_dynamic_input_raw_head_runs_each_image_at_its_own_size(tmp_path):
-    det = load_detector(dynamic_v8_model(tmp_path / "dyn.onnx", 3, (100, 80, 40, 40), 2, 0.8))
+    det = load_detector_for(DetectorParams(model=str(dynamic_v8_model(tmp_path / "dyn.onnx", 3, (100, 80, 40, 40), 2, 0.8))))
     assert det.dynamic and det.fixed_input is None and det.layout == yolo.LAYOUT_V8
     for h, w in ((192, 320), (320, 640)):  # different anchor counts; no resize, no padding
         r = det.detect([np.zeros((h, w, 3), np.uint8)], 0.3, 0.5)[0]
         assert r.classes.tolist() == [3]  # every anchor predicts the same box: the NMS leaves one
         np.testing.assert_allclose(r.boxes[0], (80, 60, 120, 100), atol=1e-4)
-    assert tiles_for_detector(Params(), det) == Params()
+    assert fit_tiles(Params(), det) == (Params(), None)
 
 
 @pytest.mark.parametrize("filename,text", [
@@ -159,7 +159,7 @@ def test_names_file_supplies_names_and_maps_them_by_name(model_file, tmp_path, f
         ["poison", "explosive", "non-flammable-gas"]
     rows = [(10, 10, 50, 50, 0.9, 1), (100, 100, 150, 150, 0.8, 2)]
     path = model_file(tmp_path / "nometa.onnx", e2e_output(rows), input_shape=(1, 3, "h", "w"))
-    det = load_detector(path, names=tmp_path / filename)
+    det = load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / filename)))
     assert {cid: yolo.normalise_name(n) for cid, n in det.class_names.items()} == \
         {10: "poison", 1: "explosive", 3: "non-flammable-gas"}
     r = det.detect([np.zeros((256, 256, 3), np.uint8)], 0.3, 0.5)[0]
@@ -169,45 +169,56 @@ def test_names_file_supplies_names_and_maps_them_by_name(model_file, tmp_path, f
 def test_names_that_are_no_dataset_category_are_a_clear_error(model_file, tmp_path):
     path = model_file(tmp_path / "coco.onnx", v8_output(2, 8400), meta=names_meta(["person", "poison"]))
     with pytest.raises(ModelError, match=r"coco\.onnx.*'person' match no dataset category.*--names"):
-        load_detector(path)
+        load_detector_for(DetectorParams(model=str(path)))
     # the same model with names that are categories: fine; a file with the wrong count: named
     (tmp_path / "ok.txt").write_text("radioactive\npoison\n")
-    assert load_detector(path, names=tmp_path / "ok.txt").class_names == {12: "radioactive", 10: "poison"}
+    assert load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "ok.txt"))).class_names == {12: "radioactive", 10: "poison"}
     (tmp_path / "three.txt").write_text("radioactive\npoison\ncorrosive\n")
     with pytest.raises(ModelError, match=r"coco\.onnx: 3 class names but 2 classes in its yolov8 output"):
-        load_detector(path, names=tmp_path / "three.txt")
+        load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "three.txt")))
     with pytest.raises(ModelError, match=r"names file .*missing\.yaml: cannot read"):
-        load_detector(path, names=tmp_path / "missing.yaml")
+        load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "missing.yaml")))
 
 
 def test_classes_map_to_a_datasets_own_category_ids(model_file, tmp_path):
     path = model_file(tmp_path / "m.onnx", e2e_output([(10, 10, 50, 50, 0.9, 0)]),
                           meta=names_meta(["poison", "explosive"]))
-    det = load_detector(path, categories={7: "Explosive", 5: "poison"})
+    det = load_detector_for(DetectorParams(model=str(path)), {7: "Explosive", 5: "poison"})
     assert det.class_names == {5: "poison", 7: "explosive"}
     # a hazmat class the dataset does not annotate gets an id of its own, above the dataset's
-    assert load_detector(path, categories={5: "poison"}).class_names == {5: "poison", 6: "explosive"}
+    assert load_detector_for(DetectorParams(model=str(path)), {5: "poison"}).class_names == {5: "poison", 6: "explosive"}
     other = model_file(tmp_path / "o.onnx", e2e_output([(10, 10, 50, 50, 0.9, 0)]), meta=names_meta(["poison", "car"]))
     with pytest.raises(ModelError, match=r"'car' match no dataset category \(poison\)"):
-        load_detector(other, categories={5: "poison"})
+        load_detector_for(DetectorParams(model=str(other)), {5: "poison"})
 
 
-def test_fixed_input_sets_the_tile_size_or_warns_once(model_file, tmp_path, caplog):
-    det = load_detector(model_file(tmp_path / "fixed.onnx", e2e_output([]), meta=names_meta(HAZMAT)))
-    assert tiles_for_detector(Params(), det).tiles.tile_size == 640
+def test_fixed_input_sets_the_tile_size_or_warns_once_per_pipeline(model_file, tmp_path, caplog):
+    det = load_detector_for(DetectorParams(model=str(model_file(tmp_path / "fixed.onnx", e2e_output([]),
+                                                                meta=names_meta(HAZMAT)))))
+    fitted, fit = fit_tiles(Params(), det)
+    assert fitted.tiles.tile_size == 640 and fit.fitted and (fit.requested, fit.tile_size) == (320, 640)
     chosen = Params().update({"tiles.tile_size": 416})
-    with caplog.at_level(logging.WARNING):
-        assert tiles_for_detector(chosen, det) is chosen
-        tiles_for_detector(chosen, det)
-    warnings = [r for r in caplog.records if r.levelno == logging.WARNING and "fixed 640x640 input" in r.getMessage()]
-    assert len(warnings) == 1 and "tiles.tile_size=640" in warnings[0].getMessage()
-    # the pipeline runs its tiles at that size
+    kept, fit = fit_tiles(chosen, det)
+    assert kept is chosen and not fit.fitted and "tiles.tile_size=640" in fit.message()
     specs = scenes.board_wall_floor(60, distance=1.5, side=0.5, camera_height=0.5)
     K = scenes.intrinsics(640, 360, f=460.0)
     rgb, depth, _ = scenes.render(specs, K, (640, 360), noise=0.0025, dropout=0.05)
-    result = Pipeline(detector=det).run(scenes.frame(rgb, depth, K))
-    assert result.params.tiles.tile_size == 640 and len(result.tile_images)
-    assert all(img.shape[:2] == (640, 640) for img in result.tile_images)
+    frame = scenes.frame(rgb, depth, K)
+
+    def warnings() -> int:
+        return sum(r.levelno == logging.WARNING and "fixed 640x640 input" in r.getMessage() for r in caplog.records)
+
+    with caplog.at_level(logging.WARNING):
+        pipe = Pipeline(chosen, detector=det)
+        pipe.run(frame)
+        pipe.run(frame)
+        assert warnings() == 1  # once per pipeline and model, not per frame
+        Pipeline(chosen, detector=det).run(frame)
+        assert warnings() == 2  # the notice is the pipeline's own, not the process's
+    # at the default size the pipeline runs its tiles at the model's input, and its result says so
+    result = Pipeline(detector=det).run(frame)
+    assert result.params.tiles.tile_size == 640 and result.tile_fit == fit_tiles(Params(), det)[1]
+    assert len(result.tile_images) and all(img.shape[:2] == (640, 640) for img in result.tile_images)
 
 
 @pytest.mark.parametrize("shape", [(1, 3, 5), (1, 17, 8, 8)])
@@ -215,7 +226,7 @@ def test_an_unknown_layout_names_what_was_found_and_what_is_read(model_file, tmp
     path = model_file(tmp_path / "odd.onnx", np.zeros(shape, np.float32), meta=names_meta(HAZMAT))
     with pytest.raises(ModelError, match=r"odd\.onnx: output shape \[" + ", ".join(map(str, shape)) +
                        r"\] matches none.*end-to-end \[B, K, 6\].*nms=True"):
-        load_detector(path)
+        load_detector_for(DetectorParams(model=str(path)))
 
 
 @pytest.mark.parametrize("layout", ["nms", "v8", "v5"])
@@ -233,11 +244,11 @@ def test_a_real_detector_in_each_ultralytics_layout_finds_what_the_shipped_one_f
     finally:
         sys.argv = argv
     frame = Dataset()[0]
-    det = load_detector(tmp_path / "best.onnx", names=tmp_path / "data.yaml")
+    det = load_detector_for(DetectorParams(model=str(tmp_path / "best.onnx"), names=str(tmp_path / "data.yaml")))
     assert det.fixed_input == (640, 640) and det.layout == {"nms": yolo.LAYOUT_E2E, "v8": yolo.LAYOUT_V8,
                                                             "v5": yolo.LAYOUT_V5}[layout]
     ours = Pipeline(detector=det).run(frame)
-    shipped = Pipeline(detector=load_detector()).run(frame)
+    shipped = Pipeline(detector=load_detector_for(DetectorParams())).run(frame)
     assert ours.params.tiles.tile_size == 640
     assert len(shipped.detections) >= 1 and ours.detections.classes.tolist() == shipped.detections.classes.tolist()
     np.testing.assert_allclose(ours.detections.boxes, shipped.detections.boxes, atol=3.0)

@@ -11,7 +11,7 @@ import pytest
 from hazviz.cli import main
 from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
 from hazviz.errors import USER_ERROR_EXIT
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz import style
@@ -22,7 +22,7 @@ from hazviz.viz.outcomes import caption, judge
 @pytest.fixture(scope="module")
 def sample_results():
     ds = Dataset(SAMPLE_DIR)
-    pipe = Pipeline(Params(), detector=load_detector)
+    pipe = Pipeline(Params(), detector=load_detector_for)
     return [pipe.run(ds[i], outputs=("merge", "baseline")) for i in (4, 10)]
 
 

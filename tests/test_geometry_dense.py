@@ -7,7 +7,8 @@ import scenes
 from hazviz.geometry.cloud import backproject
 from hazviz.geometry.dense import CONTEXT, STRIDE, cut_tiles, dense_regions, pixels, rectangular_blocks, warp_regions
 from hazviz.geometry.planes import find_planes
-from hazviz.geometry.tiles import Tile, make_tiles, warp_tiles
+from hazviz.geometry.tiles import make_tiles, warp_tiles
+from hazviz.geometry.tileset import Tile
 from hazviz.geometry.viewpoint import virtual_view
 from hazviz.params import Params
 

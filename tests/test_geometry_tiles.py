@@ -175,7 +175,7 @@ def test_footprints_are_the_camera_rays_of_the_virtual_tile_corners():
 def test_grid_tiles_cover_the_raw_image():
     params = TileParams(tile_size=320, overlap=0.5, max_tiles=1000, min_valid_fraction=0.0)
     tiles = grid_tiles((1280, 720), params)
-    assert len(tiles) == 7 * 4 and all(t.view == -1 for t in tiles.tiles)
+    assert len(tiles) == 7 * 4 and all(t.view is None for t in tiles.tiles)
     for t in tiles.tiles:
         assert np.allclose(t.H[:2, :2], np.eye(2)) and np.allclose(t.H[2], [0, 0, 1])
         assert np.allclose(t.footprint[0], t.origin - 0.5)

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from hazviz.params import STAGES, ParamError, Params, declarations, spec_for
+from hazviz.params import STAGES, ParamError, Params, declarations, spec_for, stage_chain
 from hazviz.params_cli import add_cli_arguments, from_cli
 from hazviz.params_text import describe
 
@@ -110,6 +110,12 @@ def test_stage_vocabulary_names_real_blocks_and_keeps_the_file_sections():
     assert blocks == set(Params().to_dict()) == {spec.stage for spec in declarations()}
     assert all(s.title and s.title[0].isupper() for s in STAGES)
     assert {s.name for s in STAGES if s.block is None} == {"warp", "baseline", "baseline_tiled"}
+    assert {s.name: s.output for s in STAGES if s.output} == \
+        {"merge": "detections", "baseline": "baseline", "baseline_tiled": "baseline_tiled"}
+    assert stage_chain("merge") == ("cloud", "planes", "view", "tiles", "warp", "detector", "merge")
+    assert stage_chain("baseline") == ("baseline",)
+    with pytest.raises(KeyError, match="no pipeline stage 'nope'"):
+        stage_chain("nope")
     assert [spec.type for spec in declarations("planes")][:3] == [float, int, float]
 
 

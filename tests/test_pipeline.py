@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import scenes
-from hazviz.params import STAGES, Params
-from hazviz.pipeline import RECTIFY_STAGES, STAGE_DEPENDENCIES, Pipeline
+from hazviz.params import STAGES, DetectorParams, Params, spec_for, stage_dependencies
+from hazviz.pipeline import OUTPUT_STAGES, RECTIFIED_STAGES, RECTIFY_STAGES, Pipeline
 
 SIZE = (640, 360)
 K = scenes.intrinsics(*SIZE, f=460.0)
@@ -56,16 +56,16 @@ def test_degenerate_frames_run_through(board_frame):
 
 def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
     from hazviz.data.dataset import Dataset
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
 
     frame = Dataset()[0]  # the bundled sample, with the shipped model
     strict = Params().update({"detector.confidence": 0.4})
-    pipe = Pipeline(Params().update({"detector.confidence": 0.1}), detector=load_detector)
+    pipe = Pipeline(Params().update({"detector.confidence": 0.1}), detector=load_detector_for)
     loose = pipe.run(frame)
     again = pipe.run(frame, strict)
     assert {"detector", "baseline"} <= again.cached and "merge" not in again.cached
     assert pipe.stage_runs["detector"] == 1 and pipe.stage_runs["baseline"] == 1
-    fresh = Pipeline(strict, detector=load_detector).run(frame)
+    fresh = Pipeline(strict, detector=load_detector_for).run(frame)
     for got, want in ((again.detections, fresh.detections), (again.baseline, fresh.baseline)):
         np.testing.assert_allclose(got.boxes, want.boxes)
         np.testing.assert_array_equal(got.classes, want.classes)
@@ -73,19 +73,32 @@ def test_a_confidence_change_reuses_the_cnn_and_equals_a_fresh_run():
     assert all(len(d) == 0 or d.scores.min() >= 0.4 for d in again.tile_detections)
 
 
-def test_stage_names_are_the_params_vocabulary():
-    assert tuple(STAGE_DEPENDENCIES) == tuple(s.name for s in STAGES)
+def test_the_stage_table_gives_each_stage_its_whole_cache_rule():
     assert RECTIFY_STAGES == ("cloud", "planes", "view", "tiles", "warp")
+    assert RECTIFIED_STAGES == RECTIFY_STAGES + ("detector", "merge")
+    assert OUTPUT_STAGES == ("merge", "baseline", "baseline_tiled")
+    geometry = {"cloud", "planes", "view", "tiles"}
+    run = {"detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor"}
+    assert set(stage_dependencies("warp")) == geometry | {"detector.model"}
+    assert set(stage_dependencies("merge")) == geometry | run | {"detector.confidence", "merge"}
+    assert set(stage_dependencies("baseline")) == run | {"detector.baseline_size"}
+    assert set(stage_dependencies("baseline_tiled")) == {"tiles", "merge", "detector.confidence"} | run
+    for s in STAGES:  # a stage depends on everything its upstream does, each dependency once
+        deps = stage_dependencies(s.name)
+        assert len(set(deps)) == len(deps)
+        assert s.upstream is None or set(stage_dependencies(s.upstream)) <= set(deps)
+        for dep in deps:
+            assert dep == "detection_floor" or dep in Params().to_dict() or spec_for(dep)
 
 
 def test_outputs_select_the_detection_stages_and_baseline_tiled_is_the_raw_image_tiling():
     from hazviz.data.dataset import Dataset
+    from hazviz.detect.loading import load_detector_for
     from hazviz.detect.merge import back_project_and_merge
-    from hazviz.detect.onnx import load_detector
     from hazviz.geometry.tiles import grid_tiles, warp_tiles
 
     frame = Dataset()[0]
-    detector = load_detector()
+    detector = load_detector_for(DetectorParams())
     # a low threshold, so the raw-image tiling of this steep frame keeps some boxes to compare
     params = Params().update({"detector.baseline": False, "detector.confidence": 0.3})
     pipe = Pipeline(params, detector=detector)

@@ -7,9 +7,9 @@ import pytest
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import box_iou, match_to_ground_truth
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.geometry.dense import pixels
-from hazviz.params import Params
+from hazviz.params import DetectorParams, Params
 from hazviz.pipeline import Pipeline, run_overlapped
 
 CONFIDENT = 0.7  # boxes both modes are sure of; below it the tiles add low-score duplicates at tile edges
@@ -28,7 +28,7 @@ def runs():
     if not (SAMPLE_DIR / "annotations.json").exists():
         pytest.skip(f"no bundled sample at {SAMPLE_DIR}")
     ds = Dataset(SAMPLE_DIR)
-    det = load_detector()
+    det = load_detector_for(DetectorParams())
     # both at the detection threshold these comparisons were set for (the display default is stricter)
     base = Params().update({"detector.baseline": False, "detector.confidence": 0.3})
     tiled = Pipeline(base.update({"tiles.dense": False}), detector=det)
@@ -71,8 +71,8 @@ def test_dense_tile_view_shows_each_region_detection_in_a_tile_that_holds_it(run
 
 def test_overlapped_runs_give_the_serial_results_in_order(runs):
     frames = [frame for frame, _, _ in runs[:4]]
-    pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector())
-    serial = [Pipeline(pipe.params, detector=load_detector()).run(f) for f in frames]
+    pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector_for(DetectorParams()))
+    serial = [Pipeline(pipe.params, detector=load_detector_for(DetectorParams())).run(f) for f in frames]
     overlapped = list(run_overlapped(pipe, frames))
     assert [r.frame.index for r in overlapped] == [f.index for f in frames]
     for a, b in zip(serial, overlapped):
@@ -89,4 +89,4 @@ def test_cuda_provider_without_cuda_is_one_clear_error():
     if "CUDAExecutionProvider" in ort.get_available_providers():
         pytest.skip("this onnxruntime has CUDA")
     with pytest.raises(ModelError, match=r"detector.provider 'cuda'.*CUDAExecutionProvider.*gpu"):
-        load_detector(provider="cuda")
+        load_detector_for(DetectorParams(provider="cuda"))

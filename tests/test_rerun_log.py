@@ -11,7 +11,8 @@ from rerun.chunk import RrdReader
 import scenes
 from hazviz.data.dataset import CATEGORIES, Frame
 from hazviz.detect import Detections
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
+from hazviz.params import DetectorParams
 from hazviz.pipeline import Pipeline
 from hazviz.viz import rerun_log as E
 from hazviz.viz.recording import open_recording
@@ -53,7 +54,7 @@ def recording(tmp_path_factory, constant_model):
     out[0, 1] = (10, 10, 40, 40, 0.6, 9)      # and a small poison box in its corner
     model = constant_model(tmp / "constant.onnx", out, input_shape=(1, 3, 320, 320),
                            extra_meta={"layout": "xyxy_score_class"})
-    pipeline = Pipeline(detector=load_detector(model))
+    pipeline = Pipeline(detector=load_detector_for(DetectorParams(model=str(model))))
     K = scenes.intrinsics(*SIZE)
     frames = [board_frame(0, 0.0, K), board_frame(1, 45.0, K), board_frame(2, 0.0, K, with_board=False)]
     path = tmp / "three.rrd"
@@ -254,6 +255,6 @@ def test_a_fixed_input_model_runs_on_tiles_even_in_dense_mode(constant_model, tm
     model = constant_model(tmp_path / "fixed.onnx", out, input_shape=(1, 3, 320, 320),
                            extra_meta={"layout": "xyxy_score_class"})
     frame = board_frame(0, 0.0, scenes.intrinsics(*SIZE))
-    result = Pipeline(detector=load_detector(model)).run(frame)
+    result = Pipeline(detector=load_detector_for(DetectorParams(model=str(model)))).run(frame)
     assert result.params.tiles.dense and result.regions is None
     assert len(result.tile_detections) == len(result.tiles) > 0

@@ -13,7 +13,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from hazviz.data.dataset import CLASS_NAMES, SAMPLE_DIR, Dataset
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz import rerun_log as E
@@ -29,7 +29,7 @@ OUTCOME_ENTITIES = {p for e in (E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_M
 def _record(path, layout):
     ds = Dataset(SAMPLE_DIR)
     # below the display default, so the two frames hold hits, false positives and misses alike
-    pipeline = Pipeline(Params().update({"detector.confidence": 0.3}), detector=load_detector)
+    pipeline = Pipeline(Params().update({"detector.confidence": 0.3}), detector=load_detector_for)
     recording = open_recording(f"test-views-{layout}", save=path, layout=layout)
     record(recording.rec, ds, FRAMES, pipeline, progress=False, layout=layout)
     recording.close()

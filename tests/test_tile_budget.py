@@ -6,8 +6,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import scenes
-from hazviz.geometry.tiles import SKIP_REASONS, TileSet, structure_map
-from hazviz.params import PRESET_DIR, Params
+from hazviz.geometry.budget import structure_map
+from hazviz.geometry.tileset import SkipReason, TileSet
+from hazviz.params import PRESET_DIR, Params, spec_for
 from hazviz.pipeline import Pipeline
 
 K = scenes.intrinsics(640, 360, 500.0)
@@ -78,12 +79,12 @@ def test_the_budget_keeps_every_sign_on_a_big_wall_where_the_plain_cap_did_not()
     assert not all(covered(plain.tiles, c) for c in signs)   # the plain cap spends its tiles on the centre
     assert all(covered(budget.tiles, c) for c in signs)
     reasons = budget.tiles.skipped_by_reason()
-    assert reasons.get("blank", 0) > 0 and set(reasons) <= set(SKIP_REASONS)
+    assert reasons.get(SkipReason.BLANK, 0) > 0 and set(reasons) <= set(SkipReason)
     assert len(budget.tiles) + len(budget.tiles.skipped) == budget.tiles.requested
     assert budget.tile_images.shape[0] == len(budget.tiles)  # only the tiles that run are warped
     # a blank tile's footprint sees no sign
     for t in budget.tiles.skipped:
-        if t.reason == "blank":
+        if t.reason is SkipReason.BLANK:
             poly = t.footprint.astype(np.float32).reshape(-1, 1, 2)
             centres = signs.mean(axis=1)
             assert all(cv2.pointPolygonTest(poly, (float(x), float(y)), False) < 0 for x, y in centres)
@@ -95,7 +96,7 @@ def test_over_magnified_tiles_are_skipped_and_say_by_how_much():
     loose = Pipeline(PARAMS.replace(tiles__max_tiles=1000, tiles__min_structure=0.0)).run(frame)
     strict = Pipeline(PARAMS.replace(tiles__max_tiles=1000, tiles__min_structure=0.0,
                                      tiles__max_magnification=1.5)).run(frame)
-    mags = [t.value for t in strict.tiles.skipped if t.reason == "magnified"]
+    mags = [t.value for t in strict.tiles.skipped if t.reason is SkipReason.MAGNIFIED]
     assert mags and min(mags) > 1.5
     assert len(strict.tiles) < len(loose.tiles)
 
@@ -105,7 +106,7 @@ def test_structure_map_sees_edges_not_noise():
     flat = np.clip(128 + rng.normal(0, 6, (360, 640, 3)), 0, 255).astype(np.uint8)  # a noisy bare wall
     sign = flat.copy()
     sign[150:210, 300:360] = 20
-    assert structure_map(flat).max() < 2.0  # the default min_structure
+    assert structure_map(flat).max() < spec_for("tiles.min_structure").default
     assert structure_map(sign).max() > 10.0
 
 

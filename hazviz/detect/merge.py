@@ -3,16 +3,16 @@
 The extended NMS of the paper was never published; hazviz's rule (:func:`back_project_and_merge`):
 
 1. Every tile box's four corners go through ``H_tile⁻¹`` to a quadrilateral in the original image
-   (kept for display). The box that is compared and evaluated is, with ``merge.box_from = tips``
-   (default), the axis-aligned box of the back-projected *edge midpoints* of the tile box, clipped
+   (kept for display). The box that is compared and evaluated is, with ``merge.box_from = tips``,
+   the axis-aligned box of the back-projected *edge midpoints* of the tile box, clipped
    to the image: a diamond placard's tips are the midpoints of its box's edges, so this is the box
    of the projected diamond, which is how the ground truth is defined. The box around the
    back-projected corners (``corners``) is wider and taller than the sign under strong perspective,
    because the corners of a diamond's box lie off the sign, at other depths.
 2. A box closer than ``merge.edge_margin`` tile pixels to an edge of its tile is *edge-cut*: the
-   sign probably continues past the tile edge, and with 50 % overlap a neighbouring tile sees it whole.
+   sign probably continues past the tile edge, and where tiles overlap a neighbouring tile sees it whole.
 3. With ``merge.inside_plane``, a box whose centre falls outside its plane's outline is dropped
-   (tested in virtual pixels, where the outline lives; grid tiles with ``view = -1`` skip this).
+   (tested in virtual pixels, where the outline lives; raw-image grid tiles, whose ``view`` is None, skip this).
 4. One greedy class-aware NMS over the boxes of every tile and every plane. Inner boxes go first,
    best score first, then edge-cut boxes, best score first. A box is suppressed by an earlier kept
    box of its class when their IoU exceeds ``merge.iou``; an edge-cut box is also suppressed when
@@ -30,7 +30,7 @@ import numpy as np
 from hazviz.detect import Detections, Detector
 from hazviz.detect.boxes import box_corners, letterbox, nms, plain_detections
 from hazviz.geometry.homography import apply_homography
-from hazviz.geometry.tiles import TileSet
+from hazviz.geometry.tileset import TileSet
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import DetectorParams, MergeParams
 
@@ -81,7 +81,7 @@ def back_project_and_merge(tile_dets: Sequence[Detections], tiles: TileSet, view
         if len(dets) == 0:
             continue
         keep = np.ones(len(dets), bool)
-        if params.inside_plane and tile.view >= 0:
+        if params.inside_plane and tile.view is not None:
             centres = (dets.boxes[:, :2] + dets.boxes[:, 2:]) / 2 + np.asarray(tile.origin, np.float32)
             keep = inside_polygon(centres, views[tile.view].outline)
         if not keep.any():

@@ -59,31 +59,23 @@ class OnnxDetector:
     def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS,
                  names: Sequence[str] | None = None, categories: Mapping[int, str] | None = None,
                  provider: str = "cpu"):
-        import onnxruntime as ort
-
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
                              f"{yolo.EXPECTED_LAYOUTS})")
-        if provider not in PROVIDERS:
-            raise ModelError(f"detector.provider {provider!r}: choose from {', '.join(PROVIDERS)}")
-        if PROVIDERS[provider][0] not in ort.get_available_providers():
-            raise ModelError(f"detector.provider {provider!r}: this onnxruntime has no {PROVIDERS[provider][0]} "
-                             f"(install the gpu extra, pip install -e \".[gpu]\", on a machine with CUDA)")
+        self.session = _open_session(self.path, threads, provider)
         self.provider = provider
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        so.inter_op_num_threads = 1
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # Spinning threads would burn the other core between tiles, which the UI thread needs.
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        so.add_session_config_entry("session.inter_op.allow_spinning", "0")
-        so.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(str(self.path), sess_options=so, providers=PROVIDERS[provider])
-        except Exception as exc:  # onnxruntime raises its own untyped errors for corrupt files
-            raise ModelError(f"model {self.path}: onnxruntime cannot load it ({str(exc).splitlines()[0][:200]})") from None
         meta = self.session.get_modelmeta().custom_metadata_map
+        self._read_input(meta, batch_size)
+        names = list(self._metadata_names(meta) if names is None else names)
+        self.layout, nc = self._warm_up(meta, len(names))
+        if names and len(names) < nc:
+            raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
+        self.category_ids, names = self._category_ids(names, nc, dict(CLASS_NAMES if categories is None else categories))
+        self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
+
+    def _read_input(self, meta: Mapping[str, str], batch_size: int) -> None:
+        """The input tensor's name, its fixed or dynamic size and batch (see the class attributes)."""
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] not in (3, "3"):
             raise ModelError(f"model {self.path}: input {[(i.name, i.shape) for i in inputs]} is not one "
@@ -99,33 +91,31 @@ class OnnxDetector:
         else:
             self.input_size = imgsz or (640, 640)
         self.fixed_input = None if self.dynamic else self.input_size
-        self.batch_size = batch_size if not (isinstance(shape[0], int) and shape[0] > 0) else int(shape[0])
         self.fixed_batch = isinstance(shape[0], int) and shape[0] > 0
-        if names is None:
-            try:
-                names = yolo.parse_names(meta["names"]) if "names" in meta else []
-            except ValueError as exc:
-                raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
-        names = list(names)
-        self.layout, nc = self._warm_up(meta, len(names))
-        if names and len(names) < nc:
-            raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
-        categories = dict(CLASS_NAMES if categories is None else categories)
+        self.batch_size = int(shape[0]) if self.fixed_batch else batch_size
+
+    def _metadata_names(self, meta: Mapping[str, str]) -> list[str]:
+        """The class names in the model's metadata (Ultralytics' ``names``); [] when it has none."""
+        try:
+            return yolo.parse_names(meta["names"]) if "names" in meta else []
+        except ValueError as exc:
+            raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
+
+    def _category_ids(self, names: list[str], nc: int, categories: dict[int, str]) -> tuple[np.ndarray, list[str]]:
+        """(nc,) int64 dataset category id of each class index, and the class names: the model's,
+        matched to ``categories`` by name, or without names the categories 1..nc in order."""
         if names:
             try:
-                self.category_ids = yolo.map_names_to_categories(names, categories, CLASS_NAMES.values())
+                return yolo.map_names_to_categories(names, categories, CLASS_NAMES.values()), names
             except ValueError as exc:
                 raise ModelError(f"model {self.path}: {exc}") from None
-        else:
-            log.warning("model %s has no class names; class i is taken as category i + 1 "
-                        "(give the names with --names FILE)", self.path)
-            self.category_ids = np.arange(1, nc + 1, dtype=np.int64)
-            unknown = [int(c) for c in self.category_ids if int(c) not in categories]
-            if unknown:
-                raise ModelError(f"model {self.path}: {nc} classes but the dataset has {len(categories)} "
-                                 f"categories; give the model's names with --names FILE")
-            names = [categories[int(c)] for c in self.category_ids]
-        self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
+        log.warning("model %s has no class names; class i is taken as category i + 1 "
+                    "(give the names with --names FILE)", self.path)
+        category_ids = np.arange(1, nc + 1, dtype=np.int64)
+        if any(int(c) not in categories for c in category_ids):
+            raise ModelError(f"model {self.path}: {nc} classes but the dataset has {len(categories)} "
+                             f"categories; give the model's names with --names FILE")
+        return category_ids, [categories[int(c)] for c in category_ids]
 
     # The warm-up run also tells the layout: with dynamic axes the output shape is known only then.
     def _warm_up(self, meta: Mapping[str, str], n_names: int) -> tuple[str, int]:
@@ -202,21 +192,25 @@ def to_input(images: Sequence[np.ndarray], batch: int | None = None) -> np.ndarr
     return x
 
 
-def load_detector(model: str | Path = "", threads: int = THREADS, names: str | Path | Sequence[str] = "",
-                  categories: Mapping[int, str] | None = None, provider: str = "cpu") -> OnnxDetector:
-    """The detector for ``model`` ("" = the shipped ``hazmat_centernet_int8.onnx``); raises ModelError.
+def _open_session(path: Path, threads: int, provider: str):
+    """An onnxruntime session for the model at ``path`` on ``threads`` intra-op threads and the
+    execution providers of ``provider`` (:data:`PROVIDERS`); raises ModelError."""
+    import onnxruntime as ort
 
-    Args:
-        threads: onnxruntime intra-op threads (1 per worker when several processes share the cores).
-        names: a names file (Ultralytics ``data.yaml`` or one name per line) or the names
-            themselves, for a model whose metadata has none; "" = the model's metadata.
-        categories: dataset category id -> name the classes are matched to (default: the hazmat set).
-        provider: the onnxruntime execution provider, ``cpu`` or ``cuda`` (:data:`PROVIDERS`).
-    """
-    if isinstance(names, (str, Path)):
-        try:
-            names = yolo.read_names_file(names) if str(names) else None
-        except ValueError as exc:
-            raise ModelError(str(exc)) from None
-    return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads, names=names,
-                        categories=categories, provider=provider)
+    if provider not in PROVIDERS:
+        raise ModelError(f"detector.provider {provider!r}: choose from {', '.join(PROVIDERS)}")
+    if PROVIDERS[provider][0] not in ort.get_available_providers():
+        raise ModelError(f"detector.provider {provider!r}: this onnxruntime has no {PROVIDERS[provider][0]} "
+                         f"(install the gpu extra, pip install -e \".[gpu]\", on a machine with CUDA)")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Spinning threads would burn the other core between tiles, which the UI thread needs.
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), sess_options=so, providers=PROVIDERS[provider])
+    except Exception as exc:  # onnxruntime raises its own untyped errors for corrupt files
+        raise ModelError(f"model {path}: onnxruntime cannot load it ({str(exc).splitlines()[0][:200]})") from None

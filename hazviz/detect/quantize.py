@@ -189,14 +189,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", type=int, default=100, help="fresh crops to compare both models on (0: skip)")
     parser.add_argument("--heads", action="store_true", help="also quantise the head convolutions")
     args = parser.parse_args(argv)
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
 
     try:
-        reference = load_detector(args.model)  # a bad model fails here, before the calibration
+        reference = load_detector_for(DetectorParams(model=str(args.model)))  # a bad model fails here, before the calibration
         quantize(args.model, args.out, args.crops, args.seed, args.heads)
         print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, from {args.model.stat().st_size / 1e6:.2f} MB)")
         if args.check:
-            a = agreement(reference, load_detector(args.out), canonical_crops(args.check, CHECK_SEED))
+            a = agreement(reference, load_detector_for(DetectorParams(model=str(args.out))), canonical_crops(args.check, CHECK_SEED))
             print(f"on {args.check} fresh canonical crops, int8 vs float: {a['recall']:.3f} of {a['boxes']:.0f} boxes "
                   f"found again (same class, IoU >= 0.5), precision {a['precision']:.3f}, score difference median "
                   f"{a['score_diff_median']:.3f}, max {a['score_diff_max']:.3f}")

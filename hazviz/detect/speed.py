@@ -1,4 +1,4 @@
-"""Detector timing: ms per 320² tile, batched and one per ``run``, and per raw image at the baseline size.
+"""Detector timing: ms per tile at the model's input size, batched and one per ``run``, and per raw image at the baseline size.
 
     python -m hazviz.detect.speed [--model FILE] [--tiles 16] [--repeats 20]
 
@@ -12,7 +12,9 @@ import time
 
 import numpy as np
 
-from hazviz.detect.onnx import OnnxDetector, load_detector
+from hazviz.detect.loading import load_detector_for
+from hazviz.detect.onnx import OnnxDetector
+from hazviz.params import DetectorParams
 
 
 def median_ms(fn, repeats: int) -> float:
@@ -30,7 +32,6 @@ def measure(detector: OnnxDetector, tiles: int = 16, repeats: int = 20, raw_size
     """Median ms per tile for one batched ``detect`` of ``tiles`` tiles and for one ``detect`` per tile,
     and ms per raw image (``raw_size``) through :func:`hazviz.detect.merge.detect_baseline`."""
     from hazviz.detect.merge import detect_baseline
-    from hazviz.params import DetectorParams
 
     rng = np.random.default_rng(0)
     w, h = detector.input_size
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--baseline-size", type=int, default=640)
     args = parser.parse_args(argv)
-    det = load_detector(args.model)
+    det = load_detector_for(DetectorParams(model=str(args.model)))
     r = measure(det, args.tiles, args.repeats, baseline_size=args.baseline_size)
     print(f"model {det.path} ({det.layout}, input {det.input_size}, dynamic {det.dynamic})")
     print(f"  {r['ms_per_tile_batched']:.2f} ms per {det.input_size[0]}x{det.input_size[1]} tile batched "

@@ -33,7 +33,7 @@ import sys
 import tempfile
 from collections import OrderedDict
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
@@ -42,9 +42,11 @@ from ray.exceptions import RayTaskError
 
 from hazviz.data.dataset import SAMPLE_DIR, DatasetError
 from hazviz.data.sources import SourceRef, as_source
+from hazviz.detect import Detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.errors import USER_ERRORS
 from hazviz.eval.provenance import model_file
-from hazviz.eval.runner import FrameEvaluator, FrameOutcome, load_eval_detector
+from hazviz.eval.runner import FrameEvaluator, FrameOutcome
 from hazviz.params import ParamError, Params
 
 LOCAL = "local"            # --address default: start a private Ray instance on this machine
@@ -127,11 +129,7 @@ class _WorkerJob:
         if not root.exists():
             raise DatasetError(f"{root}: the dataset is not there on Ray node {ray.util.get_node_ip_address()}; "
                                "workers read the dataset at the driver's path, so put it on a filesystem every node mounts")
-        source = as_source(job.dataset)  # validate here, once, with the file-naming error a local run gives
-        categories = source.categories
-        source.close()
-        self.detector = load_eval_detector(_model_file(job.model_name, job.model_bytes), 1,
-                                           Params.from_dict(job.param_dicts[0]), categories)
+        self.detector = _job_detector(job.dataset, job.param_dicts[0], _model_file(job.model_name, job.model_bytes))
         self.evaluators: OrderedDict[int, FrameEvaluator] = OrderedDict()
 
     def evaluator(self, cell: int) -> FrameEvaluator:
@@ -144,6 +142,18 @@ class _WorkerJob:
         while len(self.evaluators) > EVALUATORS_PER_WORKER:
             self.evaluators.popitem(last=False)
         return ev
+
+
+def _job_detector(dataset: SourceRef, param_dict: dict[str, Any], model_path: Path) -> Detector:
+    """The detector a job's tasks run, loaded as every worker loads it: the first parameter set's
+    detector block with its model at ``model_path`` (a worker's copy of the driver's file), the
+    classes matched to the dataset's categories, one onnxruntime thread. The driver calls it
+    before it submits any task."""
+    source = as_source(dataset)  # validate here, once, with the file-naming error a local run gives
+    categories = source.categories
+    source.close()
+    detector = replace(Params.from_dict(param_dict).detector, model=str(model_path))
+    return load_detector_for(detector, categories, 1)
 
 
 def _model_file(name: str, data: bytes) -> Path:
@@ -183,17 +193,16 @@ def put_job(dataset: SourceRef | str | Path, param_sets: Sequence[Params], modes
             diagnose: bool = False) -> ray.ObjectRef:
     """The job record in the object store: what every :func:`evaluate_chunk` task of a run shares.
 
-    The model is loaded here first, so a missing or broken one fails in one line before any task.
+    The model is loaded here first exactly as the workers load it (:func:`_job_detector`), so a
+    missing or broken one, or class names that match no category, fail in one line before any task.
     """
-    from hazviz.detect.onnx import load_detector
-
     model_path = model_file(model)
-    load_detector(model_path, threads=1)
     ref = SourceRef.of(dataset)
     ref = SourceRef(str(Path(ref.spec).resolve() if ref.spec else SAMPLE_DIR), ref.options)
-    return ray.put(_Job(dataset=ref, param_dicts=tuple(p.to_dict() for p in param_sets),
-                        modes=tuple(modes), model_name=model_path.name, model_bytes=model_path.read_bytes(),
-                        diagnose=diagnose))
+    param_dicts = tuple(p.to_dict() for p in param_sets)
+    _job_detector(ref, param_dicts[0], model_path)
+    return ray.put(_Job(dataset=ref, param_dicts=param_dicts, modes=tuple(modes), model_name=model_path.name,
+                        model_bytes=model_path.read_bytes(), diagnose=diagnose))
 
 
 def evaluate_cells(dataset: SourceRef | str | Path, frames: Sequence[int], param_sets: Sequence[Params], modes: Sequence[str],

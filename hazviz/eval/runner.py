@@ -19,9 +19,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 from hazviz.data.dataset import DatasetError
 from hazviz.data.sources import SourceRef, as_source
@@ -68,19 +68,6 @@ class FrameOutcome:
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
 
 
-def load_eval_detector(model: str | Path, threads: int, params: Params, categories: Mapping[int, str] | None) -> Any:
-    """The detector an evaluation runs, loaded the same way by the local and the Ray engine, so both
-    map the model's classes to ``categories`` (the dataset's) alike.
-
-    ``params`` gives ``detector.names`` and ``detector.provider``; ``model`` ("" = the shipped model)
-    is passed apart because a Ray worker loads its local copy of the file.
-    """
-    from hazviz.detect.onnx import load_detector
-
-    return load_detector(model, threads, names=params.detector.names, categories=categories,
-                         provider=params.detector.provider)
-
-
 class FrameEvaluator:
     """Holds a dataset, a detector and one pipeline per parameter set; evaluates frames.
 
@@ -105,9 +92,11 @@ class FrameEvaluator:
         self.diagnose = diagnose
         self.on_result = on_result
         if detector is None:
+            from hazviz.detect.loading import load_detector_for
             from hazviz.detect.onnx import THREADS
 
-            detector = load_eval_detector(model, threads or THREADS, self.param_sets[0], self.dataset.categories)
+            detector = load_detector_for(replace(self.param_sets[0].detector, model=str(model)), self.dataset.categories,
+                                         threads or THREADS)
         self.detector = detector
         # One pipeline for all sets: its cache reuses cloud and planes across a sweep's view/tile
         # points on the same frame, because its keys are the dependent parameter blocks.

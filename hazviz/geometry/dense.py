@@ -1,10 +1,10 @@
 """Dense detector input: one rectified region per cluster of overlapping tiles, each pixel once.
 
-With 50 % overlap every plane pixel lies in about four tiles, so the CNN sees it four times. The
-detector is fully convolutional, so the same boxes come from running it once over the union of a
-cluster's tiles. A region is that union clipped to its view's box (what the camera sees of the
+At a tile overlap ``o`` every plane pixel lies in about ``1 / (1 - o)²`` tiles, so the CNN sees it
+that often. The detector is fully convolutional, so the same boxes come from running it once over
+the union of a cluster's tiles. A region is that union clipped to its view's box (what the camera sees of the
 plane) plus :data:`CONTEXT` pixels of context, rounded out to the detector's stride. Regions are
-:class:`~hazviz.geometry.tiles.Tile` records of their own size, so their boxes go through the same
+:class:`~hazviz.geometry.tileset.Tile` records of their own size, so their boxes go through the same
 back-projection and merge as the tiles' (:func:`hazviz.detect.merge.back_project_and_merge`).
 The tiles themselves stay: they are the paper's method, the app shows them, and they decide which
 parts of a plane are detected at all (cover, validity, the tile cap).
@@ -16,7 +16,8 @@ import cv2
 import numpy as np
 
 from hazviz.geometry.homography import apply_homography, image_rectangle, translation
-from hazviz.geometry.tiles import Tile, TileSet, overlapping_clusters
+from hazviz.geometry.tiles import overlapping_clusters
+from hazviz.geometry.tileset import Tile, TileSet
 from hazviz.geometry.viewpoint import VirtualView
 
 CONTEXT = 16  # px of image kept around a view's box: the CNN sees a sign at the box edge with some surround
@@ -41,7 +42,7 @@ def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = 
         differ in size. ``requested`` and ``capped`` are the tiles'.
     """
     regions: list[Tile] = []
-    by_view: dict[int, list[Tile]] = {}
+    by_view: dict[int | None, list[Tile]] = {}
     for t in tiles.tiles:
         by_view.setdefault(t.view, []).append(t)
     for vi, group in by_view.items():
@@ -49,7 +50,7 @@ def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = 
             origins = np.array([t.origin for t in cluster], np.float64)
             lo = origins.min(axis=0)
             hi = (origins + np.array([t.size for t in cluster], np.float64)).max(axis=0)
-            if vi >= 0:  # a raw-image grid tile (view -1) has no plane box to clip to
+            if vi is not None:  # a raw-image grid tile has no plane box to clip to
                 box = np.asarray(views[vi].box, np.float64)
                 lo = np.maximum(lo, np.floor(box[:2]) - CONTEXT)
                 hi = np.minimum(hi, np.ceil(box[2:]) + CONTEXT)
@@ -58,7 +59,7 @@ def dense_regions(tiles: TileSet, views: tuple[VirtualView, ...], stride: int = 
             # rounding up grows the region around its centre, not only to the right and down
             lo = lo - np.floor((size - (hi - lo)) / 2)
             w, h = int(size[0]), int(size[1])
-            view_H = views[vi].H if vi >= 0 else np.eye(3)
+            view_H = views[vi].H if vi is not None else np.eye(3)
             H = translation(-lo[0], -lo[1]) @ view_H
             footprint = apply_homography(np.linalg.inv(H), image_rectangle((w, h)))
             areas = np.array([t.size[0] * t.size[1] for t in cluster], np.float64)

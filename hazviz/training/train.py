@@ -31,7 +31,7 @@ import numpy as np
 
 from hazviz.data.dataset import CATEGORIES
 from hazviz.detect.onnx import DEFAULT_MODEL
-from hazviz.params import ParamError
+from hazviz.params import DetectorParams, ParamError
 from hazviz.safe_io import write_bytes, write_text
 from hazviz.data.photometric import random_degradation
 
@@ -430,10 +430,10 @@ def val_ground_truth(val: "CanonicalSet") -> dict[str, Any]:
 def validate_onnx(path: Path, val: "CanonicalSet", confidence: float = 0.05) -> tuple[float, dict[int, float]]:
     """mAP50 (and AP50 per category) of the exported model on the validation crops, run by
     :class:`hazviz.detect.onnx.OnnxDetector` and scored by :mod:`hazviz.eval.coco` (faster-coco-eval)."""
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
     from hazviz.eval.coco import detections_to_results, evaluate
 
-    det = load_detector(path)
+    det = load_detector_for(DetectorParams(model=str(path)))
     results = [r for i, d in enumerate(det.detect(val.images, confidence, 0.5)) for r in detections_to_results(i + 1, d)]
     gt = val_ground_truth(val)
     overall = evaluate(gt, results)["AP50"] or 0.0

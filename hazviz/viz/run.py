@@ -14,7 +14,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Mapping
 
 import cv2
 import numpy as np
@@ -25,6 +25,8 @@ from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
 from hazviz.detect import Detector
+from hazviz.detect.loading import load_detector_for
+from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, ModelError, user_message
 from hazviz.flags import memory_size, port_number
 from hazviz.params import ParamError, Params
@@ -69,21 +71,13 @@ class RunStats:
         return line
 
 
-def load_run_detector(params: Params, required: bool, dataset: Dataset | None = None) -> Detector | None:
-    """The detector for ``params.detector.model``, loaded once, before any frame, so a bad model
-    fails early; None (geometry only) when the shipped model is absent and none was asked for.
-    Its class names are matched to ``dataset``'s categories (default: the hazmat classes)."""
-    from hazviz.detect.onnx import load_detector
-
-    try:
-        return load_detector(params.detector.model, names=params.detector.names,
-                             categories=dataset.categories if dataset is not None else None,
-                             provider=params.detector.provider)
-    except ModelError as exc:
-        if required or params.detector.model:
-            raise
-        log.warning("no detector (%s); recording the geometry only", exc)
+def run_detector(params: Params, categories: Mapping[int, str] | None) -> Detector | None:
+    """:func:`~hazviz.detect.loading.load_detector_for` ``params.detector``, before any frame, so a
+    bad model fails early; None (geometry only) when the shipped model is absent and none was asked for."""
+    if not params.detector.model and not DEFAULT_MODEL.is_file():
+        log.warning("no detector (the shipped model %s is missing); recording the geometry only", DEFAULT_MODEL)
         return None
+    return load_detector_for(params.detector, categories)
 
 
 def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int], pipeline: Pipeline, *,
@@ -197,7 +191,7 @@ def main_run(args: argparse.Namespace) -> int:
     if not 1 <= args.step <= len(TALK_STEPS):
         raise ParamError(f"--step {args.step}: the talk has steps 1 to {len(TALK_STEPS)}")
     eval_plot = read_plot(args.plot)
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
+    pipeline = Pipeline(params, detector=run_detector(params, dataset.categories))
     if args.bind not in ("127.0.0.1", "localhost", "::1"):
         log.warning("--bind %s exposes the rerun viewer to other machines", args.bind)
     name = dataset.name
@@ -248,7 +242,7 @@ def configure_demo(parser: argparse.ArgumentParser) -> None:
 def main_demo(args: argparse.Namespace) -> int:
     dataset = Dataset(SAMPLE_DIR)
     params = Params()
-    pipeline = Pipeline(params, detector=load_run_detector(params, required=True, dataset=dataset))
+    pipeline = Pipeline(params, detector=load_detector_for(params.detector, dataset.categories))
     out = Path(args.out)
     frames = select_frames(args.frames, len(dataset))
     recording = open_recording("demo", save=out, frames=len(frames))

@@ -25,7 +25,7 @@ from typing import Any, Callable, Mapping, Protocol
 from hazviz.data.dataset import Frame
 from hazviz.data.sources import FrameSource
 from hazviz.errors import USER_ERRORS, ModelError
-from hazviz.params import ParamError, Params
+from hazviz.params import DetectorParams, ParamError, Params
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult, Pipeline
 
@@ -58,7 +58,7 @@ class _CallableSink:
 
 
 class DetectorLoader:
-    """``(model path, provider) -> Detector | None`` for :class:`Pipeline`: a missing model never raises.
+    """``DetectorParams -> Detector | None`` for :class:`Pipeline`: a missing model never raises.
 
     The pipeline calls this when ``detector.model`` changes. When the model file is missing or
     unreadable, it returns None (the pipeline then runs the geometry only) and remembers why,
@@ -69,16 +69,16 @@ class DetectorLoader:
         self.errors: dict[str, str] = {}
         self.categories = categories  # the dataset's, that class names are matched to
 
-    def __call__(self, model: str, names: str = "", provider: str = "cpu") -> Any:
-        from hazviz.detect.onnx import load_detector
+    def __call__(self, detector: DetectorParams) -> Any:
+        from hazviz.detect.loading import load_detector_for
 
         try:
-            detector = load_detector(model, names=names, categories=self.categories, provider=provider)
+            loaded = load_detector_for(detector, self.categories)
         except (ModelError, OSError, ValueError) as exc:
-            self.errors[model] = str(exc)
+            self.errors[detector.model] = str(exc)
             return None
-        self.errors.pop(model, None)
-        return detector
+        self.errors.pop(detector.model, None)
+        return loaded
 
 
 @dataclass(frozen=True)
