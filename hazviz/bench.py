@@ -23,9 +23,9 @@ from hazviz.data.sources import FrameSource, as_source
 from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.flags import positive_int
-from hazviz.params import STAGES, Params
+from hazviz.params import STAGES, Params, stage
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
-from hazviz.pipeline import RECTIFY_STAGES, Pipeline, run_overlapped
+from hazviz.pipeline import RECTIFIED_STAGES, RECTIFY_STAGES, Pipeline, run_overlapped
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording import open_recording
 from hazviz.viz.rerun_log import log_frame, log_static
@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 # The stages one frame costs end to end; the baselines are timed apart (see _time_detector) and
 # "logging" is timed here, not in the pipeline.
-BENCH_STAGES = tuple(s.name for s in STAGES if s.name not in ("baseline", "baseline_tiled"))
+BENCH_STAGES = RECTIFIED_STAGES
 
 
 def percentiles(values: list[float]) -> dict[str, float]:
@@ -56,9 +56,9 @@ class ConfigTimings:
     tiles: list[int] = field(default_factory=list)
 
     def add(self, timings_ms: dict[str, float], n_tiles: int) -> None:
-        for stage in BENCH_STAGES:
-            if stage in timings_ms:
-                self.stages[stage].append(timings_ms[stage])
+        for name in BENCH_STAGES:
+            if name in timings_ms:
+                self.stages[name].append(timings_ms[name])
         self.rectify.append(sum(timings_ms[s] for s in RECTIFY_STAGES))
         self.end_to_end.append(sum(timings_ms.get(s, 0.0) for s in BENCH_STAGES))
         self.tiles.append(n_tiles)
@@ -145,18 +145,11 @@ def run_bench(dataset: Any, params: Params, count: int, repeat: int, detector_lo
     """
     from tqdm import tqdm
 
-    paper = Params.load("paper").update({"detector.model": params.detector.model,
-                                         "detector.names": params.detector.names,
-                                         "detector.confidence": params.detector.confidence,
-                                         "detector.nms_iou": params.detector.nms_iou})
     # The baseline is not part of either configuration's end-to-end time; bench times it alone.
-    params = params.update({"detector.baseline": False})
-    paper = paper.update({"detector.baseline": False})
+    params, paper = params.update({"detector.baseline": False}), _paper_params(params)
     pipeline = Pipeline(params, detector=detector_loader)
     default_t, paper_t = ConfigTimings(), ConfigTimings()
-    candidates = list(range(len(dataset))) if candidates is None else list(candidates)
-    n = min(count, len(candidates))
-    indices = [candidates[int(k)] for k in np.linspace(0, len(candidates) - 1, n).round().astype(int)] if n else []
+    indices = _spread(list(range(len(dataset))) if candidates is None else list(candidates), count)
     results = []
     loaded = [dataset[int(i)] for i in indices]
     if loaded:
@@ -166,13 +159,41 @@ def run_bench(dataset: Any, params: Params, count: int, repeat: int, detector_lo
             result = _measure(pipeline, frame, params, default_t)
             _measure(pipeline, frame, paper, paper_t)
         results.append(result)
+    report = _timings_report(default_t, paper_t, len(indices), repeat, loaded[0].size if loaded else None)
+    if results:
+        _add_extras(report, pipeline, params, results, loaded, dataset.categories, repeat)
+    if app_latency and loaded:
+        # The latency of a typical frame: the one with the median tile count, not the emptiest.
+        typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
+        report["app_latency_frame"] = typical
+        report["app_latency_ms"] = measure_latency(dataset, params, frame=typical, detector_loader=detector_loader)
+    report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    return report
 
-    stages_ms = {name: percentiles(v) for name, v in default_t.stages.items() if v}
+
+def _paper_params(params: Params) -> Params:
+    """The paper-faithful configuration with ``params``' detector and thresholds, baseline off."""
+    return Params.load("paper").update({"detector.model": params.detector.model,
+                                        "detector.names": params.detector.names,
+                                        "detector.confidence": params.detector.confidence,
+                                        "detector.nms_iou": params.detector.nms_iou,
+                                        "detector.baseline": False})
+
+
+def _spread(candidates: list[int], count: int) -> list[int]:
+    """``count`` of ``candidates`` (all of them when fewer), spread evenly, first and last included."""
+    n = min(count, len(candidates))
+    return [candidates[int(k)] for k in np.linspace(0, len(candidates) - 1, n).round().astype(int)] if n else []
+
+
+def _timings_report(default_t: ConfigTimings, paper_t: ConfigTimings, frames: int, repeat: int,
+                    image_size: tuple[int, int] | None) -> dict[str, Any]:
+    """The report's per-stage and end-to-end figures for both configurations, and their ratios."""
     report: dict[str, Any] = {
-        "frames": n,
+        "frames": frames,
         "repeat": repeat,
-        "image_size": list(loaded[0].size) if loaded else None,
-        "stages_ms": stages_ms,
+        "image_size": list(image_size) if image_size else None,
+        "stages_ms": {name: percentiles(v) for name, v in default_t.stages.items() if v},
         "rectify_ms_p50": percentiles(default_t.rectify)["p50"],
         "end_to_end_ms_p50": percentiles(default_t.end_to_end)["p50"],
         "end_to_end_ms_p95": percentiles(default_t.end_to_end)["p95"],
@@ -188,24 +209,22 @@ def run_bench(dataset: Any, params: Params, count: int, repeat: int, detector_lo
     }
     report["speedup_rectify"] = _ratio(report["paper_faithful"]["rectify_ms_p50"], report["rectify_ms_p50"])
     report["speedup_end_to_end"] = _ratio(report["paper_faithful"]["end_to_end_ms_p50"], report["end_to_end_ms_p50"])
-    if results:
-        log_ms, mb_per_frame = _time_logging(results, dataset.categories)
-        report["stages_ms"]["logging"] = percentiles(log_ms)
-        report["logging_ms_p50"] = report["stages_ms"]["logging"]["p50"]
-        report["recording_mb_per_frame"] = round(mb_per_frame, 3)
-        detector = pipeline.detector(params)
-        if detector is not None:
-            report["detector"] = _time_detector(detector, results[len(results) // 2], repeat)
-        throughput = _time_throughput(pipeline, loaded, params, repeat)
-        report["throughput"] = throughput
-        report["throughput_fps"] = max(throughput["serial"], throughput["overlapped"])
-    if app_latency and loaded:
-        # The latency of a typical frame: the one with the median tile count, not the emptiest.
-        typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
-        report["app_latency_frame"] = typical
-        report["app_latency_ms"] = measure_latency(dataset, params, frame=typical, detector_loader=detector_loader)
-    report["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return report
+
+
+def _add_extras(report: dict[str, Any], pipeline: Pipeline, params: Params, results: list[Any], loaded: list[Any],
+                categories: dict[int, str], repeat: int) -> None:
+    """Logging, the detector alone and the throughput, measured on the bench's frames, into ``report``."""
+    log_ms, mb_per_frame = _time_logging(results, categories)
+    report["stages_ms"]["logging"] = percentiles(log_ms)
+    report["logging_ms_p50"] = report["stages_ms"]["logging"]["p50"]
+    report["recording_mb_per_frame"] = round(mb_per_frame, 3)
+    detector = pipeline.detector(params)
+    if detector is not None:
+        report["detector"] = _time_detector(detector, results[len(results) // 2], repeat)
+    throughput = _time_throughput(pipeline, loaded, params, repeat)
+    report["throughput"] = throughput
+    report["throughput_fps"] = max(throughput["serial"], throughput["overlapped"])
 
 
 def _ratio(slow: float, fast: float) -> float:
@@ -256,8 +275,6 @@ def format_report(report: dict[str, Any]) -> str:
 # The README's targets, beside which markdown_tables prints the measured figures.
 TARGETS = {"end_to_end_p50": 33.0, "end_to_end_p95": 50.0, "logging_p50": 10.0, "recording_mb": 1.0,
            "latency_tiles_p95": 100.0, "latency_planes_p95": 150.0}
-STAGE_TITLES = {"cloud": "cloud", "planes": "planes", "view": "view", "tiles": "tiles", "warp": "warp",
-                "detector": "detector", "merge": "back-projection + merge", "logging": "rerun logging"}
 
 
 def markdown_tables(report: dict[str, Any]) -> str:
@@ -266,7 +283,8 @@ def markdown_tables(report: dict[str, Any]) -> str:
     cell = lambda s: f"{s['p50']:.1f} ({s['p95']:.1f})" if s else "–"
     lines = ["| stage (ms) | defaults p50 (p95) | paper-faithful p50 (p95) |", "|---|---:|---:|"]
     for name in list(BENCH_STAGES) + ["logging"]:
-        lines.append(f"| {STAGE_TITLES.get(name, name)} | {cell(report['stages_ms'].get(name))} | "
+        title = "Rerun logging" if name == "logging" else stage(name).title
+        lines.append(f"| {title} | {cell(report['stages_ms'].get(name))} | "
                      f"{cell(pf['stages_ms'].get(name))} |")
     lat = report.get("app_latency_ms", {})
     lat_cell = lambda k: f"{lat[k]['p50']:.1f} / **{lat[k]['p95']:.1f}**" if k in lat else "–"

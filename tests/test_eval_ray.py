@@ -18,7 +18,8 @@ ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")
 
 from hazviz.data.dataset import SAMPLE_DIR, DatasetError  # noqa: E402
-from hazviz.errors import INTERRUPTED_EXIT  # noqa: E402
+from hazviz.data.sources import SourceRef  # noqa: E402
+from hazviz.errors import INTERRUPTED_EXIT, ModelError  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402
 from hazviz.eval.cli import results_path, sweep  # noqa: E402
 from hazviz.eval.runner import MODES, evaluate_frames, mode_key, results_of  # noqa: E402
@@ -115,10 +116,26 @@ def test_a_killed_worker_loses_nothing(cluster, local_outcomes):
 
 
 def test_a_dataset_the_workers_cannot_read_is_one_line(cluster, tmp_path):
-    with pytest.raises(DatasetError) as err:
+    with pytest.raises(DatasetError) as err:  # the driver reads it first, as its workers will
         ray_engine.evaluate_cells(tmp_path / "elsewhere", [0], [Params()], ["baseline"], progress=False)
     message = str(err.value)
+    assert "\n" not in message and str(tmp_path / "elsewhere") in message
+    # a worker on a node that does not see the driver's path names the path and the node
+    job = ray_engine._Job(dataset=SourceRef(str(tmp_path / "elsewhere")), param_dicts=(Params().to_dict(),),
+                          modes=("baseline",), model_name="m.onnx", model_bytes=b"", diagnose=False)
+    with pytest.raises(DatasetError) as err:
+        ray_engine._WorkerJob(job)
+    message = str(err.value)
     assert "\n" not in message and str(tmp_path / "elsewhere") in message and "Ray node" in message
+
+
+def test_the_driver_refuses_a_detector_its_workers_could_not_load(cluster, tmp_path):
+    """The driver loads the model as every worker will, class names and categories included, so a
+    names file that matches no category fails before any task is submitted."""
+    names = tmp_path / "names.txt"
+    names.write_text("person\ncar\n")
+    with pytest.raises(ModelError, match=r"'person', 'car' match no dataset category"):
+        ray_engine.put_job(SAMPLE_DIR, [Params().update({"detector.names": str(names)})], ["baseline"])
 
 
 @pytest.fixture(scope="module")
