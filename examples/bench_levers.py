@@ -37,7 +37,8 @@ def p50_p95(values: list[float]) -> str:
 
 
 def detector_levers(frames, repeat: int) -> list:
-    models = {"float": load_detector_for(DetectorParams(model=str(FLOAT_MODEL))), "int8": load_detector_for(DetectorParams(model=str(DEFAULT_MODEL)))}
+    models = {name: load_detector_for(DetectorParams(model=str(path)))
+              for name, path in (("float", FLOAT_MODEL), ("int8", DEFAULT_MODEL))}
     configs = {f"{mode:5} {name:5}": (Params().update({"tiles.dense": mode == "dense", "detector.baseline": False}),
                                       det) for mode in ("tiles", "dense") for name, det in models.items()}
     pipes = {k: Pipeline(p, detector=d) for k, (p, d) in configs.items()}
@@ -128,7 +129,8 @@ def overlap_lever(frames, categories, repeat: int) -> None:
 
     from hazviz.viz.rerun_log import log_frame, log_static
 
-    pipe = Pipeline(Params().update({"detector.baseline": False}), detector=load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))))
+    pipe = Pipeline(Params().update({"detector.baseline": False}),
+                    detector=load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))))
     pipe.run(frames[0])
     rec = rr.RecordingStream("hazviz-levers", recording_id="overlap")
     sink = rec.memory_recording()  # noqa: F841 (kept: a dropped sink discards what is logged)

@@ -36,7 +36,8 @@ def test_the_int8_model_was_made_from_the_shipped_float_model():
 
 
 def test_int8_detections_agree_with_float_on_canonical_crops(crops):
-    a = agreement(load_detector_for(DetectorParams(model=str(FLOAT_MODEL))), load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))), crops)
+    a = agreement(load_detector_for(DetectorParams(model=str(FLOAT_MODEL))),
+                  load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))), crops)
     assert a["boxes"] >= 30  # the crops hold signs: the comparison is not vacuous
     assert a["recall"] >= MIN_AGREEMENT and a["precision"] >= MIN_AGREEMENT, a
     assert a["score_diff_median"] <= MAX_MEDIAN_SCORE_DIFF and a["score_diff_max"] <= MAX_SCORE_DIFF, a

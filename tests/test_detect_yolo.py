@@ -139,7 +139,8 @@ def dynamic_v8_model(path, nc, box, class_index, score):
 
 
 def test_dynamic_input_raw_head_runs_each_image_at_its_own_size(tmp_path):
-    det = load_detector_for(DetectorParams(model=str(dynamic_v8_model(tmp_path / "dyn.onnx", 3, (100, 80, 40, 40), 2, 0.8))))
+    det = load_detector_for(DetectorParams(model=str(dynamic_v8_model(tmp_path / "dyn.onnx", 3, (100, 80, 40, 40),
+                                                                      2, 0.8))))
     assert det.dynamic and det.fixed_input is None and det.layout == yolo.LAYOUT_V8
     for h, w in ((192, 320), (320, 640)):  # different anchor counts; no resize, no padding
         r = det.detect([np.zeros((h, w, 3), np.uint8)], 0.3, 0.5)[0]
@@ -172,7 +173,8 @@ def test_names_that_are_no_dataset_category_are_a_clear_error(model_file, tmp_pa
         load_detector_for(DetectorParams(model=str(path)))
     # the same model with names that are categories: fine; a file with the wrong count: named
     (tmp_path / "ok.txt").write_text("radioactive\npoison\n")
-    assert load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "ok.txt"))).class_names == {12: "radioactive", 10: "poison"}
+    ok = load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "ok.txt")))
+    assert ok.class_names == {12: "radioactive", 10: "poison"}
     (tmp_path / "three.txt").write_text("radioactive\npoison\ncorrosive\n")
     with pytest.raises(ModelError, match=r"coco\.onnx: 3 class names but 2 classes in its yolov8 output"):
         load_detector_for(DetectorParams(model=str(path), names=str(tmp_path / "three.txt")))

@@ -60,7 +60,7 @@ def test_run_saves_the_selected_frames_with_detections_and_blueprint(dataset, mo
             frames.update(rb.column("frame").to_pylist())
             assert all(len(s) <= 8 for s in rb.column("LineStrips2D:strips").to_pylist())
         if chunk.entity_path == E.PARAMS:
-            assert "tiles.max_tiles` | 8" in rb.column("TextDocument:text")[0].as_py()[0]
+            assert "tiles.max_tiles` | **8** |" in rb.column("TextDocument:text")[0].as_py()[0]
     assert frames == {1, 2}
     assert {E.DETECTIONS, E.BASELINE, E.TILE_DETECTIONS, E.RGB, E.DEPTH} <= paths
 

@@ -197,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         quantize(args.model, args.out, args.crops, args.seed, args.heads)
         print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, from {args.model.stat().st_size / 1e6:.2f} MB)")
         if args.check:
-            a = agreement(reference, load_detector_for(DetectorParams(model=str(args.out))), canonical_crops(args.check, CHECK_SEED))
+            quantised = load_detector_for(DetectorParams(model=str(args.out)))
+            a = agreement(reference, quantised, canonical_crops(args.check, CHECK_SEED))
             print(f"on {args.check} fresh canonical crops, int8 vs float: {a['recall']:.3f} of {a['boxes']:.0f} boxes "
                   f"found again (same class, IoU >= 0.5), precision {a['precision']:.3f}, score difference median "
                   f"{a['score_diff_median']:.3f}, max {a['score_diff_max']:.3f}")

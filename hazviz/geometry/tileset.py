@@ -30,7 +30,8 @@ class Tile:
 
     Attributes:
         id: index in ``TileSet.tiles``.
-        view: index of its view in ``FrameResult.views``; None for a tile of the raw image (:func:`~hazviz.geometry.tiles.grid_tiles`).
+        view: index of its view in ``FrameResult.views``; None for a tile of the raw image
+            (:func:`~hazviz.geometry.tiles.grid_tiles`).
         origin: (2,) top-left corner in virtual pixels (integers).
         size: (width, height) in pixels.
         H: (3, 3) original pixel -> tile pixel, ``T(-origin) @ view.H``.
