@@ -22,8 +22,8 @@ import numpy as np
 from hazviz.data.sources.folder import Dataset
 from hazviz.data.frames import select_frames
 from hazviz.detect.boxes import match_to_ground_truth
-from hazviz.detect.onnx import load_detector
-from hazviz.params import add_cli_arguments, from_cli
+from hazviz.detect.loading import load_detector_for
+from hazviz.params_cli import add_cli_arguments, from_cli
 from hazviz.pipeline import Pipeline
 
 THRESHOLDS = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8)
@@ -34,7 +34,7 @@ parser.add_argument("--frames", default=None, help="A:B[:STEP] frame indices (de
 add_cli_arguments(parser)
 args = parser.parse_args()
 dataset, base = Dataset(args.dataset), from_cli(args)
-pipeline = Pipeline(base, detector=load_detector)
+pipeline = Pipeline(base, detector=load_detector_for)
 
 counts = {mode: np.zeros((len(THRESHOLDS), 3), np.int64) for mode in ("rectified", "baseline")}  # TP, FP, FN
 for index in select_frames(args.frames, len(dataset)):

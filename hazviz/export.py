@@ -23,7 +23,7 @@ from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.errors import DatasetError, ParamError
-from hazviz.params import add_cli_arguments, add_model_arguments, from_cli
+from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
@@ -94,13 +94,13 @@ def main(args: argparse.Namespace) -> int:
     if args.report:
         written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
     if not args.report or args.video or args.frames:
-        from hazviz.viz.recording.run import load_run_detector
+        from hazviz.viz.recording.run import run_detector
 
         params = from_cli(args)
         dataset = source_from_args(args)
         try:
             refuse_input_overwrite([args.out, args.video], dataset.root)
-            pipeline = Pipeline(params, detector=load_run_detector(params, required=False, dataset=dataset))
+            pipeline = Pipeline(params, detector=run_detector(params, dataset.categories))
             out = Path(args.out)
             frames = []
             for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,

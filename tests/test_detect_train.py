@@ -8,7 +8,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hazviz.data.frame import CATEGORIES  # noqa: E402
-from hazviz.detect.onnx import load_detector  # noqa: E402
+from hazviz.detect.loading import load_detector_for  # noqa: E402
+from hazviz.params import DetectorParams  # noqa: E402
 from hazviz.training.data import CanonicalSet, augment  # noqa: E402
 from hazviz.training.export import export_onnx, load_onnx_weights  # noqa: E402
 from hazviz.training.model import INPUT, build_model, decode_topk, focal_loss, freeze_batchnorm, make_targets  # noqa: E402
@@ -81,7 +82,7 @@ def test_export_matches_torch_and_loads_in_the_detector(tmp_path):
             "stride": "8", "layout": "xyxy_score_class"}
     diffs = export_onnx(model, tmp_path / "m.onnx", meta)
     assert diffs["heads"] <= 1e-4
-    det = load_detector(tmp_path / "m.onnx")
+    det = load_detector_for(DetectorParams(model=str(tmp_path / "m.onnx")))
     assert det.layout == "xyxy_score_class" and det.dynamic and det.input_size == (320, 320) and det.stride == 8
     assert det.class_names[4] == "inhalation-hazard"
     # dynamic H, W: a 640x360 image runs at 640x360 (padded to 640x368), boxes in its pixels
@@ -124,6 +125,6 @@ def test_training_smoke_learns_and_exports(tmp_path):
                           cwd=root, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "val mAP50" in proc.stdout
-    det = load_detector(out)
+    det = load_detector_for(DetectorParams(model=str(out)))
     assert det.layout == "xyxy_score_class" and det.class_names[1] == "explosive" and det.input_size == (320, 320)
     assert len(det.detect([np.zeros((320, 320, 3), np.uint8)], 0.0, 0.5)) == 1

@@ -12,7 +12,7 @@ from hazviz.cli import main
 from hazviz.data.frame import CLASS_NAMES
 from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.errors import USER_ERROR_EXIT
-from hazviz.detect.onnx import load_detector
+from hazviz.detect.loading import load_detector_for
 from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz import style
@@ -23,7 +23,7 @@ from hazviz.viz.outcomes import caption, judge
 @pytest.fixture(scope="module")
 def sample_results():
     ds = Dataset(SAMPLE_DIR)
-    pipe = Pipeline(Params(), detector=load_detector)
+    pipe = Pipeline(Params(), detector=load_detector_for)
     return [pipe.run(ds[i], outputs=("merge", "baseline")) for i in (4, 10)]
 
 

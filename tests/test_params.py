@@ -8,7 +8,9 @@ import json
 import pytest
 
 from hazviz.errors import ParamError
-from hazviz.params import STAGES, Params, add_cli_arguments, declarations, from_cli, spec_for
+from hazviz.params import STAGES, Params, declarations, spec_for, stage_chain
+from hazviz.params_cli import add_cli_arguments, from_cli
+from hazviz.params_text import describe
 
 
 def test_every_declaration_is_complete_and_its_default_valid():
@@ -109,14 +111,21 @@ def test_stage_vocabulary_names_real_blocks_and_keeps_the_file_sections():
     assert blocks == set(Params().to_dict()) == {spec.stage for spec in declarations()}
     assert all(s.title and s.title[0].isupper() for s in STAGES)
     assert {s.name for s in STAGES if s.block is None} == {"warp", "baseline", "baseline_tiled"}
+    assert {s.name: s.output for s in STAGES if s.output} == \
+        {"merge": "detections", "baseline": "baseline", "baseline_tiled": "baseline_tiled"}
+    assert stage_chain("merge") == ("cloud", "planes", "view", "tiles", "warp", "detector", "merge")
+    assert stage_chain("baseline") == ("baseline",)
+    with pytest.raises(KeyError, match="no pipeline stage 'nope'"):
+        stage_chain("nope")
     assert [spec.type for spec in declarations("planes")][:3] == [float, int, float]
 
 
 def test_markdown_marks_changed_values():
-    md = Params().update({"tiles.overlap": 0.25}).markdown()
+    md = describe(markdown=True, params=Params().update({"tiles.overlap": 0.25}))
+    assert md.splitlines()[0] == "| parameter | value | default | range | unit | help |"
     line = next(l for l in md.splitlines() if "`tiles.overlap`" in l)
-    assert "0.25" in line and "changed" in line
-    assert "changed" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
+    assert "| **0.25** | 0.5 |" in line
+    assert "**" not in next(l for l in md.splitlines() if "`tiles.tile_size`" in l)
     assert spec_for("tiles.overlap").unit == ""
     json.dumps(Params().to_dict())  # serialisable
 
@@ -133,8 +142,6 @@ def test_unknown_keys_suggest_the_closest(key, suggestion):
 
 
 def test_params_listing_has_every_declaration_with_default_range_unit_and_help():
-    from hazviz.params import describe
-
     text = describe()
     lines = text.splitlines()
     assert len(lines) == 1 + len(list(declarations()))
@@ -148,10 +155,10 @@ def test_params_listing_has_every_declaration_with_default_range_unit_and_help()
     choice = next(r for r in table if "`view.homography`" in r)
     assert "closed_form / dlt" in choice
     paper = describe(params=Params.load("paper"))
-    assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1] == "0.9"
+    assert next(line for line in paper.splitlines() if line.startswith("planes.preserve_ratio")).split()[1:3] == ["0.9", "0.995"]
 
 
 def test_params_markdown_escapes_a_pipe_in_a_value():
-    table = Params().update({"detector.model": "runs/a|b.onnx"}).markdown()
+    table = describe(markdown=True, params=Params().update({"detector.model": "runs/a|b.onnx"}))
     row = next(line for line in table.splitlines() if "`detector.model`" in line)
-    assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 6
+    assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 8

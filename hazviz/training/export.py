@@ -12,6 +12,7 @@ import numpy as np
 
 from hazviz.data.frame import CATEGORIES
 from hazviz.errors import ModelError
+from hazviz.params import DetectorParams
 from hazviz.training.data import CanonicalSet
 from hazviz.training.model import INPUT, STRIDE, build_model
 
@@ -183,10 +184,10 @@ def val_ground_truth(val: CanonicalSet) -> dict[str, Any]:
 def validate_onnx(path: Path, val: CanonicalSet, confidence: float = 0.05) -> tuple[float, dict[int, float]]:
     """mAP50 (and AP50 per category) of the exported model on the validation crops, run by
     :class:`hazviz.detect.onnx.OnnxDetector` and scored by :mod:`hazviz.eval.coco` (faster-coco-eval)."""
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
     from hazviz.eval.coco import detections_to_results, evaluate
 
-    det = load_detector(path)
+    det = load_detector_for(DetectorParams(model=str(path)))
     results = [r for i, d in enumerate(det.detect(val.images, confidence, 0.5)) for r in detections_to_results(i + 1, d)]
     gt = val_ground_truth(val)
     overall = evaluate(gt, results)["AP50"] or 0.0

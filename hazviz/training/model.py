@@ -30,7 +30,6 @@ def build_model(decode: bool = True, width: int = 48):
     stages, a top-down path back to stride 8 for the receptive field a 200 px sign needs, and a
     shared 3x3 head conv before the 1x1 heatmap and box outputs.
     """
-    import torch
     from torch import nn
     import torch.nn.functional as F
 

@@ -19,6 +19,7 @@ from typing import Mapping
 import rerun as rr
 
 from hazviz.params import Params
+from hazviz.params_text import describe
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge
@@ -148,7 +149,7 @@ class FrameLogger:
 
     def _log_params(self, params: Params) -> None:
         if params != self._params_shown:
-            self.rec.log(PARAMS, rr.TextDocument(params.markdown(), media_type=rr.MediaType.MARKDOWN))
+            self.rec.log(PARAMS, rr.TextDocument(describe(True, params), media_type=rr.MediaType.MARKDOWN))
             self._params_shown = params
 
 
