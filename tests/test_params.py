@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import pytest
 
@@ -162,3 +163,10 @@ def test_params_markdown_escapes_a_pipe_in_a_value():
     table = describe(markdown=True, params=Params().update({"detector.model": "runs/a|b.onnx"}))
     row = next(line for line in table.splitlines() if "`detector.model`" in line)
     assert r"a\|b.onnx" in row and len(__import__("re").split(r"(?<!\\)\|", row)) == 8
+
+
+def test_the_parameter_page_is_the_declarations():
+    """docs/parameters.md is generated from the declarations; regenerate it when one changes:
+    ``hazviz params --markdown`` prints the table below its heading."""
+    page = (Path(__file__).parents[1] / "docs" / "parameters.md").read_text(encoding="utf-8")
+    assert page.endswith(describe(True)), "docs/parameters.md is stale: regenerate it with `hazviz params --markdown`"
