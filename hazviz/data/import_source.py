@@ -79,12 +79,10 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
         for n, i in enumerate(tqdm(frames, desc="hazviz import", unit="frame", disable=not progress, file=sys.stderr)):
             frame = source[i]
             stem = f"{n:06d}"
-            units = np.rint(frame.depth.astype(np.float64) * scale)
-            over = units > UINT16_MAX
-            clipped += int(over.sum())
-            units[over] = 0
+            units, over = depth_units(frame.depth, scale)
+            clipped += over
             _write(tmp / "color" / f"{stem}.png", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
-            _write(tmp / "depth" / f"{stem}.png", units.astype(np.uint16))
+            _write(tmp / "depth" / f"{stem}.png", units)
             stems[frame.stem] = stem
             rows.append(f"{stem},{frame.stem}")
         intr = source.intrinsics
@@ -94,6 +92,15 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
             coco = _renamed_ground_truth(source.coco, stems)
             (tmp / "annotations.json").write_text(json.dumps(coco, indent=1) + "\n", encoding="utf-8")
     return len(frames), clipped
+
+
+def depth_units(depth: np.ndarray, scale: float) -> tuple[np.ndarray, int]:
+    """(H, W) float32 metres -> ((H, W) uint16 at ``scale`` units per metre, the count of pixels
+    beyond the 16-bit range written as 0). NaN and inf are no measurement (0) too."""
+    units = np.rint(np.nan_to_num(depth.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0) * scale)
+    over = units > UINT16_MAX
+    units[over | (units < 0)] = 0
+    return units.astype(np.uint16), int(over.sum())
 
 
 def _write(path: Path, image: np.ndarray) -> None:

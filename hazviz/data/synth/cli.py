@@ -1,4 +1,5 @@
-"""``hazviz synth OUT --protocol paper|canonical``: generate a synthetic RGB-D hazmat dataset.
+"""``hazviz synth OUT --protocol paper|canonical|wild``: generate a synthetic RGB-D hazmat dataset;
+``--protocol composite --onto SOURCE`` pastes placards onto the planes of a recording instead.
 
 The same seed gives byte-identical output, whatever ``--workers``.
 """
@@ -30,10 +31,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", type=Path, help="output dataset folder (created; must be empty unless --force)")
     parser.add_argument("--protocol", choices=PROTOCOLS, default="paper",
                         help="paper: 9 yaw angles x 3 distances (test set); canonical: fronto-parallel 0.8-1.5 m (training); "
-                             "wild: walls, corners, far planes, a pitched or rolled camera, occluders, bad light, a wide-angle camera")
+                             "wild: walls, corners, far planes, a pitched or rolled camera, occluders, bad light, a wide-angle camera; "
+                             "composite: placards pasted onto the walls, floors and tables of --onto SOURCE (docs/composite.md)")
+    parser.add_argument("--onto", metavar="SOURCE", default=None,
+                        help="composite only: the recording to paste onto (a dataset folder, TUM sequence or bag)")
     parser.add_argument("--count", type=int, default=None,
                         help=f"number of RGB-D frames (default {DEFAULT_FRAMES['paper']} for paper, {DEFAULT_FRAMES['canonical']} for canonical, "
-                             f"{DEFAULT_FRAMES['wild']} for wild)")
+                             f"{DEFAULT_FRAMES['wild']} for wild, 5 per source frame for composite)")
     parser.add_argument("--frames", action=RenamedToCount, help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bytes)")
     parser.add_argument("--backgrounds", nargs="+", choices=BACKGROUNDS, default=None, metavar="BG",
@@ -50,9 +54,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.workers < 1:
         raise DatasetError(f"--workers must be at least 1, got {args.workers}")
+    if args.protocol == "composite" or args.onto is not None:
+        return main_composite(args)
+    frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:
         raise DatasetError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
     try:
@@ -79,4 +85,32 @@ def main(args: argparse.Namespace) -> int:
         dt = time.perf_counter() - t0
     print(f"{out}: {len(coco['images'])} frames, {len(coco['annotations'])} signs "
           f"in {dt:.1f} s ({len(specs) / dt:.2f} frames/s with {args.workers} workers)")
+    return 0
+
+
+def main_composite(args: argparse.Namespace) -> int:
+    from hazviz.data.sources import SourceRef
+    from hazviz.data.synth.composite import write_composite
+    from hazviz.safe_io import refuse_input_overwrite
+
+    if args.protocol != "composite":
+        raise DatasetError(f"--onto applies to --protocol composite only, not {args.protocol}")
+    if args.onto is None:
+        raise DatasetError("--protocol composite needs --onto SOURCE: the recording to paste placards onto")
+    if args.onto == "realsense":
+        raise DatasetError("--onto realsense: composite needs a recorded source (record the camera, or hazviz import it)")
+    given = [flag for flag, value in (("--backgrounds", args.backgrounds), ("--floor-wall-share", args.floor_wall_share))
+             if value is not None]
+    if given:
+        raise DatasetError(f"{given[0]} does not apply to --protocol composite (its backgrounds are the recording's)")
+    refuse_input_overwrite([args.out], args.onto)
+    t0 = time.perf_counter()
+    with staged_folder(args.out, force=args.force) as stage:
+        _, summary = write_composite(stage, SourceRef(str(args.onto)), args.count, args.seed, args.workers,
+                                     name=args.out.name)
+    dt = time.perf_counter() - t0
+    lines = summary.lines()
+    print(f"{args.out}: {lines[0]} from {args.onto} in {dt:.1f} s")
+    for line in lines[1:]:
+        print(line)
     return 0

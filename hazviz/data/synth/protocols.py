@@ -22,7 +22,7 @@ from hazviz.data.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_
                                      MIN_VISIBLE)
 from hazviz.data.synth.textures import BACKGROUNDS
 
-PROTOCOLS = ("paper", "canonical", "wild")
+PROTOCOLS = ("paper", "canonical", "wild", "composite")  # composite: placards pasted onto a recording (composite.py)
 PAPER_ANGLES = (-75, -60, -45, -30, 0, 30, 45, 60, 75)
 PAPER_DISTANCES = (1.25, 1.50, 1.75)
 PAPER_SINGLE_SHARE = 130 / 360
@@ -64,8 +64,8 @@ def frame_specs(protocol: str, frames: int, seed: int, backgrounds: tuple[str, .
     alternate per sweep of the nine angles, so 54 cells cross angle, distance and background; positions and
     classes cycle. ``canonical``: half single-sign, half 13-sign, distances drawn per frame.
     """
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; choose from {PROTOCOLS}")
+    if protocol not in PROTOCOLS or protocol == "composite":
+        raise ValueError(f"unknown protocol {protocol!r} for rendered frames; choose from {PROTOCOLS[:3]}")
     if frames < 1:
         raise ValueError(f"--count must be at least 1, got {frames}")
     bgs = tuple(backgrounds or (PAPER_BACKGROUNDS if protocol in ("paper", "wild") else BACKGROUNDS))
