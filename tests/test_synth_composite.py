@@ -153,24 +153,32 @@ def test_surface_metadata_tells_the_wall_from_the_floor(plain):
     assert summary.by_surface["none"] == 2 and summary.frames == len(coco["images"]) == 10
 
 
-def test_signs_are_sized_as_placards_and_seen_in_perspective(plain):
-    """The diamond's tips are PLACARD_SIZE_M apart on the plane: back-project them onto the exact
-    plane the ray-caster drew, and measure."""
-    src, _, rendered, coco, _ = plain
-    planes = room(0.0)  # the floor is the same in every frame; the wall's yaw is not, so use the floor
-    floor = planes[1]
+def test_signs_are_sized_as_placards_upright_and_in_perspective(plain):
+    """Back-projected onto the exact plane the ray-caster drew, the diamond's tips are
+    PLACARD_SIZE_M apart; a wall sign's top is straight up, a floor sign's top the far tip."""
+    src, _, _, coco, _ = plain
+    yaws = (-25.0, 20.0)  # those of the fixture's frames
+    up = rotation(0, -PITCH_DEG, 0).T @ np.array([0.0, -1.0, 0.0])
     Kinv = np.linalg.inv(K)
-    floors = [r for r in coco["images"] if r["surface"] == "horizontal"]
-    assert floors
-    for record in floors:
+    seen = set()
+    for record in coco["images"]:
+        if record["surface"] == "none":
+            continue
+        wall, floor = room(yaws[_source_frame_index(record, src)])
+        plane = wall if record["surface"] == "vertical" else floor
         for a in [a for a in coco["annotations"] if a["image_id"] == record["id"]]:
             tips = np.asarray(a["segmentation"][0]).reshape(4, 2)
             rays = np.column_stack([tips, np.ones(4)]) @ Kinv.T
-            points = rays * ((floor.normal @ floor.center) / (rays @ floor.normal))[:, None]
+            points = rays * ((plane.normal @ plane.center) / (rays @ plane.normal))[:, None]
             assert np.linalg.norm(points[0] - points[2]) == pytest.approx(PLACARD_SIZE_M, rel=0.04)
             assert np.linalg.norm(points[1] - points[3]) == pytest.approx(PLACARD_SIZE_M, rel=0.04)
-            # a floor sign reads upright from the camera: its top tip is the far one
-            assert points[0][2] > points[2][2]
+            axis = (points[0] - points[2]) / np.linalg.norm(points[0] - points[2])
+            if record["surface"] == "vertical":
+                assert np.degrees(np.arccos(axis @ up)) < 3 + 2  # the roll jitter plus the fit
+            else:
+                assert points[0][2] > points[2][2]  # the top is the far tip
+            seen.add(record["surface"])
+    assert seen == {"vertical", "horizontal"}
 
 
 def test_the_same_seed_gives_the_same_bytes_whatever_the_workers(tmp_path):
@@ -185,15 +193,20 @@ def test_the_same_seed_gives_the_same_bytes_whatever_the_workers(tmp_path):
     assert (tmp_path / "a/annotations.json").read_bytes() != (tmp_path / "c/annotations.json").read_bytes()
 
 
-def test_a_tum_sequence_is_a_source_too(tmp_path):
+@pytest.mark.parametrize("kind", ["tum", "ros1"])
+def test_a_tum_sequence_or_a_bag_is_a_source_too(tmp_path, kind):
     rendered = frames(yaws=(10.0,), textured=True)
-    src = bags.write_tum(tmp_path / "rgbd_dataset_test", [(rgb, depth) for rgb, depth, _ in rendered], K=K)
+    pairs = [(rgb, depth) for rgb, depth, _ in rendered]
+    if kind == "tum":
+        src, scale = bags.write_tum(tmp_path / "rgbd_dataset_test", pairs, K=K), 5000.0
+    else:
+        src, scale = bags.write_rgbd_bag(tmp_path / "rec.bag", "ros1", pairs, K), 1000.0
     coco, summary = write_composite(tmp_path / "out", SourceRef(str(src)), 3, seed=0, workers=1)
     ds = Dataset(tmp_path / "out")
     assert len(ds) == 3 and summary.signs >= 2
-    assert ds.intrinsics.depth_scale == 5000.0
+    assert ds.intrinsics.depth_scale == scale
     assert np.array_equal(cv2.imread(str(tmp_path / "out/depth/000000.png"), cv2.IMREAD_UNCHANGED),
-                          np.round(rendered[0][1] * 5000).astype(np.uint16))
+                          np.round(rendered[0][1] * scale).astype(np.uint16))
     assert {r["source_frame"] for r in coco["images"]} == set(open_source(src).stems)
 
 
