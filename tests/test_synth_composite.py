@@ -318,3 +318,22 @@ def test_signs_take_the_light_and_colour_of_their_surface(tmp_path):
     assert sign_w.mean() < sign_b.mean() - 20
     assert sign_w[0] / sign_w[2] > 1.3 * sign_b[0] / sign_b[2]
     assert sign_w.mean() / wall_w.mean() > 1.1 * sign_b.mean() / wall_b.mean()
+
+
+def test_the_sources_own_signs_are_kept_and_kept_clear_of(tmp_path):
+    rendered = frames(yaws=(0.0,))
+    box = [250.0, 60.0, 60.0, 60.0]
+    gt = {"images": [{"id": 7, "file_name": "color/000000.png", "width": SIZE[0], "height": SIZE[1]}],
+          "annotations": [{"id": 1, "image_id": 7, "category_id": 5, "bbox": box, "area": 3600.0, "iscrowd": 0}],
+          "categories": [{"id": c, "name": str(c)} for c in range(1, 14)]}
+    src = scenes.write_dataset(tmp_path / "src", [(rgb, depth) for rgb, depth, _ in rendered], K, annotations=gt)
+    coco, _ = write_composite(tmp_path / "out", SourceRef(str(src)), 4, seed=0, workers=1)
+    x0, y0, w, h = box
+    for record in coco["images"]:
+        anns = [a for a in coco["annotations"] if a["image_id"] == record["id"]]
+        assert anns[0]["bbox"] == box and anns[0]["category_id"] == 5
+        assert len(anns) == 1 + len(record["signs"])
+        for a in anns[1:]:  # pasted signs keep off the source's sign
+            ax, ay, aw, ah = a["bbox"]
+            assert ax > x0 + w or ax + aw < x0 or ay > y0 + h or ay + ah < y0
+    assert sum(len(r["signs"]) for r in coco["images"]) >= 2
