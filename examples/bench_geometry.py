@@ -29,7 +29,6 @@ from hazviz.geometry.tiles import make_tiles, warp_tiles  # noqa: E402
 from hazviz.geometry.viewpoint import virtual_view  # noqa: E402
 from hazviz.params import Params  # noqa: E402
 from hazviz.params_cli import add_cli_arguments, from_cli  # noqa: E402
-from hazviz.pipeline import frame_gravity  # noqa: E402
 
 
 def rendered_frame(yaw: float):
@@ -62,7 +61,7 @@ def bench(frame, params: Params, repeat: int) -> dict[str, float]:
     ms: dict[str, float] = {}
     cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat, "cloud")
     # the stages' arguments are those Pipeline.run passes (geometry only, so dense follows tiles.dense)
-    gravity = frame_gravity(frame)
+    gravity = frame.gravity
     planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes, gravity), repeat, "planes")
     views, ms["view"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view,
                                                          planes.up) for i in planes.accepted), repeat, "view")

@@ -137,16 +137,6 @@ class FrameResult:
         return ", ".join(parts)
 
 
-def frame_gravity(frame: Frame) -> np.ndarray | None:
-    """(3,) gravity in the camera frame when the frame's source measured it (an IMU; a synthetic
-    frame's ``gravity`` record), else None."""
-    g = frame.meta.get("gravity") if frame.meta else None
-    if g is None:
-        return None
-    g = np.asarray(g, np.float64).reshape(-1)
-    return g if g.shape == (3,) and np.all(np.isfinite(g)) and np.linalg.norm(g) > 0 else None
-
-
 def detection_floor(params: Params) -> float:
     """The score the detector runs at: the confidence threshold, or the cacheable floor when higher."""
     return min(params.detector.confidence, CONFIDENCE_FLOOR)
@@ -311,7 +301,7 @@ class Pipeline:
         """The geometry stages, cloud .. warp, into a new result."""
         frame, params = run.frame, run.params
         cloud = run.stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
-        planes = run.stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
+        planes = run.stage("planes", lambda: find_planes(cloud, params.planes, frame.gravity))
         views = run.stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
         tiles = run.stage("tiles", lambda: make_tiles(

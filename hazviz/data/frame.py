@@ -79,6 +79,16 @@ class Frame:
     source: str = ""  # the dataset folder, so caches never mix two datasets with the same stems
 
     @property
+    def gravity(self) -> np.ndarray | None:
+        """(3,) gravity in the camera frame when the frame's source measured it (an IMU; a synthetic
+        frame's ``gravity`` record), else None."""
+        g = self.meta.get("gravity") if self.meta else None
+        if g is None:
+            return None
+        g = np.asarray(g, np.float64).reshape(-1)
+        return g if g.shape == (3,) and np.all(np.isfinite(g)) and np.linalg.norm(g) > 0 else None
+
+    @property
     def size(self) -> tuple[int, int]:
         """(width, height)"""
         return self.rgb.shape[1], self.rgb.shape[0]

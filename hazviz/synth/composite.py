@@ -172,15 +172,6 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
         return np.isfinite(depth) & (depth >= DEPTH_RANGE_M[0]) & (depth <= DEPTH_RANGE_M[1])
 
 
-def record_gravity(frame: Frame) -> np.ndarray | None:
-    """(3,) the gravity of the frame's record (an IMU reading), else None."""
-    g = frame.meta.get("gravity") if frame.meta else None
-    if g is None:
-        return None
-    g = np.asarray(g, np.float64).reshape(-1)
-    return g if g.shape == (3,) and np.all(np.isfinite(g)) and np.linalg.norm(g) > 0 else None
-
-
 def frame_surfaces(frame: Frame) -> FrameSurfaces:
     """The vertical and horizontal surfaces of ``frame`` (planes of its cloud, floors kept)."""
     width = frame.size[0]
@@ -188,7 +179,7 @@ def frame_surfaces(frame: Frame) -> FrameSurfaces:
     cloud_params = dataclasses.replace(CloudParams(), stride=stride, depth_min=DEPTH_RANGE_M[0],
                                        depth_max=DEPTH_RANGE_M[1])
     cloud = backproject(frame.depth, frame.K, frame.rgb, cloud_params)
-    gravity = record_gravity(frame)
+    gravity = frame.gravity
     plane_params = dataclasses.replace(PlaneParams(), ground_threshold=1.0, max_planes=8,
                                        min_inliers=max(20, int(1200 / stride ** 2)),
                                        up="imu" if gravity is not None else "floor")
@@ -617,7 +608,7 @@ def composite_frame(frame: Frame, surfaces: FrameSurfaces, plan: FramePlan) -> t
     rng = np.random.default_rng(plan.seed)
     carried = carried_annotations(frame)
     meta: dict[str, Any] = {"surface": "none", "source_frame": frame.stem, "seed": plan.seed}
-    gravity = record_gravity(frame)
+    gravity = frame.gravity
     if gravity is not None:
         meta["gravity"] = [round(float(g), 6) for g in gravity]
     if plan.slot == "none":
