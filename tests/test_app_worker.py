@@ -98,6 +98,23 @@ def test_with_a_detector_a_confidence_change_reruns_only_detection(dataset, tmp_
     assert "detections" in worker.status.markdown()
 
 
+def test_the_status_says_when_a_fixed_input_model_sets_the_tile_size(dataset, tmp_path, constant_model):
+    import numpy as np
+
+    out = np.zeros((1, 1, 6), np.float32)
+    out[0, 0] = (80, 80, 320, 320, 0.9, 1)
+    model = constant_model(tmp_path / "fixed640.onnx", out, input_shape=(1, 3, 640, 640),
+                           extra_meta={"layout": "xyxy_score_class"})
+    worker = AppWorker(dataset, Params().update({"detector.model": str(model)}))
+    worker.process_pending()
+    st = worker.status
+    assert st.result.params.tiles.tile_size == 640 and st.result.tile_fit.fitted
+    assert "fixed 640x640 input: tiles are 640 px" in st.markdown()
+    worker.update({"detector.model": ""})  # the shipped, dynamic model: nothing to say
+    worker.process_pending()
+    assert worker.status.result.tile_fit is None and "fixed" not in (worker.status.note or "")
+
+
 def test_invalid_values_are_refused_and_the_state_kept(dataset):
     worker = AppWorker(dataset)
     with pytest.raises(ParamError, match="cloud.depth_min"):

@@ -362,7 +362,10 @@ class AppWorker:
             error = f"frame {request.frame}: no plane: {result.planes.reason}"
             result = None
         model_error = self.loader.errors.get(request.params.detector.model)
-        note = f"no model, geometry only: {_first_clause(model_error)}" if model_error else None
+        notes = [f"no model, geometry only: {_first_clause(model_error)}" if model_error else None,
+                 # the panel shows the requested tile size; say when the model's input overrode it
+                 result.tile_fit.message() if result is not None and result.tile_fit is not None else None]
+        note = "; ".join(n for n in notes if n) or None
         if result is not None:
             for sink in self.sinks:
                 try:
