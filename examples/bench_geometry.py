@@ -62,7 +62,7 @@ def bench(frame, params: Params, repeat: int) -> dict[str, float]:
     cloud, ms["cloud"] = timed(lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud), repeat, "cloud")
     # the stages' arguments are those Pipeline.run passes (geometry only, so dense follows tiles.dense)
     gravity = frame_gravity(frame)
-    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes, gravity), repeat, "planes")
+    planes, ms["planes"] = timed(lambda: find_planes(cloud, params.planes, gravity, frame.rgb, frame.K), repeat, "planes")
     views, ms["view"] = timed(lambda: tuple(virtual_view(i, planes.planes[i], frame.K, frame.size, params.view,
                                                          planes.up) for i in planes.accepted), repeat, "view")
     surfaces = [(p.support, p.support_stride) for p in planes.planes]
@@ -72,7 +72,7 @@ def bench(frame, params: Params, repeat: int) -> dict[str, float]:
     else:
         _, ms["warp"] = timed(lambda: warp_tiles(frame.rgb, tiles), repeat, "warp")
     print(f"cloud {len(cloud)} points; {len(planes.accepted)} planes accepted of {len(planes.planes)}"
-          f"{' (' + planes.reason + ')' if planes.reason else ''}; {len(tiles)} tiles"
+          f"{f' ({planes.reason})' if planes.reason else ''}; {len(tiles)} tiles"
           f"{f' (capped from {tiles.requested})' if tiles.capped else ''}")
     return ms
 
@@ -81,13 +81,13 @@ def compare_open3d(frame, params: Params, repeat: int) -> None:
     """Our RANSAC against Open3D's on the same cloud: time and agreement of the first plane."""
     import open3d as o3d
 
-    from hazviz.geometry.planes import _ransac
+    from hazviz.geometry.ransac import ransac_plane
 
     cloud = backproject(frame.depth, frame.K, frame.rgb, params.cloud)
     pts = np.ascontiguousarray(cloud.points, np.float32)
     thr, it = params.planes.distance_threshold, params.planes.iterations
     rng = np.random.default_rng(0)
-    ours, t_ours = timed(lambda: _ransac(pts, thr, it, rng), repeat)
+    ours, t_ours = timed(lambda: ransac_plane(pts, np.full(len(pts), thr, np.float32), it, rng), repeat)
     legacy = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
     tensor = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
     (m_legacy, _), t_legacy = timed(lambda: legacy.segment_plane(thr, 3, it), repeat)

@@ -50,12 +50,14 @@ params = Params()
 cloud = backproject(frame.depth, frame.K, frame.rgb, params.cloud)
 print(f"cloud: {len(cloud)} points (stride {params.cloud.stride})")
 
-# 3. Peel planes off by RANSAC; the floor is rejected as ground, each plane split into regions.
-planes = find_planes(cloud, params.planes)
+# 3. Peel candidate planes off by RANSAC, each split into regions; the plane budget keeps those of
+#    the highest expected yield (a floor or table top only where its region carries structure).
+planes = find_planes(cloud, params.planes, None, frame.rgb, frame.K)
 for i, plane in enumerate(planes.planes):
     status = f"rejected ({plane.rejected})" if plane.rejected else "accepted"
     print(f"plane {i}: {status}, normal {np.round(plane.normal, 3)}, centroid {np.round(plane.centroid, 2)} m, "
           f"{len(plane.inliers)} points")
+print("\n".join(planes.selection()))
 if planes.reason:
     print(f"no plane: {planes.reason}")
 

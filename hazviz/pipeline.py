@@ -28,7 +28,7 @@ from hazviz.data.dataset import DatasetError, Frame
 from hazviz.detect import Detections, Detector
 from hazviz.geometry.cloud import Cloud, backproject
 from hazviz.geometry.dense import cut_tiles, dense_regions, warp_regions
-from hazviz.geometry.planes import PlaneSet, find_planes
+from hazviz.geometry.planes import NoPlane, PlaneSet, find_planes
 from hazviz.geometry.tiles import TileSet, grid_tiles, make_tiles, warp_tiles
 from hazviz.geometry.viewpoint import VirtualView, virtual_view
 from hazviz.params import STAGES, ParamError, Params, spec_for
@@ -216,9 +216,6 @@ def check_frame(frame: Frame) -> None:
         raise DatasetError(f"{name}: intrinsics K must be a finite 3x3 matrix with positive fx, fy, got {K.tolist()}")
 
 
-NO_DEPTH_REASONS = ("no valid depth", "only ")  # PlaneSet.reason when the cloud itself was empty
-
-
 @dataclass
 class FrameTally:
     """Which frames of a run found no plane or had no valid depth, for one summary line."""
@@ -227,11 +224,11 @@ class FrameTally:
     no_plane: list[int] = field(default_factory=list)
     no_depth: list[int] = field(default_factory=list)
 
-    def add(self, index: int, plane_reason: str | None) -> None:
+    def add(self, index: int, plane_reason: NoPlane | None) -> None:
         """Count frame ``index``; ``plane_reason`` is its ``PlaneSet.reason`` (None: planes found)."""
         self.frames += 1
-        if plane_reason:
-            (self.no_depth if plane_reason.startswith(NO_DEPTH_REASONS) else self.no_plane).append(index)
+        if plane_reason is not None:
+            (self.no_depth if plane_reason.no_depth else self.no_plane).append(index)
 
     def summary(self) -> str | None:
         """E.g. ``"2 of 18 frames found no plane (frames 3, 7); 1 had no valid depth (frame 5)"``, or None."""
@@ -352,7 +349,7 @@ class Pipeline:
             return value
 
         cloud = stage("cloud", lambda: backproject(frame.depth, frame.K, frame.rgb, params.cloud))
-        planes = stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame)))
+        planes = stage("planes", lambda: find_planes(cloud, params.planes, frame_gravity(frame), frame.rgb, frame.K))
         views = stage("view", lambda: tuple(
             virtual_view(i, planes.planes[i], frame.K, frame.size, params.view, planes.up) for i in planes.accepted))
         tiles = stage("tiles", lambda: make_tiles(

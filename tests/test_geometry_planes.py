@@ -5,7 +5,7 @@ import pytest
 
 import scenes
 from hazviz.geometry.cloud import Cloud, backproject
-from hazviz.geometry.planes import find_planes
+from hazviz.geometry.planes import NoPlaneCause, PlaneRejection, find_planes
 from hazviz.params import CloudParams, Params
 
 SIZE = (640, 360)
@@ -122,7 +122,8 @@ def test_no_valid_depth_gives_no_plane_with_a_reason(depth_value):
     depth = np.full((SIZE[1], SIZE[0]), depth_value, np.float32)
     cloud = backproject(depth, K, np.zeros((SIZE[1], SIZE[0], 3), np.uint8), DEFAULTS.cloud)
     planes = find_planes(cloud, DEFAULTS.planes)
-    assert len(cloud) == 0 and planes.planes == () and "no valid depth" in planes.reason
+    assert len(cloud) == 0 and planes.planes == () and planes.reason.cause is NoPlaneCause.NO_DEPTH
+    assert planes.reason.no_depth and "no valid depth" in str(planes.reason)
 
 
 @pytest.mark.parametrize("n", [1, 2])
@@ -130,7 +131,8 @@ def test_fewer_than_three_points(n):
     cloud = Cloud(np.array([[0, 0, 1], [0.1, 0, 1]], np.float32)[:n], np.array([[0, 0], [4, 0]], np.int32)[:n],
                   np.zeros((n, 3), np.uint8), stride=4, grid_shape=(1, 2))
     planes = find_planes(cloud, DEFAULTS.planes)
-    assert planes.planes == () and f"only {n} point" in planes.reason and planes.labels.shape == (n,)
+    assert planes.planes == () and planes.reason.no_depth and planes.labels.shape == (n,)
+    assert f"only {n} point" in str(planes.reason)
 
 
 def test_collinear_points_and_too_few_inliers():
@@ -139,9 +141,10 @@ def test_collinear_points_and_too_few_inliers():
     line[180] = depth[180]  # one image row of a plane: a 3D line
     cloud = backproject(line, K, rgb, CloudParams(stride=1))
     planes = find_planes(cloud, DEFAULTS.replace(planes__min_inliers=3).planes)
-    assert not planes.accepted and "collinear" in planes.reason
+    assert not planes.accepted and planes.reason.cause is NoPlaneCause.DEGENERATE and "collinear" in str(planes.reason)
     few = find_planes(backproject(depth, K, rgb, CloudParams(stride=16)), DEFAULTS.replace(planes__min_inliers=1000).planes)
-    assert not few.accepted and "min_inliers" in few.reason
+    assert not few.accepted and few.reason.cause is NoPlaneCause.TOO_FEW_INLIERS and not few.reason.no_depth
+    assert "min_inliers" in str(few.reason)
 
 
 def test_all_planes_rejected_as_ground():
@@ -150,7 +153,8 @@ def test_all_planes_rejected_as_ground():
     cloud, _ = cloud_of([floor, ceiling])
     planes = find_planes(cloud, DEFAULTS.planes)
     assert len(planes.planes) == 2 and not planes.accepted
-    assert all(p.rejected == "ground" for p in planes.planes) and "rejected" in planes.reason
+    assert all(p.rejected is PlaneRejection.GROUND for p in planes.planes)
+    assert planes.reason.cause is NoPlaneCause.ALL_REJECTED and "rejected (ground)" in str(planes.reason)
     kept = find_planes(cloud, DEFAULTS.replace(planes__ground_threshold=1.0).planes)
     assert len(kept.accepted) == 2
 

@@ -60,7 +60,7 @@ def test_the_floor_makes_a_rolled_cameras_sign_upright(roll):
     camera_up = Pipeline(params.replace(planes__up="camera")).run(frame)
     assert scene_up.planes.up_source == "floor" and camera_up.planes.up_source == "camera"
     floor = scene_up.planes.planes[scene_up.planes.floor]
-    assert floor.rejected == "ground"
+    assert floor.horizontal  # judged against the up it gave, whether its checker pattern kept it or not
     assert np.degrees(np.arccos(np.clip(-scene_up.planes.up @ gravity, -1, 1))) < 2.0  # up is gravity
     # the virtual camera's y axis is gravity on the board; the camera rule is off by the roll
     for result, expected in ((scene_up, 0.0), (camera_up, abs(roll))):
@@ -97,11 +97,17 @@ def test_an_imu_gravity_wins_when_asked_for():
     assert abs(view.R[:, 1] @ gravity) > 0.99  # the board is vertical: its y axis is gravity
 
 
-def test_a_floor_the_camera_axis_misses_is_still_rejected():
+def test_a_floor_the_camera_axis_misses_is_still_horizontal():
     # pitched 35 degrees down and rolled 25: the floor is 42 degrees off the camera's -y, past the
-    # 0.8 threshold of the camera rule; with the floor as up it is ground, so the board is alone
+    # 0.8 threshold of the camera rule; with the floor as up it is horizontal, so the paper's rule
+    # rejects it and the board is alone
     frame, _ = rolled_scene(25.0, pitch_deg=35.0)
     scene_up = Pipeline(Params()).run(frame)
     camera_up = Pipeline(Params().replace(planes__up="camera")).run(frame)
-    assert len(scene_up.planes.accepted) == 1
-    assert len(camera_up.planes.accepted) == 2  # the floor passed as a board
+    floor = scene_up.planes.planes[scene_up.planes.floor]
+    as_camera_sees = [p for p in camera_up.planes.planes if p.normal @ floor.normal > 0.99]
+    assert floor.horizontal and len(as_camera_sees) == 1 and not as_camera_sees[0].horizontal  # it stands, to the camera
+    assert sum(not p.horizontal for p in scene_up.planes.planes) == 1
+    rejecting = Pipeline(Params().replace(planes__horizontal_prior=0.0)).run(frame)
+    assert len(rejecting.planes.accepted) == 1 and rejecting.planes.planes[rejecting.planes.floor].rejected == "ground"
+    assert len(Pipeline(Params().replace(planes__up="camera", planes__horizontal_prior=0.0)).run(frame).planes.accepted) == 2

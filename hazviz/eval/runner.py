@@ -27,6 +27,7 @@ from hazviz.data.dataset import DatasetError
 from hazviz.data.sources import SourceRef, as_source
 from hazviz.detect import Detections
 from hazviz.eval.coco import detections_to_results
+from hazviz.geometry.planes import NoPlane
 from hazviz.params import ParamError, Params
 from hazviz.pipeline import RECTIFIED_STAGES, FrameResult, Pipeline
 
@@ -64,7 +65,7 @@ class FrameOutcome:
     results: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # mode key -> COCO results
     ms: dict[str, float] = field(default_factory=dict)                       # mode key -> wall time
     summary: str = ""                                                        # the pipeline's one-liner
-    plane_reason: str | None = None                                          # why no plane, if none
+    plane_reason: NoPlane | None = None                                      # why no plane, if none
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
 
 

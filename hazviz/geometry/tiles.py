@@ -28,11 +28,11 @@ import cv2
 import numpy as np
 
 from hazviz.geometry.homography import apply_homography, homogeneous_w, image_rectangle, translation
+from hazviz.geometry.structure import STRUCTURE_SCALE, between_planes, structure_excess, structure_map
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
 
 VALID_SAMPLES = 12  # samples per tile side used to measure the share of a tile the camera sees
-STRUCTURE_SCALE = 4  # the structure map is the gradient energy of the image at 1/4 size
 MAGNIFICATION_SAMPLES = 3  # per tile side: the points where the warp's magnification is measured
 SKIP_REASONS = ("magnified", "blank", "budget")
 MAX_CANDIDATES = 10_000  # most tiles per view whose visibility is measured
@@ -159,7 +159,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
     claimed = _support_union(surfaces) if structure is not None else None
     if structure is not None and len(surfaces) > 1:
         # where two planes meet (a wall and the floor, a board's rim) the image has an edge that is no sign
-        structure[_between_planes(surfaces, structure.shape)] = 0
+        structure[between_planes(surfaces, structure.shape)] = 0
     unchecked = 0  # tiles of absurdly large covers that were never looked at (they count as requested)
     for vi, view in enumerate(views):
         x0, y0, x1, y1 = view.box
@@ -189,7 +189,7 @@ def make_tiles(views: tuple[VirtualView, ...], image_size: tuple[int, int], para
             # tiles' yield, not the wall's behind it, and the floor's edge is no one's.
             counted = plane_seen | (seen & ~_on_support(claimed, u, v))
             energy = _sample(structure, u, v, counted)
-            excess = np.clip(energy - np.median(energy[plane_seen]) if plane_seen.any() else energy, 0, None)
+            excess = structure_excess(energy, plane_seen)
             excess *= _own_cells(xs, ys, size)
             strongest.append(excess[keep].max(axis=1, initial=0.0))
             yield_.append(excess[keep].mean(axis=1))
@@ -228,25 +228,6 @@ def _on_support(claimed: tuple[np.ndarray, int] | None, u: np.ndarray, v: np.nda
     return out
 
 
-def _between_planes(surfaces: Sequence[tuple[np.ndarray | None, int]], shape: tuple[int, int],
-                    reach_px: float = 24.0) -> np.ndarray:
-    """(h, w) bool at the structure map's size: within ``reach_px`` original pixels of two different
-    planes' supports (a seam between planes, gaps of unmeasured depth between them included)."""
-    masks = [(m, s) for m, s in surfaces if m is not None and m.any()]
-    out = np.zeros(shape, bool)
-    if len(masks) < 2:
-        return out
-    count = np.zeros(shape, np.int32)
-    for m, s in masks:
-        # the support at the structure map's scale, then grown by the reach
-        up = cv2.resize(m.astype(np.uint8), None, fx=s / STRUCTURE_SCALE, fy=s / STRUCTURE_SCALE,
-                        interpolation=cv2.INTER_NEAREST)[:shape[0], :shape[1]]
-        k = 2 * int(np.ceil(reach_px / STRUCTURE_SCALE)) + 1
-        grown = cv2.dilate(up, np.ones((k, k), np.uint8))
-        count[:grown.shape[0], :grown.shape[1]] += grown
-    return count >= 2
-
-
 def _own_cells(xs: np.ndarray, ys: np.ndarray, size: int) -> np.ndarray:
     """(T, S) bool for the tiles of the grid ``xs`` x ``ys`` (in :func:`make_tiles`'s order) and
     their VALID_SAMPLES^2 samples: whether the sample is nearer this tile's centre than any other's.
@@ -264,19 +245,6 @@ def _own_cells(xs: np.ndarray, ys: np.ndarray, size: int) -> np.ndarray:
     # tile (row j, column i) is index j * len(xs) + i; sample (row b, column a) is b * VALID_SAMPLES + a
     cells = oy[:, None, :, None] & ox[None, :, None, :]
     return cells.reshape(len(ys) * len(xs), VALID_SAMPLES * VALID_SAMPLES)
-
-
-def structure_map(rgb: np.ndarray) -> np.ndarray:
-    """(H / 4, W / 4) float32 gradient energy of ``rgb`` (H, W, 3) uint8: the mean absolute grey-level
-    step per pixel at a quarter of the size, box-averaged over 3x3 cells (12 original px), so that
-    sensor noise averages out and a sign's edges stand out from bare wall."""
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    h, w = grey.shape
-    small = cv2.resize(grey, (max(1, w // STRUCTURE_SCALE), max(1, h // STRUCTURE_SCALE)),
-                       interpolation=cv2.INTER_AREA).astype(np.float32)
-    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-    return cv2.blur(np.abs(gx) + np.abs(gy), (3, 3))
 
 
 def _sample(structure: np.ndarray, u: np.ndarray, v: np.ndarray, seen: np.ndarray) -> np.ndarray:

@@ -51,19 +51,27 @@ class VirtualView:
         return int(np.ceil(self.box[2])), int(np.ceil(self.box[3]))
 
 
-def virtual_rotation(normal: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
-    """(3, 3) rotation camera <- virtual with columns x, y, z: z = normal, y = "down" (``-up``)
-    projected on the plane, so the rectified image is upright, x = y x z.
+def virtual_rotation(normal: np.ndarray, up: np.ndarray | None = None, horizontal: bool = False) -> np.ndarray:
+    """(3, 3) rotation camera <- virtual with columns x, y, z: z = normal, y = the image's "down"
+    on the plane, x = y x z.
 
-    ``up`` is the scene's up in the camera frame (:attr:`~hazviz.geometry.planes.PlaneSet.up`:
-    from the floor or an IMU, so a sign stays upright when the camera is rolled); None means the
-    camera's -y, whose projection keeps the image as upright as the camera is. When the normal is
-    (nearly) along up, the projection vanishes and y falls back to the camera's -z projected on the
-    plane: a floor then shows near things at the bottom.
+    A standing plane (a wall, a board): y is "down" (``-up``) projected on the plane, so the
+    rectified image is upright. ``up`` is the scene's up in the camera frame
+    (:attr:`~hazviz.geometry.planes.PlaneSet.up`: from the floor or an IMU, so a sign stays upright
+    when the camera is rolled); None means the camera's -y, whose projection keeps the image as
+    upright as the camera is.
+
+    A ``horizontal`` plane (a floor, a table top: down and its normal nearly coincide, so their
+    projection says nothing): the virtual camera looks straight down (or up, at a ceiling) and the
+    image's up is the camera's forward direction projected on the plane, so a sign lying on a
+    table reads upright to a camera that faces it, whatever the camera's roll; near things are at
+    the bottom. When a projection vanishes (the camera looks straight along the normal) the other
+    rule is used.
     """
     z = np.asarray(normal, np.float64) / np.linalg.norm(normal)
     down = np.array([0.0, 1.0, 0.0]) if up is None else -np.asarray(up, np.float64) / np.linalg.norm(up)
-    for ref in (down, np.array([0.0, 0.0, -1.0])):
+    backward = np.array([0.0, 0.0, -1.0])  # minus the camera's forward direction
+    for ref in ((backward, down) if horizontal else (down, backward)):
         y = ref - (ref @ z) * z
         norm = np.linalg.norm(y)
         if norm > 1e-6:
@@ -80,7 +88,8 @@ def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tupl
 
     Args:
         plane_index: index of ``plane`` in its PlaneSet.
-        plane: an accepted plane (normal pointing away from the camera).
+        plane: an accepted plane (normal pointing away from the camera); a horizontal one is seen
+            from straight above (see :func:`virtual_rotation`).
         K: (3, 3) original intrinsics.
         image_size: (W, H) of the original image.
         params: virtual distance, focal scale and the homography construction.
@@ -90,7 +99,7 @@ def virtual_view(plane_index: int, plane: Plane, K: np.ndarray, image_size: tupl
     normal = np.asarray(plane.normal, np.float64)
     centroid = np.asarray(plane.centroid, np.float64)
     distance = max(float(normal @ centroid), 1e-9)
-    R = virtual_rotation(normal, up)
+    R = virtual_rotation(normal, up, plane.horizontal)
     center = centroid - params.virtual_distance * normal
     K_v = K.copy()
     K_v[:2, :2] *= params.focal_scale  # same principal point for now; shifted to the box below
