@@ -17,6 +17,7 @@ from typing import Any, Callable, Iterator
 import cv2
 import numpy as np
 
+from hazviz.data.depth_values import raw_depth_metres
 from hazviz.safe_io import INCOMPLETE_MARKER, write_text
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -146,14 +147,15 @@ def read_color_file(path: Path) -> np.ndarray:
 
 
 def read_depth_file(path: Path, depth_scale: float) -> np.ndarray:
-    """(H, W) float32 metres of a single-channel 16-bit depth PNG holding ``depth_scale`` units per metre."""
+    """(H, W) float32 metres of a single-channel 16-bit depth PNG holding ``depth_scale`` units per
+    metre; 0 where it holds no measurement (0, or the 65535 marker: :mod:`hazviz.data.depth_values`)."""
     data = path.read_bytes()
     raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if raw is None:
         raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise DatasetError(f"{path}: depth must be a single-channel uint16 PNG, got {raw.dtype} with shape {raw.shape}")
-    return raw.astype(np.float32) / np.float32(depth_scale)
+    return raw_depth_metres(raw, depth_scale)
 
 
 def write_intrinsics(path: Path, width: int, height: int, K: np.ndarray, depth_scale: float = 1000.0) -> None:

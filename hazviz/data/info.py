@@ -3,8 +3,9 @@
 Opening the source checks its structure (intrinsics, colour/depth pairing, annotations). For a
 dataset folder every PNG header is read too (size, bit depth: cheap, so a wrong frame deep in a
 long sequence is still found). Then a sample of frames is decoded in full for the depth
-statistics. Recorded sources also say how colour and depth were paired (and how many colour
-frames the tolerance dropped), whether the images are undistorted, and how depth was registered.
+statistics, and a few for whether their depth edges meet their colour edges (registration).
+Recorded sources also say how colour and depth were paired (and how many colour frames the
+tolerance dropped), whether the images are undistorted, and how depth was registered.
 """
 
 from __future__ import annotations
@@ -18,10 +19,12 @@ from typing import Any
 import numpy as np
 
 from hazviz.data.dataset import SAMPLE_DIR, Dataset, DatasetError
+from hazviz.data.registration import registration_check
 from hazviz.data.sources import FrameSource, open_source
 from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+REGISTRATION_FRAMES = 5  # frames whose depth edges are matched against their colour edges
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -112,6 +115,8 @@ def describe(dataset: FrameSource, sample: int = 24) -> str:
                      f"min {stats['min']:.3f} m, median {stats['median']:.3f} m, max {stats['max']:.3f} m")
     else:
         lines.append(f"depth       over {scope}: no valid depth at all")
+    judged = sample_indices(len(dataset), REGISTRATION_FRAMES)
+    lines.append("registration " + registration_check([(dataset[i].rgb, dataset[i].depth) for i in judged]).describe())
     if dataset.coco is None:
         lines.append("annotations none (no ground truth)")
         return "\n".join(lines)

@@ -1,6 +1,7 @@
 """Decoding of ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` into the pipeline's arrays.
 
-Colour comes out as (H, W, 3) uint8 RGB, depth as (H, W) float32 metres with 0 = no measurement.
+Colour comes out as (H, W, 3) uint8 RGB, depth as (H, W) float32 metres with 0 = no measurement
+(the 16-bit markers 0 and 65535 and float NaN or infinity: :mod:`hazviz.data.depth_values`).
 Every unsupported encoding raises :class:`DatasetError` naming the topic and the encoding.
 """
 
@@ -12,6 +13,7 @@ import cv2
 import numpy as np
 
 from hazviz.data.dataset import DatasetError
+from hazviz.data.depth_values import clean_metres, raw_depth_metres
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -63,10 +65,9 @@ def decode_depth(msg: Any, msgtype: str, where: str, depth_unit: float = 0.001) 
         return _decode_compressed_depth(msg, where, depth_unit)
     enc = str(msg.encoding)
     if enc.lower() in ("16uc1", "mono16"):
-        return _pixels(msg, where, 1, np.uint16).astype(np.float32) / np.float32(1.0 / depth_unit)
+        return raw_depth_metres(_pixels(msg, where, 1, np.uint16), 1.0 / depth_unit)
     if enc.lower() == "32fc1":
-        d = _pixels(msg, where, 1, np.float32).astype(np.float32)
-        return np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
+        return clean_metres(_pixels(msg, where, 1, np.float32))
     raise DatasetError(f"{where}: depth encoding {enc!r} is not supported "
                        f"(supported: 16UC1 or mono16 in millimetres, 32FC1 in metres, compressedDepth)")
 
@@ -87,9 +88,9 @@ def _decode_compressed_depth(msg: Any, where: str, depth_unit: float) -> np.ndar
             q = img.astype(np.float32)
             with np.errstate(divide="ignore"):
                 z = np.float32(quant_a) / (q - np.float32(quant_b))
-            return np.where(img > 0, z, 0).astype(np.float32)
-        return img.astype(np.float32) / np.float32(1.0 / depth_unit)
+            return clean_metres(np.where(img > 0, z, 0))
+        return raw_depth_metres(img, 1.0 / depth_unit)
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is not None and img.dtype == np.uint16 and img.ndim == 2:
-        return img.astype(np.float32) / np.float32(1.0 / depth_unit)
+        return raw_depth_metres(img, 1.0 / depth_unit)
     raise DatasetError(f"{where}: compressed depth format {fmt!r} is not supported (a 16-bit png or compressedDepth png)")

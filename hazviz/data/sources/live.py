@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from hazviz.data.dataset import CLASS_NAMES, DatasetError, Frame, GroundTruth, Intrinsics
+from hazviz.data.depth_values import raw_depth_metres
 
 LIVE_SPEC = "realsense"
 DEFAULT_KEEP = 64
@@ -45,7 +46,7 @@ def open_realsense(width: int = 640, height: int = 480, fps: int = 30) -> tuple[
     def grab() -> tuple[np.ndarray, np.ndarray]:
         frames = align.process(pipe.wait_for_frames())
         rgb = np.asanyarray(frames.get_color_frame().get_data()).copy()
-        depth = np.asanyarray(frames.get_depth_frame().get_data()).astype(np.float32) * np.float32(unit)
+        depth = raw_depth_metres(np.asanyarray(frames.get_depth_frame().get_data()), 1.0 / unit)
         return rgb, depth
 
     return Intrinsics(ci.width, ci.height, K, 1.0 / unit), grab, pipe.stop
