@@ -40,10 +40,10 @@ RIM_PX = 12.0  # the band along a region's outline (its own edge in the image) i
 MIN_STRUCTURED_PX2 = (READABLE_SIGN_PX / 2) ** 2  # the least area of a sign-like blob of structure
 SIGN_CORE_FRACTION = 0.4  # structure this share of a sign's size wide is a sign's, not a texture's edges
 MAX_CORE_RADIUS = 4  # structure-map cells: a near sign's print is busy, but not solid over more than this
-MIN_SOLIDITY = 0.8  # a placard's blob of structure fills this share of its convex hull at least
-MAX_ELONGATION = 2.0  # and is no longer than this many times its width
+MIN_SOLIDITY = 0.7  # a placard's blob of structure fills this share of its convex hull at least
+MAX_ELONGATION = 2.0  # and is no longer than this many times its width, beyond what the view foreshortens
 MAX_SIGNS_ACROSS = 2.5  # nor wider than this many signs (a sign's blob grows by the structure map's blur)
-MIN_SIGN_SHARE = 0.9  # and covers at least a square of this share of a sign's side (a placard covers one side^2)
+MIN_SIGN_SHARE = 0.9  # and covers at least this share squared of a sign's area (a placard covers one side^2)
 
 
 class PlaneRejection(StrEnum):
@@ -158,7 +158,7 @@ def _sign_structure(candidate: BudgetCandidate, region_grid: np.ndarray, structu
     excess = np.zeros(energy.shape, np.float32)
     excess[interior] = structure_excess(energy[interior], on_plane[interior])
     local = _local_sign_px(np.asarray(candidate.normal, np.float64), np.asarray(candidate.centroid, np.float64), K, window)
-    signs = _sign_like(excess >= max(min_structure, 1e-6), interior, local, shaped=candidate.horizontal)
+    signs = _sign_like(excess >= max(min_structure, 1e-6), interior, *local, shaped=candidate.horizontal)
     cell_px2 = float(STRUCTURE_SCALE * STRUCTURE_SCALE)
     return float(excess[signs].sum()) * cell_px2, float(signs.sum()) * cell_px2
 
@@ -186,21 +186,22 @@ def _on_structure_grid(mask: np.ndarray, stride: int, window: tuple[int, int, in
     return mask[rows[:, None], cols[None, :]]
 
 
-def _local_sign_px(normal: np.ndarray, centroid: np.ndarray, K: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
-    """(y1 - y0, x1 - x0) float32: camera pixels across a :data:`SIGN_SIDE_M` sign lying on the
-    plane where the centre of each structure-map cell in ``window`` sees it, along its
-    foreshortened axis (0 where the ray misses the plane): f L cos / z, with z = (n . c) / (n . ray)
-    and cos = (n . ray) / |ray| for the ray (x, y, 1)."""
+def _local_sign_px(normal: np.ndarray, centroid: np.ndarray, K: np.ndarray,
+                   window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Camera pixels across a :data:`SIGN_SIDE_M` sign lying on the plane where the centre of each
+    structure-map cell in ``window`` sees it: (along its foreshortened axis, along the other), each
+    (y1 - y0, x1 - x0) float32, 0 where the ray misses the plane. With the ray (x, y, 1), the plane's
+    depth there is z = (n . c) / (n . ray) and the foreshortening cos = (n . ray) / |ray|."""
     y0, y1, x0, x1 = window
     x = ((np.arange(x0, x1, dtype=np.float32) * STRUCTURE_SCALE + STRUCTURE_SCALE / 2 - K[0, 2]) / K[0, 0])[None, :]
     y = ((np.arange(y0, y1, dtype=np.float32) * STRUCTURE_SCALE + STRUCTURE_SCALE / 2 - K[1, 2]) / K[1, 1])[:, None]
     along = np.float32(normal[0]) * x + np.float32(normal[1]) * y + np.float32(normal[2])
-    scale = np.float32((K[0, 0] + K[1, 1]) / 2 * SIGN_SIDE_M / max(float(normal @ centroid), 1e-9))
-    px = scale * along * along / np.sqrt(x * x + y * y + 1)
-    return np.where(along > 0, px, 0).astype(np.float32)
+    full = np.maximum(along, 0) * np.float32((K[0, 0] + K[1, 1]) / 2 * SIGN_SIDE_M / max(float(normal @ centroid), 1e-9))
+    return (full * along / np.sqrt(x * x + y * y + 1)).astype(np.float32), full.astype(np.float32)
 
 
-def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray, shaped: bool) -> np.ndarray:
+def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray,
+               shaped: bool) -> np.ndarray:
     """(h, w) bool: the parts of ``structured`` (h, w) bool inside ``interior`` that can be signs.
 
     They lie where a sign would be at least UNREADABLE_SIGN_PX wide, and are as wide as a sign
@@ -208,13 +209,17 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     SIGN_CORE_FRACTION of the local sign size ``sign_px`` (h, w), in pieces of at least
     MIN_STRUCTURED_PX2; sensor noise and a texture's grain leave specks. With ``shaped`` (a
     horizontal plane, where a texture's repeating edges, the grout of floor tiles, planks, are what
-    the eye meets first) each piece must also be shaped like a placard: solid (its convex hull at
-    most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION, no smaller than a square of
-    MIN_SIGN_SHARE of a sign's side and no larger than MAX_SIGNS_ACROSS signs; a grout net, a line
-    or a speck of grain is none of these.
+    the eye meets first) the holes the structure encloses are filled first (a big placard's plain
+    colour fields; the tiles that grout lines enclose, which make the grout one wide piece) and each
+    piece must be shaped like a placard: solid (its convex hull at
+    most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION (beyond the foreshortening),
+    covering at least MIN_SIGN_SHARE^2 of a sign and no wider than MAX_SIGNS_ACROSS signs; a grout
+    net, a line or a speck of grain is none of these.
     """
     radius = np.clip(np.round(SIGN_CORE_FRACTION * sign_px / STRUCTURE_SCALE / 2), 1, MAX_CORE_RADIUS).astype(np.int32)
     mask = (structured & interior & (sign_px >= UNREADABLE_SIGN_PX)).astype(np.uint8)
+    if shaped:
+        mask = _holes_filled(mask)
     core = np.zeros(structured.shape, bool)
     for r in np.unique(radius[mask > 0]):
         core |= (cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disc(float(r))) > 0) & (radius == r)
@@ -223,23 +228,32 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     keep[0] = False  # the background
     if shaped:
         for k in np.flatnonzero(keep):
-            keep[k] = _placard_shaped(labels, k, stats[k], sign_px)
+            keep[k] = _placard_shaped(labels, k, stats[k], sign_px, sign_full_px)
     return keep[labels]
 
 
-def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.ndarray) -> bool:
+def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray) -> bool:
     """Whether connected piece ``k`` of ``labels`` (h, w), with its ``stat`` row of
-    ``cv2.connectedComponentsWithStats``, is solid, compact and at most a few signs across."""
+    ``cv2.connectedComponentsWithStats``, is solid, compact and about a sign's size there."""
     x, y, w, h, area = (int(v) for v in stat[:5])
     piece = (labels[y:y + h, x:x + w] == k).astype(np.uint8)
-    points = cv2.findNonZero(piece)
-    hull = float(cv2.contourArea(cv2.convexHull(points))) + (w + h) / 2  # + half the hull's rim: pixels are areas
+    hull = float(cv2.contourArea(cv2.convexHull(cv2.findNonZero(piece)))) + (w + h) / 2  # + half the rim: pixels are areas
     m = cv2.moments(piece, binaryImage=True)
     cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / max(m["m00"], 1.0)
     lo, hi = np.linalg.eigvalsh(cov)
-    local = float(np.median(sign_px[y:y + h, x:x + w][piece > 0])) / STRUCTURE_SCALE  # a sign's side in cells
-    return (area >= MIN_SOLIDITY * hull and hi <= MAX_ELONGATION ** 2 * max(lo, 1e-9)
-            and (MIN_SIGN_SHARE * local) ** 2 <= area and max(w, h) <= MAX_SIGNS_ACROSS * max(local, 1.0))
+    on = piece > 0
+    short = float(np.median(sign_px[y:y + h, x:x + w][on])) / STRUCTURE_SCALE  # a sign's sides there, in cells
+    long = max(float(np.median(sign_full_px[y:y + h, x:x + w][on])) / STRUCTURE_SCALE, short, 1.0)
+    stretch = MAX_ELONGATION * long / max(short, 1e-3)
+    return (area >= MIN_SOLIDITY * hull and hi <= stretch ** 2 * max(lo, 1e-9)
+            and area >= MIN_SIGN_SHARE ** 2 * short * long and max(w, h) <= MAX_SIGNS_ACROSS * long)
+
+
+def _holes_filled(mask: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 ``mask`` with the holes it encloses (what a flood from outside does not reach) set."""
+    padded = np.pad(mask, 1)
+    cv2.floodFill(padded, None, (0, 0), 2)
+    return (padded[1:-1, 1:-1] != 2).astype(np.uint8)
 
 
 def _disc(radius_cells: float) -> np.ndarray:
@@ -252,11 +266,7 @@ def _region(support: np.ndarray, others: np.ndarray, stride: int) -> np.ndarray:
     less the cells ``others`` hold."""
     mask = support.astype(np.uint8)
     closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _disc(HOLE_CLOSE_PX / stride / 2))
-    # enclosed holes of any size: everything the outside (flooded from a padded border) does not reach
-    padded = np.pad(closed, 1)
-    cv2.floodFill(padded, None, (0, 0), 2)
-    filled = padded[1:-1, 1:-1] != 2
-    return (filled & ~others) | support
+    return (_holes_filled(closed).astype(bool) & ~others) | support
 
 
 def choose_planes(candidates: Sequence[BudgetCandidate], yields: Sequence[PlaneYield] | None,
