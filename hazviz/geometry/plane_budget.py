@@ -3,10 +3,11 @@
 Each candidate's expected yield is the product of
 
 * its **structure**: the tile budget's measure (:mod:`hazviz.geometry.structure`: gradient energy
-  beyond the plane's own texture, seams between planes removed) summed over the plane's image
-  region where it reaches ``planes.min_structure``, in original px^2. The region is the plane's
-  support with the depth holes inside it (dark print loses its depth) and along its border filled in,
-  less what other planes hold and less its own rim;
+  beyond the plane's own texture) summed over the sign-like blobs of the plane's image region where
+  it reaches ``planes.min_structure``, in original px^2. The region is the plane's support with the
+  depth holes inside it (dark print loses its depth) and along its border filled in, less what other
+  planes hold and less its own rim (:data:`RIM_PX`: the edge where it meets another plane or the
+  background is no sign);
 * the **sign size** it would give: camera pixels across a :data:`SIGN_SIDE_M` sign at the plane's
   centroid along its foreshortened axis, relative to :data:`READABLE_SIGN_PX` (capped at 1);
 * its **valid depth**: the share of that region where the plane's depth was measured;
@@ -29,7 +30,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from hazviz.geometry.structure import STRUCTURE_SCALE, between_planes, structure_excess, structure_map
+from hazviz.geometry.structure import STRUCTURE_SCALE, structure_excess, structure_map
 
 SIGN_SIDE_M = 0.27  # a hazmat placard's side
 READABLE_SIGN_PX = 30.0  # camera pixels across a sign from which the detector reads it as well as larger ones
@@ -119,9 +120,6 @@ def plane_yields(candidates: Sequence[BudgetCandidate], rgb: np.ndarray, K: np.n
     if not candidates:
         return []
     structure = structure_map(rgb)
-    surfaces = [(c.support, c.stride) for c in candidates]
-    if len(surfaces) > 1:
-        structure[between_planes(surfaces, structure.shape)] = 0
     claimed = np.zeros_like(candidates[0].support)
     for c in candidates:
         claimed |= c.support

@@ -19,7 +19,7 @@ import numpy as np
 # Preemptive RANSAC scoring rounds: (points sampled, hypotheses that survive the round).
 SCORE_ROUNDS = ((192, 40), (1536, 4), (16384, 1))
 FIT_SAMPLE = 8192  # most points a least-squares refit uses (an even subsample beyond)
-MIN_LEVELS = 24  # distinct depth values a frame needs before its depth step is read from them
+MIN_LEVELS = 8  # distinct depth values a frame needs before its depth step is read from them
 
 
 def depth_step_from_levels(z: np.ndarray) -> float:
