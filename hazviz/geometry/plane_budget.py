@@ -23,6 +23,7 @@ plane), and every other candidate says why it was not (:class:`PlaneRejection`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Sequence
@@ -155,10 +156,20 @@ def _sign_structure(candidate: BudgetCandidate, region_grid: np.ndarray, structu
     energy = structure[window[0]:window[1], window[2]:window[3]]
     excess = np.zeros(energy.shape, np.float32)
     excess[interior] = structure_excess(energy[interior], on_plane[interior])
-    local = _local_sign_px(np.asarray(candidate.normal, np.float64), np.asarray(candidate.centroid, np.float64), K, window)
-    signs = _sign_like(excess >= max(min_structure, 1e-6), interior, *local, shaped=candidate.horizontal)
+    structured = excess >= max(min_structure, 1e-6)
+    rows, cols = np.flatnonzero(structured.any(axis=1)), np.flatnonzero(structured.any(axis=0))
+    if not len(rows):
+        return 0.0, 0.0  # bare: nothing more to measure
+    # only the part of the window around the structure, with room for the morphology
+    pad = MAX_CORE_RADIUS + 1
+    r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, len(excess))
+    c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, excess.shape[1])
+    part = (slice(r0, r1), slice(c0, c1))
+    local = _local_sign_px(np.asarray(candidate.normal, np.float64), np.asarray(candidate.centroid, np.float64), K,
+                           (window[0] + r0, window[0] + r1, window[2] + c0, window[2] + c1))
+    signs = _sign_like(structured[part], interior[part], *local, shaped=candidate.horizontal)
     cell_px2 = float(STRUCTURE_SCALE * STRUCTURE_SCALE)
-    return float(excess[signs].sum()) * cell_px2, float(signs.sum()) * cell_px2
+    return float(excess[part][signs].sum()) * cell_px2, float(signs.sum()) * cell_px2
 
 
 def _window(region_grid: np.ndarray, stride: int, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -181,7 +192,7 @@ def _on_structure_grid(mask: np.ndarray, stride: int, window: tuple[int, int, in
     y0, y1, x0, x1 = window
     rows = np.minimum((np.arange(y0, y1) * STRUCTURE_SCALE + STRUCTURE_SCALE // 2) // stride, mask.shape[0] - 1)
     cols = np.minimum((np.arange(x0, x1) * STRUCTURE_SCALE + STRUCTURE_SCALE // 2) // stride, mask.shape[1] - 1)
-    return mask[rows[:, None], cols[None, :]]
+    return mask[rows][:, cols]
 
 
 def _local_sign_px(normal: np.ndarray, centroid: np.ndarray, K: np.ndarray,
@@ -221,6 +232,8 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     core = np.zeros(structured.shape, bool)
     for r in np.unique(radius[mask > 0]):
         core |= (cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disc(float(r))) > 0) & (radius == r)
+    if not core.any():
+        return core
     n, labels, stats, _ = cv2.connectedComponentsWithStats(core.astype(np.uint8), connectivity=8)
     keep = stats[:, cv2.CC_STAT_AREA] * float(STRUCTURE_SCALE * STRUCTURE_SCALE) >= MIN_STRUCTURED_PX2
     keep[0] = False  # the background
@@ -255,8 +268,14 @@ def _holes_filled(mask: np.ndarray) -> np.ndarray:
 
 
 def _disc(radius_cells: float) -> np.ndarray:
-    r = max(1, int(round(radius_cells)))
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return _disc_of(max(1, int(round(radius_cells))))
+
+
+@functools.cache
+def _disc_of(r: int) -> np.ndarray:
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    disc.flags.writeable = False
+    return disc
 
 
 def _region(support: np.ndarray, others: np.ndarray, stride: int) -> np.ndarray:
