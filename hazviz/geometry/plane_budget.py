@@ -43,7 +43,7 @@ MIN_STRUCTURED_PX2 = (READABLE_SIGN_PX / 2) ** 2  # the least area of a sign-lik
 SIGN_CORE_FRACTION = 0.4  # structure this share of a sign's size wide is a sign's, not a texture's edges
 MAX_CORE_RADIUS = 4  # structure-map cells: a near sign's print is busy, but not solid over more than this
 MIN_SOLIDITY = 0.7  # a placard's blob of structure fills this share of its convex hull at least
-MAX_ELONGATION = 2.0  # and is no longer than this many times its width, beyond what the view foreshortens
+MAX_ELONGATION = 2.0  # and, its foreshortening undone, is no longer than this many times its width
 MAX_SIGNS_ACROSS = 2.5  # nor wider than this many signs (a sign's blob grows by the structure map's blur)
 MIN_SIGN_SHARE = 0.9  # and covers at least this share squared of a sign's area (a placard covers one side^2)
 
@@ -167,7 +167,9 @@ def _sign_structure(candidate: BudgetCandidate, region_grid: np.ndarray, structu
     part = (slice(r0, r1), slice(c0, c1))
     local = _local_sign_px(np.asarray(candidate.normal, np.float64), np.asarray(candidate.centroid, np.float64), K,
                            (window[0] + r0, window[0] + r1, window[2] + c0, window[2] + c1))
-    signs = _sign_like(structured[part], interior[part], *local, shaped=candidate.horizontal)
+    normal = np.asarray(candidate.normal, np.float64)
+    tilt = normal[:2] / max(float(np.linalg.norm(normal[:2])), 1e-9)
+    signs = _sign_like(structured[part], interior[part], *local, shaped=candidate.horizontal, tilt=tilt)
     cell_px2 = float(STRUCTURE_SCALE * STRUCTURE_SCALE)
     return float(excess[part][signs].sum()) * cell_px2, float(signs.sum()) * cell_px2
 
@@ -210,7 +212,7 @@ def _local_sign_px(normal: np.ndarray, centroid: np.ndarray, K: np.ndarray,
 
 
 def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray,
-               shaped: bool) -> np.ndarray:
+               shaped: bool, tilt: np.ndarray | None = None) -> np.ndarray:
     """(h, w) bool: the parts of ``structured`` (h, w) bool inside ``interior`` that can be signs.
 
     They lie where a sign would be at least UNREADABLE_SIGN_PX wide, and are as wide as a sign
@@ -238,25 +240,31 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     keep = stats[:, cv2.CC_STAT_AREA] * float(STRUCTURE_SCALE * STRUCTURE_SCALE) >= MIN_STRUCTURED_PX2
     keep[0] = False  # the background
     if shaped:
+        tilt = np.array([0.0, 1.0]) if tilt is None else tilt
         for k in np.flatnonzero(keep):
-            keep[k] = _placard_shaped(labels, k, stats[k], sign_px, sign_full_px)
+            keep[k] = _placard_shaped(labels, k, stats[k], sign_px, sign_full_px, tilt)
     return keep[labels]
 
 
-def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray) -> bool:
+def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray,
+                    tilt: np.ndarray) -> bool:
     """Whether connected piece ``k`` of ``labels`` (h, w), with its ``stat`` row of
-    ``cv2.connectedComponentsWithStats``, is solid, compact and about a sign's size there."""
+    ``cv2.connectedComponentsWithStats``, is solid, compact on the plane and about a sign's size there.
+
+    ``tilt`` (2,) is the image direction along which the plane recedes (its normal projected into
+    the image): a sign lying on it is squashed along ``tilt`` by its foreshortening, so the piece's
+    spread is stretched back along it before its elongation is judged."""
     x, y, w, h, area = (int(v) for v in stat[:5])
     piece = (labels[y:y + h, x:x + w] == k).astype(np.uint8)
     hull = float(cv2.contourArea(cv2.convexHull(cv2.findNonZero(piece)))) + (w + h) / 2  # + half the rim: pixels are areas
-    m = cv2.moments(piece, binaryImage=True)
-    cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / max(m["m00"], 1.0)
-    lo, hi = np.linalg.eigvalsh(cov)
     on = piece > 0
     short = float(np.median(sign_px[y:y + h, x:x + w][on])) / STRUCTURE_SCALE  # a sign's sides there, in cells
     long = max(float(np.median(sign_full_px[y:y + h, x:x + w][on])) / STRUCTURE_SCALE, short, 1.0)
-    stretch = MAX_ELONGATION * long / max(short, 1e-3)
-    return (area >= MIN_SOLIDITY * hull and hi <= stretch ** 2 * max(lo, 1e-9)
+    m = cv2.moments(piece, binaryImage=True)
+    cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / max(m["m00"], 1.0)
+    unsquash = np.array([[tilt[0], tilt[1]], [-tilt[1], tilt[0]]]) * np.array([[long / max(short, 1e-3)], [1.0]])
+    lo, hi = np.linalg.eigvalsh(unsquash @ cov @ unsquash.T)
+    return (area >= MIN_SOLIDITY * hull and hi <= MAX_ELONGATION ** 2 * max(lo, 1e-9)
             and area >= MIN_SIGN_SHARE ** 2 * short * long and max(w, h) <= MAX_SIGNS_ACROSS * long)
 
 
