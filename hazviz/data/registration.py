@@ -27,7 +27,8 @@ MIN_REGION_PX = 400  # valid-depth regions and holes smaller than this are noise
 MAX_EDGE_SAMPLES = 4000
 REGISTERED_PX = 2  # a best shift this small means registered
 MIN_GAIN = 1.15  # the best shift must fit this much better than no shift to be believed
-GOOD_FIT = 0.6  # and its mean edge distance be at most this share of TRUNCATE_PX
+GOOD_FIT = 0.3  # and its mean edge distance be at most this share of TRUNCATE_PX
+SHARP = 0.6  # and at most this share of the median over all shifts tried: a clear minimum, not a lucky one
 COARSE_STEP = 3  # px between the shifts of the first search
 
 
@@ -94,10 +95,9 @@ def frame_shift(rgb: np.ndarray, depth: np.ndarray) -> tuple[int, int] | None:
                   range(coarse[1] - COARSE_STEP, coarse[1] + COARSE_STEP + 1))
     search([0], [0])
     at_edge = abs(best[0]) == m or abs(best[1]) == m // 2
-    if at_edge or cost[best] > GOOD_FIT * TRUNCATE_PX or (cost[(0, 0)] < MIN_GAIN * cost[best] and best != (0, 0)
-                                                           and max(map(abs, best)) > REGISTERED_PX):
-        return None
-    return best
+    vague = cost[best] > min(GOOD_FIT * TRUNCATE_PX, SHARP * float(np.median(list(cost.values()))))
+    unclear = max(map(abs, best)) > REGISTERED_PX and cost[(0, 0)] < MIN_GAIN * cost[best]
+    return None if at_edge or vague or unclear else best
 
 
 def depth_edges(depth: np.ndarray) -> np.ndarray:
