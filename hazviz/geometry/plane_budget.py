@@ -83,7 +83,8 @@ class PlaneYield:
     """One candidate's expected yield and what it is made of.
 
     Attributes:
-        structure: structured area of its region, px^2 weighted by the excess structure (grey levels per px).
+        structure: structured area of its region, px^2 weighted by the excess structure (grey levels per px);
+            None when it was not measured (it could not change what is kept).
         structured_px2: area of its region in sign-like blobs of structure, px^2.
         sign_px: camera pixels across a :data:`SIGN_SIDE_M` sign at its centroid (foreshortened axis).
         valid_fraction: share of its region with the plane's depth measured.
@@ -92,7 +93,7 @@ class PlaneYield:
         score: the expected yield, the product above.
     """
 
-    structure: float
+    structure: float | None
     structured_px2: float
     sign_px: float
     valid_fraction: float
@@ -103,12 +104,14 @@ class PlaneYield:
     def describe(self) -> str:
         """E.g. ``"yield 812 (structure 2.9k px2, sign 41 px, depth 88 %, 1.6 m)"``."""
         prior = f", prior {self.prior:g}" if self.prior != 1 else ""
-        return (f"yield {self.score:.0f} (structure {self.structured_px2 / 1e3:.1f}k px2, sign {self.sign_px:.0f} px, "
-                f"depth {self.valid_fraction:.0%}, {self.distance:.1f} m{prior})")
+        facts = f"sign {self.sign_px:.0f} px, depth {self.valid_fraction:.0%}, {self.distance:.1f} m{prior}"
+        if self.structure is None:
+            return f"within the budget ({facts}; structure not measured)"
+        return f"yield {self.score:.0f} (structure {self.structured_px2 / 1e3:.1f}k px2, {facts})"
 
 
-def plane_yields(candidates: Sequence[BudgetCandidate], rgb: np.ndarray, K: np.ndarray,
-                 min_structure: float, horizontal_prior: float) -> list[PlaneYield]:
+def plane_yields(candidates: Sequence[BudgetCandidate], rgb: np.ndarray, K: np.ndarray, min_structure: float,
+                 horizontal_prior: float, max_planes: int | None = None) -> list[PlaneYield]:
     """The expected yield of each candidate (see the module docstring).
 
     Args:
@@ -117,6 +120,9 @@ def plane_yields(candidates: Sequence[BudgetCandidate], rgb: np.ndarray, K: np.n
         K: (3, 3) intrinsics.
         min_structure: excess structure (grey levels per px at 1/4 size) that counts as structure.
         horizontal_prior: weight of a horizontal plane's yield.
+        max_planes: with it, the structure of standing planes is measured only when more planes
+            than this could be kept (else all are: their order decides nothing), and that of
+            horizontal planes only when they can be kept at all (``horizontal_prior > 0``).
     """
     if not candidates:
         return []
@@ -124,12 +130,22 @@ def plane_yields(candidates: Sequence[BudgetCandidate], rgb: np.ndarray, K: np.n
     claimed = np.zeros_like(candidates[0].support)
     for c in candidates:
         claimed |= c.support
-    return [_yield_of(c, claimed & ~c.support, structure, np.asarray(K, np.float64), min_structure, horizontal_prior)
-            for c in candidates]
+    K = np.asarray(K, np.float64)
+
+    def measured(i: int, measure: bool) -> PlaneYield:
+        c = candidates[i]
+        return _yield_of(c, claimed & ~c.support, structure, K, min_structure, horizontal_prior, measure)
+
+    yields = [measured(i, c.horizontal and horizontal_prior > 0) for i, c in enumerate(candidates)]
+    eligible = sum(not c.horizontal or y.structured_px2 >= MIN_STRUCTURED_PX2 for c, y in zip(candidates, yields)
+                   if not c.horizontal or horizontal_prior > 0)
+    if max_planes is None or eligible > max_planes:
+        yields = [measured(i, True) if not c.horizontal else y for i, (c, y) in enumerate(zip(candidates, yields))]
+    return yields
 
 
 def _yield_of(candidate: BudgetCandidate, others: np.ndarray, structure: np.ndarray, K: np.ndarray,
-              min_structure: float, horizontal_prior: float) -> PlaneYield:
+              min_structure: float, horizontal_prior: float, measure: bool = True) -> PlaneYield:
     region_grid = _region(candidate.support, others, candidate.stride)
     centroid, normal = np.asarray(candidate.centroid, np.float64), np.asarray(candidate.normal, np.float64)
     z = max(float(centroid[2]), 1e-6)
@@ -137,6 +153,9 @@ def _yield_of(candidate: BudgetCandidate, others: np.ndarray, structure: np.ndar
     sign_px = float(K[0, 0] + K[1, 1]) / 2 * SIGN_SIDE_M * cos_view / z
     valid = float(candidate.support.sum()) / max(float(region_grid.sum()), 1.0)
     prior = horizontal_prior if candidate.horizontal else 1.0
+    if not measure:
+        return PlaneYield(structure=None, structured_px2=0.0, sign_px=sign_px, valid_fraction=valid, distance=z,
+                          prior=prior, score=0.0)
     mass, area = _sign_structure(candidate, region_grid, structure, K, min_structure)
     score = mass * min(1.0, sign_px / READABLE_SIGN_PX) * valid * min(1.0, (GOOD_DEPTH_M / z) ** 2) * prior
     return PlaneYield(structure=mass, structured_px2=area, sign_px=sign_px, valid_fraction=valid, distance=z,

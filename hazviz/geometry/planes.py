@@ -284,7 +284,8 @@ def _judge(cloud: Cloud, grid: Grid, peeled: _Peeled, params: PlaneParams, rgb: 
     budget = [BudgetCandidate(p.support, p.support_stride, p.normal, p.centroid, len(p.inliers),
                               c.ground or _is_ground(p.normal, params.ground_threshold, peeled.up))
               for p, c in zip(made, peeled.candidates)]
-    yields = plane_yields(budget, rgb, K, params.min_structure, params.horizontal_prior) if rgb is not None and K is not None else None
+    yields = (plane_yields(budget, rgb, K, params.min_structure, params.horizontal_prior, params.max_planes)
+              if rgb is not None and K is not None else None)
     verdicts = choose_planes(budget, yields, params.max_planes, params.horizontal_prior)
     return [Plane(normal=p.normal, offset=p.offset, centroid=p.centroid, inliers=p.inliers, polygon=p.polygon,
                   rejected=verdict, support=p.support, support_stride=p.support_stride, horizontal=b.horizontal,
