@@ -122,10 +122,10 @@ class PlaneParams:
     """Iterative RANSAC plane extraction."""
 
     distance_threshold: float = param(0.04, "RANSAC inlier distance, the least at any depth (the original code used 0.08)", min=0.002, max=0.2, step=0.002, unit="m")
-    depth_step: float = param(0.0, "the depth sensor's step at 1 m (disparity quantisation, growing with z^2: q / (f b)); 0 = read from the frame's depth levels", min=0.0, max=0.05, step=0.0005, unit="m")
-    step_tolerance: float = param(1.0, "RANSAC inlier distance in depth steps at each point's distance, where that exceeds distance_threshold; 0 = distance_threshold everywhere", min=0.0, max=5.0, step=0.25)
     iterations: int = param(300, "RANSAC hypotheses per plane", min=10, max=5000, step=10)
     preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain (paper: 0.9)", min=0.0, max=1.0, step=0.005)
+    depth_step: float = param(0.0, "the depth sensor's step at 1 m (disparity quantisation, growing with z^2: q / (f b)); 0 = read from the frame's depth levels", min=0.0, max=0.05, step=0.0005, unit="m")
+    step_tolerance: float = param(1.0, "RANSAC inlier distance in depth steps at each point's distance, where that exceeds distance_threshold; 0 = distance_threshold everywhere", min=0.0, max=5.0, step=0.25)
     max_planes: int = param(4, "most planes rectified per frame: the candidates of the highest expected yield (structure on the plane, sign size, valid depth, distance)", min=1, max=12, step=1)
     max_candidates: int = param(8, "most candidate planes peeled off the cloud before the budget chooses max_planes of them (bounds the frame's RANSAC cost)", min=1, max=24, step=1)
     min_inliers: int = param(90, "fewest points a plane region must have (90 at stride 6 is about 57 x 57 px)", min=3, max=100000, step=50, unit="pts")
@@ -135,7 +135,7 @@ class PlaneParams:
     ground_threshold: float = param(0.8, "a plane is horizontal (floor, table top, ceiling) when |n . up| reaches this; 1 = none is", min=0.0, max=1.0, step=0.05)
     horizontal_prior: float = param(0.5, "weight of a horizontal plane's expected yield against a vertical one's; it is kept only where its region carries structure; 0 rejects horizontal planes as ground (paper)", min=0.0, max=2.0, step=0.05)
     min_structure: float = param(2.0, "image structure beyond the plane's own texture (grey levels per px at 1/4 size, as tiles.min_structure) that counts as a horizontal plane's content", min=0.0, max=50.0, step=0.1)
-    up: str = param("floor", "where up comes from (ground filter, upright views): the floor plane when seen, the frame's IMU gravity when it has one (else the floor), or the camera's -y", choices=("floor", "imu", "camera"))
+    up: str = param("floor", "where up comes from (the horizontal rule, upright views): the floor plane when seen, the frame's IMU gravity when it has one (else the floor), or the camera's -y", choices=("floor", "imu", "camera"))
     split_regions: bool = param(True, "split each plane's inliers into connected regions in the image")
     seed: int = param(0, "RANSAC random seed: the same frame and parameters give the same planes", min=0, max=2**31 - 1, step=1)
 
