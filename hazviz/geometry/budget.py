@@ -29,10 +29,10 @@ import numpy as np
 
 from hazviz.geometry.tileset import (VALID_SAMPLES, SkippedTile, SkipReason, TileCandidate, TileSet, ViewCentre,
                                      ViewCover, ViewH, build_tiles, footprints, plain_priority)
+from hazviz.geometry.structure import STRUCTURE_SCALE, between_planes, structure_excess, structure_map
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams
 
-STRUCTURE_SCALE = 4  # the structure map is the gradient energy of the image at 1/4 size
 MAGNIFICATION_SAMPLES = 3  # per tile side: the points where the warp's magnification is measured
 _REASONS = tuple(SkipReason)
 _RUNS = -1  # the reason code of a tile that runs, in apply_budget's code array
@@ -71,7 +71,7 @@ class FrameStructure:
         energy = structure_map(rgb)
         claimed = _support_union(surfaces)
         if len(surfaces) > 1:
-            energy[_between_planes(surfaces, energy.shape)] = 0
+            energy[between_planes(surfaces, energy.shape)] = 0
         return FrameStructure(energy, claimed)
 
     def excess(self, cover: ViewCover, size: int) -> np.ndarray:
@@ -86,7 +86,7 @@ class FrameStructure:
         s = cover.samples
         counted = s.on_plane | (s.seen & ~_on_support(self.claimed, s.u, s.v))
         energy = _sample(self.energy, s.u, s.v, counted)
-        excess = np.clip(energy - np.median(energy[s.on_plane]) if s.on_plane.any() else energy, 0, None)
+        excess = structure_excess(energy, s.on_plane)
         excess *= _own_cells(cover.xs, cover.ys, size)
         return excess
 
@@ -179,19 +179,6 @@ def _rank(candidates: list[TileCandidate], alive: np.ndarray, params: TileParams
     return order, score
 
 
-def structure_map(rgb: np.ndarray) -> np.ndarray:
-    """(H / s, W / s) float32 gradient energy of ``rgb`` (H, W, 3) uint8, s = :data:`STRUCTURE_SCALE`:
-    the mean absolute grey-level step per pixel at 1/s of the size, box-averaged over 3x3 cells,
-    so that sensor noise averages out and a sign's edges stand out from bare wall."""
-    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    h, w = grey.shape
-    small = cv2.resize(grey, (max(1, w // STRUCTURE_SCALE), max(1, h // STRUCTURE_SCALE)),
-                       interpolation=cv2.INTER_AREA).astype(np.float32)
-    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
-    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
-    return cv2.blur(np.abs(gx) + np.abs(gy), (3, 3))
-
-
 def least_magnification(view: VirtualView, origins: np.ndarray, size: int) -> np.ndarray:
     """(T,) for tiles at ``origins`` (T, 2): the smallest, over a grid of
     :data:`MAGNIFICATION_SAMPLES`² points in the tile, of the warp's magnification along its worst
@@ -241,24 +228,6 @@ def _on_support(claimed: tuple[np.ndarray, int] | None, u: np.ndarray, v: np.nda
     ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < support.shape[1] * s) & (v < support.shape[0] * s)
     out[ok] = support[v[ok].astype(np.int64) // s, u[ok].astype(np.int64) // s]
     return out
-
-
-def _between_planes(surfaces: Surfaces, shape: tuple[int, int], reach_px: float = 24.0) -> np.ndarray:
-    """(h, w) bool at the structure map's size: within ``reach_px`` original pixels of two different
-    planes' supports (a seam between planes, gaps of unmeasured depth between them included)."""
-    masks = [(m, s) for m, s in surfaces if m is not None and m.any()]
-    out = np.zeros(shape, bool)
-    if len(masks) < 2:
-        return out
-    count = np.zeros(shape, np.int32)
-    for m, s in masks:
-        # the support at the structure map's scale, then grown by the reach
-        up = cv2.resize(m.astype(np.uint8), None, fx=s / STRUCTURE_SCALE, fy=s / STRUCTURE_SCALE,
-                        interpolation=cv2.INTER_NEAREST)[:shape[0], :shape[1]]
-        k = 2 * int(np.ceil(reach_px / STRUCTURE_SCALE)) + 1
-        grown = cv2.dilate(up, np.ones((k, k), np.uint8))
-        count[:grown.shape[0], :grown.shape[1]] += grown
-    return count >= 2
 
 
 def _own_cells(xs: np.ndarray, ys: np.ndarray, size: int) -> np.ndarray:
