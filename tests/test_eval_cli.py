@@ -16,7 +16,7 @@ from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS
-from hazviz.eval.runner import MODES, parse_modes
+from hazviz.eval.modes import MODE_NAMES as MODES, parse_modes
 from hazviz.params import ParamError, Params
 
 W, H, F = 320, 240, 300.0

@@ -21,7 +21,8 @@ from hazviz.data.dataset import SAMPLE_DIR, DatasetError  # noqa: E402
 from hazviz.errors import INTERRUPTED_EXIT  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402
 from hazviz.eval.cli import results_path, sweep  # noqa: E402
-from hazviz.eval.runner import MODES, evaluate_frames, mode_key, results_of  # noqa: E402
+from hazviz.eval.modes import MODE_NAMES as MODES, mode  # noqa: E402
+from hazviz.eval.runner import evaluate_frames, results_of  # noqa: E402
 from hazviz.params import Params  # noqa: E402
 
 pytestmark = pytest.mark.ray
@@ -63,23 +64,23 @@ def test_eval_on_ray_equals_local(cluster, local_outcomes, tmp_path):
                      "--json", str(out)]) == 0
     local, remote = (json.loads(outs[e].read_text()) for e in ("local", "ray"))
     assert local["frames"] == remote["frames"] == 3
-    for key in map(mode_key, MODES):
+    for key in (mode(m).key for m in MODES):
         assert results_path(outs["ray"], key).read_bytes() == results_path(outs["local"], key).read_bytes(), key
-        assert json.loads(results_path(outs["ray"], key).read_text()) == results_of(local_outcomes, key.replace("_", "-"))
+        assert json.loads(results_path(outs["ray"], key).read_text()) == results_of(local_outcomes, key)
         assert remote["modes"][key]["overall"] == local["modes"][key]["overall"], key
         assert remote["modes"][key]["by"] == local["modes"][key]["by"], key
         assert remote["modes"][key]["ms_per_frame"] > 0
     assert remote["modes"]["rectified"]["overall"]["AP50"] > 0.5  # real detections, not an empty agreement
     # at least one box per frame over the modes (the F1-tuned display confidence keeps few at 0.45)
-    assert sum(len(json.loads(results_path(outs["ray"], k).read_text())) for k in map(mode_key, MODES)) >= 3
+    assert sum(len(json.loads(results_path(outs["ray"], k).read_text())) for k in (mode(m).key for m in MODES)) >= 3
 
 
 @pytest.mark.parametrize("chunk_size", [1, 2])
 def test_any_chunking_gives_the_local_results_in_frame_order(cluster, local_outcomes, chunk_size):
     per_cell = ray_engine.evaluate_cells(SAMPLE_DIR, FRAMES, [Params()], MODES, progress=False, chunk_size=chunk_size)
     assert [o.index for o in per_cell[0]] == FRAMES
-    for mode in MODES:
-        assert results_of(per_cell[0], mode) == results_of(local_outcomes, mode), mode
+    for name in MODES:
+        assert results_of(per_cell[0], name) == results_of(local_outcomes, name), name
 
 
 def _running_chunk_workers() -> list[psutil.Process]:

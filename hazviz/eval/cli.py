@@ -26,7 +26,8 @@ from hazviz.errors import INTERRUPTED_EXIT
 from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
 from hazviz.eval import report as rep
 from hazviz.eval.provenance import model_path, provenance
-from hazviz.eval.runner import MODES, FrameOutcome, evaluate_frames, mode_key, mode_report, parse_modes, results_of
+from hazviz.eval.modes import MODE_NAMES, mode, parse_modes
+from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, results_of
 from hazviz.params import (ParamError, Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean,
                            from_cli, spec_for)
 from hazviz.pipeline import FrameTally
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 
 def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
     parser.add_argument("--mode", default=modes_default,
-                        help=f"all, or a comma list of {', '.join(MODES)} (default: {modes_default})")
+                        help=f"all, or a comma list of {', '.join(MODE_NAMES)} (default: {modes_default})")
     add_cli_arguments(parser)
     add_model_arguments(parser)
     parser.add_argument("--workers", type=int, default=0, metavar="N",
@@ -146,8 +147,8 @@ def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Seq
                                    address=address, on_result=on_result)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
     report = {**provenance(params, model), "dataset": str(ds.root), "frames": len(outcomes),
-              "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
-    results = {mode_key(m): results_of(outcomes, m) for m in modes}
+              "modes": {mode(m).key: mode_report(gt, outcomes, m) for m in modes}}
+    results = {mode(m).key: results_of(outcomes, m) for m in modes}
     if diagnose:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
@@ -178,7 +179,7 @@ def main_eval(args: argparse.Namespace) -> int:
     outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
     if args.json:
         p = Path(args.json)
-        outputs += [p, *(results_path(p, mode_key(m)) for m in modes)]
+        outputs += [p, *(results_path(p, mode(m).key) for m in modes)]
         outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose else []
     if args.log and not args.plot:
         outputs.append(Path(args.log).with_suffix(".png"))
@@ -350,7 +351,7 @@ def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], po
 
     def score(j: int, outcomes: list[FrameOutcome]) -> None:
         runs[j] = {"point": {k: points[j][k] for k in keys},
-                   "modes": {mode_key(m): mode_report(gt, outcomes, m) for m in modes}}
+                   "modes": {mode(m).key: mode_report(gt, outcomes, m) for m in modes}}
         if on_runs is not None:
             on_runs([runs[i] for i in sorted(runs)])
 

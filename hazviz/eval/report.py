@@ -5,8 +5,8 @@ A *report* is the JSON document ``hazviz eval`` writes::
     {"dataset": ..., "frames": N, "model": ..., "params": {...},
      "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms}, ...}}
 
-with mode keys ``baseline``, ``baseline_tiled`` and ``rectified`` (see :mod:`hazviz.eval.coco`
-for the metrics).
+with the report keys of :data:`hazviz.eval.modes.MODES` (see :mod:`hazviz.eval.coco` for the
+metrics).
 """
 
 from __future__ import annotations
@@ -18,14 +18,11 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval import paper
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+from hazviz.eval.modes import in_order, label, mode
 from hazviz.params import markdown_cell as md_cell
 from hazviz.safe_io import write_bytes, write_text
 
-MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
-MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
-
-MODE_COLORS = {"baseline": "C0", "baseline_tiled": "C1", "rectified": "C2"}
 
 
 def fmt(value: float | None, digits: int = 3) -> str:
@@ -33,7 +30,7 @@ def fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _modes(report: Mapping[str, Any]) -> list[str]:
-    return [m for m in MODE_KEYS if m in report["modes"]]
+    return in_order(list(report["modes"]))
 
 
 def group_values(report: Mapping[str, Any], key: str) -> list[str]:
@@ -49,8 +46,8 @@ def _header(first: str, metrics: Sequence[str]) -> list[str]:
             "|---|---|" + "---:|" * len(metrics)]
 
 
-def _row(label: str, mode: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
-    return (f"| {md_cell(label)} | {md_cell(MODE_LABELS.get(mode, mode))} | "
+def _row(first: str, method: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
+    return (f"| {md_cell(first)} | {md_cell(label(method))} | "
             + " | ".join(fmt(metrics.get(m)) for m in names) + " |")
 
 
@@ -60,8 +57,8 @@ def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
 
     Columns are AP50, AP75, AP, AR (the paper's) then R50 and R30. A final block gives all frames.
     """
-    label = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
-    lines = _header(label, metrics)
+    heading = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
+    lines = _header(heading, metrics)
     for value in group_values(report, key):
         for mode in _modes(report):
             cell = report["modes"][mode]["by"].get(key, {}).get(value)
@@ -78,7 +75,7 @@ def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METR
     lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
     for mode in _modes(report):
         m = report["modes"][mode]
-        lines.append(f"| {md_cell(MODE_LABELS[mode])} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
+        lines.append(f"| {md_cell(label(mode))} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
                      + f" | {m.get('ms_per_frame', 0.0):.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -94,20 +91,20 @@ def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_M
     lines = _header("angle (°)", metrics)
     modes = _modes(report)
 
-    def paper_rows(label: str, cells: Mapping[str, Mapping[str, float]]) -> None:
-        for mode in paper.PAPER_MODES:
-            if mode in cells:
-                lines.append(_row(label, f"paper {MODE_LABELS[mode]}", cells[mode], metrics))
+    def paper_rows(first: str, cells: Mapping[str, Mapping[str, float]]) -> None:
+        for key in paper.PAPER_MODES:
+            if key in cells:
+                lines.append(_row(first, f"paper {label(key)}", cells[key], metrics))
 
     for angle in group_values(report, "angle_deg"):
-        for mode in modes:
-            cell = report["modes"][mode]["by"].get("angle_deg", {}).get(angle)
+        for key in modes:
+            cell = report["modes"][key]["by"].get("angle_deg", {}).get(angle)
             if cell is not None:
-                lines.append(_row(angle, mode, cell, metrics))
+                lines.append(_row(angle, key, cell, metrics))
         cells = {m: {k: paper.table2_cell(angle, m, k) for k in metrics} for m in paper.PAPER_MODES}
         paper_rows(angle, {m: c for m, c in cells.items() if c[metrics[0]] is not None})
-    for mode in modes:
-        lines.append(_row("all", mode, report["modes"][mode]["overall"], metrics))
+    for key in modes:
+        lines.append(_row("all", key, report["modes"][key]["overall"], metrics))
     paper_rows("all", paper.TABLE1)
     return "\n".join(lines) + "\n"
 
@@ -252,14 +249,14 @@ def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50
                 dpi: float = 120) -> Path:
     """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers
     (PNG, SVG or PDF by the suffix of ``path``)."""
-    series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
+    series = {label(m): {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
-    colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
+    colors = {label(m): mode(m).colour for m in _modes(report)}
     reference = None
     if with_paper and metric in PAPER_METRICS:
-        reference = {f"paper {MODE_LABELS[k]}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
+        reference = {f"paper {label(k)}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
                      for k in paper.PAPER_MODES}
-        colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in paper.PAPER_MODES})
+        colors.update({f"paper {label(k)}": mode(k).colour for k in paper.PAPER_MODES})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
                          reference=reference, colors=colors, dpi=dpi)
 
@@ -304,6 +301,6 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
     for run in runs:
         point = ", ".join(f"{k.split('.')[-1]}={run['point'][k]}" for k in keys)
         for mode, m in run["modes"].items():
-            label = point if len(run["modes"]) == 1 else f"{MODE_LABELS.get(mode, mode)}: {point}"
-            series[label] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
+            name = point if len(run["modes"]) == 1 else f"{label(mode)}: {point}"
+            series[name] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
     return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)

@@ -1,12 +1,5 @@
-"""Run the evaluation modes over a dataset's frames, in parallel, with one detector per worker.
-
-Each mode is a detection output of :meth:`hazviz.pipeline.Pipeline.run` (:data:`MODE_OUTPUTS`):
-
-- ``baseline``: the pipeline's ``baseline`` stage, the detector on the raw image, as in the paper;
-- ``baseline-tiled``: its ``baseline_tiled`` stage, the rectified mode's tiling, detector and merge
-  over the raw image at native resolution: the tiling and scale of the rectified mode without
-  its warp;
-- ``rectified``: the full pipeline, cloud to merge.
+"""Run the evaluation modes (:mod:`hazviz.eval.modes`) over a dataset's frames, in parallel, with
+one detector per worker.
 
 A mode's time per frame is the sum of its stages' :attr:`~hazviz.pipeline.FrameResult.timings_ms`.
 
@@ -25,34 +18,10 @@ from typing import Any, Callable, Mapping, Sequence
 
 from hazviz.data.dataset import DatasetError
 from hazviz.data.sources import SourceRef, as_source
-from hazviz.detect import Detections
 from hazviz.eval.coco import detections_to_results
-from hazviz.params import ParamError, Params
-from hazviz.pipeline import RECTIFIED_STAGES, FrameResult, Pipeline
-
-MODES = ("baseline", "baseline-tiled", "rectified")
-# mode -> (the pipeline output it reads, the stages its time per frame is the sum of)
-MODE_OUTPUTS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "baseline": ("baseline", ("baseline",)),
-    "baseline-tiled": ("baseline_tiled", ("baseline_tiled",)),
-    "rectified": ("merge", RECTIFIED_STAGES),
-}
-
-
-def mode_key(mode: str) -> str:
-    """CLI mode name -> JSON key: ``baseline-tiled`` -> ``baseline_tiled``."""
-    return mode.replace("-", "_")
-
-
-def parse_modes(text: str) -> list[str]:
-    """``all`` or a comma list of :data:`MODES` -> mode names in :data:`MODES` order."""
-    wanted = {m.strip() for m in text.split(",") if m.strip()}
-    if "all" in wanted:
-        return list(MODES)
-    unknown = wanted - set(MODES)
-    if unknown or not wanted:
-        raise ParamError(f"--mode {text!r}: choose all or a comma list of {', '.join(MODES)}")
-    return [m for m in MODES if m in wanted]
+from hazviz.eval.modes import mode
+from hazviz.params import Params
+from hazviz.pipeline import FrameResult, Pipeline
 
 
 @dataclass
@@ -87,7 +56,7 @@ class FrameEvaluator:
     Args:
         dataset: the frame source: a spec (a dataset folder, a bag, ...) or a :class:`SourceRef`.
         param_sets: the parameter sets to evaluate (one for ``eval``, the grid for ``sweep``).
-        modes: names from :data:`MODES`.
+        modes: names from :data:`~hazviz.eval.modes.MODE_NAMES`.
         model: ONNX model file ("" = the shipped model).
         threads: onnxruntime intra-op threads (0 = the detector's default, 2).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
@@ -119,7 +88,8 @@ class FrameEvaluator:
         frame = self.dataset[index]
         if frame.image_id is None:
             raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
-        outputs = [MODE_OUTPUTS[mode][0] for mode in self.modes]
+        modes = [mode(name) for name in self.modes]
+        outputs = [m.output for m in modes]
         outcomes = []
         for params in self.param_sets:
             out = FrameOutcome(index=index, image_id=frame.image_id)
@@ -129,12 +99,10 @@ class FrameEvaluator:
             # A sweep's later points get cloud and planes from the cache; charge every point what
             # those stages cost when they ran, so the times compare.
             self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
-            for mode in self.modes:
-                _, stages = MODE_OUTPUTS[mode]
-                out.ms[mode_key(mode)] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
-                                             for s in stages)
-                dets = _mode_detections(result, mode)
-                out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
+            for m in modes:
+                out.ms[m.key] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
+                                    for s in m.stages)
+                out.results[m.key] = detections_to_results(frame.image_id, m.detections(result))
             if "rectified" in self.modes:
                 out.summary = result.summary()
                 out.plane_reason = result.planes.reason
@@ -144,11 +112,6 @@ class FrameEvaluator:
                     out.diagnosis = diagnose_result(result)
             outcomes.append(out)
         return outcomes
-
-
-def _mode_detections(result: FrameResult, mode: str) -> Detections:
-    dets = {"baseline": result.baseline, "baseline-tiled": result.baseline_tiled, "rectified": result.detections}[mode]
-    return dets if dets is not None else Detections.empty()
 
 
 # Worker-process state: one FrameEvaluator per process, built by the pool initializer.
@@ -224,16 +187,17 @@ def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], para
     return [by_index[i] for i in frames]
 
 
-def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], mode: str) -> dict[str, Any]:
-    """``{"overall", "by", "ms_per_frame"}`` of one mode over the evaluated frames."""
+def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], name: str) -> dict[str, Any]:
+    """``{"overall", "by", "ms_per_frame"}`` of mode ``name`` over the evaluated frames."""
     from hazviz.eval.coco import evaluate_grouped
 
-    grouped = evaluate_grouped(gt, results_of(outcomes, mode), image_ids=[o.image_id for o in outcomes])
-    ms = [o.ms[mode_key(mode)] for o in outcomes]
+    grouped = evaluate_grouped(gt, results_of(outcomes, name), image_ids=[o.image_id for o in outcomes])
+    ms = [o.ms[mode(name).key] for o in outcomes]
     return {"overall": grouped["overall"], "by": grouped["by"],
             "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
 
 
-def results_of(outcomes: Sequence[FrameOutcome], mode: str) -> list[dict[str, Any]]:
-    """The COCO results list of one mode over all frames."""
-    return [r for o in outcomes for r in o.results[mode_key(mode)]]
+def results_of(outcomes: Sequence[FrameOutcome], name: str) -> list[dict[str, Any]]:
+    """The COCO results list of mode ``name`` over all frames."""
+    key = mode(name).key
+    return [r for o in outcomes for r in o.results[key]]
