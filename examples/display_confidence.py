@@ -11,7 +11,7 @@ validation set (another seed than the test set), e.g.::
     hazviz synth data/val --protocol paper --count 54 --seed 20261215
 
 The detector runs once per frame: a confidence change re-runs only the merge (see
-``hazviz.pipeline.CONFIDENCE_FLOOR``).
+``detector.score_floor`` in ``hazviz.pipeline.detection_floor``).
 """
 
 import argparse

@@ -164,8 +164,10 @@ class DetectorParams:
 
     model: str = param("", "ONNX model file; empty = the shipped model (int8)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
+    names_override: bool = param(False, "use detector.names even where the model's own names differ from them")
     provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))
     confidence: float = param(0.45, "minimum detection score (0.45 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
+    score_floor: float = param(0.001, "lowest score the detector keeps: COCO AP is scored down to it (as Ultralytics val), and moving the confidence re-runs only the merge", min=0.0, max=1.0, step=0.001)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
     baseline_size: int = param(640, "long side the raw image is resized to for the baseline", min=160, max=1920, step=32, unit="px")
@@ -439,10 +441,12 @@ def add_cli_arguments(parser: Any) -> None:
 
 
 def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model`` and ``--names`` describe.
+    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model``, ``--names`` and
+    ``--names-override`` describe.
 
     ``args.model`` and ``args.names`` (when the command has those flags and they were given)
-    override ``detector.model`` and ``detector.names`` after the params file and the ``--set`` overrides.
+    override ``detector.model`` and ``detector.names`` after the params file and the ``--set``
+    overrides; ``--names-override`` sets ``detector.names_override``.
     """
     params = Params.load(args.params) if getattr(args, "params", None) else Params()
     overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
@@ -450,13 +454,18 @@ def from_cli(args: Any) -> Params:
         value = getattr(args, flag, None)
         if value is not None:
             overrides[key] = str(value)
+    if getattr(args, "names_override", False):
+        overrides["detector.names_override"] = True
     return params.update(overrides) if overrides else params
 
 
 def add_model_arguments(parser: Any) -> None:
-    """``--model FILE`` and ``--names FILE``: the detector, and class names for a model without them."""
+    """``--model FILE``, ``--names FILE`` and ``--names-override``: the detector, and class names for a
+    model without them (or in place of its own)."""
     parser.add_argument("--model", metavar="FILE", default=None,
                         help="ONNX detector: the shipped one by default, or your own YOLO export (see the README)")
     parser.add_argument("--names", metavar="FILE", default=None,
                         help="class names for a model whose metadata has none: an Ultralytics data.yaml "
-                             "or a text file with one name per line")
+                             "or a text file with one name per line; refused when the model's own names differ")
+    parser.add_argument("--names-override", action="store_true",
+                        help="use --names even where the model's own names differ from them")

@@ -37,13 +37,9 @@ log = logging.getLogger(__name__)
 
 SKIP_WORDS = {"magnified": "over-magnified", "blank": "blank", "budget": "over budget"}
 
-# The detector runs at this score floor (or lower, when the confidence is set lower) and the
-# confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
-# then re-runs only the merge, never the CNN.
-CONFIDENCE_FLOOR = 0.05
-
 _GEOMETRY = ("cloud", "planes", "view", "tiles")
-_DETECTOR_RUN = ("detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor")
+_DETECTOR_RUN = ("detector.model", "detector.names", "detector.names_override", "detector.provider", "detector.nms_iou",
+                 "detection_floor")
 
 # Stage name -> what its output depends on, upstream included: a parameter block, one
 # "block.field" parameter, or "detection_floor". This table is the whole cache-invalidation rule.
@@ -159,8 +155,12 @@ def frame_gravity(frame: Frame) -> np.ndarray | None:
 
 
 def detection_floor(params: Params) -> float:
-    """The score the detector runs at: the confidence threshold, or the cacheable floor when higher."""
-    return min(params.detector.confidence, CONFIDENCE_FLOOR)
+    """The score the detector runs at: ``detector.score_floor``, or the confidence threshold when lower.
+
+    The confidence threshold is applied afterwards (see Detections.above), so moving it re-runs
+    only the merge, never the CNN.
+    """
+    return min(params.detector.confidence, params.detector.score_floor)
 
 
 def _dependency_value(params: Params, dependency: str) -> Any:
@@ -278,8 +278,9 @@ class Pipeline:
     Args:
         params: default parameters for :meth:`run`.
         detector: a :class:`Detector`, or a callable ``model_path -> Detector`` used to (re)load the
-            model named by ``detector.model`` (called with ``names=`` when ``detector.names`` is set
-            and ``provider=`` when ``detector.provider`` is not cpu); None runs the geometry only.
+            model named by ``detector.model`` (called with ``names=`` when ``detector.names`` is set,
+            ``names_override=True`` when ``detector.names_override`` is, and ``provider=`` when
+            ``detector.provider`` is not cpu); None runs the geometry only.
             A fixed-input detector sets the tile size (:func:`tiles_for_detector`).
         cache_size: results kept per stage (a few frames back and forth while stepping).
     """
@@ -288,7 +289,7 @@ class Pipeline:
                  cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
-        self._detectors: dict[tuple[str, str], Detector] = {}
+        self._detectors: dict[tuple[str, str, str, bool], Detector] = {}
         self._detector_lock = threading.Lock()
         self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
@@ -300,8 +301,10 @@ class Pipeline:
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
         model, names, provider = params.detector.model, params.detector.names, params.detector.provider
-        key = (model, names, provider)
-        options = {**({"names": names} if names else {}), **({"provider": provider} if provider != "cpu" else {})}
+        override = params.detector.names_override
+        key = (model, names, provider, override)
+        options = {**({"names": names} if names else {}), **({"provider": provider} if provider != "cpu" else {}),
+                   **({"names_override": True} if override else {})}
         with self._detector_lock:
             if key not in self._detectors:
                 self._detectors.clear()  # keep one model in memory

@@ -170,12 +170,14 @@ def test_names_that_are_no_dataset_category_are_a_clear_error(model_file, tmp_pa
     path = model_file(tmp_path / "coco.onnx", v8_output(2, 8400), meta=names_meta(["person", "poison"]))
     with pytest.raises(ModelError, match=r"coco\.onnx.*'person' match no dataset category.*--names"):
         load_detector(path)
-    # the same model with names that are categories: fine; a file with the wrong count: named
+    # the same model with names that are categories, forced over its own: fine; a file with the
+    # wrong count: named
     (tmp_path / "ok.txt").write_text("radioactive\npoison\n")
-    assert load_detector(path, names=tmp_path / "ok.txt").class_names == {12: "radioactive", 10: "poison"}
+    assert load_detector(path, names=tmp_path / "ok.txt", names_override=True).class_names == \
+        {12: "radioactive", 10: "poison"}
     (tmp_path / "three.txt").write_text("radioactive\npoison\ncorrosive\n")
     with pytest.raises(ModelError, match=r"coco\.onnx: 3 class names but 2 classes in its yolov8 output"):
-        load_detector(path, names=tmp_path / "three.txt")
+        load_detector(path, names=tmp_path / "three.txt", names_override=True)
     with pytest.raises(ModelError, match=r"names file .*missing\.yaml: cannot read"):
         load_detector(path, names=tmp_path / "missing.yaml")
 
@@ -241,3 +243,15 @@ def test_a_real_detector_in_each_ultralytics_layout_finds_what_the_shipped_one_f
     assert ours.params.tiles.tile_size == 640
     assert len(shipped.detections) >= 1 and ours.detections.classes.tolist() == shipped.detections.classes.tolist()
     np.testing.assert_allclose(ours.detections.boxes, shipped.detections.boxes, atol=3.0)
+
+
+@pytest.mark.parametrize("meta,floor", [
+    (ULTRALYTICS_NMS_META, yolo.ULTRALYTICS_NMS_CONF),                                   # export(nms=True)
+    ({**ULTRALYTICS_NMS_META, "args": "{'nms': True, 'conf': 0.1}"}, 0.1),                # with its own conf=
+    ({"end2end": "True"}, None),                                                           # top-K head: every score
+    ({"args": "{'nms': False}"}, None),
+    ({"score_floor": "0.05"}, 0.05),                                                       # said by the model
+    ({"args": "not a literal"}, None),
+])
+def test_the_models_own_score_floor_is_read_from_its_metadata(meta, floor):
+    assert yolo.built_in_floor(meta) == floor

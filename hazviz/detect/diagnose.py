@@ -11,23 +11,111 @@ For each GT sign of a :class:`~hazviz.pipeline.FrameResult`, follow it through t
 5. **merge**: after back-projection and the cross-tile merge, does a detection of its class
    overlap the GT box by IoU ≥ 0.5 (≥ 0.3)?
 
-The first stage that fails is the sign's ``cause``. The eval summarises these records per angle;
-the viewers label each missed sign with its cause. The functions read a
-:class:`~hazviz.pipeline.FrameResult` by its fields only (this module sits below the pipeline).
+The first stage that fails is the sign's ``cause``; a sign with no whole tile because the tile
+budget skipped the one that held it is lost to a ``skipped tile`` (``skipped_as`` says why). The
+eval summarises these records per angle; the viewers label each missed sign with its cause. The
+functions read a :class:`~hazviz.pipeline.FrameResult` by its fields only (this module sits below
+the pipeline).
+
+Every detection gets a kind too (:func:`classify_detections`), in the spirit of TIDE (Bolya et al.,
+ECCV 2020): a hit, or a false positive of one of the kinds of :class:`DetectionKind`. The eval
+counts them and prices them in AP; the viewers label each false positive with its kind.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any, Collection, Sequence
 
 import numpy as np
 
 from hazviz.detect.merge import inside_polygon
-from hazviz.detect.boxes import best_iou, box_corners, box_iou
+from hazviz.detect.boxes import MATCH_IOU, Match, best_iou, box_corners, box_iou, match_to_ground_truth
 from hazviz.geometry.homography import apply_homography
 
 TRAINED_WIDTH_PX = (60.0, 200.0)  # sign widths the canonical detector saw in 320² crops
-CAUSES = ("no plane", "scale", "no whole tile", "detector", "merge", "found")
+CAUSES = ("no plane", "scale", "no whole tile", "skipped tile", "detector", "merge", "found")
+BACKGROUND_IOU = 0.1  # TIDE's background threshold: a box overlapping no sign by this much is on nothing
+
+
+class DetectionKind(StrEnum):
+    """What a detection is against the ground truth. Every kind but ``HIT`` is a false positive;
+    the first rule that holds, in this order (TIDE's), names it (IoU with ground-truth boxes):
+
+    - ``LOCALISATION``: 0.1 ≤ IoU < 0.5 with a sign of its class;
+    - ``CLASS``: IoU ≥ 0.5 with a sign of another class (a second, wrong-class box on a found sign
+      included: fixing its class would make it a duplicate);
+    - ``DUPLICATE``: IoU ≥ 0.5 with a sign of its class that a better-scoring box already found;
+    - ``BOTH``: 0.1 ≤ IoU < 0.5 with a sign of another class only;
+    - ``BACKGROUND``: IoU < 0.1 with every sign.
+    """
+
+    HIT = "hit"
+    CLASS = "class confusion"
+    LOCALISATION = "localisation"
+    BOTH = "both"
+    DUPLICATE = "duplicate"
+    BACKGROUND = "background"
+
+
+FALSE_POSITIVE_KINDS = (DetectionKind.CLASS, DetectionKind.LOCALISATION, DetectionKind.BOTH,
+                        DetectionKind.DUPLICATE, DetectionKind.BACKGROUND)
+
+
+@dataclass(frozen=True, eq=False)
+class ClassifiedDetections:
+    """The outcome of :func:`classify_detections` for one image's D detections and M signs.
+
+    Attributes:
+        match: the greedy one-to-one match (hits and found signs).
+        kinds: (D,) the :class:`DetectionKind` of each detection.
+        gt_of: (D,) int64 the sign each detection is about: the one it found, or the one its error
+            is on (-1 for background).
+    """
+
+    match: Match
+    kinds: tuple[DetectionKind, ...]
+    gt_of: np.ndarray
+
+    @property
+    def gt_found(self) -> np.ndarray:
+        """(M,) bool: the signs a detection found."""
+        return self.match.gt_matched
+
+
+def classify_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, gt_boxes: np.ndarray,
+                        gt_classes: np.ndarray, iou: float = MATCH_IOU) -> ClassifiedDetections:
+    """Match one image's detections to its signs, then name what each false positive is
+    (:class:`DetectionKind`).
+
+    Args:
+        boxes: (D, 4) ``x0, y0, x1, y1``; scores: (D,); classes: (D,) category ids.
+        gt_boxes: (M, 4) ``x0, y0, x1, y1``; gt_classes: (M,) category ids.
+        iou: the IoU a hit needs (TIDE's foreground threshold).
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    gt_boxes = np.asarray(gt_boxes, np.float64).reshape(-1, 4)
+    classes, gt_classes = np.asarray(classes).reshape(-1), np.asarray(gt_classes).reshape(-1)
+    match = match_to_ground_truth(boxes, scores, classes, gt_boxes, gt_classes, iou)
+    kinds = [DetectionKind.HIT if tp else DetectionKind.BACKGROUND for tp in match.tp]
+    gt_of = match.gt_of.copy()
+    if len(gt_boxes) and not match.tp.all():
+        overlap = box_iou(boxes, gt_boxes)
+        same = classes[:, None] == gt_classes[None, :]
+        iou_same, iou_other = np.where(same, overlap, -1.0), np.where(same, -1.0, overlap)
+        for i in np.flatnonzero(~match.tp):
+            j_same, j_other = int(iou_same[i].argmax()), int(iou_other[i].argmax())
+            best_same, best_other = iou_same[i, j_same], iou_other[i, j_other]
+            if BACKGROUND_IOU <= best_same < iou:
+                kinds[i], gt_of[i] = DetectionKind.LOCALISATION, j_same
+            elif best_other >= iou:
+                kinds[i], gt_of[i] = DetectionKind.CLASS, j_other
+            elif best_same >= iou:  # unmatched at that overlap: the sign was taken
+                kinds[i], gt_of[i] = DetectionKind.DUPLICATE, j_same
+            elif best_other >= BACKGROUND_IOU:
+                kinds[i], gt_of[i] = DetectionKind.BOTH, j_other
+    return ClassifiedDetections(match, tuple(kinds), gt_of)
 
 
 def _box_of(points: np.ndarray) -> np.ndarray:
@@ -133,7 +221,7 @@ def cause_of(rec: dict[str, Any]) -> str:
     if not TRAINED_WIDTH_PX[0] <= width <= TRAINED_WIDTH_PX[1] * 1.25:
         return "scale"
     if rec["whole_tiles"] == 0:
-        return "no whole tile"
+        return "skipped tile" if rec.get("skipped_as") else "no whole tile"
     if rec["tile_iou"] < 0.5:
         return "detector"
     return "merge"

@@ -3,11 +3,13 @@
 The output layouts, their metadata and their decoding live in :mod:`hazviz.detect.yolo`; this
 module runs the session, letterboxes the images and maps class indices to dataset category ids.
 
-Class names come from ``names`` given to the loader (a ``--names`` file), else from the ONNX
-metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1: 'flammable', ...}"``). They map to
-the dataset's categories by name; a hazmat class the dataset does not annotate gets an id of its
-own (shown, never scored), and any other name is an error. A model without
-names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
+Class names come from the ONNX metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1:
+'flammable', ...}"``), or from ``names`` given to the loader (a ``--names`` file) for a model that
+stores none. Given names that differ from the model's own (another order, other names) are refused
+in one line showing both lists, unless ``names_override`` forces them: a wrong order silently swaps
+classes. They map to the dataset's categories by name; a hazmat class the dataset does not
+annotate gets an id of its own (shown, never scored), and any other name is an error. A model
+without names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
 
 A model with dynamic height and width (the shipped one) runs every image at its own scale,
 padded up to a multiple of the stride: rectification has already fixed the sign's pixel size,
@@ -51,6 +53,8 @@ class OnnxDetector:
         fixed_input: the (width, height) every image is letterboxed to; None for a dynamic model.
         class_names: dataset category id -> the model's name for it.
         layout: which output layout the model has (see :mod:`hazviz.detect.yolo`).
+        score_floor: the lowest score its graph can output (an Ultralytics ``export(nms=True)``
+            keeps 0.25 and up); None when it outputs every score (see :func:`yolo.built_in_floor`).
         dynamic: True when the model takes any H, W (multiples of ``stride``).
         stride: the H, W multiple a dynamic model needs.
         batch_size: most images per ``run`` (1 for fixed-batch exports).
@@ -58,7 +62,7 @@ class OnnxDetector:
 
     def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS,
                  names: Sequence[str] | None = None, categories: Mapping[int, str] | None = None,
-                 provider: str = "cpu"):
+                 provider: str = "cpu", names_override: bool = False):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -101,12 +105,8 @@ class OnnxDetector:
         self.fixed_input = None if self.dynamic else self.input_size
         self.batch_size = batch_size if not (isinstance(shape[0], int) and shape[0] > 0) else int(shape[0])
         self.fixed_batch = isinstance(shape[0], int) and shape[0] > 0
-        if names is None:
-            try:
-                names = yolo.parse_names(meta["names"]) if "names" in meta else []
-            except ValueError as exc:
-                raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
-        names = list(names)
+        names = self._class_names(meta, names, names_override)
+        self.score_floor = yolo.built_in_floor(meta)
         self.layout, nc = self._warm_up(meta, len(names))
         if names and len(names) < nc:
             raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
@@ -126,6 +126,23 @@ class OnnxDetector:
                                  f"categories; give the model's names with --names FILE")
             names = [categories[int(c)] for c in self.category_ids]
         self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
+
+    def _class_names(self, meta: Mapping[str, str], given: Sequence[str] | None, override: bool) -> list[str]:
+        """The model's class names: its own, or ``given`` where it stores none (or ``override``)."""
+        try:
+            own = yolo.parse_names(meta["names"]) if "names" in meta else []
+        except ValueError as exc:
+            if given is None:
+                raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
+            own = []  # unreadable metadata: the given names are all there is
+        if given is None:
+            return own
+        if own and not override:
+            if [yolo.normalise_name(n) for n in given] != [yolo.normalise_name(n) for n in own]:
+                raise ModelError(f"model {self.path} stores the class names {own} but detector.names (--names) "
+                                 f"gives {list(given)}; drop --names, or add --names-override to use them")
+            return own
+        return list(given)
 
     # The warm-up run also tells the layout: with dynamic axes the output shape is known only then.
     def _warm_up(self, meta: Mapping[str, str], n_names: int) -> tuple[str, int]:
@@ -203,13 +220,15 @@ def to_input(images: Sequence[np.ndarray], batch: int | None = None) -> np.ndarr
 
 
 def load_detector(model: str | Path = "", threads: int = THREADS, names: str | Path | Sequence[str] = "",
-                  categories: Mapping[int, str] | None = None, provider: str = "cpu") -> OnnxDetector:
+                  categories: Mapping[int, str] | None = None, provider: str = "cpu",
+                  names_override: bool = False) -> OnnxDetector:
     """The detector for ``model`` ("" = the shipped ``hazmat_centernet_int8.onnx``); raises ModelError.
 
     Args:
         threads: onnxruntime intra-op threads (1 per worker when several processes share the cores).
         names: a names file (Ultralytics ``data.yaml`` or one name per line) or the names
-            themselves, for a model whose metadata has none; "" = the model's metadata.
+            themselves, for a model whose metadata has none; "" = the model's metadata. Refused
+            when the model stores other names, unless ``names_override``.
         categories: dataset category id -> name the classes are matched to (default: the hazmat set).
         provider: the onnxruntime execution provider, ``cpu`` or ``cuda`` (:data:`PROVIDERS`).
     """
@@ -219,4 +238,4 @@ def load_detector(model: str | Path = "", threads: int = THREADS, names: str | P
         except ValueError as exc:
             raise ModelError(str(exc)) from None
     return OnnxDetector(Path(model) if str(model) else DEFAULT_MODEL, threads=threads, names=names,
-                        categories=categories, provider=provider)
+                        categories=categories, provider=provider, names_override=names_override)

@@ -150,6 +150,29 @@ def declares_end_to_end(meta: Mapping[str, str]) -> bool:
     return isinstance(args, dict) and bool(args.get("nms"))
 
 
+ULTRALYTICS_NMS_CONF = 0.25  # the score Ultralytics' export(nms=True) keeps in the graph unless given conf=
+
+
+def built_in_floor(meta: Mapping[str, str]) -> float | None:
+    """The lowest score a model can output, where its graph drops boxes below one; None when not known.
+
+    A model may say so in a ``score_floor`` metadata entry. Ultralytics' ``export(nms=True)``
+    suppresses in the graph at the export's ``conf``, which its metadata does not record: the
+    export default is assumed unless ``args`` holds a ``conf``. An end-to-end head (YOLOv10,
+    YOLO26) keeps its top boxes whatever their score: no floor.
+    """
+    try:
+        if "score_floor" in meta:
+            return float(meta["score_floor"])
+        args = ast.literal_eval(meta.get("args", "") or "{}")
+    except (ValueError, SyntaxError):
+        return None
+    if isinstance(args, dict) and args.get("nms"):
+        conf = args.get("conf")
+        return float(conf) if isinstance(conf, (int, float)) and conf > 0 else ULTRALYTICS_NMS_CONF
+    return None
+
+
 def raw_anchor_counts(input_hw: tuple[int, int]) -> tuple[int, set[int]]:
     """Boxes a raw head emits for an (H, W) input: (YOLOv8-style, {YOLOv5-style P3-P5, v3-tiny P4-P5})."""
     h, w = input_hw

@@ -77,7 +77,7 @@ def load_run_detector(params: Params, required: bool, dataset: Dataset | None = 
     try:
         return load_detector(params.detector.model, names=params.detector.names,
                              categories=dataset.categories if dataset is not None else None,
-                             provider=params.detector.provider)
+                             provider=params.detector.provider, names_override=params.detector.names_override)
     except ModelError as exc:
         if required or params.detector.model:
             raise

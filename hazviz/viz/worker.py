@@ -69,11 +69,12 @@ class DetectorLoader:
         self.errors: dict[str, str] = {}
         self.categories = categories  # the dataset's, that class names are matched to
 
-    def __call__(self, model: str, names: str = "", provider: str = "cpu") -> Any:
+    def __call__(self, model: str, names: str = "", provider: str = "cpu", names_override: bool = False) -> Any:
         from hazviz.detect.onnx import load_detector
 
         try:
-            detector = load_detector(model, names=names, categories=self.categories, provider=provider)
+            detector = load_detector(model, names=names, categories=self.categories, provider=provider,
+                                     names_override=names_override)
         except (ModelError, OSError, ValueError) as exc:
             self.errors[model] = str(exc)
             return None
