@@ -161,7 +161,7 @@ def draw_judged(img: np.ndarray, judged: Judged, outcomes: Outcomes, result: Fra
         shape = mapped(d.quads[i] if quads else _box_corners(d.boxes[i]))
         _poly(img, shape, color, t)
         if style.show_label(hit is False, labels):
-            todo.append((style.detection_label(names, int(d.classes[i]), float(d.scores[i])), shape, color))
+            todo.append((judged.label(i, names), shape, color))
     for text, pts, color in todo:  # labels last: no box is drawn over a label
         placer.add(text, np.concatenate([pts.min(0), pts.max(0)]), color)
 

@@ -1,5 +1,5 @@
-"""What a frame's result means, for every viewer: hits, false positives, misses and their causes,
-the views in order of meaning, and the before/after caption.
+"""What a frame's result means, for every viewer: hits, false positives and their kinds, misses and
+their causes, the views in order of meaning, and the before/after caption.
 
 The rerun recording, the viser panel and ``hazviz export`` all judge with :func:`judge`, so the
 three never disagree on what counts as a hit. Each viewer judges a result once and hands the
@@ -10,12 +10,15 @@ miss diagnosis, which it does not show.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
+
 import numpy as np
 
 from hazviz.detect import Detections
-from hazviz.detect.boxes import Match, match_to_ground_truth
-from hazviz.detect.diagnose import diagnose_result, sign_plane
+from hazviz.detect.boxes import Match
+from hazviz.detect.diagnose import ClassifiedDetections, DetectionKind, classify_detections, diagnose_result, sign_plane
 from hazviz.pipeline import FrameResult
+from hazviz.viz import style
 
 
 @dataclass(frozen=True, eq=False)
@@ -24,13 +27,22 @@ class Judged:
 
     Attributes:
         detections: the detections (empty when the method did not run).
-        match: the greedy per-frame match (see :func:`hazviz.detect.boxes.match_to_ground_truth`).
+        classified: the greedy per-frame match and what each false positive is
+            (see :func:`hazviz.detect.diagnose.classify_detections`).
+        gt_classes: (M,) the category ids of the frame's signs.
         ran: False when the method has no detections at all (no detector, or not asked for).
+        has_gt: the frame is annotated: without that, no detection is judged a false positive.
     """
 
     detections: Detections
-    match: Match
+    classified: ClassifiedDetections
+    gt_classes: np.ndarray
     ran: bool
+    has_gt: bool = True
+
+    @property
+    def match(self) -> Match:
+        return self.classified.match
 
     @property
     def hits(self) -> int:
@@ -44,6 +56,32 @@ class Judged:
     def missed(self) -> np.ndarray:
         """(M,) bool: ground-truth signs no detection matched."""
         return ~self.match.gt_matched
+
+    def _sign_label(self, i: int, names: Mapping[int, str]) -> str:
+        return style.class_label(names, int(self.gt_classes[self.classified.gt_of[i]]))
+
+    def kind_text(self, i: int, names: Mapping[int, str]) -> str:
+        """What false positive ``i`` is: ``"poison → inhalation"`` (the sign's class, then the box's),
+        ``"duplicate"``, ``"background"``; "" for a hit."""
+        kind = self.classified.kinds[i]
+        if kind is DetectionKind.HIT:
+            return ""
+        if kind in (DetectionKind.CLASS, DetectionKind.BOTH):
+            text = f"{self._sign_label(i, names)} → {style.class_label(names, int(self.detections.classes[i]))}"
+            return text if kind is DetectionKind.CLASS else f"{text}, {DetectionKind.LOCALISATION.value}"
+        return kind.value
+
+    def label(self, i: int, names: Mapping[int, str]) -> str:
+        """Detection ``i``'s label: ``"flammable .87"``, and for a false positive with its kind:
+        ``"poison → inhalation .62"``, ``"flammable .40 duplicate"``."""
+        kind = self.classified.kinds[i]
+        text = style.detection_label(names, int(self.detections.classes[i]), float(self.detections.scores[i]))
+        if kind is DetectionKind.HIT or not self.has_gt:
+            return text
+        if kind in (DetectionKind.CLASS, DetectionKind.BOTH):
+            text = f"{self._sign_label(i, names)} → {text}"
+            return text if kind is DetectionKind.CLASS else f"{text}, {DetectionKind.LOCALISATION.value}"
+        return f"{text} {kind.value}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,11 +109,11 @@ class Outcomes:
     view_hits: tuple[int, ...]
 
 
-def _judge(dets: Detections | None, result: FrameResult) -> Judged:
+def _judge(dets: Detections | None, result: FrameResult, has_gt: bool) -> Judged:
     frame = result.frame
     d = dets if dets is not None else Detections.empty()
-    match = match_to_ground_truth(d.boxes, d.scores, d.classes, frame.gt_boxes, frame.gt_classes)
-    return Judged(d, match, dets is not None)
+    classified = classify_detections(d.boxes, d.scores, d.classes, frame.gt_boxes, frame.gt_classes)
+    return Judged(d, classified, np.asarray(frame.gt_classes, np.int64).reshape(-1), dets is not None, has_gt)
 
 
 def _gt_outline(result: FrameResult, k: int) -> np.ndarray:
@@ -90,7 +128,7 @@ def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
     """Judge ``result``'s detections and baseline, diagnose each sign we missed, order the views."""
     frame = result.frame
     has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
-    ours, baseline = _judge(result.detections, result), _judge(result.baseline, result)
+    ours, baseline = _judge(result.detections, result, has_gt), _judge(result.baseline, result, has_gt)
     causes: dict[int, str] = {}
     if diagnose and ours.ran and has_gt and ours.missed.any():
         for rec in diagnose_result(result, signs=set(np.flatnonzero(ours.missed).tolist())):
@@ -145,11 +183,18 @@ def caption(result: FrameResult, outcomes: Outcomes) -> str:
     return " · ".join(parts) if parts else result.frame.stem
 
 
-def counts_line(outcomes: Outcomes) -> str:
-    """``"11 hits · 1 FP · 2 missed"`` for our detections (or the detection count without ground truth)."""
+def counts_line(outcomes: Outcomes, names: Mapping[int, str] | None = None) -> str:
+    """``"11 hits · 2 FP (poison → inhalation, background) · 2 missed"`` for our detections (or the
+    detection count without ground truth); ``names``: category id -> name for the kinds (default
+    the hazmat classes)."""
     ours = outcomes.ours
     if not ours.ran:
         return "no detector"
     if not outcomes.has_gt:
         return f"{len(ours.detections)} detections"
-    return f"{ours.hits} hit{'s' if ours.hits != 1 else ''} · {ours.false_positives} FP · {int(ours.missed.sum())} missed"
+    fp = f"{ours.false_positives} FP"
+    kinds = [ours.kind_text(i, names or style.class_names()) for i in np.flatnonzero(~ours.match.tp)]
+    if kinds:
+        counted = {k: kinds.count(k) for k in dict.fromkeys(kinds)}
+        fp += " (" + ", ".join(k if n == 1 else f"{n} {k}" for k, n in counted.items()) + ")"
+    return f"{ours.hits} hit{'s' if ours.hits != 1 else ''} · {fp} · {int(ours.missed.sum())} missed"

@@ -537,7 +537,7 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
         errors = [not tp for tp in judged.match.tp]
     else:
         colors, errors = style.DETECTION, [False] * len(d)
-    texts = [style.detection_label(names, c, s) for c, s in zip(d.classes, d.scores)]
+    texts = [judged.label(i, names) for i in range(len(d))]
     strips = _closed(d.quads) if quads else _box_strips(d.boxes)
     _outlines(rec, path, strips, colors, texts, [style.show_label(e, labels) for e in errors], 2.0,
               np.asarray(d.classes, np.uint16))
