@@ -4,7 +4,8 @@ The shipped CenterNet already decodes its boxes in the graph; this script append
 re-encode them as each Ultralytics export lays them out, fixes the input at ``--imgsz`` with batch 1
 (as ``yolo export`` does by default) and writes Ultralytics' metadata keys:
 
-- ``nms``: ``export(nms=True)``, also the default of end-to-end heads (YOLOv10, YOLO26): ``[1, 300, 6]``;
+- ``nms``: ``export(nms=True)``, also the default of end-to-end heads (YOLOv10, YOLO26): ``[1, 300, 6]``,
+  with the boxes below Ultralytics' export conf (0.25) zeroed, as its in-graph NMS drops them;
 - ``v8``: the raw head of v5u/v8/v11/v12 exports, ``[1, 4 + nc, 8400]`` at 640;
 - ``v5``: the raw head of the YOLOv5 and YOLOv3 repositories' exports, ``[1, 25200, 5 + nc]`` at 640.
 
@@ -28,6 +29,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from hazviz.data.dataset import CLASS_NAMES
 from hazviz.detect.onnx import DEFAULT_MODEL
+from hazviz.detect.yolo import ULTRALYTICS_NMS_CONF
 
 NAMES = [CLASS_NAMES[c] for c in sorted(CLASS_NAMES)]
 
@@ -55,7 +57,8 @@ def convert(layout: str, imgsz: int, with_names: bool) -> onnx.ModelProto:
               "count": np.array([count], np.int64), "one": np.array([1], np.int64),
               "i0": np.array([0], np.int64), "i2": np.array([2], np.int64), "i4": np.array([4], np.int64),
               "i5": np.array([5], np.int64), "i6": np.array([6], np.int64), "two": np.array(2.0, np.float32),
-              "depth": np.array(nc, np.int64), "onoff": np.array([0.0, 1.0], np.float32)}
+              "depth": np.array(nc, np.int64), "onoff": np.array([0.0, 1.0], np.float32),
+              "conf": np.array(ULTRALYTICS_NMS_CONF, np.float32)}
     graph.initializer.extend(numpy_helper.from_array(v, f"x_{k}") for k, v in consts.items())
 
     def node(op, inputs, output, **attrs):
@@ -66,7 +69,9 @@ def convert(layout: str, imgsz: int, with_names: bool) -> onnx.ModelProto:
     padded = node("Pad", [e2e, "x_pad"], "x_padded")
     rows = node("Slice", [padded, "x_zero", "x_count", "x_one"], "x_rows")
     if layout == "nms":
-        out = node("Identity", [rows], "output0")
+        score = node("Slice", [rows, "x_i4", "x_i5", "x_i2"], "x_score")
+        kept = node("Cast", [node("GreaterOrEqual", [score, "x_conf"], "x_at_conf")], "x_kept", to=TensorProto.FLOAT)
+        out = node("Mul", [rows, kept], "output0")
     else:
         xy0 = node("Slice", [rows, "x_i0", "x_i2", "x_i2"], "x_xy0")
         xy1 = node("Slice", [rows, "x_i2", "x_i4", "x_i2"], "x_xy1")

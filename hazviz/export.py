@@ -3,7 +3,8 @@
 - PNG stills of chosen frames, each composed side by side (raw + baseline | rectified view +
   tiles | ours, back-projected) over the caption "60° · 1.5 m · baseline 3/13 · ours 13/13";
 - an MP4 of the same frames (OpenCV's bundled FFmpeg, codec ``mp4v``);
-- the AP50-vs-angle plot of an eval report as PNG at ``--dpi``, or as SVG/PDF.
+- the AP50-vs-angle plot of an eval report as PNG at ``--dpi``, or as SVG/PDF, with the error
+  breakdown's plots when the report has one (``eval --diagnose``).
 
 The frames are drawn by :mod:`hazviz.viz.compose` from the pipeline's results, not captured
 from a GUI.
@@ -43,7 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labels", choices=style.LABEL_MODES, default=style.LABELS_ERRORS,
                         help="errors: label misses and false positives (default); all: every box; none")
     parser.add_argument("--no-zoom", action="store_true", help="show the whole raw image, not the part with the signs")
-    parser.add_argument("--report", metavar="REPORT.json", help="an eval report (hazviz eval --json): write its AP50-vs-angle plot")
+    parser.add_argument("--report", metavar="REPORT.json", help="an eval report (hazviz eval --json): write its AP50-vs-angle plot, and with --diagnose its "
+                             "error breakdown and confusion matrix")
     parser.add_argument("--plot-format", choices=("png", "svg", "pdf"), default="png", help="format of the plot (default png)")
     parser.add_argument("--dpi", type=float, default=200, help="resolution of a PNG plot (default 200)")
     add_model_arguments(parser)
@@ -92,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
         raise ParamError(f"--fps {args.fps}: must be positive")
     written: list[Path] = []
     if args.report:
-        written.append(_plot(Path(args.report), Path(args.out), args.plot_format, args.dpi))
+        written += _plot(Path(args.report), Path(args.out), args.plot_format, args.dpi)
     if not args.report or args.video or args.frames:
         from hazviz.viz.run import load_run_detector
 
@@ -122,8 +124,8 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plot(report_path: Path, out: Path, fmt: str, dpi: float) -> Path:
-    from hazviz.eval.report import plot_report
+def _plot(report_path: Path, out: Path, fmt: str, dpi: float) -> list[Path]:
+    from hazviz.eval.report import report_plots
 
     try:
         report = json.loads(report_path.read_text(encoding="utf-8"))
@@ -131,4 +133,4 @@ def _plot(report_path: Path, out: Path, fmt: str, dpi: float) -> Path:
         raise DatasetError(f"{report_path}: not a readable eval report ({exc})") from None
     if not isinstance(report, dict) or "modes" not in report:
         raise DatasetError(f"{report_path}: not an eval report (no 'modes'; write one with hazviz eval --json)")
-    return plot_report(report, out / f"{report_path.stem}_ap50_vs_angle.{fmt}", dpi=dpi)
+    return report_plots(report, out, report_path.stem, fmt, dpi)

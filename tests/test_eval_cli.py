@@ -16,6 +16,7 @@ from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS
+from hazviz.eval.errors import THRESHOLD_METRICS
 from hazviz.eval.modes import MODE_NAMES as MODES, parse_modes
 from hazviz.params import ParamError, Params
 
@@ -91,21 +92,23 @@ def make_red_dataset(root: Path) -> Path:
 
 
 def check_schema(report: dict, modes: list[str]) -> None:
-    """The report's JSON schema: provenance, then the paper's four metrics plus R50/R30."""
+    """The report's JSON schema: provenance, then the paper's four metrics plus R50/R30, and
+    precision, recall and F1 at the display confidence."""
     assert set(report) == {"hazviz_version", "created", "python", "model", "model_sha256", "params", "dataset",
-                           "frames", "modes"}
+                           "frames", "modes", "ground_truth", "score_floor"}
+    assert report["ground_truth"] is True and report["score_floor"] == Params.from_dict(report["params"]).detector.score_floor
     assert isinstance(report["dataset"], str) and isinstance(report["frames"], int) and isinstance(report["model"], str)
     assert report["params"] == Params.from_dict(report["params"]).to_dict()  # nested Params.to_dict()
     assert set(report["params"]) == {"cloud", "planes", "view", "tiles", "detector", "merge"}
     assert list(report["modes"]) == [m.replace("-", "_") for m in modes]
     for mode in report["modes"].values():
         assert set(mode) == {"overall", "by", "ms_per_frame"}
-        assert set(mode["overall"]) == set(METRICS) >= {"AP", "AP50", "AP75", "AR"}
+        assert set(mode["overall"]) == set(METRICS) | set(THRESHOLD_METRICS) >= {"AP", "AP50", "AP75", "AR", "P", "R", "F1"}
         assert isinstance(mode["ms_per_frame"], float) and mode["ms_per_frame"] > 0
         for key, values in mode["by"].items():
             assert isinstance(key, str)
             for value, metrics in values.items():
-                assert isinstance(value, str) and set(metrics) == set(METRICS)
+                assert isinstance(value, str) and set(metrics) == set(METRICS) | set(THRESHOLD_METRICS)
     json.dumps(report)  # serialisable as is
 
 
@@ -159,14 +162,43 @@ def test_grid_and_argument_parsing():
     assert results_path("out/paper.json", "rectified") == Path("out/paper.rectified.results.json")
 
 
-def test_dataset_without_annotations_is_a_clear_error(red_dataset, tmp_path):
+def test_eval_without_ground_truth_reports_what_it_can_measure(red_dataset, tmp_path, capsys):
+    """A recording without annotations: detections per frame by class and score, planes and tiles per
+    frame; no AP, and no refusal. A sweep, which compares AP, refuses it."""
     import shutil
+
+    from hazviz.cli import main
 
     bare = tmp_path / "bare"
     shutil.copytree(red_dataset, bare)
     (bare / "annotations.json").unlink()
-    with pytest.raises(DatasetError, match="annotations.json"):
-        evaluate_dataset(bare, Params(), ["baseline"], progress=False, detector=RedBoxDetector())
+    report, results = evaluate_dataset(bare, Params(), MODES, progress=False, detector=RedBoxDetector())
+    assert report["ground_truth"] is False and report["frames"] == 6
+    baseline = report["modes"]["baseline"]
+    # frames 0-4 hold 1, 2, 1, 2, 1 red diamonds (frame 5 none), each found at score 0.9
+    assert baseline["detections"] == 7 and baseline["per_frame"] == pytest.approx(7 / 6, abs=1e-3)
+    assert baseline["frames_with_detections"] == 5
+    assert baseline["by_class"] == {"explosive": {"detections": 7, "per_frame": pytest.approx(7 / 6, abs=1e-3),
+                                                  "median_score": 0.9, "max_score": 0.9, "at_floor": 7}}
+    assert baseline["score_histogram"]["counts"][-1] == 7 and sum(baseline["score_histogram"]["counts"]) == 7
+    rectified = report["modes"]["rectified"]
+    # every frame finds its wall; frame 5 is bare wall, whose tiles are skipped as blank
+    assert rectified["planes_per_frame"]["min"] >= 1 and rectified["tiles_per_frame"]["max"] >= 1
+    assert rectified["frames_without_plane"] == 0
+    assert {r["image_id"] for r in results["baseline"]} == {0, 1, 2, 3, 4}  # frame indices
+    # the command: tables, JSON, CSV and a plot, exit status 0
+    model = constant_onnx(tmp_path / "constant.onnx")
+    out = tmp_path / "bare.json"
+    assert main(["eval", str(bare), "--model", str(model), "--workers", "1", "--quiet", "--json", str(out),
+                 "--csv", str(tmp_path / "bare.csv"), "--plot", str(tmp_path / "bare.png"), "--diagnose"]) == 0
+    printed = capsys.readouterr()
+    assert "No ground truth: no AP" in printed.out and "By class:" in printed.out
+    assert "no ground truth" in printed.err
+    assert json.loads(out.read_text())["ground_truth"] is False
+    assert (tmp_path / "bare.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "bare.csv").read_text().startswith("mode,class,detections")
+    assert main(["sweep", str(bare), "--grid", "tiles.overlap=0.25,0.5", "--quiet"]) == 1
+    assert "sweep needs COCO ground truth" in capsys.readouterr().err
 
 
 SAMPLE_READY = (SAMPLE_DIR / "annotations.json").is_file() and (

@@ -202,9 +202,11 @@ def test_default_labels_only_on_misses_and_false_positives(sample, read_recordin
             texts = at(rows, E.label_path(entity), i, "Points2D:labels") or []
             fps = [k for k, tp in enumerate(judged.match.tp) if not tp]
             assert len(texts) == len(fps), entity  # one label per false positive, none on hits
-            d = judged.detections
-            assert texts == [style.detection_label(dict(CLASS_NAMES), d.classes[k], d.scores[k]) for k in fps]
-            assert all(len(t) <= 20 for t in texts)  # short: "flammable .48"
+            # each says what it is: "flammable .48 background", "poison → inhalation .62"
+            assert texts == [judged.label(k, dict(CLASS_NAMES)) for k in fps]
+            assert all(" → " in t or t.rsplit(" ", 1)[-1] in ("localisation", "duplicate", "background")
+                       for t in texts), texts
+            assert all(len(t) <= 44 for t in texts)  # one line: "inhalation → explosive .50, localisation"
         missed = at(rows, E.label_path(E.MISSED), i, "Points2D:labels") or []
         assert len(missed) == int(outcomes.ours.missed.sum())
         assert all(" missed: " in t for t in missed)  # "poison missed: detector"

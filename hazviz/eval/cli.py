@@ -3,7 +3,10 @@
 ``hazviz eval [DATASET] --mode all --json OUT.json --csv OUT.csv --plot OUT.png`` prints the
 paper's Table 2 layout (per angle: baseline, baseline-tiled, ours) and writes the JSON report, the
 COCO results file of each mode beside it (``OUT.<mode>.results.json``), a CSV and the AP50-vs-angle
-plot. ``hazviz sweep DATASET --grid "view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"``
+plot. AP is scored on every detection down to ``detector.score_floor``; precision, recall and F1
+at the display confidence stand beside it (see ``docs/evaluation.md``). ``--diagnose`` adds the
+error breakdown (:mod:`hazviz.eval.errors`). A source without ground truth gets what can be
+measured without it (:mod:`hazviz.eval.unannotated`). ``hazviz sweep DATASET --grid "view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"``
 evaluates every point of a grid and writes one table and one plot.
 """
 
@@ -25,9 +28,11 @@ from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.errors import INTERRUPTED_EXIT
 from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
 from hazviz.eval import report as rep
+from hazviz.eval.render import markdown_rows
+from hazviz.eval.report_errors import error_plot_paths, plot_errors
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.modes import MODE_NAMES, mode, parse_modes
-from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, results_of
+from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, results_of, scored_floor
 from hazviz.params import (ParamError, Params, add_cli_arguments, add_model_arguments, declarations, did_you_mean,
                            from_cli, spec_for)
 from hazviz.pipeline import FrameTally
@@ -63,8 +68,11 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
     _common_arguments(parser, "all")
     parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
     parser.add_argument("--diagnose", action="store_true",
-                        help="follow every GT sign through plane, scale, tiles, detector and merge (rectified mode); "
-                             "prints a table per angle, and with --json writes OUT.diagnosis.json")
+                        help="break down every false positive (class confusion, localisation, both, duplicate, "
+                             "background) and miss of every mode, with the AP50 each kind costs and the confusion "
+                             "matrix, and follow every GT sign through plane, scale, tiles, detector and merge "
+                             "(rectified mode); with --json also writes OUT.diagnosis.json, with --plot "
+                             "OUT.errors.png and OUT.confusion.png")
     parser.add_argument("--log", nargs="?", const="data/eval/eval.rrd", default=None, metavar="OUT.rrd",
                         help="also record every frame as hazviz run does (same entities and layout), with the "
                              "report and the plot, to an .rrd (default file: %(const)s; runs in one process)")
@@ -73,12 +81,14 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
 
 
 
-def _open(dataset: str | Path | SourceRef) -> tuple[FrameSource, dict[str, Any]]:
+def _open(dataset: str | Path | SourceRef, required: bool = False) -> tuple[FrameSource, dict[str, Any] | None]:
+    """The source and its COCO ground truth; None without one, an error when ``required`` (a sweep
+    compares AP)."""
     ds = as_source(dataset)
-    if ds.coco is None:
+    if ds.coco is None and required:
         if isinstance(ds, Dataset):
-            raise DatasetError(f"{ds.root / 'annotations.json'}: missing; eval needs COCO ground truth")
-        raise DatasetError(f"{ds.root}: no ground truth; eval needs COCO annotations "
+            raise DatasetError(f"{ds.root / 'annotations.json'}: missing; sweep needs COCO ground truth")
+        raise DatasetError(f"{ds.root}: no ground truth; sweep needs COCO annotations "
                            f"({sidecar_annotations(ds.root)} or --annotations FILE)")
     return ds, ds.coco
 
@@ -132,24 +142,34 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
 def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Sequence[str], frames: Sequence[int] | None = None,
                      workers: int = 1, progress: bool = True, detector: Any = None, on_outcome: Any = None,
                      diagnose: bool = False, engine: str = "local", address: str | None = None,
-                     on_result: Any = None, opened: tuple[FrameSource, dict[str, Any]] | None = None,
+                     on_result: Any = None, opened: tuple[FrameSource, dict[str, Any] | None] | None = None,
                      ) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
     """Evaluate one parameter set: ``(report, {mode key: COCO results})`` (see :mod:`hazviz.eval.report`).
 
-    With ``diagnose`` the results also hold ``"diagnosis"``: one record per GT sign (rectified mode).
-    ``engine`` and ``address``: as :func:`evaluate_param_sets`. ``opened``: the ``(source, ground
-    truth)`` of ``dataset`` when the caller has opened it already.
+    With ``diagnose`` each mode's report holds its error breakdown (:mod:`hazviz.eval.errors`) and
+    the results hold ``"diagnosis"``: one record per GT sign (rectified mode). Without ground truth
+    the report holds what can be measured (:mod:`hazviz.eval.unannotated`). ``engine`` and
+    ``address``: as :func:`evaluate_param_sets`. ``opened``: the ``(source, ground truth)`` of
+    ``dataset`` when the caller has opened it already.
     """
     ds, gt = opened if opened is not None else _open(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
+    diagnose = diagnose and gt is not None
     outcomes = evaluate_param_sets(SourceRef.of(dataset), frames, [params], modes, params.detector.model, workers, progress,
                                    detector=detector, on_outcome=on_outcome, diagnose=diagnose, engine=engine,
                                    address=address, on_result=on_result)[0]
     model = detector.path if detector is not None and hasattr(detector, "path") else model_path(params)
     report = {**provenance(params, model), "dataset": str(ds.root), "frames": len(outcomes),
-              "modes": {mode(m).key: mode_report(gt, outcomes, m) for m in modes}}
+              "ground_truth": gt is not None, "score_floor": scored_floor(outcomes, params, model)}
+    confidence = params.detector.confidence
+    if gt is None:
+        from hazviz.eval.unannotated import measured_modes
+
+        report["modes"] = measured_modes(outcomes, modes, confidence, ds.categories)
+    else:
+        report["modes"] = {mode(m).key: mode_report(gt, outcomes, m, confidence, errors=diagnose) for m in modes}
     results = {mode(m).key: results_of(outcomes, m) for m in modes}
-    if diagnose:
+    if diagnose and "rectified" in modes:
         results["diagnosis"] = [r for o in outcomes for r in o.diagnosis]
     return report, results
 
@@ -175,12 +195,18 @@ def main_eval(args: argparse.Namespace) -> int:
     opened = _open(source)
     ds = opened[0]
     frames = select_frames(args.frames, len(ds))
-    diagnose = args.diagnose and "rectified" in modes
+    annotated = opened[1] is not None
+    if not annotated:
+        log.warning("%s: no ground truth; reporting what can be measured without it (detections per frame by "
+                    "class and score, planes and tiles per frame), no AP", ds.root)
+    diagnose = args.diagnose and annotated
     outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
+    if args.plot and diagnose:
+        outputs += error_plot_paths(args.plot)
     if args.json:
         p = Path(args.json)
         outputs += [p, *(results_path(p, mode(m).key) for m in modes)]
-        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose else []
+        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose and "rectified" in modes else []
     if args.log and not args.plot:
         outputs.append(Path(args.log).with_suffix(".png"))
     check_outputs(outputs, ds.root)
@@ -203,7 +229,7 @@ def main_eval(args: argparse.Namespace) -> int:
     if diagnosis is not None:
         from hazviz.eval.diagnose import summarize
 
-        text += "\nWhere the rectified pipeline loses each sign:\n\n" + rep.markdown_rows(summarize(diagnosis))
+        text += "\nWhere the rectified pipeline loses each sign:\n\n" + markdown_rows(summarize(diagnosis))
     print(text)
     written = []
     if args.json:
@@ -222,6 +248,8 @@ def main_eval(args: argparse.Namespace) -> int:
     if plot or logger:
         plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"), dpi=args.dpi)
         written.append(plot)
+    if args.plot and diagnose:
+        written += plot_errors(report, *error_plot_paths(args.plot), dpi=args.dpi)
     if logger:
         written.append(logger.finish(report, plot))
     for p in written:
@@ -344,14 +372,18 @@ def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], po
     ``on_runs`` sees the finished points (in grid order) each time one more is scored. ``opened``:
     as :func:`evaluate_dataset`.
     """
-    ds, gt = opened if opened is not None else _open(dataset)
+    ds, gt = opened if opened is not None else _open(dataset, required=True)
     frames = list(range(len(ds))) if frames is None else list(frames)
     param_sets = [base.update(p) for p in points]
     runs: dict[int, dict[str, Any]] = {}
+    model = detector.path if detector is not None and hasattr(detector, "path") else model_path(base)
 
     def score(j: int, outcomes: list[FrameOutcome]) -> None:
+        if not runs:
+            scored_floor(outcomes, param_sets[j], model)  # said once, for the whole grid
         runs[j] = {"point": {k: points[j][k] for k in keys},
-                   "modes": {mode(m).key: mode_report(gt, outcomes, m) for m in modes}}
+                   "modes": {mode(m).key: mode_report(gt, outcomes, m, param_sets[j].detector.confidence)
+                             for m in modes}}
         if on_runs is not None:
             on_runs([runs[i] for i in sorted(runs)])
 
@@ -365,7 +397,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     keys, points = parse_grid(args.grid, base)
     modes = parse_modes(args.mode)
     source = source_ref(args)
-    opened = _open(source)
+    opened = _open(source, required=True)
     ds = opened[0]
     frames = select_frames(args.frames, len(ds))
     check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
@@ -399,7 +431,7 @@ def main_sweep(args: argparse.Namespace) -> int:
         if not runs:
             return INTERRUPTED_EXIT
     rows = rep.sweep_rows(runs, keys)
-    text = rep.markdown_rows(rows)
+    text = markdown_rows(rows)
     print(text)
     written = write_tables(runs)
     if args.markdown:

@@ -116,6 +116,17 @@ class CocoEvaluator:
         return {m: (None if metrics[m] is None or metrics[m] < 0 else round(float(metrics[m]), 6)) for m in METRICS}
 
 
+    def ap50(self, image_ids: Iterable[int] | None = None) -> float | None:
+        """AP at IoU 0.5 alone over ``image_ids`` (all images when None): the summary's AP50,
+        evaluated at that one threshold; None where the images hold no ground truth."""
+        ids = self.image_ids if image_ids is None else sorted({int(i) for i in image_ids})
+        if not ids:
+            return None
+        precision = self._run(ids, np.array([0.5])).eval["precision"][0, :, :, 0, -1]  # [recall, category]
+        valid = precision[precision > -1]  # -1: a category without ground truth in the subset
+        return round(float(valid.mean()), 6) if valid.size else None
+
+
 def evaluate(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]],
              image_ids: Iterable[int] | None = None) -> Metrics:
     """Metrics of ``results`` against ``gt`` over ``image_ids`` (all GT images when None)."""

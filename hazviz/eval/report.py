@@ -2,11 +2,16 @@
 
 A *report* is the JSON document ``hazviz eval`` writes::
 
-    {"dataset": ..., "frames": N, "model": ..., "params": {...},
-     "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms}, ...}}
+    {"dataset": ..., "frames": N, "model": ..., "params": {...}, "ground_truth": true,
+     "score_floor": f,
+     "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms,
+                            "errors": ...}, ...}}
 
-with the report keys of :data:`hazviz.eval.modes.MODES` (see :mod:`hazviz.eval.coco` for the
-metrics).
+with the report keys of :data:`hazviz.eval.modes.MODES`. Metrics are COCO's on every detection down
+to ``score_floor`` (see :mod:`hazviz.eval.coco`) beside precision, recall and F1 at the display
+confidence ``params.detector.confidence`` (:mod:`hazviz.eval.errors`); ``errors`` is the error
+breakdown of ``eval --diagnose`` (:mod:`hazviz.eval.report_errors`). Without ground truth
+(``"ground_truth": false``) a mode holds what can be measured instead (:mod:`hazviz.eval.unannotated`).
 """
 
 from __future__ import annotations
@@ -17,16 +22,17 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval import paper
+from hazviz.eval import unannotated
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+from hazviz.eval.errors import THRESHOLD_METRICS
 from hazviz.eval.modes import in_order, label, mode
+from hazviz.eval.render import fmt, pyplot, save_figure
+from hazviz.eval.report_errors import errors_markdown, plot_errors
 from hazviz.params import markdown_cell as md_cell
-from hazviz.safe_io import write_bytes, write_text
+from hazviz.safe_io import write_text
 
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
-
-
-def fmt(value: float | None, digits: int = 3) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
+TABLE_METRICS = PAPER_METRICS + EXTRA_METRICS + THRESHOLD_METRICS
 
 
 def _modes(report: Mapping[str, Any]) -> list[str]:
@@ -52,10 +58,11 @@ def _row(first: str, method: str, metrics: Mapping[str, Any], names: Sequence[st
 
 
 def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
-                  metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS, overall: bool = True) -> str:
+                  metrics: Sequence[str] = TABLE_METRICS, overall: bool = True) -> str:
     """Markdown table in the layout of the paper's Table 2: per value of ``key``, one row per mode.
 
-    Columns are AP50, AP75, AP, AR (the paper's) then R50 and R30. A final block gives all frames.
+    Columns are AP50, AP75, AP, AR (the paper's), R50 and R30, then precision, recall and F1 at the
+    display confidence. A final block gives all frames.
     """
     heading = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
     lines = _header(heading, metrics)
@@ -70,7 +77,7 @@ def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
     return "\n".join(lines) + "\n"
 
 
-def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS) -> str:
+def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = TABLE_METRICS) -> str:
     """One row per mode over all frames, with the time per frame."""
     lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
     for mode in _modes(report):
@@ -116,6 +123,8 @@ def check_targets(report: Mapping[str, Any]) -> list[tuple[str, bool | None, str
     - at |angle| ≥ 60°: rectified ≥ 3 × baseline, and above baseline-tiled;
     - at ±75°: rectified ≥ 0.6.
     """
+    if not report.get("ground_truth", True):
+        return []
     angles = group_values(report, "angle_deg")
     out: list[tuple[str, bool | None, str]] = []
 
@@ -154,10 +163,23 @@ def targets_markdown(report: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def scoring_line(report: Mapping[str, Any]) -> str:
+    """What the numbers are computed on: the score floor the AP reaches, the display confidence."""
+    floor = report.get("score_floor")
+    confidence = report.get("params", {}).get("detector", {}).get("confidence")
+    if floor is None or confidence is None:
+        return ""
+    return (f"AP and AR on every detection down to score {floor:g}; P, R and F1 (IoU 0.5) on those at or "
+            f"above the display confidence {confidence:g}.\n")
+
+
 def markdown_report(report: Mapping[str, Any]) -> str:
-    """Everything a reader needs: overall, Table 2 by angle, the other groupings, paper, targets."""
-    parts = [f"**{report['frames']} frames** of `{report['dataset']}`, model `{report['model']}`\n",
-             overall_table(report)]
+    """Everything a reader needs: overall, Table 2 by angle, the other groupings, paper, targets,
+    and with ``--diagnose`` the error breakdown."""
+    head = f"**{report['frames']} frames** of `{report['dataset']}`, model `{report['model']}`\n"
+    if not report.get("ground_truth", True):
+        return head + "\n" + unannotated.measured_markdown(report)
+    parts = [head, scoring_line(report), overall_table(report)]
     keys: list[str] = []
     for mode in report["modes"].values():
         keys += [k for k in mode["by"] if k not in keys]
@@ -169,18 +191,26 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         targets = targets_markdown(report)
         if targets:
             parts.append("Targets:\n\n" + targets)
-    return "\n".join(parts)
+    errors = errors_markdown(report)
+    if errors:
+        parts.append(errors)
+    return "\n".join(p for p in parts if p)
 
 
 def csv_rows(report: Mapping[str, Any]) -> Iterable[dict[str, Any]]:
-    """Long-format rows: mode, group key, group value, every metric, ms per frame."""
+    """Long-format rows: mode, group key, group value, every metric, ms per frame (without ground
+    truth: mode, class, what was measured)."""
+    if not report.get("ground_truth", True):
+        yield from unannotated.measured_rows(report)
+        return
+    metrics = METRICS + THRESHOLD_METRICS
     for mode in _modes(report):
         m = report["modes"][mode]
-        yield {"mode": mode, "group": "all", "value": "", **{k: m["overall"].get(k) for k in METRICS},
+        yield {"mode": mode, "group": "all", "value": "", **{k: m["overall"].get(k) for k in metrics},
                "ms_per_frame": m.get("ms_per_frame")}
         for key, values in m["by"].items():
             for value, cell in values.items():
-                yield {"mode": mode, "group": key, "value": value, **{k: cell.get(k) for k in METRICS},
+                yield {"mode": mode, "group": key, "value": value, **{k: cell.get(k) for k in metrics},
                        "ms_per_frame": ""}
 
 
@@ -201,15 +231,6 @@ def write_csv(rows: Iterable[Mapping[str, Any]], path: str | Path | None = None)
     return text
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only, never a window
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
                   title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None,
                   colors: Mapping[str, str] | None = None, dpi: float = 120) -> Path:
@@ -219,7 +240,7 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     suffix of ``path`` (``.png``, ``.svg``, ``.pdf``); ``dpi`` sets a raster's resolution. Returns
     the written path.
     """
-    plt = _pyplot()
+    plt = pyplot()
     colors = colors or {}
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=dpi)
     for label, values in series.items():
@@ -238,17 +259,16 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", dpi=dpi)
-    plt.close(fig)
-    return write_bytes(path, buf.getvalue())
+    return save_figure(fig, path, dpi)
 
 
 def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", with_paper: bool = True,
                 dpi: float = 120) -> Path:
     """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers
-    (PNG, SVG or PDF by the suffix of ``path``)."""
+    (PNG, SVG or PDF by the suffix of ``path``); without ground truth, the detections per frame
+    by class instead."""
+    if not report.get("ground_truth", True):
+        return unannotated.plot_measured(report, path, dpi)
     series = {label(m): {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
     colors = {label(m): mode(m).colour for m in _modes(report)}
@@ -268,30 +288,12 @@ def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[d
         for mode, m in run["modes"].items():
             row: dict[str, Any] = {k: run["point"][k] for k in keys}
             row["mode"] = mode
-            row.update({k: m["overall"].get(k) for k in PAPER_METRICS + EXTRA_METRICS})
+            row.update({k: m["overall"].get(k) for k in TABLE_METRICS})
             for angle, cell in m["by"].get("angle_deg", {}).items():
                 row[f"AP50@{angle}°"] = cell.get("AP50")
             row["ms_per_frame"] = round(m.get("ms_per_frame", 0.0), 1)
             rows.append(row)
     return rows
-
-
-def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
-    """Dict rows as a markdown table (floats to 3 digits)."""
-    if not rows:
-        return ""
-    fields: list[str] = []
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-
-    def cell(v: Any) -> str:
-        if isinstance(v, float) and abs(v) >= 10:
-            return f"{v:.1f}"  # pixels, milliseconds
-        return fmt(v) if isinstance(v, float) or v is None else str(v)
-
-    lines = ["| " + " | ".join(map(md_cell, fields)) + " |", "|" + "---|" * len(fields)]
-    lines += ["| " + " | ".join(md_cell(cell(r.get(k))) for k in fields) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
 
 
 def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50",
@@ -304,3 +306,11 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
             name = point if len(run["modes"]) == 1 else f"{label(mode)}: {point}"
             series[name] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
     return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)
+
+
+def report_plots(report: Mapping[str, Any], out: str | Path, stem: str, fmt: str, dpi: float = 120) -> list[Path]:
+    """Every plot of a report in folder ``out``: ``<stem>_ap50_vs_angle.<fmt>`` and, with an error
+    breakdown, ``<stem>_errors.<fmt>`` and ``<stem>_confusion.<fmt>``."""
+    out = Path(out)
+    written = [plot_report(report, out / f"{stem}_ap50_vs_angle.{fmt}", dpi=dpi)]
+    return written + plot_errors(report, out / f"{stem}_errors.{fmt}", out / f"{stem}_confusion.{fmt}", dpi)

@@ -9,6 +9,8 @@ thread per worker when several workers share the cores.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import multiprocessing as mp
 import os
 import sys
@@ -18,15 +20,22 @@ from typing import Any, Callable, Mapping, Sequence
 
 from hazviz.data.dataset import DatasetError
 from hazviz.data.sources import SourceRef, as_source
+from hazviz.detect.yolo import ULTRALYTICS_NMS_CONF
 from hazviz.eval.coco import detections_to_results
 from hazviz.eval.modes import mode
 from hazviz.params import Params
-from hazviz.pipeline import FrameResult, Pipeline
+from hazviz.pipeline import FrameResult, Pipeline, detection_floor
 
+log = logging.getLogger(__name__)
 
 @dataclass
 class FrameOutcome:
-    """One frame evaluated in every requested mode for one parameter set."""
+    """One frame evaluated in every requested mode for one parameter set.
+
+    ``results`` hold every detection down to ``score_floor``: COCO AP is scored on the whole curve;
+    the display confidence picks what a person sees (and the precision and recall at it).
+    Without ground truth ``image_id`` is the frame index.
+    """
 
     index: int
     image_id: int
@@ -35,6 +44,34 @@ class FrameOutcome:
     summary: str = ""                                                        # the pipeline's one-liner
     plane_reason: str | None = None                                          # why no plane, if none
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
+    score_floor: float = 0.0     # the lowest score scored: detector.score_floor, or the model's own floor
+    planes: int = 0              # accepted planes (rectified mode)
+    tiles: int = 0               # tiles the detector ran on (rectified mode)
+
+
+def scoring_params(params: Params) -> Params:
+    """The parameters a frame is scored with: every output down to the detector's score floor."""
+    return params.update({"detector.confidence": detection_floor(params)})
+
+
+def above_confidence(result: FrameResult, confidence: float) -> FrameResult:
+    """A result of the :func:`scoring_params` as a viewer shows it: every detection output, and the
+    detections per tile and per region, above ``confidence``, which ``params`` then holds.
+
+    The merge ran on the boxes down to the floor, so a box a low-scoring one suppressed there is
+    not back (see :mod:`hazviz.detect.merge`): this is the top of the curve the AP integrates.
+    """
+    def above(dets: Any) -> Any:
+        return None if dets is None else dets.above(confidence)
+
+    dense = result.region_detections is not None
+    return dataclasses.replace(
+        result, params=result.params.update({"detector.confidence": confidence}),
+        detections=above(result.detections), baseline=above(result.baseline),
+        baseline_tiled=above(result.baseline_tiled),
+        region_detections=[above(d) for d in result.region_detections] if dense else None,
+        # dense: the tile view is cut from the regions again on first read
+        _tile_detections=None if dense or result.tile_detections is None else [above(d) for d in result.tile_detections])
 
 
 def load_eval_detector(model: str | Path, threads: int, params: Params, categories: Mapping[int, str] | None) -> Any:
@@ -47,7 +84,7 @@ def load_eval_detector(model: str | Path, threads: int, params: Params, categori
     from hazviz.detect.onnx import load_detector
 
     return load_detector(model, threads, names=params.detector.names, categories=categories,
-                         provider=params.detector.provider)
+                         provider=params.detector.provider, names_override=params.detector.names_override)
 
 
 class FrameEvaluator:
@@ -83,33 +120,42 @@ class FrameEvaluator:
         self.pipeline = Pipeline(detector=self.detector, cache_size=max(4, len(self.param_sets) + 1))
         self._stage_ms: dict[str, float] = {}  # the last uncached time of each pipeline stage
 
+    def score_floor(self, params: Params) -> float:
+        """The lowest score scored: ``detector.score_floor``, or the model's own floor when higher."""
+        return max(detection_floor(params), getattr(self.detector, "score_floor", None) or 0.0)
+
     def evaluate(self, index: int) -> list[FrameOutcome]:
         """Frame ``index`` in every mode, once per parameter set."""
         frame = self.dataset[index]
-        if frame.image_id is None:
-            raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
+        image_id = frame.image_id
+        if image_id is None:
+            if self.dataset.coco is not None:
+                raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
+            image_id = index
         modes = [mode(name) for name in self.modes]
         outputs = [m.output for m in modes]
         outcomes = []
         for params in self.param_sets:
-            out = FrameOutcome(index=index, image_id=frame.image_id)
-            result = self.pipeline.run(frame, params, outputs=outputs)
+            out = FrameOutcome(index=index, image_id=image_id, score_floor=self.score_floor(params))
+            result = self.pipeline.run(frame, scoring_params(params), outputs=outputs)
+            shown = above_confidence(result, params.detector.confidence)
             if self.on_result is not None and not outcomes:
-                self.on_result(result)
+                self.on_result(shown)
             # A sweep's later points get cloud and planes from the cache; charge every point what
             # those stages cost when they ran, so the times compare.
             self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
             for m in modes:
                 out.ms[m.key] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
                                     for s in m.stages)
-                out.results[m.key] = detections_to_results(frame.image_id, m.detections(result))
+                out.results[m.key] = detections_to_results(image_id, m.detections(result))
             if "rectified" in self.modes:
-                out.summary = result.summary()
+                out.summary = shown.summary()
                 out.plane_reason = result.planes.reason
-                if self.diagnose:
+                out.planes, out.tiles = len(result.planes.accepted), len(result.tiles)
+                if self.diagnose and frame.image_id is not None:
                     from hazviz.detect.diagnose import diagnose_result
 
-                    out.diagnosis = diagnose_result(result)
+                    out.diagnosis = diagnose_result(shown)
             outcomes.append(out)
         return outcomes
 
@@ -187,14 +233,45 @@ def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], para
     return [by_index[i] for i in frames]
 
 
-def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], name: str) -> dict[str, Any]:
-    """``{"overall", "by", "ms_per_frame"}`` of mode ``name`` over the evaluated frames."""
-    from hazviz.eval.coco import evaluate_grouped
+def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], name: str, confidence: float,
+                errors: bool = False) -> dict[str, Any]:
+    """``{"overall", "by", "ms_per_frame"}`` of mode ``name`` over the evaluated frames: COCO metrics
+    on every detection down to the score floor, beside precision, recall and F1 at ``confidence``
+    (see :mod:`hazviz.eval.errors`); with ``errors`` also the error breakdown, ``"errors"``."""
+    from hazviz.eval.coco import evaluate_grouped, metadata_groups, normalize_gt
+    from hazviz.eval.errors import JudgedResults, error_report
 
-    grouped = evaluate_grouped(gt, results_of(outcomes, name), image_ids=[o.image_id for o in outcomes])
+    ids = [o.image_id for o in outcomes]
+    results = results_of(outcomes, name)
+    grouped = evaluate_grouped(gt, results, image_ids=ids)
+    evaluated = normalize_gt(gt, ids)
+    judged = JudgedResults(evaluated, results)
+    groups = metadata_groups(evaluated["images"])
+    grouped["overall"].update(judged.operating_point(confidence))
+    for key, values in grouped["by"].items():
+        for value, cell in values.items():
+            cell.update(judged.operating_point(confidence, groups[key][value]))
     ms = [o.ms[mode(name).key] for o in outcomes]
-    return {"overall": grouped["overall"], "by": grouped["by"],
-            "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
+    report = {"overall": grouped["overall"], "by": grouped["by"],
+              "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
+    if errors:
+        causes = ({(int(r["image_id"]), int(r["sign"])): r["cause"] for o in outcomes for r in o.diagnosis}
+                  if mode(name).key == "rectified" and any(o.diagnosis for o in outcomes) else None)
+        report["errors"] = error_report(gt, results, confidence, ids, causes, judged)
+    return report
+
+
+def scored_floor(outcomes: Sequence[FrameOutcome], params: Params, model: Any) -> float:
+    """The lowest score the outcomes were scored at, said once when the model's own floor held the
+    curve above ``detector.score_floor``."""
+    asked = detection_floor(params)
+    floor = max((o.score_floor for o in outcomes), default=asked)
+    if floor > asked:
+        log.warning("model %s outputs no score below %g (its graph drops the rest: an Ultralytics export(nms=True) "
+                    "keeps %g unless exported with another conf=): COCO AP is scored down to %g, not to "
+                    "detector.score_floor %g, so the precision/recall curve stops there; export without nms=True "
+                    "for the whole curve", model, floor, ULTRALYTICS_NMS_CONF, floor, asked)
+    return floor
 
 
 def results_of(outcomes: Sequence[FrameOutcome], name: str) -> list[dict[str, Any]]:

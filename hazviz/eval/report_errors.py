@@ -1,0 +1,162 @@
+"""Tables and plots of the error breakdown (:mod:`hazviz.eval.errors`) in an eval report: a mode's
+``errors`` record (``eval --diagnose``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from hazviz.eval.coco import value_sort_key
+from hazviz.eval.errors import ERROR_KINDS, confusions
+from hazviz.eval.modes import in_order, label, mode
+from hazviz.eval.render import fmt, pyplot, save_figure
+from hazviz.params import markdown_cell as md_cell
+
+
+def _modes(report: Mapping[str, Any]) -> list[str]:
+    return [k for k in in_order(list(report["modes"])) if "errors" in report["modes"][k]]
+
+
+def _cell_row(first: str, key: str, cell: Mapping[str, Any]) -> str:
+    counts, dap = cell["counts"], cell["dAP50"]
+    parts = [f"{counts[k]} ({'–' if dap[k] is None else f'{dap[k]:+.3f}'})" for k in ERROR_KINDS]
+    total = sum(v for v in dap.values() if v is not None)
+    gap = None if cell["AP50"] is None else 1.0 - cell["AP50"]
+    return (f"| {md_cell(first)} | {md_cell(label(key))} | {fmt(cell['AP50'])} | " + " | ".join(parts)
+            + f" | {total:+.3f} | {fmt(gap)} |")
+
+
+def errors_table(report: Mapping[str, Any], key: str | None = None) -> str:
+    """Per mode (and per value of metadata ``key`` when given): AP50, then for each error kind its
+    count above the display confidence and its dAP50, the dAP50 sum and the gap it explains."""
+    heading = "" if key is None else {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
+    lines = [f"| {md_cell(heading or 'frames')} | method | AP50 | " + " | ".join(ERROR_KINDS) + " | Σ dAP50 | 1 − AP50 |",
+             "|---|---|" + "---:|" * (len(ERROR_KINDS) + 3)]
+    modes = _modes(report)
+    if key is None:
+        lines += [_cell_row("all", m, report["modes"][m]["errors"]["overall"]) for m in modes]
+        return "\n".join(lines) + "\n"
+    values: set[str] = set()
+    for m in modes:
+        values.update(report["modes"][m]["errors"]["by"].get(key, {}))
+    for value in sorted(values, key=value_sort_key):
+        for m in modes:
+            cell = report["modes"][m]["errors"]["by"].get(key, {}).get(value)
+            if cell is not None:
+                lines.append(_cell_row(value, m, cell))
+    return "\n".join(lines) + "\n"
+
+
+def missed_causes_table(report: Mapping[str, Any]) -> str:
+    """Where the rectified pipeline lost the signs missed above the display confidence, overall and
+    per value of every metadata key; empty without the diagnosis."""
+    errors = report["modes"].get("rectified", {}).get("errors")
+    if not errors or "missed_by_cause" not in errors["overall"]:
+        return ""
+    causes: list[str] = []
+    cells = [("all", "", errors["overall"])] + [(key, value, cell) for key, values in errors["by"].items()
+                                                 for value, cell in values.items()]
+    for _, _, cell in cells:
+        causes += [c for c in cell["missed_by_cause"] if c not in causes]
+    if not causes:
+        return ""
+    lines = ["| group | value | " + " | ".join(map(md_cell, causes)) + " |", "|---|---|" + "---:|" * len(causes)]
+    for key, value, cell in cells:
+        lines.append(f"| {md_cell(key)} | {md_cell(value)} | "
+                     + " | ".join(str(cell["missed_by_cause"].get(c, 0)) for c in causes) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def confusion_table(report: Mapping[str, Any], top: int = 10) -> str:
+    """The largest off-diagonal cells of each mode's confusion matrix: a sign of one class boxed as another."""
+    lines = ["| method | sign | detected as | count |", "|---|---|---|---:|"]
+    for m in _modes(report):
+        for true, pred, n in confusions(report["modes"][m]["errors"]["confusion"], top):
+            lines.append(f"| {md_cell(label(m))} | {md_cell(true)} | {md_cell(pred)} | {n} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
+def errors_markdown(report: Mapping[str, Any]) -> str:
+    """Every table of the breakdown; empty when the report has none."""
+    modes = _modes(report)
+    if not modes:
+        return ""
+    first = report["modes"][modes[0]]["errors"]
+    parts = [f"Errors above the display confidence {first['confidence']:g}, each with the AP50 it costs on the "
+             f"whole curve (dAP50: AP50 with that error fixed, minus AP50; TIDE, Bolya et al. 2020):\n\n"
+             + errors_table(report)]
+    keys: list[str] = []
+    for m in modes:
+        keys += [k for k in report["modes"][m]["errors"]["by"] if k not in keys]
+    parts += [f"Errors by `{key}`:\n\n" + errors_table(report, key) for key in keys]
+    causes = missed_causes_table(report)
+    if causes:
+        parts.append("Missed signs by where the rectified pipeline lost them:\n\n" + causes)
+    table = confusion_table(report)
+    if table:
+        parts.append("Class confusions above the display confidence (largest first):\n\n" + table)
+    return "\n".join(parts)
+
+
+def error_plot_paths(plot: str | Path) -> tuple[Path, Path]:
+    """``OUT.png`` -> (``OUT.errors.png``, ``OUT.confusion.png``): the breakdown's plots beside the AP plot."""
+    p = Path(plot)
+    return p.with_name(f"{p.stem}.errors{p.suffix}"), p.with_name(f"{p.stem}.confusion{p.suffix}")
+
+
+def plot_errors(report: Mapping[str, Any], errors_path: str | Path, confusion_path: str | Path,
+                dpi: float = 120) -> list[Path]:
+    """The breakdown as two figures: per error kind its count and its dAP50, a bar per mode; and
+    each mode's confusion matrix. Nothing is written when the report has no breakdown."""
+    modes = _modes(report)
+    if not modes:
+        return []
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=dpi)
+    y = np.arange(len(ERROR_KINDS))
+    height = 0.8 / len(modes)
+    for i, m in enumerate(modes):
+        cell = report["modes"][m]["errors"]["overall"]
+        offset = (i - (len(modes) - 1) / 2) * height
+        axes[0].barh(y + offset, [cell["counts"][k] for k in ERROR_KINDS], height, label=label(m), color=mode(m).colour)
+        axes[1].barh(y + offset, [cell["dAP50"][k] or 0.0 for k in ERROR_KINDS], height, label=label(m),
+                     color=mode(m).colour)
+    confidence = report["modes"][modes[0]]["errors"]["confidence"]
+    for ax, title in zip(axes, (f"count above confidence {confidence:g}", "dAP50 (AP50 with it fixed − AP50)")):
+        ax.set_yticks(y, ERROR_KINDS)
+        ax.invert_yaxis()
+        ax.set_title(title, fontsize=10)
+        ax.grid(axis="x", alpha=0.3)
+    axes[1].legend(fontsize=8)
+    fig.suptitle(f"errors: {report['frames']} frames, {Path(str(report['dataset'])).name}", fontsize=10)
+    fig.tight_layout()
+    written = [save_figure(fig, errors_path, dpi)]
+    written.append(_plot_confusion(report, modes, confusion_path, dpi))
+    return written
+
+
+def _plot_confusion(report: Mapping[str, Any], modes: list[str], path: str | Path, dpi: float) -> Path:
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(modes), figsize=(6.2 * len(modes), 5.6), dpi=dpi, squeeze=False)
+    for ax, m in zip(axes[0], modes):
+        confusion = report["modes"][m]["errors"]["confusion"]
+        matrix = np.asarray(confusion["matrix"], np.float64)
+        k = len(confusion["classes"])
+        shown = matrix.copy()
+        shown[np.arange(k), np.arange(k)] = 0  # the hits would drown the confusions in colour
+        ax.imshow(shown, cmap="Reds", aspect="auto")
+        dark = 0.6 * max(1.0, shown.max())
+        for (g, p), n in np.ndenumerate(matrix):
+            if n:
+                ax.text(p, g, f"{int(n)}", ha="center", va="center", fontsize=6,
+                        color="grey" if g == p else "white" if shown[g, p] > dark else "black")
+        ax.set_xticks(range(len(confusion["columns"])), confusion["columns"], rotation=60, ha="right", fontsize=6)
+        ax.set_yticks(range(k), confusion["classes"], fontsize=6)
+        ax.axvline(k - 0.5, color="black", linewidth=0.8)
+        ax.set_xlabel("detected as", fontsize=8)
+        ax.set_ylabel("sign", fontsize=8)
+        ax.set_title(f"{label(m)} (diagonal: hits, grey)", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path, dpi)
