@@ -110,7 +110,12 @@ def test_the_breakdown_counts_above_the_confidence_and_prices_each_kind_on_the_w
     assert overall["dAP50"]["class confusion"] == pytest.approx(0.6667 - 0.2525, abs=1e-4)
     assert overall["dAP50"]["missed"] == 0.0  # the one unfound sign has a class error on it
     for kind in ("localisation", "both", "duplicate"):
-        assert overall["dAP50"][kind] == 0.0
+        assert overall["dAP50"][kind] == 0.0 == overall["AP50_share"][kind]
+    # both fixed: AP50 1.0. Alone they gain 0.2525 and 0.4142, 0.6667 of the 0.7475 lost; their
+    # shares average the two orders of fixing them and add up to it
+    assert overall["AP50_share"]["class confusion"] == pytest.approx((0.4142 + (1.0 - 0.5050)) / 2, abs=1e-4)
+    assert overall["AP50_share"]["background"] == pytest.approx((0.2525 + (1.0 - 0.6667)) / 2, abs=1e-4)
+    assert sum(overall["AP50_share"].values()) == pytest.approx(1.0 - overall["AP50"], abs=1e-6)
     # counts above 0.75: the background box and one hit; the poison box (0.7) is below, so the
     # second sign is missed there
     assert overall["counts"] == {"class confusion": 0, "localisation": 0, "both": 0, "duplicate": 0,
@@ -303,7 +308,8 @@ def test_the_diagnosis_breaks_down_every_mode_and_writes_its_plots(red, tmp_path
     assert main(["eval", str(dataset), "--model", str(model), "--workers", "1", "--quiet", "--diagnose",
                  "--json", str(out), "--plot", str(plot)]) == 0
     printed = capsys.readouterr().out
-    assert "Errors above the display confidence 0.45" in printed and "Errors by `angle_deg`" in printed
+    assert "False positives by kind, and missed signs, above the display confidence 0.45" in printed
+    assert "Errors by `angle_deg`" in printed and "share of 1 − AP50" in printed
     report = json.loads(out.read_text())
     for key in ("baseline", "baseline_tiled", "rectified"):
         errors = report["modes"][key]["errors"]
@@ -313,6 +319,9 @@ def test_the_diagnosis_breaks_down_every_mode_and_writes_its_plots(red, tmp_path
         results = json.loads((tmp_path / f"r.{key}.results.json").read_text())
         shown = sum(r["score"] >= 0.45 and r["category_id"] == 1 for r in results)
         assert kinds == round(shown * (1 - report["modes"][key]["overall"]["P"])), key
+        # and the kinds' shares account for all the AP50 lost, in every group
+        for cell in [errors["overall"], *errors["by"]["angle_deg"].values()]:
+            assert sum(cell["AP50_share"].values()) == pytest.approx(1.0 - cell["AP50"], abs=1e-5), key
     assert "missed_by_cause" in report["modes"]["rectified"]["errors"]["overall"]
     for suffix in ("errors", "confusion"):
         assert (tmp_path / f"ap.{suffix}.png").read_bytes()[:4] == b"\x89PNG"

@@ -11,7 +11,8 @@ kind they have at the floor: one pass gives
 - the **error breakdown** (``eval --diagnose``), in the spirit of TIDE (Bolya et al., ECCV 2020):
   the count of each kind of false positive and of missed signs (those no box at or above the
   display confidence found) above the display confidence, and the AP50 each kind costs on the
-  whole curve, ``dAP50``: AP50 with that error fixed, minus AP50.
+  whole curve: ``dAP50``, AP50 with that error alone fixed minus AP50 (TIDE's), and its share of
+  1 − AP50 (the shares add up to it; see :func:`error_report`).
   A class confusion is fixed by giving the box its sign's class, a localisation error by giving it
   its sign's box (each only for the best box on a sign no box found; the others are dropped), a
   duplicate, a both-wrong box or a background box by dropping it, and the missed signs (those no
@@ -31,6 +32,8 @@ ignores them): they are left out here too.
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -75,6 +78,14 @@ class ImageErrors:
     def shown(self, confidence: float) -> np.ndarray:
         """(D,) bool: the detections at or above ``confidence``."""
         return self.scores >= confidence
+
+    def missed_outright(self) -> np.ndarray:
+        """(M,) bool: the signs no box of any score found, nor a class or localisation error is on
+        (TIDE's misses: the others a fix of those errors finds)."""
+        covered = np.zeros(len(self.gt_ids), bool)
+        covered[[int(self.classified.gt_of[d]) for d, k in enumerate(self.classified.kinds)
+                 if k in _FIXED_BY_CHANGE]] = True
+        return ~self.classified.gt_found & ~covered
 
     def found(self, confidence: float) -> np.ndarray:
         """(M,) bool: the signs a detection at or above ``confidence`` found."""
@@ -185,6 +196,12 @@ class JudgedResults:
 
     # ------------------------------------------------------------------ on the whole curve
 
+    def has(self, kind: str) -> bool:
+        """Whether fixing the errors of ``kind`` (:data:`ERROR_KINDS`) changes anything."""
+        if kind == MISSED:
+            return any(img.missed_outright().any() for img in self.images.values())
+        return any(DetectionKind(kind) in img.classified.kinds for img in self.images.values())
+
     def fixed(self, kinds: Sequence[str]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         """``(ground truth, results)`` with every error of ``kinds`` fixed as the module docstring
         says (the kinds of :data:`ERROR_KINDS`)."""
@@ -194,11 +211,8 @@ class JudgedResults:
         removed_gt: set[Any] = set()
         for img in self.images.values():
             cls = img.classified
-            targeted = np.zeros(len(img.gt_ids), bool)
             best: dict[int, int] = {}  # sign -> its best-scoring box to fix
             for d, kind in enumerate(cls.kinds):
-                if kind in _FIXED_BY_CHANGE:
-                    targeted[cls.gt_of[d]] = True
                 if kind not in change:
                     continue
                 j = int(cls.gt_of[d])
@@ -217,7 +231,7 @@ class JudgedResults:
                 else:
                     relabel[r] = {"bbox": list(anns[j]["bbox"])}
             if MISSED in kinds:
-                removed_gt.update(img.gt_ids[j] for j in np.flatnonzero(~cls.gt_found & ~targeted))
+                removed_gt.update(img.gt_ids[j] for j in np.flatnonzero(img.missed_outright()))
         gt = {**self.gt, "annotations": [a for a in self.gt["annotations"] if a["id"] not in removed_gt]}
         results = [{**r, **relabel.get(k, {})} for k, r in enumerate(self.results) if k not in drop]
         return gt, results
@@ -246,32 +260,63 @@ def error_report(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]], co
                        "matrix": [[n, ...], ...]}}
 
     where a Cell is ``{"counts": {kind: n}, "counts_at_floor": {kind: n}, "missed_by_cause": {...},
-    "AP50": ap, "dAP50": {kind: d}}`` (counts above ``confidence`` and of every detection the results
-    hold, AP on the whole curve; ``missed_by_cause`` only with ``causes``). The dAP50 of the kinds
-    need not add up to 1 − AP50: fixing two kinds together can gain more than fixing each alone
-    (a hit ranked below boxes of both kinds climbs only when both go).
-    ``judged``: the results judged already (:class:`JudgedResults` of the same ``gt`` and ``results``).
+    "AP50": ap, "dAP50": {kind: d}, "AP50_share": {kind: s}}``: counts above ``confidence`` and of
+    every detection the results hold (``missed_by_cause`` only with ``causes``); on the whole curve,
+    ``dAP50`` is TIDE's, AP50 with that kind alone fixed minus AP50. Those need not add up to
+    1 − AP50: fixing two kinds together can gain more than fixing each alone (a hit ranked below
+    boxes of both kinds climbs only when both go). ``AP50_share`` splits 1 − AP50 among the kinds
+    (their Shapley values: the AP50 a kind's fix adds, averaged over every order of fixing them), so
+    the shares add up to it. ``judged``: the results judged already (a :class:`JudgedResults` of
+    the same ``gt`` and ``results``).
     """
     gt = normalize_gt(gt, image_ids)
     judged = judged or JudgedResults(gt, results)
     groups = metadata_groups(gt["images"])
-    base = CocoEvaluator(gt, results)
-    fixed = {kind: CocoEvaluator(*judged.fixed([kind])) for kind in ERROR_KINDS}
+    cells: dict[Any, list[int] | None] = {None: None}
+    cells.update({(key, value): ids for key, values in groups.items() for value, ids in values.items()})
+    active = [k for k in ERROR_KINDS if judged.has(k)]  # a kind with nothing to fix costs nothing
+    ap: dict[frozenset[str], dict[Any, float | None]] = {}
+    for r in range(len(active) + 1):
+        for fixed in itertools.combinations(active, r):
+            ev = CocoEvaluator(*judged.fixed(fixed)) if fixed else CocoEvaluator(gt, results)
+            ap[frozenset(fixed)] = {c: ev.ap50(ids) for c, ids in cells.items()}
 
-    def cell(ids: list[int] | None) -> dict[str, Any]:
-        out = judged.counts(confidence, ids, causes)
-        out["counts_at_floor"] = judged.counts(-np.inf, ids)["counts"]
-        ap = base.ap50(ids)
-        out["AP50"] = ap
-        out["dAP50"] = {k: _round(None if ap is None or (f := ev.ap50(ids)) is None else f - ap)
-                        for k, ev in fixed.items()}
+    def at(fixed: frozenset[str], c: Any) -> float | None:
+        value = ap[fixed][c]
+        # the missed signs removed, a group may hold no sign at all: nothing is left to lose
+        return 1.0 if value is None and ap[frozenset()][c] is not None else value
+
+    def gain(with_kind: frozenset[str], without: frozenset[str], c: Any) -> float | None:
+        a, b = at(with_kind, c), at(without, c)
+        return None if a is None or b is None else a - b
+
+    def share(kind: str, c: Any) -> float | None:
+        others = [k for k in active if k != kind]
+        total = 0.0
+        for r in range(len(others) + 1):
+            weight = math.factorial(r) * math.factorial(len(active) - r - 1) / math.factorial(len(active))
+            for rest in itertools.combinations(others, r):
+                g = gain(frozenset(rest) | {kind}, frozenset(rest), c)
+                if g is None:
+                    return None
+                total += weight * g
+        return total
+
+    def cell(c: Any) -> dict[str, Any]:
+        out = judged.counts(confidence, cells[c], causes)
+        out["counts_at_floor"] = judged.counts(-np.inf, cells[c])["counts"]
+        out["AP50"] = ap[frozenset()][c]
+        none = frozenset()
+        idle = None if out["AP50"] is None else 0.0
+        out["dAP50"] = {k: _round(gain(frozenset([k]), none, c)) if k in active else idle for k in ERROR_KINDS}
+        out["AP50_share"] = {k: _round(share(k, c)) if k in active else idle for k in ERROR_KINDS}
         return out
 
     names = [judged.category_names[c] for c in judged.categories]
     return {
         "confidence": confidence,
         "overall": cell(None),
-        "by": {key: {value: cell(ids) for value, ids in values.items()} for key, values in groups.items()},
+        "by": {key: {value: cell((key, value)) for value in values} for key, values in groups.items()},
         "confusion": {"classes": names, "columns": names + ["false positive", MISSED],
                       "matrix": judged.confusion(confidence).tolist()},
     }

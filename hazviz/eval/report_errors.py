@@ -19,33 +19,44 @@ def _modes(report: Mapping[str, Any]) -> list[str]:
     return [k for k in in_order(list(report["modes"])) if "errors" in report["modes"][k]]
 
 
-def _cell_row(first: str, key: str, cell: Mapping[str, Any]) -> str:
-    counts, dap = cell["counts"], cell["dAP50"]
-    parts = [f"{counts[k]} ({'–' if dap[k] is None else f'{dap[k]:+.3f}'})" for k in ERROR_KINDS]
-    total = sum(v for v in dap.values() if v is not None)
-    gap = None if cell["AP50"] is None else 1.0 - cell["AP50"]
-    return (f"| {md_cell(first)} | {md_cell(label(key))} | {fmt(cell['AP50'])} | " + " | ".join(parts)
-            + f" | {total:+.3f} | {fmt(gap)} |")
-
-
-def errors_table(report: Mapping[str, Any], key: str | None = None) -> str:
-    """Per mode (and per value of metadata ``key`` when given): AP50, then for each error kind its
-    count above the display confidence and its dAP50, the dAP50 sum and the gap it explains."""
-    heading = "" if key is None else {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
-    lines = [f"| {md_cell(heading or 'frames')} | method | AP50 | " + " | ".join(ERROR_KINDS) + " | Σ dAP50 | 1 − AP50 |",
-             "|---|---|" + "---:|" * (len(ERROR_KINDS) + 3)]
+def _cells(report: Mapping[str, Any], key: str | None) -> list[tuple[str, str, Mapping[str, Any]]]:
+    """``(group value, mode key, cell)`` rows: the overall cells when ``key`` is None, else per value of ``key``."""
     modes = _modes(report)
     if key is None:
-        lines += [_cell_row("all", m, report["modes"][m]["errors"]["overall"]) for m in modes]
-        return "\n".join(lines) + "\n"
+        return [("all", m, report["modes"][m]["errors"]["overall"]) for m in modes]
     values: set[str] = set()
     for m in modes:
         values.update(report["modes"][m]["errors"]["by"].get(key, {}))
-    for value in sorted(values, key=value_sort_key):
-        for m in modes:
-            cell = report["modes"][m]["errors"]["by"].get(key, {}).get(value)
-            if cell is not None:
-                lines.append(_cell_row(value, m, cell))
+    return [(value, m, report["modes"][m]["errors"]["by"][key][value]) for value in sorted(values, key=value_sort_key)
+            for m in modes if value in report["modes"][m]["errors"]["by"].get(key, {})]
+
+
+def _heading(key: str | None) -> str:
+    return "frames" if key is None else {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
+
+
+def counts_table(report: Mapping[str, Any], key: str | None = None) -> str:
+    """Per mode (and per value of metadata ``key`` when given): how many false positives of each
+    kind, and missed signs, above the display confidence."""
+    lines = [f"| {md_cell(_heading(key))} | method | " + " | ".join(ERROR_KINDS) + " |",
+             "|---|---|" + "---:|" * len(ERROR_KINDS)]
+    for value, m, cell in _cells(report, key):
+        lines.append(f"| {md_cell(value)} | {md_cell(label(m))} | "
+                     + " | ".join(str(cell["counts"][k]) for k in ERROR_KINDS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def costs_table(report: Mapping[str, Any], key: str | None = None) -> str:
+    """Per mode (and value of ``key``): AP50, then what each kind costs of it on the whole curve,
+    in two rows: fixed alone (TIDE's dAP50) and its share of 1 − AP50 (the shares add up to it)."""
+    lines = [f"| {md_cell(_heading(key))} | method | AP50 | cost | " + " | ".join(ERROR_KINDS) + " | sum |",
+             "|---|---|---:|---|" + "---:|" * (len(ERROR_KINDS) + 1)]
+    for value, m, cell in _cells(report, key):
+        for name, field in (("dAP50 alone", "dAP50"), ("share of 1 − AP50", "AP50_share")):
+            costs = cell[field]
+            total = None if cell["AP50"] is None else sum(v for v in costs.values() if v is not None)
+            lines.append(f"| {md_cell(value)} | {md_cell(label(m))} | {fmt(cell['AP50'])} | {name} | "
+                         + " | ".join(fmt(costs[k]) for k in ERROR_KINDS) + f" | {fmt(total)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -83,14 +94,17 @@ def errors_markdown(report: Mapping[str, Any]) -> str:
     modes = _modes(report)
     if not modes:
         return ""
-    first = report["modes"][modes[0]]["errors"]
-    parts = [f"Errors above the display confidence {first['confidence']:g}, each with the AP50 it costs on the "
-             f"whole curve (dAP50: AP50 with that error fixed, minus AP50; TIDE, Bolya et al. 2020):\n\n"
-             + errors_table(report)]
+    confidence = report["modes"][modes[0]]["errors"]["confidence"]
     keys: list[str] = []
     for m in modes:
         keys += [k for k in report["modes"][m]["errors"]["by"] if k not in keys]
-    parts += [f"Errors by `{key}`:\n\n" + errors_table(report, key) for key in keys]
+    parts = [f"False positives by kind, and missed signs, above the display confidence {confidence:g}:\n\n"
+             + counts_table(report),
+             "What each kind costs of AP50 on the whole curve: AP50 with it alone fixed, minus AP50 (TIDE, "
+             "Bolya et al. 2020), and its share of 1 − AP50 (averaged over every order of fixing the kinds; "
+             "the shares add up to it):\n\n" + costs_table(report)]
+    for key in keys:
+        parts += [f"Errors by `{key}`:\n\n" + counts_table(report, key), costs_table(report, key)]
     causes = missed_causes_table(report)
     if causes:
         parts.append("Missed signs by where the rectified pipeline lost them:\n\n" + causes)
@@ -108,8 +122,8 @@ def error_plot_paths(plot: str | Path) -> tuple[Path, Path]:
 
 def plot_errors(report: Mapping[str, Any], errors_path: str | Path, confusion_path: str | Path,
                 dpi: float = 120) -> list[Path]:
-    """The breakdown as two figures: per error kind its count and its dAP50, a bar per mode; and
-    each mode's confusion matrix. Nothing is written when the report has no breakdown."""
+    """The breakdown as two figures: per error kind its count and its share of 1 − AP50, a bar
+    per mode; and each mode's confusion matrix. Nothing is written when the report has no breakdown."""
     modes = _modes(report)
     if not modes:
         return []
@@ -121,10 +135,10 @@ def plot_errors(report: Mapping[str, Any], errors_path: str | Path, confusion_pa
         cell = report["modes"][m]["errors"]["overall"]
         offset = (i - (len(modes) - 1) / 2) * height
         axes[0].barh(y + offset, [cell["counts"][k] for k in ERROR_KINDS], height, label=label(m), color=mode(m).colour)
-        axes[1].barh(y + offset, [cell["dAP50"][k] or 0.0 for k in ERROR_KINDS], height, label=label(m),
+        axes[1].barh(y + offset, [cell["AP50_share"][k] or 0.0 for k in ERROR_KINDS], height, label=label(m),
                      color=mode(m).colour)
     confidence = report["modes"][modes[0]]["errors"]["confidence"]
-    for ax, title in zip(axes, (f"count above confidence {confidence:g}", "dAP50 (AP50 with it fixed − AP50)")):
+    for ax, title in zip(axes, (f"count above confidence {confidence:g}", "share of 1 − AP50 (the AP50 it costs)")):
         ax.set_yticks(y, ERROR_KINDS)
         ax.invert_yaxis()
         ax.set_title(title, fontsize=10)
