@@ -328,3 +328,36 @@ def test_the_diagnosis_breaks_down_every_mode_and_writes_its_plots(red, tmp_path
     assert main(["export", "--report", str(out), "--out", str(tmp_path / "slides"), "--plot-format", "svg"]) == 0
     assert sorted(p.name for p in (tmp_path / "slides").iterdir()) == ["r_ap50_vs_angle.svg", "r_confusion.svg",
                                                                         "r_errors.svg"]
+
+
+def test_the_curves_ap50_is_cocos_for_every_subset_of_kinds_fixed():
+    """The breakdown prices every subset of kinds fixed in every group from the match it already
+    has; faster-coco-eval, run on the fixed results, gives the same AP50 to the last digit, with
+    tied scores and more than COCO's 100 boxes of one class in an image."""
+    import itertools
+
+    from hazviz.eval.coco import metadata_groups
+
+    rng = np.random.default_rng(7)
+    boxes, scores, classes = scene_detections()
+    images, dets, meta = [], [], []
+    for i in range(8):
+        n = 110 if i == 0 else 12
+        noise = np.vstack([boxes + rng.uniform(-20, 20, boxes.shape), rng.uniform(0, 800, (n, 2)) @ [[1, 0, 1, 0],
+                                                                                                    [0, 1, 0, 1]]
+                           + [0, 0, 40, 40]])
+        cls = np.r_[classes, np.full(n, POISON if i == 0 else rng.choice([POISON, INHALATION, FLAMMABLE]))]
+        sc = np.round(rng.uniform(0, 1, len(noise)), 1)  # coarse scores: many ties
+        if i == 0:  # 110 poison boxes above the hits: COCO ranks only the best 100 of a class per image
+            sc[:len(boxes)], sc[len(boxes):] = 0.1, np.round(rng.uniform(0.5, 1, n), 1)
+        images.append((SIGNS + rng.uniform(-3, 3, SIGNS.shape), SIGN_CLASSES))
+        dets.append((noise, sc, cls))
+        meta.append({"condition": "wall" if i % 2 else "corner"})
+    gt, results = coco_of(images, dets, meta)
+    judged = JudgedResults(gt, results)
+    groups = [None] + [ids for values in metadata_groups(normalize_gt(gt)["images"]).values() for ids in values.values()]
+    for r in range(len(ERROR_KINDS) + 1):
+        for kinds in itertools.combinations(ERROR_KINDS, r):
+            curve, coco = judged.curve(kinds), CocoEvaluator(*judged.fixed(kinds))
+            for ids in groups:
+                assert curve.ap50(ids) == coco.ap50(ids), (kinds, ids)

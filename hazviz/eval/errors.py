@@ -202,6 +202,33 @@ class JudgedResults:
             return any(img.missed_outright().any() for img in self.images.values())
         return any(DetectionKind(kind) in img.classified.kinds for img in self.images.values())
 
+    def curve(self, kinds: Iterable[str] = ()) -> "Curve":
+        """Every detection of the curve with the errors of ``kinds`` fixed, as :meth:`fixed` fixes
+        them, ready for :meth:`Curve.ap50` over any subset of the images."""
+        change = {DetectionKind(k) for k in kinds if k != MISSED}
+        images, cats, scores, tps, order, signs = [], [], [], [], [], []
+        for img in self.images.values():
+            cls = img.classified
+            keep = np.array([k not in change for k in cls.kinds], bool)
+            cat, tp = img.classes.copy(), cls.match.tp.copy()
+            best: dict[int, int] = {}  # as in fixed(): the best box on each unfound sign is fixed
+            for d in np.flatnonzero(~keep):
+                j = int(cls.gt_of[d])
+                if cls.kinds[d] in _FIXED_BY_CHANGE and not cls.gt_found[j] and (
+                        j not in best or img.scores[d] > img.scores[best[j]]):
+                    best[j] = d
+            for j, d in best.items():
+                keep[d], tp[d], cat[d] = True, True, img.gt_classes[j]
+            images.append(np.full(int(keep.sum()), img.image_id, np.int64))
+            cats.append(cat[keep])
+            scores.append(img.scores[keep])
+            tps.append(tp[keep])
+            order.append(img.results[keep])
+            kept_signs = ~img.missed_outright() if MISSED in kinds else np.ones(len(img.gt_ids), bool)
+            signs += [(img.image_id, int(c)) for c in img.gt_classes[kept_signs]]
+        return Curve(np.concatenate(images), np.concatenate(cats), np.concatenate(scores),
+                     np.concatenate(tps), np.concatenate(order), signs, self.categories)
+
     def fixed(self, kinds: Sequence[str]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         """``(ground truth, results)`` with every error of ``kinds`` fixed as the module docstring
         says (the kinds of :data:`ERROR_KINDS`)."""
@@ -235,6 +262,63 @@ class JudgedResults:
         gt = {**self.gt, "annotations": [a for a in self.gt["annotations"] if a["id"] not in removed_gt]}
         results = [{**r, **relabel.get(k, {})} for k, r in enumerate(self.results) if k not in drop]
         return gt, results
+
+
+REC_THRS = np.linspace(0.0, 1.0, 101)  # COCO's recall points
+MAX_DETS = 100  # COCO's detections per image and category (its largest maxDets)
+
+
+class Curve:
+    """The detections of a curve as COCO accumulates them at IoU 0.5, for AP50 over any images.
+
+    COCO's AP50 from the match that is already known, computed as faster-coco-eval computes it:
+    per image and category the best ``MAX_DETS`` boxes, all ranked by score (ties by image id, then
+    by the order of the results), precision made monotone, read at the 101 recall points, averaged
+    over the categories with signs. It agrees with :meth:`CocoEvaluator.ap50` on the results
+    :meth:`JudgedResults.fixed` writes (a test holds them equal), at a fraction of the cost: the
+    error breakdown evaluates every subset of error kinds fixed in every metadata group.
+
+    Args:
+        images, categories, scores, tps, order: (D,) each detection's image id, category id, score,
+            whether it found a sign, and its index in the results.
+        signs: ``(image id, category id)`` of every sign.
+        categories: the ground truth's category ids.
+    """
+
+    def __init__(self, images: np.ndarray, categories: np.ndarray, scores: np.ndarray, tps: np.ndarray,
+                 order: np.ndarray, signs: Sequence[tuple[int, int]], all_categories: Sequence[int]):
+        # the best MAX_DETS per image and category, in the image's score order
+        within = np.lexsort((order, -scores, categories, images))
+        key = np.stack([images[within], categories[within]], 1)
+        first = np.r_[True, (key[1:] != key[:-1]).any(1)] if len(key) else np.zeros(0, bool)
+        start = np.maximum.accumulate(np.where(first, np.arange(len(key)), 0)) if len(key) else first
+        kept = within[np.arange(len(key)) - start < MAX_DETS]
+        rank = kept[np.lexsort((order[kept], images[kept], -scores[kept]))]
+        self.images, self.categories, self.tps = images[rank], categories[rank], tps[rank].astype(bool)
+        self.sign_images = np.array([s[0] for s in signs], np.int64)
+        self.sign_categories = np.array([s[1] for s in signs], np.int64)
+        self.all_categories = list(all_categories)
+
+    def ap50(self, image_ids: Iterable[int] | None = None) -> float | None:
+        """AP50 over ``image_ids`` (all images when None); None where they hold no sign."""
+        on = np.ones(len(self.images), bool) if image_ids is None else np.isin(self.images, list(image_ids))
+        signs_on = (np.ones(len(self.sign_images), bool) if image_ids is None
+                    else np.isin(self.sign_images, list(image_ids)))
+        aps = []
+        for c in self.all_categories:
+            npos = int((self.sign_categories[signs_on] == c).sum())
+            if npos == 0:
+                continue
+            tp = self.tps[on & (self.categories == c)]
+            if not len(tp):
+                aps.append(0.0)
+                continue
+            tp_sum, fp_sum = np.cumsum(tp), np.cumsum(~tp)
+            recall = tp_sum / npos
+            precision = np.maximum.accumulate((tp_sum / (fp_sum + tp_sum + np.spacing(1)))[::-1])[::-1]
+            at = np.searchsorted(recall, REC_THRS, side="left")
+            aps.append(float(np.where(at < len(precision), precision[np.minimum(at, len(precision) - 1)], 0.0).mean()))
+        return round(float(np.mean(aps)), 6) if aps else None
 
 
 def miss_cause(cause: str | None) -> str:
@@ -278,8 +362,8 @@ def error_report(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]], co
     ap: dict[frozenset[str], dict[Any, float | None]] = {}
     for r in range(len(active) + 1):
         for fixed in itertools.combinations(active, r):
-            ev = CocoEvaluator(*judged.fixed(fixed)) if fixed else CocoEvaluator(gt, results)
-            ap[frozenset(fixed)] = {c: ev.ap50(ids) for c, ids in cells.items()}
+            curve = judged.curve(fixed)
+            ap[frozenset(fixed)] = {c: curve.ap50(ids) for c, ids in cells.items()}
 
     def at(fixed: frozenset[str], c: Any) -> float | None:
         value = ap[fixed][c]

@@ -28,6 +28,7 @@ from hazviz.pipeline import FrameResult, Pipeline, detection_floor
 
 log = logging.getLogger(__name__)
 
+
 @dataclass
 class FrameOutcome:
     """One frame evaluated in every requested mode for one parameter set.
@@ -55,8 +56,8 @@ def scoring_params(params: Params) -> Params:
 
 
 def above_confidence(result: FrameResult, confidence: float) -> FrameResult:
-    """A result of the :func:`scoring_params` as a viewer shows it: every detection output, and the
-    detections per tile and per region, above ``confidence``, which ``params`` then holds.
+    """A result run with the :func:`scoring_params`, as a viewer shows it: every detection output,
+    and the detections per tile and per region, above ``confidence``, which ``params`` then holds.
 
     The merge ran on the boxes down to the floor, so a box a low-scoring one suppressed there is
     not back (see :mod:`hazviz.detect.merge`): this is the top of the curve the AP integrates.
