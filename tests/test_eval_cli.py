@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import SAMPLE_DIR, DatasetError, write_intrinsics
+from hazviz.data.dataset import SAMPLE_DIR, write_intrinsics
 from hazviz.detect import Detections
 from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
 from hazviz.eval.coco import METRICS

@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from hazviz.detect.diagnose import FALSE_POSITIVE_KINDS, ClassifiedDetections, DetectionKind, classify_detections
-from hazviz.eval.coco import CocoEvaluator, metadata_groups, normalize_gt
+from hazviz.eval.coco import metadata_groups, normalize_gt
 
 THRESHOLD_METRICS = ("P", "R", "F1")  # at the display confidence
 MISSED = "missed"
@@ -274,7 +274,7 @@ class Curve:
     COCO's AP50 from the match that is already known, computed as faster-coco-eval computes it:
     per image and category the best ``MAX_DETS`` boxes, all ranked by score (ties by image id, then
     by the order of the results), precision made monotone, read at the 101 recall points, averaged
-    over the categories with signs. It agrees with :meth:`CocoEvaluator.ap50` on the results
+    over the categories with signs. It agrees with :meth:`hazviz.eval.coco.CocoEvaluator.ap50` on the results
     :meth:`JudgedResults.fixed` writes (a test holds them equal), at a fraction of the cost: the
     error breakdown evaluates every subset of error kinds fixed in every metadata group.
 

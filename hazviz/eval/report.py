@@ -25,7 +25,9 @@ from hazviz.eval import paper
 from hazviz.eval import unannotated
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
 from hazviz.eval.errors import THRESHOLD_METRICS
-from hazviz.eval.modes import in_order, label, mode
+from hazviz.eval.modes import in_order
+from hazviz.eval.modes import label as mode_label
+from hazviz.eval.modes import mode as mode_of
 from hazviz.eval.render import fmt, pyplot, save_figure
 from hazviz.eval.report_errors import errors_markdown, plot_errors
 from hazviz.params import markdown_cell as md_cell
@@ -53,7 +55,7 @@ def _header(first: str, metrics: Sequence[str]) -> list[str]:
 
 
 def _row(first: str, method: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
-    return (f"| {md_cell(first)} | {md_cell(label(method))} | "
+    return (f"| {md_cell(first)} | {md_cell(mode_label(method))} | "
             + " | ".join(fmt(metrics.get(m)) for m in names) + " |")
 
 
@@ -82,7 +84,7 @@ def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = TABLE_METR
     lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
     for mode in _modes(report):
         m = report["modes"][mode]
-        lines.append(f"| {md_cell(label(mode))} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
+        lines.append(f"| {md_cell(mode_label(mode))} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
                      + f" | {m.get('ms_per_frame', 0.0):.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -101,7 +103,7 @@ def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_M
     def paper_rows(first: str, cells: Mapping[str, Mapping[str, float]]) -> None:
         for key in paper.PAPER_MODES:
             if key in cells:
-                lines.append(_row(first, f"paper {label(key)}", cells[key], metrics))
+                lines.append(_row(first, f"paper {mode_label(key)}", cells[key], metrics))
 
     for angle in group_values(report, "angle_deg"):
         for key in modes:
@@ -269,14 +271,14 @@ def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50
     by class instead."""
     if not report.get("ground_truth", True):
         return unannotated.plot_measured(report, path, dpi)
-    series = {label(m): {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
+    series = {mode_label(m): {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
-    colors = {label(m): mode(m).colour for m in _modes(report)}
+    colors = {mode_label(m): mode_of(m).colour for m in _modes(report)}
     reference = None
     if with_paper and metric in PAPER_METRICS:
-        reference = {f"paper {label(k)}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
+        reference = {f"paper {mode_label(k)}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
                      for k in paper.PAPER_MODES}
-        colors.update({f"paper {label(k)}": mode(k).colour for k in paper.PAPER_MODES})
+        colors.update({f"paper {mode_label(k)}": mode_of(k).colour for k in paper.PAPER_MODES})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
                          reference=reference, colors=colors, dpi=dpi)
 
@@ -303,7 +305,7 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
     for run in runs:
         point = ", ".join(f"{k.split('.')[-1]}={run['point'][k]}" for k in keys)
         for mode, m in run["modes"].items():
-            name = point if len(run["modes"]) == 1 else f"{label(mode)}: {point}"
+            name = point if len(run["modes"]) == 1 else f"{mode_label(mode)}: {point}"
             series[name] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
     return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)
 
