@@ -166,8 +166,10 @@ class DetectorParams:
 
     model: str = param("", "ONNX model file; empty = the shipped model (int8)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
+    names_override: bool = param(False, "use detector.names even where the model's own names differ from them")
     provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))
     confidence: float = param(0.45, "minimum detection score (0.45 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
+    score_floor: float = param(0.001, "lowest score the detector keeps: COCO AP is scored down to it (as Ultralytics val), and moving the confidence re-runs only the merge", min=0.0, max=1.0, step=0.001)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")
     baseline_size: int = param(640, "long side the raw image is resized to for the baseline", min=160, max=1920, step=32, unit="px")
@@ -315,7 +317,8 @@ class Stage:
 
 
 # What a loaded detector's run depends on: the model as loaded and the thresholds it runs at.
-_DETECTOR_RUN = ("detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor")
+_DETECTOR_RUN = ("detector.model", "detector.names", "detector.names_override", "detector.provider", "detector.nms_iou",
+                 "detection_floor")
 
 STAGES: tuple[Stage, ...] = (
     Stage("cloud", "Point cloud", "cloud", ("cloud",)),

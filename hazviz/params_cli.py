@@ -39,10 +39,12 @@ def add_cli_arguments(parser: Any) -> None:
 
 
 def from_cli(args: Any) -> Params:
-    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model`` and ``--names`` describe.
+    """The :class:`Params` that ``--params``, ``--set`` and the optional ``--model``, ``--names`` and
+    ``--names-override`` describe.
 
     ``args.model`` and ``args.names`` (when the command has those flags and they were given)
-    override ``detector.model`` and ``detector.names`` after the params file and the ``--set`` overrides.
+    override ``detector.model`` and ``detector.names`` after the params file and the ``--set``
+    overrides; ``--names-override`` sets ``detector.names_override``.
     """
     params = Params.load(args.params) if getattr(args, "params", None) else Params()
     overrides = dict(parse_assignment(a) for a in getattr(args, "set_params", []) or [])
@@ -50,13 +52,18 @@ def from_cli(args: Any) -> Params:
         value = getattr(args, flag, None)
         if value is not None:
             overrides[key] = str(value)
+    if getattr(args, "names_override", False):
+        overrides["detector.names_override"] = True
     return params.update(overrides) if overrides else params
 
 
 def add_model_arguments(parser: Any) -> None:
-    """``--model FILE`` and ``--names FILE``: the detector, and class names for a model without them."""
+    """``--model FILE``, ``--names FILE`` and ``--names-override``: the detector, and class names for a
+    model without them (or in place of its own)."""
     parser.add_argument("--model", metavar="FILE", default=None,
                         help="ONNX detector: the shipped one by default, or your own YOLO export (see the README)")
     parser.add_argument("--names", metavar="FILE", default=None,
                         help="class names for a model whose metadata has none: an Ultralytics data.yaml "
-                             "or a text file with one name per line")
+                             "or a text file with one name per line; refused when the model's own names differ")
+    parser.add_argument("--names-override", action="store_true",
+                        help="use --names even where the model's own names differ from them")

@@ -38,11 +38,6 @@ from hazviz.params import STAGES, DetectorParams, Params, stage_chain, stage_dep
 
 log = logging.getLogger(__name__)
 
-# The detector runs at this score floor (or lower, when the confidence is set lower) and the
-# confidence threshold is applied afterwards; see Detections.above. Moving the confidence slider
-# then re-runs only the merge, never the CNN.
-CONFIDENCE_FLOOR = 0.05
-
 RECTIFY_STAGES = stage_chain("warp")      # the rectification: cloud .. warp
 RECTIFIED_STAGES = stage_chain("merge")   # everything the rectified detections cost
 # The detection outputs Pipeline.run can be asked for, by the stage that produces each.
@@ -138,8 +133,12 @@ class FrameResult:
 
 
 def detection_floor(params: Params) -> float:
-    """The score the detector runs at: the confidence threshold, or the cacheable floor when higher."""
-    return min(params.detector.confidence, CONFIDENCE_FLOOR)
+    """The score the detector runs at: ``detector.score_floor``, or the confidence threshold when lower.
+
+    The confidence threshold is applied afterwards (see Detections.above), so moving it re-runs
+    only the merge, never the CNN.
+    """
+    return min(params.detector.confidence, params.detector.score_floor)
 
 
 def _dependency_value(params: Params, dependency: str) -> Any:
@@ -230,7 +229,7 @@ class Pipeline:
     def __init__(self, params: Params | None = None, detector: DetectorSource | None = None, cache_size: int = 4):
         self.params = params or Params()
         self._detector_source = detector
-        self._detectors: dict[tuple[str, str, str], Detector | None] = {}
+        self._detectors: dict[tuple[str, str, bool, str], Detector | None] = {}
         self._detector_lock = threading.Lock()
         self._caches = {stage.name: _StageCache(cache_size) for stage in STAGES}
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
@@ -245,7 +244,7 @@ class Pipeline:
         if not callable(src) or hasattr(src, "detect"):
             return src  # a ready Detector
         det = params.detector
-        key = (det.model, det.names, det.provider)
+        key = (det.model, det.names, det.names_override, det.provider)
         with self._detector_lock:
             if key not in self._detectors:
                 self._detectors.clear()  # keep one model in memory

@@ -81,7 +81,8 @@ def test_the_stage_table_gives_each_stage_its_whole_cache_rule():
     assert RECTIFIED_STAGES == RECTIFY_STAGES + ("detector", "merge")
     assert OUTPUT_STAGES == ("merge", "baseline", "baseline_tiled")
     geometry = {"cloud", "planes", "view", "tiles"}
-    run = {"detector.model", "detector.names", "detector.provider", "detector.nms_iou", "detection_floor"}
+    run = {"detector.model", "detector.names", "detector.names_override", "detector.provider", "detector.nms_iou",
+           "detection_floor"}
     assert set(stage_dependencies("warp")) == geometry | {"detector.model"}
     assert set(stage_dependencies("merge")) == geometry | run | {"detector.confidence", "merge"}
     assert set(stage_dependencies("baseline")) == run | {"detector.baseline_size"}

@@ -26,8 +26,9 @@ from hazviz.params import DetectorParams, Params, spec_for
 def load_detector_for(detector: DetectorParams, categories: Mapping[int, str] | None = None,
                       threads: int = THREADS) -> OnnxDetector:
     """The detector ``detector`` describes: ``detector.model`` ("" = the shipped int8 model), its
-    classes named by ``detector.names`` ("" = the model's metadata) and matched to ``categories``,
-    run on ``detector.provider``.
+    classes named by ``detector.names`` ("" = the model's metadata; refused where the model stores
+    other names, unless ``detector.names_override``) and matched to ``categories``, run on
+    ``detector.provider``.
 
     Args:
         detector: the detector parameter block; its thresholds are not read here.
@@ -43,7 +44,7 @@ def load_detector_for(detector: DetectorParams, categories: Mapping[int, str] | 
     except ValueError as exc:
         raise ModelError(str(exc)) from None
     return OnnxDetector(Path(detector.model) if detector.model else DEFAULT_MODEL, threads=threads, names=names,
-                        categories=categories, provider=detector.provider)
+                        categories=categories, provider=detector.provider, names_override=detector.names_override)
 
 
 @dataclass(frozen=True)

@@ -3,11 +3,13 @@
 The output layouts, their metadata and their decoding live in :mod:`hazviz.detect.yolo`; this
 module runs the session, letterboxes the images and maps class indices to dataset category ids.
 
-Class names come from ``names`` given to the loader (a ``--names`` file), else from the ONNX
-metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1: 'flammable', ...}"``). They map to
-the dataset's categories by name; a hazmat class the dataset does not annotate gets an id of its
-own (shown, never scored), and any other name is an error. A model without
-names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
+Class names come from the ONNX metadata ``names`` (Ultralytics writes ``"{0: 'explosive', 1:
+'flammable', ...}"``), or from ``names`` given to the loader (a ``--names`` file) for a model that
+stores none. Given names that differ from the model's own (another order, other names) are refused
+in one line showing both lists, unless ``names_override`` forces them: a wrong order silently swaps
+classes. They map to the dataset's categories by name; a hazmat class the dataset does not
+annotate gets an id of its own (shown, never scored), and any other name is an error. A model
+without names gets class i = category i + 1 (the order of the dataset's YOLO export), with a warning.
 
 A model with dynamic height and width (the shipped one) runs every image at its own scale,
 padded up to a multiple of the stride: rectification has already fixed the sign's pixel size,
@@ -51,6 +53,8 @@ class OnnxDetector:
         fixed_input: the (width, height) every image is letterboxed to; None for a dynamic model.
         class_names: dataset category id -> the model's name for it.
         layout: which output layout the model has (see :mod:`hazviz.detect.yolo`).
+        score_floor: the lowest score its graph can output (an Ultralytics ``export(nms=True)``
+            keeps 0.25 and up); None when it outputs every score (see :func:`yolo.built_in_floor`).
         dynamic: True when the model takes any H, W (multiples of ``stride``).
         stride: the H, W multiple a dynamic model needs.
         batch_size: most images per ``run`` (1 for fixed-batch exports).
@@ -58,7 +62,7 @@ class OnnxDetector:
 
     def __init__(self, path: str | Path, batch_size: int = 8, threads: int = THREADS,
                  names: Sequence[str] | None = None, categories: Mapping[int, str] | None = None,
-                 provider: str = "cpu"):
+                 provider: str = "cpu", names_override: bool = False):
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
@@ -67,7 +71,8 @@ class OnnxDetector:
         self.provider = provider
         meta = self.session.get_modelmeta().custom_metadata_map
         self._read_input(meta, batch_size)
-        names = list(self._metadata_names(meta) if names is None else names)
+        names = self._class_names(meta, names, names_override)
+        self.score_floor = yolo.built_in_floor(meta)
         self.layout, nc = self._warm_up(meta, len(names))
         if names and len(names) < nc:
             raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
@@ -94,12 +99,23 @@ class OnnxDetector:
         self.fixed_batch = isinstance(shape[0], int) and shape[0] > 0
         self.batch_size = int(shape[0]) if self.fixed_batch else batch_size
 
-    def _metadata_names(self, meta: Mapping[str, str]) -> list[str]:
-        """The class names in the model's metadata (Ultralytics' ``names``); [] when it has none."""
+    def _class_names(self, meta: Mapping[str, str], given: Sequence[str] | None, override: bool) -> list[str]:
+        """The model's class names: its own (Ultralytics' ``names`` metadata), or ``given`` where it
+        stores none (or ``override``); [] when neither has any."""
         try:
-            return yolo.parse_names(meta["names"]) if "names" in meta else []
+            own = yolo.parse_names(meta["names"]) if "names" in meta else []
         except ValueError as exc:
-            raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
+            if given is None:
+                raise ModelError(f"model {self.path}: {exc}; give the names with --names FILE") from None
+            own = []  # unreadable metadata: the given names are all there is
+        if given is None:
+            return own
+        if own and not override:
+            if [yolo.normalise_name(n) for n in given] != [yolo.normalise_name(n) for n in own]:
+                raise ModelError(f"model {self.path} stores the class names {own} but detector.names (--names) "
+                                 f"gives {list(given)}; drop --names, or add --names-override to use them")
+            return own
+        return list(given)
 
     def _category_ids(self, names: list[str], nc: int, categories: dict[int, str]) -> tuple[np.ndarray, list[str]]:
         """(nc,) int64 dataset category id of each class index, and the class names: the model's,

@@ -2,11 +2,16 @@
 
 A *report* is the JSON document ``hazviz eval`` writes::
 
-    {"dataset": ..., "frames": N, "model": ..., "params": {...},
-     "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms}, ...}}
+    {"dataset": ..., "frames": N, "model": ..., "params": {...}, "ground_truth": true,
+     "score_floor": f,
+     "modes": {"baseline": {"overall": Metrics, "by": {key: {value: Metrics}}, "ms_per_frame": ms,
+                            "errors": ...}, ...}}
 
-with mode keys ``baseline``, ``baseline_tiled`` and ``rectified`` (see :mod:`hazviz.eval.coco`
-for the metrics).
+with the report keys of :data:`hazviz.eval.modes.MODES`. Metrics are COCO's on every detection down
+to ``score_floor`` (see :mod:`hazviz.eval.coco`) beside precision, recall and F1 at the display
+confidence ``params.detector.confidence`` (:mod:`hazviz.eval.errors`); ``errors`` is the error
+breakdown of ``eval --diagnose`` (:mod:`hazviz.eval.report_errors`). Without ground truth
+(``"ground_truth": false``) a mode holds what can be measured instead (:mod:`hazviz.eval.unannotated`).
 """
 
 from __future__ import annotations
@@ -17,23 +22,23 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from hazviz.eval import paper
+from hazviz.eval import unannotated
 from hazviz.eval.coco import METRICS, PAPER_METRICS, value_sort_key
+from hazviz.eval.errors import THRESHOLD_METRICS
+from hazviz.eval.modes import in_order
+from hazviz.eval.modes import label as mode_label
+from hazviz.eval.modes import mode as mode_of
+from hazviz.eval.render import fmt, pyplot, save_figure
+from hazviz.eval.report_errors import errors_markdown, plot_errors
 from hazviz.params_text import markdown_cell as md_cell
-from hazviz.safe_io import write_bytes, write_text
+from hazviz.safe_io import write_text
 
-MODE_KEYS = ("baseline", "baseline_tiled", "rectified")
-MODE_LABELS = {"baseline": "baseline", "baseline_tiled": "baseline-tiled", "rectified": "ours (rectified)"}
 EXTRA_METRICS = ("R50", "R30")  # recall at IoU 0.5 and 0.3, beside the paper's four
-
-MODE_COLORS = {"baseline": "C0", "baseline_tiled": "C1", "rectified": "C2"}
-
-
-def fmt(value: float | None, digits: int = 3) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
+TABLE_METRICS = PAPER_METRICS + EXTRA_METRICS + THRESHOLD_METRICS
 
 
 def _modes(report: Mapping[str, Any]) -> list[str]:
-    return [m for m in MODE_KEYS if m in report["modes"]]
+    return in_order(list(report["modes"]))
 
 
 def group_values(report: Mapping[str, Any], key: str) -> list[str]:
@@ -49,19 +54,20 @@ def _header(first: str, metrics: Sequence[str]) -> list[str]:
             "|---|---|" + "---:|" * len(metrics)]
 
 
-def _row(label: str, mode: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
-    return (f"| {md_cell(label)} | {md_cell(MODE_LABELS.get(mode, mode))} | "
+def _row(first: str, method: str, metrics: Mapping[str, Any], names: Sequence[str]) -> str:
+    return (f"| {md_cell(first)} | {md_cell(mode_label(method))} | "
             + " | ".join(fmt(metrics.get(m)) for m in names) + " |")
 
 
 def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
-                  metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS, overall: bool = True) -> str:
+                  metrics: Sequence[str] = TABLE_METRICS, overall: bool = True) -> str:
     """Markdown table in the layout of the paper's Table 2: per value of ``key``, one row per mode.
 
-    Columns are AP50, AP75, AP, AR (the paper's) then R50 and R30. A final block gives all frames.
+    Columns are AP50, AP75, AP, AR (the paper's), R50 and R30, then precision, recall and F1 at the
+    display confidence. A final block gives all frames.
     """
-    label = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
-    lines = _header(label, metrics)
+    heading = {"angle_deg": "angle (°)", "distance_m": "distance (m)"}.get(key, key)
+    lines = _header(heading, metrics)
     for value in group_values(report, key):
         for mode in _modes(report):
             cell = report["modes"][mode]["by"].get(key, {}).get(value)
@@ -73,12 +79,12 @@ def grouped_table(report: Mapping[str, Any], key: str = "angle_deg",
     return "\n".join(lines) + "\n"
 
 
-def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_METRICS + EXTRA_METRICS) -> str:
+def overall_table(report: Mapping[str, Any], metrics: Sequence[str] = TABLE_METRICS) -> str:
     """One row per mode over all frames, with the time per frame."""
     lines = ["| method | " + " | ".join(metrics) + " | ms / frame |", "|---|" + "---:|" * (len(metrics) + 1)]
     for mode in _modes(report):
         m = report["modes"][mode]
-        lines.append(f"| {md_cell(MODE_LABELS[mode])} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
+        lines.append(f"| {md_cell(mode_label(mode))} | " + " | ".join(fmt(m['overall'].get(k)) for k in metrics)
                      + f" | {m.get('ms_per_frame', 0.0):.0f} |")
     return "\n".join(lines) + "\n"
 
@@ -94,20 +100,20 @@ def paper_comparison(report: Mapping[str, Any], metrics: Sequence[str] = PAPER_M
     lines = _header("angle (°)", metrics)
     modes = _modes(report)
 
-    def paper_rows(label: str, cells: Mapping[str, Mapping[str, float]]) -> None:
-        for mode in paper.PAPER_MODES:
-            if mode in cells:
-                lines.append(_row(label, f"paper {MODE_LABELS[mode]}", cells[mode], metrics))
+    def paper_rows(first: str, cells: Mapping[str, Mapping[str, float]]) -> None:
+        for key in paper.PAPER_MODES:
+            if key in cells:
+                lines.append(_row(first, f"paper {mode_label(key)}", cells[key], metrics))
 
     for angle in group_values(report, "angle_deg"):
-        for mode in modes:
-            cell = report["modes"][mode]["by"].get("angle_deg", {}).get(angle)
+        for key in modes:
+            cell = report["modes"][key]["by"].get("angle_deg", {}).get(angle)
             if cell is not None:
-                lines.append(_row(angle, mode, cell, metrics))
+                lines.append(_row(angle, key, cell, metrics))
         cells = {m: {k: paper.table2_cell(angle, m, k) for k in metrics} for m in paper.PAPER_MODES}
         paper_rows(angle, {m: c for m, c in cells.items() if c[metrics[0]] is not None})
-    for mode in modes:
-        lines.append(_row("all", mode, report["modes"][mode]["overall"], metrics))
+    for key in modes:
+        lines.append(_row("all", key, report["modes"][key]["overall"], metrics))
     paper_rows("all", paper.TABLE1)
     return "\n".join(lines) + "\n"
 
@@ -119,6 +125,8 @@ def check_targets(report: Mapping[str, Any]) -> list[tuple[str, bool | None, str
     - at |angle| ≥ 60°: rectified ≥ 3 × baseline, and above baseline-tiled;
     - at ±75°: rectified ≥ 0.6.
     """
+    if not report.get("ground_truth", True):
+        return []
     angles = group_values(report, "angle_deg")
     out: list[tuple[str, bool | None, str]] = []
 
@@ -157,10 +165,23 @@ def targets_markdown(report: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def scoring_line(report: Mapping[str, Any]) -> str:
+    """What the numbers are computed on: the score floor the AP reaches, the display confidence."""
+    floor = report.get("score_floor")
+    confidence = report.get("params", {}).get("detector", {}).get("confidence")
+    if floor is None or confidence is None:
+        return ""
+    return (f"AP and AR on every detection down to score {floor:g}; P, R and F1 (IoU 0.5) on those at or "
+            f"above the display confidence {confidence:g}.\n")
+
+
 def markdown_report(report: Mapping[str, Any]) -> str:
-    """Everything a reader needs: overall, Table 2 by angle, the other groupings, paper, targets."""
-    parts = [f"**{report['frames']} frames** of `{report['dataset']}`, model `{report['model']}`\n",
-             overall_table(report)]
+    """Everything a reader needs: overall, Table 2 by angle, the other groupings, paper, targets,
+    and with ``--diagnose`` the error breakdown."""
+    head = f"**{report['frames']} frames** of `{report['dataset']}`, model `{report['model']}`\n"
+    if not report.get("ground_truth", True):
+        return head + "\n" + unannotated.measured_markdown(report)
+    parts = [head, scoring_line(report), overall_table(report)]
     keys: list[str] = []
     for mode in report["modes"].values():
         keys += [k for k in mode["by"] if k not in keys]
@@ -172,18 +193,26 @@ def markdown_report(report: Mapping[str, Any]) -> str:
         targets = targets_markdown(report)
         if targets:
             parts.append("Targets:\n\n" + targets)
-    return "\n".join(parts)
+    errors = errors_markdown(report)
+    if errors:
+        parts.append(errors)
+    return "\n".join(p for p in parts if p)
 
 
 def csv_rows(report: Mapping[str, Any]) -> Iterable[dict[str, Any]]:
-    """Long-format rows: mode, group key, group value, every metric, ms per frame."""
+    """Long-format rows: mode, group key, group value, every metric, ms per frame (without ground
+    truth: mode, class, what was measured)."""
+    if not report.get("ground_truth", True):
+        yield from unannotated.measured_rows(report)
+        return
+    metrics = METRICS + THRESHOLD_METRICS
     for mode in _modes(report):
         m = report["modes"][mode]
-        yield {"mode": mode, "group": "all", "value": "", **{k: m["overall"].get(k) for k in METRICS},
+        yield {"mode": mode, "group": "all", "value": "", **{k: m["overall"].get(k) for k in metrics},
                "ms_per_frame": m.get("ms_per_frame")}
         for key, values in m["by"].items():
             for value, cell in values.items():
-                yield {"mode": mode, "group": key, "value": value, **{k: cell.get(k) for k in METRICS},
+                yield {"mode": mode, "group": key, "value": value, **{k: cell.get(k) for k in metrics},
                        "ms_per_frame": ""}
 
 
@@ -204,15 +233,6 @@ def write_csv(rows: Iterable[Mapping[str, Any]], path: str | Path | None = None)
     return text
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only, never a window
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | Path, metric: str = "AP50",
                   title: str = "", reference: Mapping[str, Mapping[int, float]] | None = None,
                   colors: Mapping[str, str] | None = None, dpi: float = 120) -> Path:
@@ -222,7 +242,7 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     suffix of ``path`` (``.png``, ``.svg``, ``.pdf``); ``dpi`` sets a raster's resolution. Returns
     the written path.
     """
-    plt = _pyplot()
+    plt = pyplot()
     colors = colors or {}
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=dpi)
     for label, values in series.items():
@@ -241,25 +261,24 @@ def plot_by_angle(series: Mapping[str, Mapping[str, float | None]], path: str | 
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=path.suffix.lstrip(".").lower() or "png", dpi=dpi)
-    plt.close(fig)
-    return write_bytes(path, buf.getvalue())
+    return save_figure(fig, path, dpi)
 
 
 def plot_report(report: Mapping[str, Any], path: str | Path, metric: str = "AP50", with_paper: bool = True,
                 dpi: float = 120) -> Path:
     """``metric`` against angle, one line per mode, with the paper's Table 2 cells as markers
-    (PNG, SVG or PDF by the suffix of ``path``)."""
-    series = {MODE_LABELS[m]: {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
+    (PNG, SVG or PDF by the suffix of ``path``); without ground truth, the detections per frame
+    by class instead."""
+    if not report.get("ground_truth", True):
+        return unannotated.plot_measured(report, path, dpi)
+    series = {mode_label(m): {a: c.get(metric) for a, c in report["modes"][m]["by"].get("angle_deg", {}).items()}
               for m in _modes(report)}
-    colors = {MODE_LABELS[m]: c for m, c in MODE_COLORS.items()}
+    colors = {mode_label(m): mode_of(m).colour for m in _modes(report)}
     reference = None
     if with_paper and metric in PAPER_METRICS:
-        reference = {f"paper {MODE_LABELS[k]}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
+        reference = {f"paper {mode_label(k)}": {a: v[k][metric] for a, v in paper.TABLE2.items()}
                      for k in paper.PAPER_MODES}
-        colors.update({f"paper {MODE_LABELS[k]}": MODE_COLORS[k] for k in paper.PAPER_MODES})
+        colors.update({f"paper {mode_label(k)}": mode_of(k).colour for k in paper.PAPER_MODES})
     return plot_by_angle(series, path, metric, title=f"{metric} vs. angle: {report['frames']} frames, {Path(str(report['dataset'])).name}",
                          reference=reference, colors=colors, dpi=dpi)
 
@@ -271,30 +290,12 @@ def sweep_rows(runs: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[d
         for mode, m in run["modes"].items():
             row: dict[str, Any] = {k: run["point"][k] for k in keys}
             row["mode"] = mode
-            row.update({k: m["overall"].get(k) for k in PAPER_METRICS + EXTRA_METRICS})
+            row.update({k: m["overall"].get(k) for k in TABLE_METRICS})
             for angle, cell in m["by"].get("angle_deg", {}).items():
                 row[f"AP50@{angle}°"] = cell.get("AP50")
             row["ms_per_frame"] = round(m.get("ms_per_frame", 0.0), 1)
             rows.append(row)
     return rows
-
-
-def markdown_rows(rows: Sequence[Mapping[str, Any]]) -> str:
-    """Dict rows as a markdown table (floats to 3 digits)."""
-    if not rows:
-        return ""
-    fields: list[str] = []
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-
-    def cell(v: Any) -> str:
-        if isinstance(v, float) and abs(v) >= 10:
-            return f"{v:.1f}"  # pixels, milliseconds
-        return fmt(v) if isinstance(v, float) or v is None else str(v)
-
-    lines = ["| " + " | ".join(map(md_cell, fields)) + " |", "|" + "---|" * len(fields)]
-    lines += ["| " + " | ".join(md_cell(cell(r.get(k))) for k in fields) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
 
 
 def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str | Path, metric: str = "AP50",
@@ -304,6 +305,14 @@ def plot_sweep(runs: Sequence[Mapping[str, Any]], keys: Sequence[str], path: str
     for run in runs:
         point = ", ".join(f"{k.split('.')[-1]}={run['point'][k]}" for k in keys)
         for mode, m in run["modes"].items():
-            label = point if len(run["modes"]) == 1 else f"{MODE_LABELS.get(mode, mode)}: {point}"
-            series[label] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
+            name = point if len(run["modes"]) == 1 else f"{mode_label(mode)}: {point}"
+            series[name] = {a: c.get(metric) for a, c in m["by"].get("angle_deg", {}).items()}
     return plot_by_angle(series, path, metric, title=f"sweep: {metric} vs. angle", dpi=dpi)
+
+
+def report_plots(report: Mapping[str, Any], out: str | Path, stem: str, fmt: str, dpi: float = 120) -> list[Path]:
+    """Every plot of a report in folder ``out``: ``<stem>_ap50_vs_angle.<fmt>`` and, with an error
+    breakdown, ``<stem>_errors.<fmt>`` and ``<stem>_confusion.<fmt>``."""
+    out = Path(out)
+    written = [plot_report(report, out / f"{stem}_ap50_vs_angle.{fmt}", dpi=dpi)]
+    return written + plot_errors(report, out / f"{stem}_errors.{fmt}", out / f"{stem}_confusion.{fmt}", dpi)

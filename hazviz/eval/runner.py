@@ -1,12 +1,5 @@
-"""Run the evaluation modes over a dataset's frames, in parallel, with one detector per worker.
-
-Each mode is a detection output of :meth:`hazviz.pipeline.Pipeline.run` (:data:`MODE_OUTPUTS`):
-
-- ``baseline``: the pipeline's ``baseline`` stage, the detector on the raw image, as in the paper;
-- ``baseline-tiled``: its ``baseline_tiled`` stage, the rectified mode's tiling, detector and merge
-  over the raw image at native resolution: the tiling and scale of the rectified mode without
-  its warp;
-- ``rectified``: the full pipeline, cloud to merge.
+"""Run the evaluation modes (:mod:`hazviz.eval.modes`) over a dataset's frames, in parallel, with
+one detector per worker.
 
 A mode's time per frame is the sum of its stages' :attr:`~hazviz.pipeline.FrameResult.timings_ms`.
 
@@ -16,6 +9,8 @@ thread per worker when several workers share the cores.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import multiprocessing as mp
 import os
 import sys
@@ -23,42 +18,26 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.errors import DatasetError, ParamError
+from hazviz.errors import DatasetError
 from hazviz.data.sources import SourceRef, as_source
-from hazviz.detect import Detections
+from hazviz.detect.yolo import ULTRALYTICS_NMS_CONF
 from hazviz.eval.coco import detections_to_results
+from hazviz.eval.modes import mode
 from hazviz.geometry.planes import NoPlane
 from hazviz.params import Params
-from hazviz.pipeline import RECTIFIED_STAGES, FrameResult, Pipeline
+from hazviz.pipeline import FrameResult, Pipeline, detection_floor
 
-MODES = ("baseline", "baseline-tiled", "rectified")
-# mode -> (the pipeline output it reads, the stages its time per frame is the sum of)
-MODE_OUTPUTS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "baseline": ("baseline", ("baseline",)),
-    "baseline-tiled": ("baseline_tiled", ("baseline_tiled",)),
-    "rectified": ("merge", RECTIFIED_STAGES),
-}
-
-
-def mode_key(mode: str) -> str:
-    """CLI mode name -> JSON key: ``baseline-tiled`` -> ``baseline_tiled``."""
-    return mode.replace("-", "_")
-
-
-def parse_modes(text: str) -> list[str]:
-    """``all`` or a comma list of :data:`MODES` -> mode names in :data:`MODES` order."""
-    wanted = {m.strip() for m in text.split(",") if m.strip()}
-    if "all" in wanted:
-        return list(MODES)
-    unknown = wanted - set(MODES)
-    if unknown or not wanted:
-        raise ParamError(f"--mode {text!r}: choose all or a comma list of {', '.join(MODES)}")
-    return [m for m in MODES if m in wanted]
+log = logging.getLogger(__name__)
 
 
 @dataclass
 class FrameOutcome:
-    """One frame evaluated in every requested mode for one parameter set."""
+    """One frame evaluated in every requested mode for one parameter set.
+
+    ``results`` hold every detection down to ``score_floor``: COCO AP is scored on the whole curve;
+    the display confidence picks what a person sees (and the precision and recall at it).
+    Without ground truth ``image_id`` is the frame index.
+    """
 
     index: int
     image_id: int
@@ -67,6 +46,34 @@ class FrameOutcome:
     summary: str = ""                                                        # the pipeline's one-liner
     plane_reason: NoPlane | None = None                                      # why no plane, if none
     diagnosis: list[dict[str, Any]] = field(default_factory=list)            # per GT sign, rectified mode
+    score_floor: float = 0.0     # the lowest score scored: detector.score_floor, or the model's own floor
+    planes: int = 0              # accepted planes (rectified mode)
+    tiles: int = 0               # tiles the detector ran on (rectified mode)
+
+
+def scoring_params(params: Params) -> Params:
+    """The parameters a frame is scored with: every output down to the detector's score floor."""
+    return params.update({"detector.confidence": detection_floor(params)})
+
+
+def above_confidence(result: FrameResult, confidence: float) -> FrameResult:
+    """A result run with the :func:`scoring_params`, as a viewer shows it: every detection output,
+    and the detections per tile and per region, above ``confidence``, which ``params`` then holds.
+
+    The merge ran on the boxes down to the floor, so a box a low-scoring one suppressed there is
+    not back (see :mod:`hazviz.detect.merge`): this is the top of the curve the AP integrates.
+    """
+    def above(dets: Any) -> Any:
+        return None if dets is None else dets.above(confidence)
+
+    dense = result.region_detections is not None
+    return dataclasses.replace(
+        result, params=result.params.update({"detector.confidence": confidence}),
+        detections=above(result.detections), baseline=above(result.baseline),
+        baseline_tiled=above(result.baseline_tiled),
+        region_detections=[above(d) for d in result.region_detections] if dense else None,
+        # dense: the tile view is cut from the regions again on first read
+        _tile_detections=None if dense or result.tile_detections is None else [above(d) for d in result.tile_detections])
 
 
 class FrameEvaluator:
@@ -75,7 +82,7 @@ class FrameEvaluator:
     Args:
         dataset: the frame source: a spec (a dataset folder, a bag, ...) or a :class:`SourceRef`.
         param_sets: the parameter sets to evaluate (one for ``eval``, the grid for ``sweep``).
-        modes: names from :data:`MODES`.
+        modes: names from :data:`~hazviz.eval.modes.MODE_NAMES`.
         model: ONNX model file ("" = the shipped model).
         threads: onnxruntime intra-op threads (0 = the detector's default, 2).
         detector: an already loaded detector (tests, or the in-process run); loaded when None.
@@ -104,41 +111,44 @@ class FrameEvaluator:
         self.pipeline = Pipeline(detector=self.detector, cache_size=max(4, len(self.param_sets) + 1))
         self._stage_ms: dict[str, float] = {}  # the last uncached time of each pipeline stage
 
+    def score_floor(self, params: Params) -> float:
+        """The lowest score scored: ``detector.score_floor``, or the model's own floor when higher."""
+        return max(detection_floor(params), getattr(self.detector, "score_floor", None) or 0.0)
+
     def evaluate(self, index: int) -> list[FrameOutcome]:
         """Frame ``index`` in every mode, once per parameter set."""
         frame = self.dataset[index]
-        if frame.image_id is None:
-            raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
-        outputs = [MODE_OUTPUTS[mode][0] for mode in self.modes]
+        image_id = frame.image_id
+        if image_id is None:
+            if self.dataset.coco is not None:
+                raise DatasetError(f"{self.dataset.root}: frame {frame.stem} has no image record in the ground truth")
+            image_id = index
+        modes = [mode(name) for name in self.modes]
+        outputs = [m.output for m in modes]
         outcomes = []
         for params in self.param_sets:
-            out = FrameOutcome(index=index, image_id=frame.image_id)
-            result = self.pipeline.run(frame, params, outputs=outputs)
+            out = FrameOutcome(index=index, image_id=image_id, score_floor=self.score_floor(params))
+            result = self.pipeline.run(frame, scoring_params(params), outputs=outputs)
+            shown = above_confidence(result, params.detector.confidence)
             if self.on_result is not None and not outcomes:
-                self.on_result(result)
+                self.on_result(shown)
             # A sweep's later points get cloud and planes from the cache; charge every point what
             # those stages cost when they ran, so the times compare.
             self._stage_ms.update({s: ms for s, ms in result.timings_ms.items() if s not in result.cached})
-            for mode in self.modes:
-                _, stages = MODE_OUTPUTS[mode]
-                out.ms[mode_key(mode)] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
-                                             for s in stages)
-                dets = _mode_detections(result, mode)
-                out.results[mode_key(mode)] = detections_to_results(frame.image_id, dets)
+            for m in modes:
+                out.ms[m.key] = sum(self._stage_ms.get(s, 0.0) if s in result.cached else result.timings_ms[s]
+                                    for s in m.stages)
+                out.results[m.key] = detections_to_results(image_id, m.detections(result))
             if "rectified" in self.modes:
-                out.summary = result.summary()
+                out.summary = shown.summary()
                 out.plane_reason = result.planes.reason
-                if self.diagnose:
+                out.planes, out.tiles = len(result.planes.accepted), len(result.tiles)
+                if self.diagnose and frame.image_id is not None:
                     from hazviz.detect.diagnose import diagnose_result
 
-                    out.diagnosis = diagnose_result(result)
+                    out.diagnosis = diagnose_result(shown)
             outcomes.append(out)
         return outcomes
-
-
-def _mode_detections(result: FrameResult, mode: str) -> Detections:
-    dets = {"baseline": result.baseline, "baseline-tiled": result.baseline_tiled, "rectified": result.detections}[mode]
-    return dets if dets is not None else Detections.empty()
 
 
 # Worker-process state: one FrameEvaluator per process, built by the pool initializer.
@@ -214,16 +224,48 @@ def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], para
     return [by_index[i] for i in frames]
 
 
-def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], mode: str) -> dict[str, Any]:
-    """``{"overall", "by", "ms_per_frame"}`` of one mode over the evaluated frames."""
-    from hazviz.eval.coco import evaluate_grouped
+def mode_report(gt: dict[str, Any], outcomes: Sequence[FrameOutcome], name: str, confidence: float,
+                errors: bool = False) -> dict[str, Any]:
+    """``{"overall", "by", "ms_per_frame"}`` of mode ``name`` over the evaluated frames: COCO metrics
+    on every detection down to the score floor, beside precision, recall and F1 at ``confidence``
+    (see :mod:`hazviz.eval.errors`); with ``errors`` also the error breakdown, ``"errors"``."""
+    from hazviz.eval.coco import evaluate_grouped, metadata_groups, normalize_gt
+    from hazviz.eval.errors import JudgedResults, error_report
 
-    grouped = evaluate_grouped(gt, results_of(outcomes, mode), image_ids=[o.image_id for o in outcomes])
-    ms = [o.ms[mode_key(mode)] for o in outcomes]
-    return {"overall": grouped["overall"], "by": grouped["by"],
-            "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
+    ids = [o.image_id for o in outcomes]
+    results = results_of(outcomes, name)
+    grouped = evaluate_grouped(gt, results, image_ids=ids)
+    evaluated = normalize_gt(gt, ids)
+    judged = JudgedResults(evaluated, results)
+    groups = metadata_groups(evaluated["images"])
+    grouped["overall"].update(judged.operating_point(confidence))
+    for key, values in grouped["by"].items():
+        for value, cell in values.items():
+            cell.update(judged.operating_point(confidence, groups[key][value]))
+    ms = [o.ms[mode(name).key] for o in outcomes]
+    report = {"overall": grouped["overall"], "by": grouped["by"],
+              "ms_per_frame": round(sum(ms) / len(ms), 2) if ms else 0.0}
+    if errors:
+        causes = ({(int(r["image_id"]), int(r["sign"])): r["cause"] for o in outcomes for r in o.diagnosis}
+                  if mode(name).key == "rectified" and any(o.diagnosis for o in outcomes) else None)
+        report["errors"] = error_report(gt, results, confidence, ids, causes, judged)
+    return report
 
 
-def results_of(outcomes: Sequence[FrameOutcome], mode: str) -> list[dict[str, Any]]:
-    """The COCO results list of one mode over all frames."""
-    return [r for o in outcomes for r in o.results[mode_key(mode)]]
+def scored_floor(outcomes: Sequence[FrameOutcome], params: Params, model: Any) -> float:
+    """The lowest score the outcomes were scored at, said once when the model's own floor held the
+    curve above ``detector.score_floor``."""
+    asked = detection_floor(params)
+    floor = max((o.score_floor for o in outcomes), default=asked)
+    if floor > asked:
+        log.warning("model %s outputs no score below %g (its graph drops the rest: an Ultralytics export(nms=True) "
+                    "keeps %g unless exported with another conf=): COCO AP is scored down to %g, not to "
+                    "detector.score_floor %g, so the precision/recall curve stops there; export without nms=True "
+                    "for the whole curve", model, floor, ULTRALYTICS_NMS_CONF, floor, asked)
+    return floor
+
+
+def results_of(outcomes: Sequence[FrameOutcome], name: str) -> list[dict[str, Any]]:
+    """The COCO results list of mode ``name`` over all frames."""
+    key = mode(name).key
+    return [r for o in outcomes for r in o.results[key]]
