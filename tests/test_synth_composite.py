@@ -19,8 +19,10 @@ import scenes
 from hazviz.data.sources.folder import Dataset
 from hazviz.errors import DatasetError
 from hazviz.data.sources import SourceRef, open_source
-from hazviz.synth.composite import (PLACARD_SIZE_M, estimate_blur_sigma, estimate_noise_sigma, frame_plans,
-                                         write_composite)
+from hazviz.synth.composite import write_composite
+from hazviz.synth.composite.appearance import estimate_blur_sigma, estimate_noise_sigma
+from hazviz.synth.composite.dataset import frame_plans
+from hazviz.synth.composite.placement import PLACARD_SIZE_M
 from hazviz.synth.scene import rotation
 
 SIZE = (640, 480)

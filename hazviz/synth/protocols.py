@@ -22,7 +22,7 @@ from hazviz.synth.scene import (POSITIONS, Scene, board_plane, d435, floor_plane
                                 MIN_VISIBLE)
 from hazviz.synth.textures import BACKGROUNDS
 
-PROTOCOLS = ("paper", "canonical", "wild", "composite")  # composite: placards pasted onto a recording (composite.py)
+PROTOCOLS = ("paper", "canonical", "wild", "composite")  # composite: placards pasted onto a recording (the composite package)
 PAPER_ANGLES = (-75, -60, -45, -30, 0, 30, 45, 60, 75)
 PAPER_DISTANCES = (1.25, 1.50, 1.75)
 PAPER_SINGLE_SHARE = 130 / 360

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -114,12 +115,31 @@ def sign_layer(sign: Placement, K: np.ndarray, box: tuple[int, int, int, int], r
     return small[..., :3], small[..., 3]
 
 
-def paste_signs(frame: Frame, signs: list[Placement], rng: np.random.Generator,
-                size_m: float = PLACARD_SIZE_M) -> np.ndarray:
-    """The frame's colour with ``signs`` printed on it, lit, blurred and noisy like their
-    surroundings (see the module docstring). Returns (H, W, 3) uint8."""
+@dataclass(frozen=True, eq=False)
+class _FrameLook:
+    """What the signs of one frame are matched to.
+
+    Attributes:
+        srgb: (H, W, 3) float32, the frame's colour in 0..1.
+        linear: (H, W, 3) float32, ``srgb`` in linear light.
+        white: the frame's white, the 99th percentile of its linear luma.
+        grey_world: (3,) float32, the frame's mean linear colour scaled to luma 1.
+        seen: (H, W) bool, the pixels of the image proper.
+        blur: the frame's blur sigma (px), :func:`estimate_blur_sigma`; None with too few edges.
+        valid: (H, W) bool, :func:`valid_depth` of the frame.
+    """
+
+    srgb: np.ndarray
+    linear: np.ndarray
+    white: float
+    grey_world: np.ndarray
+    seen: np.ndarray
+    blur: float | None
+    valid: np.ndarray
+
+
+def _frame_look(frame: Frame) -> _FrameLook:
     rgb = frame.rgb
-    H, W = rgb.shape[:2]
     srgb = rgb.astype(np.float32) / 255.0
     linear = srgb ** np.float32(2.2)
     luma = linear @ LUMA
@@ -128,51 +148,64 @@ def paste_signs(frame: Frame, signs: list[Placement], rng: np.random.Generator,
     grey_world /= float(grey_world @ LUMA)
     # an undistorted frame's corners are black fill, and its curved border the sharpest edge in it
     seen = cv2.erode((rgb.max(axis=2) > 0).astype(np.uint8), np.ones((11, 11), np.uint8)).astype(bool)
-    frame_blur = estimate_blur_sigma(srgb @ LUMA, seen)
-    valid = valid_depth(frame.depth)
-    all_signs = np.zeros((H, W), bool)
-    for s in signs:
-        all_signs |= s.footprint
-    out = linear.copy()
-    noise_layers = []
-    for sign in signs:
-        span = float(np.ptp(sign.tips, axis=0).max())
-        margin = int(math.ceil(max(8.0, 0.6 * span)))
-        lo = np.floor(sign.tips.min(axis=0)).astype(int) - margin
-        hi = np.ceil(sign.tips.max(axis=0)).astype(int) + margin + 1
-        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
-        window = (slice(y0, y1), slice(x0, x1))
-        footprint = sign.footprint[window].astype(np.uint8)
-        # the surface around the sign: within reach, on its plane, off every sign
-        near = cv2.dilate(footprint, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
-        points = np.zeros((y1 - y0, x1 - x0), bool)
-        sub_valid = valid[window]
-        pts = window_points(frame.depth, frame.K, sub_valid, (x0, y0))
-        on_plane = np.abs(pts @ sign.normal + float(-sign.normal @ sign.centre)) <= FLAT_MAX_SIGMAS * depth_sigma(pts[:, 2])
-        points[sub_valid] = on_plane
-        ring = points & ~near & ~all_signs[window] & seen[window]
-        if ring.sum() < 30:  # a sign whose surroundings have no depth: the window's colour still lights it
-            ring = ~near & ~all_signs[window] & seen[window]
-        local = _normalised_blur(linear[window], ring, max(2.0, 0.35 * span))
-        local_luma = np.maximum(local @ LUMA, 1e-4)
-        chroma = np.sqrt(local / local_luma[..., None] * grey_world)
-        chroma /= np.maximum(chroma @ LUMA, 1e-4)[..., None]
-        # white paper is as bright as the surface around it when that is white, brighter when darker
-        paper = np.clip(np.sqrt(local_luma * white) * float(np.exp(rng.uniform(-0.12, 0.12))), local_luma * 0.9, 1.0)
-        light = chroma * (paper / PAPER_WHITE_LINEAR)[..., None]
-        reflectance, cover = sign_layer(sign, frame.K, (x0, y0, x1, y1), rng, size_m)
-        local_blur = estimate_blur_sigma(srgb[window] @ LUMA, ring)
-        sigma = local_blur if local_blur is not None else frame_blur
-        extra = math.sqrt(max((sigma or 0.0) ** 2 - 1 / 12, 0.0))  # the render has the pixel's own 1/12 px^2
-        if extra > 0.15:
-            reflectance = cv2.GaussianBlur(reflectance, (0, 0), extra)
-            cover = cv2.GaussianBlur(cover, (0, 0), extra)
-        out[window] = out[window] * (1 - cover[..., None]) + reflectance * light
-        noise = estimate_noise_sigma(srgb[window], ring)
-        if noise is not None:
-            ring_luma = max(float(np.median(local_luma[ring])) if ring.any() else white, 1e-4)
-            noise_layers.append((window, cover, noise, ring_luma))
+    return _FrameLook(srgb, linear, white, grey_world, seen, estimate_blur_sigma(srgb @ LUMA, seen),
+                      valid_depth(frame.depth))
+
+
+def _sign_window(sign: Placement, span: float, W: int, H: int) -> tuple[int, int, int, int]:
+    """The image window (x0, y0, x1, y1) around ``sign`` whose surface lights it: its tips plus a
+    margin that grows with its ``span`` (px)."""
+    margin = int(math.ceil(max(8.0, 0.6 * span)))
+    lo = np.floor(sign.tips.min(axis=0)).astype(int) - margin
+    hi = np.ceil(sign.tips.max(axis=0)).astype(int) + margin + 1
+    return max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]), W), min(int(hi[1]), H)
+
+
+def _surround(frame: Frame, look: _FrameLook, sign: Placement, box: tuple[int, int, int, int],
+              all_signs: np.ndarray) -> np.ndarray:
+    """(h, w) bool over the window ``box``: the surface around the sign, within reach, on its plane
+    and off every sign of ``all_signs`` (H, W)."""
+    x0, y0, x1, y1 = box
+    window = (slice(y0, y1), slice(x0, x1))
+    footprint = sign.footprint[window].astype(np.uint8)
+    near = cv2.dilate(footprint, np.ones((3, 3), np.uint8), iterations=2).astype(bool)
+    points = np.zeros((y1 - y0, x1 - x0), bool)
+    sub_valid = look.valid[window]
+    pts = window_points(frame.depth, frame.K, sub_valid, (x0, y0))
+    on_plane = np.abs(pts @ sign.normal + float(-sign.normal @ sign.centre)) <= FLAT_MAX_SIGMAS * depth_sigma(pts[:, 2])
+    points[sub_valid] = on_plane
+    ring = points & ~near & ~all_signs[window] & look.seen[window]
+    if ring.sum() < 30:  # a sign whose surroundings have no depth: the window's colour still lights it
+        ring = ~near & ~all_signs[window] & look.seen[window]
+    return ring
+
+
+def _surface_light(look: _FrameLook, window: tuple[slice, slice], ring: np.ndarray, span: float,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The light falling on the sign, (h, w, 3) float32 per unit of the placard art's reflectance,
+    and the local linear luma (h, w) of the surface ``ring`` it is spread from."""
+    local = _normalised_blur(look.linear[window], ring, max(2.0, 0.35 * span))
+    local_luma = np.maximum(local @ LUMA, 1e-4)
+    chroma = np.sqrt(local / local_luma[..., None] * look.grey_world)
+    chroma /= np.maximum(chroma @ LUMA, 1e-4)[..., None]
+    # white paper is as bright as the surface around it when that is white, brighter when darker
+    paper = np.clip(np.sqrt(local_luma * look.white) * float(np.exp(rng.uniform(-0.12, 0.12))), local_luma * 0.9, 1.0)
+    return chroma * (paper / PAPER_WHITE_LINEAR)[..., None], local_luma
+
+
+def _blurred_like(reflectance: np.ndarray, cover: np.ndarray, sigma: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """The sign layer, reflectance (h, w, 3) and coverage (h, w), blurred to a total of ``sigma`` px."""
+    extra = math.sqrt(max((sigma or 0.0) ** 2 - 1 / 12, 0.0))  # the render has the pixel's own 1/12 px^2
+    if extra > 0.15:
+        reflectance = cv2.GaussianBlur(reflectance, (0, 0), extra)
+        cover = cv2.GaussianBlur(cover, (0, 0), extra)
+    return reflectance, cover
+
+
+def _with_grain(out: np.ndarray, noise_layers: list[tuple[tuple[slice, slice], np.ndarray, np.ndarray, float]],
+                rng: np.random.Generator) -> np.ndarray:
+    """The linear image ``out`` (H, W, 3) in sRGB uint8, each sign's window given its surface's noise
+    (window, coverage (h, w), per-channel sigma (3,), the surface's luma)."""
     result = np.clip(out, 0, 1) ** np.float32(1 / 2.2)
     for window, cover, noise, ring_luma in noise_layers:
         # shot noise: the std grows with the square root of the light the pixel collected
@@ -181,3 +214,30 @@ def paste_signs(frame: Frame, signs: list[Placement], rng: np.random.Generator,
         result[window] += grain * (cover * scale)[..., None]
     return np.clip(result * 255 + 0.5, 0, 255).astype(np.uint8)
 
+
+def paste_signs(frame: Frame, signs: list[Placement], rng: np.random.Generator,
+                size_m: float = PLACARD_SIZE_M) -> np.ndarray:
+    """The frame's colour with ``signs`` printed on it, lit, blurred and noisy like their
+    surroundings (see the package docstring). Returns (H, W, 3) uint8."""
+    look = _frame_look(frame)
+    H, W = frame.rgb.shape[:2]
+    all_signs = np.zeros((H, W), bool)
+    for s in signs:
+        all_signs |= s.footprint
+    out = look.linear.copy()
+    noise_layers = []
+    for sign in signs:
+        span = float(np.ptp(sign.tips, axis=0).max())
+        box = _sign_window(sign, span, W, H)
+        window = (slice(box[1], box[3]), slice(box[0], box[2]))
+        ring = _surround(frame, look, sign, box, all_signs)
+        light, local_luma = _surface_light(look, window, ring, span, rng)
+        reflectance, cover = sign_layer(sign, frame.K, box, rng, size_m)
+        local_blur = estimate_blur_sigma(look.srgb[window] @ LUMA, ring)
+        reflectance, cover = _blurred_like(reflectance, cover, local_blur if local_blur is not None else look.blur)
+        out[window] = out[window] * (1 - cover[..., None]) + reflectance * light
+        noise = estimate_noise_sigma(look.srgb[window], ring)
+        if noise is not None:
+            ring_luma = max(float(np.median(local_luma[ring])) if ring.any() else look.white, 1e-4)
+            noise_layers.append((window, cover, noise, ring_luma))
+    return _with_grain(out, noise_layers, rng)

@@ -107,21 +107,36 @@ def _footprint(tips: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return mask.astype(bool)
 
 
-def place_sign(frame: Frame, valid: np.ndarray, surface: Surface, pixel: tuple[int, int], up: np.ndarray | None,
-               roll_deg: float, category_id: int, occupied: np.ndarray,
-               size_m: float = PLACARD_SIZE_M) -> Placement | None:
-    """The sign centred at ``pixel`` of ``surface``, or None when the spot fails a rule of the
-    module docstring.
+@dataclass(frozen=True, eq=False)
+class _Spot:
+    """A diamond on a fitted plane that keeps the image and view rules, its flatness not yet judged.
 
-    Args:
-        valid: (H, W) bool, :func:`valid_depth` of the frame.
-        up: (3,) the scene's up in the camera frame, or None when it is not known (vertical signs
-            are then upright in the image).
-        occupied: (H, W) bool, pixels the sign must keep clear of (other signs).
+    Attributes:
+        centre, right, down: (3,) as in :class:`Placement`.
+        tips: (4, 2) projected tips, clockwise from the top.
+        box: (x0, y0, x1, y1), the window around the tips plus :data:`SIGN_GAP_PX`.
+        footprint: (y1 - y0, x1 - x0) bool, the window's pixels under the diamond.
+        points: (M, 3) camera-frame points of the footprint's pixels.
+        angle_deg, distance_m: as in :class:`Placement`.
     """
-    depth, K = frame.depth, frame.K
+
+    centre: np.ndarray
+    right: np.ndarray
+    down: np.ndarray
+    tips: np.ndarray
+    box: tuple[int, int, int, int]
+    footprint: np.ndarray
+    points: np.ndarray
+    angle_deg: float
+    distance_m: float
+
+
+def _centre_fit(depth: np.ndarray, K: np.ndarray, valid: np.ndarray, surface: Surface, pixel: tuple[int, int],
+                size_m: float) -> tuple[np.ndarray, float] | None:
+    """The plane (unit normal (3,), offset) fitted to the depth (H, W) of a sign-sized disc around
+    ``pixel`` = (u, v), or None where under 90 % of the disc is measured and on ``surface``."""
     H, W = depth.shape
-    u0, v0 = int(pixel[0]), int(pixel[1])
+    u0, v0 = pixel
     if not valid[v0, u0]:
         return None
     radius = 0.5 * size_m * K[0, 0] / float(depth[v0, u0])
@@ -136,47 +151,100 @@ def place_sign(frame: Frame, valid: np.ndarray, surface: Surface, pixel: tuple[i
     if on_plane.sum() < 0.9 * len(points):
         return None
     normal, offset, _ = fit_plane(points[on_plane])
-    for refit in (True, False):
-        if math.degrees(math.acos(min(1.0, abs(float(normal @ surface.normal))))) > MAX_LOCAL_TILT_DEG:
-            return None
-        centre = _ray_on_plane(K, (u0, v0), normal, offset)
-        if centre is None:
-            return None
-        axes = sign_axes(surface.kind, centre, normal, offset, (u0, v0), K, up, roll_deg)
-        if axes is None:
-            return None
-        right, down = axes
-        tips3d = centre + size_m / 2 * np.stack([-down, right, down, -right])
-        if np.any(tips3d[:, 2] <= 1e-3):
-            return None
-        tips = project(K, tips3d)
-        lo, hi = tips.min(axis=0), tips.max(axis=0)
-        if (np.any(lo < EDGE_MARGIN_PX) or hi[0] > W - 1 - EDGE_MARGIN_PX or hi[1] > H - 1 - EDGE_MARGIN_PX
-                or np.any(hi - lo < MIN_SIGN_PX)):
-            return None
-        distance = float(np.linalg.norm(centre))
-        angle = math.degrees(math.acos(min(1.0, abs(float(normal @ centre)) / distance)))
-        if angle > MAX_VIEW_ANGLE_DEG:
-            return None
-        x0, y0, x1, y1 = _box(lo, hi, SIGN_GAP_PX, W, H)
-        footprint = _footprint(tips - (x0, y0), (y1 - y0, x1 - x0))
-        if not footprint.any() or not valid[y0:y1, x0:x1][footprint].all():
-            return None
-        points = window_points(depth, K, footprint, (x0, y0))
-        if refit:  # the diamond's own depth, not the disc around its centre
-            normal, offset, _ = fit_plane(points)
-            continue
-        residual = np.abs(points @ normal + offset)
-        sigma = depth_sigma(float(np.median(points[:, 2])))
-        if np.sqrt(np.mean(residual ** 2)) > FLAT_RMS_SIGMAS * sigma or residual.max() > FLAT_MAX_SIGMAS * sigma:
-            return None
-        gap = cv2.dilate(footprint.astype(np.uint8), np.ones((2 * SIGN_GAP_PX + 1,) * 2, np.uint8)).astype(bool)
-        if (gap & occupied[y0:y1, x0:x1]).any():
-            return None
-        full = np.zeros((H, W), bool)
-        full[y0:y1, x0:x1] = footprint
-        return Placement(int(category_id), centre, right, down, normal, tips, full, angle, distance)
-    return None
+    return normal, offset
+
+
+def _projected_tips(K: np.ndarray, centre: np.ndarray, right: np.ndarray, down: np.ndarray, size_m: float,
+                    W: int, H: int) -> np.ndarray | None:
+    """The diamond's (4, 2) image tips, clockwise from the top, or None when it reaches behind the
+    camera or within :data:`EDGE_MARGIN_PX` of the image's edge, or is under :data:`MIN_SIGN_PX`."""
+    tips3d = centre + size_m / 2 * np.stack([-down, right, down, -right])
+    if np.any(tips3d[:, 2] <= 1e-3):
+        return None
+    tips = project(K, tips3d)
+    lo, hi = tips.min(axis=0), tips.max(axis=0)
+    if (np.any(lo < EDGE_MARGIN_PX) or hi[0] > W - 1 - EDGE_MARGIN_PX or hi[1] > H - 1 - EDGE_MARGIN_PX
+            or np.any(hi - lo < MIN_SIGN_PX)):
+        return None
+    return tips
+
+
+def _diamond_spot(depth: np.ndarray, K: np.ndarray, valid: np.ndarray, surface: Surface,
+                  fit: tuple[np.ndarray, float], pixel: tuple[int, int], up: np.ndarray | None, roll_deg: float,
+                  size_m: float) -> _Spot | None:
+    """The diamond centred on the ray through ``pixel`` on the plane ``fit`` = (normal (3,), offset),
+    or None when that plane tilts off ``surface``, the diamond leaves the image, is seen too
+    obliquely, or covers a pixel without depth."""
+    normal, offset = fit
+    H, W = depth.shape
+    if math.degrees(math.acos(min(1.0, abs(float(normal @ surface.normal))))) > MAX_LOCAL_TILT_DEG:
+        return None
+    centre = _ray_on_plane(K, pixel, normal, offset)
+    if centre is None:
+        return None
+    axes = sign_axes(surface.kind, centre, normal, offset, pixel, K, up, roll_deg)
+    if axes is None:
+        return None
+    right, down = axes
+    tips = _projected_tips(K, centre, right, down, size_m, W, H)
+    if tips is None:
+        return None
+    distance = float(np.linalg.norm(centre))
+    angle = math.degrees(math.acos(min(1.0, abs(float(normal @ centre)) / distance)))
+    if angle > MAX_VIEW_ANGLE_DEG:
+        return None
+    x0, y0, x1, y1 = _box(tips.min(axis=0), tips.max(axis=0), SIGN_GAP_PX, W, H)
+    footprint = _footprint(tips - (x0, y0), (y1 - y0, x1 - x0))
+    if not footprint.any() or not valid[y0:y1, x0:x1][footprint].all():
+        return None
+    points = window_points(depth, K, footprint, (x0, y0))
+    return _Spot(centre, right, down, tips, (x0, y0, x1, y1), footprint, points, angle, distance)
+
+
+def _is_flat(points: np.ndarray, normal: np.ndarray, offset: float) -> bool:
+    """Whether the (M, 3) ``points`` lie on the plane ``normal . X + offset = 0`` within the sensor's
+    noise at their median depth (RMS and worst residual)."""
+    residual = np.abs(points @ normal + offset)
+    sigma = depth_sigma(float(np.median(points[:, 2])))
+    return not (np.sqrt(np.mean(residual ** 2)) > FLAT_RMS_SIGMAS * sigma or residual.max() > FLAT_MAX_SIGMAS * sigma)
+
+
+def _crowds(spot: _Spot, occupied: np.ndarray) -> bool:
+    """Whether ``spot`` comes within :data:`SIGN_GAP_PX` of an ``occupied`` (H, W) pixel."""
+    x0, y0, x1, y1 = spot.box
+    gap = cv2.dilate(spot.footprint.astype(np.uint8), np.ones((2 * SIGN_GAP_PX + 1,) * 2, np.uint8)).astype(bool)
+    return bool((gap & occupied[y0:y1, x0:x1]).any())
+
+
+def place_sign(frame: Frame, valid: np.ndarray, surface: Surface, pixel: tuple[int, int], up: np.ndarray | None,
+               roll_deg: float, category_id: int, occupied: np.ndarray,
+               size_m: float = PLACARD_SIZE_M) -> Placement | None:
+    """The sign centred at ``pixel`` of ``surface``, or None when the spot fails a rule of the
+    package docstring.
+
+    Args:
+        valid: (H, W) bool, :func:`valid_depth` of the frame.
+        up: (3,) the scene's up in the camera frame, or None when it is not known (vertical signs
+            are then upright in the image).
+        occupied: (H, W) bool, pixels the sign must keep clear of (other signs).
+    """
+    depth, K = frame.depth, frame.K
+    pixel = (int(pixel[0]), int(pixel[1]))
+    fit = _centre_fit(depth, K, valid, surface, pixel, size_m)
+    if fit is None:
+        return None
+    spot = _diamond_spot(depth, K, valid, surface, fit, pixel, up, roll_deg, size_m)
+    if spot is None:
+        return None
+    fit = fit_plane(spot.points)[:2]  # the diamond's own depth, not the disc around its centre
+    spot = _diamond_spot(depth, K, valid, surface, fit, pixel, up, roll_deg, size_m)
+    if spot is None or not _is_flat(spot.points, *fit) or _crowds(spot, occupied):
+        return None
+    x0, y0, x1, y1 = spot.box
+    full = np.zeros(depth.shape, bool)
+    full[y0:y1, x0:x1] = spot.footprint
+    return Placement(int(category_id), spot.centre, spot.right, spot.down, fit[0], spot.tips, full, spot.angle_deg,
+                     spot.distance_m)
 
 
 def place_signs(frame: Frame, surfaces: FrameSurfaces, kind: str, count: int, first_class: int,
