@@ -9,13 +9,15 @@ Colours:
   it, in rerun and viser alike, so the eye follows one plane through every stage.
 - **Classes** are told by short labels, not colours: a placard class colour (red flammable,
   yellow oxidizer, green gas) would read as an outcome.
-- Everything else (cloud points on no plane, rejected planes, the real camera, ground truth,
-  detections without ground truth) is neutral grey or white.
+- Everything else (cloud points on no plane, planes not kept, the real camera, ground truth,
+  detections without ground truth) is neutral grey or white. Grey on a plane means "not kept",
+  whatever the reason (ground, blank, over budget): the plane's label says which.
 
 Labels: short class names, never wrapped mid-word (boxes are drawn as line strips, whose labels
 rerun does not wrap), shown on misses and false positives by default (``LABELS_ERRORS``) and on
 everything on demand (``LABELS_ALL``). A miss is labelled with the diagnosed cause, e.g.
-``"flammable missed: no plane"``.
+``"flammable missed: no plane"``. A plane is labelled with the budget's verdict
+(:func:`plane_label`): ``"plane 3 kept: yield 812"``, ``"plane 0 not kept: blank"``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import colorsys
 from typing import Any, Mapping
 
 from hazviz.data.frame import CLASS_NAMES
+from hazviz.geometry.plane_budget import PlaneRejection
 
 RGB = tuple[int, int, int]
 
@@ -35,7 +38,7 @@ OUTCOME_COLORS: tuple[RGB, ...] = (HIT, FALSE_POSITIVE, MISSED)
 
 # --- neutral -------------------------------------------------------------------------------------
 UNASSIGNED: RGB = (150, 150, 150)      # cloud points on no plane
-REJECTED: RGB = (85, 85, 95)           # planes rejected as ground or ceiling
+REJECTED: RGB = (85, 85, 95)           # planes not kept, for any reason (ground, blank, budget)
 CAMERA: RGB = (230, 230, 230)          # the real camera's frustum
 GROUND_TRUTH: RGB = (255, 255, 255)    # thin outlines under the outcome colours
 DETECTION: RGB = (235, 235, 235)       # a detection with no ground truth to judge it by
@@ -152,6 +155,48 @@ def missed_label(names: Mapping[int, str], cid: int, cause: str | None) -> str:
     return f"{base}: {cause}" if cause else base
 
 
+# what a plane's label says for each reason it is not kept
+PLANE_REJECTION_WORDS: dict[PlaneRejection, str] = {
+    PlaneRejection.GROUND: "ground",
+    PlaneRejection.BLANK: "blank",
+    PlaneRejection.BUDGET: "over budget",
+}
+
+
+def not_kept_reason(rejection: PlaneRejection) -> str:
+    """The words for why a plane is not kept: ``"ground"``, ``"blank"``, ``"over budget"``."""
+    return PLANE_REJECTION_WORDS.get(rejection, str(rejection))
+
+
+def plane_verdict(plane: Any) -> str:
+    """Whether a :class:`~hazviz.geometry.planes.Plane` is kept, and why: ``"kept: yield 812"``
+    (``"kept: within the budget"`` when its yield was not measured, ``"kept"`` without an image to
+    judge it by), ``"not kept: blank"``, ``"not kept: over budget"``, ``"not kept: ground"``."""
+    if plane.rejected is not None:
+        return f"not kept: {not_kept_reason(plane.rejected)}"
+    expected = plane.expected_yield
+    if expected is None:
+        return "kept"
+    if expected.structure is None:
+        return "kept: within the budget"
+    return f"kept: yield {expected.score:.0f}"
+
+
+def plane_label(plane: Any, k: int) -> str:
+    """``"plane 3 kept: yield 812"``: plane ``k`` of its PlaneSet (the index of its
+    :meth:`~hazviz.geometry.planes.PlaneSet.selection` line) and its verdict."""
+    return f"plane {k} {plane_verdict(plane)}"
+
+
+def selection_markdown(planes: Any) -> str:
+    """A PlaneSet's :meth:`~hazviz.geometry.planes.PlaneSet.selection` as a markdown list, one
+    candidate per item (kept, or why not); the frame's reason when it has no plane at all."""
+    lines = planes.selection()
+    if not lines:
+        return f"- no plane: {planes.reason or 'none found'}\n"
+    return "".join(f"- {line}\n" for line in lines)
+
+
 def show_label(is_error: bool, mode: str) -> bool:
     """Whether a label is drawn under label ``mode``: errors (misses, FPs) by default, all on demand."""
     if mode not in LABEL_MODES:
@@ -172,5 +217,5 @@ def tile_colors(result: Any, tiles: Any | None = None) -> list[RGB]:
 
 
 def cloud_plane_color(plane: Any, k: int) -> RGB:
-    """Plane k's colour in the cloud: its own, or the neutral rejected grey."""
+    """Plane k's colour in the cloud: its own when kept, else the neutral grey of a plane not kept."""
     return REJECTED if plane.rejected else plane_color(k)

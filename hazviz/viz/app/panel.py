@@ -1,7 +1,8 @@
 """The viser tuning panel: one folder of controls per stage, generated from the parameter
 declarations (:mod:`.controls`), so the panel never drifts from the pipeline; the frame controls;
 saving, loading and exporting inside one folder; the tile preview (:mod:`.tile_preview`) and the
-3D scene (:mod:`.scene`).
+3D scene (:mod:`.scene`); the plane budget's selection of the frame on screen (each candidate
+plane kept, or why not) in the "Planes: kept or why not" folder.
 
 The status (hits / false positives / missed when there is ground truth, and the stage times) is
 pinned on every client's screen as a notification that no scroll hides, and repeated at the top
@@ -27,6 +28,7 @@ from hazviz.errors import OutputError, ParamError
 from hazviz.params import Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
 from hazviz.safe_io import confined
+from hazviz.viz import style
 from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value
 from hazviz.viz.app.export import export_recording
 from hazviz.viz.app.scene import SceneView
@@ -95,6 +97,9 @@ class Panel:
         self.message = gui.add_markdown("")
         self.tiles_preview = gui.add_image(np.zeros((TILE_THUMB // 2, 2 * TILE_THUMB, 3), np.uint8),
                                            label="tiles + detections", format="jpeg")
+        with gui.add_folder("Planes: kept or why not"):
+            # the plane budget's selection of the frame on screen: one line per candidate plane
+            self.planes_text = gui.add_markdown("")
         server.on_client_connect(self._pin_status)
         server.on_client_disconnect(lambda client: self._pinned.pop(client.client_id, None))
         self._add_frame_controls(gui)
@@ -348,6 +353,7 @@ class Panel:
             self._previewed = status.result
             self._outcomes = judge(status.result, diagnose=False)
             self.tiles_preview.image = tile_preview(status.result, self._outcomes)
+            self.planes_text.content = style.selection_markdown(status.result.planes)
         text = status_text(status, self._outcomes if status.result is not None else None)
         self.status.content = text
         self._update_pinned(text)

@@ -1,6 +1,7 @@
 """The viser 3D scene of the app: the cloud coloured by plane, plane outlines, the camera and a
-virtual camera per view, each named, in the colours of :mod:`hazviz.viz.style`; a virtual camera
-can be dragged along its plane's normal to set the virtual distance.
+virtual camera per view, each named, in the colours of :mod:`hazviz.viz.style`; every plane's name
+says whether the plane budget kept it and why (``"plane 0 not kept: blank"``, grey); a virtual
+camera can be dragged along its plane's normal to set the virtual distance.
 """
 
 from __future__ import annotations
@@ -67,9 +68,10 @@ class SceneView:
         for handle in self.virtual + self.gizmos + self.labels:
             handle.remove()
         self.virtual, self.gizmos, self.labels = [], [], []
+        viewed = {result.views[i].plane for i in outcomes.view_order}
         for k, plane in enumerate(result.planes.planes):
-            if plane.rejected:
-                self.labels.append(self.scene.add_label(f"/plane_labels/{k}", f"{plane.rejected} (rejected)",
+            if k not in viewed:  # a plane with a view is named with it, below
+                self.labels.append(self.scene.add_label(f"/plane_labels/{k}", style.plane_label(plane, k),
                                                          position=np.asarray(plane.centroid, np.float64)))
         for slot, i in enumerate(outcomes.view_order):
             self._draw_view(result, outcomes, slot, i)
@@ -128,10 +130,11 @@ class SceneView:
         wxyz = vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz
         centre = np.asarray(view.center, np.float64)
         signs = outcomes.view_signs[i]
-        # named as in the rerun layout: view 1 is the most meaningful
+        plane = result.planes.planes[view.plane]
+        # named as in the rerun layout (view 1 is the most meaningful), with the budget's verdict
         self.labels.append(self.scene.add_label(
-            f"/plane_labels/{view.plane}", f"plane of view {slot + 1}" + (f": {signs} signs" if signs else ""),
-            position=np.asarray(result.planes.planes[view.plane].centroid, np.float64)))
+            f"/plane_labels/{view.plane}", f"plane of view {slot + 1}" + (f": {signs} signs" if signs else "")
+            + f" · {style.plane_label(plane, view.plane)}", position=np.asarray(plane.centroid, np.float64)))
         self.virtual.append(self.scene.add_camera_frustum(
             f"/virtual/{i}", fov=2 * math.atan(vh / (2 * view.K[1, 1])), aspect=vw / vh, scale=0.2,
             color=color, wxyz=wxyz, position=centre))

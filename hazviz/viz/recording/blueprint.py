@@ -180,7 +180,7 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
     docs = rrb.Tabs(
         rrb.TextDocumentView(origin=E.DESCRIPTION, name="Method"),
         rrb.TextDocumentView(origin=E.PARAMS, name="Parameters"),
-        rrb.TextDocumentView(origin=E.PLANE_TABLE, name="Planes"),
+        rrb.TextDocumentView(origin=E.PLANE_TABLE, name="Planes: kept or why not"),
         active_tab=0,
     )
     return rrb.Blueprint(

@@ -70,7 +70,8 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
 
 # --- cloud and planes -----------------------------------------------------------------------------
 def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: str) -> None:
-    """The cloud's points of no plane, each plane's inliers, outline and normal, and the plane table."""
+    """The cloud's points of no plane, each plane's inliers, outline and normal, and the plane table
+    with the budget's selection (each plane kept, or why not)."""
     cloud, planeset = result.cloud, result.planes
     n = len(cloud)
     step = max(1, math.ceil(n / max(1, MAX_CLOUD_POINTS)))
@@ -78,27 +79,29 @@ def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: s
     shown[::step] = True
     free = shown & (np.asarray(planeset.labels) < 0)
     rec.log(CLOUD, rr.Points3D(cloud.points[free], colors=style.UNASSIGNED, radii=0.004))
-    rows = ["# Planes", "", "| plane | normal n | d (m) | inliers | status |", "|---|---|---|---|---|"]
+    rows = ["# Planes", "", "| plane | normal n | d (m) | inliers | kept? |", "|---|---|---|---|---|"]
     rows += [_log_plane(rec, result, k, shown, labels) for k in range(len(planeset.planes))]
     if not planeset.planes:
         rows.append(f"| - | | | | {planeset.reason or 'no plane'} |")
-    rec.log(PLANE_TABLE, rr.TextDocument("\n".join(rows) + "\n", media_type=rr.MediaType.MARKDOWN))
+    # under the table, the budget's selection: each candidate kept, or why not, and its expected yield
+    text = "\n".join(rows) + "\n\n## Selection (grey: not kept)\n\n" + style.selection_markdown(planeset)
+    rec.log(PLANE_TABLE, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
 
 
 def _log_plane(rec: rr.RecordingStream, result: FrameResult, k: int, shown: np.ndarray, labels: str) -> str:
     """Plane ``k``'s shown inliers, outline and normal; returns its row of the plane table."""
     plane, points = result.planes.planes[k], result.cloud.points
     color = style.cloud_plane_color(plane, k)
-    status = f"rejected: {plane.rejected}" if plane.rejected else "accepted"
+    status = style.plane_verdict(plane)
     nx, ny, nz = (float(v) for v in plane.normal)
-    text = f"plane {k}" + (f" ({plane.rejected})" if plane.rejected else "")
+    text = style.plane_label(plane, k)
     path = plane_path(k)
     members = np.asarray(plane.inliers, np.int64)
     members = members[shown[members]]
     rec.log(f"{path}/inliers", rr.Points3D(points[members], colors=color, radii=0.004 if plane.rejected else 0.006))
     polygon = closed(np.asarray(plane.polygon, np.float32).reshape(1, -1, 3)) if len(plane.polygon) else []
     rec.log(f"{path}/polygon", rr.LineStrips3D(polygon, colors=color, radii=0.006))
-    # the colour links a plane to its view; its name is there on demand
+    # the colour links a plane to its view; its name and verdict ("plane 0 not kept: blank") are there on demand
     rec.log(f"{path}/normal", rr.Arrows3D(origins=[plane.centroid], vectors=[np.asarray(plane.normal) * -0.25],
                                           colors=color, radii=0.008, labels=text,
                                           show_labels=labels == style.LABELS_ALL))
@@ -311,13 +314,16 @@ def log_numbers(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
 
 def frame_log_line(result: FrameResult, outcomes: Outcomes) -> str:
     """One short line per frame, most telling first (the log view shows the frame beside it):
-    ``"11 hits · 0 FP · 2 missed · 2 planes · 24 tiles of 31"``.
+    ``"11 hits · 0 FP · 2 missed · 2 planes · 3 not kept (blank, over budget) · 24 tiles of 31"``.
 
     Routine events (a tile cap, a frame without a plane) are INFO: they are what the viewer shows."""
     planes = len(result.planes.accepted)
     parts = [counts_line(outcomes)] if outcomes.ours.ran else []
     parts.append(f"{planes} plane{'s' if planes != 1 else ''}" if planes
                  else f"no plane ({result.planes.reason or 'none found'})")
+    not_kept = [style.not_kept_reason(p.rejected) for p in result.planes.planes if p.rejected]
+    if not_kept:
+        parts.append(f"{len(not_kept)} not kept ({', '.join(dict.fromkeys(not_kept))})")
     parts.append(f"{len(result.tiles)} tiles of {result.tiles.requested}" if result.tiles.capped
                  else f"{len(result.tiles)} tiles")
     return " · ".join(parts)

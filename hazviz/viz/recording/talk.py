@@ -41,8 +41,9 @@ def description() -> str:
 TALK_STEPS: tuple[tuple[str, str], ...] = tuple((title, with_defaults(text)) for title, text in (
     ("1 · RGB-D in", "One RGB-D frame: a colour image and a metric depth image from the same camera. "
                      "A detector trained on fronto-parallel signs sees the boards at a steep angle."),
-    ("2 · cloud and planes", "The depth becomes a point cloud; RANSAC peels off planes, one colour each. "
-                             "Floor and ceiling are rejected (grey)."),
+    ("2 · cloud and planes", "The depth becomes a point cloud; RANSAC peels off candidate planes and keeps "
+                             "up to {planes.max_planes} that promise the most signs, one colour each. "
+                             "Grey: not kept (ground, blank or over budget)."),
     ("3 · virtual camera", "For each plane a virtual camera looks straight at it from {view.virtual_distance}, in "
                            "the plane's colour. The plane-induced homography maps the image into that camera."),
     ("4 · rectified view + tiles", "Left: the raw image of the plane. Right: the same plane rectified, signs at "
