@@ -12,6 +12,7 @@ import tracemalloc
 import pytest
 import viser
 
+import scenes
 from app_scene import write_dataset
 from hazviz.data.sources.folder import Dataset
 from hazviz.cli import build_parser
@@ -23,6 +24,8 @@ from hazviz.viz.app.controls import STAGE_FOLDERS, choice_label, control_label, 
 from hazviz.viz.app.panel import Panel
 from hazviz.viz.app.tile_preview import MAX_PREVIEW_TILES, TILE_THUMB
 from hazviz.viz.app.worker import AppWorker
+
+BOARD_SIZE = (640, 360)  # the board and the wall behind it both in view
 
 
 @pytest.fixture(scope="module")
@@ -248,3 +251,28 @@ def test_500_random_changes_keep_the_app_up_with_flat_memory(server, dataset, tm
           f"over 500 changes ({runs} pipeline runs)")
     assert after[1] - before[1] < 8, "Python/numpy memory grew: something keeps results"
     assert after[0] - before[0] < 60, "RSS grew"  # loose: the allocator keeps freed pages per thread
+
+
+def test_the_scene_and_panel_say_which_planes_were_kept_and_why(server, tmp_path):
+    """A budget of one plane keeps the wall, not the board in front of it: the scene names both
+    with their verdicts and the panel lists the budget's selection."""
+    K = scenes.intrinsics(*BOARD_SIZE)
+    rgb, depth, _ = scenes.render(scenes.board_wall_floor(0.0), K, BOARD_SIZE, noise=0.0025, seed=0)
+    root = scenes.write_dataset(tmp_path / "board", [(rgb, depth)], K)
+    worker = AppWorker(Dataset(root), Params().replace(planes__max_planes=1))
+    panel = Panel(server, worker)
+    worker.process_pending()
+    res = worker.status.result
+    planes = res.planes.planes
+    kept, = res.planes.accepted
+    skipped = [k for k, p in enumerate(planes) if p.rejected is not None]
+    assert skipped and all(planes[k].rejected == "budget" for k in skipped), res.planes.selection()
+    names = [label.text for label in panel.scene.labels]
+    assert any(n.startswith("plane of view 1") and f"plane {kept} kept: yield" in n for n in names), names
+    for k in skipped:
+        assert f"plane {k} not kept: over budget" in names
+    for line in res.planes.selection():
+        assert f"- {line}\n" in panel.planes_text.content
+    # the not-kept plane's outline is grey, the kept one's in its own colour
+    colors = {tuple(c) for c in panel.scene.outlines.colors.reshape(-1, 3)}
+    assert style.REJECTED in colors and style.plane_color(kept) in colors

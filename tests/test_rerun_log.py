@@ -15,7 +15,8 @@ from hazviz.data.frame import CATEGORIES, Frame
 from hazviz.detect import Detections
 from hazviz.detect.loading import load_detector_for
 from hazviz.errors import ParamError
-from hazviz.params import DetectorParams, spec_for
+from hazviz.geometry.plane_budget import PlaneRejection
+from hazviz.params import DetectorParams, Params, spec_for
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.frame_entities import frame_log_line
@@ -350,3 +351,47 @@ def test_the_description_and_talk_texts_take_their_numbers_from_the_declarations
     assert with_defaults("{tiles.tile_size} at {tiles.overlap:%}") == f"{stated[0]} at {stated[1]}"
     with pytest.raises(ParamError, match="tiles.tile_sides"):
         with_defaults("{tiles.tile_sides}")
+
+
+def test_each_plane_says_whether_the_budget_kept_it_and_why(tmp_path, read_recording, rgba):
+    """A budget of one plane keeps the wall and not the board: both names, the plane table's
+    selection and the frame's log line say so, and the plane not kept is grey."""
+    K = scenes.intrinsics(*SIZE)
+    pipeline = Pipeline(Params().replace(planes__max_planes=1))
+    result = pipeline.run(board_frame(0, 0.0, K))
+    planes = result.planes.planes
+    kept, = result.planes.accepted
+    skipped = [k for k, p in enumerate(planes) if p.rejected is PlaneRejection.BUDGET]
+    assert len(skipped) == 1 and not planes[kept].horizontal, result.planes.selection()
+    assert planes[kept].centroid[2] > planes[skipped[0]].centroid[2]  # the wall, behind the board
+    path = tmp_path / "budget.rrd"
+    recording = open_recording("test-budget", save=path)
+    log_frame(recording.rec, result, labels=style.LABELS_ALL)
+    recording.close()
+    rows, _ = read_recording(path)
+
+    kept_label = at(rows, f"{E.plane_path(kept)}/normal", 0, "Arrows3D:labels")
+    assert kept_label == [f"plane {kept} kept: yield {planes[kept].expected_yield.score:.0f}"]
+    assert at(rows, f"{E.plane_path(skipped[0])}/normal", 0, "Arrows3D:labels") == \
+        [f"plane {skipped[0]} not kept: over budget"]
+    assert at(rows, f"{E.plane_path(kept)}/polygon", 0, "LineStrips3D:colors") == [rgba(style.plane_color(kept))]
+    assert at(rows, f"{E.plane_path(skipped[0])}/polygon", 0, "LineStrips3D:colors") == [rgba(style.REJECTED)]
+    table = at(rows, E.PLANE_TABLE, 0, "TextDocument:text")[0]
+    assert "| not kept: over budget |" in table and "| kept: yield" in table
+    for line in result.planes.selection():
+        assert f"- {line}\n" in table
+    assert any("not kept (budget)" in line for line in result.planes.selection())
+    assert "1 plane · 1 not kept (over budget)" in at(rows, E.LOG, 0, "TextLog:text")[0]
+
+
+def test_the_talk_and_description_say_grey_is_any_plane_not_kept():
+    from importlib.resources import files
+
+    max_planes = spec_for("planes.max_planes").default
+    planes_step = TALK_STEPS[1][1]
+    for text in (planes_step, description()):
+        assert f"up to {max_planes:g}" in text and "Grey: not kept" in text
+        assert "ground" in text and "blank" in text and "over budget" in text
+        assert "Floor and ceiling are rejected" not in text and "floor and ceiling rejected" not in text
+    shipped = files("hazviz.viz.recording").joinpath("description.md").read_text(encoding="utf-8")
+    assert "{planes.max_planes}" in shipped

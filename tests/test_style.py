@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import pytest
 
 from hazviz.data.frame import CLASS_NAMES
+from hazviz.geometry.plane_budget import PlaneRejection, PlaneYield
+from hazviz.geometry.planes import NoPlane, NoPlaneCause, Plane, PlaneSet
 from hazviz.params import spec_for
 from hazviz.viz import style
 
@@ -40,3 +45,35 @@ def test_labels_show_errors_by_default_and_everything_on_demand():
     assert style.show_label(False, style.LABELS_ALL) and not style.show_label(True, style.LABELS_NONE)
     with pytest.raises(ValueError, match="labels"):
         style.show_label(True, "some")
+
+
+def _plane(rejected, horizontal=False, expected_yield=None):
+    return Plane(normal=np.array([0.0, 0.0, 1.0]), offset=-1.5, centroid=np.array([0.0, 0.0, 1.5]),
+                 inliers=np.arange(10), polygon=np.zeros((0, 3)), rejected=rejected, horizontal=horizontal,
+                 expected_yield=expected_yield)
+
+
+def test_a_plane_is_labelled_kept_or_why_not_and_grey_whenever_not_kept():
+    measured = PlaneYield(structure=5.0, structured_px2=4200.0, sign_px=51.0, valid_fraction=0.98, distance=2.3,
+                          prior=1.0, score=812.4)
+    unmeasured = dataclasses.replace(measured, structure=None)
+    assert style.plane_label(_plane(None, expected_yield=measured), 3) == "plane 3 kept: yield 812"
+    assert style.plane_verdict(_plane(None, expected_yield=unmeasured)) == "kept: within the budget"
+    assert style.plane_verdict(_plane(None)) == "kept"
+    words = {PlaneRejection.GROUND: "not kept: ground", PlaneRejection.BLANK: "not kept: blank",
+             PlaneRejection.BUDGET: "not kept: over budget"}
+    assert set(words) == set(PlaneRejection)  # every reason has its words
+    for rejection, verdict in words.items():
+        plane = _plane(rejection, horizontal=rejection is not PlaneRejection.BUDGET, expected_yield=measured)
+        assert style.plane_verdict(plane) == verdict
+        assert style.cloud_plane_color(plane, 3) == style.REJECTED  # grey for any reason
+    assert style.cloud_plane_color(_plane(None), 3) == style.plane_color(3) != style.REJECTED
+
+
+def test_the_selection_markdown_lists_every_candidate_or_why_there_is_none():
+    kept, blank = _plane(None), _plane(PlaneRejection.BLANK, horizontal=True)
+    planes = PlaneSet((blank, kept), np.zeros(0, np.int32))
+    assert style.selection_markdown(planes) == "".join(f"- {line}\n" for line in planes.selection())
+    assert "not kept (blank)" in style.selection_markdown(planes).splitlines()[0]
+    none = PlaneSet((), np.zeros(0, np.int32), NoPlane(NoPlaneCause.NO_DEPTH, "no valid depth in range"))
+    assert style.selection_markdown(none) == "- no plane: no valid depth in range\n"
