@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from hazviz.params import STAGES, ParamSpec
+from hazviz.params import STAGES, ParamSpec, declarations
 
 # Params block -> folder title, in the order the pipeline runs them.
 STAGE_FOLDERS: dict[str, str] = {s.block: s.title for s in STAGES if s.block is not None}
@@ -17,8 +17,12 @@ MAX_SLIDER_STEPS = 200  # above this a slider's thumb cannot be put on one value
 
 
 def control_label(spec: ParamSpec) -> str:
-    """The GUI label of a parameter, e.g. ``virtual distance (m)``; unique across the panel."""
-    return spec.name.replace("_", " ") + (f" ({spec.unit})" if spec.unit else "")
+    """The GUI label of a parameter, e.g. ``virtual distance (m)``; unique across the panel: a name
+    two stages share says its stage (``planes min structure``)."""
+    name = spec.name.replace("_", " ")
+    if sum(other.name == spec.name for other in declarations()) > 1:
+        name = f"{spec.stage} {name}"
+    return name + (f" ({spec.unit})" if spec.unit else "")
 
 
 def control_hint(spec: ParamSpec) -> str:
