@@ -119,8 +119,10 @@ def test_depth_is_the_source_depth_unchanged(plain):
         stem = Path(record["file_name"]).stem
         source_depth = cv2.imread(str(src / "depth" / f"{stems.index(record['source_frame']):06d}.png"), cv2.IMREAD_UNCHANGED)
         written = cv2.imread(str(out / "depth" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
-        assert written.dtype == np.uint16 and np.array_equal(written, source_depth)
-        assert (written == INVALID_MARKER).sum() == 40  # the marker stays a marker, not a metre value
+        # the source's measurements unchanged; its invalid marker is written as 0, no measurement,
+        # the dataset format's one way to say so (never a metre value)
+        assert written.dtype == np.uint16 and np.array_equal(written, np.where(source_depth == INVALID_MARKER, 0, source_depth))
+        assert (source_depth == INVALID_MARKER).sum() == 40 and not (written == INVALID_MARKER).any()
     assert json.loads((out / "camera_intrinsic.json").read_text())["depth_scale"] == 1000.0
 
 
@@ -208,8 +210,9 @@ def test_a_tum_sequence_or_a_bag_is_a_source_too(tmp_path, kind):
     ds = Dataset(tmp_path / "out")
     assert len(ds) == 3 and summary.signs >= 2
     assert ds.intrinsics.depth_scale == scale
-    assert np.array_equal(cv2.imread(str(tmp_path / "out/depth/000000.png"), cv2.IMREAD_UNCHANGED),
-                          np.round(rendered[0][1] * scale).astype(np.uint16))
+    # the source's depth as hazviz reads it (its invalid markers read as 0), in the source's units
+    measured = np.round(open_source(src)[0].depth * scale).astype(np.uint16)
+    assert np.array_equal(cv2.imread(str(tmp_path / "out/depth/000000.png"), cv2.IMREAD_UNCHANGED), measured)
     assert {r["source_frame"] for r in coco["images"]} == set(open_source(src).stems)
 
 
