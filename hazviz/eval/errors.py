@@ -334,6 +334,87 @@ def _round(value: float | None) -> float | None:
     return None if value is None else round(float(value), 6)
 
 
+def report_cells(groups: Mapping[str, Mapping[str, list[int]]]) -> dict[Any, list[int] | None]:
+    """The cells of an :func:`error_report`, each to its image ids: ``None`` (every image) for the
+    overall one, then ``(key, value)`` for each of the metadata ``groups``
+    (:func:`hazviz.eval.coco.metadata_groups`)."""
+    cells: dict[Any, list[int] | None] = {None: None}
+    cells.update({(key, value): ids for key, values in groups.items() for value, ids in values.items()})
+    return cells
+
+
+@dataclass(frozen=True)
+class FixedAP:
+    """AP50 of every cell with every subset of the ``active`` error kinds fixed.
+
+    Attributes:
+        active: the kinds of :data:`ERROR_KINDS` with something to fix (a kind with nothing to fix
+            costs nothing).
+        ap: ``frozenset(fixed kinds) -> {cell: AP50}``, over every subset of ``active``.
+    """
+
+    active: tuple[str, ...]
+    ap: Mapping[frozenset[str], Mapping[Any, float | None]]
+
+    @classmethod
+    def of(cls, judged: JudgedResults, cells: Mapping[Any, list[int] | None]) -> "FixedAP":
+        active = tuple(k for k in ERROR_KINDS if judged.has(k))
+        ap: dict[frozenset[str], dict[Any, float | None]] = {}
+        for r in range(len(active) + 1):
+            for fixed in itertools.combinations(active, r):
+                curve = judged.curve(fixed)
+                ap[frozenset(fixed)] = {c: curve.ap50(ids) for c, ids in cells.items()}
+        return cls(active, ap)
+
+    def at(self, fixed: frozenset[str], cell: Any) -> float | None:
+        """AP50 of ``cell`` with the kinds ``fixed``."""
+        value = self.ap[fixed][cell]
+        # the missed signs removed, a group may hold no sign at all: nothing is left to lose
+        return 1.0 if value is None and self.ap[frozenset()][cell] is not None else value
+
+    def gain(self, with_kind: frozenset[str], without: frozenset[str], cell: Any) -> float | None:
+        """The AP50 of ``cell`` that fixing ``with_kind`` adds over fixing ``without``."""
+        a, b = self.at(with_kind, cell), self.at(without, cell)
+        return None if a is None or b is None else a - b
+
+    def share(self, kind: str, cell: Any) -> float | None:
+        """The Shapley value of ``kind`` in ``cell``: the AP50 its fix adds, averaged over every
+        order of fixing the active kinds (``kind`` must be one of them)."""
+        others = [k for k in self.active if k != kind]
+        n = len(self.active)
+        total = 0.0
+        for r in range(len(others) + 1):
+            weight = math.factorial(r) * math.factorial(n - r - 1) / math.factorial(n)
+            for rest in itertools.combinations(others, r):
+                g = self.gain(frozenset(rest) | {kind}, frozenset(rest), cell)
+                if g is None:
+                    return None
+                total += weight * g
+        return total
+
+
+def error_cell(judged: JudgedResults, fixed_ap: FixedAP, cell: Any, image_ids: list[int] | None,
+               confidence: float, causes: Mapping[tuple[int, int], str] | None = None) -> dict[str, Any]:
+    """One Cell of an :func:`error_report`: the counts of ``image_ids`` and the AP50 of ``cell``."""
+    out = judged.counts(confidence, image_ids, causes)
+    out["counts_at_floor"] = judged.counts(-np.inf, image_ids)["counts"]
+    out["AP50"] = fixed_ap.ap[frozenset()][cell]
+    none: frozenset[str] = frozenset()
+    idle = None if out["AP50"] is None else 0.0
+    active = fixed_ap.active
+    out["dAP50"] = {k: _round(fixed_ap.gain(frozenset([k]), none, cell)) if k in active else idle
+                    for k in ERROR_KINDS}
+    out["AP50_share"] = {k: _round(fixed_ap.share(k, cell)) if k in active else idle for k in ERROR_KINDS}
+    return out
+
+
+def confusion_table(judged: JudgedResults, confidence: float) -> dict[str, Any]:
+    """The ``"confusion"`` of an :func:`error_report`: class names, column names and the matrix."""
+    names = [judged.category_names[c] for c in judged.categories]
+    return {"classes": names, "columns": names + ["false positive", MISSED],
+            "matrix": judged.confusion(confidence).tolist()}
+
+
 def error_report(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]], confidence: float,
                  image_ids: Iterable[int] | None = None, causes: Mapping[tuple[int, int], str] | None = None,
                  judged: JudgedResults | None = None) -> dict[str, Any]:
@@ -356,53 +437,17 @@ def error_report(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]], co
     gt = normalize_gt(gt, image_ids)
     judged = judged or JudgedResults(gt, results)
     groups = metadata_groups(gt["images"])
-    cells: dict[Any, list[int] | None] = {None: None}
-    cells.update({(key, value): ids for key, values in groups.items() for value, ids in values.items()})
-    active = [k for k in ERROR_KINDS if judged.has(k)]  # a kind with nothing to fix costs nothing
-    ap: dict[frozenset[str], dict[Any, float | None]] = {}
-    for r in range(len(active) + 1):
-        for fixed in itertools.combinations(active, r):
-            curve = judged.curve(fixed)
-            ap[frozenset(fixed)] = {c: curve.ap50(ids) for c, ids in cells.items()}
-
-    def at(fixed: frozenset[str], c: Any) -> float | None:
-        value = ap[fixed][c]
-        # the missed signs removed, a group may hold no sign at all: nothing is left to lose
-        return 1.0 if value is None and ap[frozenset()][c] is not None else value
-
-    def gain(with_kind: frozenset[str], without: frozenset[str], c: Any) -> float | None:
-        a, b = at(with_kind, c), at(without, c)
-        return None if a is None or b is None else a - b
-
-    def share(kind: str, c: Any) -> float | None:
-        others = [k for k in active if k != kind]
-        total = 0.0
-        for r in range(len(others) + 1):
-            weight = math.factorial(r) * math.factorial(len(active) - r - 1) / math.factorial(len(active))
-            for rest in itertools.combinations(others, r):
-                g = gain(frozenset(rest) | {kind}, frozenset(rest), c)
-                if g is None:
-                    return None
-                total += weight * g
-        return total
+    cells = report_cells(groups)
+    fixed_ap = FixedAP.of(judged, cells)
 
     def cell(c: Any) -> dict[str, Any]:
-        out = judged.counts(confidence, cells[c], causes)
-        out["counts_at_floor"] = judged.counts(-np.inf, cells[c])["counts"]
-        out["AP50"] = ap[frozenset()][c]
-        none = frozenset()
-        idle = None if out["AP50"] is None else 0.0
-        out["dAP50"] = {k: _round(gain(frozenset([k]), none, c)) if k in active else idle for k in ERROR_KINDS}
-        out["AP50_share"] = {k: _round(share(k, c)) if k in active else idle for k in ERROR_KINDS}
-        return out
+        return error_cell(judged, fixed_ap, c, cells[c], confidence, causes)
 
-    names = [judged.category_names[c] for c in judged.categories]
     return {
         "confidence": confidence,
         "overall": cell(None),
         "by": {key: {value: cell((key, value)) for value in values} for key, values in groups.items()},
-        "confusion": {"classes": names, "columns": names + ["false positive", MISSED],
-                      "matrix": judged.confusion(confidence).tolist()},
+        "confusion": confusion_table(judged, confidence),
     }
 
 
