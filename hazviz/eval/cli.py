@@ -17,6 +17,7 @@ import itertools
 import json
 import logging
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -189,6 +190,81 @@ def check_outputs(paths: Sequence[str | Path | None], dataset_root: Path) -> Non
             check_writable(p)
 
 
+def diagnosis_path(json_path: str | Path) -> Path:
+    """``OUT.json`` -> ``OUT.diagnosis.json``: the per-sign diagnosis beside the report."""
+    p = Path(json_path)
+    return p.with_name(f"{p.stem}.diagnosis.json")
+
+
+def eval_outputs(args: argparse.Namespace, modes: Sequence[str], diagnose: bool) -> list[str | Path | None]:
+    """Every file ``hazviz eval`` with ``args`` will write (None for an output not asked for)."""
+    outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
+    if args.plot and diagnose:
+        outputs += error_plot_paths(args.plot)
+    if args.json:
+        p = Path(args.json)
+        outputs += [p, *(results_path(p, mode(m).key) for m in modes)]
+        outputs += [diagnosis_path(p)] if diagnose and "rectified" in modes else []
+    if args.log and not args.plot:
+        outputs.append(Path(args.log).with_suffix(".png"))
+    return outputs
+
+
+@dataclass(frozen=True)
+class EvalOutcome:
+    """What ``hazviz eval`` computed, ready to print and write.
+
+    Attributes:
+        report: the report (:func:`evaluate_dataset`).
+        results: mode key -> its COCO results.
+        diagnosis: one record per GT sign (rectified mode, with ``--diagnose``), else None.
+        text: the printed tables, as markdown.
+    """
+
+    report: dict[str, Any]
+    results: dict[str, list[dict[str, Any]]]
+    diagnosis: list[dict[str, Any]] | None
+    text: str
+
+
+def eval_text(report: dict[str, Any], diagnosis: list[dict[str, Any]] | None) -> str:
+    """The tables ``hazviz eval`` prints: the report, then where the rectified pipeline loses each
+    sign when a diagnosis ran."""
+    text = rep.markdown_report(report)
+    if diagnosis is not None:
+        from hazviz.eval.diagnose import summarize
+
+        text += "\nWhere the rectified pipeline loses each sign:\n\n" + markdown_rows(summarize(diagnosis))
+    return text
+
+
+def write_eval(args: argparse.Namespace, outcome: EvalOutcome, diagnose: bool,
+               logger: _EvalLogger | None) -> list[Path]:
+    """Write the outputs ``args`` asks for (JSON and results, CSV, markdown, plots, recording); the
+    paths written, in that order."""
+    report, written = outcome.report, []
+    if args.json:
+        written.append(write_text(args.json, json.dumps(report, indent=2) + "\n"))
+        for key, res in outcome.results.items():
+            written.append(write_text(results_path(args.json, key), json.dumps(res) + "\n"))
+        if outcome.diagnosis is not None:
+            written.append(write_text(diagnosis_path(args.json), json.dumps(outcome.diagnosis) + "\n"))
+    if args.csv:
+        written.append(Path(args.csv))
+        rep.write_csv(rep.csv_rows(report), args.csv)
+    if args.markdown:
+        written.append(write_text(args.markdown, outcome.text))
+    plot = args.plot
+    if plot or logger:
+        plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"), dpi=args.dpi)
+        written.append(plot)
+    if args.plot and diagnose:
+        written += plot_errors(report, *error_plot_paths(args.plot), dpi=args.dpi)
+    if logger:
+        written.append(logger.finish(report, plot))
+    return written
+
+
 def main_eval(args: argparse.Namespace) -> int:
     params = from_cli(args)
     modes = parse_modes(args.mode)
@@ -201,16 +277,7 @@ def main_eval(args: argparse.Namespace) -> int:
         log.warning("%s: no ground truth; reporting what can be measured without it (detections per frame by "
                     "class and score, planes and tiles per frame), no AP", ds.root)
     diagnose = args.diagnose and annotated
-    outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
-    if args.plot and diagnose:
-        outputs += error_plot_paths(args.plot)
-    if args.json:
-        p = Path(args.json)
-        outputs += [p, *(results_path(p, mode(m).key) for m in modes)]
-        outputs += [p.with_name(f"{p.stem}.diagnosis.json")] if diagnose and "rectified" in modes else []
-    if args.log and not args.plot:
-        outputs.append(Path(args.log).with_suffix(".png"))
-    check_outputs(outputs, ds.root)
+    check_outputs(eval_outputs(args, modes, diagnose), ds.root)
     logger = _EvalLogger(args.log, ds) if args.log else None
     if logger and _workers(args) > 1:
         log.info("--log: evaluating in this process (the recording needs each frame's pipeline result)")
@@ -226,34 +293,9 @@ def main_eval(args: argparse.Namespace) -> int:
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
         log.warning("%s", line)
-    text = rep.markdown_report(report)
-    if diagnosis is not None:
-        from hazviz.eval.diagnose import summarize
-
-        text += "\nWhere the rectified pipeline loses each sign:\n\n" + markdown_rows(summarize(diagnosis))
-    print(text)
-    written = []
-    if args.json:
-        written.append(write_text(args.json, json.dumps(report, indent=2) + "\n"))
-        for key, res in results.items():
-            written.append(write_text(results_path(args.json, key), json.dumps(res) + "\n"))
-        if diagnosis is not None:
-            p = Path(args.json)
-            written.append(write_text(p.with_name(f"{p.stem}.diagnosis.json"), json.dumps(diagnosis) + "\n"))
-    if args.csv:
-        written.append(Path(args.csv))
-        rep.write_csv(rep.csv_rows(report), args.csv)
-    if args.markdown:
-        written.append(write_text(args.markdown, text))
-    plot = args.plot
-    if plot or logger:
-        plot = rep.plot_report(report, plot or Path(args.log).with_suffix(".png"), dpi=args.dpi)
-        written.append(plot)
-    if args.plot and diagnose:
-        written += plot_errors(report, *error_plot_paths(args.plot), dpi=args.dpi)
-    if logger:
-        written.append(logger.finish(report, plot))
-    for p in written:
+    outcome = EvalOutcome(report, results, diagnosis, eval_text(report, diagnosis))
+    print(outcome.text)
+    for p in write_eval(args, outcome, diagnose, logger):
         log.info("wrote %s", p)
     return check_status(report) if args.check else 0
 
