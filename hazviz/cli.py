@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hazviz.viz.recording.run", "record the bundled sample with the shipped model to recordings/demo.rrd"),
     "app": ("hazviz.viz.app.launch", "live tuning app: viser panel + rerun viewer"),
     "eval": ("hazviz.eval.cli", "COCO evaluation: baseline vs. baseline-tiled vs. rectified"),
-    "sweep": ("hazviz.eval.cli", "evaluate a parameter grid"),
+    "sweep": ("hazviz.eval.sweep", "evaluate a parameter grid"),
     "params": ("hazviz.params_cli", "list every parameter with its default, range, unit and help"),
     "export": ("hazviz.export", "PNG stills, an MP4 and eval plots for slides, drawn without a viewer"),
     "bench": ("hazviz.bench", "per-stage timings vs. the paper-faithful configuration"),

@@ -15,7 +15,8 @@ import pytest
 from hazviz.data.sources.folder import SAMPLE_DIR, write_intrinsics
 from hazviz.errors import ParamError
 from hazviz.detect import Detections
-from hazviz.eval.cli import evaluate_dataset, parse_grid, resolve_key, results_path, sweep
+from hazviz.eval.cli import evaluate_dataset, results_path
+from hazviz.eval.sweep import parse_grid, resolve_key, sweep
 from hazviz.eval.coco import METRICS
 from hazviz.eval.errors import THRESHOLD_METRICS
 from hazviz.eval.modes import MODE_NAMES as MODES, parse_modes

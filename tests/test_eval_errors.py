@@ -222,7 +222,7 @@ class RedBoxAndGhostDetector(RedBoxDetector):
 
 
 def test_the_display_confidence_moves_precision_and_recall_never_the_ap_nor_the_detector(red, tmp_path):
-    from hazviz.eval.cli import parse_grid, sweep
+    from hazviz.eval.sweep import parse_grid, sweep
 
     dataset = red
     detector = RedBoxAndGhostDetector()

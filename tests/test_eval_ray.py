@@ -21,7 +21,8 @@ from hazviz.data.sources.folder import SAMPLE_DIR  # noqa: E402
 from hazviz.data.sources import SourceRef  # noqa: E402
 from hazviz.errors import INTERRUPTED_EXIT, DatasetError, ModelError  # noqa: E402
 from hazviz.eval import ray_engine  # noqa: E402
-from hazviz.eval.cli import results_path, sweep  # noqa: E402
+from hazviz.eval.cli import results_path  # noqa: E402
+from hazviz.eval.sweep import sweep  # noqa: E402
 from hazviz.eval.modes import MODE_NAMES as MODES, mode  # noqa: E402
 from hazviz.eval.runner import evaluate_frames, results_of  # noqa: E402
 from hazviz.params import Params  # noqa: E402
@@ -141,7 +142,7 @@ def test_the_driver_refuses_a_detector_its_workers_could_not_load(cluster, tmp_p
 
 @pytest.fixture(scope="module")
 def local_sweep():
-    from hazviz.eval.cli import parse_grid
+    from hazviz.eval.sweep import parse_grid
 
     keys, points = parse_grid([GRID], Params())
     return sweep(SAMPLE_DIR, Params(), keys, points, ["rectified"], frames=[0, 1], workers=1, progress=False)

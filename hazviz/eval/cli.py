@@ -1,4 +1,4 @@
-"""``hazviz eval`` and ``hazviz sweep``: COCO evaluation of baseline vs. rectified detection.
+"""``hazviz eval``: COCO evaluation of baseline vs. rectified detection.
 
 ``hazviz eval [DATASET] --mode all --json OUT.json --csv OUT.csv --plot OUT.png`` prints the
 paper's Table 2 layout (per angle: baseline, baseline-tiled, ours) and writes the JSON report, the
@@ -6,20 +6,18 @@ COCO results file of each mode beside it (``OUT.<mode>.results.json``), a CSV an
 plot. AP is scored on every detection down to ``detector.score_floor``; precision, recall and F1
 at the display confidence stand beside it (see ``docs/evaluation.md``). ``--diagnose`` adds the
 error breakdown (:mod:`hazviz.eval.errors`). A source without ground truth gets what can be
-measured without it (:mod:`hazviz.eval.unannotated`). ``hazviz sweep DATASET --grid "view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"``
-evaluates every point of a grid and writes one table and one plot.
+measured without it (:mod:`hazviz.eval.unannotated`). ``hazviz sweep`` (:mod:`hazviz.eval.sweep`)
+runs the same evaluation over a parameter grid.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import logging
-import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 from hazviz.data.sources.folder import Dataset
 from hazviz.errors import DatasetError, ParamError
@@ -27,7 +25,6 @@ from hazviz.data.frames import default_workers, select_frames
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.base import sidecar_annotations
 from hazviz.data.sources.cli import add_source_arguments, source_ref
-from hazviz.errors import INTERRUPTED_EXIT
 from hazviz.errors import TARGET_MISSED_EXIT as TARGET_MISSED
 from hazviz.eval import report as rep
 from hazviz.eval.render import markdown_rows
@@ -35,7 +32,7 @@ from hazviz.eval.report_errors import error_plot_paths, plot_errors
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.modes import MODE_NAMES, mode, parse_modes
 from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, results_of, scored_floor
-from hazviz.params import Params, declarations, did_you_mean, spec_for
+from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
@@ -44,7 +41,7 @@ ENGINES = ("local", "ray")
 log = logging.getLogger(__name__)
 
 
-def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
+def common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> None:
     parser.add_argument("--mode", default=modes_default,
                         help=f"all, or a comma list of {', '.join(MODE_NAMES)} (default: {modes_default})")
     add_cli_arguments(parser)
@@ -67,7 +64,7 @@ def _common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> No
 
 def configure_eval(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
-    _common_arguments(parser, "all")
+    common_arguments(parser, "all")
     parser.add_argument("--markdown", metavar="OUT.md", help="write the printed tables as markdown")
     parser.add_argument("--diagnose", action="store_true",
                         help="break down every false positive (class confusion, localisation, both, duplicate, "
@@ -83,7 +80,7 @@ def configure_eval(parser: argparse.ArgumentParser) -> None:
 
 
 
-def _open(dataset: str | Path | SourceRef, required: bool = False) -> tuple[FrameSource, dict[str, Any] | None]:
+def open_for_eval(dataset: str | Path | SourceRef, required: bool = False) -> tuple[FrameSource, dict[str, Any] | None]:
     """The source and its COCO ground truth; None without one, an error when ``required`` (a sweep
     compares AP)."""
     ds = as_source(dataset)
@@ -95,13 +92,13 @@ def _open(dataset: str | Path | SourceRef, required: bool = False) -> tuple[Fram
     return ds, ds.coco
 
 
-def _workers(args: argparse.Namespace) -> int:
+def worker_count(args: argparse.Namespace) -> int:
     if args.workers < 0:
         raise ParamError(f"--workers {args.workers}: must be 0 (one per core) or more")
     return args.workers or default_workers()
 
 
-def _engine(args: argparse.Namespace) -> dict[str, Any]:
+def engine_options(args: argparse.Namespace) -> dict[str, Any]:
     if args.address is not None and args.engine != "ray":
         raise ParamError(f"--address {args.address}: only --engine ray joins a cluster")
     return {"engine": args.engine, "address": args.address}
@@ -154,7 +151,7 @@ def evaluate_dataset(dataset: str | Path | SourceRef, params: Params, modes: Seq
     ``address``: as :func:`evaluate_param_sets`. ``opened``: the ``(source, ground truth)`` of
     ``dataset`` when the caller has opened it already.
     """
-    ds, gt = opened if opened is not None else _open(dataset)
+    ds, gt = opened if opened is not None else open_for_eval(dataset)
     frames = list(range(len(ds))) if frames is None else list(frames)
     diagnose = diagnose and gt is not None
     outcomes = evaluate_param_sets(SourceRef.of(dataset), frames, [params], modes, params.detector.model, workers, progress,
@@ -269,7 +266,7 @@ def main_eval(args: argparse.Namespace) -> int:
     params = from_cli(args)
     modes = parse_modes(args.mode)
     source = source_ref(args)
-    opened = _open(source)
+    opened = open_for_eval(source)
     ds = opened[0]
     frames = select_frames(args.frames, len(ds))
     annotated = opened[1] is not None
@@ -279,16 +276,16 @@ def main_eval(args: argparse.Namespace) -> int:
     diagnose = args.diagnose and annotated
     check_outputs(eval_outputs(args, modes, diagnose), ds.root)
     logger = _EvalLogger(args.log, ds) if args.log else None
-    if logger and _workers(args) > 1:
+    if logger and worker_count(args) > 1:
         log.info("--log: evaluating in this process (the recording needs each frame's pipeline result)")
     tally = FrameTally()
 
     def on_outcome(outcomes: list) -> None:
         tally.add(outcomes[0].index, outcomes[0].plane_reason)
 
-    report, results = evaluate_dataset(source, params, modes, frames, _workers(args), not args.quiet,
+    report, results = evaluate_dataset(source, params, modes, frames, worker_count(args), not args.quiet,
                                        on_outcome=on_outcome, diagnose=diagnose,
-                                       on_result=logger.frame if logger else None, opened=opened, **_engine(args))
+                                       on_result=logger.frame if logger else None, opened=opened, **engine_options(args))
     diagnosis = results.pop("diagnosis", None)
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
@@ -349,139 +346,3 @@ class _EvalLogger:
 
 
 # ----------------------------------------------------------------------------- sweep
-
-def configure_sweep(parser: argparse.ArgumentParser) -> None:
-    add_source_arguments(parser)
-    parser.add_argument("--grid", action="append", required=True, metavar='"KEY=V1,V2 KEY2=V1,V2"',
-                        help="parameter grid: space-separated KEY=values (dotted keys such as view.virtual_distance, "
-                             "or a unique bare name such as virtual_distance); repeatable")
-    _common_arguments(parser, "rectified")
-    parser.add_argument("--markdown", metavar="OUT.md", help="write the table as markdown")
-
-
-def resolve_key(name: str) -> str:
-    """A parameter key from a dotted key, a unique bare name (``virtual_distance``) or
-    ``<stage>_<name>`` (``tile_overlap``, ``view_virtual_distance``)."""
-    if "." in name:
-        return spec_for(name).key
-    specs = list(declarations())
-    matches = [s for s in specs if s.name == name]
-    if not matches:
-        matches = [s for s in specs if name in (f"{s.stage}_{s.name}", f"{s.stage.rstrip('s')}_{s.name}")]
-    if len(matches) == 1:
-        return matches[0].key
-    if matches:
-        raise ParamError(f"--grid: {name!r} is ambiguous: {', '.join(s.key for s in matches)}")
-    raise ParamError(f"--grid: unknown parameter {name!r}{did_you_mean(name, [s.key for s in specs])}; "
-                     f"`hazviz params` lists every parameter")
-
-
-def parse_grid(texts: Sequence[str], base: Params) -> tuple[list[str], list[dict[str, Any]]]:
-    """``["view.virtual_distance=0.8,1.2 tiles.overlap=0.25,0.5"]`` -> (keys, every grid point).
-
-    Each point is ``{key: validated value}``; the points are the Cartesian product in the order given.
-    """
-    axes: dict[str, list[Any]] = {}
-    for text in texts:
-        for item in text.split():
-            name, sep, values = item.partition("=")
-            if not sep or not values:
-                raise ParamError(f"--grid {item!r}: expected KEY=V1,V2,...")
-            key = resolve_key(name.strip())
-            if key == "detector.model":
-                raise ParamError("--grid: sweep one model at a time (use --model)")
-            if key in axes:
-                raise ParamError(f"--grid: {key} is given twice")
-            spec = spec_for(key)
-            axes[key] = [spec.validate(v) for v in values.split(",") if v.strip()]
-    if not axes:
-        raise ParamError("--grid: no parameter given")
-    keys = list(axes)
-    points = [dict(zip(keys, combo)) for combo in itertools.product(*axes.values())]
-    for point in points:
-        base.update(point)  # cross-parameter checks, e.g. depth_min < depth_max
-    return keys, points
-
-
-def sweep(dataset: str | Path | SourceRef, base: Params, keys: Sequence[str], points: Sequence[dict[str, Any]],
-          modes: Sequence[str], frames: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
-          detector: Any = None, engine: str = "local", address: str | None = None,
-          on_runs: Callable[[list[dict[str, Any]]], None] | None = None,
-          opened: tuple[FrameSource, dict[str, Any]] | None = None) -> list[dict[str, Any]]:
-    """Evaluate every grid point: ``[{"point": {key: value}, "modes": {mode key: mode report}}]``.
-
-    Locally, frames go to the workers and each worker runs all points on its frame, so RANSAC
-    results are shared between points that change only view, tile, detector or merge parameters.
-    On Ray every (point, frame chunk) is its own task, so a cluster runs the whole grid at once.
-    ``on_runs`` sees the finished points (in grid order) each time one more is scored. ``opened``:
-    as :func:`evaluate_dataset`.
-    """
-    ds, gt = opened if opened is not None else _open(dataset, required=True)
-    frames = list(range(len(ds))) if frames is None else list(frames)
-    param_sets = [base.update(p) for p in points]
-    runs: dict[int, dict[str, Any]] = {}
-    model = detector.path if detector is not None and hasattr(detector, "path") else model_path(base)
-
-    def score(j: int, outcomes: list[FrameOutcome]) -> None:
-        if not runs:
-            scored_floor(outcomes, param_sets[j], model)  # said once, for the whole grid
-        runs[j] = {"point": {k: points[j][k] for k in keys},
-                   "modes": {mode(m).key: mode_report(gt, outcomes, m, param_sets[j].detector.confidence)
-                             for m in modes}}
-        if on_runs is not None:
-            on_runs([runs[i] for i in sorted(runs)])
-
-    evaluate_param_sets(SourceRef.of(dataset), frames, param_sets, modes, base.detector.model, workers, progress, detector=detector,
-                        on_cell=score, engine=engine, address=address)
-    return [runs[j] for j in sorted(runs)]
-
-
-def main_sweep(args: argparse.Namespace) -> int:
-    base = from_cli(args)
-    keys, points = parse_grid(args.grid, base)
-    modes = parse_modes(args.mode)
-    source = source_ref(args)
-    opened = _open(source, required=True)
-    ds = opened[0]
-    frames = select_frames(args.frames, len(ds))
-    check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
-    log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
-    finished: list[dict[str, Any]] = []
-    header = {**provenance(base), "dataset": str(ds.root), "frames": len(frames), "grid": keys, "points": len(points)}
-
-    def write_tables(runs: list[dict[str, Any]]) -> list[Path]:
-        """JSON and CSV of the points finished so far: rewritten as each one finishes, so a stopped
-        sweep keeps them ("runs" then holds fewer than "points")."""
-        written = []
-        if args.csv:
-            written.append(Path(args.csv))
-            rep.write_csv(rep.sweep_rows(runs, keys), args.csv)
-        if args.json:
-            doc = {**header, "runs": runs}
-            written.append(write_text(args.json, json.dumps(doc, indent=2) + "\n"))
-        return written
-
-    def on_runs(runs: list[dict[str, Any]]) -> None:
-        finished[:] = runs
-        write_tables(runs)
-
-    interrupted = False
-    try:
-        runs = sweep(source, base, keys, points, modes, frames, _workers(args), not args.quiet, on_runs=on_runs,
-                     opened=opened, **_engine(args))
-    except KeyboardInterrupt:
-        interrupted, runs = True, list(finished)
-        print(f"sweep: interrupted; {len(runs)} of {len(points)} points finished", file=sys.stderr)
-        if not runs:
-            return INTERRUPTED_EXIT
-    rows = rep.sweep_rows(runs, keys)
-    text = markdown_rows(rows)
-    print(text)
-    written = write_tables(runs)
-    if args.markdown:
-        written.append(write_text(args.markdown, text))
-    if args.plot:
-        written.append(rep.plot_sweep(runs, keys, args.plot, dpi=args.dpi))
-    for p in written:
-        log.info("wrote %s", p)
-    return INTERRUPTED_EXIT if interrupted else 0
