@@ -9,14 +9,19 @@ import pytest
 from hazviz.detect.loading import load_detector_for
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
 from hazviz.params import DetectorParams
-from hazviz.detect.quantize import CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, file_sha256, quantize
+from hazviz.detect.quantize import (CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, exact_arithmetic_detector,
+                                    file_sha256, quantize)
 
 # Measured on 100 fresh crops: every box either model scores >= 0.35 is found by the other (same
-# class, IoU >= 0.5, score >= 0.25); score differences median 0.003, largest 0.016. The bounds
-# leave room for another CPU's int8 kernels and for a retrained float model.
+# class, IoU >= 0.5, score >= 0.25); score differences median 0.004, largest 0.046. The bounds
+# leave room for a retrained float model.
 MIN_AGREEMENT = 0.98
 MAX_MEDIAN_SCORE_DIFF = 0.02
 MAX_SCORE_DIFF = 0.1
+# The int8 kernels against the exact integer arithmetic: only float rounding apart (largest score
+# difference 0.007 on 100 crops); kernels that saturate (int8 weights on a CPU without VNNI) miss
+# 5 % of the boxes and move scores by 0.18.
+MAX_KERNEL_SCORE_DIFF = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +46,14 @@ def test_int8_detections_agree_with_float_on_canonical_crops(crops):
     assert a["boxes"] >= 30  # the crops hold signs: the comparison is not vacuous
     assert a["recall"] >= MIN_AGREEMENT and a["precision"] >= MIN_AGREEMENT, a
     assert a["score_diff_median"] <= MAX_MEDIAN_SCORE_DIFF and a["score_diff_max"] <= MAX_SCORE_DIFF, a
+
+
+def test_this_cpus_int8_kernels_compute_the_exact_integer_arithmetic(crops):
+    """The same detections on every CPU: the fused kernels match the unfused QDQ graph."""
+    a = agreement(exact_arithmetic_detector(DEFAULT_MODEL), load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))),
+                  crops)
+    assert a["boxes"] >= 30 and a["recall"] == 1.0 and a["precision"] == 1.0, a
+    assert a["score_diff_max"] <= MAX_KERNEL_SCORE_DIFF, a
 
 
 def test_agreement_sees_a_different_model(crops):
