@@ -9,11 +9,12 @@ import json
 import numpy as np
 import pytest
 
+from paper_frame import REFERENCE, cell_statistics, render_paper_frame0
 from hazviz.data.sources.folder import Dataset
 from hazviz.synth.protocols import frame_specs
 from hazviz.synth.scene import d435
 from hazviz.synth.wild import CONDITIONS, WIDE_K, build_wild_scene
-from hazviz.synth.writer import render_frame, write_dataset
+from hazviz.synth.writer import write_dataset
 
 
 def scene_of(condition: str, seed: int = 0):
@@ -113,14 +114,34 @@ def test_a_bad_per_image_camera_is_a_clear_error(tmp_path):
         Dataset(tmp_path / "w")
 
 
-# sha256 prefixes of the paper protocol's frame 0 (seed 0): rgb, depth and ground truth as the
-# generator produced them before the wild protocol existed
-PAPER_FRAME0 = ("400474f81e554b63", "9287c07129b12add", "0f5a6008e1e5a451", 95)
+# sha256 prefixes of the paper protocol's frame 0 (seed 0): depth and ground truth, and its JPEG
+# quality. The RGB image is compared by cell statistics instead (see tests/paper_frame.py).
+PAPER_FRAME0 = ("9287c07129b12add", "0f5a6008e1e5a451", 95)
+# grey levels, per cell mean and standard deviation: a rounding that moved every pixel by one grey
+# level would give 1, OpenCV's AVX2 vs SSE paths give 0.001, an exposure 2 % brighter 1.6
+RGB_TOLERANCE = 1.0
 
 
-def test_the_paper_protocol_is_unchanged():
-    spec = frame_specs("paper", 360, 0)[0]
-    rgb, depth, anns, quality, _, _ = render_frame(spec)
-    got = (hashlib.sha256(rgb.tobytes()).hexdigest()[:16], hashlib.sha256(depth.tobytes()).hexdigest()[:16],
-           hashlib.sha256(json.dumps(anns).encode()).hexdigest()[:16], quality)
+@pytest.fixture(scope="module")
+def paper_frame0():
+    return render_paper_frame0()
+
+
+def rgb_difference(rgb: np.ndarray) -> float:
+    """Largest difference, in grey levels, of ``rgb``'s cell statistics from the stored reference."""
+    return float(np.abs(cell_statistics(rgb) - np.load(REFERENCE)["cells"]).max())
+
+
+def test_the_paper_protocol_is_unchanged(paper_frame0):
+    rgb, depth, anns, quality = paper_frame0
+    got = (hashlib.sha256(depth.tobytes()).hexdigest()[:16], hashlib.sha256(json.dumps(anns).encode()).hexdigest()[:16],
+           quality)
     assert got == PAPER_FRAME0
+    assert rgb_difference(rgb) <= RGB_TOLERANCE, "the paper protocol renders other RGB images"
+
+
+def test_the_rgb_comparison_sees_a_change_of_exposure_or_a_pixel_of_shift(paper_frame0):
+    rgb = paper_frame0[0]
+    brighter = np.clip(rgb * np.float32(1.02) + 0.5, 0, 255).astype(np.uint8)
+    assert rgb_difference(brighter) > RGB_TOLERANCE
+    assert rgb_difference(np.roll(rgb, 1, axis=1)) > RGB_TOLERANCE
