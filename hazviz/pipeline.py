@@ -53,8 +53,8 @@ STAGE_DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "view": ("cloud", "planes", "view"),
     "tiles": _GEOMETRY,
     "warp": _GEOMETRY + ("detector.model",),  # a fixed-input model is never run dense
-    "detector": _GEOMETRY + _DETECTOR_RUN,
-    "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.confidence", "merge"),
+    "detector": _GEOMETRY + _DETECTOR_RUN + ("detector.classifier",),
+    "merge": _GEOMETRY + _DETECTOR_RUN + ("detector.classifier", "detector.confidence", "merge"),
     "baseline": _DETECTOR_RUN + ("detector.baseline_size",),
     "baseline_tiled": ("tiles", "merge") + _DETECTOR_RUN + ("detector.confidence",),
 }
@@ -369,6 +369,7 @@ class Pipeline:
                              timings_ms=timings)
 
         if detector is not None:
+            from hazviz.detect.classify import reclassify
             from hazviz.detect.merge import back_project_and_merge, detect_baseline
 
             det = params.detector
@@ -376,7 +377,8 @@ class Pipeline:
             result.model = getattr(detector, "path", None)
             if "merge" in outputs:
                 inputs = region_images if region_images is not None else list(tile_images)
-                raw = [d.above(det.confidence) for d in stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
+                raw = [d.above(det.confidence) for d in stage("detector", lambda: reclassify(
+                    inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier))]
                 if regions is not None:
                     result.region_detections = raw  # tile_detections follow on first read
                 else:
