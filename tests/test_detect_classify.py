@@ -45,7 +45,7 @@ def classifier() -> CropClassifier:
 def test_shipped_classifier_loads_with_background_and_the_13_placards(classifier):
     assert classifier.path == DEFAULT_CLASSIFIER and DEFAULT_CLASSIFIER.stat().st_size < 2 * 2**20
     assert sorted(classifier.class_ids.tolist()) == list(range(14))
-    assert classifier.size == 80 and 0 < classifier.margin < 0.5
+    assert classifier.size >= 64 and 0 < classifier.margin < 0.5
 
 
 def test_shipped_classifier_tells_poison_from_inhalation_hazard(classifier):

@@ -4,9 +4,10 @@ The detector sees a whole tile at the scale rectification fixed; at that scale t
 skull placards, inhalation-hazard 2.3 and poison 6.1, differ only by a digit a few pixels tall,
 and its class heatmaps split their score between them. The classifier looks at one sign at a
 time: the detection's box, squared and widened by the model's ``margin`` on every side, resampled
-to ``imgsz`` (80 px, where the class digit is still 4-5 px tall). Its 14 outputs are the 13
-placards and ``background``, which it learnt on real photographs and on the generator's own
-textures, so the same pass also rejects what only looks like a sign.
+to ``imgsz`` (96 px: the placard fills 80 of them and its class digit is 5-6 px tall, about what a
+sign 115 px wide in the rectified view shows). Its 14 outputs are the 13 placards and
+``background``, which it learnt on real photographs and on the generator's own textures, so the
+same pass also rejects what only looks like a sign.
 
 How a detection changes (:func:`rescore`): its class becomes the classifier's best placard, and
 its score is multiplied by that placard's probability, so a background crop (probability near 0)

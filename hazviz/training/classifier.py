@@ -44,8 +44,8 @@ from hazviz.data.photometric import random_degradation
 from hazviz.detect.boxes import box_iou
 from hazviz.detect.classify import BACKGROUND, DEFAULT_CLASSIFIER, CropClassifier, crop_boxes
 
-SIZE = 80
-MARGIN = 0.12
+SIZE = 96
+MARGIN = 0.10
 NAMES = (BACKGROUND,) + tuple(CLASS_NAMES[c] for c in sorted(CLASS_NAMES))  # output k is category k; 0 background
 SKULLS = (4, 10)  # inhalation-hazard 2.3, poison 6.1
 # skimage.data photographs (and one microscopy image) for the background class; HELD_OUT_PHOTOS are only measured on.
@@ -55,6 +55,7 @@ TRAIN_PHOTOS = ("astronaut", "brick", "camera", "cell", "clock", "coins", "color
 HELD_OUT_PHOTOS = ("chelsea", "coffee", "rocket")
 DETECTOR_FLOOR = 0.1  # the classifier reads detections from this score (hazviz.detect.classify.CLASSIFY_FROM)
 POSITIVE_IOU, BACKGROUND_IOU = 0.5, 0.2
+SKULL_WEIGHT = 3.0  # the skull pair is drawn this many times as often as another placard
 
 
 # --------------------------------------------------------------------------- source images
@@ -99,11 +100,21 @@ def texture_images(rng: np.random.Generator, count: int, size: tuple[int, int] =
     return out
 
 
-def paste_placards(background: np.ndarray, rng: np.random.Generator, size: int = 320) -> tuple[np.ndarray, np.ndarray]:
-    """A composite: up to 6 printed placards, upright within a few degrees, on a crop of ``background``.
+TWIN = {4: 10, 10: 4}  # the skull placards differ only in the class digit (and a hair of the inner border)
+
+
+def paste_placards(background: np.ndarray, rng: np.random.Generator, size: int = 320
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A composite: up to 6 printed placards, upright within a few degrees, on a crop of
+    ``background``, and its twin: the same pixels with every skull placard swapped for the other.
+
+    A pair that differs only where the digit differs shows the classifier the one thing that
+    tells the two apart; nothing else in the crop can explain the label.
 
     Returns:
-        (size, size, 3) uint8 and (M, 5) ``category_id, x0, y0, x1, y1`` boxes of the diamonds' tips.
+        (size, size, 3) uint8 composite, its (size, size, 3) uint8 twin, and (M, 5)
+        ``category_id, x0, y0, x1, y1`` boxes of the diamonds' tips in the composite (the twin's
+        classes are :data:`TWIN` of these).
     """
     from hazviz.data.synth.placards import placard_level, printed_look
 
@@ -112,36 +123,39 @@ def paste_placards(background: np.ndarray, rng: np.random.Generator, size: int =
     x0, y0 = int(rng.integers(0, w - side + 1)), int(rng.integers(0, h - side + 1))
     canvas = cv2.resize(background[y0:y0 + side, x0:x0 + side], (size, size),
                         interpolation=cv2.INTER_AREA if side > size else cv2.INTER_LINEAR).astype(np.float32) / 255
-    weights = np.array([2.0 if c in SKULLS else 1.0 for c in CATEGORIES])
+    twin = canvas.copy()
+    weights = np.array([3.0 if c in SKULLS else 1.0 for c in CATEGORIES])
     boxes: list[list[float]] = []
     for _ in range(int(rng.integers(1, 7))):
-        sign = int(round(math.exp(rng.uniform(math.log(40), math.log(160)))))
+        sign = int(round(math.exp(rng.uniform(math.log(50), math.log(170)))))
         cx, cy = rng.uniform(sign * 0.4, size - sign * 0.4, 2)
         if any(abs(cx - (b[1] + b[3]) / 2) < (sign + b[3] - b[1]) * 0.52 and abs(cy - (b[2] + b[4]) / 2)
                < (sign + b[4] - b[2]) * 0.52 for b in boxes):
             continue  # placards never overlap; neighbours may touch
         cid = int(rng.choice(list(CATEGORIES), p=weights / weights.sum()))
-        art = cv2.resize(placard_level(cid, sign), (sign, sign), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
         angle = rng.uniform(-5, 5)
         pad = int(sign * 0.1) + 2
         M = cv2.getRotationMatrix2D((sign / 2 + pad, sign / 2 + pad), angle, 1.0)
-        art = cv2.warpAffine(cv2.copyMakeBorder(art, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0), M,
-                             (sign + 2 * pad, sign + 2 * pad), flags=cv2.INTER_LINEAR)
-        rgb, alpha = printed_look(art[..., :3], rng), art[..., 3:]
         left, top = int(round(cx - sign / 2 - pad)), int(round(cy - sign / 2 - pad))
-        l0, t0 = max(left, 0), max(top, 0)
-        r0, b0 = min(left + art.shape[1], size), min(top + art.shape[0], size)
-        sl = (slice(t0 - top, b0 - top), slice(l0 - left, r0 - left))
-        canvas[t0:b0, l0:r0] = alpha[sl] * rgb[sl] + (1 - alpha[sl]) * canvas[t0:b0, l0:r0]
+        print_seed = int(rng.integers(2**31))
+        for target, c in ((canvas, cid), (twin, TWIN.get(cid, cid))):
+            art = cv2.resize(placard_level(c, sign), (sign, sign), interpolation=cv2.INTER_AREA).astype(np.float32) / 255
+            art = cv2.warpAffine(cv2.copyMakeBorder(art, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0), M,
+                                 (sign + 2 * pad, sign + 2 * pad), flags=cv2.INTER_LINEAR)
+            rgb, alpha = printed_look(art[..., :3], np.random.default_rng(print_seed)), art[..., 3:]
+            l0, t0 = max(left, 0), max(top, 0)
+            r0, b0 = min(left + art.shape[1], size), min(top + art.shape[0], size)
+            sl = (slice(t0 - top, b0 - top), slice(l0 - left, r0 - left))
+            target[t0:b0, l0:r0] = alpha[sl] * rgb[sl] + (1 - alpha[sl]) * target[t0:b0, l0:r0]
         tips = np.array([[sign / 2, 0], [sign, sign / 2], [sign / 2, sign], [0, sign / 2]]) + pad
         tips = tips @ M[:, :2].T + M[:, 2] + [left, top]
         lo, hi = np.clip(tips.min(0), 0, size), np.clip(tips.max(0), 0, size)
         boxes.append([cid, lo[0], lo[1], hi[0], hi[1]])
     # light falls off across the scene; the camera's own effects come with each crop's degradation
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size - 0.5
-    canvas *= (1 + rng.uniform(-0.35, 0.35) * xx + rng.uniform(-0.35, 0.35) * yy)[..., None]
-    return (np.clip(canvas * 255 + 0.5, 0, 255).astype(np.uint8),
-            np.asarray(boxes, np.float32).reshape(-1, 5))
+    light = (1 + rng.uniform(-0.35, 0.35) * xx + rng.uniform(-0.35, 0.35) * yy)[..., None]
+    to_uint8 = lambda x: np.clip(x * light * 255 + 0.5, 0, 255).astype(np.uint8)  # noqa: E731
+    return to_uint8(canvas), to_uint8(twin), np.asarray(boxes, np.float32).reshape(-1, 5)
 
 
 # --------------------------------------------------------------------------- samples
@@ -150,13 +164,15 @@ def paste_placards(background: np.ndarray, rng: np.random.Generator, size: int =
 @dataclass
 class CropSet:
     """Crop samples: ``boxes[i]`` in ``images[image[i]]`` with ``labels[i]`` (0 background, else the
-    category id); ``jitter[i]`` says the box is a true box that still needs the detector-like jitter."""
+    category id); ``jitter[i]`` says the box is a true box that still needs the detector-like jitter;
+    ``twin[i]`` is the image of its skull-swapped twin (the twin's label is :data:`TWIN` of its own)."""
 
     images: list[np.ndarray]
     image: np.ndarray   # (N,) int64
     boxes: np.ndarray   # (N, 4) float32 x0, y0, x1, y1
     labels: np.ndarray  # (N,) int64
     jitter: np.ndarray  # (N,) bool
+    twin: np.ndarray    # (N,) int64 the image whose pixels differ only by the swapped skull placards, -1 if none
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -171,38 +187,44 @@ class SampleBuilder:
     def __init__(self, detector: Any, rng: np.random.Generator):
         self.detector, self.rng = detector, rng
         self.images: list[np.ndarray] = []
-        self.rows: list[tuple[int, np.ndarray, int, bool]] = []
+        self.rows: list[tuple[int, np.ndarray, int, bool, int]] = []
 
-    def add_images(self, images: Sequence[np.ndarray], gts: Sequence[np.ndarray], random_boxes: int = 1) -> None:
-        """Images with their (M, 5) ``category_id, x0, y0, x1, y1`` sign boxes (M = 0 for photos)."""
+    def add_images(self, images: Sequence[np.ndarray], gts: Sequence[np.ndarray], random_boxes: int = 1,
+                   twins: Sequence[np.ndarray] | None = None) -> None:
+        """Images with their (M, 5) ``category_id, x0, y0, x1, y1`` sign boxes (M = 0 for photos),
+        and optionally each one's skull-swapped twin (:func:`paste_placards`)."""
         found = self.detector.detect(list(images), DETECTOR_FLOOR, 0.5) if self.detector is not None else [None] * len(images)
-        for img, gt, det in zip(images, gts, found):
+        for n, (img, gt, det) in enumerate(zip(images, gts, found)):
             k = len(self.images)
             self.images.append(img)
+            t = -1
+            if twins is not None:
+                t = len(self.images)
+                self.images.append(twins[n])
             gt = np.asarray(gt, np.float32).reshape(-1, 5)
             for row in gt:
                 if min(row[3] - row[1], row[4] - row[2]) >= 12:
-                    self.rows.append((k, row[1:], int(row[0]), True))
+                    self.rows.append((k, row[1:], int(row[0]), True, t if int(row[0]) in TWIN else -1))
             if det is not None and len(det):
                 iou = box_iou(det.boxes, gt[:, 1:]) if len(gt) else np.zeros((len(det), 0))
                 best = iou.max(1) if iou.shape[1] else np.zeros(len(det))
                 for box, b, j in zip(det.boxes, best, iou.argmax(1) if iou.shape[1] else np.zeros(len(det), int)):
                     if b >= POSITIVE_IOU:
-                        self.rows.append((k, box, int(gt[j, 0]), False))
+                        self.rows.append((k, box, int(gt[j, 0]), False, t if int(gt[j, 0]) in TWIN else -1))
                     elif b < BACKGROUND_IOU:
-                        self.rows.append((k, box, 0, False))
+                        self.rows.append((k, box, 0, False, -1))
             h, w = img.shape[:2]
             for _ in range(random_boxes):
                 side = math.exp(self.rng.uniform(math.log(30), math.log(min(h, w, 220))))
                 x0, y0 = self.rng.uniform(0, w - side), self.rng.uniform(0, h - side)
                 box = np.array([x0, y0, x0 + side, y0 + side], np.float32)
                 if not len(gt) or box_iou(box[None], gt[:, 1:]).max() < BACKGROUND_IOU:
-                    self.rows.append((k, box, 0, False))
+                    self.rows.append((k, box, 0, False, -1))
 
     def build(self) -> CropSet:
-        image, boxes, labels, jitter = zip(*self.rows)
+        image, boxes, labels, jitter, twin = zip(*self.rows)
         return CropSet(self.images, np.asarray(image, np.int64), np.asarray(boxes, np.float32),
-                       np.asarray(labels, np.int64), np.asarray(jitter, bool))
+                       np.asarray(labels, np.int64), np.asarray(jitter, bool), np.asarray(twin, np.int64))
 
 
 def canonical_images(root: Path, split: str, limit: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -227,7 +249,7 @@ def build_sets(canonical: Path, seed: int, composites: int, textures: int, detec
     train.add_images(images, gts)
     backgrounds = photos + tex_train
     scenes = [paste_placards(backgrounds[int(rng.integers(len(backgrounds)))], rng) for _ in range(composites)]
-    train.add_images([s[0] for s in scenes], [s[1] for s in scenes])
+    train.add_images([s[0] for s in scenes], [s[2] for s in scenes], twins=[s[1] for s in scenes])
     for scale in (0.5, 1.0, 1.6):  # the detector's false positives on clutter at several scales
         scaled = [cv2.resize(p, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
                   for p in backgrounds]
@@ -277,26 +299,40 @@ def degrade(crop: np.ndarray, rng: np.random.Generator, strength: float = 1.0) -
     return np.clip(x * 255 + 0.5, 0, 255).astype(np.uint8)
 
 
-def make_batch(data: CropSet, index: np.ndarray, rng: np.random.Generator, augment: bool = True) -> np.ndarray:
-    """(B, S, S, 3) uint8 crops of the samples at ``index``."""
-    out = np.empty((len(index), SIZE, SIZE, 3), np.uint8)
-    for k, i in enumerate(index):
-        box = jittered_box(data.boxes[i], rng, bool(data.jitter[i])) if augment or data.jitter[i] else data.boxes[i]
-        crop = crop_boxes(data.images[data.image[i]], box[None], SIZE, MARGIN)[0]
-        out[k] = degrade(crop, rng) if augment else crop
-    return out
+def make_batch(data: CropSet, index: np.ndarray, rng: np.random.Generator, augment: bool = True,
+               strength: float = 1.0, twins: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(B, S, S, 3) uint8 crops of the samples at ``index`` (degraded at ``strength`` when
+    ``augment``) and their (B,) labels. With ``twins`` every sample that has a skull-swapped twin
+    brings it along, cropped and degraded exactly alike, so B can reach twice ``len(index)``."""
+    jobs = [(data.image[i], data.labels[i], i) for i in index]
+    if twins:
+        jobs += [(data.twin[i], TWIN.get(int(data.labels[i]), int(data.labels[i])), i) for i in index if data.twin[i] >= 0]
+        jobs.sort(key=lambda j: j[2])  # each twin beside its sample, for the reader of a batch
+    seeds = {int(i): int(rng.integers(2**63)) for i in index}
+    out = np.empty((len(jobs), SIZE, SIZE, 3), np.uint8)
+    labels = np.empty(len(jobs), np.int64)
+    for k, (image, label, i) in enumerate(jobs):
+        r = np.random.default_rng(seeds[int(i)])  # a sample and its twin draw the same jitter and noise
+        box = jittered_box(data.boxes[i], r, bool(data.jitter[i])) if augment or data.jitter[i] else data.boxes[i]
+        crop = crop_boxes(data.images[image], box[None], SIZE, MARGIN)[0]
+        out[k] = degrade(crop, r, strength) if augment else crop
+        labels[k] = label
+    return out, labels
 
 
-def sampling_weights(labels: np.ndarray, background_share: float = 0.35) -> np.ndarray:
-    """Per-sample draw probabilities: each placard class equally likely, the skull pair twice,
+def sampling_weights(labels: np.ndarray, twin: np.ndarray | None = None, background_share: float = 0.35) -> np.ndarray:
+    """Per-sample draw probabilities: each placard class equally likely, the skull pair
+    :data:`SKULL_WEIGHT` times as often,
     background ``background_share`` of the draws."""
     w = np.zeros(len(labels))
-    cls_weight = {c: (2.0 if c in SKULLS else 1.0) for c in CATEGORIES}
+    cls_weight = {c: (SKULL_WEIGHT if c in SKULLS else 1.0) for c in CATEGORIES}
     total = sum(cls_weight.values())
     for c, cw in cls_weight.items():
         m = labels == c
         if m.any():
-            w[m] = (1 - background_share) * cw / total / m.sum()
+            # within a class, samples with a twin twice as often: each draw teaches the digit twice
+            each = np.where(twin[m] >= 0, 2.0, 1.0) if twin is not None else np.ones(int(m.sum()))
+            w[m] = (1 - background_share) * cw / total * each / each.sum()
     m = labels == 0
     w[m] = background_share / max(m.sum(), 1)
     return w / w.sum()
@@ -305,19 +341,21 @@ def sampling_weights(labels: np.ndarray, background_share: float = 0.35) -> np.n
 # --------------------------------------------------------------------------- model
 
 
-def build_model(widths: Sequence[int] = (16, 32, 64, 96)):
-    """A plain CNN over the 80² crop: a stride-2 stem, then per stage a stride-2 and a stride-1
-    3x3 conv, global average pooling, one linear layer to the 14 classes. About 15 MMAC a crop."""
+def build_model(widths: Sequence[int] = (16, 32, 64, 96), stem_stride: int = 2):
+    """A plain CNN over the 96² crop: a 3x3 stem (stride ``stem_stride``), then per stage a
+    stride-2 and a stride-1 3x3 conv, down to 6x6; the head pools to 3x3 and keeps where each
+    feature is (the class digit sits at the bottom of an upright placard) before one linear layer
+    to the 14 classes. About 22 MMAC a crop with a stride-2 stem."""
     from torch import nn
 
     def conv(cin, cout, stride=1):
         return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
-    layers, cin = [conv(3, widths[0], 2)], widths[0]
+    layers, cin = [conv(3, widths[0], stem_stride)], widths[0]
     for c in widths[1:]:
         layers += [conv(cin, c, 2), conv(c, c)]
         cin = c
-    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(0.1), nn.Linear(cin, len(NAMES)))
+    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(3), nn.Flatten(), nn.Dropout(0.2), nn.Linear(cin * 9, len(NAMES)))
 
 
 def export_onnx(model, path: Path, meta: dict[str, str], check: np.ndarray) -> float:
@@ -362,7 +400,7 @@ def validate(classifier: CropClassifier, data: CropSet, seed: int = 0) -> dict[s
     detector boxes as drawn, no photometric degradation), the skull pair's confusion, and how
     often a sign is called background or background a sign."""
     rng = np.random.default_rng(seed)
-    crops = make_batch(data, np.arange(len(data)), rng, augment=False)
+    crops, _ = make_batch(data, np.arange(len(data)), rng, augment=False)
     probs = classifier.probabilities(crops)
     pred = classifier.class_ids[np.argmax(probs, 1)]
     labels = data.labels
@@ -402,9 +440,9 @@ def train(args: argparse.Namespace) -> int:
     print(f"samples: train {len(train_set)} {train_set.counts()}; val {len(val_set)} {val_set.counts()}; "
           f"built in {time.process_time() - cpu0:.0f} s CPU", flush=True)
 
-    model = build_model().to(memory_format=torch.channels_last)
+    model = build_model(stem_stride=args.stem_stride).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=5e-4)
-    weights = sampling_weights(train_set.labels)
+    weights = sampling_weights(train_set.labels, train_set.twin)
     budget = args.cpu_minutes * 60
     train_cpu0 = time.process_time()
     meta = {"names": repr(dict(enumerate(NAMES))), "imgsz": f"[{SIZE}, {SIZE}]", "margin": str(MARGIN),
@@ -412,7 +450,7 @@ def train(args: argparse.Namespace) -> int:
             "description": "hazviz canonical-crop classifier: the 13 placards and background (canonical views only)"}
     history: list[dict[str, Any]] = []
     step, losses, next_val = 0, [], args.validate_every * 60
-    check = make_batch(val_set, np.arange(min(32, len(val_set))), rng, augment=False)
+    check, _ = make_batch(val_set, np.arange(min(32, len(val_set))), rng, augment=False)
     out = args.out
     while True:
         used = time.process_time() - train_cpu0
@@ -420,9 +458,12 @@ def train(args: argparse.Namespace) -> int:
         for g in opt.param_groups:
             g["lr"] = args.lr * min(1.0, (step + 1) / 50) * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
         idx = rng.choice(len(train_set), args.batch, p=weights)
-        x = torch.from_numpy(np.ascontiguousarray(make_batch(train_set, idx, rng).transpose(0, 3, 1, 2))).float().div_(255)
+        # clean crops first, so the class digit is found before the degradations hide it half the time
+        strength = args.strength * min(1.0, frac / args.ramp) if args.ramp > 0 else args.strength
+        crops, labels = make_batch(train_set, idx, rng, strength=strength, twins=True)
+        x = torch.from_numpy(np.ascontiguousarray(crops.transpose(0, 3, 1, 2))).float().div_(255)
         x = x.contiguous(memory_format=torch.channels_last)
-        y = torch.from_numpy(train_set.labels[idx])
+        y = torch.from_numpy(labels)
         model.train()
         loss = torch.nn.functional.cross_entropy(model(x), y, label_smoothing=0.05)
         opt.zero_grad()
@@ -625,12 +666,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     t.add_argument("--workdir", type=Path, default=Path("data/classifier"))
     t.add_argument("--cpu-minutes", type=float, default=12.0, help="CPU-time budget of the training loop")
     t.add_argument("--validate-every", type=float, default=3.0, help="CPU minutes between export + validation")
-    t.add_argument("--composites", type=int, default=800, help="placards-on-photos composites")
+    t.add_argument("--composites", type=int, default=1200, help="placards-on-photos composites (each with its twin)")
     t.add_argument("--textures", type=int, default=36, help="generator textures for the background class")
-    t.add_argument("--batch", type=int, default=64)
+    t.add_argument("--batch", type=int, default=48, help="samples drawn per step (their skull twins come along)")
     t.add_argument("--lr", type=float, default=3e-3)
     t.add_argument("--threads", type=int, default=1)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--strength", type=float, default=0.8, help="strength of the crops' photometric degradation")
+    t.add_argument("--ramp", type=float, default=0.35,
+                   help="share of the budget over which the degradation ramps up from none to --strength")
+    t.add_argument("--stem-stride", type=int, default=2, choices=(1, 2), help="stride of the first convolution")
     m = sub.add_parser("measure", help="rectified AP50 per class without and with the classifier")
     m.add_argument("datasets", type=Path, nargs="+")
     m.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)
