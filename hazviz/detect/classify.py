@@ -38,7 +38,10 @@ from hazviz.errors import ModelError
 DEFAULT_CLASSIFIER = MODEL_DIR / "hazmat_classifier.onnx"
 SHIPPED = "shipped"  # the ``detector.classifier`` value that names DEFAULT_CLASSIFIER
 BACKGROUND = "background"
-CLASSIFY_FROM = 0.1  # detections scoring less are passed on unread (there are hundreds per frame at 0.01)
+# Detections scoring less pass unread: at a 0.05 floor a 13-sign frame has about 90 boxes, at 0.15
+# about 20 (12 crops once overlapping boxes share one). Reading from 0.1 costs twice the time for
+# the same paper-protocol AP50 and +0.004 on the wild protocol.
+CLASSIFY_FROM = 0.15
 SHARED_CROP_IOU = 0.7
 BATCH = 64
 

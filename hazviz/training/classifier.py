@@ -53,7 +53,7 @@ TRAIN_PHOTOS = ("astronaut", "brick", "camera", "cell", "clock", "coins", "color
                 "hubble_deep_field", "immunohistochemistry", "logo", "moon", "page", "retina", "text",
                 "stereo_motorcycle")
 HELD_OUT_PHOTOS = ("chelsea", "coffee", "rocket")
-DETECTOR_FLOOR = 0.1  # the classifier reads detections from this score (hazviz.detect.classify.CLASSIFY_FROM)
+DETECTOR_FLOOR = 0.1  # the detector boxes mined for training: a little below what the pipeline reads (CLASSIFY_FROM)
 POSITIVE_IOU, BACKGROUND_IOU = 0.5, 0.2
 SKULL_WEIGHT = 3.0  # the skull pair is drawn this many times as often as another placard
 
