@@ -315,6 +315,7 @@ class Pipeline:
 
     def _detect(self, run: _Run, detector: Detector, result: FrameResult, outputs: Collection[str]) -> None:
         """The detection stages ``outputs`` asks for, into ``result``."""
+        from hazviz.detect.classify import reclassify
         from hazviz.detect.merge import back_project_and_merge, detect_baseline
 
         frame, params = run.frame, run.params
@@ -324,7 +325,8 @@ class Pipeline:
         if "merge" in outputs:
             regions = result.regions
             inputs = result.region_images if regions is not None else list(result.warped_tiles)
-            raw = [d.above(det.confidence) for d in run.stage("detector", lambda: detector.detect(inputs, floor, det.nms_iou))]
+            raw = [d.above(det.confidence) for d in run.stage("detector", lambda: reclassify(
+                inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier))]
             if regions is not None:
                 result.region_detections = raw  # tile_detections follow on first read
             else:
