@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from hazviz.data.dataset import Dataset
-from hazviz.data.synth.placards import placard_level, printed_look
-from hazviz.data.synth.textures import far_scene, surface
+from hazviz.data.sources.folder import Dataset
+from hazviz.synth.placards import placard_level, printed_look
+from hazviz.synth.textures import far_scene, surface
 from hazviz.detect import Detections
 from hazviz.detect.boxes import plain_detections
 from hazviz.detect.classify import (DEFAULT_CLASSIFIER, SHIPPED, CropClassifier, crop_boxes, load_classifier,
@@ -117,11 +117,12 @@ def test_a_missing_classifier_file_is_a_model_error_naming_the_parameter(tmp_pat
 
 def test_the_pipeline_with_the_classifier_off_gives_the_detector_and_merge_alone():
     from hazviz.detect.merge import back_project_and_merge
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
     from hazviz.pipeline import detection_floor
 
     ds = Dataset()
-    detector = load_detector()
+    detector = load_detector_for(DetectorParams())
     params = Params().update({"detector.classifier": "", "detector.confidence": 0.1, "tiles.dense": True})
     on = params.update({"detector.classifier": SHIPPED})
     pipe = Pipeline(params, detector=detector)

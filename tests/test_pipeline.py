@@ -84,7 +84,7 @@ def test_the_stage_table_gives_each_stage_its_whole_cache_rule():
     run = {"detector.model", "detector.names", "detector.names_override", "detector.provider", "detector.nms_iou",
            "detection_floor"}
     assert set(stage_dependencies("warp")) == geometry | {"detector.model"}
-    assert set(stage_dependencies("merge")) == geometry | run | {"detector.confidence", "merge"}
+    assert set(stage_dependencies("merge")) == geometry | run | {"detector.classifier", "detector.confidence", "merge"}
     assert set(stage_dependencies("baseline")) == run | {"detector.baseline_size"}
     assert set(stage_dependencies("baseline_tiled")) == {"tiles", "merge", "detector.confidence"} | run
     for s in STAGES:  # a stage depends on everything its upstream does, each dependency once

@@ -29,7 +29,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CLASS_NAMES
+from hazviz.data.frame import CLASS_NAMES
 from hazviz.detect import Detections, yolo
 from hazviz.detect.boxes import box_iou
 from hazviz.detect.onnx import MODEL_DIR, THREADS, to_input

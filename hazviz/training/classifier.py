@@ -13,7 +13,7 @@ Everything it learns from is a canonical, fronto-parallel view, as for the detec
   boxes, and above all the boxes the shipped detector draws where there is no sign (its false
   positives on real clutter).
 
-Then each crop is degraded as a camera does (:func:`hazviz.data.photometric.random_degradation`,
+Then each crop is degraded as a camera does (:func:`hazviz.synth.photometric.random_degradation`,
 contrast, a one-axis smear like the warp of a grazing view); no flips, no perspective. The two
 skull placards are drawn twice as often as the other classes. Training is budgeted in CPU time
 (one torch thread), the model is exported to ONNX with the class names, crop size and margin in
@@ -39,8 +39,8 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from hazviz.data.dataset import CATEGORIES, CLASS_NAMES
-from hazviz.data.photometric import random_degradation
+from hazviz.data.frame import CATEGORIES, CLASS_NAMES
+from hazviz.synth.photometric import random_degradation
 from hazviz.detect.boxes import box_iou
 from hazviz.detect.classify import BACKGROUND, DEFAULT_CLASSIFIER, CropClassifier, crop_boxes
 
@@ -85,7 +85,7 @@ def load_photos(names: Sequence[str], max_side: int = 640) -> list[np.ndarray]:
 
 def texture_images(rng: np.random.Generator, count: int, size: tuple[int, int] = (640, 480)) -> list[np.ndarray]:
     """The generator's board, floor and wall textures at random grain scales, and out-of-focus rooms."""
-    from hazviz.data.synth.textures import BACKGROUNDS, FLOORS, far_scene, surface
+    from hazviz.synth.textures import BACKGROUNDS, FLOORS, far_scene, surface
 
     kinds = BACKGROUNDS + FLOORS
     out = []
@@ -116,7 +116,7 @@ def paste_placards(background: np.ndarray, rng: np.random.Generator, size: int =
         ``category_id, x0, y0, x1, y1`` boxes of the diamonds' tips in the composite (the twin's
         classes are :data:`TWIN` of these).
     """
-    from hazviz.data.synth.placards import placard_level, printed_look
+    from hazviz.synth.placards import placard_level, printed_look
 
     h, w = background.shape[:2]
     side = int(min(h, w, rng.uniform(160, 640)))
@@ -229,7 +229,7 @@ class SampleBuilder:
 
 def canonical_images(root: Path, split: str, limit: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The generator's canonical crops of one split and their (M, 5) boxes."""
-    from hazviz.training.train import CanonicalSet
+    from hazviz.training.data import CanonicalSet
 
     data = CanonicalSet(root, split)
     if not len(data):
@@ -433,9 +433,10 @@ def train(args: argparse.Namespace) -> int:
     args.workdir.mkdir(parents=True, exist_ok=True)
     cpu0, wall0 = time.process_time(), time.time()
 
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
 
-    detector = load_detector(threads=args.threads)
+    detector = load_detector_for(DetectorParams(), threads=args.threads)
     train_set, val_set = build_sets(args.data, args.seed, args.composites, args.textures, detector)
     print(f"samples: train {len(train_set)} {train_set.counts()}; val {len(val_set)} {val_set.counts()}; "
           f"built in {time.process_time() - cpu0:.0f} s CPU", flush=True)
@@ -541,13 +542,14 @@ def measure(args: argparse.Namespace) -> int:
     from hazviz.data.sources import as_source
     from hazviz.detect.classify import CLASSIFY_FROM
     from hazviz.detect.merge import back_project_and_merge
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
     from hazviz.eval.coco import detections_to_results, evaluate
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
 
     params = Params().update({"detector.confidence": args.confidence, "detector.classifier": ""})
-    detector = load_detector()
+    detector = load_detector_for(DetectorParams())
     classifier = CropClassifier(args.model)
     pipe = Pipeline(params, detector, cache_size=1)
     variants = [("product", CLASSIFY_FROM)]
@@ -592,13 +594,14 @@ def sign_free(args: argparse.Namespace) -> int:
     """Detections at the display threshold per sign-free frame, without and with the classifier:
     held-out photographs laid flat 1.5 m in front of a camera (depth a plane), and any RGB-D
     sources given (frames without signs)."""
-    from hazviz.data.dataset import Frame
+    from hazviz.data.frame import Frame
     from hazviz.data.sources import as_source
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
 
-    detector = load_detector()
+    detector = load_detector_for(DetectorParams())
     frames: list[tuple[str, Frame]] = []
     photos = load_photos(HELD_OUT_PHOTOS) + [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in args.photo]
     for k, photo in enumerate(photos):
@@ -628,12 +631,13 @@ def cost(args: argparse.Namespace) -> int:
     """What the classifier adds to a frame: the pipeline at the defaults with it off and on,
     cold (cache cleared), interleaved frame by frame so both see the same machine load."""
     from hazviz.data.sources import as_source
-    from hazviz.detect.onnx import load_detector
+    from hazviz.detect.loading import load_detector_for
+    from hazviz.params import DetectorParams
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
 
     source = as_source(args.source)
-    detector = load_detector()
+    detector = load_detector_for(DetectorParams())
     configs = {"off": Params().update({"detector.classifier": ""}),
                "on": Params().update({"detector.classifier": str(args.model)})}
     pipes = {k: Pipeline(p, detector) for k, p in configs.items()}
