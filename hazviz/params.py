@@ -165,7 +165,7 @@ class DetectorParams:
     model: str = param("", "ONNX model file; empty = the shipped model (int8)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
     provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))
-    classifier: str = param("shipped", "second-stage classifier of each detection's canonical crop (relabels the skull placards, rejects background); 'shipped' = the shipped model, empty = off")
+    classifier: str = param("auto", "second-stage classifier of each detection's canonical crop (tells the skull placards apart, rejects background): an ONNX file, 'shipped', 'auto' = the shipped one behind the shipped detector only, empty = off")
     confidence: float = param(0.45, "minimum detection score (0.45 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)
     baseline: bool = param(True, "also run the detector on the raw image (the paper's baseline)")

@@ -378,7 +378,7 @@ class Pipeline:
             if "merge" in outputs:
                 inputs = region_images if region_images is not None else list(tile_images)
                 raw = [d.above(det.confidence) for d in stage("detector", lambda: reclassify(
-                    inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier))]
+                    inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier, result.model))]
                 if regions is not None:
                     result.region_detections = raw  # tile_detections follow on first read
                 else:

@@ -12,7 +12,7 @@ from hazviz.data.synth.placards import placard_level, printed_look
 from hazviz.data.synth.textures import far_scene, surface
 from hazviz.detect import Detections
 from hazviz.detect.boxes import plain_detections
-from hazviz.detect.classify import (DEFAULT_CLASSIFIER, SHIPPED, CropClassifier, crop_boxes, load_classifier,
+from hazviz.detect.classify import (AUTO, DEFAULT_CLASSIFIER, SHIPPED, CropClassifier, crop_boxes, load_classifier,
                                     reclassify, rescore, shared_crops)
 from hazviz.errors import ModelError
 from hazviz.params import Params
@@ -138,3 +138,22 @@ def test_the_pipeline_with_the_classifier_off_gives_the_detector_and_merge_alone
         a, b = off.detections, with_classifier.detections
         changed += len(a) != len(b) or not np.array_equal(a.scores, b.scores)
     assert changed  # the parameter reaches the detections
+
+
+def test_auto_reads_the_shipped_detectors_boxes_only(tmp_path):
+    import shutil
+
+    from hazviz.detect.onnx import DEFAULT_MODEL, load_detector
+
+    frame = Dataset()[4]
+    own = shutil.copy(DEFAULT_MODEL, tmp_path / "own.onnx")  # the same weights, but a model of one's own
+    runs = {}
+    for name, model in (("shipped", DEFAULT_MODEL), ("own", own)):
+        for clf in (AUTO, SHIPPED, ""):
+            params = Params().update({"detector.classifier": clf, "detector.confidence": 0.1})
+            runs[name, clf] = Pipeline(params, detector=load_detector(model)).run(frame, outputs=("merge",)).detections
+    assert Params().detector.classifier == AUTO
+    same = lambda a, b: len(a) == len(b) and np.array_equal(a.scores, b.scores) and np.array_equal(a.classes, b.classes)  # noqa: E731
+    assert same(runs["shipped", AUTO], runs["shipped", SHIPPED]) and not same(runs["shipped", AUTO], runs["shipped", ""])
+    assert same(runs["own", AUTO], runs["own", ""]) and same(runs["own", SHIPPED], runs["shipped", SHIPPED])
+

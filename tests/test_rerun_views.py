@@ -28,8 +28,9 @@ OUTCOME_ENTITIES = {p for e in (E.DETECTIONS, E.MISSED, E.BASELINE, E.BASELINE_M
 
 def _record(path, layout):
     ds = Dataset(SAMPLE_DIR)
-    # below the display default, so the two frames hold hits, false positives and misses alike
-    pipeline = Pipeline(Params().update({"detector.confidence": 0.3}), detector=load_detector)
+    # below the display default, and the detector alone (the crop classifier rejects its false
+    # positives here), so the two frames hold hits, false positives and misses alike
+    pipeline = Pipeline(Params().update({"detector.confidence": 0.3, "detector.classifier": ""}), detector=load_detector)
     recording = open_recording(f"test-views-{layout}", save=path, layout=layout)
     record(recording.rec, ds, FRAMES, pipeline, progress=False, layout=layout)
     recording.close()

@@ -15,6 +15,9 @@ sinks below every threshold and a confident sign keeps the detector's score. Onl
 scoring at least :data:`CLASSIFY_FROM` are read; boxes of one image that overlap by more than
 :data:`SHARED_CROP_IOU` share one crop (the detector often puts both skull classes on one sign).
 
+``detector.classifier`` is ``auto`` by default: this classifier behind the shipped detectors, none
+behind a model of one's own (name a file, or ``shipped``, to read its boxes too); empty is off.
+
 The model is an ONNX file run by onnxruntime: input ``[B, 3, S, S]`` float32 RGB in [0, 1],
 output ``[B, K]`` class probabilities; metadata ``names`` (Ultralytics dict style, index 0 is
 ``background``), ``imgsz`` and ``margin``.
@@ -32,11 +35,16 @@ import numpy as np
 from hazviz.data.dataset import CLASS_NAMES
 from hazviz.detect import Detections, yolo
 from hazviz.detect.boxes import box_iou
-from hazviz.detect.onnx import MODEL_DIR, THREADS, to_input
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, MODEL_DIR, THREADS, to_input
 from hazviz.errors import ModelError
 
 DEFAULT_CLASSIFIER = MODEL_DIR / "hazmat_classifier.onnx"
 SHIPPED = "shipped"  # the ``detector.classifier`` value that names DEFAULT_CLASSIFIER
+# The default ``detector.classifier``: DEFAULT_CLASSIFIER behind the shipped detectors, off behind
+# any other model. It learnt the shipped detector's boxes and false positives; another model's
+# boxes (their margins, their mistakes) would be read by a classifier that never saw them.
+AUTO = "auto"
+SHIPPED_DETECTORS = (DEFAULT_MODEL, FLOAT_MODEL)
 BACKGROUND = "background"
 # Detections scoring less pass unread: at a 0.05 floor a 13-sign frame has about 90 boxes, at 0.15
 # about 20 (12 crops once overlapping boxes share one). Reading from 0.1 costs twice the time for
@@ -220,9 +228,15 @@ def load_classifier(model: str = SHIPPED) -> CropClassifier:
     return CropClassifier(DEFAULT_CLASSIFIER if model == SHIPPED else Path(model))
 
 
-def reclassify(images: Sequence[np.ndarray], detections: list[Detections], model: str) -> list[Detections]:
+def reclassify(images: Sequence[np.ndarray], detections: list[Detections], model: str,
+               detector_path: str | Path | None = None) -> list[Detections]:
     """The pipeline's second stage: ``detections`` (one set per image, in its pixels) relabelled and
-    rescored by the classifier ``model`` names; unchanged (the same list) when ``model`` is empty."""
+    rescored by the classifier ``model`` names (``detector.classifier``); unchanged (the same list)
+    when ``model`` is empty, or ``auto`` behind a detector other than the shipped ones
+    (``detector_path``: the detector's model file)."""
+    if model == AUTO:
+        shipped = detector_path is not None and Path(detector_path).resolve() in {p.resolve() for p in SHIPPED_DETECTORS}
+        model = SHIPPED if shipped else ""
     if not model:
         return detections
     return load_classifier(model).reclassify(images, detections)
