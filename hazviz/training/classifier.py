@@ -13,16 +13,20 @@ Everything it learns from is a canonical, fronto-parallel view, as for the detec
   boxes, and above all the boxes the shipped detector draws where there is no sign (its false
   positives on real clutter).
 
-Then each crop is degraded as a camera does (:func:`hazviz.data.photometric.random_degradation`,
-contrast, a one-axis smear like the warp of a grazing view); no flips, no perspective. The two
-skull placards are drawn twice as often as the other classes. Training is budgeted in CPU time
+The two skull placards are drawn three times as often as the other classes, and every composite
+has a twin with the two swapped (:func:`paste_placards`): a crop and its twin differ only by the
+class digit, which is what teaches it (without twins the digit was not learnt in the budget).
+Each crop is degraded as a camera does (:func:`hazviz.data.photometric.random_degradation`,
+contrast, a one-axis smear like the warp of a grazing view), ramped in after clean crops first;
+no flips, no perspective. Training is budgeted in CPU time
 (one torch thread), the model is exported to ONNX with the class names, crop size and margin in
 its metadata, checked against torch in onnxruntime, and validated through
 :class:`hazviz.detect.classify.CropClassifier` on held-out crops: the canonical validation split
 and photographs that are never trained on (:data:`HELD_OUT_PHOTOS`).
 
 ``measure`` scores detection with and without the classifier on benchmark folders (per-class
-AP50 with faster-coco-eval) and counts detections on sign-free frames; it never trains on them.
+AP50 with faster-coco-eval, and the score rules of :data:`RULES`), ``sign-free`` counts detections
+on sign-free frames and ``cost`` times it; none of them trains on anything.
 """
 
 from __future__ import annotations
