@@ -168,7 +168,7 @@ class DetectorParams:
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
     names_override: bool = param(False, "use detector.names even where the model's own names differ from them")
     provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))
-    classifier: str = param("shipped", "second-stage classifier of each detection's canonical crop (relabels the skull placards, rejects background); 'shipped' = the shipped model, empty = off")
+    classifier: str = param("auto", "second-stage classifier of each detection's canonical crop (tells the skull placards apart, rejects background): an ONNX file, 'shipped', 'auto' = the shipped one behind the shipped detector only, empty = off")
     confidence: float = param(0.45, "minimum detection score (0.45 maximises F1 on validation frames)", min=0.0, max=1.0, step=0.01)
     score_floor: float = param(0.001, "lowest score the detector keeps: COCO AP is scored down to it (as Ultralytics val), and moving the confidence re-runs only the merge", min=0.0, max=1.0, step=0.001)
     nms_iou: float = param(0.5, "IoU above which the per-image class-aware NMS suppresses a box", min=0.05, max=1.0, step=0.05)

@@ -326,7 +326,7 @@ class Pipeline:
             regions = result.regions
             inputs = result.region_images if regions is not None else list(result.warped_tiles)
             raw = [d.above(det.confidence) for d in run.stage("detector", lambda: reclassify(
-                inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier))]
+                inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier, result.model))]
             if regions is not None:
                 result.region_detections = raw  # tile_detections follow on first read
             else:
