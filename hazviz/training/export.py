@@ -35,21 +35,16 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
     amplifies float32 rounding).
     Raises AssertionError otherwise.
     """
-    import onnx
-
     model = model.eval()
     path = Path(path)
     tmp = path.with_suffix(".tmp.onnx")
-    _torch_export(model, tmp, ["output0"], {"images": IMAGES_AXES, "output0": {0: "batch"}})
-    proto = onnx.load(str(tmp))
-    for k, v in meta.items():
-        proto.metadata_props.add(key=k, value=v)
-    onnx.save(proto, str(tmp))
+    torch_export(model, tmp, ["output0"], {"images": IMAGES_AXES, "output0": {0: "batch"}})
+    add_metadata(tmp, meta)
 
     heads_path = path.with_suffix(".heads.tmp.onnx")
     model.decode = False
     try:
-        _torch_export(model, heads_path, ["heat", "box"], {"images": IMAGES_AXES})
+        torch_export(model, heads_path, ["heat", "box"], {"images": IMAGES_AXES})
         diffs = _differences(model, tmp, heads_path, check_image)
     finally:
         model.decode = True
@@ -61,13 +56,25 @@ def export_onnx(model, path: Path, meta: dict[str, str], check_image: np.ndarray
     return diffs
 
 
-def _torch_export(model, path: Path, output_names: list[str], dynamic_axes: dict[str, dict[int, str]]) -> None:
+def torch_export(model, path: Path, output_names: list[str], dynamic_axes: dict[str, dict[int, str]],
+                 size: int = INPUT) -> None:
+    """``model`` to ONNX (opset 17, TorchScript exporter) with an ``images`` input traced at (1, 3, size, size)."""
     import torch
 
-    dummy = torch.zeros(1, 3, INPUT, INPUT)
+    dummy = torch.zeros(1, 3, size, size)
     with torch.no_grad():
         torch.onnx.export(model, (dummy,), str(path), input_names=["images"], output_names=output_names,
                           dynamic_axes=dynamic_axes, opset_version=17, dynamo=False)
+
+
+def add_metadata(path: Path, meta: dict[str, str]) -> None:
+    """Write ``meta`` into the ONNX file ``path`` as metadata properties (what hazviz's loaders read)."""
+    import onnx
+
+    proto = onnx.load(str(path))
+    for k, v in meta.items():
+        proto.metadata_props.add(key=k, value=v)
+    onnx.save(proto, str(path))
 
 
 def _differences(model, decoded_path: Path, heads_path: Path, check_image: np.ndarray | None) -> dict[str, float]:

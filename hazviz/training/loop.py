@@ -97,12 +97,17 @@ def train_for_budget(run: TrainingRun, args: argparse.Namespace, train: Canonica
         epoch += 1
 
 
+def scheduled_lr(lr: float, step: int, frac: float, warmup_steps: int = WARMUP_STEPS) -> float:
+    """The learning rate at ``step``: a linear warm-up over the first ``warmup_steps``, then a cosine
+    from ``lr`` to 2 % of it at ``frac`` = 1 (the share of the budget spent)."""
+    warm = min(1.0, (step + 1) / warmup_steps)
+    return lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
 def set_learning_rate(run: TrainingRun, lr: float, frac: float) -> None:
-    """A linear warm-up over the first steps, then a cosine from ``lr`` to 2 % of it at ``frac`` = 1
-    (the share of the budget spent)."""
-    warm = min(1.0, (run.step + 1) / WARMUP_STEPS)
+    """:func:`scheduled_lr` on every parameter group of the run's optimiser."""
     for g in run.opt.param_groups:
-        g["lr"] = lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+        g["lr"] = scheduled_lr(lr, run.step, frac)
 
 
 def training_batch(train: CanonicalSet, indices: np.ndarray, rng: np.random.Generator, args: argparse.Namespace):
