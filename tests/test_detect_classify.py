@@ -12,7 +12,7 @@ from hazviz.synth.placards import placard_level, printed_look
 from hazviz.synth.textures import far_scene, surface
 from hazviz.detect import Detections
 from hazviz.detect.boxes import plain_detections
-from hazviz.detect.classify import (AUTO, DEFAULT_CLASSIFIER, SHIPPED, CropClassifier, crop_boxes, load_classifier,
+from hazviz.detect.classify import (AUTO, DEFAULT_CLASSIFIER, SHIPPED, CropClassifier, crop_boxes, is_shipped_detector, load_classifier,
                                     reclassify, rescore, shared_crops)
 from hazviz.errors import ModelError
 from hazviz.params import Params
@@ -149,7 +149,16 @@ def test_auto_reads_the_shipped_detectors_boxes_only(tmp_path):
     from hazviz.params import DetectorParams
 
     frame = Dataset()[4]
-    own = shutil.copy(DEFAULT_MODEL, tmp_path / "own.onnx")  # the same weights, but a model of one's own
+    import onnx
+
+    # the same weights, but a model of one's own (another file's bytes: one more metadata entry);
+    # a plain copy of the shipped file is the shipped detector, wherever it lies
+    assert is_shipped_detector(shutil.copy(DEFAULT_MODEL, tmp_path / "copy.onnx"))
+    proto = onnx.load(DEFAULT_MODEL)
+    onnx.helper.set_model_props(proto, {**{p.key: p.value for p in proto.metadata_props}, "trained_by": "me"})
+    own = tmp_path / "own.onnx"
+    onnx.save(proto, own)
+    assert not is_shipped_detector(own)
     runs = {}
     for name, model in (("shipped", DEFAULT_MODEL), ("own", own)):
         for clf in (AUTO, SHIPPED, ""):

@@ -132,11 +132,11 @@ def test_a_dataset_the_workers_cannot_read_is_one_line(cluster, tmp_path):
 
 
 def test_the_driver_refuses_a_detector_its_workers_could_not_load(cluster, tmp_path):
-    """The driver loads the model as every worker will, class names and categories included, so a
-    names file that matches no category fails before any task is submitted."""
+    """The driver loads the model as every worker will, class names included, so a names file
+    that disagrees with the model's own names fails before any task is submitted."""
     names = tmp_path / "names.txt"
     names.write_text("person\ncar\n")
-    with pytest.raises(ModelError, match=r"'person', 'car' match no dataset category"):
+    with pytest.raises(ModelError, match=r"stores the class names .* but detector.names \(--names\) gives \['person', 'car'\]"):
         ray_engine.put_job(SAMPLE_DIR, [Params().update({"detector.names": str(names)})], ["baseline"])
 
 

@@ -441,7 +441,8 @@ def test_eval_on_a_bag_equals_eval_on_its_import(frames, tmp_path, constant_mode
     assert scores[0] == scores[1] and bag_report["frames"] == 3
     ap50 = bag_report["modes"]["baseline"]["overall"]["AP50"]
     assert 0 < ap50 < 1  # the constant box matches the first frames' truth, not the last one's
-    assert cli_main(["eval", str(path), *common]) == USER_ERROR_EXIT  # no sidecar beside it, no --annotations
+    # no sidecar beside it, no --annotations: what can be measured without ground truth, not a refusal
+    assert cli_main(["eval", str(path), *common]) == 0
     assert "no ground truth" in capsys.readouterr().err
 
 

@@ -26,6 +26,7 @@ output ``[B, K]`` class probabilities; metadata ``names`` (Ultralytics dict styl
 from __future__ import annotations
 
 import functools
+import hashlib
 from pathlib import Path
 from typing import Sequence
 
@@ -222,6 +223,31 @@ class CropClassifier:
         return [rescore(det, p, self.class_ids) for det, p in zip(detections, probs)]
 
 
+def is_shipped_detector(path: str | Path) -> bool:
+    """Whether the model file at ``path`` holds one of the shipped detectors' bytes, wherever it lies
+    (a Ray worker runs its own copy of the file the driver named)."""
+    path = Path(path)
+    try:
+        stat = path.stat()
+    except OSError:
+        return False
+    return _file_digest(str(path.resolve()), stat.st_size, stat.st_mtime_ns) in _shipped_digests()
+
+
+@functools.lru_cache(maxsize=16)
+def _file_digest(path: str, size: int, mtime_ns: int) -> str:  # size and mtime: a rewritten file is read again
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _shipped_digests() -> set[str]:
+    digests = set()
+    for p in SHIPPED_DETECTORS:
+        if p.is_file():
+            stat = p.stat()
+            digests.add(_file_digest(str(p.resolve()), stat.st_size, stat.st_mtime_ns))
+    return digests
+
+
 @functools.lru_cache(maxsize=2)
 def load_classifier(model: str = SHIPPED) -> CropClassifier:
     """The classifier ``detector.classifier`` names (``shipped`` = DEFAULT_CLASSIFIER), loaded once per process."""
@@ -235,8 +261,7 @@ def reclassify(images: Sequence[np.ndarray], detections: list[Detections], model
     when ``model`` is empty, or ``auto`` behind a detector other than the shipped ones
     (``detector_path``: the detector's model file)."""
     if model == AUTO:
-        shipped = detector_path is not None and Path(detector_path).resolve() in {p.resolve() for p in SHIPPED_DETECTORS}
-        model = SHIPPED if shipped else ""
+        model = SHIPPED if detector_path is not None and is_shipped_detector(detector_path) else ""
     if not model:
         return detections
     return load_classifier(model).reclassify(images, detections)
