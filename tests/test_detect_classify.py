@@ -84,11 +84,11 @@ def test_rescore_takes_the_best_placard_and_scales_the_score():
     dets = plain_detections(boxes, np.array([0.8, 0.6, 0.5], np.float32), np.array([INHALATION, POISON, 1]))
     probs = np.full((3, 14), 0.0, np.float32)
     probs[0, POISON], probs[0, INHALATION], probs[0, 0] = 0.9, 0.05, 0.05
-    probs[1, 0], probs[1, POISON] = 0.9, 0.1  # background: the score sinks
+    probs[1, 0], probs[1, POISON] = 0.9, 0.1  # background: the score sinks below the display confidence
     probs[2] = np.nan  # not read: unchanged
     out = rescore(dets, probs, class_ids)
     assert out.classes.tolist() == [POISON, 1, POISON]
-    np.testing.assert_allclose(out.scores, [0.72, 0.5, 0.06], rtol=1e-6)
+    np.testing.assert_allclose(out.scores, [np.sqrt(0.8 * 0.9), 0.5, np.sqrt(0.6 * 0.1)], rtol=1e-6)  # the geometric mean
     np.testing.assert_array_equal(out.boxes, boxes[[0, 2, 1]])
 
 

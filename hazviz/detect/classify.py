@@ -10,8 +10,11 @@ sign 115 px wide in the rectified view shows). Its 14 outputs are the 13 placard
 same pass also rejects what only looks like a sign.
 
 How a detection changes (:func:`rescore`): its class becomes the classifier's best placard, and
-its score is multiplied by that placard's probability, so a background crop (probability near 0)
-sinks below every threshold and a confident sign keeps the detector's score. Only detections
+its score the geometric mean of the detector's score and that placard's probability, so a
+background crop (probability near 0) sinks below every threshold and a confident sign keeps the
+detector's score. The geometric mean rather than the product: on signs pasted into real frames the
+classifier is less sure than on renders, and the product sank true signs the detector was sure of
+(docs/classifier.md gives the measurement). Only detections
 scoring at least :data:`CLASSIFY_FROM` are read; boxes of one image that overlap by more than
 :data:`SHARED_CROP_IOU` share one crop (the detector often puts both skull classes on one sign).
 
@@ -98,8 +101,8 @@ def rescore(dets: Detections, probs: np.ndarray, class_ids: np.ndarray) -> Detec
         class_ids: (K,) the category id of each output, 0 for background.
 
     Returns:
-        The D detections, best score first, with the classifier's placard as class and the
-        detector's score times its probability as score.
+        The D detections, best score first, with the classifier's placard as class and
+        sqrt(detector score x its probability) as score.
     """
     if not len(dets):
         return dets
@@ -108,7 +111,7 @@ def rescore(dets: Detections, probs: np.ndarray, class_ids: np.ndarray) -> Detec
     best = signs[np.argmax(probs[:, signs], axis=1)]
     classes = np.where(read, class_ids[best], dets.classes).astype(np.int64)
     p_best = np.take_along_axis(probs, best[:, None], axis=1)[:, 0]
-    scores = np.where(read, dets.scores * p_best, dets.scores).astype(np.float32)
+    scores = np.where(read, np.sqrt(dets.scores * p_best), dets.scores).astype(np.float32)
     order = np.argsort(-scores, kind="stable")
     return Detections(dets.boxes[order], scores[order], classes[order], dets.quads[order], dets.tiles[order])
 

@@ -30,7 +30,7 @@ def per_class_ap50(gt: dict[str, Any], results: list[dict[str, Any]], categories
 
 
 # Candidate ways to combine the detector's score s with the classifier's probabilities p (measured
-# by ``measure --rules``; the shipped rule is hazviz.detect.classify.rescore, "product").
+# by ``measure --rules``; the shipped rule is hazviz.detect.classify.rescore, "sqrt").
 RULES = {
     "product": lambda s, p, best, bg: s * best,
     "relabel": lambda s, p, best, bg: s,
@@ -74,7 +74,7 @@ def measure(args: argparse.Namespace) -> int:
     detector = load_detector_for(DetectorParams())
     classifier = CropClassifier(args.model)
     pipe = Pipeline(params, detector, cache_size=1)
-    variants = [("product", CLASSIFY_FROM)]
+    variants = [("sqrt", CLASSIFY_FROM)]
     if args.rules:
         variants = [(rule, t) for rule in RULES for t in args.classify_from]
     report: dict[str, Any] = {"model": str(args.model), "confidence": args.confidence}
@@ -102,7 +102,7 @@ def measure(args: argparse.Namespace) -> int:
         name = Path(folder).name
         report[name] = {}
         for mode, res in results.items():
-            cats = CATEGORIES if mode in ("off", f"product@{CLASSIFY_FROM}") else SKULLS
+            cats = CATEGORIES if mode in ("off", f"sqrt@{CLASSIFY_FROM}") else SKULLS
             report[name][mode] = {"AP50": evaluate(gt, res)["AP50"], "per_class_AP50": per_class_ap50(gt, res, cats)}
         report[name]["classifier_ms_per_frame_p50"] = round(float(np.median(seconds)) * 1e3, 2)
         report[name]["detections_read_per_frame"] = round(float(np.mean(crops)), 1)
