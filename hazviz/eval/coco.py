@@ -133,6 +133,18 @@ def evaluate(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]],
     return CocoEvaluator(gt, results).evaluate(image_ids)
 
 
+def per_category_ap50(gt: Mapping[str, Any], results: Sequence[Mapping[str, Any]],
+                      categories: Iterable[int]) -> dict[int, float | None]:
+    """AP50 of each of ``categories`` alone, scored on its own ground truth and results (COCO's
+    mean over categories is then that category's AP50); a category with no ground truth is left out."""
+    out = {}
+    for cid in categories:
+        annotations = [a for a in gt["annotations"] if a["category_id"] == cid]
+        if annotations:
+            out[cid] = evaluate({**gt, "annotations": annotations}, [r for r in results if r["category_id"] == cid])["AP50"]
+    return out
+
+
 def group_value(value: Any) -> str:
     """A metadata value formatted as the dataset writes it: ``str(int)`` / ``str(float)`` / ``str``."""
     if isinstance(value, bool):

@@ -192,15 +192,11 @@ def validate_onnx(path: Path, val: CanonicalSet, confidence: float = 0.05) -> tu
     """mAP50 (and AP50 per category) of the exported model on the validation crops, run by
     :class:`hazviz.detect.onnx.OnnxDetector` and scored by :mod:`hazviz.eval.coco` (faster-coco-eval)."""
     from hazviz.detect.loading import load_detector_for
-    from hazviz.eval.coco import detections_to_results, evaluate
+    from hazviz.eval.coco import detections_to_results, evaluate, per_category_ap50
 
     det = load_detector_for(DetectorParams(model=str(path)))
     results = [r for i, d in enumerate(det.detect(val.images, confidence, 0.5)) for r in detections_to_results(i + 1, d)]
     gt = val_ground_truth(val)
     overall = evaluate(gt, results)["AP50"] or 0.0
-    per_class = {}
-    for cid in CATEGORIES:  # one class's GT and results at a time: COCO's mean is then that class's AP
-        gt_c = {**gt, "annotations": [a for a in gt["annotations"] if a["category_id"] == cid]}
-        if gt_c["annotations"]:
-            per_class[cid] = evaluate(gt_c, [r for r in results if r["category_id"] == cid])["AP50"] or 0.0
+    per_class = {cid: ap or 0.0 for cid, ap in per_category_ap50(gt, results, CATEGORIES).items()}
     return float(overall), per_class

@@ -19,14 +19,12 @@ from hazviz.training.classifier.sources import HELD_OUT_PHOTOS, load_photos
 
 
 def per_class_ap50(gt: dict[str, Any], results: list[dict[str, Any]], categories: Sequence[int]) -> dict[str, float | None]:
-    """AP50 of each category alone (its GT and its results only), by faster-coco-eval."""
-    from hazviz.eval.coco import evaluate
+    """AP50 of each category alone (:func:`hazviz.eval.coco.per_category_ap50`), by class name;
+    None for a category with no ground truth."""
+    from hazviz.eval.coco import per_category_ap50
 
-    out = {}
-    for cid in categories:
-        gt_c = {**gt, "annotations": [a for a in gt["annotations"] if a["category_id"] == cid]}
-        out[CLASS_NAMES[cid]] = evaluate(gt_c, [r for r in results if r["category_id"] == cid])["AP50"] if gt_c["annotations"] else None
-    return out
+    scores = per_category_ap50(gt, results, categories)
+    return {CLASS_NAMES[cid]: scores.get(cid) for cid in categories}
 
 
 # Candidate ways to combine the detector's score s with the classifier's probabilities p (measured
