@@ -66,8 +66,9 @@ def depth_sigma(z: np.ndarray | float) -> np.ndarray | float:
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:
-    """(H, W) bool: a measurement in :data:`DEPTH_RANGE_M` (0, NaN and a 16-bit sensor's 65535
-    marker, 13.1 m at 5000 units per metre, are none)."""
+    """(H, W) bool: a measurement in :data:`DEPTH_RANGE_M` (the readers give 0 for every
+    no-measurement marker, :mod:`hazviz.data.depth_values`; NaN is refused here too for arrays
+    built by hand)."""
     with np.errstate(invalid="ignore"):
         return np.isfinite(depth) & (depth >= DEPTH_RANGE_M[0]) & (depth <= DEPTH_RANGE_M[1])
 
