@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import signal
 import sys
 
 # name -> (module, one-line help)
@@ -122,6 +124,21 @@ def join_slice_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _terminate_as_interrupt(main_pid: int):
+    """A SIGTERM handler that stops the command as Ctrl-C does, so that its cleanup runs (an
+    incomplete recording kept as NAME.partial.rrd, a staged dataset removed); a child process
+    forked from this one dies of it as by default."""
+
+    def handler(signum: int, frame) -> None:
+        if os.getpid() != main_pid:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        raise KeyboardInterrupt
+
+    return handler
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
@@ -134,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.verbose, args.quiet)
     from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
+    if argv is None and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # the hazviz command itself
+        signal.signal(signal.SIGTERM, _terminate_as_interrupt(os.getpid()))
     try:
         return int(_load(command)[1](args) or 0)
     except USER_ERRORS as exc:

@@ -62,8 +62,10 @@ USER_ERRORS: tuple[type[BaseException], ...] = (DatasetError, ParamError, ModelE
 
 
 def user_message(exc: BaseException) -> str:
-    """One line for a user error: an OSError names its file(s) and the reason, not an errno dump."""
+    """One line for a user error: an OSError names its file(s) and the reason, not an errno dump;
+    the exception's notes (what was kept of an interrupted output) follow it."""
+    notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))
     if isinstance(exc, OSError) and exc.filename:
         names = f"{exc.filename} -> {exc.filename2}" if exc.filename2 else str(exc.filename)
-        return f"{names}: {exc.strerror or exc}"
-    return " ".join(str(exc).split()) or type(exc).__name__
+        return f"{names}: {exc.strerror or exc}{notes}"
+    return (" ".join(str(exc).split()) or type(exc).__name__) + notes

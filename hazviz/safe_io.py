@@ -6,7 +6,15 @@
   the end; an interruption leaves nothing at the target. The staged folder holds
   :data:`INCOMPLETE_MARKER` until the rename, so a reader pointed at it knows.
 - :func:`check_writable`: commands that compute for minutes check their output paths first.
-- :func:`refuse_input_overwrite`: no command writes over its own input dataset.
+- Only a regular file (or a new path) is ever replaced: a device, FIFO or socket at an output path
+  is refused (:func:`refuse_special`), except ``-`` (standard output) and ``/dev/stdout``,
+  ``/dev/stderr`` and ``/dev/fd/N``, which :func:`write_bytes` writes in place as the stream they
+  are (:func:`is_stream`). A new file's mode follows the umask.
+- :func:`read_bytes_limited` / :func:`read_text_limited`: input files are read with a size cap,
+  so ``/dev/zero`` or a runaway file is refused instead of filling memory.
+- :func:`partial_name`: where an interrupted recording is kept (``NAME.partial.rrd``), in sight.
+- :func:`stale_partials`: the hidden folders a killed :func:`staged_folder` left beside a target.
+- :func:`refuse_input_overwrite`, :func:`refuse_overlap`: no command writes over its own input.
 - :func:`confined`: a path taken from a client (the web panel) resolved strictly inside one folder.
 
 Every refusal raises :class:`OutputError`, a user error naming the path.
@@ -17,25 +25,89 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import socket
+import stat
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from hazviz.errors import OutputError
+from hazviz.errors import DatasetError, OutputError
 
 INCOMPLETE_MARKER = ".hazviz-incomplete"
 """File inside a dataset folder that is still being written (or whose writer was killed)."""
+
+
+STDOUT = "-"
+"""The output path that means standard output."""
+STREAM_PATHS = ("/dev/stdout", "/dev/stderr")
+"""Paths a user names to mean a stream of this process; written in place, never replaced."""
 
 
 def _describe(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+def is_stream(path: str | Path) -> bool:
+    """True for an output path that means a stream of this process: ``-`` (standard output),
+    ``/dev/stdout``, ``/dev/stderr`` and ``/dev/fd/N`` (a shell's process substitution)."""
+    text = str(path)
+    return text == STDOUT or text in STREAM_PATHS or text.startswith("/dev/fd/")
+
+
+def special_kind(path: str | Path) -> str | None:
+    """What non-regular file is at ``path`` (symlinks followed): "a folder", "a device", "a FIFO",
+    "a socket"; None for a regular file or nothing there."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def refuse_special(path: str | Path, what: str = "output") -> None:
+    """Raise :class:`OutputError` when something other than a regular file is at ``path``: hazviz
+    replaces regular files only (an atomic rename over ``/dev/null`` would destroy the device)."""
+    kind = special_kind(path)
+    if kind == "a folder":
+        raise OutputError(f"{what} {path}: is a folder, not a file")
+    if kind is not None:
+        stream = " (use - for standard output)" if what != "recording" else ""
+        raise OutputError(f"{what} {path}: is {kind}, not a regular file; hazviz replaces only regular files, "
+                          f"give a new path{stream}")
+
+
+def _write_stream(path: str | Path, data: bytes) -> Path:
+    try:
+        if str(path) == STDOUT:
+            sys.stdout.flush()
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+        else:
+            with open(path, "wb") as f:  # the stream itself, never a file put in its place
+                f.write(data)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({_describe(exc)})") from None
+    return Path(path)
+
+
 def write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (parents created). Raises :class:`OutputError`."""
+    """Write ``data`` to ``path`` atomically (parents created); a stream (:func:`is_stream`) is
+    written in place. Raises :class:`OutputError`, for a device, FIFO or socket at ``path`` too."""
+    if is_stream(path):
+        return _write_stream(path, data)
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder, not a file")
+    refuse_special(path, "output")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -46,11 +118,8 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        if path.exists():  # keep the file's permissions, as an in-place write would
-            with contextlib.suppress(OSError):
-                shutil.copymode(path, tmp)
-        else:
-            os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 is for while it is being written
+        refuse_special(path, "output")  # something may have appeared there meanwhile
         os.replace(tmp, path)
     except BaseException as exc:
         with contextlib.suppress(OSError):
@@ -74,10 +143,12 @@ def _umask() -> int:
 
 def check_writable(path: str | Path, what: str = "output") -> Path:
     """Fail now, not after the work, if ``path`` cannot be written: a folder, or a folder that cannot
-    be created or written to. Creates the parent folders; writes nothing else."""
+    be created or written to, a device, FIFO or socket at ``path``. A stream (:func:`is_stream`)
+    passes. Creates the parent folders; writes nothing else."""
+    if is_stream(path) and what != "recording":
+        return Path(path)
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{what} {path}: is a folder, not a file")
+    refuse_special(path, what)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path.parent):
@@ -104,6 +175,98 @@ def refuse_input_overwrite(outputs: Iterable[str | Path | None], dataset_root: s
             raise OutputError(f"{out}: is part of the input dataset {root}; write the output elsewhere")
 
 
+def read_bytes_limited(path: str | Path, limit: int, what: str = "file",
+                       error: type[Exception] = DatasetError) -> bytes:
+    """The bytes of ``path``; ``error`` naming the file when it holds more than ``limit`` bytes.
+
+    Reads at most ``limit + 1`` bytes, so ``/dev/zero``, an endless FIFO or a huge file costs no
+    more memory than the limit. OSError (missing, unreadable) passes to the caller.
+    """
+    with open(path, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise error(f"{what} {path}: larger than {_size(limit)}, the most hazviz reads; is it the right file?")
+    return data
+
+
+def read_text_limited(path: str | Path, limit: int, what: str = "file",
+                      error: type[Exception] = DatasetError) -> str:
+    """:func:`read_bytes_limited` decoded as UTF-8 (``UnicodeDecodeError`` passes to the caller)."""
+    return read_bytes_limited(path, limit, what, error).decode("utf-8")
+
+
+def _size(n: int) -> str:
+    for unit, factor in (("GB", 1 << 30), ("MB", 1 << 20), ("kB", 1 << 10)):
+        if n >= factor:
+            return f"{n / factor:g} {unit}"
+    return f"{n} bytes"
+
+
+def partial_name(path: str | Path) -> Path:
+    """``DIR/NAME.rrd`` -> ``DIR/NAME.partial.rrd``: where an incomplete recording is kept."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.partial{path.suffix}")
+
+
+def _staging_prefix(target: Path) -> str:
+    return f".{target.name}."
+
+
+def _writer_is_gone(staging: Path) -> bool:
+    """True when the staging folder's writer, named in its marker, is a dead process of this host;
+    an empty staging folder has nothing to lose either."""
+    marker = staging / INCOMPLETE_MARKER
+    try:
+        if not any(staging.iterdir()):
+            return True
+        fields = dict(part.split("=", 1) for part in marker.read_text(encoding="utf-8").split() if "=" in part)
+        pid, host = int(fields["pid"]), fields["host"]
+    except (OSError, KeyError, ValueError):
+        return False
+    if host != socket.gethostname():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
+def stale_partials(target: str | Path) -> list[Path]:
+    """The hidden staging folders beside ``target`` (``.NAME.*.partial``) that an interrupted
+    :func:`staged_folder` left: each holds :data:`INCOMPLETE_MARKER` or nothing at all."""
+    target = Path(target)
+    try:
+        siblings = list(target.parent.iterdir())
+    except OSError:
+        return []
+    return sorted(p for p in siblings if p.name.startswith(_staging_prefix(target)) and p.name.endswith(".partial")
+                  and p.is_dir() and not p.is_symlink()
+                  and ((p / INCOMPLETE_MARKER).is_file() or not any(p.iterdir())))
+
+
+def _remove_stale_partials(target: Path) -> None:
+    """Remove the staging folders of ``target`` whose writer is gone (see :func:`_writer_is_gone`)."""
+    for p in stale_partials(target):
+        if _writer_is_gone(p):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def refuse_overlap(out_folder: str | Path, source_root: str | Path) -> None:
+    """Raise :class:`OutputError` when the output folder ``out_folder`` is the input ``source_root``,
+    lies inside it, or holds it (replacing it with ``--force`` would delete the input)."""
+    out, src = Path(out_folder).resolve(), Path(source_root).resolve()
+    if out == src:
+        raise OutputError(f"{out_folder}: is the input {source_root} itself; write the output to a new folder")
+    if src in out.parents:
+        raise OutputError(f"{out_folder}: lies inside the input {source_root}; write the output outside it")
+    if out in src.parents:
+        raise OutputError(f"{out_folder}: holds the input {source_root}, which replacing it would delete; "
+                          f"write the output elsewhere")
+
+
 def folder_is_empty(path: Path) -> bool:
     return not path.exists() or (path.is_dir() and not any(path.iterdir()))
 
@@ -121,11 +284,16 @@ def staged_folder(target: str | Path, *, force: bool = False) -> Iterator[Path]:
         raise OutputError(f"{target}: exists and is not a folder")
     if not force and not folder_is_empty(target):
         raise OutputError(f"{target}: is not empty; choose a new folder or pass --force to replace it")
+    staging: Path | None = None
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
-        (staging / INCOMPLETE_MARKER).write_text("being written by hazviz; not a complete dataset\n", encoding="utf-8")
+        _remove_stale_partials(target)
+        staging = Path(tempfile.mkdtemp(prefix=_staging_prefix(target), suffix=".partial", dir=target.parent))
+        (staging / INCOMPLETE_MARKER).write_text(f"being written by hazviz, not a complete dataset: "
+                                                 f"pid={os.getpid()} host={socket.gethostname()}\n", encoding="utf-8")
     except OSError as exc:
+        if staging is not None:  # a full disk fails here, after the folder itself was made
+            shutil.rmtree(staging, ignore_errors=True)
         raise OutputError(f"{target}: cannot write ({_describe(exc)})") from None
     try:
         yield staging

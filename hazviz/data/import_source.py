@@ -26,7 +26,7 @@ from hazviz.errors import OutputError
 from hazviz.data.sources import FrameSource
 from hazviz.data.frames import select_frames
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
-from hazviz.safe_io import staged_folder
+from hazviz.safe_io import refuse_overlap, staged_folder
 
 UINT16_MAX = 65535
 
@@ -65,8 +65,10 @@ def import_source(source: FrameSource, out: Path, *, frames: Sequence[int] | Non
     """Write ``frames`` (default: all) of ``source`` to ``out`` in the folder layout.
 
     Returns (frames written, depth pixels set to 0 because the 16-bit PNG cannot hold them).
-    A non-empty ``out`` is refused unless ``force``.
+    A non-empty ``out`` is refused unless ``force``; an ``out`` that is, holds or lies inside the
+    source is refused always.
     """
+    refuse_overlap(out, source.root)
     frames = frames if frames is not None else range(len(source))
     scale = float(source.intrinsics.depth_scale)
     clipped = 0
@@ -105,8 +107,15 @@ def depth_units(depth: np.ndarray, scale: float) -> tuple[np.ndarray, int]:
 
 
 def _write(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OutputError(f"{path}: cannot write it")
+    # Encoded in memory and written here: a full disk is then an OSError naming the file, where
+    # cv2.imwrite would print libpng's own "Write Error" line and return only False.
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise OutputError(f"{path}: OpenCV cannot encode this image as PNG")
+    try:
+        path.write_bytes(png.tobytes())
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write it ({exc.strerror or exc})") from None
 
 
 def _renamed_ground_truth(coco: dict[str, Any], stems: dict[str, str]) -> dict[str, Any]:

@@ -11,20 +11,20 @@ tolerance dropped), whether the images are undistorted, and how depth was regist
 from __future__ import annotations
 
 import argparse
-import struct
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hazviz.data.image_header import ImageHeader, check_size, jpeg_header, png_header
 from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.errors import DatasetError, ParamError
 from hazviz.data.registration import registration_check
 from hazviz.data.sources import FrameSource, open_source
 from hazviz.data.sources.cli import add_source_arguments, source_options, source_spec
+from hazviz.safe_io import stale_partials
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 REGISTRATION_FRAMES = 5  # frames whose depth edges are matched against their colour edges
 
 
@@ -48,36 +48,39 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def png_header(path: Path) -> tuple[int, int, int, int]:
-    """(width, height, bit depth, colour type) from a PNG's IHDR chunk; DatasetError when it is no PNG."""
+HEADER_BYTES = 1 << 16  # enough for a JPEG's EXIF segment before its frame header
+
+
+def image_header(path: Path) -> ImageHeader:
+    """The size (and a PNG's bit depth and colour type) from an image file's header, without
+    decoding it; DatasetError when it is neither PNG nor JPEG, or larger than hazviz reads."""
     try:
         with open(path, "rb") as f:
-            head = f.read(33)
+            head = f.read(HEADER_BYTES)
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read it ({exc.strerror or exc})") from None
-    if len(head) < 33 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
-        raise DatasetError(f"{path}: not a PNG file (corrupt or another format)")
-    width, height, bit_depth, color_type = struct.unpack(">IIBB", head[16:26])
-    return width, height, bit_depth, color_type
+    header = jpeg_header(head, str(path)) if head[:2] == b"\xff\xd8" else png_header(head[:33], str(path))
+    check_size(header.width, header.height, str(path))
+    return header
 
 
 def check_headers(dataset: Dataset) -> None:
-    """Check every depth PNG (and colour PNG) header against the intrinsics, without decoding pixels."""
+    """Check every colour and depth header against the intrinsics, without decoding pixels."""
     w, h = dataset.intrinsics.width, dataset.intrinsics.height
     for i in range(len(dataset)):
-        dw, dh, bits, ctype = png_header(dataset.depth_path(i))
-        if bits != 16 or ctype != 0:
-            raise DatasetError(f"{dataset.depth_path(i)}: depth must be a single-channel uint16 PNG, "
-                               f"got {bits}-bit colour type {ctype}")
-        color = dataset.color_path(i)
-        if color.suffix.lower() == ".png":
-            cw, ch, cbits, _ = png_header(color)
-            if cbits != 8:
-                raise DatasetError(f"{color}: colour must be 8-bit, got {cbits}-bit")
-            if (cw, ch) != (w, h):
-                raise DatasetError(f"{color}: colour is {cw}x{ch}, but camera_intrinsic.json says {w}x{h}")
-        if (dw, dh) != (w, h):
-            raise DatasetError(f"{dataset.depth_path(i)}: depth is {dw}x{dh}, but its colour frame is {w}x{h}")
+        color = image_header(dataset.color_path(i))
+        if color.bit_depth != 8:
+            raise DatasetError(f"{dataset.color_path(i)}: colour must be 8-bit, got {color.bit_depth}-bit")
+        if (color.width, color.height) != (w, h):
+            raise DatasetError(f"{dataset.color_path(i)}: colour is {color.width}x{color.height}, "
+                               f"but camera_intrinsic.json says {w}x{h}")
+        depth = image_header(dataset.depth_path(i))
+        if depth.format != "png" or depth.bit_depth != 16 or depth.color_type != 0:
+            got = f"{depth.bit_depth}-bit colour type {depth.color_type}" if depth.format == "png" else "a JPEG"
+            raise DatasetError(f"{dataset.depth_path(i)}: depth must be a single-channel uint16 PNG, got {got}")
+        if (depth.width, depth.height) != (color.width, color.height):
+            raise DatasetError(f"{dataset.depth_path(i)}: depth is {depth.width}x{depth.height}, "
+                               f"but its colour frame is {color.width}x{color.height}")
 
 
 def sample_indices(n: int, sample: int) -> list[int]:
@@ -109,6 +112,9 @@ def describe(dataset: FrameSource, sample: int = 24) -> str:
     if isinstance(dataset, Dataset):
         check_headers(dataset)
     lines = list(dataset.describe())
+    for stale in stale_partials(dataset.root):
+        lines.append(f"stale       {stale}: left beside it by an interrupted hazviz write, not a dataset; "
+                     f"remove it with: rm -r '{stale}'")
     stats = depth_statistics(dataset, sample_indices(len(dataset), sample))
     scope = "all frames" if stats["frames"] == len(dataset) else f"{stats['frames']} sampled frames"
     if "median" in stats:

@@ -13,8 +13,10 @@ runs the same evaluation over a parameter grid.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -35,7 +37,7 @@ from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, resul
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally
-from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
+from hazviz.safe_io import STDOUT, check_writable, is_stream, refuse_input_overwrite, write_text
 
 ENGINES = ("local", "ray")
 log = logging.getLogger(__name__)
@@ -198,7 +200,9 @@ def eval_outputs(args: argparse.Namespace, modes: Sequence[str], diagnose: bool)
     outputs: list[str | Path | None] = [args.csv, args.plot, args.markdown, args.log]
     if args.plot and diagnose:
         outputs += error_plot_paths(args.plot)
-    if args.json:
+    if args.json and is_stream(args.json):  # the report alone: its side files have no name to go beside
+        outputs.append(args.json)
+    elif args.json:
         p = Path(args.json)
         outputs += [p, *(results_path(p, mode(m).key) for m in modes)]
         outputs += [diagnosis_path(p)] if diagnose and "rectified" in modes else []
@@ -242,6 +246,7 @@ def write_eval(args: argparse.Namespace, outcome: EvalOutcome, diagnose: bool,
     report, written = outcome.report, []
     if args.json:
         written.append(write_text(args.json, json.dumps(report, indent=2) + "\n"))
+    if args.json and not is_stream(args.json):
         for key, res in outcome.results.items():
             written.append(write_text(results_path(args.json, key), json.dumps(res) + "\n"))
         if outcome.diagnosis is not None:
@@ -283,15 +288,21 @@ def main_eval(args: argparse.Namespace) -> int:
     def on_outcome(outcomes: list) -> None:
         tally.add(outcomes[0].index, outcomes[0].plane_reason)
 
-    report, results = evaluate_dataset(source, params, modes, frames, worker_count(args), not args.quiet,
-                                       on_outcome=on_outcome, diagnose=diagnose,
-                                       on_result=logger.frame if logger else None, opened=opened, **engine_options(args))
+    try:
+        report, results = evaluate_dataset(source, params, modes, frames, worker_count(args), not args.quiet,
+                                           on_outcome=on_outcome, diagnose=diagnose,
+                                           on_result=logger.frame if logger else None, opened=opened,
+                                           **engine_options(args))
+    except BaseException:
+        if logger:
+            logger.abandon()
+        raise
     diagnosis = results.pop("diagnosis", None)
     line = tally.summary() if "rectified" in modes else None  # only the rectified mode looks for planes
     if line:
         log.warning("%s", line)
     outcome = EvalOutcome(report, results, diagnosis, eval_text(report, diagnosis))
-    print(outcome.text)
+    print(outcome.text, file=sys.stderr if args.json == STDOUT else sys.stdout)  # stdout holds the JSON then
     for p in write_eval(args, outcome, diagnose, logger):
         log.info("wrote %s", p)
     return check_status(report) if args.check else 0
@@ -341,8 +352,13 @@ class _EvalLogger:
         self.rec.log(self.PLOT, rr.Image(img).compress(jpeg_quality=90), static=True)
         text = description() + "\n\n# Evaluation\n\n" + rep.markdown_report(report)
         self.rec.log(DESCRIPTION, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
-        self.recording.close()  # flushes and closes the file
+        self.recording.close(complete=True)  # flushes and closes the file
         return self.path
+
+    def abandon(self) -> None:
+        """Close the recording of an evaluation that did not finish: kept as NAME.partial.rrd."""
+        with contextlib.suppress(Exception):
+            self.recording.close(complete=False)
 
 
 # ----------------------------------------------------------------------------- sweep

@@ -17,14 +17,16 @@ import cv2
 import numpy as np
 
 from hazviz.data.depth_values import raw_depth_metres
+from hazviz.data.image_header import check_size, checked_image
 from hazviz.data.frame import Intrinsics
 from hazviz.data.sources.base import RecordedSource
 from hazviz.data.sources.camera import CameraModel
 from hazviz.errors import DatasetError
-from hazviz.safe_io import INCOMPLETE_MARKER, write_text
+from hazviz.safe_io import INCOMPLETE_MARKER, read_bytes_limited, read_text_limited, write_text
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif")  # refused by name, never skipped silently
+MAX_INTRINSICS_BYTES = 1 << 20
 SAMPLE_DIR = Path(__file__).resolve().parents[2] / "samples" / "hazmat_sample"
 
 
@@ -34,10 +36,12 @@ def read_intrinsics(path: Path, default_depth_scale: float = 1000.0) -> Intrinsi
     if not path.is_file():
         raise DatasetError(f"{path}: missing intrinsics file (expected Open3D camera_intrinsic.json)")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_text_limited(path, MAX_INTRINSICS_BYTES, "intrinsics file"))
         width, height = int(data["width"]), int(data["height"])
         m = np.asarray(data["intrinsic_matrix"], dtype=np.float64)
         depth_scale = float(data.get("depth_scale", default_depth_scale))
+    except DatasetError:
+        raise
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
     except KeyError as exc:
@@ -51,20 +55,24 @@ def read_intrinsics(path: Path, default_depth_scale: float = 1000.0) -> Intrinsi
     if (not np.all(np.isfinite(K)) or not math.isfinite(depth_scale) or not (width > 0 and height > 0)
             or not (K[0, 0] > 0 and K[1, 1] > 0 and depth_scale > 0) or K[2, 2] != 1):
         raise DatasetError(f"{path}: implausible intrinsics (width={width}, height={height}, K={K.tolist()}, depth_scale={depth_scale})")
+    check_size(width, height, str(path))
     return Intrinsics(width, height, K, depth_scale)
 
 
-def jpeg_is_truncated(data: bytes) -> bool:
-    """True for JPEG bytes (FF D8 ...) that lack the end-of-image marker FF D9 (some cameras pad after it)."""
-    return data[:2] == b"\xff\xd8" and not data[-4096:].rstrip(b"\x00").endswith(b"\xff\xd9")
+MAX_IMAGE_FILE_BYTES = 1 << 30  # an encoded frame; a 16k x 16k RGB PNG fits
+
+
+def read_image_bytes(path: Path) -> bytes:
+    """The encoded bytes of an image file, checked before decoding (:func:`checked_image`: size from
+    the header, a whole PNG or JPEG); DatasetError naming the file otherwise."""
+    data = read_bytes_limited(path, MAX_IMAGE_FILE_BYTES, "image")
+    checked_image(data, str(path))
+    return data
 
 
 def read_color_file(path: Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB of an 8-bit colour image file (grey and alpha converted)."""
-    data = path.read_bytes()
-    if jpeg_is_truncated(data):
-        # libjpeg decodes a cut file anyway, grey below the cut, with only a warning on stderr
-        raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker); the file is incomplete")
+    data = read_image_bytes(path)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if img is None:
         raise DatasetError(f"{path}: cannot decode the colour image (corrupt or not an image)")
@@ -80,7 +88,7 @@ def read_color_file(path: Path) -> np.ndarray:
 def read_depth_file(path: Path, depth_scale: float) -> np.ndarray:
     """(H, W) float32 metres of a single-channel 16-bit depth PNG holding ``depth_scale`` units per
     metre; 0 where it holds no measurement (0, or the 65535 marker: :mod:`hazviz.data.depth_values`)."""
-    data = path.read_bytes()
+    data = read_image_bytes(path)
     raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if raw is None:
         raise DatasetError(f"{path}: cannot decode the depth PNG (corrupt or not an image)")

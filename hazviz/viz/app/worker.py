@@ -272,6 +272,11 @@ class AppWorker:
             self._thread.start()
         return self
 
+    @property
+    def stopping(self) -> bool:
+        """True once :meth:`stop` was asked for: a long job (an export) ends early, incomplete."""
+        return self._stop
+
     def stop(self, timeout: float = 10.0) -> None:
         with self._cond:
             self._stop = True

@@ -214,6 +214,7 @@ def main_run(args: argparse.Namespace) -> int:
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     stats: RunStats | None = None
+    interrupted = False
     try:
         stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
                        fail_fast=args.fail_fast, layout=args.layout, labels=args.labels, eval_plot=eval_plot,
@@ -225,12 +226,16 @@ def main_run(args: argparse.Namespace) -> int:
             while server.running:
                 time.sleep(0.5)
     except KeyboardInterrupt:
-        print("hazviz run: interrupted" + (f"; {save} holds the frames recorded so far" if save else ""),
-              file=sys.stderr)
+        interrupted = True
     finally:
-        recording.close()
+        # an interrupted or failed run keeps NAME.partial.rrd; the interrupted line below names it
+        recording.close(complete=stats is not None, warn=not interrupted)
         dataset.close()
-    if save is not None and save.exists():
+    if interrupted:
+        kept = recording.kept if save is not None else None
+        print("hazviz run: interrupted" + (f"; {kept} holds the frames recorded so far" if kept else ""),
+              file=sys.stderr)
+    if save is not None and recording.kept == save:
         print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
     return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
 

@@ -84,10 +84,11 @@ class RerunSink:
         self.rec.log(LOG, rr.TextLog(message, level=rr.TextLogLevel.ERROR))
         self.errors += 1
 
-    def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
-        """Flush (waiting at most ``timeout`` s; RecordingError past it) and close the recording."""
+    def close(self, timeout: float = FLUSH_TIMEOUT_S, complete: bool | None = None) -> None:
+        """Flush (waiting at most ``timeout`` s; RecordingError past it) and close the recording; a
+        file recording that is not ``complete`` is kept as ``NAME.partial.rrd`` (:meth:`Recording.close`)."""
         if self.recording is not None:
-            self.recording.close(timeout)
+            self.recording.close(timeout, complete)
         else:
             try:
                 self.rec.flush(timeout_sec=timeout)

@@ -9,6 +9,7 @@ localhost, a running viewer (gRPC URL), the native viewer (where a display exist
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import socket
 import sys
@@ -21,10 +22,12 @@ from urllib.parse import urlsplit
 import rerun as rr
 
 from hazviz.errors import RecordingError
-from hazviz.safe_io import check_writable
+from hazviz.safe_io import check_writable, partial_name
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz.recording.blueprint import blueprint
 from hazviz.viz.recording.frame_logger import FrameLogger
+
+log = logging.getLogger(__name__)
 
 APPLICATION_ID = "hazviz"
 VIEWERS = ("auto", "native", "web", "none")
@@ -74,7 +77,8 @@ class Recording:
     (a native viewer started detached stays open: it is the user's window).
 
     A saved file is written to a hidden temp file beside ``path`` and renamed to ``path`` by
-    :meth:`close`, so a reader never meets a half-written recording under the final name."""
+    :meth:`close` when it is complete, so a reader never meets a half-written recording under the
+    final name; an incomplete one is kept as ``NAME.partial.rrd`` (``kept`` says where it went)."""
 
     rec: rr.RecordingStream
     viewer: rerun_server.RerunServer | None = None
@@ -83,6 +87,7 @@ class Recording:
     urls: dict[str, str] = field(default_factory=dict)
     stop_viewer: bool = True
     writing: Path | None = None  # the temp file behind ``path`` until close
+    kept: Path | None = None  # where close put the file: ``path``, or its partial name
 
     def flush(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
         """Wait at most ``timeout`` s for everything logged to reach the sinks; RecordingError if not."""
@@ -92,21 +97,45 @@ class Recording:
             where = self.urls.get("connect") or self.urls.get("rerun") or str(self.path or "the viewer")
             raise RecordingError(f"{where}: the recording did not get through within {timeout:.0f} s ({exc})") from None
 
-    def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
+    def close(self, timeout: float = FLUSH_TIMEOUT_S, complete: bool | None = None, warn: bool = True) -> None:
         """Flush (at most ``timeout`` s), close every sink, put the file in place, stop the viewer;
-        all of it even when the flush fails (whose RecordingError is raised at the end)."""
+        all of it even when the flush fails (whose RecordingError is raised at the end).
+
+        The file gets its name only when the recording is ``complete`` (None: no exception is on its
+        way through the caller, as in a ``finally`` after an error or Ctrl-C) and the flush got
+        everything to disk (a full disk fails it); otherwise it is kept as ``NAME.partial.rrd``,
+        named in the error on its way (its one line) or else in a warning (unless not ``warn``:
+        the caller says it)."""
+        in_flight = sys.exc_info()[1]
+        if complete is None:
+            complete = in_flight is None
+        flushed = False
         try:
             self.flush(timeout)
+            flushed = True
         finally:
             try:
                 self.rec.disconnect()
                 FrameLogger.release(self.rec)
-                if self.writing is not None and self.writing.exists():
-                    os.replace(self.writing, self.path)
-                    self.writing = None
+                self._put_file_in_place(complete and flushed, in_flight, warn)
             finally:
                 if self.viewer is not None and self.stop_viewer:
                     self.viewer.stop()
+
+
+    def _put_file_in_place(self, complete: bool, in_flight: BaseException | None, warn: bool) -> None:
+        if self.writing is None or self.path is None or not self.writing.exists():
+            return
+        self.kept = self.path if complete else partial_name(self.path)
+        os.replace(self.writing, self.kept)
+        self.writing = None
+        if complete:
+            return
+        if isinstance(in_flight, Exception):  # the CLI prints its notes in the error's one line
+            in_flight.__notes__ = [*getattr(in_flight, "__notes__", []), f"the recording so far is kept as {self.kept}"]
+        elif warn:
+            log.warning("%s: the recording is incomplete (interrupted or not all of it reached the disk); "
+                        "kept as %s", self.path, self.kept)
 
 
 def open_recording(name: str, *, viewer: str = "none", save: str | Path | None = None, connect: str | None = None,
