@@ -26,7 +26,8 @@ from hazviz.data.sources.cli import add_source_arguments, source_from_args
 from hazviz.errors import DatasetError, ParamError
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
-from hazviz.safe_io import refuse_input_overwrite, write_bytes
+from hazviz.flags import plot_dpi
+from hazviz.safe_io import refuse_input_overwrite, refuse_special, write_bytes
 from hazviz.viz import style
 from hazviz.viz.slides.compose import compose_frame
 
@@ -47,7 +48,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="REPORT.json", help="an eval report (hazviz eval --json): write its AP50-vs-angle plot, and with --diagnose its "
                              "error breakdown and confusion matrix")
     parser.add_argument("--plot-format", choices=("png", "svg", "pdf"), default="png", help="format of the plot (default png)")
-    parser.add_argument("--dpi", type=float, default=200, help="resolution of a PNG plot (default 200)")
+    parser.add_argument("--dpi", type=plot_dpi, default=200, help="resolution of a PNG plot (default 200; 10-1200)")
     add_model_arguments(parser)
     add_cli_arguments(parser)
 
@@ -58,6 +59,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) ->
     The video is encoded beside ``path`` and moved into place when complete, so a failed export
     never leaves a truncated file under the name asked for."""
     path = Path(path)
+    refuse_special(path, "video")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
     h, w = frames[0].shape[:2]

@@ -29,6 +29,21 @@ def positive_int(text: str) -> int:
     return value
 
 
+DPI_RANGE = (10.0, 1200.0)  # 1200 dpi makes a slide plot about 10000 px wide; far more runs out of memory
+
+
+def plot_dpi(text: str) -> float:
+    """A plot's resolution in dots per inch, within :data:`DPI_RANGE`."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    low, high = DPI_RANGE
+    if not low <= value <= high:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"{text} is out of range ({low:g}-{high:g} dpi)")
+    return value
+
+
 MEMORY_SIZE = re.compile(r"\d+(\.\d+)?\s*(%|B|[kKMGT]i?B)?")
 
 

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from hazviz.errors import ParamError
-from hazviz.safe_io import write_text
+from hazviz.safe_io import read_text_limited, write_text
 
 PRESET_DIR = Path(__file__).parent / "presets"
+MAX_PARAMS_BYTES = 1 << 20  # a params file is a few kB
 
 
 @dataclass(frozen=True)
@@ -267,9 +268,11 @@ class Params:
         if not path.exists() and (PRESET_DIR / f"{path.name}.toml").exists():
             path = PRESET_DIR / f"{path.name}.toml"
         try:
-            text = path.read_text(encoding="utf-8")
+            text = read_text_limited(path, MAX_PARAMS_BYTES, "params file", ParamError)
         except OSError as exc:
             raise ParamError(f"params file {path}: cannot read it ({exc.strerror or exc})") from None
+        except UnicodeDecodeError:
+            raise ParamError(f"params file {path}: not UTF-8 text") from None
         try:
             data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
         except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:

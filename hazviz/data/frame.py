@@ -18,8 +18,11 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from hazviz.errors import DatasetError
+from hazviz.safe_io import read_text_limited
 
 log = logging.getLogger(__name__)
+
+MAX_ANNOTATIONS_BYTES = 1 << 29  # 512 MB of COCO JSON: millions of boxes
 
 # The class table of docs/dataset-format.md: id -> (name, artwork file).
 CATEGORIES: dict[int, tuple[str, str]] = {
@@ -120,21 +123,25 @@ def _naming(path: Path, record: str) -> Iterator[None]:
 def _load_coco(path: Path) -> tuple[dict[str, Any], list[Any], list[Any]]:
     """The COCO dict of ``path`` with its ``images`` and ``annotations`` lists (unchecked records)."""
     try:
-        coco = json.loads(path.read_text(encoding="utf-8"))
+        coco = json.loads(read_text_limited(path, MAX_ANNOTATIONS_BYTES, "annotations file"))
         images, annotations = coco["images"], coco.get("annotations", [])
         if not isinstance(images, list) or not isinstance(annotations, list):
             raise TypeError
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: not UTF-8 text, so not a COCO JSON file") from None
     except (KeyError, TypeError, AttributeError):
         raise DatasetError(f"{path}: not a COCO detection file (needs an images list)") from None
     return coco, images, annotations
 
 
-def _image_records(path: Path, images: list[Any],
-                   frame_of_file_name: Callable[[str], str | None]) -> tuple[dict[int, str], Records]:
+def _image_records(path: Path, images: list[Any], frame_of_file_name: Callable[[str], str | None],
+                   source: Path | None = None, named: bool = False) -> tuple[dict[int, str], Records]:
     """(image id -> frame stem, the records of each stem with no annotations yet), every image
-    record checked: it names a frame, its id is unique, its own intrinsics are plausible."""
+    record checked: it names a frame of ``source`` (default: the file's folder), its id is unique,
+    its own intrinsics are plausible. ``named``: the user named the file (it may be another dataset's)."""
+    source = path.parent if source is None else source
     by_id: dict[int, str] = {}
     records: Records = {}
     for img in images:
@@ -142,7 +149,9 @@ def _image_records(path: Path, images: list[Any],
             rel = str(img["file_name"])
             stem = frame_of_file_name(rel)
             if stem is None:
-                raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame of {path.parent}")
+                hint = "; are these the annotations of another dataset?" if named else ""
+                raise DatasetError(f"{path}: image id {img.get('id')} points at {rel!r}, which is not a colour frame "
+                                   f"of {source}{hint}")
             if int(img["id"]) in by_id:
                 raise DatasetError(f"{path}: image id {img['id']} appears twice")
             by_id[int(img["id"])] = stem
@@ -228,9 +237,10 @@ class GroundTruth:
 
     @classmethod
     def read(cls, path: Path, frame_of_file_name: Callable[[str], str | None],
-             size: tuple[int, int] | None = None, required: bool = False) -> GroundTruth:
-        """Parse and validate ``path``; an empty GroundTruth when the file does not exist, an error
-        when it is ``required`` (the user named it).
+             size: tuple[int, int] | None = None, required: bool = False, source: Path | None = None) -> GroundTruth:
+        """Parse and validate ``path``, the ground truth of the frame source ``source`` (named in its
+        errors; default the file's folder); an empty GroundTruth when the file does not exist, an
+        error when it is ``required`` (the user named it).
 
         With the frames' ``(width, height)``, boxes reaching past the border are clipped to it
         (with one warning) and boxes wholly outside it are refused.
@@ -243,7 +253,7 @@ class GroundTruth:
         with _naming(path, "categories"):
             categories = ({int(c["id"]): str(c["name"]) for c in coco["categories"]} if coco.get("categories")
                           else dict(CLASS_NAMES))
-        by_id, records = _image_records(path, images, frame_of_file_name)
+        by_id, records = _image_records(path, images, frame_of_file_name, source, named=required)
         clipped = _attach_annotations(path, annotations, by_id, categories, records, size)
         if clipped:
             many = len(clipped) > 1

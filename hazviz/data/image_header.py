@@ -108,7 +108,7 @@ def checked_image(data: bytes, where: str, max_side: int = MAX_IMAGE_SIDE) -> Im
         header = png_header(data[:33], where)
         problem = png_problem(data)
         if problem:
-            raise DatasetError(f"{where}: corrupt PNG: {problem}")
+            raise DatasetError(f"{where}: cannot decode the PNG, {problem}")
     elif data[:2] == b"\xff\xd8":
         if jpeg_is_truncated(data):
             # libjpeg decodes a cut file anyway, grey below the cut, with only a warning on stderr

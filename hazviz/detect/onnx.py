@@ -34,6 +34,7 @@ MODEL_DIR = Path(__file__).resolve().parent / "models"
 FLOAT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"  # the trained model, as exported
 # The shipped default: FLOAT_MODEL quantised to int8 by ``python -m hazviz.detect.quantize``
 DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet_int8.onnx"
+MAX_MODEL_BYTES = 2 << 30  # protobuf's limit: an ONNX file (without external data) is never larger
 THREADS = 2  # default intra-op threads: the target machine has two cores
 # detector.provider -> onnxruntime execution providers, in order of preference
 PROVIDERS = {"cpu": ["CPUExecutionProvider"], "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"]}
@@ -67,6 +68,9 @@ class OnnxDetector:
         if not self.path.is_file():
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
                              f"{yolo.EXPECTED_LAYOUTS})")
+        if self.path.stat().st_size > MAX_MODEL_BYTES:
+            raise ModelError(f"model {self.path}: {self.path.stat().st_size / 2**30:.1f} GB, larger than an ONNX "
+                             f"file can be (2 GB); is it the right file?")
         self.session = _open_session(self.path, threads, provider)
         self.provider = provider
         meta = self.session.get_modelmeta().custom_metadata_map

@@ -25,11 +25,14 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from hazviz.safe_io import read_text_limited
+
 LAYOUT_E2E = "xyxy_score_class"
 LAYOUT_V5 = "yolov5"
 LAYOUT_V8 = "yolov8"
 EXPECTED_LAYOUTS = ("end-to-end [B, K, 6] (x0, y0, x1, y1, score, class; Ultralytics export(nms=True), "
                     "YOLOv10, YOLO26), YOLOv5 raw [B, N, 5+nc] or YOLOv8/v11 raw [B, 4+nc, N]")
+MAX_NAMES_BYTES = 1 << 20  # a names file of class names; more is not one
 MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
 
 
@@ -70,9 +73,11 @@ def read_names_file(path: str | Path) -> list[str]:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_text_limited(path, MAX_NAMES_BYTES, "names file", ValueError)
     except OSError as exc:
         raise ValueError(f"names file {path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"names file {path}: not UTF-8 text") from None
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml
 

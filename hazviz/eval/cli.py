@@ -34,6 +34,7 @@ from hazviz.eval.report_errors import error_plot_paths, plot_errors
 from hazviz.eval.provenance import model_path, provenance
 from hazviz.eval.modes import MODE_NAMES, mode, parse_modes
 from hazviz.eval.runner import FrameOutcome, evaluate_frames, mode_report, results_of, scored_floor
+from hazviz.flags import plot_dpi
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import FrameTally
@@ -54,7 +55,7 @@ def common_arguments(parser: argparse.ArgumentParser, modes_default: str) -> Non
                         help="evaluate only these frames: A:B, A:B:STEP or N (Python slice rules; -3: is the last three)")
     parser.add_argument("--csv", metavar="OUT.csv", help="write the table as CSV")
     parser.add_argument("--plot", metavar="OUT.png", help="write AP50 against angle (.png, or .svg / .pdf for slides)")
-    parser.add_argument("--dpi", type=float, default=120, help="resolution of a PNG plot (default 120)")
+    parser.add_argument("--dpi", type=plot_dpi, default=120, help="resolution of a PNG plot (default 120; 10-1200)")
     parser.add_argument("--json", metavar="OUT.json", help="write the full report as JSON")
     parser.add_argument("--engine", choices=ENGINES, default="local",
                         help="local: a process pool on this machine; ray: one Ray task per parameter set and frame "

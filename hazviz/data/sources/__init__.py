@@ -72,6 +72,10 @@ def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
             raise
         return BagSource(path, bag=index, **kw)
     if path.is_dir():
+        bag_files = sorted(p for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
+        if bag_files and not (path / "camera_intrinsic.json").exists():
+            raise DatasetError(f"{path}: holds a ROS 2 bag ({bag_files[0].name}) but no metadata.yaml; open the bag "
+                               f"file itself ({bag_files[0]}) or put its metadata.yaml back")
         return Dataset(path, **_only(opts, path, "a dataset folder", "annotations"))  # its errors name what it lacks
     raise DatasetError(f"{path}: not a source hazviz reads (a dataset folder, a TUM sequence folder, a ROS 1 .bag, "
                        f"a ROS 2 bag folder or .db3/.mcap, or 'realsense')")

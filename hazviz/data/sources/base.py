@@ -84,7 +84,7 @@ class RecordedSource:
         self._stem_set = set(self.stems)
         path = annotations if annotations is not None else sidecar_annotations(self.root)
         self.ground_truth = GroundTruth.read(path, self._frame_of_file_name, (self.intrinsics.width, self.intrinsics.height),
-                                             required=annotations is not None)
+                                             required=annotations is not None, source=self.root)
         self.annotations_path = path if self.ground_truth.coco is not None else None
         self.coco = self.ground_truth.coco
         self.categories = self.ground_truth.categories

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from hazviz.data.depth_values import clean_metres, raw_depth_metres
+from hazviz.data.image_header import check_size, checked_image
 from hazviz.errors import DatasetError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -30,7 +31,8 @@ def _pixels(msg: Any, where: str, channels: int, dtype: np.dtype) -> np.ndarray:
     item = np.dtype(dtype).itemsize
     data = np.asarray(msg.data, np.uint8)
     row = w * channels * item
-    if h <= 0 or w <= 0 or step < row or data.size < step * h:
+    check_size(w, h, where)
+    if step < row or data.size < step * h:
         raise DatasetError(f"{where}: image data does not match its header ({w}x{h}, step {step}, {data.size} bytes)")
     rows = data[: step * h].reshape(h, step)[:, :row]
     order = ">" if int(msg.is_bigendian) else "<"
@@ -42,7 +44,9 @@ def _pixels(msg: Any, where: str, channels: int, dtype: np.dtype) -> np.ndarray:
 def decode_color(msg: Any, msgtype: str, where: str) -> np.ndarray:
     """(H, W, 3) uint8 RGB of an Image (rgb8, bgr8, rgba8, bgra8, mono8) or a jpeg/png CompressedImage."""
     if msgtype == COMPRESSED:
-        img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        data = np.asarray(msg.data, np.uint8)
+        checked_image(data.tobytes(), where)
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if img is None or img.dtype != np.uint8:
             raise DatasetError(f"{where}: cannot decode the compressed colour image (format {msg.format!r}; jpeg and png are supported)")
         if img.ndim == 2:
@@ -79,6 +83,7 @@ def _decode_compressed_depth(msg: Any, where: str, depth_unit: float) -> np.ndar
         header, payload = raw[:COMPRESSED_DEPTH_HEADER], raw[COMPRESSED_DEPTH_HEADER:]
         if raw.size <= COMPRESSED_DEPTH_HEADER:
             raise DatasetError(f"{where}: compressedDepth message is too short ({raw.size} bytes)")
+        checked_image(payload.tobytes(), where)
         img = cv2.imdecode(payload, cv2.IMREAD_UNCHANGED)
         if img is None or img.dtype != np.uint16 or img.ndim != 2:
             raise DatasetError(f"{where}: cannot decode the compressedDepth image (format {fmt!r}; only png is supported)")
@@ -90,6 +95,7 @@ def _decode_compressed_depth(msg: Any, where: str, depth_unit: float) -> np.ndar
                 z = np.float32(quant_a) / (q - np.float32(quant_b))
             return clean_metres(np.where(img > 0, z, 0))
         return raw_depth_metres(img, 1.0 / depth_unit)
+    checked_image(raw.tobytes(), where)
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is not None and img.dtype == np.uint16 and img.ndim == 2:
         return raw_depth_metres(img, 1.0 / depth_unit)

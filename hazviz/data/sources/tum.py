@@ -9,6 +9,7 @@ bilinear, depth nearest: TUM's depth is registered to the distorted colour image
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
@@ -16,10 +17,14 @@ import numpy as np
 
 from hazviz.data.sources.folder import read_color_file, read_depth_file, read_intrinsics
 from hazviz.errors import DatasetError
+from hazviz.safe_io import read_text_limited
 from hazviz.data.sources.association import DEFAULT_TOLERANCE_S, associate
 from hazviz.data.sources.base import RecordedSource
 from hazviz.data.sources.camera import CameraModel
 
+log = logging.getLogger(__name__)
+
+MAX_LIST_BYTES = 1 << 26  # rgb.txt of a day-long sequence is a few MB
 TUM_DEPTH_FACTOR = 5000.0  # depth units per metre
 TUM_SIZE = (640, 480)
 # The calibrated colour cameras of the three Freiburg sensors as TUM publishes them:
@@ -39,9 +44,11 @@ def read_list(path: Path) -> tuple[np.ndarray, list[str]]:
     """(stamps (N,) float64 s, file names) of a TUM ``rgb.txt``/``depth.txt`` (``#`` comments)."""
     stamps, names = [], []
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        lines = read_text_limited(path, MAX_LIST_BYTES, "frame list").splitlines()
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: not a text file") from None
     for n, line in enumerate(lines, 1):
         line = line.strip()
         if not line or line.startswith("#"):
@@ -78,6 +85,13 @@ class TumSource(RecordedSource):
             raise DatasetError(f"{self.root / 'rgb.txt'}: lists no colour frame")
         if not len(d_stamps):
             raise DatasetError(f"{self.root / 'depth.txt'}: lists no depth frame")
+        (c_stamps, c_names), c_missing = self._on_disk(c_stamps, c_names, "rgb.txt")
+        (d_stamps, d_names), d_missing = self._on_disk(d_stamps, d_names, "depth.txt")
+        self.missing = len(c_missing) + len(d_missing)
+        if self.missing:  # a partial download: the frames that arrived are still a sequence
+            first = (c_missing or d_missing)[0]
+            log.warning("%s: %d colour and %d depth frames listed in rgb.txt and depth.txt are not on disk "
+                        "(first: %s); skipping them", self.root, len(c_missing), len(d_missing), first)
         self.camera, self.intrinsics_from, self.depth_scale = self._camera(intrinsics)
         self.association = associate(c_stamps, d_stamps, tolerance_s)
         if not len(self.association.color):
@@ -86,11 +100,19 @@ class TumSource(RecordedSource):
                                f"{tolerance_s * 1e3:g} ms of each other (closest {gap:.1f} ms); raise --tolerance-ms")
         self._color_files = [self.root / c_names[i] for i in self.association.color]
         self._depth_files = [self.root / d_names[i] for i in self.association.depth]
-        for p in (*self._color_files, *self._depth_files):
-            if not p.is_file():
-                raise DatasetError(f"{p}: listed in the sequence but missing")
         self.stems = [Path(c_names[i]).stem for i in self.association.color]
         self._finish_open(Path(annotations) if annotations is not None else None)
+
+    def _on_disk(self, stamps: np.ndarray, names: list[str], listing: str) -> tuple[tuple[np.ndarray, list[str]], list[Path]]:
+        """((stamps, names) of the listed files that exist, the listed files that do not); an error
+        naming the list when none of them exists."""
+        present = [(self.root / name).is_file() for name in names]
+        missing = [self.root / name for name, ok in zip(names, present) if not ok]
+        if not any(present):
+            raise DatasetError(f"{self.root / listing}: none of its {len(names)} files is on disk "
+                               f"(first: {missing[0]})")
+        keep = np.flatnonzero(present)
+        return (stamps[keep], [names[i] for i in keep]), missing
 
     def _camera(self, intrinsics: str | Path | None) -> tuple[CameraModel, str, float]:
         if intrinsics is not None and str(intrinsics) in TUM_PRESETS:
@@ -110,6 +132,7 @@ class TumSource(RecordedSource):
         return read_color_file(self._color_files[i]), read_depth_file(self._depth_files[i], self.depth_scale)
 
     def describe(self) -> list[str]:
+        missing = [f"missing     {self.missing} listed frames not on disk, skipped"] if self.missing else []
         return [f"{self.kind:<11} {self.root}",
                 f"camera      intrinsics from {self.intrinsics_from}; depth {self.depth_scale:g} units per metre",
-                *self._common_lines()]
+                *self._common_lines(), *missing]
