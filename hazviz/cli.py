@@ -141,6 +141,7 @@ def _terminate_as_interrupt(main_pid: int):
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
+    command_line = argv is None  # the hazviz command itself, not a call from Python
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
@@ -151,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.verbose, args.quiet)
     from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
-    if argv is None and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # the hazviz command itself
+    if command_line and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate_as_interrupt(os.getpid()))
     try:
         return int(_load(command)[1](args) or 0)

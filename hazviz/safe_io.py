@@ -182,10 +182,24 @@ def read_bytes_limited(path: str | Path, limit: int, what: str = "file",
     Reads at most ``limit + 1`` bytes, so ``/dev/zero``, an endless FIFO or a huge file costs no
     more memory than the limit. OSError (missing, unreadable) passes to the caller.
     """
+    too_large = error(f"{what} {path}: larger than {_size(limit)}, the most hazviz reads; is it the right file?")
     with open(path, "rb") as f:
-        data = f.read(limit + 1)
+        st = os.fstat(f.fileno())
+        if stat.S_ISREG(st.st_mode):
+            if st.st_size > limit:
+                raise too_large
+            data = f.read()
+        else:  # a device or pipe has no size: read it in pieces, never more than the limit
+            pieces, total = [], 0
+            while total <= limit:
+                piece = f.read(min(1 << 20, limit + 1 - total))
+                if not piece:
+                    break
+                pieces.append(piece)
+                total += len(piece)
+            data = b"".join(pieces)
     if len(data) > limit:
-        raise error(f"{what} {path}: larger than {_size(limit)}, the most hazviz reads; is it the right file?")
+        raise too_large
     return data
 
 

@@ -41,9 +41,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    check_out(out, args.force)
     source = source_from_args(args)
     try:
+        refuse_overlap(out, source.root)  # before "not empty": --force would not help
+        check_out(out, args.force)
         frames = live_frames(source, args.frames) or select_frames(args.frames, len(source))
         written, clipped = import_source(source, out, frames=frames, force=args.force, progress=not args.quiet)
     finally:

@@ -101,18 +101,20 @@ class Recording:
         """Flush (at most ``timeout`` s), close every sink, put the file in place, stop the viewer;
         all of it even when the flush fails (whose RecordingError is raised at the end).
 
-        The file gets its name only when the recording is ``complete`` (None: no exception is on its
-        way through the caller, as in a ``finally`` after an error or Ctrl-C) and the flush got
-        everything to disk (a full disk fails it); otherwise it is kept as ``NAME.partial.rrd``,
-        named in the error on its way (its one line) or else in a warning (unless not ``warn``:
-        the caller says it)."""
+        The file gets its name only when the recording is complete: ``complete`` is not False, no
+        exception is on its way through the caller (a ``finally`` after an error or Ctrl-C) and the
+        flush got everything to disk (a full disk fails it). Otherwise it is kept as
+        ``NAME.partial.rrd``, named in the error on its way (its one line) or else in a warning
+        (unless not ``warn``: the caller says it)."""
         in_flight = sys.exc_info()[1]
-        if complete is None:
-            complete = in_flight is None
+        complete = complete is not False and in_flight is None
         flushed = False
         try:
             self.flush(timeout)
             flushed = True
+        except BaseException as exc:
+            in_flight = exc  # the error the caller will print: it names the kept file
+            raise
         finally:
             try:
                 self.rec.disconnect()
