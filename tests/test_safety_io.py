@@ -34,7 +34,7 @@ from app_scene import write_dataset
 from hazviz.data.sources import open_source
 from hazviz.data.sources.folder import write_intrinsics
 from hazviz.errors import DatasetError, OutputError
-from hazviz.safe_io import INCOMPLETE_MARKER, read_bytes_limited, stale_partials, staged_folder, write_text
+from hazviz.safe_io import INCOMPLETE_MARKER, staged_folder, write_text
 
 REPO = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -238,6 +238,7 @@ def test_a_full_disk_during_import_leaves_no_partial_folder(ds, small_disk):
 
 def test_stale_partial_folders_are_removed_or_named_by_info(ds, tmp_path, capsys):
     from hazviz.cli import main
+    from hazviz.safe_io import stale_partials
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     gone = tmp_path / ".out.gone1234.partial"
@@ -278,6 +279,8 @@ def test_an_oversized_annotations_file_is_refused_before_reading(ds, tmp_path):
 
 
 def test_read_bytes_limited_reads_no_more_than_its_limit(tmp_path):
+    from hazviz.safe_io import read_bytes_limited
+
     with pytest.raises(DatasetError, match="larger than 1 kB"):
         read_bytes_limited("/dev/zero", 1024, "test file")
     (tmp_path / "f").write_bytes(b"x" * 2000)
