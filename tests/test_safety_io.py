@@ -278,6 +278,17 @@ def test_an_oversized_annotations_file_is_refused_before_reading(ds, tmp_path):
     assert time.monotonic() - t0 < 30
 
 
+def test_a_model_file_larger_than_onnx_allows_is_refused_unread(ds, tmp_path):
+    model = tmp_path / "huge.onnx"
+    with open(model, "wb") as f:
+        f.truncate(3 << 30)  # sparse: 3 GB to read, no disk used
+    t0 = time.monotonic()
+    line = error_line(hazviz("run", str(ds), "--frames", "0:1", "--quiet", "--save", str(tmp_path / "r.rrd"),
+                             "--model", str(model)))
+    assert str(model) in line and "3.0 GB" in line and "2 GB" in line, line
+    assert time.monotonic() - t0 < 30
+
+
 def test_read_bytes_limited_reads_no_more_than_its_limit(tmp_path):
     from hazviz.safe_io import read_bytes_limited
 
