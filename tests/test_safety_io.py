@@ -39,7 +39,7 @@ from hazviz.safe_io import INCOMPLETE_MARKER, staged_folder, write_text
 REPO = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 RERUN_LOG = re.compile(r"\bre_\w+::")  # rerun's own log lines (a full disk makes it speak)
-MEMORY_CAP = 3 << 30  # a child past this fails with MemoryError instead of taking the machine
+MEMORY_CAP = 8 << 30  # a child past this fails with MemoryError instead of taking the machine
 
 
 def _capped() -> None:
@@ -174,14 +174,13 @@ def test_full_disk_during_run_keeps_the_recording_as_partial(ds, small_disk):
     assert last.startswith("hazviz run: error:") and "kept as" in last and "r.partial.rrd" in last, proc.stderr
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_during_run_keeps_the_recording_as_partial(tmp_path, signum):
-    ds = write_dataset(tmp_path / "ds", yaws=tuple(np.linspace(10, 50, 24)))
-    out = tmp_path / "r.rrd"
-    proc = subprocess.Popen([sys.executable, "-m", "hazviz.cli", "run", str(ds), "--quiet", "--save", str(out)],
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_capped)
+def _signal_midway(args: list[str], out: Path, signum: int) -> str:
+    """Run ``hazviz ARGS`` (which records to ``out``), send ``signum`` a second after the recording's
+    hidden temp file has its first bytes; its stderr, after checking it exits 130."""
+    proc = subprocess.Popen([sys.executable, "-m", "hazviz.cli", *args], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_capped)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not any(p.stat().st_size > 0 for p in tmp_path.glob(".r.rrd.*.partial")):
+    while time.monotonic() < deadline and not any(p.stat().st_size > 0 for p in out.parent.glob(f".{out.name}.*.partial")):
         time.sleep(0.2)
     assert proc.poll() is None, proc.communicate()
     time.sleep(1.0)  # a few frames into it
@@ -189,9 +188,29 @@ def test_a_signal_during_run_keeps_the_recording_as_partial(tmp_path, signum):
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 130, err
     assert not out.exists()
-    kept = tmp_path / "r.partial.rrd"
-    assert kept.stat().st_size > 0 and f"{kept} holds the frames recorded so far" in err, err
-    assert not list(tmp_path.glob(".r.rrd.*")), "the hidden temp file is left"
+    assert not list(out.parent.glob(f".{out.name}.*")), "the hidden temp file is left"
+    assert (out.parent / f"{out.stem}.partial.rrd").stat().st_size > 0
+    return err
+
+
+@pytest.fixture
+def long_ds(tmp_path) -> Path:
+    ds = write_dataset(tmp_path / "ds", yaws=tuple(np.linspace(10, 50, 24)))
+    annotate(ds)
+    return ds
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_run_keeps_the_recording_as_partial(long_ds, tmp_path, signum):
+    out = tmp_path / "r.rrd"
+    err = _signal_midway(["run", str(long_ds), "--quiet", "--save", str(out)], out, signum)
+    assert f"{tmp_path / 'r.partial.rrd'} holds the frames recorded so far" in err, err
+
+
+def test_sigterm_during_eval_log_keeps_the_recording_as_partial(long_ds, tmp_path):
+    out = tmp_path / "e.rrd"
+    err = _signal_midway(["eval", str(long_ds), "--quiet", "--workers", "1", "--log", str(out)], out, signal.SIGTERM)
+    assert f"kept as {tmp_path / 'e.partial.rrd'}" in err, err
 
 
 def test_an_export_the_app_stops_is_kept_as_partial(tmp_path):
