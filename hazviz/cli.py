@@ -11,6 +11,7 @@ name; ``args.quiet`` tells a command to print no progress.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import sys
@@ -33,10 +34,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _load(name: str):
-    module = importlib.import_module(COMMANDS[name][0])
+    with _extra_hint(name):
+        module = importlib.import_module(COMMANDS[name][0])
     configure = getattr(module, f"configure_{name}", None) or module.configure
     main = getattr(module, f"main_{name}", None) or module.main
-    return configure, main
+
+    def run(args: argparse.Namespace):
+        with _extra_hint(name):
+            return main(args)
+
+    return configure, run
+
+
+@contextlib.contextmanager
+def _extra_hint(command: str):
+    """A module of an optional extra that is not installed ends the command with one line naming
+    the extra (``hazviz app needs the app extra: pip install 'hazviz[app]'``) and exit code 1."""
+    try:
+        yield
+    except ModuleNotFoundError as exc:
+        from hazviz.extras import extra_hint, missing_extra
+
+        extra = missing_extra(exc)
+        if extra is None:
+            raise
+        raise SystemExit(extra_hint(f"hazviz {command}", extra)) from None
 
 
 def _verbosity_arguments() -> argparse.ArgumentParser:

@@ -16,12 +16,12 @@ import difflib
 import functools
 import json
 import math
-import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from hazviz.compat import tomllib
 from hazviz.errors import ParamError
 from hazviz.safe_io import write_text
 

@@ -32,7 +32,7 @@ def test_engine_ray_without_ray_installed_is_one_line():
                    "'--engine', 'ray', '--quiet']))")
     assert proc.returncode == USER_ERROR_EXIT, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("hazviz sweep: error: --engine ray needs Ray") and "pip install -e '.[ray]'" in last
+    assert last == "hazviz sweep needs the ray extra: pip install 'hazviz[ray]'"
 
 
 def test_address_needs_the_ray_engine(capsys):

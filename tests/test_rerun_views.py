@@ -6,10 +6,12 @@ Records two frames of the bundled sample (a 0° and a -60° board, shipped model
 
 from __future__ import annotations
 
+import inspect
 from collections import defaultdict
 
 import numpy as np
 import pytest
+import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from hazviz.data.frame import CLASS_NAMES
@@ -85,7 +87,8 @@ def test_the_layouts_hold_the_depth_view_and_the_before_after_pair_and_start_pau
         stores = blueprints(path)
         assert len(stores) == 2  # the layout at the start, and the one fitted to the run at its end
         for bp in stores:
-            assert bp["/time_panel"]["TimePanelBlueprint:play_state"] == [1]  # PlayState.Paused
+            if "play_state" in inspect.signature(rrb.TimePanel).parameters:  # rerun 0.46's viewer keeps it
+                assert bp["/time_panel"]["TimePanelBlueprint:play_state"] == [1]  # PlayState.Paused
             assert bp["/time_panel"]["TimePanelBlueprint:timeline"] == [E.FRAME_TIMELINE]
             views = views_of(bp)
             depth = [v for v in views.values() if v[2] == E.DEPTH_CAMERA and f"+ {E.DEPTH}" in v[3]]

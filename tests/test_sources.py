@@ -357,8 +357,9 @@ def test_live_camera_without_pyrealsense2_is_one_line(capsys):
     try:
         import pyrealsense2  # noqa: F401
     except ImportError:
-        err = info_error(capsys, "--source", "realsense")
-        assert "pyrealsense2 is not installed" in err and "[realsense] extra" in err
+        with pytest.raises(SystemExit) as exit_:
+            cli_main(["info", "--source", "realsense"])
+        assert exit_.value.code == "hazviz info needs the realsense extra: pip install 'hazviz[realsense]'"
     else:
         err = info_error(capsys, "--source", "realsense")  # no camera on a test machine
         assert "no RealSense camera found" in err

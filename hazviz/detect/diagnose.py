@@ -25,11 +25,11 @@ counts them and prices them in AP; the viewers label each false positive with it
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Any, Collection, Sequence
 
 import numpy as np
 
+from hazviz.compat import StrEnum
 from hazviz.detect.merge import inside_polygon
 from hazviz.detect.boxes import MATCH_IOU, Match, best_iou, box_corners, box_iou, match_to_ground_truth
 from hazviz.geometry.homography import apply_homography

@@ -120,10 +120,7 @@ def evaluate_param_sets(dataset: str | Path | SourceRef, frames: Sequence[int], 
             raise ParamError("--log records every frame in this process; it does not combine with --engine ray")
         if detector is not None:
             raise ParamError("--engine ray: every worker loads the detector from --model; an in-process one cannot travel")
-        try:
-            from hazviz.eval import ray_engine
-        except ImportError as exc:
-            raise ParamError(f"--engine ray needs Ray ({exc}); install it with: pip install -e '.[ray]'") from None
+        from hazviz.eval import ray_engine  # without Ray, hazviz.cli names the ray extra
         with ray_engine.ray_session(address, workers):
             return ray_engine.evaluate_cells(dataset, frames, param_sets, modes, model, diagnose=diagnose,
                                              progress=progress, on_outcome=on_outcome, on_cell=on_cell)

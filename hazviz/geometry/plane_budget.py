@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Sequence
 
 import cv2
 import numpy as np
 
+from hazviz.compat import StrEnum
 from hazviz.geometry.structure import STRUCTURE_SCALE, structure_excess, structure_map
 
 SIGN_SIDE_M = 0.27  # a hazmat placard's side

@@ -26,10 +26,10 @@ Noise puts a share of a surface's points just beyond the tolerance; they are pee
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 
+from hazviz.compat import StrEnum
 from hazviz.geometry.cloud import Cloud
 from hazviz.geometry.plane_budget import BudgetCandidate, PlaneRejection, PlaneYield, choose_planes, plane_yields
 from hazviz.geometry.plane_regions import (Grid, hull_polygon, noise_residue, split_regions,

@@ -9,11 +9,11 @@ ones into :class:`Tile` records of a :class:`TileSet`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 from typing import Callable, Sequence
 
 import numpy as np
 
+from hazviz.compat import StrEnum
 from hazviz.geometry.homography import apply_homography, homogeneous_w, image_rectangle, translation
 from hazviz.geometry.viewpoint import VirtualView
 from hazviz.params import TileParams

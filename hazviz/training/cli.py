@@ -79,10 +79,7 @@ def main(args: argparse.Namespace) -> int:
     args.out = output_path(args.out, args.workdir)
     if args.evaluate:
         return evaluate_models(args.evaluate, args.data, args.photometric)
-    try:
-        import torch
-    except ImportError:
-        raise SystemExit("hazviz train needs torch: pip install 'hazviz[train]'") from None
+    import torch  # without it, hazviz.cli names the train extra and how to install it
 
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)

@@ -56,11 +56,11 @@ class BagIndex:
     def __init__(self, path: Path):
         self.path = path
         self.ros2 = is_ros2_bag(path)
+        if self.ros2:  # outside the try: without rosbags, hazviz.cli names the bags extra
+            from rosbags.rosbag2 import Reader
+        else:
+            from rosbags.rosbag1 import Reader
         try:
-            if self.ros2:
-                from rosbags.rosbag2 import Reader
-            else:
-                from rosbags.rosbag1 import Reader
             self.reader = Reader(path)
             self.reader.open()
         except DatasetError:

@@ -18,6 +18,7 @@ import numpy as np
 from hazviz.data.depth_values import raw_depth_metres
 from hazviz.data.frame import CLASS_NAMES, Frame, GroundTruth, Intrinsics
 from hazviz.errors import DatasetError, ParamError
+from hazviz.extras import require
 
 LIVE_SPEC = "realsense"
 DEFAULT_KEEP = 64
@@ -26,10 +27,7 @@ Grab = Callable[[], tuple[np.ndarray, np.ndarray]]  # -> (rgb (H, W, 3) uint8, d
 
 def open_realsense(width: int = 640, height: int = 480, fps: int = 30) -> tuple[Intrinsics, Grab, Callable[[], None]]:
     """Start the first RealSense camera: (colour intrinsics, grab, stop)."""
-    try:
-        import pyrealsense2 as rs
-    except ImportError:
-        raise DatasetError("--source realsense: pyrealsense2 is not installed; pip install pyrealsense2 (the [realsense] extra)") from None
+    rs = require("pyrealsense2", "--source realsense")
     if len(rs.context().query_devices()) == 0:
         raise DatasetError("--source realsense: no RealSense camera found (pyrealsense2 sees no device; check the USB cable and permissions)")
     pipe, config = rs.pipeline(), rs.config()

@@ -17,6 +17,7 @@ Both start paused on the first frame.
 
 from __future__ import annotations
 
+import inspect
 from typing import Iterable
 
 import numpy as np
@@ -145,7 +146,9 @@ def _precision_recall(bounds: RunBounds | None) -> rrb.TimeSeriesView:
 
 
 def _time_panel() -> rrb.TimePanel:
-    return rrb.TimePanel(state="collapsed", timeline=E.FRAME_TIMELINE, play_state="paused")
+    # rerun 0.46's time panel has no play state (the viewer keeps it); 0.41's opens paused when told
+    paused = {"play_state": "paused"} if "play_state" in inspect.signature(rrb.TimePanel).parameters else {}
+    return rrb.TimePanel(state="collapsed", timeline=E.FRAME_TIMELINE, **paused)
 
 
 def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBounds | None = None,
