@@ -60,7 +60,12 @@ def test_readme_python_api_example_runs(tmp_path):
 
 @pytest.mark.slow
 def test_example_notebook_runs_headless():
-    import nbclient  # the dev extra installs nbclient, ipykernel and rerun-notebook
+    notebook = pytest.importorskip("rerun_notebook", reason="needs the notebook extra: pip install -e '.[notebook]'")
+    import rerun
+
+    if notebook.__version__ != rerun.__version__:
+        pytest.skip(f"rerun-notebook {notebook.__version__} does not match rerun-sdk {rerun.__version__}")
+    import nbclient  # the dev extra installs nbclient and ipykernel
     import nbformat
     nb = nbformat.read(ROOT / "examples" / "notebook.ipynb", as_version=4)
     nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
