@@ -172,7 +172,7 @@ def test_long_runs_are_saved_without_the_footer_index(dataset, model, tmp_path, 
     assert cli_main(["run", str(dataset), "--frames", "0:1", "--save", str(short), "--quiet"]) == 0
     assert cli_main(["run", str(dataset), "--frames", "0:2", "--save", str(long), "--quiet"]) == 0
     RrdReader(short).store()  # needs the footer
-    with pytest.raises(RuntimeError, match="without footer"):
+    with pytest.raises(RuntimeError, match="without footer|no footer"):  # rerun 0.41 | 0.46
         RrdReader(long).store()
     frames = {f for chunk in RrdReader(long).stream() if chunk.entity_path == E.LOG
               for f in chunk.to_record_batch().column("frame").to_pylist()}
