@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("hazviz.viz.recording.run", "run the pipeline over frames and record every stage to rerun"),
     "demo": ("hazviz.viz.recording.run", "record the bundled sample with the shipped model to recordings/demo.rrd"),
     "app": ("hazviz.viz.app.launch", "live tuning app: viser panel + rerun viewer"),
+    "annotate": ("hazviz.viz.app.annotate.launch", "label your own frames in the rectified views: COCO ground truth for eval"),
     "eval": ("hazviz.eval.cli", "COCO evaluation: baseline vs. baseline-tiled vs. rectified"),
     "sweep": ("hazviz.eval.sweep", "evaluate a parameter grid"),
     "params": ("hazviz.params_cli", "list every parameter with its default, range, unit and help"),

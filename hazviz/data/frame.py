@@ -267,6 +267,10 @@ class GroundTruth:
             return np.array(default, np.float64)
         return np.asarray(entry[1]["intrinsic_matrix"], np.float64).reshape(3, 3).T.copy()
 
+    def record(self, stem: str) -> tuple[int, dict[str, Any], list[dict[str, Any]]] | None:
+        """(image id, image record, annotation records) of the frame ``stem``; None without a record."""
+        return self._records.get(stem)
+
     def image_id(self, stem: str) -> int | None:
         entry = self._records.get(stem)
         return entry[0] if entry else None

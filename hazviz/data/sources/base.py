@@ -94,6 +94,15 @@ class RecordedSource:
         stem = Path(rel).stem
         return stem if stem in self._stem_set else None
 
+    def image_file_name(self, i: int) -> str:
+        """The ``file_name`` of frame ``i``'s image record: its stem with ``.png``, which names it."""
+        return f"{self.stems[i]}.png"
+
+    def read_ground_truth(self, path: Path) -> GroundTruth:
+        """The COCO file ``path`` read against these frames, with the checks and clipping of opening."""
+        return GroundTruth.read(path, self._frame_of_file_name, (self.intrinsics.width, self.intrinsics.height),
+                                required=True)
+
     def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 

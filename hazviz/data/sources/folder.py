@@ -152,6 +152,9 @@ class Dataset(RecordedSource):
     def color_path(self, i: int) -> Path:
         return self._color_paths[self.stems[i]]
 
+    def image_file_name(self, i: int) -> str:
+        return self.color_path(i).relative_to(self.root).as_posix()
+
     def depth_path(self, i: int) -> Path:
         return self.root / "depth" / f"{self.stems[i]}.png"
 

@@ -106,6 +106,9 @@ class TumSource(RecordedSource):
         name = f"fr{m.group(1)}"
         return preset_camera(name), f"preset {name} (from the folder name)", TUM_DEPTH_FACTOR
 
+    def image_file_name(self, i: int) -> str:
+        return self._color_files[i].relative_to(self.root).as_posix()
+
     def _read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         return read_color_file(self._color_files[i]), read_depth_file(self._depth_files[i], self.depth_scale)
 
