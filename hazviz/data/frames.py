@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
 import os
+from typing import Any
 
-from hazviz.errors import ParamError
+from hazviz.errors import DatasetError, ParamError
+
+log = logging.getLogger(__name__)
 
 
 def select_frames(spec: str | None, count: int) -> list[int]:
@@ -33,6 +37,26 @@ def select_frames(spec: str | None, count: int) -> list[int]:
     if not frames:
         raise ParamError(f"--frames {spec!r} selects no frame of {count}")
     return frames
+
+
+def labelled_frames(source: Any, frames: list[int], spec: str | None) -> list[int]:
+    """The frames of ``frames`` a command scores against ``source``'s ground truth.
+
+    With no ``--frames`` (``spec`` None or ""), only the frames the ground truth has an image
+    record for: a file labelled frame by frame (``hazviz annotate``) holds just the frames already
+    labelled, and an unseen frame's signs must not count as false positives. A frame named with
+    ``--frames`` is scored as asked (and one without a record is an error there). Without ground
+    truth, every frame.
+    """
+    if spec or getattr(source, "coco", None) is None:
+        return frames
+    kept = [i for i in frames if source.image_id(i) is not None]
+    if len(kept) < len(frames):
+        log.info("%s: scoring the %d labelled frames of %d (the others have no image record in the ground truth)",
+                 source.root, len(kept), len(frames))
+    if not kept:
+        raise DatasetError(f"{source.root}: the ground truth labels none of its {len(frames)} frames")
+    return kept
 
 
 def default_workers(limit: int | None = None) -> int:

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 from hazviz.data.sources.folder import Dataset
 from hazviz.errors import DatasetError, ParamError
-from hazviz.data.frames import default_workers, select_frames
+from hazviz.data.frames import default_workers, labelled_frames, select_frames
 from hazviz.data.sources import FrameSource, SourceRef, as_source
 from hazviz.data.sources.base import sidecar_annotations
 from hazviz.data.sources.cli import add_source_arguments, source_ref
@@ -268,7 +268,7 @@ def main_eval(args: argparse.Namespace) -> int:
     source = source_ref(args)
     opened = open_for_eval(source)
     ds = opened[0]
-    frames = select_frames(args.frames, len(ds))
+    frames = labelled_frames(ds, select_frames(args.frames, len(ds)), args.frames)
     annotated = opened[1] is not None
     if not annotated:
         log.warning("%s: no ground truth; reporting what can be measured without it (detections per frame by "

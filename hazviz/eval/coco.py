@@ -25,7 +25,7 @@ PAPER_METRICS = ("AP50", "AP75", "AP", "AR")  # the column order of the paper's 
 # Grouping keys: the wild protocol's condition, then the paper's order; any other metadata key follows alphabetically.
 GROUP_ORDER = ("condition", "angle_deg", "distance_m", "background", "layout")
 # Per-image values that name one image rather than a condition: grouping by them means nothing.
-UNGROUPED_KEYS = frozenset({"seed", "id", "file_name", "width", "height"})
+UNGROUPED_KEYS = frozenset({"seed", "id", "file_name", "width", "height", "labelled"})
 LOOSE_IOU = (0.3, 0.5)
 
 Metrics = dict[str, float | None]  # METRICS -> value; None where the subset has no ground truth

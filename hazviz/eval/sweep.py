@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from hazviz.data.frames import select_frames
+from hazviz.data.frames import labelled_frames, select_frames
 from hazviz.data.sources import FrameSource, SourceRef
 from hazviz.data.sources.cli import add_source_arguments, source_ref
 from hazviz.errors import INTERRUPTED_EXIT, ParamError
@@ -124,7 +124,7 @@ def main_sweep(args: argparse.Namespace) -> int:
     source = source_ref(args)
     opened = open_for_eval(source, required=True)
     ds = opened[0]
-    frames = select_frames(args.frames, len(ds))
+    frames = labelled_frames(ds, select_frames(args.frames, len(ds)), args.frames)
     check_outputs([args.csv, args.markdown, args.plot, args.json], ds.root)
     log.info("sweep: %d points x %d frames x %d mode(s)", len(points), len(frames), len(modes))
     finished: list[dict[str, Any]] = []

@@ -107,7 +107,7 @@ def draw_boxes(img: np.ndarray, session: Session, view: View, layout: Layout) ->
 
 
 def render(rgb: np.ndarray, session: Session, view: View, layout: Layout, title: str) -> np.ndarray:
-    """The whole canvas image: the view, its boxes and a title line at the top."""
+    """The whole canvas image: the view, its boxes and a title line."""
     img = draw_boxes(draw_view(rgb, view, layout), session, view, layout)
-    draw_text(img, title, (4, 4), style.TEXT, 0.55)
+    draw_text(img, title, (4, img.shape[0] - 28), style.TEXT, 0.55)  # the bottom: notifications pin at the top
     return img
