@@ -51,7 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default=LOCALHOST,
                         help="interface viser binds to (default 127.0.0.1; anything else exposes the panel)")
     parser.add_argument("--port", type=port_number, default=DEFAULT_VISER_PORT,
-                        help="viser port (the next free one is taken if busy; 0: any free port)")
+                        help="viser port (the next free one is taken if busy)")
     parser.add_argument("--out-dir", default=str(DEFAULT_OUT_DIR), metavar="DIR",
                         help=f"the one folder the panel writes (params; --annotations FILE may lie here; default {DEFAULT_OUT_DIR})")
     parser.add_argument("--params-file", default="hazviz_params.toml",
