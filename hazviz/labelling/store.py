@@ -2,7 +2,7 @@
 
 :class:`LabelStore` holds, per frame, whether it was labelled (seen and settled: a frame that was
 labelled and holds no sign is ground truth too) and its labels. Every change is written at once
-through :func:`hazviz.safe_io.write_text` (a temp file renamed over the target), so a crash or a
+through :func:`hazviz.safe_io.write_bytes` (a temp file renamed over the target), so a crash or a
 kill leaves the previous complete file. The file is the dataset format's COCO ground truth:
 
 - ``images``: one record per labelled frame (``id``, ``file_name``, ``width``, ``height``,
@@ -33,7 +33,7 @@ from hazviz.data.frame import CATEGORIES
 from hazviz.errors import DatasetError, OutputError
 from hazviz.geometry.homography import polygon_area
 from hazviz.labelling.outline import box_outline, coco_bbox
-from hazviz.safe_io import write_text
+from hazviz.safe_io import write_bytes
 
 ANNOTATION_STRIDE = 1000
 """Annotation ids are ``image_id * ANNOTATION_STRIDE + k``: at most 999 signs per frame."""
@@ -124,9 +124,9 @@ class LabelStore:
         if len(self.frames) != len(self.slots):
             raise ValueError(f"{len(self.frames)} frame labels for {len(self.slots)} frames")
         self.info = dict(info) if info else {"description": "hazmat signs labelled with hazviz annotate"}
-        self._parts: list[tuple[str, list[str]] | None] = [None] * len(self.slots)
+        self._parts: list[tuple[bytes, bytes] | None] = [None] * len(self.slots)
         self._head = json.dumps({"info": self.info, "categories": [
-            {"id": cid, "name": name, "supercategory": "hazmat"} for cid, (name, _) in CATEGORIES.items()]})[:-1]
+            {"id": cid, "name": name, "supercategory": "hazmat"} for cid, (name, _) in CATEGORIES.items()]})[:-1].encode()
         self._on_disk = _disk_state(self.path)
         self.saves = 0
 
@@ -194,9 +194,9 @@ class LabelStore:
             self.save()
 
     # ---- writing -------------------------------------------------------------------------------
-    def _part(self, index: int) -> tuple[str, list[str]] | None:
-        """Frame ``index``'s image record and annotation records as JSON text (cached); None when
-        it is not labelled."""
+    def _part(self, index: int) -> tuple[bytes, bytes] | None:
+        """Frame ``index``'s image record and its annotation records as encoded JSON (cached, so a
+        change encodes one frame); None when it is not labelled."""
         frame = self.frames[index]
         if not frame.labelled:
             return None
@@ -219,20 +219,19 @@ class LabelStore:
             if label.origin != "file-bbox":
                 rec["segmentation"] = [_rounded(label.outline)]
             anns.append(json.dumps(rec))
-        part = (json.dumps(image), anns)
+        part = (json.dumps(image).encode("utf-8"), ",\n".join(anns).encode("utf-8"))
         self._parts[index] = part
         return part
 
+    def encoded(self) -> bytes:
+        """The whole COCO file, UTF-8."""
+        parts = [p for p in (self._part(i) for i in range(len(self.frames))) if p is not None]
+        return b"".join([self._head, b', "images": [\n', b",\n".join(p[0] for p in parts), b'\n], "annotations": [\n',
+                         b",\n".join(p[1] for p in parts if p[1]), b"\n]}\n"])
+
     def text(self) -> str:
         """The whole COCO file."""
-        images, anns = [], []
-        for i in range(len(self.frames)):
-            part = self._part(i)
-            if part is not None:
-                images.append(part[0])
-                anns.extend(part[1])
-        return (f'{self._head}, "images": [\n' + ",\n".join(images) + '\n], "annotations": [\n'
-                + ",\n".join(anns) + "\n]}\n")
+        return self.encoded().decode("utf-8")
 
     def to_coco(self) -> dict[str, Any]:
         return json.loads(self.text())
@@ -247,7 +246,7 @@ class LabelStore:
         if not overwrite and self.changed_on_disk():
             raise FileChanged(f"{self.path}: changed on disk since hazviz read it; nothing written "
                               f"(overwrite it with these labels, or reload it)")
-        write_text(self.path, self.text())
+        write_bytes(self.path, self.encoded())
         self._on_disk = _disk_state(self.path)
         self.saves += 1
         return self.path
