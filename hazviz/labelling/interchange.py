@@ -39,21 +39,7 @@ def _stem_of(file_name: str) -> str:
     return Path(name).stem
 
 
-def read_export(path: str | Path, stems: Sequence[str], file_names: Sequence[str],
-                size: tuple[int, int]) -> dict[int, FrameLabels]:
-    """The labels of a foreign COCO file, by frame index.
-
-    Args:
-        path: the exported COCO file.
-        stems: the source's frame stems, in frame order.
-        file_names: the ``file_name`` of each frame in the dataset format.
-        size: (width, height) of the source's frames.
-
-    Raises:
-        DatasetError: one line naming the file and the first image, size or category that does
-            not match, or what makes it no COCO detection file.
-    """
-    path = Path(path)
+def _load(path: Path) -> dict[str, Any]:
     try:
         coco = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
@@ -62,8 +48,11 @@ def read_export(path: str | Path, stems: Sequence[str], file_names: Sequence[str
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(coco, dict) or not isinstance(coco.get("images"), list):
         raise DatasetError(f"{path}: not a COCO detection file (needs an images list)")
-    by_name = {n: i for i, n in enumerate(file_names)}
-    by_stem = {s: i for i, s in enumerate(stems)}
+    return coco
+
+
+def _categories(path: Path, coco: dict[str, Any]) -> dict[int, int]:
+    """The export's category id -> the dataset format's, by name."""
     ours = {normalise_name(name): cid for cid, (name, _) in CATEGORIES.items()}
     categories: dict[int, int] = {}
     for cat in coco.get("categories") or []:
@@ -75,6 +64,14 @@ def read_export(path: str | Path, stems: Sequence[str], file_names: Sequence[str
             raise DatasetError(f"{path}: category {name!r} (id {cid}) is none of the 13 hazmat classes "
                                f"({', '.join(n for n, _ in CATEGORIES.values())})")
         categories[cid] = ours[normalise_name(name)]
+    return categories
+
+
+def _frames_of_images(path: Path, coco: dict[str, Any], stems: Sequence[str], file_names: Sequence[str],
+                      size: tuple[int, int]) -> dict[int, int]:
+    """The export's image id -> the source's frame index, every image checked for its name and size."""
+    by_name = {n: i for i, n in enumerate(file_names)}
+    by_stem = {s: i for i, s in enumerate(stems)}
     frame_of_image: dict[int, int] = {}
     for img in coco["images"]:
         try:
@@ -95,6 +92,27 @@ def read_export(path: str | Path, stems: Sequence[str], file_names: Sequence[str
         if image_id in frame_of_image:
             raise DatasetError(f"{path}: image id {image_id} appears twice")
         frame_of_image[image_id] = index
+    return frame_of_image
+
+
+def read_export(path: str | Path, stems: Sequence[str], file_names: Sequence[str],
+                size: tuple[int, int]) -> dict[int, FrameLabels]:
+    """The labels of a foreign COCO file, by frame index.
+
+    Args:
+        path: the exported COCO file.
+        stems: the source's frame stems, in frame order.
+        file_names: the ``file_name`` of each frame in the dataset format.
+        size: (width, height) of the source's frames.
+
+    Raises:
+        DatasetError: one line naming the file and the first image, size or category that does
+            not match, or what makes it no COCO detection file.
+    """
+    path = Path(path)
+    coco = _load(path)
+    categories = _categories(path, coco)
+    frame_of_image = _frames_of_images(path, coco, stems, file_names, size)
     labels: dict[int, list[Any]] = {i: [] for i in frame_of_image.values()}
     for ann in coco.get("annotations") or []:
         try:
