@@ -250,3 +250,27 @@ def test_eval_scores_only_the_labelled_frames(tmp_path, capsys):
     doc = json.loads(report.read_text())
     assert doc["frames"] == 1
     assert doc["modes"]["rectified"]["overall"]["AP50"] > 0.8
+
+
+def test_where_no_plane_is_found_boxes_are_drawn_in_the_camera_image(tmp_path):
+    from app_scene import H as HEIGHT, W as WIDTH, write_dataset
+    from hazviz.viz.app.annotate.launch import start_annotate
+
+    root = write_dataset(tmp_path / "walls", yaws=(35.0, 20.0))
+    cv2.imwrite(str(root / "depth" / "000001.png"), np.zeros((HEIGHT, WIDTH), np.uint16))  # nothing measured
+    src = open_source(root)
+    store = LabelStore.for_source(src, root / "annotations.json")
+    running = start_annotate(src, store, frame=1, port=8790, out_dir=tmp_path / "out")
+    try:
+        assert running.worker.wait_idle(120)
+        panel = running.annotation
+        assert panel.view.name == "camera image" and panel.session.proposals == ()
+        assert "draw in the camera image" in panel.message.content
+        panel.act(lambda: panel.session.draw(panel.view, (40, 50, 100, 130)))
+        panel.act(lambda: panel.session.set_class(8))
+    finally:
+        running.close()
+    written = json.loads((root / "annotations.json").read_text())
+    ann, = written["annotations"]
+    assert ann["bbox"] == [40.0, 50.0, 60.0, 80.0] and ann["category_id"] == 8
+    assert [img["file_name"] for img in written["images"]] == ["color/000001.png"]

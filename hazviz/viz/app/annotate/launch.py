@@ -128,7 +128,8 @@ def start_annotate(source: Any, store: LabelStore, params: Params | None = None,
         app.token = new_token()
         app.server = start_viser(host, port, app.token)
         # a fixed side panel: the canvas is the rest of the page, and no control hides a sign
-        app.server.gui.configure_theme(control_layout="fixed", control_width="medium", dark_mode=True)
+        app.server.gui.configure_theme(dark_mode=True)
+        app.server.gui.main_panel.dock_right()
         annotation = AnnotationPanel(app.server, worker, store, reload=lambda: LabelStore.for_source(source, store.path))
         app.panel = Panel(app.server, worker, params_file=params_file, out_dir=out_dir, scene=False)
         app.urls["viser"] = panel_url(LOCALHOST if host in ("0.0.0.0", LOCALHOST) else host, app.viser_port, app.token)
