@@ -274,3 +274,23 @@ def test_where_no_plane_is_found_boxes_are_drawn_in_the_camera_image(tmp_path):
     ann, = written["annotations"]
     assert ann["bbox"] == [40.0, 50.0, 60.0, 80.0] and ann["category_id"] == 8
     assert [img["file_name"] for img in written["images"]] == ["color/000001.png"]
+
+
+def test_a_bag_is_labelled_in_its_own_sidecar_file(tmp_path):
+    import bags
+    from app_scene import write_dataset
+    from hazviz.data.sources.folder import Dataset
+
+    ds = Dataset(write_dataset(tmp_path / "ds", yaws=(35.0, 20.0)))
+    bag = bags.write_rgbd_bag(tmp_path / "walk.bag", "ros1", [(f.rgb, f.depth) for f in ds], ds.intrinsics.K)
+    src = open_source(bag)
+    target = annotation_target(None, src.root, tmp_path / "out")
+    assert target == tmp_path / "walk.annotations.json"
+    s = Session(LabelStore.for_source(src, target))
+    s.show(1, ())
+    s.draw(View("camera image", None, (320, 240)), (10, 20, 50, 80))
+    s.show(0, ())
+    s.toggle_labelled()
+    again = open_source(bag)  # every command finds it beside the bag
+    assert again[1].gt_classes.tolist() == [1] and again[0].image_id is not None and len(again[0].gt_boxes) == 0
+    assert LabelStore.for_source(again, target).labelled == 2
