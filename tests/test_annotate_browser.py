@@ -145,6 +145,7 @@ def test_label_two_boards_kill_the_app_restart_it_and_eval_the_labels(tmp_path, 
 
     proc, url = start(root, out, tmp_path / "first.log")
     actions: list[str] = []
+    latency: list[float] = []  # s from the key or drag to the change in the file (or the next frame on screen)
     try:
         with sync_playwright() as p:
             browser = launch(p)
@@ -158,8 +159,10 @@ def test_label_two_boards_kill_the_app_restart_it_and_eval_the_labels(tmp_path, 
 
                 def act(what: str, fn, done, why: str) -> None:
                     actions.append(what)
+                    t0 = time.monotonic()
                     fn()
                     wait_for(done, why)
+                    latency.append(time.monotonic() - t0)
 
                 # the 60-degree board: accept the proposals, draw each missed sign and give its class
                 act("a", lambda: page.keyboard.press("a"),
@@ -248,4 +251,5 @@ def test_label_two_boards_kill_the_app_restart_it_and_eval_the_labels(tmp_path, 
     with capsys.disabled():
         print(f"\n60-degree 13-sign board, {len(proposals[0])} right proposals, {len(missed[0])} missed: "
               f"{per_board} actions ({' '.join(actions)}): 2 for the proposals, 2 per missed sign; eval: "
-              f"{tp} TP, {fp} FP, {gt - tp} missed")
+              f"{tp} TP, {fp} FP, {gt - tp} missed; key or drag -> saved: median {np.median(latency):.2f} s, "
+              f"max {max(latency):.2f} s")

@@ -106,8 +106,8 @@ def draw_boxes(img: np.ndarray, session: Session, view: View, layout: Layout) ->
     return img
 
 
-def render(rgb: np.ndarray, session: Session, view: View, layout: Layout, title: str) -> np.ndarray:
-    """The whole canvas image: the view, its boxes and a title line."""
-    img = draw_boxes(draw_view(rgb, view, layout), session, view, layout)
+def render(base: np.ndarray, session: Session, view: View, layout: Layout, title: str) -> np.ndarray:
+    """The whole canvas image: the view ``base`` (:func:`draw_view`, unchanged), its boxes and a title line."""
+    img = draw_boxes(base.copy(), session, view, layout)
     draw_text(img, title, (4, img.shape[0] - 28), style.TEXT, 0.55)  # the bottom: notifications pin at the top
     return img

@@ -33,7 +33,7 @@ from hazviz.labelling.outline import outline_from_quad
 from hazviz.labelling.session import Proposal, Session, View
 from hazviz.labelling.store import FileChanged, LabelStore
 from hazviz.viz import style
-from hazviz.viz.app.annotate.canvas import Layout, canvas_size, fit, render, view_region
+from hazviz.viz.app.annotate.canvas import Layout, canvas_size, draw_view, fit, render, view_region
 from hazviz.viz.app.worker import AppWorker, Status
 from hazviz.viz.outcomes import judge
 
@@ -144,6 +144,7 @@ class AnnotationPanel:
         self._view_at = 0
         self._on_camera = False  # the user chose the camera image: keep it from frame to frame
         self._layouts: dict[int, Layout] = {}
+        self._base: tuple[tuple[Any, ...], np.ndarray] | None = None  # the last view drawn, before its boxes
         self._modal: Any = None
         self.last_save_ms: float | None = None
         gui = server.gui
@@ -358,7 +359,10 @@ class AnnotationPanel:
             for client in list(self.server.get_clients().values()):
                 layout = fit(view_region(view, region), canvas_size(self._screen(client)))
                 title = f"{self.store.slots[self.session.frame].stem} · {view.name} · {self.session.progress()}"
-                img = render(self._rgb, self.session, view, layout, title)
+                key = (id(self._rgb), view.name, layout.size)
+                if self._base is None or self._base[0] != key:  # an action redraws the boxes, not the view
+                    self._base = (key, draw_view(self._rgb, view, layout))
+                img = render(self._base[1], self.session, view, layout, title)
                 try:
                     client.scene.set_background_image(img, format="jpeg", jpeg_quality=85)
                 except Exception:  # a client that just left
