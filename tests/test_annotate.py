@@ -164,6 +164,7 @@ def test_actions_accept_reject_change_class_nudge_draw_and_undo(tmp_path):
     s.undo()
     assert [lab.category for lab in s.labels.labels] == [13, 9]
     assert s.pending() == []  # the rejected proposal stays rejected, the accepted ones are their labels' signs
+    assert s.judged() == (1, 2, 1)  # 9 matches its label; 1 was relabelled 13 (a FP and a miss); 5 was rejected
     assert store.labelled == 1 and json.loads(store.path.read_text())["annotations"][0]["category_id"] == 13
     s.show(1, ())
     assert s.toggle_labelled() == "frame labelled" and store.labelled == 2
@@ -294,3 +295,30 @@ def test_a_bag_is_labelled_in_its_own_sidecar_file(tmp_path):
     again = open_source(bag)  # every command finds it beside the bag
     assert again[1].gt_classes.tolist() == [1] and again[0].image_id is not None and len(again[0].gt_boxes) == 0
     assert LabelStore.for_source(again, target).labelled == 2
+
+
+def test_the_panel_asks_before_writing_over_a_file_changed_on_disk(tmp_path):
+    from app_scene import write_dataset
+    from hazviz.viz.app.annotate.launch import start_annotate
+
+    root = write_dataset(tmp_path / "walls", yaws=(35.0, 20.0))
+    src = open_source(root)
+    store = LabelStore.for_source(src, root / "annotations.json")
+    running = start_annotate(src, store, port=8791, out_dir=tmp_path / "out")
+    try:
+        assert running.worker.wait_idle(120)
+        panel = running.annotation
+        panel.act(panel.session.toggle_labelled)  # frame 0: seen, no sign
+        theirs = json.loads(store.path.read_text())
+        theirs["images"][0]["note"] = "edited by hand"
+        store.path.write_text(json.dumps(theirs))
+        said = panel.act(lambda: panel.session.draw(View("camera image", None, (320, 240)), (10, 10, 60, 70)))
+        assert "changed on disk" in said and panel._modal is not None
+        assert json.loads(store.path.read_text()) == theirs  # nothing written yet
+        panel.resolve(overwrite=False)  # reload: their file wins, the unsaved box is gone
+        assert panel.session.labels.labels == () and panel.store[0].record == {"note": "edited by hand"}
+        panel.act(lambda: panel.session.draw(View("camera image", None, (320, 240)), (10, 10, 60, 70)))
+        mine = json.loads(store.path.read_text())
+        assert mine["images"][0]["note"] == "edited by hand" and len(mine["annotations"]) == 1
+    finally:
+        running.close()

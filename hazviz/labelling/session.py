@@ -17,8 +17,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hazviz.data.frame import CLASS_NAMES
-from hazviz.labelling.outline import (box_outline, coco_bbox, nudged, outline_from_view_box, outline_iou,
-                                      view_box)
+from hazviz.detect.boxes import match_to_ground_truth
+from hazviz.labelling.outline import (box_outline, coco_bbox, nudged, outline_box, outline_from_view_box,
+                                      outline_iou, view_box)
 from hazviz.labelling.store import FrameLabels, Label, LabelStore
 
 SAME_SIGN_IOU = 0.5   # a proposal this close to a label is that label's sign
@@ -115,6 +116,18 @@ class Session:
             if box is not None:
                 out.append((Selected("proposal", i), box))
         return out
+
+    def judged(self) -> tuple[int, int, int] | None:
+        """(hits, false positives, missed) of all the proposals against the frame's labels, matched
+        as the viewers match a result against ground truth; None while the frame is not labelled."""
+        labels = self.labels
+        if not labels.labelled:
+            return None
+        lab_boxes = np.array([outline_box(lab.outline) for lab in labels.labels]).reshape(-1, 4)
+        boxes = np.array([outline_box(p.outline) for p in self.proposals]).reshape(-1, 4)
+        m = match_to_ground_truth(boxes, [p.score for p in self.proposals], [p.category for p in self.proposals],
+                                  lab_boxes, [lab.category for lab in labels.labels])
+        return int(m.tp.sum()), int((~m.tp).sum()), int((~m.gt_matched).sum())
 
     def progress(self) -> str:
         return f"frames labelled {self.store.labelled} / {len(self.store)}"

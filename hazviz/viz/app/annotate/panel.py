@@ -217,10 +217,13 @@ class AnnotationPanel:
         labels = self.session.labels
         pending = len(self.session.pending())
         saved = (f" · saved to `{self.store.path}`" if self.store.saves else f" · file `{self.store.path}`")
+        judged = self.session.judged()
+        against = ("" if judged is None else
+                   f"  \nthe pipeline against these labels: {judged[0]} hits · {judged[1]} FP · {judged[2]} missed")
         self.progress.content = (f"**{self.session.progress()}**  \nthis frame "
                                  f"({self.store.slots[self.session.frame].stem}): "
                                  f"{'labelled' if labels.labelled else 'not labelled'}, {len(labels.labels)} labels, "
-                                 f"{pending} proposals pending{saved}")
+                                 f"{pending} proposals pending{saved}{against}")
         self.message.content = text
 
     def _step(self, delta: int) -> str:
