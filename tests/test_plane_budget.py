@@ -199,3 +199,47 @@ def test_a_bare_table_is_not_rectified():
     found = find_planes(backproject(depth, K, rgb, Params().cloud), Params().planes, None, rgb, K)
     horizontal = [p for p in found.planes if p.horizontal]
     assert horizontal and all(p.rejected is PlaneRejection.BLANK for p in horizontal)
+
+
+def tiled_floor(signs=(), tile=0.4, grout=0.012, base=(150, 140, 128)):
+    """Texture: floor tiles of ``tile`` metres with dark grout, and composite-sized placards (0.27 m
+    tip to tip: 0.19 m a side) lying on it at ``signs`` [(a, b)], each straddling a grout line."""
+    half_diagonal = 0.27 / 2
+
+    def texture(a, b):
+        rgb = np.broadcast_to(np.array(base, np.uint8), (len(a), 3)).copy()
+        on_grout = (np.abs((a + tile / 2) % tile - tile / 2) < grout / 2) | (np.abs((b + tile / 2) % tile - tile / 2) < grout / 2)
+        rgb[on_grout] = (105, 98, 90)
+        for ca, cb in signs:
+            da, db = a - ca, b - cb
+            inside = np.abs(da) + np.abs(db) <= half_diagonal
+            rgb[inside] = (240, 200, 30)
+            rgb[inside & (np.abs(np.abs(da) + np.abs(db) - 0.11) < 0.006)] = (20, 20, 20)  # inner border
+            rgb[inside & (np.abs(da) < 0.03) & (db > -0.09) & (db < -0.03)] = (20, 20, 20)  # symbol
+            rgb[inside & (np.abs(da) < 0.025) & (db > 0.04) & (db < 0.08)] = (20, 20, 20)  # class digit
+        return rgb
+
+    return texture
+
+
+def tiled_floor_scene(signs=()):
+    """A camera 1.2 m above a tiled floor, pitched 40 degrees down, a bare wall 3.5 m ahead."""
+    R_lc = rotation(-40.0, 0.0)
+    floor = scenes.PlaneSpec(np.array([0.0, 1.2, 0.0]), scenes.floor_axes(), texture=tiled_floor(signs))
+    wall = scenes.PlaneSpec(np.array([0.0, 0.0, 3.5]), scenes.yawed_axes(0.0), texture=scenes.solid((200, 200, 195)))
+    return [scenes.PlaneSpec(R_lc.T @ p.center, R_lc.T @ p.axes, p.half, p.texture) for p in (floor, wall)]
+
+
+@pytest.mark.parametrize("with_signs", [True, False])
+def test_signs_lying_on_a_tiled_floor_keep_it_and_its_bare_grout_does_not(with_signs):
+    # the signs touch the grout net; the tiles it encloses are larger than a sign, so they are not
+    # filled in, and the signs stay pieces of their own
+    planes = tiled_floor_scene([(0.2, -1.2), (-0.4, -1.0)] if with_signs else [])
+    rgb, depth, _ = real_like(planes, seed=5)
+    found = find_planes(backproject(depth, K, rgb, Params().cloud), Params().planes, None, rgb, K)
+    floor = [p for p in found.planes if p.horizontal and abs(p.normal @ planes[0].normal) > 0.99]
+    assert floor, found.selection()
+    if with_signs:
+        assert any(p.rejected is None and p.expected_yield.structured_px2 > 0 for p in floor), found.selection()
+    else:
+        assert all(p.rejected is PlaneRejection.BLANK for p in floor), found.selection()

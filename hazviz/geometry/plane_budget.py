@@ -45,7 +45,9 @@ MAX_CORE_RADIUS = 4  # structure-map cells: a near sign's print is busy, but not
 MIN_SOLIDITY = 0.7  # a placard's blob of structure fills this share of its convex hull at least
 MAX_ELONGATION = 2.0  # and, its foreshortening undone, is no longer than this many times its width
 MAX_SIGNS_ACROSS = 2.5  # nor wider than this many signs (a sign's blob grows by the structure map's blur)
-MIN_SIGN_SHARE = 0.9  # and covers at least this share squared of a sign's area (a placard covers one side^2)
+MIN_SIGN_SHARE = 0.6  # and covers at least this share squared of a placard's area: signs down to 0.6 of its side (a 0.27 m sign tip to tip is 0.71)
+PRINT_CONTRAST = 2.5  # and its structure averages this many times min_structure: a placard's print is black on colour
+MAX_HOLE_SIGN_SHARE = 0.5  # a hole in structure is a placard's plain field up to this share of its area; beyond, a floor tile
 
 
 class PlaneRejection(StrEnum):
@@ -188,7 +190,8 @@ def _sign_structure(candidate: BudgetCandidate, region_grid: np.ndarray, structu
                            (window[0] + r0, window[0] + r1, window[2] + c0, window[2] + c1))
     normal = np.asarray(candidate.normal, np.float64)
     tilt = normal[:2] / max(float(np.linalg.norm(normal[:2])), 1e-9)
-    signs = _sign_like(structured[part], interior[part], *local, shaped=candidate.horizontal, tilt=tilt)
+    signs = _sign_like(structured[part], interior[part], *local, shaped=candidate.horizontal, tilt=tilt,
+                       excess=excess[part], min_mean=PRINT_CONTRAST * max(min_structure, 1e-6))
     cell_px2 = float(STRUCTURE_SCALE * STRUCTURE_SCALE)
     return float(excess[part][signs].sum()) * cell_px2, float(signs.sum()) * cell_px2
 
@@ -231,7 +234,8 @@ def _local_sign_px(normal: np.ndarray, centroid: np.ndarray, K: np.ndarray,
 
 
 def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray, sign_full_px: np.ndarray,
-               shaped: bool, tilt: np.ndarray | None = None) -> np.ndarray:
+               shaped: bool, tilt: np.ndarray | None = None, excess: np.ndarray | None = None,
+               min_mean: float = 0.0) -> np.ndarray:
     """(h, w) bool: the parts of ``structured`` (h, w) bool inside ``interior`` that can be signs.
 
     They lie where a sign would be at least UNREADABLE_SIGN_PX wide, and are as wide as a sign
@@ -239,17 +243,18 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     SIGN_CORE_FRACTION of the local sign size ``sign_px`` (h, w), in pieces of at least
     MIN_STRUCTURED_PX2; sensor noise and a texture's grain leave specks. With ``shaped`` (a
     horizontal plane, where a texture's repeating edges, the grout of floor tiles, planks, are what
-    the eye meets first) the holes the structure encloses are filled first (a big placard's plain
-    colour fields; the tiles that grout lines enclose, which make the grout one wide piece) and each
-    piece must be shaped like a placard: solid (its convex hull at
-    most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION (beyond the foreshortening),
-    covering at least MIN_SIGN_SHARE^2 of a sign and no wider than MAX_SIGNS_ACROSS signs; a grout
-    net, a line or a speck of grain is none of these.
+    the eye meets first) the holes the structure encloses, up to MAX_HOLE_SIGN_SHARE of a sign's
+    area, are filled first (a big placard's plain colour fields; not the tiles that grout lines
+    enclose, which would weld a sign to the grout net) and each piece must be shaped like a
+    placard: solid (its convex hull at most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION (beyond the foreshortening),
+    covering at least MIN_SIGN_SHARE^2 of a sign and no wider than MAX_SIGNS_ACROSS signs, and its
+    ``excess`` structure (h, w) must average at least ``min_mean``; a grout net, a line, a speck of
+    grain or a patch of a floor's own texture is none of these.
     """
     radius = np.clip(np.round(SIGN_CORE_FRACTION * sign_px / STRUCTURE_SCALE / 2), 1, MAX_CORE_RADIUS).astype(np.int32)
     mask = (structured & interior & (sign_px >= UNREADABLE_SIGN_PX)).astype(np.uint8)
     if shaped:
-        mask = _holes_filled(mask)
+        mask = _sign_holes_filled(mask, sign_px * sign_full_px / float(STRUCTURE_SCALE * STRUCTURE_SCALE))
     core = np.zeros(structured.shape, bool)
     for r in np.unique(radius[mask > 0]):
         core |= (cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disc(float(r))) > 0) & (radius == r)
@@ -260,6 +265,9 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     keep[0] = False  # the background
     if shaped:
         tilt = np.array([0.0, 1.0]) if tilt is None else tilt
+        if excess is not None and min_mean > 0:
+            sums = np.bincount(labels.ravel(), weights=excess.ravel(), minlength=n)
+            keep &= sums >= min_mean * stats[:, cv2.CC_STAT_AREA]
         for k in np.flatnonzero(keep):
             keep[k] = _placard_shaped(labels, k, stats[k], sign_px, sign_full_px, tilt)
     return keep[labels]
@@ -285,6 +293,21 @@ def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.nd
     lo, hi = np.linalg.eigvalsh(unsquash @ cov @ unsquash.T)
     return (area >= MIN_SOLIDITY * hull and hi <= MAX_ELONGATION ** 2 * max(lo, 1e-9)
             and area >= MIN_SIGN_SHARE ** 2 * short * long and max(w, h) <= MAX_SIGNS_ACROSS * long)
+
+
+def _sign_holes_filled(mask: np.ndarray, sign_cells: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 ``mask`` with the holes it encloses set where each is no larger than
+    MAX_HOLE_SIGN_SHARE of a sign's area there (``sign_cells`` (h, w): a sign's area in cells at each
+    cell). A placard's plain colour field is such a hole; a floor tile its grout encloses is larger,
+    and filling it would weld a sign lying on the floor to the grout net around it."""
+    holes = _holes_filled(mask) & (mask == 0)
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
+    if n <= 1:
+        return mask
+    at = np.clip(np.round(centroids[1:]).astype(np.int64), 0, np.array(mask.shape[::-1]) - 1)
+    small = np.zeros(n, bool)
+    small[1:] = stats[1:, cv2.CC_STAT_AREA] <= MAX_HOLE_SIGN_SHARE * sign_cells[at[:, 1], at[:, 0]]
+    return (mask.astype(bool) | small[labels]).astype(np.uint8)
 
 
 def _holes_filled(mask: np.ndarray) -> np.ndarray:
