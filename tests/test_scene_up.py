@@ -111,3 +111,20 @@ def test_a_floor_the_camera_axis_misses_is_still_horizontal():
     rejecting = Pipeline(Params().replace(planes__horizontal_prior=0.0)).run(frame)
     assert len(rejecting.planes.accepted) == 1 and rejecting.planes.planes[rejecting.planes.floor].rejected == "ground"
     assert len(Pipeline(Params().replace(planes__up="camera", planes__horizontal_prior=0.0)).run(frame).planes.accepted) == 2
+
+
+@pytest.mark.parametrize("pitch, roll", [(30.0, 0.0), (20.0, 12.0)])
+def test_a_corner_of_two_walls_gives_up_without_a_floor(pitch, roll):
+    # walls stand upright: the line two of them meet along is up, where neither floor nor IMU says
+    R_cl = rotation(0, -pitch, roll).T  # camera <- level
+    texture = scenes.checker(0.25, ((200, 198, 190), (170, 168, 160)))
+    walls = [scenes.PlaneSpec(np.array([-0.9, 0.0, 2.4]), scenes.yawed_axes(-50.0), texture=texture),
+             scenes.PlaneSpec(np.array([0.9, 0.0, 2.4]), scenes.yawed_axes(50.0), texture=texture)]
+    rgb, depth, _ = scenes.render([scenes.PlaneSpec(R_cl @ p.center, R_cl @ p.axes, p.half, p.texture) for p in walls],
+                                  K, SIZE, noise=0.002, seed=1)
+    true_up = R_cl @ np.array([0.0, -1.0, 0.0])
+    result = Pipeline(Params()).run(scenes.frame(rgb, depth, K, stem="corner"), outputs=())
+    assert result.planes.up_source == "walls", result.planes.selection()
+    assert np.degrees(np.arccos(np.clip(result.planes.up @ true_up, -1, 1))) < 2.0
+    camera = Pipeline(Params().replace(planes__up="camera")).run(scenes.frame(rgb, depth, K, stem="corner"), outputs=())
+    assert camera.planes.up_source == "camera"

@@ -16,8 +16,10 @@ the frame's own depth levels (:attr:`PlaneSet.depth_step` says which it used).
 
 "Up" comes from the scene where it can (``PlaneParams.up``): the frame's gravity (an IMU) when the
 source provides one, else the floor, the first large peeled plane whose normal lies within
-:data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera. Without either, up is
-the camera's -y. :attr:`PlaneSet.up_source` says which rule gave it.
+:data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera; else a corner, two
+large standing planes (walls, a cabinet's sides) whose normals are at least
+:data:`CORNER_MIN_ANGLE_DEG` apart: walls stand upright, so up is the line they meet along. Without
+any, up is the camera's -y. :attr:`PlaneSet.up_source` says which rule gave it.
 
 Noise puts a share of a surface's points just beyond the tolerance; they are peeled with it
 (see :func:`~hazviz.geometry.plane_regions.noise_residue`) instead of coming back as a ghost plane.
@@ -40,6 +42,8 @@ from hazviz.params import PlaneParams
 UP = np.array([0.0, -1.0, 0.0])  # the camera's -y axis (OpenCV frame: y points down)
 # A floor seen by a camera pitched 35 degrees down and rolled 25 degrees is 42 degrees off its -y.
 FLOOR_MAX_TILT_DEG = 50.0
+# Two standing planes closer than this to parallel meet along a line their noise turns a lot.
+CORNER_MIN_ANGLE_DEG = 30.0
 FLOOR_MIN_INLIERS = 4  # x min_inliers: a floor is a large plane
 FLOOR_MIN_BELOW_M = 0.25  # the floor's centroid lies at least this far below the camera
 EXTRA_PEELS = 8  # peels beyond max_candidates (those that give no candidate), so the loop always ends
@@ -110,7 +114,7 @@ class PlaneSet:
         labels: (N,) int32 per cloud point: index into ``planes``, or -1 for unassigned.
         reason: why no plane was kept (None when at least one was).
         up: (3,) unit "up" in the camera frame that the horizontal rule used (and the virtual views use).
-        up_source: where ``up`` came from: "floor" (the floor plane), "imu" (the frame's gravity) or
+        up_source: where ``up`` came from: "floor" (the floor plane), "imu" (the frame's gravity), "walls" (a corner) or
             "camera" (the camera's -y axis: no floor seen, or ``up = "camera"``).
         floor: index into ``planes`` of the floor that gave ``up``, else None.
         depth_step: the sensor's depth step at 1 m (metres) that the inlier tolerance used.
@@ -185,11 +189,37 @@ def find_planes(cloud: Cloud, params: PlaneParams, gravity: np.ndarray | None = 
     tolerance = point_tolerance(cloud.points[:, 2], params.distance_threshold, step, params.step_tolerance)
     grid = Grid(cloud)
     peeled = _peel(cloud, grid, tolerance, params, up, up_source)
+    if peeled.up_source == "camera" and params.up != "camera":
+        corner = up_from_corner([c.normal for c in peeled.candidates], [len(c.inliers) for c in peeled.candidates],
+                                FLOOR_MIN_INLIERS * params.min_inliers)
+        if corner is not None:
+            peeled.up, peeled.up_source = corner, "walls"
     planes = _judge(cloud, grid, peeled, params, rgb, K)
     for i, p in enumerate(planes):
         labels[p.inliers] = i
     return PlaneSet(tuple(planes), labels, _no_plane_reason(planes, peeled.stop), peeled.up, peeled.up_source,
                     peeled.floor, step)
+
+
+def up_from_corner(normals: list[np.ndarray], sizes: list[int], min_size: int) -> np.ndarray | None:
+    """(3,) up from the two largest standing planes (at least ``min_size`` points each, ``normals``
+    (3,) and ``sizes`` per plane) whose normals are at least :data:`CORNER_MIN_ANGLE_DEG` apart: the
+    unit direction they meet along, turned towards the camera's -y; a pair whose line is more than
+    :data:`FLOOR_MAX_TILT_DEG` off the camera's -y is not an upright corner and is passed over.
+    None when no pair is left. A standing plane's normal is more than 90 - FLOOR_MAX_TILT_DEG degrees off
+    the camera's -y."""
+    standing = [i for i in np.argsort(-np.asarray(sizes, np.int64), kind="stable")
+                if sizes[i] >= min_size and abs(float(normals[i] @ UP)) <= np.sin(np.radians(FLOOR_MAX_TILT_DEG))]
+    for k, i in enumerate(standing):
+        for j in standing[k + 1:]:
+            line = np.cross(np.asarray(normals[i], np.float64), np.asarray(normals[j], np.float64))
+            if np.linalg.norm(line) < np.sin(np.radians(CORNER_MIN_ANGLE_DEG)):
+                continue
+            line /= np.linalg.norm(line)
+            line = line if line @ UP >= 0 else -line
+            if line @ UP >= np.cos(np.radians(FLOOR_MAX_TILT_DEG)):
+                return line
+    return None
 
 
 def _initial_up(params: PlaneParams, gravity: np.ndarray | None) -> tuple[np.ndarray, str]:

@@ -13,7 +13,8 @@ Placement (:func:`~hazviz.synth.composite.placement.place_sign`):
   ``vertical`` (normal at least :data:`~hazviz.synth.composite.surfaces.VERTICAL_MIN_TILT_DEG` from
   up) or ``horizontal`` (within :data:`~hazviz.synth.composite.surfaces.HORIZONTAL_MAX_TILT_DEG` of
   up, below the camera); planes in between are not used. Up is the frame's gravity when its record
-  has one, else the floor the plane finder saw, else the camera's -y;
+  has one, else the floor the plane finder saw, else the line two walls of a corner meet along,
+  else the camera's -y;
 * a sign is a diamond :data:`~hazviz.synth.composite.placement.PLACARD_SIZE_M` tip to tip, centred
   on a random pixel of a surface. Its own plane is fitted by least squares to the depth under it
   (twice: around the pixel, then under the diamond), and it is kept only when every pixel under the
@@ -22,8 +23,8 @@ Placement (:func:`~hazviz.synth.composite.placement.place_sign`):
   :data:`~hazviz.synth.composite.placement.MAX_VIEW_ANGLE_DEG` off the normal, the sign lies wholly
   in the image and is at least :data:`~hazviz.synth.composite.placement.MIN_SIGN_PX` px each way,
   and it keeps clear of the other signs;
-* a sign on a wall is upright: its top is up projected on the wall (or, without a known up, the
-  direction that is straight up in the image at its centre); on a floor or table its top points away
+* a sign on a wall is upright: its top is up projected on the wall (without a floor, an IMU or
+  a corner, up is the camera's -y, so every sign of a wall hangs alike); on a floor or table its top points away
   from the camera, so it reads upright to someone facing it.
 
 Appearance (:func:`~hazviz.synth.composite.appearance.paste_signs`): the placard art

@@ -80,9 +80,9 @@ def sign_axes(kind: str, centre: np.ndarray, normal: np.ndarray, offset: float, 
               K: np.ndarray, up: np.ndarray | None, roll_deg: float) -> tuple[np.ndarray, np.ndarray] | None:
     """The placard's (right, down) unit axes (3,) on the plane ``normal . X + offset = 0``.
 
-    Its top is ``up`` projected on a vertical plane (None: the direction straight up in the image at
-    ``pixel``) and the camera's forward direction projected on a horizontal one, then turned by
-    ``roll_deg`` about the normal.
+    Its top is ``up`` projected on a vertical plane (None, or an up along the normal: the direction
+    straight up in the image at ``pixel``) and the camera's forward direction projected on a
+    horizontal one, then turned by ``roll_deg`` about the normal.
     """
     top = None
     if kind == "horizontal":
@@ -258,7 +258,7 @@ def place_signs(frame: Frame, surfaces: FrameSurfaces, kind: str, count: int, fi
     valid = valid_depth(frame.depth)
     H, W = frame.depth.shape
     occupied = np.zeros((H, W), bool) if occupied is None else occupied.copy()
-    up = None if surfaces.up_source == "camera" else surfaces.up
+    up = surfaces.up  # without a floor, an IMU or a corner: the camera's -y, so a plane's signs all hang alike
     roll_spread = 12.0 if kind == "horizontal" else 3.0
     sizes = np.array([len(s.pixels) for s in candidates], np.float64)
     placed: list[Placement] = []

@@ -53,7 +53,7 @@ class FrameSurfaces:
 
     surfaces: tuple[Surface, ...]
     up: np.ndarray
-    up_source: str  # "imu" (the frame's gravity record), "floor" or "camera" (its -y axis)
+    up_source: str  # "imu" (the frame's gravity record), "floor", "walls" (a corner) or "camera" (its -y axis)
 
     def of_kind(self, kind: str) -> list[Surface]:
         return [s for s in self.surfaces if s.kind == kind]
