@@ -343,3 +343,27 @@ def test_the_sources_own_signs_are_kept_and_kept_clear_of(tmp_path):
             ax, ay, aw, ah = a["bbox"]
             assert ax > x0 + w or ax + aw < x0 or ay > y0 + h or ay + ah < y0
     assert sum(len(r["signs"]) for r in coco["images"]) >= 2
+
+
+def test_without_a_known_up_the_signs_of_a_wall_all_hang_alike():
+    # one wall seen at 60 degrees by a camera pitched 30 degrees down, no floor, no IMU, no corner:
+    # every sign's top is the camera's -y projected on the wall, the same direction in the world
+    # for all of them (straight up in the image would turn each by a different angle on the wall)
+    from hazviz.synth.composite.placement import place_signs
+    from hazviz.synth.composite.surfaces import frame_surfaces
+
+    R_cl = rotation(0, -30.0, 0).T
+    wall = scenes.PlaneSpec(np.array([0.0, 0.0, 2.0]), scenes.yawed_axes(60.0), texture=scenes.solid((190, 186, 180)))
+    spec = scenes.PlaneSpec(R_cl @ wall.center, R_cl @ wall.axes, wall.half, wall.texture)
+    rgb, depth, _ = scenes.render([spec], K, SIZE, noise=0.0008, seed=2)
+    frame = scenes.frame(rgb, depth, K, stem="steep")
+    surfaces = frame_surfaces(frame)
+    assert surfaces.up_source == "camera"
+    signs = place_signs(frame, surfaces, "vertical", 3, 0, np.random.default_rng(0))
+    assert len(signs) >= 2
+    camera_up = np.array([0.0, -1.0, 0.0])
+    top = camera_up - (camera_up @ spec.normal) * spec.normal
+    top /= np.linalg.norm(top)
+    for sign in signs:
+        # within the +-3 degree turn and the local fit's tilt
+        assert np.degrees(np.arccos(np.clip(-sign.down @ top, -1, 1))) < 5.0
