@@ -13,6 +13,7 @@ merge over the raw image at native resolution with no plane and no warp.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import threading
@@ -376,34 +377,59 @@ def _check_outputs(params: Params, outputs: Collection[str] | None) -> Collectio
     return outputs
 
 
+@dataclass(frozen=True)
+class FrameRun:
+    """One frame of :func:`run_frames`: its index and its result, or the error that stopped it."""
+
+    index: int
+    result: FrameResult | None
+    error: BaseException | None = None
+
+
+def run_frames(pipeline: Pipeline, read: Callable[[int], Frame], indices: Iterable[int], params: Params | None = None,
+               outputs: Collection[str] | None = None, *, overlap: bool = True,
+               errors: tuple[type[BaseException], ...] = ()) -> Iterator[FrameRun]:
+    """:meth:`Pipeline.run` on ``read(i)`` for each index, in order. With ``overlap``, frame t+1 is
+    read and all but its detector and merge (geometry, baselines) run in a second thread beside
+    frame t's detector, merge and whatever the caller does with it (logging); onnxruntime, OpenCV
+    and numpy release the GIL. The results are the serial path's (the second call hits the cache)
+    and carry the real stage times. An error of an ``errors`` type is yielded as its frame's
+    :class:`FrameRun` and the run goes on; any other error is raised."""
+    ahead = tuple(o for o in _check_outputs(params or pipeline.params, outputs) if o != "merge")
+    indices = iter(indices)
+
+    def advance() -> tuple[int | None, Frame | None, FrameResult | BaseException | None]:
+        i = next(indices, None)
+        try:
+            frame = None if i is None else read(i)
+            return i, frame, None if frame is None else pipeline.run(frame, params, outputs=ahead)
+        except errors as exc:
+            return i, None, exc
+
+    def finish(i: int, frame: Frame, early: FrameResult) -> FrameRun:
+        try:
+            result = pipeline.run(frame, params, outputs)
+        except errors as exc:
+            return FrameRun(i, None, exc)
+        result.timings_ms.update(early.timings_ms)
+        result.cached = (result.cached - set(early.timings_ms)) | early.cached
+        return FrameRun(i, result)
+
+    with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") if overlap else contextlib.nullcontext() as pool:
+        pending = pool.submit(advance) if pool is not None else None
+        while True:
+            i, frame, early = pending.result() if pool is not None else advance()
+            if i is None:
+                return
+            pending = pool.submit(advance) if pool is not None else None
+            yield FrameRun(i, None, early) if isinstance(early, BaseException) else finish(i, frame, early)
+
+
 def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,
                    outputs: Collection[str] | None = None) -> Iterator[FrameResult]:
-    """:meth:`Pipeline.run` over ``frames``, in order, with frame t+1 read and its geometry
-    (cloud .. warp) computed in a second thread while frame t's detector, merge and whatever the
-    caller does with the result (logging) run in this one.
-
-    onnxruntime, OpenCV and most numpy kernels release the GIL, so the two threads overlap on two
-    cores. Each result carries the geometry's real stage times (not the cache hits of the second
-    call).
-    """
-    frames = iter(frames)
-
-    def advance() -> tuple[Frame | None, FrameResult | None]:
-        # the next frame is read (decoded) in the geometry thread too
-        frame = next(frames, None)
-        return frame, None if frame is None else pipeline.run(frame, params, outputs=())
-
-    with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") as pool:
-        pending = pool.submit(advance)
-        while True:
-            frame, geo = pending.result()
-            if frame is None:
-                return
-            pending = pool.submit(advance)
-            result = pipeline.run(frame, params, outputs)
-            result.timings_ms.update(geo.timings_ms)
-            result.cached = (result.cached - set(geo.timings_ms)) | geo.cached
-            yield result
+    """:func:`run_frames` over ready ``frames``, overlapped; any error is raised."""
+    frames = list(frames)
+    return (run.result for run in run_frames(pipeline, frames.__getitem__, range(len(frames)), params, outputs))
 
 
 def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]) -> tuple[TileSet, list[np.ndarray]]:

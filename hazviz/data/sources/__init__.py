@@ -5,6 +5,7 @@
 | path | source |
 |---|---|
 | ``realsense`` (``--source realsense``) | a live RealSense camera (:mod:`.live`) |
+| ``replay:PATH`` | any source below played back as a live camera, in real time (:mod:`.replay`) |
 | folder with ``camera_intrinsic.json`` and ``color/`` | the folder layout (:mod:`.folder`) |
 | folder with ``rgb.txt`` and ``depth.txt`` | a TUM RGB-D sequence (:mod:`.tum`) |
 | folder with ``metadata.yaml``, or a ``.db3``/``.mcap`` file | a ROS 2 bag (:mod:`.bag`) |
@@ -28,7 +29,7 @@ __all__ = ["FrameSource", "SourceRef", "as_source", "open_source", "SOURCE_OPTIO
 # The options a source takes, with their defaults; the CLI adds one flag per key.
 SOURCE_OPTIONS: dict[str, Any] = {"color_topic": None, "depth_topic": None, "info_topic": None,
                                   "intrinsics": None, "annotations": None, "tolerance_s": DEFAULT_TOLERANCE_S,
-                                  "keep": None}
+                                  "keep": None, "replay_fps": None}
 
 
 def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
@@ -46,6 +47,12 @@ def open_source(spec: str | Path | None = None, **options: Any) -> FrameSource:
 
         _only(opts, "--source realsense", "a live camera", "keep")
         return LiveSource.realsense(keep=opts.get("keep", DEFAULT_KEEP))
+    if str(spec).startswith("replay:"):
+        from hazviz.data.sources.live import DEFAULT_KEEP
+        from hazviz.data.sources.replay import DEFAULT_REPLAY_FPS, replay_source
+
+        keep, fps = opts.pop("keep", DEFAULT_KEEP), opts.pop("replay_fps", DEFAULT_REPLAY_FPS)
+        return replay_source(open_source(str(spec)[len("replay:"):] or None, **opts), fps, keep)
     path = Path(spec)
     if not path.exists():
         raise DatasetError(f"{path}: no such file or folder (a dataset folder, TUM sequence, ROS bag, or 'realsense')")
@@ -103,7 +110,8 @@ def as_source(source: FrameSource | SourceRef | str | Path | None) -> FrameSourc
 
 
 FLAGS = {"color_topic": "--color-topic", "depth_topic": "--depth-topic", "info_topic": "--info-topic",
-         "intrinsics": "--intrinsics", "annotations": "--annotations", "tolerance_s": "--tolerance-ms", "keep": "--keep"}
+         "intrinsics": "--intrinsics", "annotations": "--annotations", "tolerance_s": "--tolerance-ms", "keep": "--keep",
+         "replay_fps": "--replay-fps"}
 
 
 def _only(opts: dict[str, Any], where: Any, kind: str, *keys: str) -> dict[str, Any]:

@@ -51,7 +51,8 @@ def source_options(args: argparse.Namespace) -> dict[str, Any]:
         raise ParamError(f"--tolerance-ms {args.tolerance_ms:g}: must be 0 or more")
     return {"color_topic": args.color_topic, "depth_topic": args.depth_topic, "info_topic": args.info_topic,
             "intrinsics": args.intrinsics, "annotations": args.annotations,
-            "tolerance_s": None if args.tolerance_ms is None else args.tolerance_ms / 1e3, "keep": args.keep}
+            "tolerance_s": None if args.tolerance_ms is None else args.tolerance_ms / 1e3, "keep": args.keep,
+            "replay_fps": getattr(args, "replay_fps", None)}
 
 
 def source_ref(args: argparse.Namespace) -> SourceRef:
@@ -65,7 +66,7 @@ def source_from_args(args: argparse.Namespace) -> FrameSource:
 
 
 def live_frames(source: FrameSource, spec: str | None) -> list[int] | None:
-    """For a live camera: the frame numbers ``--frames 0:N`` asks for (a live source has no end,
+    """For a live camera (or a replay): the frame numbers ``--frames 0:N`` asks for (a live source has no end,
     so it needs one); None for any other source."""
     from hazviz.data.frames import select_frames
     from hazviz.data.sources.live import LiveSource

@@ -59,12 +59,15 @@ class LiveSource:
     kind = "live"
 
     def __init__(self, intrinsics: Intrinsics, grab: Grab, stop: Callable[[], None] = lambda: None,
-                 keep: int = DEFAULT_KEEP, name: str = LIVE_SPEC):
+                 keep: int = DEFAULT_KEEP, name: str = LIVE_SPEC, dropped: Callable[[], int] | None = None,
+                 about: str | None = None):
         if keep < 1:
             raise ParamError(f"--keep {keep}: the ring buffer must keep at least one frame")
         self.intrinsics, self._grab, self._stop, self.keep = intrinsics, grab, stop, keep
         self.root = Path(name)
         self._name = name
+        self._dropped = dropped
+        self._about = about or f"live        {name} (depth aligned to colour by librealsense)"
         self._frames: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=keep)
         self._next = 0
         self.ground_truth = GroundTruth()
@@ -78,6 +81,11 @@ class LiveSource:
     @property
     def name(self) -> str:
         return self._name
+
+    @property
+    def dropped(self) -> int:
+        """Frames the camera delivered that were never grabbed (0 where the camera cannot tell)."""
+        return self._dropped() if self._dropped is not None else 0
 
     @property
     def stems(self) -> list[str]:
@@ -112,7 +120,7 @@ class LiveSource:
 
     def describe(self) -> list[str]:
         K = self.intrinsics.K
-        return [f"live        {self._name} (depth aligned to colour by librealsense)",
+        return [self._about,
                 f"image       {self.intrinsics.width} x {self.intrinsics.height}",
                 f"intrinsics  fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f}",
                 f"buffer      the last {self.keep} frames ({self._next} captured so far)"]

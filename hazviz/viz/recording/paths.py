@@ -38,6 +38,7 @@ TIMINGS = "/timings"
 METRICS = "/metrics"
 TILE_COUNT = f"{METRICS}/tiles"               # tiles run per frame
 PLANE_COUNT = f"{METRICS}/planes"             # accepted planes per frame
+DROPPED = f"{METRICS}/dropped"                # live sources: frames dropped so far, by the camera or the viewer
 LOG = "/log"
 RUN_LOG = f"{LOG}/run"                        # a frame that could not be recorded says why here, at its frame
 PARAMS = "/params"

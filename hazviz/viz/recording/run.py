@@ -13,6 +13,7 @@ import logging
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -24,6 +25,7 @@ from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.data.frames import select_frames
 from hazviz.data.sources import FrameSource
 from hazviz.data.sources.cli import add_source_arguments, live_frames, source_from_args
+from hazviz.data.sources.live import LiveSource
 from hazviz.detect import Detector
 from hazviz.detect.loading import load_detector_for
 from hazviz.detect.onnx import DEFAULT_MODEL
@@ -32,14 +34,15 @@ from hazviz.errors import (INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, Datas
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
-from hazviz.pipeline import FrameTally, Pipeline
+from hazviz.pipeline import FrameResult, FrameTally, Pipeline, run_frames
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import has_display, open_recording
 from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
-from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
+from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, LoggingThread
+from hazviz.viz.recording.paths import DROPPED, FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
 
 
@@ -52,15 +55,40 @@ DEMO_RECORDING = RECORDINGS_DIR / "demo.rrd"
 @dataclass
 class RunStats:
     frames: int               # frames recorded
-    log_ms: list[float]       # log_frame time per frame
-    pipeline_ms: list[float]  # Pipeline.run time per frame
+    log_ms: list[float]       # per frame, the ms the pipeline's thread spent handing it to the logging thread
+    pipeline_ms: list[float]  # per frame, the ms between two results on the pipeline's thread
     requested: int = 0
     failed: list[tuple[int, str]] = field(default_factory=list)  # (frame index, why)
     tally: FrameTally = field(default_factory=FrameTally)       # frames without plane or depth
+    thread_log_ms: list[float] = field(default_factory=list)    # per frame, log_frame's own ms in the logging thread
+    dropped: int = 0          # frames the logging queue dropped (a live viewer only)
+    camera_dropped: int = 0   # frames a live source delivered that the run never read
+    seconds: float = 0.0      # wall time of the run, from the first read to the last frame logged
 
     @property
     def mean_log_ms(self) -> float:
         return sum(self.log_ms) / len(self.log_ms) if self.log_ms else 0.0
+
+    @property
+    def fps(self) -> float:
+        """Frames recorded per second of :attr:`seconds`."""
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    def logging_line(self) -> str:
+        """E.g. ``"logging 0.1 ms/frame on the pipeline's thread (31.2 in the logging thread)"``."""
+        line = f"logging {self.mean_log_ms:.1f} ms/frame on the pipeline's thread"
+        if self.thread_log_ms:
+            line += f" ({sum(self.thread_log_ms) / len(self.thread_log_ms):.1f} in the logging thread)"
+        if self.dropped:
+            line += f"; {self.dropped} frame{'s' if self.dropped != 1 else ''} not shown (the viewer fell behind)"
+        return line
+
+    def live_line(self) -> str:
+        """E.g. ``"live: 40 frames kept, 81 dropped by the camera (67 %), 0 by the viewer"``."""
+        seen = self.frames + len(self.failed) + self.camera_dropped
+        share = 100.0 * self.camera_dropped / seen if seen else 0.0
+        return (f"live: {self.frames} frames kept, {self.camera_dropped} dropped by the camera ({share:.0f} %), "
+                f"{self.dropped} by the viewer")
 
     def failures(self) -> str | None:
         """E.g. ``"17 of 18 frames recorded; frame 2 failed: ..."``, or None when none failed."""
@@ -85,46 +113,92 @@ def run_detector(params: Params, categories: Mapping[int, str] | None) -> Detect
 
 def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int], pipeline: Pipeline, *,
            progress: bool = True, fail_fast: bool = False, layout: str | None = "default",
-           labels: str = style.LABELS_ERRORS, eval_plot: np.ndarray | None = None, step: int = 1) -> RunStats:
-    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result.
+           labels: str = style.LABELS_ERRORS, eval_plot: np.ndarray | None = None, step: int = 1,
+           overlap: bool = True, queue: int = DEFAULT_CAPACITY, drop: bool = False) -> RunStats:
+    """Run ``pipeline`` on each frame index and log it to ``rec``; keeps no result beyond the queue.
 
     A frame that cannot be read or run (a corrupt file, inconsistent sizes) is logged as an error at
     its frame and skipped, and the run goes on; with ``fail_fast`` its error is raised instead.
+
+    Frames are logged by a :class:`~hazviz.viz.recording.log_queue.LoggingThread` holding at most
+    ``queue`` of them; with ``drop`` (a live viewer) it drops the oldest waiting frame when full,
+    else the pipeline waits for it. With ``overlap``, frame t+1's reading, geometry and baseline run
+    beside frame t's detector (:func:`~hazviz.pipeline.run_frames`); the results are the serial ones.
 
     With a ``layout``, the layout is sent again at the end fitted to what the run showed: as many
     view slots as any frame used (no empty view), the 3D eye on every plane and both cameras, the
     before/after pair on the signs, the time axis on the frames.
     """
+    from tqdm import tqdm
+
     log_static(rec, dataset.categories, eval_plot=eval_plot)
     frames = list(frames)
     bounds = RunBounds()
     stats = RunStats(0, [], [], requested=len(frames))
-    iterator: Iterable[int] = frames
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(frames, desc="hazviz run", unit="frame")
-    for i in iterator:
-        t0 = time.perf_counter()
-        try:
-            result = pipeline.run(dataset[i])
-        except USER_ERRORS as exc:
-            if fail_fast:
-                raise
-            why = user_message(exc)
-            stats.failed.append((i, why))
-            rec.set_time(FRAME_TIMELINE, sequence=i)
-            rec.log(RUN_LOG, rr.TextLog(f"frame {i} not recorded: {why}", level=rr.TextLogLevel.ERROR))
-            continue
-        stats.pipeline_ms.append((time.perf_counter() - t0) * 1e3)
-        stats.log_ms.append(log_frame(rec, result, class_names=dataset.categories, labels=labels))
-        bounds.add(result)
-        stats.tally.add(i, result.planes.reason)
-        stats.frames += 1
-        del result
+    bar = tqdm(total=len(frames), desc="hazviz run", unit="frame", disable=not progress)
+    logger = LoggingThread(queue, drop=drop)
+    drops = DropLog(rec) if isinstance(dataset, LiveSource) else None
+    t_start = t_prev = time.perf_counter()
+    try:
+        for run in run_frames(pipeline, dataset.__getitem__, frames, overlap=overlap, errors=USER_ERRORS):
+            bar.update()
+            if run.error is not None:
+                if fail_fast:
+                    raise run.error
+                stats.failed.append((run.index, user_message(run.error)))
+                logger.submit(partial(_log_failure, rec, *stats.failed[-1]), droppable=False)
+                continue
+            result = run.result
+            t_got = time.perf_counter()
+            stats.pipeline_ms.append((t_got - t_prev) * 1e3)
+            if drops is not None:
+                stats.camera_dropped = dataset.dropped  # read at its frame: the camera goes on meanwhile
+            logger.submit(partial(_log_frame, rec, result, dataset.categories, labels, drops,
+                                  stats.camera_dropped + logger.counts.dropped))
+            t_prev = time.perf_counter()
+            stats.log_ms.append((t_prev - t_got) * 1e3)
+            bounds.add(result)
+            stats.tally.add(run.index, result.planes.reason)
+            stats.frames += 1
+            del result, run
+    finally:
+        bar.close()
+        counts = logger.close()  # every queued frame is logged before the layout that fits them
+    stats.seconds = time.perf_counter() - t_start
+    stats.thread_log_ms, stats.dropped = counts.job_ms, counts.dropped
     if layout is not None and stats.frames:
         rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     return stats
+
+
+@dataclass
+class DropLog:
+    """A live source's dropped frames in its recording: the count so far as a series, and a
+    warning in the run's log at each frame before which frames were dropped."""
+
+    rec: rr.RecordingStream
+    shown: int = 0  # the count logged last
+
+    def log(self, frame: int, dropped: int) -> None:
+        self.rec.log(DROPPED, rr.Scalars(dropped))
+        new, self.shown = dropped - self.shown, max(self.shown, dropped)
+        if new > 0:
+            self.rec.log(RUN_LOG, rr.TextLog(f"{new} frame{'s' if new != 1 else ''} dropped before frame {frame} "
+                                             f"({dropped} so far)", level=rr.TextLogLevel.WARN))
+
+
+def _log_frame(rec: rr.RecordingStream, result: FrameResult, categories: Mapping[int, str], labels: str,
+               drops: DropLog | None, dropped: int) -> float:
+    """Log one frame and, from a live source, the frames dropped so far (``dropped``)."""
+    ms = log_frame(rec, result, class_names=categories, labels=labels)
+    if drops is not None:
+        drops.log(result.frame.index, dropped)
+    return ms
+
+
+def _log_failure(rec: rr.RecordingStream, index: int, why: str) -> None:
+    rec.set_time(FRAME_TIMELINE, sequence=index)
+    rec.log(RUN_LOG, rr.TextLog(f"frame {index} not recorded: {why}", level=rr.TextLogLevel.ERROR))
 
 
 def run_blueprint(rec: rr.RecordingStream, bounds: RunBounds, layout: str, params: Params, step: int = 1):
@@ -217,9 +291,12 @@ def main_run(args: argparse.Namespace) -> int:
     try:
         stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
                        fail_fast=args.fail_fast, layout=args.layout, labels=args.labels, eval_plot=eval_plot,
-                       step=args.step)
+                       step=args.step, drop=isinstance(dataset, LiveSource) and save is None)
         recording.flush()  # within a timeout: a viewer that went away fails here, naming it
-        print(f"hazviz run: {stats.frames} frames, logging {stats.mean_log_ms:.1f} ms/frame")
+        print(f"hazviz run: {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s), "
+              f"{stats.logging_line()}")
+        if isinstance(dataset, LiveSource):
+            print(f"hazviz run: {stats.live_line()}")
         if server is not None:
             print(f"serving {server.web_url} until Ctrl-C", flush=True)
             while server.running:

@@ -63,9 +63,23 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def new_stream(name: str) -> rr.RecordingStream:
-    """A stream of the ``hazviz`` application with a fresh recording id that starts with ``name``."""
-    return rr.RecordingStream(APPLICATION_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
+# A stream that only a file (or memory) receives is cut into chunks this big or this old: rerun's
+# defaults (2 MiB or 200 ms) cut a frame's ~90 entities into a chunk each several times a second,
+# about 14x the chunks a file needs, which `rerun rrd stats` calls unoptimised. A viewer keeps the
+# defaults: it must see each frame as it comes.
+FILE_CHUNK_BYTES = 16 << 20
+FILE_CHUNK_SECONDS = 5.0
+
+
+def file_batching() -> rr.ChunkBatcherConfig:
+    """The chunk batching of a stream that no viewer watches (see :data:`FILE_CHUNK_BYTES`)."""
+    return rr.ChunkBatcherConfig(flush_tick=FILE_CHUNK_SECONDS, flush_num_bytes=FILE_CHUNK_BYTES)
+
+
+def new_stream(name: str, batching: rr.ChunkBatcherConfig | None = None) -> rr.RecordingStream:
+    """A stream of the ``hazviz`` application with a fresh recording id that starts with ``name``;
+    ``batching``: rerun's chunk batcher thresholds (default rerun's own)."""
+    return rr.RecordingStream(APPLICATION_ID, recording_id=f"{name}-{uuid.uuid4().hex[:8]}", batcher_config=batching)
 
 
 @dataclass
@@ -138,7 +152,9 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
     if viewer == "auto":
         viewer = "native" if has_display() else "web"
     bp = blueprint(layout=layout, step=step)  # a bad layout fails before a viewer starts
-    out = Recording(new_stream(name), stop_viewer=not (detach and viewer == "native"))
+    watched = viewer != "none" or connect is not None
+    out = Recording(new_stream(name, None if watched else file_batching()),
+                    stop_viewer=not (detach and viewer == "native"))
     _start_viewer(out, viewer, host, grpc_port, web_port, memory_limit, detach)
     try:
         if connect:
