@@ -116,3 +116,33 @@ def test_the_paper_preset_runs_the_plain_sliding_window():
     frame, _ = wall_frame()
     result = Pipeline(paper.replace(tiles__tile_size=160)).run(frame)
     assert result.tiles.skipped == () and len(result.tiles) == result.tiles.requested
+
+
+def _union_pixels(tiles: TileSet) -> int:
+    """The pixels the kept tiles cover, each view apart (overlaps counted once)."""
+    total = 0
+    for view in {t.view for t in tiles.tiles}:
+        boxes = np.array([[*t.origin, *(np.asarray(t.origin) + t.size)] for t in tiles.tiles if t.view == view], int)
+        lo = boxes[:, :2].min(axis=0)
+        mask = np.zeros(tuple((boxes[:, 2:].max(axis=0) - lo)[::-1]), bool)
+        for x0, y0, x1, y1 in boxes - np.tile(lo, 2):
+            mask[y0:y1, x0:x1] = True
+        total += int(mask.sum())
+    return total
+
+
+def test_the_pixel_budget_bounds_the_detectors_pixels_and_keeps_the_signs():
+    frame, signs = wall_frame()
+    side = PARAMS.tiles.tile_size
+    free = Pipeline(PARAMS.replace(tiles__max_tiles=1000, tiles__max_pixels=0)).run(frame)
+    budget = 7 * side * side // 2  # room for a tile on each of the three signs, not for the wall's other structure
+    capped = Pipeline(PARAMS.replace(tiles__max_tiles=1000, tiles__max_pixels=budget)).run(frame)
+    assert _union_pixels(free.tiles) > 1.5 * budget  # without it, the wall's structure asks for more
+    assert _union_pixels(capped.tiles) <= budget
+    assert all(covered(capped.tiles, c) for c in signs)  # the highest yield (the signs) is spent first
+    over = [t for t in capped.tiles.skipped if t.reason is SkipReason.PIXELS]
+    assert over and len(capped.tiles) + len(capped.tiles.skipped) == capped.tiles.requested
+    assert "over the pixel budget" in capped.summary()
+    # tiles mode: each tile's pixels count
+    tiles_mode = Pipeline(PARAMS.replace(tiles__max_tiles=1000, tiles__max_pixels=budget, tiles__dense=False)).run(frame)
+    assert len(tiles_mode.tiles) == 3

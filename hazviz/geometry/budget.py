@@ -14,8 +14,10 @@ skips tiles that cannot (:class:`~hazviz.geometry.tileset.SkipReason`):
   plane, are nobody's yield.
 
 The cap then keeps the tiles of the highest expected yield (the mean of that excess structure over
-the tile's cell), so a sign on a big wall is never traded for bare wall. Every skipped tile is
-kept in :attr:`TileSet.skipped` with its reason.
+the tile's cell), so a sign on a big wall is never traded for bare wall, and the pixel budget
+(``max_pixels``, :func:`pixel_budget`) stops adding tiles in that order once the detector would read
+more pixels than it allows: a frame's detector cost cannot grow with the wall's size. Every skipped
+tile is kept in :attr:`TileSet.skipped` with its reason (``budget``, ``pixels``, ...).
 """
 
 from __future__ import annotations
@@ -139,7 +141,12 @@ def apply_budget(candidates: list[TileCandidate], params: TileParams, view_H: Vi
     order, score = _rank(candidates, np.flatnonzero(reason == _RUNS), params, view_centre, evidence)
     over_cap = order[params.max_tiles:]
     reason[over_cap], value[over_cap] = _REASONS.index(SkipReason.BUDGET), score[over_cap]
-    kept = np.sort(order[:params.max_tiles])
+    ranked = order[:params.max_tiles]
+    fits = pixel_budget([candidates[i] for i in ranked], params)
+    over_pixels = ranked[~fits]
+    reason[over_pixels], value[over_pixels] = _REASONS.index(SkipReason.PIXELS), score[over_pixels]
+    over_cap = np.concatenate([over_cap, over_pixels])
+    kept = np.sort(ranked[fits])
     built = build_tiles([candidates[i] for i in kept], dataclasses.replace(params, max_tiles=max(len(kept), 1)),
                         view_H, lambda view: np.zeros(2))
     skipped_ids = np.flatnonzero(reason != _RUNS)
@@ -149,6 +156,41 @@ def apply_budget(candidates: list[TileCandidate], params: TileParams, view_H: Vi
                     for i, fp in zip(skipped_ids, corners))
     return TileSet(tiles=built.tiles, requested=len(candidates) + unchecked,
                    capped=len(over_cap) > 0 or unchecked > 0, size=built.size, skipped=skipped)
+
+
+PIXEL_CELL = 16  # virtual px: the grid on which the pixel budget measures the tiles' union
+
+
+def pixel_budget(ranked: Sequence[TileCandidate], params: TileParams) -> np.ndarray:
+    """(n,) bool: which of the ``ranked`` tiles (best first) fit in ``params.max_pixels``.
+
+    A tile fits when the detector's pixels with it stay within the budget: with ``params.dense``
+    the union of the fitting tiles of each view (overlapping tiles share their pixels, measured on
+    a :data:`PIXEL_CELL` grid), else their sum. A tile that does not fit is skipped and the next
+    ones are still tried (a tile inside the union costs nothing). The best tile always fits: a
+    frame is never left without a tile by the budget alone."""
+    n, size = len(ranked), params.tile_size
+    fits = np.ones(n, bool)
+    if params.max_pixels <= 0 or n == 0:
+        return fits
+    if not params.dense:
+        fits[:] = np.arange(n) < max(1, params.max_pixels // (size * size))
+        return fits
+    cells = -(-size // PIXEL_CELL)
+    origins = np.array([np.asarray(c.origin, np.float64) for c in ranked]) // PIXEL_CELL
+    lo = origins.min(axis=0).astype(np.int64)
+    span = (origins.max(axis=0).astype(np.int64) - lo + cells + 1)
+    masks: dict[int | None, np.ndarray] = {}
+    spent = 0
+    for k, (c, (x, y)) in enumerate(zip(ranked, (origins - lo).astype(np.int64))):
+        mask = masks.setdefault(c.view, np.zeros((span[1], span[0]), bool))
+        new = int((~mask[y:y + cells, x:x + cells]).sum()) * PIXEL_CELL * PIXEL_CELL
+        if k > 0 and spent + new > params.max_pixels:
+            fits[k] = False
+            continue
+        mask[y:y + cells, x:x + cells] = True
+        spent += new
+    return fits
 
 
 def _skip_unfit(n: int, params: TileParams, evidence: TileEvidence) -> tuple[np.ndarray, np.ndarray]:

@@ -57,11 +57,13 @@ class SkipReason(StrEnum):
     MAGNIFIED = "magnified"  # the warp stretched all of it more than tiles.max_magnification
     BLANK = "blank"          # its strongest structure stays below tiles.min_structure
     BUDGET = "budget"        # tiles.max_tiles was spent on tiles of higher expected yield
+    PIXELS = "pixels"        # tiles.max_pixels was spent on tiles of higher expected yield
 
     @property
     def words(self) -> str:
         """How a summary line counts it: ``3 over-magnified``."""
-        return {"magnified": "over-magnified", "blank": "blank", "budget": "over budget"}[self.value]
+        return {"magnified": "over-magnified", "blank": "blank", "budget": "over budget",
+                "pixels": "over the pixel budget"}[self.value]
 
 
 @dataclass(frozen=True, eq=False)

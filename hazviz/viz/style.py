@@ -44,7 +44,8 @@ GROUND_TRUTH: RGB = (255, 255, 255)    # thin outlines under the outcome colours
 DETECTION: RGB = (235, 235, 235)       # a detection with no ground truth to judge it by
 REGION: RGB = (170, 170, 180)          # the rectangles the dense detector ran on
 # tiles the budget did not run, by the reason (thin, dim: they explain, they are not the method)
-SKIPPED: dict[str, RGB] = {"magnified": (150, 120, 200), "blank": (100, 100, 105), "budget": (120, 140, 190)}
+SKIPPED: dict[str, RGB] = {"magnified": (150, 120, 200), "blank": (100, 100, 105), "budget": (120, 140, 190),
+                           "pixels": (120, 140, 190)}
 TEXT: RGB = (245, 245, 245)
 CAPTION_BACKGROUND: RGB = (24, 24, 28)
 LABEL_BACKGROUND: RGB = (20, 20, 20)   # the dark box under a label drawn on an image
