@@ -32,19 +32,13 @@ from hazviz.viz.recording.frame_logger import log_frame
 from hazviz.viz.recording.static import log_static
 from hazviz.viz.recording.sink import RerunSink
 from hazviz.viz.app.worker import AppWorker
+from hazviz.viz.recording.run_bench import measure_replay, measure_run, percentiles, run_lines, run_rows
 
 log = logging.getLogger(__name__)
 
 # The stages one frame costs end to end; the baselines are timed apart (see _time_detector) and
 # "logging" is timed here, not in the pipeline.
 BENCH_STAGES = RECTIFIED_STAGES
-
-
-def percentiles(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {"p50": float("nan"), "p95": float("nan")}
-    a = np.asarray(values, np.float64)
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p95": round(float(np.percentile(a, 95)), 3)}
 
 
 @dataclass
@@ -163,6 +157,11 @@ def run_bench(dataset: Any, params: Params, count: int, repeat: int, detector_lo
     report = _timings_report(default_t, paper_t, len(indices), repeat, loaded[0].size if loaded else None)
     if results:
         _add_extras(report, pipeline, params, results, loaded, dataset.categories, repeat)
+        # hazviz run as a whole: its loop, a file recording, the baseline on as the layout shows it
+        run_pipeline = Pipeline(params.update({"detector.baseline": True}), detector=detector_loader)
+        report["run"] = measure_run(dataset, [int(i) for i in indices], run_pipeline)
+        report["run_serial"] = measure_run(dataset, [int(i) for i in indices], run_pipeline, overlap=False, chunks=False)
+        report["replay"] = measure_replay(dataset, run_pipeline, len(indices))
     if app_latency and loaded:
         # The latency of a typical frame: the one with the median tile count, not the emptiest.
         typical = int(indices[int(np.argsort([len(r.tiles) for r in results])[len(results) // 2])])
@@ -264,6 +263,7 @@ def format_report(report: dict[str, Any]) -> str:
     if tp:
         lines.append(f"throughput              {tp['serial']:.1f} frames/s one after another, {tp['overlapped']:.1f} "
                      f"with the next frame's geometry beside the detector ({tp['frames']} frames)")
+    lines += run_lines(report)
     lat = report.get("app_latency_ms")
     if lat:
         for kind, v in lat.items():
@@ -274,7 +274,7 @@ def format_report(report: dict[str, Any]) -> str:
 
 
 # The README's targets, beside which markdown_tables prints the measured figures.
-TARGETS = {"end_to_end_p50": 33.0, "end_to_end_p95": 50.0, "logging_p50": 10.0, "recording_mb": 1.0,
+TARGETS = {"end_to_end_p50": 33.0, "end_to_end_p95": 50.0, "logging_p50": 10.0, "recording_mb": 1.0, "run_fps": 30.0,
            "latency_tiles_p95": 100.0, "latency_planes_p95": 150.0}
 
 
@@ -311,6 +311,7 @@ def markdown_tables(report: dict[str, Any]) -> str:
     tp = report.get("throughput")
     if tp:
         lines.append(f"| throughput, one frame after another / overlapped | | **{tp['serial']:.1f}** / {tp['overlapped']:.1f} frames/s | |")
+    lines += run_rows(report, t["run_fps"], t["logging_p50"])
     return "\n".join(lines) + "\n"
 
 

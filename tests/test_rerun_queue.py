@@ -214,3 +214,24 @@ def test_a_run_on_a_slow_replay_logs_its_drops(tmp_path, read_recording):
     warnings = [text for _, row in rows[E.RUN_LOG] for text in row.get("TextLog:text") or [] if "dropped" in text]
     assert warnings and warnings[-1].endswith(f"({stats.camera_dropped} so far)")
     assert "dropped by the camera" in stats.live_line()
+
+
+def test_the_app_status_and_recording_count_a_live_sources_drops(tmp_path, read_recording):
+    from hazviz.viz.app.worker import AppWorker
+    from hazviz.viz.recording.sink import RerunSink
+
+    clock = FakeClock()
+    source = replay_source(Dataset(SAMPLE_DIR), fps=30, clock=clock, sleep=clock.sleep)
+    sink = RerunSink.on(open_recording("test-app-replay", save=tmp_path / "app.rrd"), source)
+    worker = AppWorker(source, Params().update({"detector.baseline": False}), sinks=(sink,),
+                       pipeline=Pipeline(Params().update({"detector.baseline": False})))
+    worker.process_pending()
+    for _ in range(2):
+        clock.now += 0.2  # the user looked for 0.2 s: six frames arrived, five never shown
+        worker.set_frame(worker.frame + 1)
+        worker.process_pending()
+    assert worker.status.dropped == source.dropped == 10
+    assert "live: 10 frames dropped by the camera" in worker.status.markdown()
+    sink.close()
+    rows, _ = read_recording(tmp_path / "app.rrd")
+    assert [row["Scalars:scalars"] for _, row in rows[E.DROPPED]][-1] == [10.0]

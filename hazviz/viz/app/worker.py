@@ -105,6 +105,7 @@ class Status:
     busy: bool = False
     last_ms: float = 0.0                  # wall time of the last processed request, sinks included
     result_ms: float = 0.0                # the same for the request whose result is on screen
+    dropped: int | None = None            # a live source: frames its camera delivered that were never shown
 
     def markdown(self) -> str:
         """The status line: revision, per-stage times, tile count, cache hits, any error."""
@@ -126,6 +127,8 @@ class Status:
                    if s.name in r.timings_ms and s.name not in r.cached]
             lines.append((" · ".join(ran) if ran else "all cached") + f" · total {self.result_ms:.0f} ms")
             lines.append(f"cached: {', '.join(s.title for s in STAGES if s.name in r.cached) or 'nothing'}")
+        if self.dropped is not None:
+            lines.append(f"live: {self.dropped} frame{'s' if self.dropped != 1 else ''} dropped by the camera")
         if self.note:
             lines.append(f"_{self.note}_")
         return "  \n".join(lines)
@@ -324,6 +327,7 @@ class AppWorker:
         finally:
             with self._cond:
                 self.status.busy = False
+                self.status.dropped = getattr(self.dataset, "dropped", None)
                 self._cond.notify_all()
         if request is not None:
             for fn in self.listeners:

@@ -7,7 +7,7 @@ viewer, drops the oldest frame still waiting, which is counted, so the viewer sh
 frames and never falls behind without bound.
 
 rerun's time context is per thread: everything a job logs, it logs from the logging thread, so
-every job sets its own time.
+every job sets its own time. :class:`DropLog` puts a live source's dropped frames in the recording.
 """
 
 from __future__ import annotations
@@ -17,6 +17,10 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
+
+import rerun as rr
+
+from hazviz.viz.recording.paths import DROPPED, RUN_LOG
 
 Job = Callable[[], float | None]  # logs something; returns the ms it took (or None)
 
@@ -136,3 +140,19 @@ class LoggingThread:
                 if ms is not None:
                     self.counts.job_ms.append(float(ms))
                 self._cond.notify_all()
+
+
+@dataclass
+class DropLog:
+    """A live source's dropped frames in its recording: the count so far as a series, and a
+    warning in the run's log at each frame before which frames were dropped."""
+
+    rec: rr.RecordingStream
+    shown: int = 0  # the count logged last
+
+    def log(self, frame: int, dropped: int) -> None:
+        self.rec.log(DROPPED, rr.Scalars(dropped))
+        new, self.shown = dropped - self.shown, max(self.shown, dropped)
+        if new > 0:
+            self.rec.log(RUN_LOG, rr.TextLog(f"{new} frame{'s' if new != 1 else ''} dropped before frame {frame} "
+                                             f"({dropped} so far)", level=rr.TextLogLevel.WARN))

@@ -41,8 +41,8 @@ from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import has_display, open_recording
 from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
-from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, LoggingThread
-from hazviz.viz.recording.paths import DROPPED, FRAME_TIMELINE, RUN_LOG
+from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, DropLog, LoggingThread
+from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
 
 
@@ -169,22 +169,6 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
     if layout is not None and stats.frames:
         rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     return stats
-
-
-@dataclass
-class DropLog:
-    """A live source's dropped frames in its recording: the count so far as a series, and a
-    warning in the run's log at each frame before which frames were dropped."""
-
-    rec: rr.RecordingStream
-    shown: int = 0  # the count logged last
-
-    def log(self, frame: int, dropped: int) -> None:
-        self.rec.log(DROPPED, rr.Scalars(dropped))
-        new, self.shown = dropped - self.shown, max(self.shown, dropped)
-        if new > 0:
-            self.rec.log(RUN_LOG, rr.TextLog(f"{new} frame{'s' if new != 1 else ''} dropped before frame {frame} "
-                                             f"({dropped} so far)", level=rr.TextLogLevel.WARN))
 
 
 def _log_frame(rec: rr.RecordingStream, result: FrameResult, categories: Mapping[int, str], labels: str,

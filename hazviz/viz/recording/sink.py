@@ -12,12 +12,14 @@ Only the worker thread calls a sink (rerun's time context is per thread).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import rerun as rr
 
 from hazviz.data.sources import FrameSource
 from hazviz.pipeline import FrameResult
 from hazviz.viz.recording.frame_logger import FrameLogger
+from hazviz.viz.recording.log_queue import DropLog
 from hazviz.viz.recording.paths import FRAME_TIMELINE, LOG, REVISION_TIMELINE
 from hazviz.viz.recording.static import log_static
 from hazviz.viz.recording.stream import FLUSH_TIMEOUT_S, Recording, open_recording
@@ -40,10 +42,15 @@ class RerunSink:
         self.logger = FrameLogger.of(rec)
         self.results = 0
         self.errors = 0
+        self.live: Any = None  # a live source, whose dropped frames are logged beside each result
+        self._drops: DropLog | None = None
 
     @classmethod
     def on(cls, recording: Recording, dataset: FrameSource | None = None) -> RerunSink:
-        return cls(recording.rec, dataset.categories if dataset is not None else None, recording)
+        sink = cls(recording.rec, dataset.categories if dataset is not None else None, recording)
+        if dataset is not None and hasattr(dataset, "dropped"):
+            sink.live, sink._drops = dataset, DropLog(recording.rec)
+        return sink
 
     @classmethod
     def to_file(cls, path: str | Path, dataset: FrameSource | None = None) -> RerunSink:
@@ -76,6 +83,8 @@ class RerunSink:
         # query still finds them, and re-encoding them cost ~18 ms of every slider move.
         self.logger.log(result, class_names=self.categories or None,
                         log_inputs=result.frame.key != self.logger.inputs_of)
+        if self._drops is not None:
+            self._drops.log(result.frame.index, self.live.dropped)
         self.results += 1
 
     def log_error(self, message: str, frame: int, revision: int) -> None:
