@@ -67,9 +67,16 @@ class OnnxDetector:
         if not self.path.is_file():
             raise ModelError(f"model {self.path}: no such file (expected an ONNX detector with output "
                              f"{yolo.EXPECTED_LAYOUTS})")
+        with open(self.path, "rb") as f:
+            hint = yolo.pytorch_checkpoint_hint(self.path, f.read(4))
+        if hint:
+            raise ModelError(hint)
         self.session = _open_session(self.path, threads, provider)
         self.provider = provider
         meta = self.session.get_modelmeta().custom_metadata_map
+        why = yolo.unsupported_model(meta, [(o.name, o.shape) for o in self.session.get_outputs()])
+        if why:
+            raise ModelError(f"model {self.path}: {why}")
         self._read_input(meta, batch_size)
         names = self._class_names(meta, names, names_override)
         self.score_floor = yolo.built_in_floor(meta)
@@ -146,8 +153,9 @@ class OnnxDetector:
         layout = yolo.output_layout(out.shape, meta, n_names, (h, w))
         unnamed = yolo.output_layout(out.shape, meta, 0, (h, w)) if layout is None and n_names else None
         if unnamed is not None:
-            raise ModelError(f"model {self.path}: {n_names} class names but {yolo.class_count(out, unnamed, 0)} "
-                             f"classes in its {unnamed} output {list(out.shape)}")
+            classes = yolo.class_count(out, unnamed, 0)
+            raise ModelError(f"model {self.path}: {n_names} class names but {classes} classes in its {unnamed} "
+                             f"output {list(out.shape)}" + yolo.extra_channels_hint(classes, n_names))
         if layout is None:
             raise ModelError(f"model {self.path}: output shape {list(out.shape)} matches none of the expected "
                              f"layouts {yolo.EXPECTED_LAYOUTS}" + (f" with nc={n_names} from its names" if n_names else ""))

@@ -3,12 +3,18 @@
 Three output layouts exist among the detectors users bring (shapes per image batch):
 
 - end-to-end ``[B, K, 6]``: ``x0, y0, x1, y1, score, class index`` in input pixels, decoded and
-  suppressed in the graph. Ultralytics writes it for ``export(nms=True)`` of any model, and by
-  default for end-to-end heads (YOLOv10, YOLO26); the shipped CenterNet model uses it too.
+  suppressed in the graph. Ultralytics writes it for ``export(nms=True)`` of any model, for
+  ``export(nms=False)`` of a model with a one-to-one head (YOLO26, YOLOv10), and by default for
+  YOLOv10; the shipped CenterNet model uses it too.
 - YOLOv5 raw ``[B, N, 5 + nc]``: ``cx, cy, w, h, objectness, class scores`` (also the
   Ultralytics YOLOv3 and YOLOv3-tiny repositories' exports).
 - YOLOv8/v11 raw ``[B, 4 + nc, N]``: ``cx, cy, w, h, class scores`` (every Ultralytics
-  ``export()`` of a v5u, v8, v9, v11 or v12 model without ``nms=True``).
+  ``export()`` of a v5u, v8, v9, v11 or v12 model without ``nms=True``, and YOLO26's default export,
+  its one-to-many head, from Ultralytics 8.4.142 on).
+
+Ultralytics' segmentation, pose, oriented-box and classification models (metadata ``task``) and
+any model with more than one output are refused by :func:`unsupported_model`, in one line that
+says so, before their outputs could be misread as boxes.
 
 Which one a model has is told by its metadata when Ultralytics wrote it (``end2end``,
 ``args`` with ``nms``), else by the shape against the number of class names; when a shape fits two
@@ -29,7 +35,7 @@ LAYOUT_E2E = "xyxy_score_class"
 LAYOUT_V5 = "yolov5"
 LAYOUT_V8 = "yolov8"
 EXPECTED_LAYOUTS = ("end-to-end [B, K, 6] (x0, y0, x1, y1, score, class; Ultralytics export(nms=True), "
-                    "YOLOv10, YOLO26), YOLOv5 raw [B, N, 5+nc] or YOLOv8/v11 raw [B, 4+nc, N]")
+                    "YOLOv10, YOLO26 with nms=False), YOLOv5 raw [B, N, 5+nc] or YOLOv8/v11/YOLO26 raw [B, 4+nc, N]")
 MAX_CANDIDATES = 3000  # boxes entering the NMS per image, best first (raw YOLO heads emit thousands)
 
 
@@ -119,6 +125,57 @@ def map_names_to_categories(names: Sequence[str], categories: Mapping[int, str],
             by_name[key], next_id = next_id, next_id + 1
         ids.append(by_name[key])
     return np.array(ids, np.int64)
+
+
+# --------------------------------------------------------------------------- what is not a detector
+
+# Ultralytics' metadata ``task`` -> the words for what such a model is
+UNSUPPORTED_TASKS = {"segment": "segmentation", "pose": "pose", "obb": "oriented-box (OBB)",
+                     "classify": "classification"}
+# Channels an Ultralytics head adds per box beyond the class scores: mask coefficients, 17 keypoints x 3
+EXTRA_CHANNELS = {32: "segmentation", 51: "pose"}
+PYTORCH_SUFFIXES = (".pt", ".pth", ".ckpt")
+# torch.save writes a zip archive; before PyTorch 1.6, a pickle (protocol 2)
+PYTORCH_MAGIC = (b"PK\x03\x04", b"\x80\x02")
+
+
+def pytorch_checkpoint_hint(path: Path, head: bytes) -> str | None:
+    """The one-line refusal for a PyTorch checkpoint (by its suffix or its first bytes ``head``), else None."""
+    if path.suffix.lower() not in PYTORCH_SUFFIXES and not head.startswith(PYTORCH_MAGIC):
+        return None
+    return (f"model {path} is a PyTorch checkpoint, not an ONNX model: export it to ONNX first: "
+            f"yolo export model={path} format=onnx")
+
+
+def unsupported_model(meta: Mapping[str, str], outputs: Sequence[tuple[str, Sequence[object]]]) -> str | None:
+    """Why a model is no detector hazviz reads (``"segmentation models are not supported ..."``), or None.
+
+    Args:
+        meta: the model's metadata; Ultralytics writes ``task``.
+        outputs: (name, shape) of each graph output; a detector has exactly one.
+    """
+    task = str(meta.get("task", "detect")).strip().lower()
+    if task in UNSUPPORTED_TASKS:
+        return (f"it is an Ultralytics {UNSUPPORTED_TASKS[task]} model (task={task}): {UNSUPPORTED_TASKS[task]} "
+                f"models are not supported; hazviz reads detection models (task=detect)")
+    if len(outputs) == 1:
+        return None
+    shown = ", ".join(f"{name} {list(shape)}" for name, shape in outputs)
+    if len(outputs) == 2 and len(outputs[1][1]) == 4:  # Ultralytics' segmentation: boxes + mask prototypes
+        return (f"it has 2 outputs ({shown}), the second one mask prototypes: segmentation models are not "
+                f"supported; hazviz reads detection models with one output")
+    return (f"it has {len(outputs)} outputs ({shown}); hazviz reads detection models with one output in one of "
+            f"the layouts {EXPECTED_LAYOUTS} (boxes and scores in separate outputs are not read)")
+
+
+def extra_channels_hint(classes: int, n_names: int) -> str:
+    """``"; ... segmentation models are not supported"`` when a raw head has as many channels beyond
+    ``n_names`` classes as a segmentation or pose head adds, else ``""``."""
+    kind = EXTRA_CHANNELS.get(classes - n_names) if n_names else None
+    if kind is None:
+        return ""
+    return (f"; {classes - n_names} channels more than classes is what a {kind} head adds: "
+            f"{kind} models are not supported")
 
 
 # --------------------------------------------------------------------------- metadata
