@@ -4,9 +4,9 @@ The shipped CenterNet already decodes its boxes in the graph; this script append
 re-encode them as each Ultralytics export lays them out, fixes the input at ``--imgsz`` with batch 1
 (as ``yolo export`` does by default) and writes Ultralytics' metadata keys:
 
-- ``nms``: ``export(nms=True)``, also the default of end-to-end heads (YOLOv10, YOLO26): ``[1, 300, 6]``,
-  with the boxes below Ultralytics' export conf (0.25) zeroed, as its in-graph NMS drops them;
-- ``v8``: the raw head of v5u/v8/v11/v12 exports, ``[1, 4 + nc, 8400]`` at 640;
+- ``nms``: ``export(nms=True)``, the layout of one-to-one heads too (YOLOv10, YOLO26 with ``nms=False``):
+  ``[1, 300, 6]``, with the boxes below Ultralytics' export conf (0.25) zeroed, as its in-graph NMS drops them;
+- ``v8``: the raw head of v5u/v8/v11/v12 exports and YOLO26's default one, ``[1, 4 + nc, 8400]`` at 640;
 - ``v5``: the raw head of the YOLOv5 and YOLOv3 repositories' exports, ``[1, 25200, 5 + nc]`` at 640.
 
 Usage::
