@@ -4,13 +4,16 @@ one detector per worker.
 A mode's time per frame is the sum of its stages' :attr:`~hazviz.pipeline.FrameResult.timings_ms`.
 
 Each worker process opens the dataset and loads the detector once; onnxruntime gets one
-thread per worker when several workers share the cores.
+thread per worker when several workers share the cores. The workers' log records go to the
+parent's handlers (the ``hazviz: warning:`` prefix), each distinct message once: every worker
+loads the same model and would say the same about it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import logging.handlers
 import multiprocessing as mp
 import os
 import sys
@@ -156,9 +159,35 @@ _WORKER: FrameEvaluator | None = None
 _INIT_ERROR: BaseException | None = None
 
 
+class _OncePerMessage(logging.Handler):
+    """Hands the workers' records to the parent's loggers, each (level, message) once."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[tuple[int, str]] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        key = (record.levelno, record.getMessage())
+        if key not in self.seen:
+            self.seen.add(key)
+            logging.getLogger(record.name).handle(record)
+
+
+def _log_to_parent(queue: Any, levels: tuple[int, int]) -> None:
+    """In a worker: every record at the parent's levels (root, hazviz) goes to ``queue``."""
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        root.removeHandler(handler)
+    root.addHandler(logging.handlers.QueueHandler(queue))
+    root.setLevel(levels[0])
+    logging.getLogger("hazviz").setLevel(levels[1])
+
+
 def _init_worker(dataset: SourceRef, param_dicts: list[dict], modes: list[str], model: str, threads: int,
-                 diagnose: bool) -> None:
+                 diagnose: bool, log_queue: Any = None, log_levels: tuple[int, int] = (logging.WARNING,) * 2) -> None:
     global _WORKER, _INIT_ERROR
+    if log_queue is not None:
+        _log_to_parent(log_queue, log_levels)
     try:
         _WORKER = FrameEvaluator(dataset, [Params.from_dict(p) for p in param_dicts], modes, model, threads,
                                  diagnose=diagnose)
@@ -207,18 +236,29 @@ def evaluate_frames(dataset: str | Path | SourceRef, frames: Sequence[int], para
             ctx = mp.get_context("spawn")  # fork after onnxruntime/OpenMP threads started can deadlock
             saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS",)}
             os.environ["OMP_NUM_THREADS"] = "1"  # read by the children at start-up
+            log_queue = ctx.Queue()
+            levels = (logging.getLogger().getEffectiveLevel(), logging.getLogger("hazviz").getEffectiveLevel())
+            listener = logging.handlers.QueueListener(log_queue, _OncePerMessage())
+            listener.start()
             try:
                 pool = ctx.Pool(workers, initializer=_init_worker,
-                                initargs=(SourceRef.of(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1, diagnose))
+                                initargs=(SourceRef.of(dataset), [p.to_dict() for p in param_sets], list(modes), model, 1,
+                                          diagnose, log_queue, levels))
+            except BaseException:
+                listener.stop()
+                raise
             finally:
                 for k, v in saved.items():
                     if v is None:
                         os.environ.pop(k, None)
                     else:
                         os.environ[k] = v
-            with pool:
-                for outcomes in pool.imap_unordered(_evaluate_in_worker, list(frames)):
-                    collect(outcomes)
+            try:
+                with pool:
+                    for outcomes in pool.imap_unordered(_evaluate_in_worker, list(frames)):
+                        collect(outcomes)
+            finally:
+                listener.stop()
     finally:
         bar.close()
     return [by_index[i] for i in frames]
