@@ -233,6 +233,18 @@ class Params:
     def flat(self) -> dict[str, Any]:
         return {spec.key: self.get(spec.key) for spec in declarations()}
 
+    def __repr__(self) -> str:
+        """``Params(tiles.overlap=0.25, detector.confidence=0.5)``: the values that differ from the
+        defaults (``Params(defaults)`` when none does); :meth:`flat` has them all."""
+        changed = [f"{k}={v!r}" for k, v in self.diff().items()]
+        shown: list[str] = []
+        for item in changed:
+            if sum(len(c) + 2 for c in shown) + len(item) > 150:
+                break
+            shown.append(item)
+        more = f", ... {len(changed) - len(shown)} more" if len(shown) < len(changed) else ""
+        return f"Params({', '.join(shown) + more if changed else 'defaults'})"
+
     def diff(self, other: Params | None = None) -> dict[str, Any]:
         """The values that differ from ``other`` (the defaults when omitted)."""
         base = (other or Params()).flat()
@@ -404,14 +416,15 @@ def spec_for(key: str) -> ParamSpec:
                      f"`hazviz params` lists every parameter")
 
 
-def did_you_mean(word: str, known: Any) -> str:
-    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names), else ``""``.
+def did_you_mean(word: str, known: Any, limit: int = 3) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names, at most
+    ``limit`` of them), else ``""``.
 
     A bare name (``overlap``) also matches the key it ends (``tiles.overlap``).
     """
     known = list(known)
     tails = [k for k in known if k.rsplit(".", 1)[-1] == word]
-    close = tails or difflib.get_close_matches(word, known, n=3, cutoff=0.6)
+    close = tails or difflib.get_close_matches(word, known, n=limit, cutoff=0.6)
     if not close:
         return ""
     return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"

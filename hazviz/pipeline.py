@@ -96,7 +96,9 @@ class FrameResult:
         if self._tile_detections is None and self.region_detections is not None and self.regions is not None:
             from hazviz.detect.merge import detections_in_tiles
 
-            self._tile_detections = detections_in_tiles(self.region_detections, self.regions, self.tiles)
+            names = self.region_detections[0].names if self.region_detections else {}
+            self._tile_detections = [d.named(names) for d in
+                                     detections_in_tiles(self.region_detections, self.regions, self.tiles)]
         return self._tile_detections
 
     @tile_detections.setter
@@ -106,6 +108,15 @@ class FrameResult:
     @property
     def rectify_ms(self) -> float:
         return sum(self.timings_ms.get(s, 0.0) for s in RECTIFY_STAGES)
+
+    def __repr__(self) -> str:
+        """``FrameResult(2 planes, 12 tiles, 13 detections, 9 baseline; 38.1 ms)``, the time of the stages run."""
+        n, t = len(self.planes.accepted), len(self.tiles)
+        parts = [f"{n} plane{'s' * (n != 1)}", f"{t} tile{'s' * (t != 1)}"] + [
+            f"{len(d)} {name}" + ("s" * (len(d) != 1) if name == "detection" else "") for name, d in
+            (("detection", self.detections), ("baseline", self.baseline), ("baseline (tiled)", self.baseline_tiled))
+            if d is not None]
+        return f"FrameResult({', '.join(parts)}; {sum(self.timings_ms.values()):.1f} ms)"
 
     def summary(self) -> str:
         """One line on what happened, e.g. for a status bar or a text log."""
@@ -235,6 +246,12 @@ class Pipeline:
         self.stage_runs: dict[str, int] = {stage.name: 0 for stage in STAGES}  # how often each stage really ran
         self._tile_fits_told: set[TileFit] = set()
 
+    def __repr__(self) -> str:
+        """``Pipeline(detector=OnnxDetector('hazmat_centernet_int8.onnx', ...), params: 2 changed)``."""
+        src, changed = self._detector_source, len(self.params.diff())
+        shown = repr(src) if src is None or not callable(src) or hasattr(src, "detect") else getattr(src, "__name__", "loader")
+        return f"Pipeline(detector={shown[:140]}, params: {f'{changed} changed' if changed else 'defaults'})"
+
     def detector(self, params: Params) -> Detector | None:
         """The detector ``params`` run with: the given one, or the loader's for ``params.detector``
         (one model kept in memory)."""
@@ -321,23 +338,24 @@ class Pipeline:
         frame, params = run.frame, run.params
         det = params.detector
         floor = detection_floor(params)
+        names = getattr(detector, "class_names", None) or {}  # every output carries the detector's names
         result.model = getattr(detector, "path", None)
         if "merge" in outputs:
             regions = result.regions
             inputs = result.region_images if regions is not None else list(result.warped_tiles)
-            raw = [d.above(det.confidence) for d in run.stage("detector", lambda: reclassify(
+            raw = [d.above(det.confidence).named(names) for d in run.stage("detector", lambda: reclassify(
                 inputs, detector.detect(inputs, floor, det.nms_iou), det.classifier, result.model))]
             if regions is not None:
                 result.region_detections = raw  # tile_detections follow on first read
             else:
                 result.tile_detections = raw
             result.detections = run.stage("merge", lambda: back_project_and_merge(
-                raw, regions if regions is not None else result.tiles, result.views, frame.size, params.merge))
+                raw, regions if regions is not None else result.tiles, result.views, frame.size, params.merge)).named(names)
         if "baseline" in outputs:
             result.baseline = run.stage("baseline", lambda: detect_baseline(
-                detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence)
+                detector, frame.rgb, dataclasses.replace(det, confidence=floor))).above(det.confidence).named(names)
         if "baseline_tiled" in outputs:
-            result.baseline_tiled = run.stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params))
+            result.baseline_tiled = run.stage("baseline_tiled", lambda: _baseline_tiled(detector, frame, params)).named(names)
 
 
 class _Run:

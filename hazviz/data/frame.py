@@ -90,8 +90,25 @@ class Frame:
 
     @property
     def size(self) -> tuple[int, int]:
-        """(width, height)"""
+        """(width, height), as OpenCV and PIL give image sizes; the arrays are (H, W): ``rgb.shape[:2]``
+        is (height, width)."""
         return self.rgb.shape[1], self.rgb.shape[0]
+
+    @property
+    def width(self) -> int:
+        """Image width in pixels: ``rgb.shape[1]``."""
+        return self.rgb.shape[1]
+
+    @property
+    def height(self) -> int:
+        """Image height in pixels: ``rgb.shape[0]``."""
+        return self.rgb.shape[0]
+
+    def __repr__(self) -> str:
+        """``Frame(3, '000003', 1280×720, 13 signs)``."""
+        where = f", from {Path(self.source).name!r}" if self.source else ""
+        signs = len(self.gt_classes)
+        return f"Frame({self.index}, {self.stem!r}, {self.width}×{self.height}, {signs} sign{'' if signs == 1 else 's'}{where})"
 
     @property
     def key(self) -> str:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, Sequence
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -13,12 +14,14 @@ class Detections:
     """Boxes in one image's pixel frame.
 
     Attributes:
-        boxes: (D, 4) float32 ``x0, y0, x1, y1``.
-        scores: (D,) float32.
-        classes: (D,) int64 dataset category ids (1..13 for hazmat).
+        boxes: (D, 4) float32 ``x0, y0, x1, y1`` (also ``xyxy``, as Ultralytics names it).
+        scores: (D,) float32 (also ``conf``).
+        classes: (D,) int64 dataset category ids, 1..13 for hazmat (also ``cls``).
         quads: (D, 4, 2) float32 outline of each box (back-projected tile boxes are quadrilaterals;
             for plain boxes it is the box's corners).
         tiles: (D,) int64 tile id each detection came from, -1 when not from a tile.
+        names: category id -> class name, the detector's (``names[int(cls[i])]``, as in
+            Ultralytics); empty for detections built without a detector.
     """
 
     boxes: np.ndarray
@@ -26,6 +29,56 @@ class Detections:
     classes: np.ndarray
     quads: np.ndarray
     tiles: np.ndarray
+    names: Mapping[int, str] = field(default_factory=dict)
+
+    @property
+    def xyxy(self) -> np.ndarray:
+        """(D, 4) float32 ``x1, y1, x2, y2`` in pixels: :attr:`boxes`."""
+        return self.boxes
+
+    @property
+    def conf(self) -> np.ndarray:
+        """(D,) float32 scores: :attr:`scores`."""
+        return self.scores
+
+    @property
+    def cls(self) -> np.ndarray:
+        """(D,) int64 category ids: :attr:`classes`, the keys of :attr:`names`."""
+        return self.classes
+
+    def named(self, names: Mapping[int, str]) -> "Detections":
+        """The same detections with ``names`` (category id -> class name)."""
+        return dataclasses.replace(self, names=names)
+
+    def class_name(self, category_id: int) -> str:
+        """The name of ``category_id``, or the id as text where :attr:`names` lacks it."""
+        return self.names.get(int(category_id), str(int(category_id)))
+
+    def to_records(self) -> list[dict[str, Any]]:
+        """One dict per detection, best first as stored, in the form of Ultralytics'
+        ``Results.summary()``: ``{"name", "class", "confidence", "box": {"x1", "y1", "x2", "y2"}, "tile"}``
+        (``class`` is the category id, ``tile`` -1 when not from a tile)."""
+        return [{"name": self.class_name(c), "class": int(c), "confidence": round(float(s), 5),
+                 "box": {k: round(float(v), 2) for k, v in zip(("x1", "y1", "x2", "y2"), b)}, "tile": int(t)}
+                for b, s, c, t in zip(np.asarray(self.boxes, np.float64).reshape(-1, 4), self.scores, self.classes,
+                                      self.tiles)]
+
+    def to_coco(self, image_id: int) -> list[dict[str, Any]]:
+        """The detections as COCO result records of image ``image_id``:
+        ``{"image_id", "category_id", "bbox": [x, y, w, h], "score"}``, what COCO evaluators read."""
+        boxes = np.asarray(self.boxes, np.float64).reshape(-1, 4)
+        return [
+            {"image_id": int(image_id), "category_id": int(c),
+             "bbox": [round(float(b[0]), 2), round(float(b[1]), 2),
+                      round(float(b[2] - b[0]), 2), round(float(b[3] - b[1]), 2)],
+             "score": round(float(s), 5)}
+            for b, s, c in zip(boxes, self.scores, self.classes)
+        ]
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{self.class_name(c)} {float(s):.2f}" for c, s in zip(self.classes[:3], self.scores[:3]))
+        more = f", ... {len(self) - 3} more" if len(self) > 3 else ""
+        return f"Detections({len(self)}{': ' + shown if shown else ''}{more})"
 
     @staticmethod
     def empty() -> "Detections":
@@ -37,7 +90,8 @@ class Detections:
 
     def select(self, keep: np.ndarray) -> "Detections":
         """The detections at ``keep`` (a (D,) bool mask or an index array)."""
-        return Detections(self.boxes[keep], self.scores[keep], self.classes[keep], self.quads[keep], self.tiles[keep])
+        return Detections(self.boxes[keep], self.scores[keep], self.classes[keep], self.quads[keep], self.tiles[keep],
+                          self.names)
 
     def above(self, confidence: float) -> "Detections":
         """The detections scoring at least ``confidence``.

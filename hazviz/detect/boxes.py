@@ -10,6 +10,7 @@ and plot a per-frame precision/recall; COCO AP comes from :mod:`hazviz.eval.coco
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 import cv2
 import numpy as np
@@ -118,12 +119,14 @@ def letterbox(image: np.ndarray, size: tuple[int, int], scale: float | None = No
     return canvas, Letterbox(scale, (float(px), float(py)), size)
 
 
-def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, tiles: np.ndarray | None = None) -> Detections:
+def plain_detections(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, tiles: np.ndarray | None = None,
+                     names: Mapping[int, str] | None = None) -> Detections:
     """:class:`Detections` of axis-aligned (D, 4) boxes, whose quads are the boxes' corners (TL, TR, BR, BL)."""
     boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
     return Detections(boxes=boxes, scores=np.asarray(scores, np.float32).reshape(-1),
                       classes=np.asarray(classes, np.int64).reshape(-1), quads=box_corners(boxes),
-                      tiles=np.full(len(boxes), -1, np.int64) if tiles is None else np.asarray(tiles, np.int64))
+                      tiles=np.full(len(boxes), -1, np.int64) if tiles is None else np.asarray(tiles, np.int64),
+                      names={} if names is None else names)
 
 
 def box_corners(boxes: np.ndarray, dtype: type = np.float32) -> np.ndarray:

@@ -86,6 +86,11 @@ class OnnxDetector:
         self.category_ids, names = self._category_ids(names, nc, dict(CLASS_NAMES if categories is None else categories))
         self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
 
+    def __repr__(self) -> str:
+        """``OnnxDetector('best.onnx', yolov8, fixed 640x640, 13 classes, cpu)``."""
+        size = "dynamic input" if self.dynamic else "fixed {}x{}".format(*self.input_size)
+        return f"OnnxDetector({self.path.name!r}, {self.layout}, {size}, {len(self.class_names)} classes, {self.provider})"
+
     def _read_input(self, meta: Mapping[str, str], batch_size: int) -> None:
         """The input tensor's name, its fixed or dynamic size and batch (see the class attributes)."""
         inputs = self.session.get_inputs()
@@ -193,7 +198,8 @@ class OnnxDetector:
                     keep = nms(boxes, scores, cls, nms_iou)
                     lb = boxes_lb[k][1]
                     boxes = lb.to_image(boxes[keep], (images[i].shape[1], images[i].shape[0]))
-                    results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]])
+                    results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]],
+                                                  names=self.class_names)
         return results  # type: ignore[return-value]
 
 

@@ -34,15 +34,9 @@ logging.getLogger("faster_coco_eval").setLevel(logging.WARNING)
 
 
 def detections_to_results(image_id: int, dets: Detections) -> list[dict[str, Any]]:
-    """One image's :class:`Detections` (``x0, y0, x1, y1``) as COCO result records (``x, y, w, h``)."""
-    boxes = np.asarray(dets.boxes, np.float64).reshape(-1, 4)
-    return [
-        {"image_id": int(image_id), "category_id": int(c),
-         "bbox": [round(float(b[0]), 2), round(float(b[1]), 2),
-                  round(float(b[2] - b[0]), 2), round(float(b[3] - b[1]), 2)],
-         "score": round(float(s), 5)}
-        for b, s, c in zip(boxes, dets.scores, dets.classes)
-    ]
+    """One image's :class:`Detections` (``x0, y0, x1, y1``) as COCO result records (``x, y, w, h``):
+    :meth:`Detections.to_coco`."""
+    return dets.to_coco(image_id)
 
 
 def normalize_gt(coco: Mapping[str, Any], image_ids: Iterable[int] | None = None) -> dict[str, Any]:

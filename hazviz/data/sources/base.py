@@ -1,6 +1,7 @@
 """The interface every frame source offers, and the parts recorded sources share.
 
-A source is what every command reads frames from: ``len(source)``, ``source[i] -> Frame``,
+A source is what every command reads frames from: ``len(source)``, ``source[i] -> Frame`` (``i`` a
+position or a frame stem),
 ``source.intrinsics``, ``source.categories``, ``source.coco`` (None without ground truth),
 ``source.image_meta(i)``, ``source.image_id(i)``, ``source.stems``, ``source.name``, ``source.root``
 (the file or folder read), ``source.describe()`` (the lines ``hazviz info`` prints before its
@@ -10,8 +11,9 @@ depth statistics) and ``source.close()``. Every format read from disk (the folde
 
 from __future__ import annotations
 
+import operator
 from pathlib import Path
-from typing import Any, Iterator, Protocol, runtime_checkable
+from typing import Any, Iterator, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -54,6 +56,30 @@ def sidecar_annotations(path: Path) -> Path:
     """Where a recording's optional ground truth lives: ``annotations.json`` inside a folder
     recording, ``NAME.annotations.json`` beside a file recording ``NAME.bag``/``NAME.mcap``/..."""
     return path / "annotations.json" if path.is_dir() else path.with_name(path.stem + ".annotations.json")
+
+
+def frame_position(source: Any, key: Any, stems: Sequence[str]) -> int:
+    """The position ``source[key]`` reads: an int in range, or the position of the stem ``key``.
+
+    Raises:
+        IndexError: an int out of range; KeyError: a str that is no frame's stem;
+        TypeError: any other key. Each names the source and what it holds.
+    """
+    if isinstance(key, str):
+        try:
+            return stems.index(key)
+        except ValueError:
+            held = f"{stems[0]} .. {stems[-1]}" if stems else "none"
+            raise KeyError(f"{source.root}: no frame {key!r} (its {len(stems)} frames are {held}; "
+                           f"an int picks one by position)") from None
+    try:
+        i = operator.index(key)
+    except TypeError:
+        raise TypeError(f"{source.root}: a frame is picked by position (an int) or by stem (a str), "
+                        f"not by {type(key).__name__} {key!r}") from None
+    if not -len(stems) <= i < len(stems):
+        raise IndexError(f"frame {i} out of range: {source.root} has {len(stems)} frames")
+    return i
 
 
 class RecordedSource:
@@ -114,9 +140,13 @@ class RecordedSource:
     def image_id(self, i: int) -> int | None:
         return self.ground_truth.image_id(self.stems[i])
 
-    def __getitem__(self, i: int) -> Frame:
-        if not -len(self) <= i < len(self):
-            raise IndexError(f"frame {i} out of range: {self.root} has {len(self)} frames")
+    def __repr__(self) -> str:
+        """``Dataset('hazmat_sample', 18 frames, 1280×720)``."""
+        return f"{type(self).__name__}({self.name!r}, {len(self)} frames, {self.camera.width}×{self.camera.height})"
+
+    def __getitem__(self, i: int | str) -> Frame:
+        """Frame ``i``: by position (an int, negative from the end) or by its stem (a str)."""
+        i = frame_position(self, i, self.stems)
         i %= len(self)
         rgb, depth = self._read(i)
         w, h = self.camera.width, self.camera.height

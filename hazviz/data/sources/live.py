@@ -9,6 +9,7 @@ pyrealsense2; without it, or without a camera, opening fails with one line sayin
 
 from __future__ import annotations
 
+import operator
 from collections import deque
 from pathlib import Path
 from typing import Any, Callable
@@ -91,7 +92,17 @@ class LiveSource:
         """Index of the oldest frame still in the ring buffer (the next one when none is)."""
         return self._frames[0][0] if self._frames else self._next
 
+    def __repr__(self) -> str:
+        """``LiveSource('realsense', 12 frames so far, 640×480)``."""
+        return (f"LiveSource({self._name!r}, {self._next} frames so far, "
+                f"{self.intrinsics.width}×{self.intrinsics.height})")
+
     def __getitem__(self, i: int) -> Frame:
+        try:
+            i = operator.index(i)
+        except TypeError:
+            raise TypeError(f"frame {i!r}: the live source picks frames by position (an int), "
+                            f"not by {type(i).__name__}") from None
         if i < 0:
             i += len(self)
         if i == self._next:

@@ -23,6 +23,7 @@ from hazviz.params_text import describe
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge
+from hazviz.viz.recording.current import current_recording
 from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_detections,
                                                  log_numbers, log_tiles, log_views, park_view, view_canvases)
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder
@@ -153,9 +154,22 @@ class FrameLogger:
             self._params_shown = params
 
 
-def log_frame(rec: rr.RecordingStream, result: FrameResult, **options) -> float:
-    """:meth:`FrameLogger.log` with the logger kept on ``rec``; the same options, the same ms returned."""
-    return FrameLogger.of(rec).log(result, **options)
+def log_frame(rec: rr.RecordingStream | None, result: FrameResult, **options) -> float:
+    """Log every stage of ``result`` to ``rec``: the entities ``hazviz run`` records.
+
+    Args:
+        rec: the recording; None logs to rerun's current one (thread-local, else the global one
+            ``rr.init`` made), as rerun's own functions do.
+        result: one :meth:`~hazviz.pipeline.Pipeline.run`.
+        options: those of :meth:`FrameLogger.log` (``frame_time``, ``class_names``, ``labels``, ...).
+
+    Returns:
+        The milliseconds this call spent logging (also logged as ``/timings/logging``).
+
+    Raises:
+        RecordingError: ``rec`` is None and there is no current recording.
+    """
+    return FrameLogger.of(current_recording(rec)).log(result, **options)
 
 
 def logged_view_slots(rec: rr.RecordingStream) -> int:

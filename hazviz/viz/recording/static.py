@@ -10,22 +10,24 @@ import rerun as rr
 
 from hazviz.params import STAGES
 from hazviz.viz import style
+from hazviz.viz.recording.current import current_recording
 from hazviz.viz.recording.jpeg import jpeg
 from hazviz.viz.recording.paths import (DESCRIPTION, EVAL_PLOT, PLANE_COUNT, TILE_COUNT, WORLD, metric_path,
                                         talk_step_path, timing_path)
 from hazviz.viz.recording.talk import TALK_STEPS, description
 
 
-def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str, str]], *,
+def log_static(rec: rr.RecordingStream | None, categories: Mapping[int, str | tuple[str, str]], *,
                description_md: str | None = None, eval_plot: np.ndarray | None = None) -> None:
     """Log what holds for the whole recording.
 
     Args:
-        rec: the recording.
+        rec: the recording; None: rerun's current one, as for :func:`~hazviz.viz.recording.frame_logger.log_frame`.
         categories: category id -> name (or ``(name, artwork)`` as in ``dataset.CATEGORIES``).
         description_md: markdown for the description document; default the shipped one.
         eval_plot: (H, W, 3) uint8 RGB image of the eval's AP50-vs-angle plot for the talk layout.
     """
+    rec = current_recording(rec)
     rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
     names = style.class_names(categories)
     # Classes get labels, not colours: a placard colour would read as an outcome (see style).
