@@ -6,6 +6,11 @@ Modules are imported only when their subcommand runs, so ``hazviz --help`` stays
 Every command takes ``-v`` (more log output; ``-vv`` also other libraries' debug output) and
 ``-q`` (warnings and errors only, no progress bars; ``-qq`` errors only), before or after its
 name; ``args.quiet`` tells a command to print no progress.
+
+Flags are never abbreviated (``--frame`` is not ``--frames``); an unknown flag or command is a
+usage error under that command's own usage, with the closest known one suggested.
+``hazviz --print-completion bash|zsh|tcsh`` prints a shell completion script (shtab).
+``python -m hazviz`` is the same command.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ def _load(name: str):
 
 def _verbosity_arguments() -> argparse.ArgumentParser:
     # SUPPRESS: a flag given before the command name is not reset by the subcommand's default
-    common = argparse.ArgumentParser(add_help=False)
+    common = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                         help="more log output (-vv: also other libraries' debug output)")
     common.add_argument("-q", "--quiet", action="count", default=argparse.SUPPRESS,
@@ -49,19 +54,61 @@ def _verbosity_arguments() -> argparse.ArgumentParser:
     return common
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+COMPLETION_SHELLS = ("bash", "zsh", "tcsh")
+
+
+def build_parser(only: str | None = None, every: bool = False) -> argparse.ArgumentParser:
+    """The ``hazviz`` parser with the flags of subcommand ``only`` (or, with ``every``, of all of
+    them); ``parser.commands`` maps each subcommand name to its parser."""
     from hazviz import __version__
 
     common = _verbosity_arguments()
     parser = argparse.ArgumentParser(prog="hazviz", description="Plane-rectified hazmat sign detection, visualised.",
-                                     parents=[common])
+                                     parents=[common], allow_abbrev=False)
     parser.add_argument("--version", action="version", version=f"hazviz {__version__}")
+    parser.add_argument("--print-completion", choices=COMPLETION_SHELLS, metavar="SHELL",
+                        help="print a completion script for SHELL (bash, zsh or tcsh), e.g. "
+                             "hazviz --print-completion bash > ~/.local/share/bash-completion/completions/hazviz")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common], allow_abbrev=False)
         if name == only:
             _load(name)[0](p)
+        elif every:
+            try:
+                _load(name)[0](p)
+            except ImportError:  # a command whose extra is not installed completes without its flags
+                pass
+    parser.commands = sub.choices  # type: ignore[attr-defined]
     return parser
+
+
+def unknown_arguments(extras: list[str], parser: argparse.ArgumentParser) -> str:
+    """The usage error for arguments ``parser`` does not take, the closest known flag suggested."""
+    from hazviz.params import did_you_mean
+
+    flags = [f for f in parser._option_string_actions if f.startswith("--")]
+    hints = [did_you_mean(a.split("=", 1)[0], flags, limit=1) for a in extras if a.startswith("-")]
+    return f"unrecognized arguments: {' '.join(extras)}" + "".join(h for h in hints if h)
+
+
+def completion_script(shell: str) -> str:
+    """The shell completion script of every command and flag (shtab), file arguments completing paths."""
+    try:
+        import shtab
+    except ImportError:
+        from hazviz.errors import ParamError
+
+        raise ParamError("--print-completion needs shtab: pip install shtab") from None
+    parser = build_parser(every=True)
+    for command in parser.commands.values():  # type: ignore[attr-defined]
+        for action in command._actions:
+            metavar = action.metavar if isinstance(action.metavar, str) else ""
+            if metavar == "DIR":
+                action.complete = shtab.DIRECTORY  # type: ignore[attr-defined]
+            elif metavar in ("FILE", "SOURCE", "OUT", "MODEL") or "." in metavar:
+                action.complete = shtab.FILE  # type: ignore[attr-defined]
+    return shtab.complete(parser, shell=shell)
 
 
 class _Format(logging.Formatter):
@@ -125,14 +172,31 @@ def join_slice_values(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
+    from hazviz.errors import INTERRUPTED_EXIT, USAGE_ERROR_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
+
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
-        build_parser().parse_args(argv or ["--help"])
-        return 2
-    args = build_parser(only=command).parse_args(argv)
+        parser = build_parser()
+        if command is not None and not any(a.startswith("--print-completion") for a in argv):
+            from hazviz.params import did_you_mean
+
+            parser.error(f"unknown command {command!r}{did_you_mean(command, COMMANDS, limit=1)}; "
+                         f"choose from {', '.join(COMMANDS)}")
+        args = parser.parse_args(argv or ["--help"])
+        if args.print_completion is None:
+            return USAGE_ERROR_EXIT
+        try:
+            print(completion_script(args.print_completion), end="")
+        except USER_ERRORS as exc:
+            print(f"hazviz: error: {user_message(exc)}", file=sys.stderr)
+            return USER_ERROR_EXIT
+        return 0
+    parser = build_parser(only=command)
+    args, extras = parser.parse_known_args(argv)
+    if extras:  # said under the subcommand's usage, not the top level's
+        parser.commands[command].error(unknown_arguments(extras, parser.commands[command]))  # type: ignore[attr-defined]
     args.verbose, args.quiet = getattr(args, "verbose", 0), getattr(args, "quiet", 0)
     configure_logging(args.verbose, args.quiet)
-    from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
     try:
         return int(_load(command)[1](args) or 0)

@@ -11,6 +11,7 @@ tolerance dropped), whether the images are undistorted, and how depth was regist
 from __future__ import annotations
 
 import argparse
+import json
 import struct
 from collections import Counter
 from pathlib import Path
@@ -32,6 +33,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
     parser.add_argument("--sample", type=int, default=24, metavar="N",
                         help="frames decoded for the depth statistics, evenly spread (default 24; 0 = all)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the same as one JSON object (for scripts) in place of the text")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -42,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
         raise ParamError(f"--sample {args.sample}: must be 0 (all frames) or more")
     source = open_source(SAMPLE_DIR if spec is None else spec, **source_options(args))
     try:
-        print(describe(source, args.sample))
+        print(json.dumps(summary(source, args.sample), indent=2) if args.json else describe(source, args.sample))
     finally:
         source.close()
     return 0
@@ -124,10 +127,8 @@ def describe(dataset: FrameSource, sample: int = 24) -> str:
     ann_path = getattr(dataset, "annotations_path", None)
     if ann_path is not None:
         lines.append(f"ground truth {ann_path}")
-    annotations = dataset.coco.get("annotations", [])
-    per_class = Counter(int(a["category_id"]) for a in annotations)
-    annotated = len({int(a["image_id"]) for a in annotations})
-    lines.append(f"annotations {len(annotations)} boxes on {annotated} of {len(dataset.coco['images'])} images")
+    annotations, per_class, annotated = annotation_counts(dataset.coco)
+    lines.append(f"annotations {annotations} boxes on {annotated} of {len(dataset.coco['images'])} images")
     width = max((len(name) for name in dataset.categories.values()), default=4)
     for cid in sorted(set(dataset.categories) | set(per_class)):
         lines.append(f"  {cid:>3}  {dataset.categories.get(cid, '?'):<{width}}  {per_class.get(cid, 0)}")
@@ -137,6 +138,58 @@ def describe(dataset: FrameSource, sample: int = 24) -> str:
         for key, counts in meta.items():
             lines.append(f"  {key}: " + ", ".join(f"{_fmt(v)} ({c})" for v, c in counts))
     return "\n".join(lines)
+
+
+def annotation_counts(coco: dict[str, Any]) -> tuple[int, Counter, int]:
+    """(boxes, boxes per category id, images with at least one box) of a COCO ground truth."""
+    annotations = coco.get("annotations", [])
+    return (len(annotations), Counter(int(a["category_id"]) for a in annotations),
+            len({int(a["image_id"]) for a in annotations}))
+
+
+def summary(dataset: FrameSource, sample: int = 24) -> dict[str, Any]:
+    """What :func:`describe` says, as one JSON-ready dict (``hazviz info --json``).
+
+    Keys: ``source``, ``kind``, ``name``, ``frames``, ``stems`` (first, last), ``image`` (width,
+    height), ``intrinsics`` (fx, fy, cx, cy, depth_scale), ``distortion``, ``pairing``, ``depth``
+    (frames, valid share, min/median/max m), ``registration`` (shift, frames, looked, registered),
+    ``ground_truth``, ``annotations`` (boxes, images, annotated_images, per_class) and ``metadata``
+    (key -> [[value, images], ...]); absent parts are null.
+    """
+    from hazviz import __version__
+
+    if isinstance(dataset, Dataset):
+        check_headers(dataset)
+    intr = dataset.intrinsics
+    K = np.asarray(intr.K, np.float64)
+    camera = getattr(dataset, "camera", None)
+    association = getattr(dataset, "association", None)
+    judged = sample_indices(len(dataset), REGISTRATION_FRAMES)
+    reg = registration_check([(dataset[i].rgb, dataset[i].depth) for i in judged])
+    stems = list(dataset.stems)
+    doc: dict[str, Any] = {
+        "hazviz_version": __version__, "source": str(dataset.root), "kind": getattr(dataset, "kind", None),
+        "name": dataset.name, "frames": len(dataset), "stems": [stems[0], stems[-1]] if stems else [],
+        "image": {"width": int(intr.width), "height": int(intr.height)},
+        "intrinsics": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+                       "depth_scale": float(intr.depth_scale)},
+        "distortion": camera.describe() if camera is not None and camera.distorted else None,
+        "pairing": association.describe() if association is not None else None,
+        "depth": depth_statistics(dataset, sample_indices(len(dataset), sample)),
+        "registration": {"shift": list(reg.shift) if reg.shift is not None else None, "frames": reg.frames,
+                         "looked": reg.looked, "registered": reg.registered},
+        "ground_truth": None, "annotations": None, "metadata": None,
+    }
+    if dataset.coco is not None:
+        ann_path = getattr(dataset, "annotations_path", None)
+        boxes, per_class, annotated = annotation_counts(dataset.coco)
+        doc["ground_truth"] = str(ann_path) if ann_path is not None else None
+        doc["annotations"] = {
+            "boxes": boxes, "images": len(dataset.coco["images"]), "annotated_images": annotated,
+            "per_class": {dataset.categories.get(cid, str(cid)): per_class.get(cid, 0)
+                          for cid in sorted(set(dataset.categories) | set(per_class))}}
+        doc["metadata"] = {key: [[v, c] for v, c in counts] for key, counts in metadata_values(dataset).items()}
+    return doc
 
 
 def metadata_values(dataset: FrameSource) -> dict[str, list[tuple[Any, int]]]:

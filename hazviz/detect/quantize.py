@@ -226,7 +226,8 @@ def agreement(reference: object, candidate: object, images: Sequence[np.ndarray]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hazviz.detect.quantize", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m hazviz.detect.quantize", description=__doc__.splitlines()[0],
+                                     allow_abbrev=False)
     parser.add_argument("model", type=Path, help="float ONNX detector")
     parser.add_argument("out", type=Path, help="int8 QDQ model to write")
     parser.add_argument("--crops", type=int, default=200, help="calibration crops")

@@ -51,7 +51,7 @@ def measure(detector: OnnxDetector, tiles: int = 16, repeats: int = 20, raw_size
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--model", default="")
     parser.add_argument("--tiles", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=20)

@@ -68,7 +68,7 @@ def contact_sheet(root: Path, out: Path, angles: tuple[int, ...] = (-75, -45, 0,
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     p.add_argument("dataset", type=Path)
     p.add_argument("out", type=Path)
     p.add_argument("--angles", type=int, nargs="+", default=[-75, -45, 0, 30, 60])

@@ -14,9 +14,10 @@ from hazviz.training.classifier.train import train
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hazviz.training.classifier", description=package.__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m hazviz.training.classifier", description=package.__doc__.split("\n\n")[0],
+                                     allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train the crop classifier")
+    t = sub.add_parser("train", allow_abbrev=False, help="train the crop classifier")
     t.add_argument("--data", type=Path, default=Path("data/canonical/yolo"),
                    help="YOLO export of canonical crops (hazviz synth OUT --protocol canonical writes OUT/yolo)")
     t.add_argument("--out", type=Path, default=Path("data/classifier/classifier.onnx"),
@@ -34,19 +35,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     t.add_argument("--ramp", type=float, default=0.35,
                    help="share of the budget over which the degradation ramps up from none to --strength")
     t.add_argument("--stem-stride", type=int, default=2, choices=(1, 2), help="stride of the first convolution")
-    m = sub.add_parser("measure", help="rectified AP50 per class without and with the classifier")
+    m = sub.add_parser("measure", allow_abbrev=False, help="rectified AP50 per class without and with the classifier")
     m.add_argument("datasets", type=Path, nargs="+")
     m.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)
     m.add_argument("--confidence", type=float, default=0.01)
     m.add_argument("--json", type=Path, default=None)
     m.add_argument("--rules", action="store_true", help="also every score rule at every --classify-from")
     m.add_argument("--classify-from", type=float, nargs="+", default=[0.05, 0.1, 0.2])
-    f = sub.add_parser("sign-free", help="detections per sign-free frame without and with the classifier")
+    f = sub.add_parser("sign-free", allow_abbrev=False, help="detections per sign-free frame without and with the classifier")
     f.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)
     f.add_argument("--threshold", type=float, default=0.45, help="the display threshold (detector.confidence)")
     f.add_argument("--photo", type=Path, nargs="*", default=[], help="more sign-free photographs")
     f.add_argument("--source", nargs="*", default=[], help="sign-free RGB-D sources")
-    c = sub.add_parser("cost", help="ms per frame the classifier adds (pipeline at the defaults, off vs on)")
+    c = sub.add_parser("cost", allow_abbrev=False, help="ms per frame the classifier adds (pipeline at the defaults, off vs on)")
     c.add_argument("source", nargs="?", default=None, help="a source (default: the bundled sample)")
     c.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)
     c.add_argument("--repeat", type=int, default=3)
