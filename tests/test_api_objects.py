@@ -43,7 +43,9 @@ def test_every_public_object_prints_in_one_short_line(sample, detector, result):
                       lambda: (np.zeros((480, 640, 3), np.uint8), np.zeros((480, 640), np.float32)))
     objects = [sample, sample[7], detector, hazviz.Pipeline(), hazviz.Pipeline(detector=detector),
                hazviz.Pipeline(Params.load("paper"), detector=hazviz.load_detector_for), result,
-               result.detections, result.baseline, hazviz.Detections.empty(), Params(), Params.load("paper"), live]
+               result.detections, result.baseline, hazviz.Detections.empty(), Params(), Params.load("paper"), live,
+               result.cloud, result.planes, result.planes.planes[0], result.tiles, result.tiles.tiles[0],
+               result.views[0], result.regions]
     for obj in objects:
         text = repr(obj)
         assert len(text) < 200 and "\n" not in text and "array(" not in text and " at 0x" not in text, text
@@ -62,6 +64,9 @@ def test_every_public_object_prints_in_one_short_line(sample, detector, result):
     assert repr(Params()) == "Params(defaults)"
     assert repr(Params().replace(tiles__overlap=0.25)) == "Params(tiles.overlap=0.25)"
     assert repr(live) == "LiveSource('realsense', 0 frames so far, 640×480)"
+    assert repr(result.cloud) == f"Cloud({len(result.cloud)} points, stride {result.cloud.stride})"
+    assert repr(result.planes).startswith(f"PlaneSet({kept} of {len(result.planes.planes)} planes kept, up from ")
+    assert repr(result.tiles).startswith(f"TileSet({tiles} of {result.tiles.requested} tiles, 320×320")
 
 
 def test_detections_carry_the_detectors_names_ultralytics_style(result, detector):

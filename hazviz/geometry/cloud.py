@@ -33,6 +33,10 @@ class Cloud:
     def __len__(self) -> int:
         return len(self.points)
 
+    def __repr__(self) -> str:
+        """``Cloud(25000 points, stride 6)``, as Open3D prints a point cloud."""
+        return f"Cloud({len(self)} points, stride {self.stride})"
+
 
 def backproject(depth: np.ndarray, K: np.ndarray, rgb: np.ndarray, params: CloudParams) -> Cloud:
     """Back-project valid depth pixels on a ``stride`` grid, optionally thinned to one point per voxel.

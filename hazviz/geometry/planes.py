@@ -100,6 +100,12 @@ class Plane:
     horizontal: bool = False
     expected_yield: PlaneYield | None = None
 
+    def __repr__(self) -> str:
+        """``Plane(vertical, 20237 inliers, 2.48 m away, kept)``."""
+        verdict = "kept" if self.rejected is None else f"not kept: {self.rejected}"
+        return (f"Plane({'horizontal' if self.horizontal else 'vertical'}, {len(self.inliers)} inliers, "
+                f"{float(np.linalg.norm(self.centroid)):.2f} m away, {verdict})")
+
 
 @dataclass(frozen=True, eq=False)
 class PlaneSet:
@@ -127,6 +133,11 @@ class PlaneSet:
     @property
     def accepted(self) -> list[int]:
         return [i for i, p in enumerate(self.planes) if p.rejected is None]
+
+    def __repr__(self) -> str:
+        """``PlaneSet(2 of 3 planes kept, up from floor)``; :meth:`selection` says why for each."""
+        why = f", no plane: {self.reason}" if self.reason else ""
+        return f"PlaneSet({len(self.accepted)} of {len(self.planes)} planes kept, up from {self.up_source}{why})"
 
     def selection(self) -> list[str]:
         """One line per candidate: kept or why not, and what the budget expected of it."""

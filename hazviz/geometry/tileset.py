@@ -50,6 +50,12 @@ class Tile:
     valid_fraction: float
     plane_fraction: float = 1.0
 
+    def __repr__(self) -> str:
+        """``Tile(3, view 0, 320×320 at (640, 0))``."""
+        where = "raw image" if self.view is None else f"view {self.view}"
+        x, y = (int(v) for v in np.asarray(self.origin).reshape(-1)[:2])
+        return f"Tile({self.id}, {where}, {self.size[0]}×{self.size[1]} at ({x}, {y}))"
+
 
 class SkipReason(StrEnum):
     """Why the budget did not run a tile of the cover (see :mod:`hazviz.geometry.budget`)."""
@@ -111,6 +117,12 @@ class TileSet:
 
     def __len__(self) -> int:
         return len(self.tiles)
+
+    def __repr__(self) -> str:
+        """``TileSet(12 of 14 tiles, 320×320, 2 skipped)`` (no size for regions of many sizes)."""
+        size = f", {self.size[0]}×{self.size[1]}" if self.size != (0, 0) else ""
+        skipped = f", {len(self.skipped)} skipped" if self.skipped else ""
+        return f"TileSet({len(self)} of {self.requested} tiles{size}{skipped})"
 
 
 @dataclass(frozen=True, slots=True, eq=False)

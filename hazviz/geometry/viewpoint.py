@@ -50,6 +50,11 @@ class VirtualView:
         """(width, height) in pixels of an image holding the whole clipped box."""
         return int(np.ceil(self.box[2])), int(np.ceil(self.box[3]))
 
+    def __repr__(self) -> str:
+        """``VirtualView(plane 0, 2693×1644 px, centre [-0.3, -0.02, 1.29] m)``."""
+        w, h = self.size
+        return f"VirtualView(plane {self.plane}, {w}×{h} px, centre {np.round(self.center, 2).tolist()} m)"
+
 
 def virtual_rotation(normal: np.ndarray, up: np.ndarray | None = None, horizontal: bool = False) -> np.ndarray:
     """(3, 3) rotation camera <- virtual with columns x, y, z: z = normal, y = the image's "down"
