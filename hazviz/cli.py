@@ -77,7 +77,7 @@ def build_parser(only: str | None = None, every: bool = False) -> argparse.Argum
         elif every:
             try:
                 _load(name)[0](p)
-            except ImportError:  # a command whose extra is not installed completes without its flags
+            except Exception:  # a command whose extra is not installed completes without its flags
                 pass
     parser.commands = sub.choices  # type: ignore[attr-defined]
     return parser
@@ -136,12 +136,32 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
+class _WarnOnce(logging.Filter):
+    """Lets each warning text through once per command: two pipelines of one run (bench's two
+    configurations, a sweep's points) meeting the same model say the same thing."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno != logging.WARNING:
+            return True
+        text = record.getMessage()
+        if text in self.seen:
+            return False
+        self.seen.add(text)
+        return True
+
+
 def configure_logging(verbose: int = 0, quiet: int = 0) -> int:
     """Map -v/-q to logging levels: hazviz's own messages at INFO by default, DEBUG with -v, WARNING
-    with -q, ERROR with -qq; other libraries at WARNING unless -vv. Returns hazviz's level."""
+    with -q, ERROR with -qq; other libraries at WARNING unless -vv. Each warning prints once.
+    Returns hazviz's level."""
     level = min(logging.ERROR, max(logging.DEBUG, logging.INFO + 10 * (quiet - verbose)))
     handler = _StderrHandler()
     handler.setFormatter(_Format(verbose > 0))
+    handler.addFilter(_WarnOnce())
     root = logging.getLogger()
     for old in [h for h in root.handlers if isinstance(h.formatter, _Format)]:
         root.removeHandler(old)  # main() run twice in one process (tests) keeps one handler

@@ -119,15 +119,17 @@ def test_a_two_output_detector_is_refused_by_rule(tmp_path):
     assert "segmentation" not in message
 
 
-@pytest.mark.parametrize("command", [["run", "--save", "{tmp}/x.rrd"],
-                                     ["eval", "--workers", "2", "--mode", "rectified", "--json", "{tmp}/x.json"]],
-                         ids=["run", "eval-2-workers"])
+@pytest.mark.parametrize("command", [["run", "--frames", "0:3", "--save", "{tmp}/x.rrd"],
+                                     ["eval", "--frames", "0:3", "--workers", "2", "--mode", "rectified",
+                                      "--json", "{tmp}/x.json"],
+                                     ["bench", "--count", "1"]],  # two pipelines: defaults and the paper's
+                         ids=["run", "eval-2-workers", "bench"])
 def test_model_warnings_print_once_with_the_prefix_in_every_command(constant_model, tmp_path, capfd, command):
     """A model without names at a tile size it does not take: two warnings, each once, however many
     frames and worker processes."""
     model = constant_model(tmp_path / "fixed.onnx", np.zeros((1, 300, 6), np.float32), names={})
     argv = [a.format(tmp=tmp_path) for a in command]
-    assert main([*argv, "--model", str(model), "--set", "tiles.tile_size=416", "--frames", "0:3", "-q"]) == 0
+    assert main([*argv, "--model", str(model), "--set", "tiles.tile_size=416", "-q"]) == 0
     err = capfd.readouterr().err
     for warning in (f"hazviz: warning: model {model} has no class names; class i is taken as category i + 1",
                     f"hazviz: warning: model {model} takes a fixed 640x640 input: each 416 px tile is scaled 1.54x"):
