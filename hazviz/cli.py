@@ -125,7 +125,8 @@ class _Format(logging.Formatter):
 
 
 class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever ``sys.stderr`` is when a record comes (a redirect made later still works)."""
+    """Writes to whatever ``sys.stderr`` is when a record comes (a redirect made later still works),
+    on a line of its own while a progress bar is drawn (through tqdm, which redraws the bar below)."""
 
     @property
     def stream(self):  # type: ignore[override]
@@ -134,6 +135,16 @@ class _StderrHandler(logging.StreamHandler):
     @stream.setter
     def stream(self, value) -> None:
         pass
+
+    def emit(self, record: logging.LogRecord) -> None:
+        tqdm = getattr(sys.modules.get("tqdm"), "tqdm", None)
+        if tqdm is None or not getattr(tqdm, "_instances", None):
+            super().emit(record)
+            return
+        try:
+            tqdm.write(self.format(record), file=sys.stderr)
+        except Exception:
+            self.handleError(record)
 
 
 class _WarnOnce(logging.Filter):
