@@ -203,7 +203,7 @@ def join_slice_values(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
-    from hazviz.errors import INTERRUPTED_EXIT, USAGE_ERROR_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
+    from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"choose from {', '.join(COMMANDS)}")
         args = parser.parse_args(argv or ["--help"])
         if args.print_completion is None:
-            return USAGE_ERROR_EXIT
+            parser.error(f"a command is needed: choose from {', '.join(COMMANDS)}")
         try:
             print(completion_script(args.print_completion), end="")
         except USER_ERRORS as exc:

@@ -60,6 +60,7 @@ def test_an_unknown_command_suggests_the_closest(capsys):
     err = usage_error(["evl", "--mode", "rectified"], capsys)
     assert err.startswith("usage: hazviz ")
     assert "hazviz: error: unknown command 'evl' (did you mean 'eval'?); choose from info, import" in err
+    assert "hazviz: error: a command is needed: choose from info, import" in usage_error(["-v"], capsys)
 
 
 def test_info_json_says_what_the_text_says(capsys):
