@@ -39,19 +39,19 @@ __all__ = ["__version__", *_API]
 
 def _version() -> str:
     """The installed distribution's version; in a source tree that is not installed, pyproject.toml's."""
+    import re
     from importlib import metadata
     from pathlib import Path
 
     try:
         return metadata.version("hazviz")
     except metadata.PackageNotFoundError:
-        import tomllib
-
         pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
         try:
-            return str(tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"]["version"])
-        except (OSError, KeyError, tomllib.TOMLDecodeError):
-            return "0+unknown"
+            found = re.search(r'(?m)^version\s*=\s*"([^"]+)"', pyproject.read_text(encoding="utf-8"))
+        except OSError:
+            found = None
+        return found.group(1) if found else "0+unknown"
 
 
 def __getattr__(name: str) -> Any:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -152,8 +151,10 @@ def test_package_metadata_typing_marker_and_public_dir():
 
     assert dir(hazviz) == sorted(hazviz.__all__)
     assert "cli" not in dir(hazviz) and "importlib" not in dir(hazviz)
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
-    assert hazviz.__version__ == project["project"]["version"]
+    from importlib import metadata
+
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    assert hazviz.__version__ == metadata.version("hazviz") == re.search(r'(?m)^version = "(.+)"', pyproject).group(1)
     assert '__version__ = "' not in (ROOT / "hazviz" / "__init__.py").read_text(encoding="utf-8")
     assert (ROOT / "hazviz" / "py.typed").is_file()
-    assert "py.typed" in project["tool"]["setuptools"]["package-data"]["hazviz"]
+    assert re.search(r'(?m)^hazviz = \[.*"py\.typed"', pyproject)  # shipped as package data
