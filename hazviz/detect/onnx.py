@@ -71,9 +71,16 @@ class OnnxDetector:
         if self.path.stat().st_size > MAX_MODEL_BYTES:
             raise ModelError(f"model {self.path}: {self.path.stat().st_size / 2**30:.1f} GB, larger than an ONNX "
                              f"file can be (2 GB); is it the right file?")
+        with open(self.path, "rb") as f:
+            hint = yolo.pytorch_checkpoint_hint(self.path, f.read(4))
+        if hint:
+            raise ModelError(hint)
         self.session = _open_session(self.path, threads, provider)
         self.provider = provider
         meta = self.session.get_modelmeta().custom_metadata_map
+        why = yolo.unsupported_model(meta, [(o.name, o.shape) for o in self.session.get_outputs()])
+        if why:
+            raise ModelError(f"model {self.path}: {why}")
         self._read_input(meta, batch_size)
         names = self._class_names(meta, names, names_override)
         self.score_floor = yolo.built_in_floor(meta)
@@ -82,6 +89,11 @@ class OnnxDetector:
             raise ModelError(f"model {self.path}: {len(names)} class names but class index {nc - 1} in its output")
         self.category_ids, names = self._category_ids(names, nc, dict(CLASS_NAMES if categories is None else categories))
         self.class_names = {int(cid): name for cid, name in zip(self.category_ids, names)}
+
+    def __repr__(self) -> str:
+        """``OnnxDetector('best.onnx', yolov8, fixed 640x640, 13 classes, cpu)``."""
+        size = "dynamic input" if self.dynamic else "fixed {}x{}".format(*self.input_size)
+        return f"OnnxDetector({self.path.name!r}, {self.layout}, {size}, {len(self.class_names)} classes, {self.provider})"
 
     def _read_input(self, meta: Mapping[str, str], batch_size: int) -> None:
         """The input tensor's name, its fixed or dynamic size and batch (see the class attributes)."""
@@ -150,8 +162,9 @@ class OnnxDetector:
         layout = yolo.output_layout(out.shape, meta, n_names, (h, w))
         unnamed = yolo.output_layout(out.shape, meta, 0, (h, w)) if layout is None and n_names else None
         if unnamed is not None:
-            raise ModelError(f"model {self.path}: {n_names} class names but {yolo.class_count(out, unnamed, 0)} "
-                             f"classes in its {unnamed} output {list(out.shape)}")
+            classes = yolo.class_count(out, unnamed, 0)
+            raise ModelError(f"model {self.path}: {n_names} class names but {classes} classes in its {unnamed} "
+                             f"output {list(out.shape)}" + yolo.extra_channels_hint(classes, n_names))
         if layout is None:
             raise ModelError(f"model {self.path}: output shape {list(out.shape)} matches none of the expected "
                              f"layouts {yolo.EXPECTED_LAYOUTS}" + (f" with nc={n_names} from its names" if n_names else ""))
@@ -189,7 +202,8 @@ class OnnxDetector:
                     keep = nms(boxes, scores, cls, nms_iou)
                     lb = boxes_lb[k][1]
                     boxes = lb.to_image(boxes[keep], (images[i].shape[1], images[i].shape[0]))
-                    results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]])
+                    results[i] = plain_detections(boxes, scores[keep], self.category_ids[cls[keep]],
+                                                  names=self.class_names)
         return results  # type: ignore[return-value]
 
 
