@@ -1,8 +1,10 @@
 """``hazviz export``: what a slide needs, without a viewer.
 
-- PNG stills of chosen frames, each composed side by side (raw + baseline | rectified view +
-  tiles | ours, back-projected) over the caption "60° · 1.5 m · baseline 3/13 · ours 13/13";
-- an MP4 of the same frames (OpenCV's bundled FFmpeg, codec ``mp4v``);
+- PNG stills of chosen frames, 16:9, each composed side by side (before: the detector on the raw
+  image | the plane rectified with its tiles | after: ours, back-projected), each raw panel with
+  its count badge ("ours 12 / 13 · 1 FP"), over the caption "60° · 1.5 m · baseline 2/13 · ours 12/13";
+- an H.264 MP4 (yuv420p, what slide software and browsers play) of the same frames at ``--fps``,
+  encoded by the FFmpeg that imageio-ffmpeg ships (the ``video`` extra);
 - the AP50-vs-angle plot of an eval report as PNG at ``--dpi``, or as SVG/PDF, with the error
   breakdown's plots when the report has one (``eval --diagnose``).
 
@@ -28,9 +30,12 @@ from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
+from hazviz.viz.outcomes import judge
+from hazviz.viz.plane_identity import PlaneTracker
 from hazviz.viz.slides.compose import compose_frame
 
-VIDEO_CODEC = "mp4v"  # encodes with the FFmpeg inside opencv-python; H.264 needs an external encoder
+VIDEO_CODEC = "libx264"  # H.264, in the yuv420p pixels every player decodes
+VIDEO_EXTRA_HINT = "pip install 'hazviz[video]' (imageio-ffmpeg: an FFmpeg with H.264)"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -39,8 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", default="out/export", help="folder for the stills (default out/export)")
     parser.add_argument("--no-stills", action="store_true", help="write no PNG stills")
     parser.add_argument("--video", metavar="FILE.mp4", help="also write the frames as an MP4")
-    parser.add_argument("--fps", type=float, default=1.0, help="video frames per second (default 1: one frame per slide beat)")
-    parser.add_argument("--panel-height", type=int, default=360, help="height of each panel in pixels (default 360)")
+    parser.add_argument("--fps", type=float, default=2.0, help="video frames per second (default 2)")
+    parser.add_argument("--height", type=int, default=720, help="height of each 16:9 frame in pixels (default 720: 1280x720)")
     parser.add_argument("--labels", choices=style.LABEL_MODES, default=style.LABELS_ERRORS,
                         help="errors: label misses and false positives (default); all: every box; none")
     parser.add_argument("--no-zoom", action="store_true", help="show the whole raw image, not the part with the signs")
@@ -52,44 +57,60 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_cli_arguments(parser)
 
 
-def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 1.0) -> Path:
-    """Write RGB ``frames`` (all of one size, even sides) as an MP4; raises when the codec is missing.
+def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 2.0) -> Path:
+    """Write RGB ``frames`` (all of one size, even sides) as an H.264 MP4 at ``fps``.
 
     The video is encoded beside ``path`` and moved into place when complete, so a failed export
-    never leaves a truncated file under the name asked for."""
+    never leaves a truncated file under the name asked for.
+
+    Raises:
+        OSError: imageio-ffmpeg is not installed, or FFmpeg failed.
+        ValueError: a frame's size differs from the first's.
+    """
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise OSError(f"{path}: writing H.264 needs imageio-ffmpeg: {VIDEO_EXTRA_HINT}") from None
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
     h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*VIDEO_CODEC), float(fps), (w, h))
-    if not writer.isOpened():
-        raise OSError(f"{path}: OpenCV cannot write {VIDEO_CODEC} video here")
+    writer = imageio_ffmpeg.write_frames(str(tmp), (w, h), fps=float(fps), codec=VIDEO_CODEC, pix_fmt_in="rgb24",
+                                         pix_fmt_out="yuv420p", quality=None, bitrate=None,
+                                         output_params=["-crf", "20", "-movflags", "+faststart"],
+                                         macro_block_size=2, ffmpeg_log_level="error")
     try:
+        writer.send(None)
         for f in frames:
             if f.shape[:2] != (h, w):
                 raise ValueError(f"{path}: frame of size {f.shape[1]}x{f.shape[0]}, expected {w}x{h}")
-            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-        writer.release()
+            writer.send(np.ascontiguousarray(f, np.uint8))
+        writer.close()
         tmp.replace(path)
+    except (RuntimeError, BrokenPipeError) as exc:
+        raise OSError(f"{path}: FFmpeg could not encode H.264 ({exc})") from None
     finally:
-        writer.release()
+        writer.close()
         tmp.unlink(missing_ok=True)
     return path
 
 
-def export_frames(dataset: FrameSource, indices, pipeline: Pipeline, panel_height: int = 360,
+def export_frames(dataset: FrameSource, indices, pipeline: Pipeline, height: int = 720,
                   labels: str = style.LABELS_ERRORS, zoom: bool = True):
-    """Yield ``(index, stem, composed RGB frame)`` for each frame index."""
+    """Yield ``(index, stem, composed RGB frame)`` for each frame index; a plane keeps its colour
+    from frame to frame (:class:`~hazviz.viz.plane_identity.PlaneTracker`)."""
     names = style.class_names(dataset.categories)
+    planes = PlaneTracker()
     for i in indices:
         frame = dataset[i]
         result = pipeline.run(frame, outputs=("merge", "baseline"))
-        yield i, frame.stem, compose_frame(result, names, panel_height, labels, zoom=zoom)
+        outcomes = judge(result, plane_ids=planes.identify(result.planes.planes))
+        yield i, frame.stem, compose_frame(result, names, height, labels, outcomes=outcomes, zoom=zoom)
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.panel_height < 64:
-        raise ParamError(f"--panel-height {args.panel_height}: at least 64 pixels")
+    if not 144 <= args.height <= 4320:
+        raise ParamError(f"--height {args.height}: from 144 to 4320 pixels")
     if args.fps <= 0:
         raise ParamError(f"--fps {args.fps}: must be positive")
     written: list[Path] = []
@@ -106,7 +127,7 @@ def main(args: argparse.Namespace) -> int:
             out = Path(args.out)
             frames = []
             for i, stem, img in export_frames(dataset, select_frames(args.frames, len(dataset)), pipeline,
-                                              args.panel_height, args.labels, zoom=not args.no_zoom):
+                                              args.height, args.labels, zoom=not args.no_zoom):
                 if not args.no_stills:
                     ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
                     written.append(write_bytes(out / f"{i:04d}_{stem}.png", png.tobytes()))

@@ -49,43 +49,51 @@ def test_the_view_holding_the_signs_comes_first(sample_results):
         assert outcomes.view_signs[first] > 0
 
 
-def test_composed_frames_share_one_even_size_and_draw_outcomes_in_their_colours(sample_results):
-    images = [compose_frame(r, dict(CLASS_NAMES)) for r in sample_results]
-    assert len({im.shape for im in images}) == 1
-    h, w, _ = images[0].shape
-    assert h % 2 == 0 and w % 2 == 0 and w > 3 * h  # three panels side by side
+def test_composed_frames_are_16_9_and_draw_outcomes_and_badges(sample_results):
+    images = [compose_frame(r, dict(CLASS_NAMES), 720) for r in sample_results]
+    assert {im.shape for im in images} == {(720, 1280, 3)}
     # the -60° frame: the baseline misses signs (yellow in the left panel), ours hits them (green, right)
     steep = images[1]
-    third = steep.shape[1] // 3
+    w = steep.shape[1]
+    left, middle, right = steep[:, :int(0.38 * w)], steep[:, int(0.4 * w):int(0.6 * w)], steep[:, int(0.62 * w):]
 
     def count(region, color):
         return int(np.all(region == np.array(color, np.uint8), axis=-1).sum())
 
     outcomes = judge(sample_results[1])
     assert outcomes.baseline.missed.sum() > outcomes.ours.missed.sum()
-    assert count(steep[:, :third], style.MISSED) > 100
-    assert count(steep[:, 2 * third:], style.HIT) > 100
-    assert count(steep[:, third:2 * third], style.HIT) == 0  # the rectified panel shows tiles, not outcomes
+    assert count(left, style.MISSED) > 100
+    assert count(right, style.HIT) > 100
+    assert count(middle, style.HIT) == 0  # the rectified panel shows tiles, not outcomes
+    # each raw panel carries its count badge, its stripe in the method's colour, at least 4 % of the height
+    for region, color in ((left, style.BASELINE), (right, style.OURS)):
+        rows = np.flatnonzero(np.all(region[:, :80] == np.array(color, np.uint8), axis=-1).any(1))
+        assert len(rows) and rows.max() - rows.min() >= 0.04 * 720
 
 
-def test_export_writes_stills_and_an_mp4_whose_frames_read_back(tmp_path, capsys):
+def read_video(path):
+    """(codec name, frame count, fps, size) of a video, by FFmpeg itself."""
+    import imageio_ffmpeg
+
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = reader.__next__()
+    frames = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], meta["size"][0], 3) for f in reader]
+    return meta["codec"], frames, meta["fps"], meta["size"]
+
+
+def test_export_writes_stills_and_an_h264_mp4_whose_frames_read_back(tmp_path, capsys):
+    pytest.importorskip("imageio_ffmpeg", reason="the video extra (imageio-ffmpeg) writes H.264")
     video = tmp_path / "talk.mp4"
     assert main(["export", "--frames", "4:12:4", "--out", str(tmp_path / "stills"), "--video", str(video),
-                 "--panel-height", "240"]) == 0
+                 "--height", "360", "--fps", "5"]) == 0
     stills = sorted((tmp_path / "stills").glob("*.png"))
     assert [p.name for p in stills] == ["0004_000004.png", "0008_000008.png"]
-    still = cv2.imread(str(stills[0]))
-    cap = cv2.VideoCapture(str(video))
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    cap.release()
-    assert len(frames) == 2
-    assert all(f.shape == still.shape for f in frames)
-    assert still.shape[0] == 240 + 30 + 44  # panels, their titles, the caption bar
+    still = cv2.cvtColor(cv2.imread(str(stills[0])), cv2.COLOR_BGR2RGB)
+    assert still.shape == (360, 640, 3)  # 16:9
+    codec, frames, fps, size = read_video(video)
+    assert codec.startswith("h264") and fps == pytest.approx(5.0)
+    assert len(frames) == 2 and tuple(size) == (640, 360)
+    assert not list(tmp_path.glob(".*partial*"))
     # the video frame is the still, up to the codec's loss
     assert np.abs(frames[0].astype(int) - still.astype(int)).mean() < 12
 

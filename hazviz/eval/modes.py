@@ -19,6 +19,7 @@ from typing import Any, Sequence
 from hazviz.detect import Detections
 from hazviz.errors import ParamError
 from hazviz.pipeline import RECTIFIED_STAGES
+from hazviz.viz.style import BASELINE, BASELINE_TILED, OURS, hex_color
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,8 @@ class Mode:
         cli: its name on the command line (``--mode baseline-tiled``).
         key: its key in the JSON report and in the results file name (``baseline_tiled``).
         label: its name in tables and plot legends.
-        colour: its matplotlib colour in plots.
+        colour: its matplotlib colour in plots: the method's colour of :mod:`hazviz.viz.style`,
+            the same in the recording and the export.
         output: the :meth:`~hazviz.pipeline.Pipeline.run` output it asks for (``OUTPUT_STAGES``).
         field: the :class:`~hazviz.pipeline.FrameResult` attribute holding its detections.
         stages: the pipeline stages whose times add up to its time per frame.
@@ -50,10 +52,10 @@ class Mode:
 
 
 MODES: tuple[Mode, ...] = (
-    Mode("baseline", "baseline", "baseline", "C0", "baseline", "baseline", ("baseline",)),
-    Mode("baseline-tiled", "baseline_tiled", "baseline-tiled", "C1", "baseline_tiled", "baseline_tiled",
+    Mode("baseline", "baseline", "baseline", hex_color(BASELINE), "baseline", "baseline", ("baseline",)),
+    Mode("baseline-tiled", "baseline_tiled", "baseline-tiled", hex_color(BASELINE_TILED), "baseline_tiled", "baseline_tiled",
          ("baseline_tiled",)),
-    Mode("rectified", "rectified", "ours (rectified)", "C2", "merge", "detections", RECTIFIED_STAGES),
+    Mode("rectified", "rectified", "ours (rectified)", hex_color(OURS), "merge", "detections", RECTIFIED_STAGES),
 )
 MODE_NAMES = tuple(m.cli for m in MODES)  # the --mode choices, in table order
 _BY_NAME = {name: m for m in MODES for name in (m.cli, m.key)}

@@ -15,7 +15,7 @@ from typing import Mapping
 import numpy as np
 
 from hazviz.detect import Detections
-from hazviz.detect.boxes import Match
+from hazviz.detect.boxes import Match, box_corners
 from hazviz.detect.diagnose import ClassifiedDetections, DetectionKind, classify_detections, diagnose_result, sign_plane
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
@@ -97,6 +97,8 @@ class Outcomes:
         view_order: view indices, most meaningful first (see :func:`view_order`).
         view_signs: per view, how many ground-truth signs lie on its plane.
         view_hits: per view, how many of our detections came from its tiles.
+        plane_ids: per plane of the frame, its identity over the sequence (its colour, see
+            :class:`~hazviz.viz.plane_identity.PlaneTracker`); None: the plane's index.
     """
 
     has_gt: bool
@@ -107,6 +109,15 @@ class Outcomes:
     view_order: tuple[int, ...]
     view_signs: tuple[int, ...]
     view_hits: tuple[int, ...]
+    plane_ids: tuple[int, ...] | None = None
+
+    def view_color(self, result: FrameResult, view: int) -> style.RGB:
+        """View ``view``'s colour: its plane's, by the plane's identity."""
+        return style.view_color(result, view, self.plane_ids)
+
+    def tile_colors(self, result: FrameResult, tiles=None) -> list[style.RGB]:
+        """One colour per tile (default every tile of ``result``): its view's."""
+        return style.tile_colors(result, tiles, self.plane_ids)
 
 
 def _judge(dets: Detections | None, result: FrameResult, has_gt: bool) -> Judged:
@@ -124,8 +135,9 @@ def _gt_outline(result: FrameResult, k: int) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
 
 
-def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
-    """Judge ``result``'s detections and baseline, diagnose each sign we missed, order the views."""
+def judge(result: FrameResult, diagnose: bool = True, plane_ids: tuple[int, ...] | None = None) -> Outcomes:
+    """Judge ``result``'s detections and baseline, diagnose each sign we missed, order the views;
+    ``plane_ids``: the frame's plane identities (:class:`~hazviz.viz.plane_identity.PlaneTracker`)."""
     frame = result.frame
     has_gt = len(frame.gt_boxes) > 0 or frame.image_id is not None
     ours, baseline = _judge(result.detections, result, has_gt), _judge(result.baseline, result, has_gt)
@@ -148,7 +160,8 @@ def judge(result: FrameResult, diagnose: bool = True) -> Outcomes:
         if v >= 0:
             hits_per_view[v] += 1
     return Outcomes(has_gt, len(frame.gt_boxes), ours, baseline, causes,
-                    view_order(result, signs_per_view, hits_per_view), tuple(signs_per_view), tuple(hits_per_view))
+                    view_order(result, signs_per_view, hits_per_view), tuple(signs_per_view), tuple(hits_per_view),
+                    plane_ids)
 
 
 def view_order(result: FrameResult, signs_per_view, hits_per_view) -> tuple[int, ...]:
@@ -205,3 +218,98 @@ def counts_line(outcomes: Outcomes, names: Mapping[int, str] | None = None) -> s
         counted = {k: kinds.count(k) for k in dict.fromkeys(kinds)}
         fp += " (" + ", ".join(k if n == 1 else f"{n} {k}" for k, n in counted.items()) + ")"
     return f"{ours.hits} hit{'s' if ours.hits != 1 else ''} · {fp} · {int(ours.missed.sum())} missed"
+
+
+HIT, FALSE_POSITIVE, MISSED, PLAIN = "hit", "false positive", "missed", "plain"  # what a label is about
+
+
+@dataclass(frozen=True, eq=False)
+class SignLabel:
+    """One label on an image: a detection, a miss, or a sign that has both a hit and a false positive.
+
+    Attributes:
+        text: one line, e.g. ``"inhalation .50 hit · FP poison .55"``.
+        box: (4,) ``x0, y0, x1, y1`` in original image px: the outlines it names.
+        outcome: :data:`HIT`, :data:`FALSE_POSITIVE`, :data:`MISSED` or :data:`PLAIN` (no ground truth);
+            a label naming a false positive is a false positive's.
+    """
+
+    text: str
+    box: np.ndarray
+    outcome: str
+
+    @property
+    def color(self) -> style.RGB:
+        return {HIT: style.HIT, FALSE_POSITIVE: style.FALSE_POSITIVE, MISSED: style.MISSED}.get(self.outcome,
+                                                                                               style.DETECTION)
+
+
+def _bbox(points: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    return np.concatenate([p.min(0), p.max(0)])
+
+
+def detection_outlines(judged: Judged, quads: bool) -> np.ndarray:
+    """(D, 4, 2) the outline of each detection: its back-projected quadrilateral, or its box."""
+    d = judged.detections
+    return np.asarray(d.quads, np.float64) if quads else box_corners(np.asarray(d.boxes, np.float64).reshape(-1, 4),
+                                                                    np.float64)
+
+
+def sign_labels(judged: Judged, outcomes: Outcomes, result: FrameResult, names: Mapping[int, str],
+                labels: str = style.LABELS_ERRORS, causes: Mapping[int, str] | None = None,
+                quads: bool = False) -> list[SignLabel]:
+    """The labels of one method's outcomes, one per sign: a sign with a hit and a false positive
+    gets one label naming both (``"inhalation .50 hit · FP poison .55"``), so two labels never
+    fight over one sign; a false positive on no sign and a miss (where its ``causes`` entry is
+    known) get their own. Which are shown follows ``labels`` (:func:`hazviz.viz.style.show_label`)."""
+    d, frame = judged.detections, result.frame
+    outlines = detection_outlines(judged, quads)
+    has_gt = outcomes.has_gt
+    out: list[SignLabel] = []
+    by_sign: dict[int, list[int]] = {}
+    for i in range(len(d)):
+        if has_gt and not judged.match.tp[i] and int(judged.classified.gt_of[i]) >= 0:
+            by_sign.setdefault(int(judged.classified.gt_of[i]), []).append(i)
+    hit_of_sign = {int(judged.match.gt_of[i]): i for i in range(len(d)) if has_gt and judged.match.tp[i]}
+    for i in range(len(d)):
+        hit = bool(judged.match.tp[i]) if has_gt else None
+        on_sign = int(judged.classified.gt_of[i]) if has_gt else -1
+        if (hit is False and on_sign >= 0) or (hit and on_sign in by_sign):
+            continue  # named by its sign's label below
+        if style.show_label(hit is False, labels):
+            out.append(SignLabel(judged.label(i, names), _bbox(outlines[i]),
+                                 PLAIN if hit is None else HIT if hit else FALSE_POSITIVE))
+    for sign, fps in by_sign.items():
+        if not style.show_label(True, labels):
+            continue
+        found = hit_of_sign.get(sign)
+        members = fps + ([found] if found is not None else [])
+        box = _bbox(np.concatenate([outlines[i] for i in members]))
+        if found is None:
+            out += [SignLabel(judged.label(i, names), _bbox(outlines[i]), FALSE_POSITIVE) for i in fps]
+            continue
+        fp_texts = []
+        for i in fps:
+            kind = judged.classified.kinds[i]
+            text = style.detection_label(names, int(d.classes[i]), float(d.scores[i]))
+            if kind not in (DetectionKind.CLASS, DetectionKind.BOTH):
+                text += f" {kind.value}"
+            fp_texts.append(text)
+        hit_text = style.detection_label(names, int(d.classes[found]), float(d.scores[found]))
+        out.append(SignLabel(f"{hit_text} hit · FP {', '.join(fp_texts)}", box, FALSE_POSITIVE))
+    if has_gt and causes is not None and style.show_label(True, labels):
+        for k in np.flatnonzero(judged.missed):
+            text = style.missed_label(names, int(frame.gt_classes[k]), causes.get(int(k)))
+            out.append(SignLabel(text, np.asarray(frame.gt_boxes[k], np.float64).reshape(4), MISSED))
+    return out
+
+
+def badge_text(name: str, judged: Judged, outcomes: Outcomes) -> str:
+    """``"ours 12 / 13 · 1 FP"``, ``"baseline 2 / 13"``; ``"ours 14 detections"`` without ground truth."""
+    if not judged.ran:
+        return f"{name}: did not run"
+    if not outcomes.has_gt:
+        return f"{name} {len(judged.detections)} detections"
+    text = f"{name} {judged.hits} / {outcomes.signs}"
+    return text + f" · {judged.false_positives} FP" if judged.false_positives else text

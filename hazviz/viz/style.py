@@ -4,9 +4,13 @@ Colours:
 
 - **Outcomes** own three colours and nothing else may use them: green = a hit (a detection
   matched to ground truth), red = a false positive, yellow = a missed sign.
-- **Planes** own one colour each. A plane's points, outline and normal, its virtual camera, the
-  border of its rectified view, its tiles and their footprints on the original image all carry
-  it, in rerun and viser alike, so the eye follows one plane through every stage.
+- **Planes** own one colour each, by the plane's identity over the sequence
+  (:mod:`hazviz.viz.plane_identity`), so a board keeps its colour from frame to frame. A plane's
+  points, outline and normal, its virtual camera, the border of its rectified view, its tiles and
+  their footprints on the original image all carry it, in rerun and viser alike, so the eye
+  follows one plane through every stage.
+- **Methods** own one colour each in every plot, figure and export: :data:`BASELINE` grey,
+  :data:`OURS` blue (:data:`BASELINE_TILED` violet). No plane hue comes near them.
 - **Classes** are told by short labels, not colours: a placard class colour (red flammable,
   yellow oxidizer, green gas) would read as an outcome.
 - Everything else (cloud points on no plane, planes not kept, the real camera, ground truth,
@@ -23,7 +27,7 @@ everything on demand (``LABELS_ALL``). A miss is labelled with the diagnosed cau
 from __future__ import annotations
 
 import colorsys
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from hazviz.data.frame import CLASS_NAMES
 from hazviz.geometry.plane_budget import PlaneRejection
@@ -53,8 +57,9 @@ PREVIEW_BACKGROUND: RGB = (40, 40, 40)  # the panel's tile preview where no tile
 # Hue bands (degrees) that read as an outcome: red, yellow-orange-yellow, green. Planes and
 # series take their hues outside these.
 _RESERVED_HUES = ((0.0, 18.0), (40.0, 75.0), (85.0, 160.0), (335.0, 360.0))
-# Plane colours: eight hues outside the reserved bands, ordered so neighbours differ most.
-_PLANE_HUES = (205.0, 290.0, 180.0, 320.0, 240.0, 265.0, 305.0, 28.0)
+# Plane colours: eight hues outside the reserved bands and away from the methods' blue (211°),
+# ordered so neighbours differ most.
+_PLANE_HUES = (290.0, 178.0, 320.0, 28.0, 250.0, 166.0, 305.0, 268.0)
 
 
 def _hsv(hue_deg: float, saturation: float, value: float) -> RGB:
@@ -78,7 +83,8 @@ def is_outcome_hue(color: RGB) -> bool:
 
 
 def plane_color(plane: int) -> RGB:
-    """The colour of plane ``plane`` (its index in the frame's PlaneSet), and of everything derived from it."""
+    """The colour of the plane of identity ``plane`` (:class:`~hazviz.viz.plane_identity.PlaneTracker`;
+    without one, its index in the frame's PlaneSet), and of everything derived from it."""
     k = int(plane)
     hue = _PLANE_HUES[k % len(_PLANE_HUES)]
     value = 1.0 if (k // len(_PLANE_HUES)) % 2 == 0 else 0.75
@@ -92,13 +98,22 @@ def series_color(i: int) -> RGB:
     return _hsv(hues[i % len(hues)], 0.65, value)
 
 
-# Precision/recall of ours against the baseline: a colour per method, a marker per metric.
-OURS: RGB = (40, 150, 255)
-BASELINE: RGB = (230, 90, 230)
+# The methods, in every plot, figure and export: a colour per method (a marker per metric).
+OURS: RGB = (30, 136, 229)
+BASELINE: RGB = (140, 140, 150)
+BASELINE_TILED: RGB = (150, 110, 210)
+METHOD_COLORS: dict[str, RGB] = {"ours": OURS, "baseline": BASELINE, "baseline_tiled": BASELINE_TILED}
 METRIC_MARKERS = {"recall": "circle", "precision": "diamond"}
 # the per-frame counts plotted beside them: neutral, so they never read as a method or an outcome
 TILES_SERIES: RGB = (255, 255, 255)
 PLANES_SERIES: RGB = (150, 150, 150)
+
+
+
+def hex_color(color: RGB) -> str:
+    """``"#1e88e5"``: an RGB colour as matplotlib and HTML write it."""
+    return "#" + "".join(f"{int(c):02x}" for c in color[:3])
+
 
 # --- labels --------------------------------------------------------------------------------------
 LABELS_ERRORS = "errors"   # misses and false positives only (the default)
@@ -205,17 +220,22 @@ def show_label(is_error: bool, mode: str) -> bool:
 
 
 # --- per-frame colours ---------------------------------------------------------------------------
-def view_color(result: Any, view: int) -> RGB:
-    """The colour of virtual view ``view`` of a FrameResult: its plane's."""
-    return plane_color(result.views[view].plane)
+def plane_identity(plane: int, ids: Sequence[int] | None = None) -> int:
+    """Plane index ``plane``'s identity: ``ids[plane]`` (one per plane of the frame), else the index."""
+    return int(ids[plane]) if ids is not None and plane < len(ids) else int(plane)
 
 
-def tile_colors(result: Any, tiles: Any | None = None) -> list[RGB]:
+def view_color(result: Any, view: int, ids: Sequence[int] | None = None) -> RGB:
+    """The colour of virtual view ``view`` of a FrameResult: its plane's (``ids``: the frame's plane identities)."""
+    return plane_color(plane_identity(result.views[view].plane, ids))
+
+
+def tile_colors(result: Any, tiles: Any | None = None, ids: Sequence[int] | None = None) -> list[RGB]:
     """One colour per tile (default: every tile of the result): its view's plane's."""
     tiles = result.tiles.tiles if tiles is None else tiles
-    return [view_color(result, t.view) for t in tiles]
+    return [view_color(result, t.view, ids) for t in tiles]
 
 
-def cloud_plane_color(plane: Any, k: int) -> RGB:
+def cloud_plane_color(plane: Any, k: int, ids: Sequence[int] | None = None) -> RGB:
     """Plane k's colour in the cloud: its own when kept, else the neutral grey of a plane not kept."""
-    return REJECTED if plane.rejected else plane_color(k)
+    return REJECTED if plane.rejected else plane_color(plane_identity(k, ids))

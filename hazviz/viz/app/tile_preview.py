@@ -9,7 +9,7 @@ import numpy as np
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge, meaningful_tiles
-from hazviz.viz.slides.draw import Labels
+from hazviz.viz.canvas_draw import Labels, label_px
 
 TILE_THUMB = 150  # px per tile in the panel's tile preview (two columns fill the panel)
 MAX_PREVIEW_TILES = 6  # the most meaningful view's tiles first
@@ -30,7 +30,7 @@ def tile_preview(result: FrameResult, outcomes: Outcomes | None = None, cols: in
         s = TILE_THUMB / max(img.shape[:2])
         thumb = cv2.resize(img, (TILE_THUMB, TILE_THUMB), interpolation=cv2.INTER_AREA)
         dets = result.tile_detections[tile.id] if result.tile_detections is not None else None
-        placer = Labels(thumb, 0.4)
+        placer = Labels(thumb, label_px(TILE_THUMB, 0.075))
         for box, cid, score in zip(*(dets.boxes, dets.classes, dets.scores) if dets is not None else ((), (), ())):
             b = np.asarray(box, np.float64) * s
             cv2.rectangle(thumb, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), style.DETECTION, 2)

@@ -49,7 +49,7 @@ def _log_series_styles(rec: rr.RecordingStream) -> None:
                 static=True)
     rec.log(TILE_COUNT, rr.SeriesLines(colors=style.TILES_SERIES, names="tiles", widths=2), static=True)
     rec.log(PLANE_COUNT, rr.SeriesLines(colors=style.PLANES_SERIES, names="accepted planes", widths=1), static=True)
-    # colour = method (ours blue, baseline magenta), marker = metric; names say both
+    # colour = method (ours blue, baseline grey, as in every plot), marker = metric; names say both
     for method, color in (("ours", style.OURS), ("baseline", style.BASELINE)):
         for metric, marker in style.METRIC_MARKERS.items():
             rec.log(metric_path(method, metric), rr.SeriesPoints(colors=color, names=f"{method} {metric}",

@@ -1,12 +1,14 @@
 """Frames for slides, drawn with OpenCV from a FrameResult: no viewer, no screenshot.
 
-One composed frame is three panels side by side over a caption bar::
+One composed frame is 16:9, three panels side by side over a caption bar::
 
-    raw + baseline | rectified view + tiles | ours, back-projected
-    60° · 1.5 m · baseline 3/13 · ours 13/13 · 1 FP
+    baseline on the raw image | rectified view + tiles | ours, back-projected
+     [baseline 2 / 13]                                     [ours 12 / 13 · 1 FP]
+    60° · 1.5 m · baseline 2 / 13 · ours 12 / 13 · 1 FP
 
-in the visual language of :mod:`hazviz.viz.style`, with the crops of :mod:`hazviz.viz.canvas`, the
-same as the rerun recording's.
+Both raw panels zoom on the same region, the plane with the signs, and carry their count badge;
+the caption's text is as large as the badges. The visual language is :mod:`hazviz.viz.style`'s,
+the drawing :mod:`hazviz.viz.canvas_draw`'s, the same as the rerun recording's.
 """
 
 from __future__ import annotations
@@ -18,46 +20,14 @@ import numpy as np
 
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
-from hazviz.viz.canvas import focus_region, rectify, result_boxes, view_image_transform
-from hazviz.viz.outcomes import Judged, Outcomes, caption, judge
-from hazviz.viz.slides.draw import FONT, Labels, box_outline, draw_text, polyline, rgb
+from hazviz.viz.canvas import focus_region, plane_region, rectify, result_boxes, view_image_transform
+from hazviz.viz.canvas_draw import (BADGE_FRACTION, Labels, box_outline, draw_badge, draw_judged, draw_text,
+                                    label_px, polyline, rgb)
+from hazviz.viz.outcomes import Judged, Outcomes, badge_text, caption, judge
 
-PANEL_TITLES = ("baseline: detector on the raw image", "rectified view + tiles", "ours: back-projected")
-
-
-def draw_judged(img: np.ndarray, judged: Judged, outcomes: Outcomes, result: FrameResult,
-                names: Mapping[int, str], to_img: np.ndarray, labels: str = style.LABELS_ERRORS,
-                quads: bool = False, causes: Mapping[int, str] | None = None) -> None:
-    """Draw one method's hits (green), false positives (red) and misses (yellow) on ``img``.
-
-    ``to_img`` is the (3, 3) affine original px -> ``img`` px. A miss is labelled only where its
-    cause is known (``causes``: the rectified pipeline's diagnosis): a yellow box says "missed"
-    by itself, and a column of "missed" labels would bury the signs.
-    """
-    frame = result.frame
-    s = float(to_img[0, 0])
-    t = max(2, int(round(2.5 * s)))
-    placer = Labels(img, float(np.clip(0.55 * s, 0.45, 0.8)))
-
-    def mapped(pts: np.ndarray) -> np.ndarray:
-        return np.asarray(pts, np.float64) * s + to_img[:2, 2]
-
-    todo = []
-    for k in np.flatnonzero(judged.missed):
-        corners = mapped(box_outline(frame.gt_boxes[k]))
-        polyline(img, corners, style.MISSED, t)
-        if causes is not None and style.show_label(True, labels):
-            todo.append((style.missed_label(names, int(frame.gt_classes[k]), causes.get(int(k))), corners, style.MISSED))
-    d = judged.detections
-    for i in range(len(d)):
-        hit = bool(judged.match.tp[i]) if outcomes.has_gt else None
-        color = style.DETECTION if hit is None else style.HIT if hit else style.FALSE_POSITIVE
-        shape = mapped(d.quads[i] if quads else box_outline(d.boxes[i]))
-        polyline(img, shape, color, t)
-        if style.show_label(hit is False, labels):
-            todo.append((judged.label(i, names), shape, color))
-    for text, pts, color in todo:  # labels last: no box is drawn over a label
-        placer.add(text, np.concatenate([pts.min(0), pts.max(0)]), color)
+PANEL_TITLES = ("before: the detector on the raw image", "rectified + tiles", "after: ours, back-projected")
+ASPECT = 16 / 9
+SHARES = (0.39, 0.22, 0.39)  # of the width: before, rectified, after
 
 
 def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -73,12 +43,15 @@ def _fit(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def raw_panel(result: FrameResult, outcomes: Outcomes, judged: Judged, names: Mapping[int, str],
               size: tuple[int, int], labels: str, quads: bool, causes: Mapping[int, str] | None,
-              region: np.ndarray | None = None) -> np.ndarray:
-    """(h, w, 3) the original image (or its ``region``) scaled to ``size`` with one method's outcomes."""
+              region: np.ndarray | None = None, badge: tuple[str, style.RGB] | None = None) -> np.ndarray:
+    """(h, w, 3) the original image (or its ``region``) scaled to ``size`` with one method's
+    outcomes and its count ``badge`` (text, method colour)."""
     region = np.array([0, 0, *result.frame.size], np.float64) if region is None else region
     A, (w, h) = view_image_transform(region, size, upscale=True)
     img = cv2.warpAffine(result.frame.rgb, A[:2], (w, h), flags=cv2.INTER_AREA if A[0, 0] < 1 else cv2.INTER_LINEAR)
-    draw_judged(img, judged, outcomes, result, names, A, labels, quads=quads, causes=causes)
+    blocked = [draw_badge(img, badge[0], np.array([0, 0, w, h]), badge[1])] if badge else []
+    draw_judged(img, judged, outcomes, result, names, A, labels, quads=quads, causes=causes,
+                px=label_px(h, 0.032, 12), blocked=blocked)
     return _fit(img, size)
 
 
@@ -88,16 +61,17 @@ def rectified_panel(result: FrameResult, outcomes: Outcomes, names: Mapping[int,
     detections in white (labelled on demand); black with the reason when no plane was found."""
     out = np.zeros((size[1], size[0], 3), np.uint8)
     if not outcomes.view_order:
-        draw_text(out, f"no plane: {result.planes.reason or 'none found'}", (10, size[1] // 2), style.TEXT, 0.7)
+        draw_text(out, f"no plane: {result.planes.reason or 'none found'}", (10, size[1] // 2), style.TEXT,
+                  label_px(size[1], 0.035))
         return out
     j = outcomes.view_order[0]
     view = result.views[j]
     A, (w, h) = view_image_transform(view.box, size, upscale=True)
     img = rectify(result.frame.rgb, view.H, A, (w, h))
-    color = style.view_color(result, j)
+    color = outcomes.view_color(result, j)
     s = float(A[0, 0])
     t = max(1, int(round(2 * max(s, 0.5))))
-    placer = Labels(img, 0.45)
+    placer = Labels(img, label_px(size[1], 0.03))
     todo = []
     for tile in result.tiles.tiles:
         if tile.view != j:
@@ -118,36 +92,54 @@ def rectified_panel(result: FrameResult, outcomes: Outcomes, names: Mapping[int,
     return out
 
 
-def _title(panel: np.ndarray, text: str) -> np.ndarray:
-    bar = np.full((30, panel.shape[1], 3), style.CAPTION_BACKGROUND, np.uint8)
-    cv2.putText(bar, text, (8, 21), FONT, 0.6, rgb(style.TEXT), 1, cv2.LINE_AA)
-    return np.vstack([bar, panel])
+def _bar(width: int, height: int, text: str, px: int) -> np.ndarray:
+    bar = np.full((height, width, 3), style.CAPTION_BACKGROUND, np.uint8)
+    draw_text(bar, text, (6, (height - px * 1.25) / 2 - max(2, px // 4)), style.TEXT, px)
+    return bar
 
 
-def compose_frame(result: FrameResult, names: Mapping[int, str], panel_height: int = 360,
+def slide_region(result: FrameResult, outcomes: Outcomes, aspect: float) -> np.ndarray:
+    """(4,) the part of the original image both raw panels show: the plane holding the signs with
+    every sign and detection on it, widened to ``aspect``."""
+    boxes = result_boxes(result)
+    if outcomes.view_order:
+        x0, y0, x1, y1 = plane_region(result, outcomes.view_order[0], margin=0.02)
+        boxes = np.concatenate([boxes, [[x0, y0, x1, y1]]]) if len(boxes) else np.array([[x0, y0, x1, y1]])
+    return focus_region(boxes, result.frame.size, aspect, margin=0.04)
+
+
+def compose_frame(result: FrameResult, names: Mapping[int, str], height: int = 720,
                   labels: str = style.LABELS_ERRORS, outcomes: Outcomes | None = None,
                   zoom: bool = True) -> np.ndarray:
-    """(H, W, 3) uint8 RGB: raw + baseline | rectified + tiles | ours, titled, over the caption.
+    """(height, 16/9 height, 3) uint8 RGB: before | rectified + tiles | after, titled, badged,
+    over the caption.
 
-    ``zoom`` crops both raw panels to the signs and detections (:func:`focus_region`), the same crop
-    for before and after. The size depends on the image size and ``panel_height`` only, so every
-    frame of a video matches, and both sides are even, as video encoders want.
+    ``zoom`` crops both raw panels to the plane with the signs (:func:`slide_region`), the same
+    crop for before and after. The size depends on ``height`` only, so every frame of a video
+    matches, and both sides are even, as video encoders want.
     """
     outcomes = outcomes or judge(result)
-    fw, fh = result.frame.size
-    size = (2 * int(round(panel_height * fw / fh / 2)), 2 * int(round(panel_height / 2)))
-    region = focus_region(result_boxes(result), result.frame.size, size[0] / size[1]) if zoom else None
+    height = 2 * int(round(height / 2))
+    width = 2 * int(round(height * ASPECT / 2))
+    caption_px = label_px(height, BADGE_FRACTION * 0.62, 14)  # as big as the badges on screen
+    caption_h = int(round(caption_px * 2.1))
+    title_px = label_px(height, 0.026, 12)
+    title_h = int(round(title_px * 1.9))
+    gap = max(2, width // 320)
+    panel_h = height - caption_h - title_h
+    widths = [int(round(s * (width - 2 * gap))) for s in SHARES]
+    widths[-1] = width - 2 * gap - widths[0] - widths[1]
+    raw_size = (widths[0], panel_h)
+    region = slide_region(result, outcomes, raw_size[0] / raw_size[1]) if zoom else None
     panels = [
-        raw_panel(result, outcomes, outcomes.baseline, names, size, labels, False, None, region),
-        rectified_panel(result, outcomes, names, size, labels),
-        raw_panel(result, outcomes, outcomes.ours, names, size, labels, True, outcomes.causes, region),
+        raw_panel(result, outcomes, outcomes.baseline, names, raw_size, labels, False, None, region,
+                  badge=(badge_text("baseline", outcomes.baseline, outcomes), style.BASELINE)),
+        rectified_panel(result, outcomes, names, (widths[1], panel_h), labels),
+        raw_panel(result, outcomes, outcomes.ours, names, (widths[2], panel_h), labels, True, outcomes.causes,
+                  region, badge=(badge_text("ours", outcomes.ours, outcomes), style.OURS)),
     ]
-    if not outcomes.baseline.ran:
-        draw_text(panels[0], "no baseline (no detector)", (10, 10), style.TEXT, 0.6)
-    titled = [_title(p, t) for p, t in zip(panels, PANEL_TITLES)]
-    gap = np.full((titled[0].shape[0], 4, 3), style.CAPTION_BACKGROUND, np.uint8)
-    row = np.hstack([titled[0], gap, titled[1], gap, titled[2]])
-    bar = np.full((44, row.shape[1], 3), style.CAPTION_BACKGROUND, np.uint8)
-    cv2.putText(bar, caption(result, outcomes), (10, 31), FONT, 0.9, rgb(style.TEXT), 2, cv2.LINE_AA)
-    out = np.vstack([row, bar])
-    return np.ascontiguousarray(out[: out.shape[0] // 2 * 2, : out.shape[1] // 2 * 2])
+    titled = [np.vstack([_bar(p.shape[1], title_h, t, title_px), p]) for p, t in zip(panels, PANEL_TITLES)]
+    sep = np.full((titled[0].shape[0], gap, 3), style.CAPTION_BACKGROUND, np.uint8)
+    row = np.hstack([titled[0], sep, titled[1], sep, titled[2]])
+    out = np.vstack([row, _bar(width, caption_h, caption(result, outcomes), caption_px)])
+    return np.ascontiguousarray(out[:height, :width])
