@@ -87,19 +87,22 @@ print(f"wrote {len(images)} tile PNGs to {out}/")
 if args.figure and len(views):
     from hazviz.geometry.homography import apply_homography
 
+    from hazviz.viz import style
+
     canvas = frame.rgb.copy()
-    colours = [(255, 80, 80), (80, 200, 255), (255, 220, 60), (120, 255, 120)]
+    # each plane in its colour of the recording and the panel (never an outcome's green, red or yellow)
+    colours = [style.plane_color(v.plane) for v in views]
     for k, v in enumerate(views):
         outline = apply_homography(np.linalg.inv(v.H), v.outline)
-        cv2.polylines(canvas, [np.round(outline).astype(np.int32)], True, colours[k % 4], 4)
+        cv2.polylines(canvas, [np.round(outline).astype(np.int32)], True, colours[k], 4)
     for t in tiles.tiles:
-        cv2.polylines(canvas, [np.round(t.footprint).astype(np.int32)], True, colours[t.view % 4], 1)
+        cv2.polylines(canvas, [np.round(t.footprint).astype(np.int32)], True, colours[t.view], 1)
     board = min(range(len(views)), key=lambda k: views[k].box[2] * views[k].box[3])
     rectified = cv2.warpPerspective(frame.rgb, views[board].H, views[board].size)
     for t in tiles.tiles:
         if t.view == board:
             x, y = t.origin.astype(int)
-            cv2.rectangle(rectified, (x, y), (x + t.size[0] - 1, y + t.size[1] - 1), colours[board % 4], 2)
+            cv2.rectangle(rectified, (x, y), (x + t.size[0] - 1, y + t.size[1] - 1), colours[board], 2)
     height = 540
     def fit(img):
         return cv2.resize(img, (round(img.shape[1] * height / img.shape[0]), height), interpolation=cv2.INTER_AREA)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -31,7 +32,7 @@ from hazviz.pipeline import Pipeline
 from hazviz.safe_io import refuse_input_overwrite, write_bytes
 from hazviz.viz import style
 from hazviz.viz.outcomes import judge
-from hazviz.viz.plane_identity import PlaneTracker
+from hazviz.viz.plane_identity import PlaneTracker, board_plane
 from hazviz.viz.slides.compose import compose_frame
 
 VIDEO_CODEC = "libx264"  # H.264, in the yuv420p pixels every player decodes
@@ -104,7 +105,8 @@ def export_frames(dataset: FrameSource, indices, pipeline: Pipeline, height: int
     for i in indices:
         frame = dataset[i]
         result = pipeline.run(frame, outputs=("merge", "baseline"))
-        outcomes = judge(result, plane_ids=planes.identify(result.planes.planes))
+        outcomes = judge(result)
+        outcomes = replace(outcomes, plane_ids=planes.identify(result.planes.planes, board_plane(result, outcomes)))
         yield i, frame.stem, compose_frame(result, names, height, labels, outcomes=outcomes, zoom=zoom)
 
 

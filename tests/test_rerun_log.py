@@ -103,11 +103,14 @@ def test_every_entity_family_is_recorded_with_its_archetype(recording, read_reco
         E.timing_path("planes"): "Scalars", E.timing_path("logging"): "Scalars", f"{E.METRICS}/tiles": "Scalars",
         E.metric_path("ours", "precision"): "Scalars", E.metric_path("ours", "recall"): "Scalars",
         E.metric_path("baseline", "recall"): "Scalars", E.talk_step_path(0): "TextDocument",
+        E.false_positive_path(E.DETECTIONS): "LineStrips2D", E.overlay_path(E.DETECTIONS): "EncodedImage",
+        E.overlay_path(E.BASELINE): "EncodedImage", E.DEPTH_LEGEND: "Image", E.DEPTH_INVALID: "EncodedImage",
+        E.SCENE_LABELS: "Points3D", f"{E.view_path(0)}/image/tile_pair": "LineStrips2D",
     }
     for entity, archetype in expected.items():
         assert archetype in arch.get(entity, set()), f"{entity}: expected {archetype}, got {arch.get(entity)}"
     # a few batches, never one entity per box or tile
-    assert len(rows) < 90, sorted(rows)
+    assert len(rows) < 110, sorted(rows)
     assert RrdReader(path).blueprints(), "the default blueprint is stored in the recording"
 
 
@@ -123,8 +126,10 @@ def test_counts_match_the_pipeline_results(recording, read_recording):
             assert len(at(rows, E.TILE_GRID, i, "LineStrips2D:strips")) == len(r.tiles)
             tile_dets = sum(len(d) for d in r.tile_detections)
             assert len(at(rows, E.TILE_DETECTIONS, i, "LineStrips2D:strips")) == tile_dets > 0
-        assert len(at(rows, E.DETECTIONS, i, "LineStrips2D:strips") or []) == len(r.detections)
-        assert len(at(rows, E.BASELINE, i, "LineStrips2D:strips") or []) == len(r.baseline)
+        for entity, dets in ((E.DETECTIONS, r.detections), (E.BASELINE, r.baseline)):
+            hits = len(at(rows, entity, i, "LineStrips2D:strips") or [])
+            fps = len(at(rows, E.false_positive_path(entity), i, "LineStrips2D:strips") or [])
+            assert hits + fps == len(dets)
         assert len(at(rows, E.MISSED, i, "LineStrips2D:strips") or []) == int(outcomes.ours.missed.sum())
         assert at(rows, E.GT, i, "Boxes2D:class_ids") == r.frame.gt_classes.tolist()
         # the cloud is split into unassigned points and each plane's inliers, with nothing twice
@@ -186,12 +191,15 @@ def test_detections_are_coloured_hit_or_false_positive_against_ground_truth(reco
     known.close()
     rows, _ = read_recording(path)
     tp, fp = rgba(style.HIT), rgba(style.FALSE_POSITIVE)
-    assert at(rows, E.DETECTIONS, 0, "LineStrips2D:colors") == [tp, fp, fp, fp]
+    assert at(rows, E.DETECTIONS, 0, "LineStrips2D:colors") == [tp]
+    assert at(rows, E.false_positive_path(E.DETECTIONS), 0, "LineStrips2D:colors") == [fp]
+    assert len(at(rows, E.false_positive_path(E.DETECTIONS), 0, "LineStrips2D:strips")) == 3
     assert at(rows, E.metric_path("ours", "precision"), 0, "Scalars:scalars") == pytest.approx([0.25])
     assert at(rows, E.metric_path("ours", "recall"), 0, "Scalars:scalars") == pytest.approx([1.0])
     assert at(rows, E.MISSED, 0, "LineStrips2D:strips") == []
     # frame 1: only the off-target box, so the sign is missed and drawn as such
-    assert at(rows, E.DETECTIONS, 1, "LineStrips2D:colors") == [fp]
+    assert at(rows, E.false_positive_path(E.DETECTIONS), 1, "LineStrips2D:colors") == [fp]
+    assert at(rows, E.DETECTIONS, 1, "LineStrips2D:strips") == []
     assert at(rows, E.metric_path("ours", "recall"), 1, "Scalars:scalars") == pytest.approx([0.0])
     strips = at(rows, E.MISSED, 1, "LineStrips2D:strips")
     assert strips is not None and len(strips) == 1

@@ -15,8 +15,9 @@ from hazviz.data.sources.folder import Dataset
 
 
 def colourise_depth(depth_m: np.ndarray, near: float = 0.5, far: float = 4.0) -> np.ndarray:
-    """(H, W) metres -> (H, W, 3) uint8 RGB, turbo from near (red) to far (blue); 0 (no data) is black."""
-    t = np.clip((far - depth_m) / (far - near), 0, 1)
+    """(H, W) metres -> (H, W, 3) uint8 RGB, turbo from near (blue) to far (red), as the rerun
+    recording's depth view; 0 (no data) is black."""
+    t = np.clip((depth_m - near) / (far - near), 0, 1)
     bgr = cv2.applyColorMap((t * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
     bgr[depth_m <= 0] = 0
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)

@@ -81,3 +81,13 @@ def result_boxes(result: FrameResult) -> np.ndarray:
     boxes = [np.asarray(result.frame.gt_boxes, np.float64).reshape(-1, 4)]
     boxes += [np.asarray(d.boxes, np.float64).reshape(-1, 4) for d in (result.detections, result.baseline) if d is not None]
     return np.concatenate(boxes)
+
+
+PAIR_ASPECT = 1.1   # w / h of the before/after pair's region in the recording's layouts
+PAIR_MARGIN = 0.12  # around the signs and detections, of the region's long side
+
+
+def pair_region(result: FrameResult) -> np.ndarray:
+    """(4,) the region of the original image the before/after pair shows for this frame: every sign
+    and detection with a margin, at :data:`PAIR_ASPECT`; where a frame's badges and labels are sized."""
+    return focus_region(result_boxes(result), result.frame.size, PAIR_ASPECT, margin=PAIR_MARGIN)

@@ -175,10 +175,15 @@ def view_order(result: FrameResult, signs_per_view, hits_per_view) -> tuple[int,
 
 
 def meaningful_tiles(result: FrameResult, outcomes: Outcomes, limit: int) -> list:
-    """At most ``limit`` tiles, those of the most meaningful views first (then by id): what a tile
-    mosaic shows when it cannot show every tile."""
+    """At most ``limit`` tiles: those holding a detection first, then by the views' meaning (then
+    by id): what a tile mosaic shows first when it cannot show every tile."""
     rank = {j: r for r, j in enumerate(outcomes.view_order)}
-    return sorted(result.tiles.tiles, key=lambda t: (rank.get(t.view, len(rank)), t.id))[:limit]
+    dets = result.tile_detections
+
+    def empty(t) -> bool:
+        return dets is None or not len(dets[t.id])
+
+    return sorted(result.tiles.tiles, key=lambda t: (empty(t), rank.get(t.view, len(rank)), t.id))[:limit]
 
 
 def caption(result: FrameResult, outcomes: Outcomes) -> str:
@@ -313,3 +318,18 @@ def badge_text(name: str, judged: Judged, outcomes: Outcomes) -> str:
         return f"{name} {len(judged.detections)} detections"
     text = f"{name} {judged.hits} / {outcomes.signs}"
     return text + f" · {judged.false_positives} FP" if judged.false_positives else text
+
+
+def change_line(before: Outcomes, after: Outcomes) -> str:
+    """``"since last revision: +1 hit, −1 FP"``: how our counts moved from ``before`` to ``after``
+    (the same frame under two parameter sets); ``"since last revision: no change"`` when they did
+    not, ``""`` without ground truth to count by."""
+    if not (before.has_gt and after.has_gt and before.ours.ran and after.ours.ran):
+        return ""
+    parts = []
+    for name, d in (("hit", after.ours.hits - before.ours.hits),
+                    ("FP", after.ours.false_positives - before.ours.false_positives)):
+        if d:
+            plural = "s" if name == "hit" and abs(d) != 1 else ""
+            parts.append(f"{'+' if d > 0 else '−'}{abs(d)} {name}{plural}")
+    return "since last revision: " + (", ".join(parts) if parts else "no change")

@@ -1,8 +1,10 @@
 """Which plane of a frame is which plane of the frames before it, so a board keeps its colour.
 
 RANSAC numbers a frame's planes by size, so the board can be plane 0 in one frame and plane 1 in
-the next. Every viewer colours a plane by its identity instead: a plane takes the identity of the
-known plane with the nearest normal and offset, when that is near enough, and a fresh one otherwise.
+the next. Every viewer colours a plane by its identity instead: the plane holding the signs (the
+board) takes the identity the board had before, however far it turned; every other plane takes
+the identity of the known plane with the nearest normal and offset, when that is near enough,
+and a fresh one otherwise.
 """
 
 from __future__ import annotations
@@ -18,25 +20,29 @@ _OFFSET_PER_DEGREE = 0.02  # m of offset difference that weigh as much as one de
 
 
 def match_planes(known: dict[int, tuple[np.ndarray, float]], planes: Sequence[tuple[np.ndarray, float]],
-                 max_angle_deg: float = MAX_ANGLE_DEG, max_offset_m: float = MAX_OFFSET_M) -> tuple[int, ...]:
+                 max_angle_deg: float = MAX_ANGLE_DEG, max_offset_m: float = MAX_OFFSET_M,
+                 fixed: dict[int, int] | None = None) -> tuple[int, ...]:
     """The identity of each of ``planes``: that of the nearest ``known`` plane, each used once, or a
     new one (the smallest integer no known plane holds).
 
     Args:
         known: identity -> ((3,) unit normal, offset d of ``n . x + d = 0``).
         planes: the frame's planes as ((3,) unit normal, offset) pairs.
+        fixed: plane index -> identity decided already (the board's).
 
     Returns:
         one identity per plane, all different.
     """
+    ids: dict[int, int] = dict(fixed or {})
     candidates = []
     for k, (n, d) in enumerate(planes):
+        if k in ids:
+            continue
         for ident, (kn, kd) in known.items():
             angle = float(np.degrees(np.arccos(np.clip(np.dot(n, kn), -1.0, 1.0))))
             offset = abs(float(d) - float(kd))
             if angle <= max_angle_deg and offset <= max_offset_m:
                 candidates.append((angle + offset / _OFFSET_PER_DEGREE, k, ident))
-    ids: dict[int, int] = {}
     for _, k, ident in sorted(candidates):
         if k not in ids and ident not in ids.values():
             ids[k] = ident
@@ -53,11 +59,25 @@ class PlaneTracker:
     """
 
     known: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)
+    board: int | None = None  # the identity of the plane that held the signs
 
-    def identify(self, planes: Sequence) -> tuple[int, ...]:
-        """The identities of a frame's :class:`~hazviz.geometry.planes.Plane` list, remembered for the next."""
+    def identify(self, planes: Sequence, board: int | None = None) -> tuple[int, ...]:
+        """The identities of a frame's :class:`~hazviz.geometry.planes.Plane` list, remembered for
+        the next; ``board``: the index of the plane holding the signs, if any."""
         pairs = [(np.asarray(p.normal, np.float64), float(p.offset)) for p in planes]
-        ids = match_planes(self.known, pairs)
+        fixed = {board: self.board} if board is not None and self.board is not None else None
+        ids = match_planes(self.known, pairs, fixed=fixed)
+        if board is not None:
+            self.board = ids[board]
         for ident, pair in zip(ids, pairs):
             self.known[ident] = pair
         return ids
+
+
+def board_plane(result, outcomes) -> int | None:
+    """The index of the plane holding the most signs of a judged FrameResult (by ground truth, else
+    by our detections); None when no view's plane holds any."""
+    for counts in (outcomes.view_signs, outcomes.view_hits):
+        if counts and max(counts) > 0:
+            return int(result.views[int(np.argmax(counts))].plane)
+    return None

@@ -11,25 +11,87 @@ from typing import Any
 
 from hazviz.params import STAGES, ParamSpec, declarations
 
+# Names that read as jargon in a panel: what the control does, in words (the key stays in the hint).
+HUMAN_LABELS: dict[str, str] = {
+    "cloud.stride": "pixel stride",
+    "cloud.voxel_size": "voxel size",
+    "cloud.depth_min": "nearest depth",
+    "cloud.depth_max": "farthest depth",
+    "planes.distance_threshold": "inlier distance",
+    "planes.iterations": "RANSAC tries per plane",
+    "planes.preserve_ratio": "stop at points left",
+    "planes.depth_step": "depth sensor step",
+    "planes.step_tolerance": "inlier tolerance in steps",
+    "planes.max_planes": "planes to rectify",
+    "planes.max_candidates": "candidate planes",
+    "planes.min_inliers": "least points per plane",
+    "planes.outlier_removal": "remove stray points",
+    "planes.sor_neighbors": "stray-point neighbours",
+    "planes.sor_sigma": "stray-point spread (σ)",
+    "planes.ground_threshold": "counts as horizontal at",
+    "planes.horizontal_prior": "weight of floors",
+    "planes.min_structure": "least plane texture",
+    "planes.up": "up from",
+    "planes.split_regions": "split disjoint regions",
+    "planes.seed": "random seed",
+    "view.virtual_distance": "virtual camera distance",
+    "view.focal_scale": "virtual zoom",
+    "view.homography": "homography from",
+    "tiles.max_tiles": "most tiles per frame",
+    "tiles.max_magnification": "most stretch",
+    "tiles.min_structure": "least tile texture",
+    "tiles.min_valid_fraction": "least seen area",
+    "tiles.cover": "tile count rule",
+    "tiles.dense": "run tile clusters at once",
+    "detector.names_override": "names file wins",
+    "detector.confidence": "min score shown",
+    "detector.score_floor": "min score kept",
+    "detector.nms_iou": "NMS overlap",
+    "detector.baseline": "also run the baseline",
+    "detector.baseline_size": "baseline image size",
+    "merge.iou": "merge overlap",
+    "merge.edge_margin": "tile edge margin",
+    "merge.inside_plane": "only inside the plane",
+    "merge.box_from": "box from",
+}
+
 # Params block -> folder title, in the order the pipeline runs them.
 STAGE_FOLDERS: dict[str, str] = {s.block: s.title for s in STAGES if s.block is not None}
 MAX_SLIDER_STEPS = 200  # above this a slider's thumb cannot be put on one value: use a number box
 
 
 def control_label(spec: ParamSpec) -> str:
-    """The GUI label of a parameter, e.g. ``virtual distance (m)``; unique across the panel: a name
-    two stages share says its stage (``planes min structure``)."""
-    name = spec.name.replace("_", " ")
-    if sum(other.name == spec.name for other in declarations()) > 1:
-        name = f"{spec.stage} {name}"
+    """The GUI label of a parameter in words, e.g. ``virtual camera distance (m)``
+    (:data:`HUMAN_LABELS`, else its name); unique across the panel: a name two stages share says
+    its stage (``planes min structure``)."""
+    name = HUMAN_LABELS.get(spec.key)
+    if name is None:
+        name = spec.name.replace("_", " ")
+        if sum(other.name == spec.name for other in declarations()) > 1:
+            name = f"{spec.stage} {name}"
     return name + (f" ({spec.unit})" if spec.unit else "")
 
 
 def control_hint(spec: ParamSpec) -> str:
+    """The hover help of a control: the parameter's own help text, its range and its key."""
     rng = ""
     if spec.min is not None and spec.max is not None:
         rng = f" Range {spec.min:g}–{spec.max:g}{' ' + spec.unit if spec.unit else ''}."
     return f"{spec.help.rstrip('.')}.{rng} [{spec.key}]"
+
+
+def slider_marks(spec: ParamSpec) -> tuple[tuple[float, str], ...]:
+    """The labels under a slider's two ends, so its range is seen without hovering."""
+    return ((spec.min, f"{spec.min:g}"), (spec.max, f"{spec.max:g}"))
+
+
+def human_change(spec: ParamSpec, value: Any) -> str:
+    """``"tile overlap 0"``: one changed parameter as the change line says it."""
+    shown = choice_label(spec, value)
+    if isinstance(shown, float):
+        shown = f"{shown:g}"
+    label = control_label(spec)
+    return f"{label.rsplit(' (', 1)[0]} {shown}{' ' + spec.unit if spec.unit and not isinstance(value, str) else ''}"
 
 
 def _decimals(step: float | None) -> int:
@@ -80,7 +142,7 @@ def add_control(gui: Any, spec: ParamSpec, value: Any) -> Any:
     cast = int if spec.type is int else float
     if uses_slider(spec):
         return gui.add_slider(label, min=cast(spec.min), max=cast(spec.max), step=cast(spec.step),
-                              initial_value=cast(value), hint=hint)
+                              initial_value=cast(value), hint=hint, marks=slider_marks(spec))
     return gui.add_number(label, cast(value), min=None if spec.min is None else cast(spec.min),
                           max=None if spec.max is None else cast(spec.max),
                           step=None if spec.step is None else cast(spec.step), hint=hint)

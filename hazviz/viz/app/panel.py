@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -29,12 +30,13 @@ from hazviz.params import Params, ParamSpec, declarations
 from hazviz.pipeline import FrameResult
 from hazviz.safe_io import confined
 from hazviz.viz import style
-from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value
+from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value, human_change
 from hazviz.viz.app.export import export_recording
 from hazviz.viz.app.scene import SceneView
 from hazviz.viz.app.tile_preview import TILE_THUMB, tile_preview
 from hazviz.viz.app.worker import AppWorker, Status
-from hazviz.viz.outcomes import Outcomes, counts_line, judge
+from hazviz.viz.outcomes import Outcomes, change_line, counts_line, judge
+from hazviz.viz.plane_identity import PlaneTracker, board_plane
 
 # (worker, path, frame indices) -> summary; runs on the worker thread
 Exporter = Callable[[AppWorker, Path, Iterable[int]], str]
@@ -50,11 +52,14 @@ def _split_status(markdown: str) -> tuple[str, str]:
     return lines[0], " · ".join(lines[1:])  # a notification's body is one paragraph
 
 
-def status_text(status: Status, outcomes: Outcomes | None) -> str:
-    """The status markdown: the outcome of the shown result first, then the worker's status."""
+def status_text(status: Status, outcomes: Outcomes | None, change: str = "") -> str:
+    """The status markdown: the outcome of the shown result first (and ``change``, how it moved
+    since the last revision), then the worker's status."""
     head = ""
     if outcomes is not None and outcomes.ours.ran:
         head = f"**{counts_line(outcomes)}**" + (f" of {outcomes.signs} signs" if outcomes.has_gt else "") + "  \n"
+        if change:
+            head += f"{change}  \n"
     return head + status.markdown()
 
 
@@ -88,6 +93,8 @@ class Panel:
         self._frame_seen = worker.frame  # the frame the panel last requested or showed
         self._previewed: FrameResult | None = None
         self._outcomes: Outcomes | None = None
+        self._change = ""  # how the counts moved since the previous revision of the same frame
+        self._planes = PlaneTracker()  # a plane keeps its colour across frames and revisions
         self._status_text = "starting…"
         self._play_stop = threading.Event()
         self._pinned: dict[int, Any] = {}  # client id -> its pinned status notification
@@ -343,18 +350,24 @@ class Panel:
     def _show_revision(self) -> None:
         params, req = self.worker.params, self.worker.status.requested
         changed = params.diff()
-        listed = ", ".join(f"`{k}`={v!r}" for k, v in list(changed.items())[:6]) + (" …" if len(changed) > 6 else "")
+        listed = ", ".join(human_change(self.specs[k], v) for k, v in list(changed.items())[:6]) + \
+            (" …" if len(changed) > 6 else "")
         self.revision.content = (f"**parameter revision {req.revision}** · {len(changed)} changed from defaults"
                                  + (f": {listed}" if changed else ""))
 
     def show(self, status: Status) -> None:
         """Worker listener: the status line, the frame controls and the scene."""
         if status.result is not None and status.result is not self._previewed:
+            before, shown = self._outcomes, self._previewed
             self._previewed = status.result
-            self._outcomes = judge(status.result, diagnose=False)
+            outcomes = judge(status.result, diagnose=False)
+            board = board_plane(status.result, outcomes)
+            self._outcomes = replace(outcomes, plane_ids=self._planes.identify(status.result.planes.planes, board))
+            same_frame = shown is not None and shown.frame.key == status.result.frame.key
+            self._change = change_line(before, self._outcomes) if before is not None and same_frame else ""
             self.tiles_preview.image = tile_preview(status.result, self._outcomes)
             self.planes_text.content = style.selection_markdown(status.result.planes)
-        text = status_text(status, self._outcomes if status.result is not None else None)
+        text = status_text(status, self._outcomes if status.result is not None else None, self._change)
         self.status.content = text
         self._update_pinned(text)
         frame = status.requested.frame

@@ -49,6 +49,7 @@ class SceneView:
         self.virtual: list[Any] = []  # the virtual cameras' frustums (each with its label as a child)
         self.labels: list[Any] = []  # the planes' names
         self._shown: FrameResult | None = None
+        self._distance: float | None = None  # the virtual distance of the result on screen
 
     def show(self, result: FrameResult, outcomes: Outcomes | None = None) -> None:
         """Draw ``result``; ``outcomes`` is its judgement when the caller already has it."""
@@ -60,8 +61,12 @@ class SceneView:
             self._draw(result, outcomes or judge(result, diagnose=False))
 
     def _draw(self, result: FrameResult, outcomes: Outcomes) -> None:
-        palette = np.array([style.cloud_plane_color(p, k) for k, p in enumerate(result.planes.planes)]
+        palette = np.array([style.cloud_plane_color(p, k, outcomes.plane_ids) for k, p in enumerate(result.planes.planes)]
                            or [style.UNASSIGNED], np.uint8)
+        distance = result.params.view.virtual_distance
+        if self._distance is not None and distance != self._distance:
+            self.reframe(result)  # the virtual cameras moved: keep them all on screen
+        self._distance = distance
         self._draw_camera(result.frame)
         self._draw_cloud(result, palette)
         self._draw_plane_outlines(result, palette)
@@ -126,7 +131,7 @@ class SceneView:
         view = result.views[i]
         x0, y0, x1, y1 = (float(v) for v in view.box)
         vw, vh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
-        color = style.view_color(result, i)
+        color = outcomes.view_color(result, i)
         wxyz = vtf.SO3.from_matrix(np.asarray(view.R, np.float64)).wxyz
         centre = np.asarray(view.center, np.float64)
         signs = outcomes.view_signs[i]
@@ -150,6 +155,27 @@ class SceneView:
             gizmo.on_update(lambda event, i=i, g=gizmo: self.drag_virtual(i, g.position)
                             if getattr(event, "phase", "end") == "end" else None)
             self.gizmos.append(gizmo)
+
+    def reframe(self, result: FrameResult) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Point every client's camera at the camera, the planes with a view and their virtual
+        cameras, keeping the direction it looks from; returns each client's (position, look_at)."""
+        pts = [np.zeros(3)]
+        for view in result.views:
+            pts += [np.asarray(view.center, np.float64), np.asarray(result.planes.planes[view.plane].centroid, np.float64)]
+        p = np.array(pts)
+        target = (p.min(0) + p.max(0)) / 2
+        radius = max(0.3, float(np.linalg.norm(p.max(0) - p.min(0))) / 2)
+        placed = []
+        clients = self.server.get_clients().values() if self.server is not None else ()
+        for client in clients:
+            away = np.asarray(client.camera.position, np.float64) - np.asarray(client.camera.look_at, np.float64)
+            away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-9 else np.array([0.3, -0.4, -0.87])
+            position = target + away * radius / math.tan(math.radians(25))
+            with client.atomic():
+                client.camera.look_at = tuple(target)
+                client.camera.position = tuple(position)
+            placed.append((position, target))
+        return placed
 
     def drag_virtual(self, view_index: int, position: np.ndarray) -> float | None:
         """A virtual camera was dropped at ``position``: its distance to the plane is the new virtual distance."""

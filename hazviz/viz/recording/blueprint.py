@@ -1,16 +1,18 @@
 """The rerun layouts, built in code: ``default`` (the method at a glance) and ``talk`` (the method
 revealed step by step).
 
-**default** (fits 1600×1000): left, the 3D scene framed on the planes and both cameras, the depth
-image colour-mapped over its metric range beside the tile mosaic, and the numbers (per-frame
-precision/recall of ours against the baseline on a fixed [0, 1] axis, stage times, tiles).
-Middle, the before/after pair on the same raw image under the frame's caption ("60° · 1.5 m ·
-baseline 3/13 · ours 13/13"), and below it every active view at once: the raw crop of a plane
-beside its rectified view, most meaningful first. Right, the method, parameters, planes and the log.
+**default** (fits 1600×1000): left, the 3D scene seen from the board's front three-quarter, the
+depth image colour-mapped over its metric range with its colour bar beside the tile mosaic (the
+tile footprints in the next tab), and the numbers (per-frame precision/recall of ours against the
+baseline on a fixed [0, 1] axis, stage times, tiles). Middle, the before/after pair on the same raw
+image, each with its count badge ("baseline 2 / 13", "ours 12 / 13 · 1 FP"), under the frame's
+caption, and below it every view the run used: the raw crop of a plane beside its rectified
+view, most meaningful first. Right, the method, parameters, planes and the log.
 
-**talk**: seven tabs, one per step of the method (RGB-D in; cloud and planes; virtual camera;
-rectified view and tiles; detections on the tiles; result beside the baseline; AP50 vs angle),
-each with two lines of text for the audience.
+**talk** (fits 1280×720): seven tabs, one per step of the method in order (RGB-D in; cloud and
+planes; virtual camera, no tiles yet; rectified view with one tile and its neighbour; detections
+on the tiles; result beside the baseline; signs found per angle), each with text built from the
+frame's own facts.
 
 Both start paused on the first frame.
 """
@@ -20,11 +22,13 @@ from __future__ import annotations
 from typing import Iterable
 
 import numpy as np
+import rerun as rr
 import rerun.blueprint as rrb
 
 from hazviz.params import spec_for
 from hazviz.pipeline import FrameResult
-from hazviz.viz.canvas import focus_region, result_boxes
+from hazviz.viz.outcomes import judge
+from hazviz.viz.canvas import PAIR_ASPECT, PAIR_MARGIN, focus_region, result_boxes
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.talk import TALK_STEPS
 
@@ -32,8 +36,28 @@ LAYOUTS = ("default", "talk")
 SHOWN_VIEWS = 2  # view slots before the run says how many it used
 MAX_VIEWS = int(spec_for("planes.max_planes").max)  # one view per accepted plane at most
 DEFAULT_EYE = rrb.EyeControls3D(position=(1.3, -0.9, -0.9), look_target=(0.0, 0.1, 1.5), eye_up=(0, -1, 0))
-# the direction the 3D eye looks from: right of, above and behind the camera (camera frame: y down)
+# the direction the 3D eye looks from without a board: right of, above and behind the camera (camera frame: y down)
 EYE_DIRECTION = np.array([0.45, -0.35, -0.82])
+UP = np.array([0.0, -1.0, 0.0])  # camera frame: y points down
+EYE_YAW_DEG, EYE_PITCH_DEG = 35.0, 25.0  # the board's front three-quarter: off its normal sideways and from above
+
+
+def three_quarter(normal: np.ndarray, towards: np.ndarray) -> np.ndarray:
+    """(3,) unit direction from a board to an eye at its front three-quarter: its front normal
+    turned :data:`EYE_YAW_DEG` about the up axis, to the side of ``towards`` (the camera, so both
+    stay in view), and raised :data:`EYE_PITCH_DEG`."""
+    front = -np.asarray(normal, np.float64)
+    front = front - UP * (front @ UP)
+    if np.linalg.norm(front) < 1e-6:
+        return EYE_DIRECTION / np.linalg.norm(EYE_DIRECTION)
+    front /= np.linalg.norm(front)
+    side = np.cross(UP, front)
+    t = np.asarray(towards, np.float64)
+    sign = 1.0 if side @ t >= 0 else -1.0
+    yaw, pitch = np.radians(EYE_YAW_DEG), np.radians(EYE_PITCH_DEG)
+    d = np.cos(yaw) * front + sign * np.sin(yaw) * side
+    d = np.cos(pitch) * d + np.sin(pitch) * UP
+    return d / np.linalg.norm(d)
 
 
 class RunBounds:
@@ -46,12 +70,17 @@ class RunBounds:
         self.frames: tuple[int, int] | None = None
         self.image_size: tuple[int, int] | None = None
         self._boxes: list[np.ndarray] = []
+        self._board: list[tuple[np.ndarray, np.ndarray]] = []  # (normal, centroid) of each frame's first view
 
     def add(self, result: FrameResult) -> None:
         pts = [np.zeros((1, 3))]
         for view in result.views:
             plane = result.planes.planes[view.plane]
             pts += [np.asarray(plane.polygon, np.float64).reshape(-1, 3), np.asarray(view.center, np.float64)[None]]
+        if result.views:
+            # the view whose plane holds the most signs comes first in the layout: the board
+            first = result.planes.planes[result.views[judge(result, diagnose=False).view_order[0]].plane]
+            self._board.append((np.asarray(first.normal, np.float64), np.asarray(first.centroid, np.float64)))
         p = np.concatenate(pts)
         p = p[np.isfinite(p).all(1)]
         self.lo, self.hi = np.minimum(self.lo, p.min(0)), np.maximum(self.hi, p.max(0))
@@ -63,10 +92,16 @@ class RunBounds:
             self._boxes.append(np.concatenate([boxes[:, :2].min(0), boxes[:, 2:].max(0)])[None])
 
     def eye(self) -> rrb.EyeControls3D:
-        """An eye that frames the 3D box (60° field of view) from :data:`EYE_DIRECTION`."""
+        """An eye that frames the 3D box (60° field of view) from the board's front three-quarter
+        (:func:`three_quarter`; :data:`EYE_DIRECTION` without a board)."""
         target = (self.lo + self.hi) / 2
         radius = max(0.3, float(np.linalg.norm(self.hi - self.lo)) / 2)
-        d = EYE_DIRECTION / np.linalg.norm(EYE_DIRECTION)
+        if self._board:
+            normal = np.mean([n for n, _ in self._board], axis=0)
+            centroid = np.mean([c for _, c in self._board], axis=0)
+            d = three_quarter(normal / max(np.linalg.norm(normal), 1e-9), -centroid)
+        else:
+            d = EYE_DIRECTION / np.linalg.norm(EYE_DIRECTION)
         position = target + d * radius * 1.4
         return rrb.EyeControls3D(position=tuple(position), look_target=tuple(target), eye_up=(0, -1, 0))
 
@@ -75,7 +110,7 @@ class RunBounds:
         view's ``aspect`` (w / h), for the before/after pair."""
         if self.image_size is None or not self._boxes:
             return None
-        x0, y0, x1, y1 = focus_region(np.concatenate(self._boxes), self.image_size, aspect, margin=0.12)
+        x0, y0, x1, y1 = focus_region(np.concatenate(self._boxes), self.image_size, aspect, margin=PAIR_MARGIN)
         return rrb.VisualBounds2D(x_range=(x0, x1), y_range=(y0, y1))
 
     def time_axis(self) -> rrb.TimeAxis | None:
@@ -92,34 +127,45 @@ def _scene(name: str, eye: rrb.EyeControls3D, contents: Iterable[str] | None = N
     # rectified images are padded canvases: shown in 2D, their frustums only in 3D.
     hidden = [f"- {E.DEPTH}", *(f"- {E.view_path(k)}/image/{child}/**" for k in range(MAX_VIEWS)
                                 for child in E.VIEW_IMAGE_CHILDREN)]
-    return rrb.Spatial3DView(origin=E.WORLD, name=name, contents=[*(contents or ["+ $origin/**"]), *hidden],
-                             eye_controls=eye)
+    # the origin's own entity holds only its view coordinates, which rerun draws as axis arrows
+    return rrb.Spatial3DView(origin=E.WORLD, name=name, contents=[*(contents or ["+ $origin/**"]), f"- {E.WORLD}",
+                                                                   *hidden],
+                             eye_controls=eye, defaults=[rr.TransformAxes3D(0.0)])
 
 
-def _before(bounds: RunBounds | None, aspect: float) -> rrb.Spatial2DView:
+def _before(bounds: RunBounds | None) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=E.IMAGE, name="Before: the detector on the raw image",
                              contents=[f"+ {E.RGB}", f"+ {E.BASELINE}/**", f"+ {E.BASELINE_MISSED}/**"],
-                             visual_bounds=bounds.image_bounds(aspect) if bounds else None)
+                             visual_bounds=bounds.image_bounds(PAIR_ASPECT) if bounds else None)
 
 
-def _after(bounds: RunBounds | None, aspect: float) -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(origin=E.IMAGE, name="After: rectified tiles, back-projected",
-                             contents=[f"+ {E.RGB}", f"+ {E.TILE_FOOTPRINTS}", f"+ {E.DETECTIONS}/**", f"+ {E.MISSED}/**"],
-                             visual_bounds=bounds.image_bounds(aspect) if bounds else None)
+def _after(bounds: RunBounds | None) -> rrb.Spatial2DView:
+    # only the result: the tile footprints have a view of their own (:func:`_footprints`)
+    return rrb.Spatial2DView(origin=E.IMAGE, name="After: ours, rectified and back-projected",
+                             contents=[f"+ {E.RGB}", f"+ {E.DETECTIONS}/**", f"+ {E.MISSED}/**"],
+                             visual_bounds=bounds.image_bounds(PAIR_ASPECT) if bounds else None)
+
+
+def _footprints(name: str = "Tile footprints on the image") -> rrb.Spatial2DView:
+    return rrb.Spatial2DView(origin=E.IMAGE, name=name, contents=[f"+ {E.RGB}", f"+ {E.TILE_FOOTPRINTS}",
+                                                                  f"+ {E.TILE_SKIPPED}"])
 
 
 def _caption() -> rrb.TextDocumentView:
     return rrb.TextDocumentView(origin=E.CAPTION, name="This frame")
 
 
-def _depth(depth_range: tuple[float, float]) -> rrb.Spatial2DView:
+def _depth(depth_range: tuple[float, float]) -> rrb.Container:
     lo, hi = depth_range
-    return rrb.Spatial2DView(origin=E.DEPTH_CAMERA, name=f"Depth {lo:g}–{hi:g} m",
-                             contents=[f"+ {E.DEPTH}"])
+    return rrb.Vertical(
+        rrb.Spatial2DView(origin=E.DEPTH_CAMERA, name=f"Depth {lo:g}–{hi:g} m (black: none)",
+                          contents=[f"+ {E.DEPTH}", f"+ {E.DEPTH_INVALID}"]),
+        rrb.Spatial2DView(origin=E.DEPTH_LEGEND, name="Depth colours (m)"),
+        row_shares=[4, 1])
 
 
 def _rectified(slot: int, name: str | None = None) -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(origin=f"{E.view_path(slot)}/image",
+    return rrb.Spatial2DView(origin=f"{E.view_path(slot)}/image", contents=["+ $origin/**", "- $origin/tile_pair"],
                              name=name or f"View {slot + 1} rectified + tiles")
 
 
@@ -186,8 +232,10 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(_scene("3D: cloud, planes, camera + virtual cameras", eye),
-                         rrb.Horizontal(_depth(depth_range), _mosaic()), numbers, row_shares=[3, 2, 2]),
-            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds, 1.0), _after(bounds, 1.0)), _view_grid(views),
+                         rrb.Horizontal(_depth(depth_range), rrb.Tabs(_mosaic(), _footprints("Tile footprints"),
+                                                                      active_tab=0)),
+                         numbers, row_shares=[3, 2, 2]),
+            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), _view_grid(views),
                          row_shares=[0.6, 3, 3]),
             rrb.Vertical(docs, rrb.TextLogView(origin=E.LOG, name="Log"), row_shares=[3, 1]),
             column_shares=[3, 5, 2.6],
@@ -207,19 +255,24 @@ def _step(i: int, content: rrb.Container | rrb.View) -> rrb.Container:
 def _talk(views: int, eye: rrb.EyeControls3D, depth_range: tuple[float, float], active: int,
           bounds: RunBounds | None) -> rrb.Blueprint:
     planes_only = [f"+ {E.CLOUD}", f"+ {E.PLANES}/**"]
+    view0 = f"{E.view_path(0)}/image"
     steps = [
         rrb.Horizontal(rrb.Spatial2DView(origin=E.IMAGE, name="Colour image", contents=[f"+ {E.RGB}"]),
                        _depth(depth_range)),
         _scene("Point cloud and planes", eye, planes_only),
-        rrb.Horizontal(_scene("The camera and a virtual camera per plane", eye),
-                       rrb.Spatial2DView(origin=E.IMAGE, name="Tile footprints on the image",
-                                         contents=[f"+ {E.RGB}", f"+ {E.TILE_FOOTPRINTS}"]),
+        # no tiles yet: the cameras, and the plane as virtual camera 1 sees it
+        rrb.Horizontal(_scene("The camera and a virtual camera per plane", eye,
+                              [*planes_only, f"+ {E.VIRTUAL}/**", f"+ {E.IMAGE}", f"+ {E.SCENE_LABELS}"]),
+                       rrb.Spatial2DView(origin=view0, name="What virtual camera 1 sees",
+                                         contents=["+ $origin/rectified", "+ $origin/border"]),
                        column_shares=[3, 2]),
-        rrb.Horizontal(_crop(0), rrb.Spatial2DView(origin=f"{E.view_path(0)}/image", name="Rectified + tiles",
-                                                   contents=["+ $origin/rectified", "+ $origin/border", "+ $origin/tiles"])),
-        rrb.Horizontal(_rectified(0, "Rectified view with the tile detections"), _mosaic("Every tile, as the detector sees it")),
-        rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds, 1.35), _after(bounds, 1.35)), row_shares=[1, 8]),
-        rrb.Horizontal(rrb.Spatial2DView(origin=E.EVAL_PLOT, name="AP50 vs board angle (hazviz eval)"),
+        rrb.Horizontal(_crop(0), rrb.Spatial2DView(origin=view0, name="Rectified: one tile and its neighbour",
+                                                   contents=["+ $origin/rectified", "+ $origin/border",
+                                                             "+ $origin/tiles", "+ $origin/tile_pair"])),
+        rrb.Horizontal(_rectified(0, "Rectified view with the tile detections"),
+                       _mosaic("Tiles with detections first, as the detector sees them")),
+        rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), row_shares=[1, 8]),
+        rrb.Horizontal(rrb.Spatial2DView(origin=E.EVAL_PLOT, name="Signs found per board angle"),
                        rrb.TextDocumentView(origin=E.DESCRIPTION, name="Method"), column_shares=[3, 2]),
     ]
     return rrb.Blueprint(

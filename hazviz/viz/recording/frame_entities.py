@@ -20,14 +20,19 @@ import rerun as rr
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
-from hazviz.viz.canvas import plane_region, rectify, view_canvas, view_image_transform
-from hazviz.viz.outcomes import Judged, Outcomes, caption, counts_line, meaningful_tiles
+from hazviz.viz.canvas import pair_region, plane_region, rectify, view_canvas, view_image_transform
+from hazviz.viz.canvas_draw import (draw_badge, draw_judged, draw_text, false_positive_outlines, label_px,
+                                    text_size)
+from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge_text, caption, counts_line,
+                                 detection_outlines, meaningful_tiles)
 from hazviz.viz.recording.jpeg import JpegEncoder
 from hazviz.viz.recording.outlines import box_strips, closed, log_no_outlines, log_outlines, rect_strips
-from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA, DETECTIONS,
-                                        GT, IMAGE, LOG, MISSED, PLANE_COUNT, PLANE_TABLE, RGB, TILE_COUNT,
-                                        TILE_DETECTIONS, TILE_FOOTPRINTS, TILE_GRID, TILE_MOSAIC, TILE_SKIPPED,
-                                        VIEW_OUTLINES, crop_path, metric_path, plane_path, timing_path, view_path)
+from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA,
+                                        DEPTH_INVALID, DEPTH_LEGEND, DETECTIONS, GT, IMAGE, LOG, MISSED, PLANE_COUNT,
+                                        PLANE_TABLE, RGB, SCENE_LABELS, TILE_COUNT, TILE_DETECTIONS,
+                                        TILE_FOOTPRINTS, TILE_GRID, TILE_MOSAIC, TILE_SKIPPED, VIEW_OUTLINES,
+                                        crop_path, false_positive_path, label_path, metric_path, overlay_path,
+                                        plane_path, timing_path, view_path)
 
 # --- display budget: what one frame costs the viewer -----------------------------------------------
 DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
@@ -37,6 +42,11 @@ MAX_CROP_SIDE = 400         # long side of the fixed canvas of every raw plane c
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
 MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
 VIEW_FRUSTUM_DEPTH = 0.3    # m; the rectified image itself is shown in 2D only (its canvas is padded)
+
+# --- what is drawn above what on the original image: nothing hides an error ------------------------
+DRAW_ORDER = {"hits": 20.0, "false_positives": 22.0, "missed": 24.0, "anchors": 26.0, "overlay": 30.0}
+OUTLINE_RADIUS = 2.0        # px of the outcome outlines
+LABEL_FRACTION = 0.035      # label text height, of the height of the region the before/after pair shows
 
 
 def view_canvases(result: FrameResult) -> tuple[tuple[int, int], tuple[int, int]]:
@@ -60,16 +70,76 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
                                      image_plane_distance=0.4, color=style.CAMERA))
     # a fixed metric colour range (the cloud's depth limits): the same colour is the same distance in every frame
     cloud = result.params.cloud
+    lo, hi = cloud.depth_min * 1000.0, cloud.depth_max * 1000.0
+    invalid = (depth_mm < lo) | (depth_mm > hi)
+    depth_mm[invalid] = 0
     rec.log(DEPTH, rr.DepthImage(depth_mm, meter=1000.0, colormap="turbo", point_fill_ratio=0.5,
-                                 depth_range=(cloud.depth_min * 1000.0, cloud.depth_max * 1000.0)))
+                                 depth_range=(lo, hi)))
+    # black over every pixel without a depth in range, so no hole reads as near or far
+    mask = np.zeros((*depth_mm.shape, 4), np.uint8)
+    mask[invalid, 3] = 255
+    rec.log(DEPTH_INVALID, _png(mask, DRAW_ORDER["overlay"]))
     gt_names = [style.class_label(names, c) for c in frame.gt_classes]
     rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
                            array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),
                            labels=gt_names, show_labels=False, colors=style.GROUND_TRUTH, radii=0.5))
 
 
+def _png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
+    """(H, W, 4) uint8 RGBA -> a PNG (transparent where alpha is 0) drawn at ``draw_order``."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG, draw_order=draw_order)
+
+
+def _log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray) -> None:
+    """The drawn part of a transparent (H, W, 4) overlay of the image, shifted to where it was drawn
+    (a whole-image PNG costs more to encode than the rest of a frame)."""
+    rows, cols = np.flatnonzero(rgba[..., 3].any(1)), np.flatnonzero(rgba[..., 3].any(0))
+    if not len(rows):
+        rows, cols = np.array([0]), np.array([0])
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    rec.log(path, rr.Transform3D(translation=(float(x0), float(y0), 0.0)),
+            _png(np.ascontiguousarray(rgba[y0:y1, x0:x1]), DRAW_ORDER["overlay"]))
+
+
+LEGEND_SIZE = (640, 96)  # px of the depth colour bar image
+
+
+def depth_legend(depth_range: tuple[float, float], size: tuple[int, int] = LEGEND_SIZE) -> np.ndarray:
+    """(h, w, 3) RGB the depth view's colour bar: turbo from near (left) to far (right) as rerun
+    maps it, ticks in metres, and a black swatch for pixels without depth."""
+    w, h = size
+    lo, hi = (float(v) for v in depth_range)
+    img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
+    px = max(11, h // 6)
+    swatch = text_size("no depth", px)[0] + 16
+    x0, x1, y0, y1 = 10, w - swatch - 14, 6, h // 2
+    ramp = cv2.applyColorMap(np.linspace(0, 255, x1 - x0).astype(np.uint8)[None], cv2.COLORMAP_TURBO)
+    img[y0:y1, x0:x1] = cv2.cvtColor(ramp, cv2.COLOR_BGR2RGB)
+    img[y0:y1, x1 + 14:w - 8] = 0
+    cv2.rectangle(img, (x1 + 14, y0), (w - 9, y1 - 1), style.TEXT, 1)
+    ticks = np.unique(np.round(np.linspace(lo, hi, 5), 1))
+    for t in ticks:
+        x = int(round(x0 + (t - lo) / max(hi - lo, 1e-9) * (x1 - x0 - 1)))
+        cv2.line(img, (x, y1), (x, y1 + 4), style.TEXT, 1)
+        text = f"{t:g} m"
+        tw = text_size(text, px)[0]
+        draw_text(img, text, (int(np.clip(x - tw / 2, 0, x1 - tw)), y1 + 5), style.TEXT, px)
+    draw_text(img, "near", (x0, y1 + 5 + px * 2), style.TEXT, px)
+    draw_text(img, "far", (x1 - text_size("far", px)[0], y1 + 5 + px * 2), style.TEXT, px)
+    draw_text(img, "no depth", (x1 + 10, y1 + 5), style.TEXT, px)
+    return img
+
+
+def log_depth_legend(rec: rr.RecordingStream, depth_range: tuple[float, float]) -> None:
+    """The depth colour bar for ``depth_range`` (m), at :data:`~.paths.DEPTH_LEGEND`."""
+    rec.log(DEPTH_LEGEND, rr.Image(depth_legend(depth_range)))
+
+
 # --- cloud and planes -----------------------------------------------------------------------------
-def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: str) -> None:
+def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: str, outcomes: Outcomes) -> None:
     """The cloud's points of no plane, each plane's inliers, outline and normal, and the plane table
     with the budget's selection (each plane kept, or why not)."""
     cloud, planeset = result.cloud, result.planes
@@ -80,7 +150,7 @@ def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: s
     free = shown & (np.asarray(planeset.labels) < 0)
     rec.log(CLOUD, rr.Points3D(cloud.points[free], colors=style.UNASSIGNED, radii=0.004))
     rows = ["# Planes", "", "| plane | normal n | d (m) | inliers | kept? |", "|---|---|---|---|---|"]
-    rows += [_log_plane(rec, result, k, shown, labels) for k in range(len(planeset.planes))]
+    rows += [_log_plane(rec, result, k, shown, labels, outcomes.plane_ids) for k in range(len(planeset.planes))]
     if not planeset.planes:
         rows.append(f"| - | | | | {planeset.reason or 'no plane'} |")
     # under the table, the budget's selection: each candidate kept, or why not, and its expected yield
@@ -88,10 +158,11 @@ def log_cloud_and_planes(rec: rr.RecordingStream, result: FrameResult, labels: s
     rec.log(PLANE_TABLE, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
 
 
-def _log_plane(rec: rr.RecordingStream, result: FrameResult, k: int, shown: np.ndarray, labels: str) -> str:
+def _log_plane(rec: rr.RecordingStream, result: FrameResult, k: int, shown: np.ndarray, labels: str,
+               plane_ids: tuple[int, ...] | None) -> str:
     """Plane ``k``'s shown inliers, outline and normal; returns its row of the plane table."""
     plane, points = result.planes.planes[k], result.cloud.points
-    color = style.cloud_plane_color(plane, k)
+    color = style.cloud_plane_color(plane, k, plane_ids)
     status = style.plane_verdict(plane)
     nx, ny, nz = (float(v) for v in plane.normal)
     text = style.plane_label(plane, k)
@@ -101,11 +172,24 @@ def _log_plane(rec: rr.RecordingStream, result: FrameResult, k: int, shown: np.n
     rec.log(f"{path}/inliers", rr.Points3D(points[members], colors=color, radii=0.004 if plane.rejected else 0.006))
     polygon = closed(np.asarray(plane.polygon, np.float32).reshape(1, -1, 3)) if len(plane.polygon) else []
     rec.log(f"{path}/polygon", rr.LineStrips3D(polygon, colors=color, radii=0.006))
-    # the colour links a plane to its view; its name and verdict ("plane 0 not kept: blank") are there on demand
+    # the colour links a plane to its view; its verdict ("plane 0 not kept: blank") is there on hover
     rec.log(f"{path}/normal", rr.Arrows3D(origins=[plane.centroid], vectors=[np.asarray(plane.normal) * -0.25],
-                                          colors=color, radii=0.008, labels=text,
-                                          show_labels=labels == style.LABELS_ALL))
+                                          colors=color, radii=0.008, labels=text, show_labels=False))
     return f"| {k} | ({nx:+.3f}, {ny:+.3f}, {nz:+.3f}) | {plane.offset:+.3f} | {len(plane.inliers)} | {status} |"
+
+
+def log_scene_labels(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes) -> None:
+    """Names in 3D: the camera, each virtual camera (in its plane's colour) and each plane with a view."""
+    points, texts, colors = [np.zeros(3)], ["camera"], [style.CAMERA]
+    for slot, j in enumerate(outcomes.view_order):
+        view = result.views[j]
+        plane = result.planes.planes[view.plane]
+        color = outcomes.view_color(result, j)
+        points += [np.asarray(view.center, np.float64), np.asarray(plane.centroid, np.float64)]
+        texts += [f"virtual camera {slot + 1}", f"plane of view {slot + 1}"]
+        colors += [color, color]
+    rec.log(SCENE_LABELS, rr.Points3D(np.array(points, np.float32), colors=colors, radii=0.01, labels=texts,
+                                      show_labels=True))
 
 
 # --- virtual views --------------------------------------------------------------------------------
@@ -119,13 +203,17 @@ def log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
     for slot, j in enumerate(outcomes.view_order):
         A, size = view_image_transform(result.views[j].box, canvas)
         if images:
-            _log_view_image(rec, result, j, slot, A, size, canvas, jpegs)
-        path, color = view_path(slot), style.view_color(result, j)
+            _log_view_image(rec, result, j, slot, A, size, canvas, jpegs, outcomes.view_color(result, j))
+        path, color = view_path(slot), outcomes.view_color(result, j)
         tiles = [t for t in result.tiles.tiles if t.view == j]
         strips = rect_strips(np.array([t.origin for t in tiles]), np.array([t.size for t in tiles]), A)
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=color, radii=1.0,
                                                        labels=[f"t{t.id}" for t in tiles] if show_all else None,
                                                        show_labels=show_all))
+        rec.log(f"{path}/image/tile_pair", rr.LineStrips2D(
+            rect_strips(*tile_pair(tiles), A), colors=[style.TEXT, style.CAMERA], radii=[4.0, 2.5],
+            labels=[f"one {result.params.tiles.tile_size} px tile", f"its neighbour: {result.params.tiles.overlap:.0%} overlap"],
+            show_labels=True))
         # dense mode: the rectangles the detector really ran on (empty on tiles)
         regions = [r for r in result.regions.tiles if r.view == j] if result.regions is not None else []
         rec.log(f"{path}/image/regions", rr.LineStrips2D(
@@ -137,13 +225,31 @@ def log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
         log_outlines(rec, f"{path}/image/detections", box_strips(boxes * A[0, 0] + np.tile(A[:2, 2], 2)),
                      style.DETECTION, texts, [show_all] * len(texts), 1.5, classes)
         if images:
-            _log_crop(rec, result, j, slot, crop_canvas, jpegs)
+            _log_crop(rec, result, j, slot, crop_canvas, jpegs, outcomes.view_color(result, j))
+
+
+def tile_pair(tiles) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) origins and (K, 2) sizes of one tile and its right (else lower) neighbour, K = 2; of
+    the tile with the most detections' row where there is one (K = 0 with fewer than two tiles)."""
+    empty = (np.zeros((0, 2)), np.zeros((0, 2)))
+    if len(tiles) < 2:
+        return empty
+    origins = np.array([t.origin for t in tiles], np.float64)
+    for i in np.lexsort((origins[:, 0], origins[:, 1])):
+        o = origins[i]
+        right = np.flatnonzero((np.abs(origins[:, 1] - o[1]) < 1e-6) & (origins[:, 0] > o[0]))
+        below = np.flatnonzero((np.abs(origins[:, 0] - o[0]) < 1e-6) & (origins[:, 1] > o[1]))
+        for near in (right, below):
+            if len(near):
+                k = near[np.argmin(np.abs(origins[near] - o).sum(1))]
+                return origins[[i, k]], np.array([tiles[i].size, tiles[k].size], np.float64)
+    return empty
 
 
 def _log_view_image(rec: rr.RecordingStream, result: FrameResult, j: int, slot: int, A: np.ndarray,
-                    size: tuple[int, int], canvas: tuple[int, int], jpegs: JpegEncoder) -> None:
+                    size: tuple[int, int], canvas: tuple[int, int], jpegs: JpegEncoder, color: style.RGB) -> None:
     """View ``j``'s pose and pinhole in ``slot``, its rectified image on the fixed ``canvas`` and its border."""
-    view, path, color = result.views[j], view_path(slot), style.view_color(result, j)
+    view, path = result.views[j], view_path(slot)
     (cw, ch), (w, h) = canvas, size
     rec.log(path, rr.Transform3D(translation=view.center, mat3x3=view.R))
     # A fixed canvas: rerun shows JPEG entities as a video stream, which warns when the size changes.
@@ -156,7 +262,7 @@ def _log_view_image(rec: rr.RecordingStream, result: FrameResult, j: int, slot: 
 
 
 def _log_crop(rec: rr.RecordingStream, result: FrameResult, j: int, slot: int, crop_canvas: tuple[int, int],
-              jpegs: JpegEncoder) -> None:
+              jpegs: JpegEncoder, color: style.RGB) -> None:
     """The raw image's region of view ``j``'s plane, centred on its fixed canvas, beside its rectified view."""
     rgb = result.frame.rgb
     x0, y0, x1, y1 = (int(round(v)) for v in plane_region(result, j))
@@ -168,23 +274,38 @@ def _log_crop(rec: rr.RecordingStream, result: FrameResult, j: int, slot: int, c
                                               interpolation=cv2.INTER_AREA if wc < x1 - x0 else cv2.INTER_LINEAR)
     jpegs.post(f"{crop_path(slot)}/image", crop)
     rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D(box_strips([[ox, oy, ox + wc, oy + hc]]),
-                                                         colors=style.view_color(result, j), radii=3.0))
+                                                         colors=color, radii=3.0))
 
 
 def park_view(rec: rr.RecordingStream, slot: int, canvas: tuple[int, int], crop_canvas: tuple[int, int],
-              jpegs: JpegEncoder) -> None:
-    """Empty view slot ``slot``: an invisible Pinhole, black images of its canvases and empty outlines.
-    With its Pinhole cleared, the 3D view reports "2D visualizers require a pinhole ancestor" for
-    the children."""
+              jpegs: JpegEncoder, views: int = 0) -> None:
+    """Empty view slot ``slot`` of a frame with ``views`` views: an invisible Pinhole at the camera,
+    images of its canvases that say why they are empty, and empty outlines. With its Pinhole
+    cleared, the 3D view reports "2D visualizers require a pinhole ancestor" for the children."""
     path = view_path(slot)
+    rec.log(path, rr.Transform3D(translation=(0.0, 0.0, 0.0), mat3x3=np.eye(3)))
     rec.log(f"{path}/image", rr.Pinhole(focal_length=float(canvas[0]), width=canvas[0], height=canvas[1],
                                         image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
-    rec.log(f"{path}/image/rectified", jpegs.black(*canvas))
+    why = f"{views} plane{'s' if views != 1 else ''} in this frame: no view {slot + 1}" if views else \
+        "no plane in this frame"
+    jpegs.post(f"{path}/image/rectified", empty_slot_image(canvas, why))
     for child in VIEW_OUTLINES:
         rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
     log_no_outlines(rec, f"{path}/image/detections", style.DETECTION, 1.5)
-    rec.log(f"{crop_path(slot)}/image", jpegs.black(*crop_canvas))
+    jpegs.post(f"{crop_path(slot)}/image", empty_slot_image(crop_canvas, why))
     rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D([]))
+
+
+def empty_slot_image(canvas: tuple[int, int], why: str) -> np.ndarray:
+    """(h, w, 3) a dark canvas that says ``why`` it is empty, in the middle, large enough to read."""
+    w, h = canvas
+    img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
+    px = label_px(h, 0.06, 12)
+    while px > 10 and text_size(why, px)[0] > w - 16:
+        px -= 1
+    tw, th = text_size(why, px)
+    draw_text(img, why, ((w - tw) / 2, (h - th) / 2), style.TEXT, px)
+    return img
 
 
 def _tile_detections(result: FrameResult, tiles, offsets, names: Mapping[int, str], scale: float = 1.0
@@ -214,7 +335,7 @@ def log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
     """The tile footprints (run and skipped) on the image, and the mosaic of the tiles the detector
     saw, cells at ``mosaic_scale`` of the tile size, with their grid and detections."""
     show_all = labels == style.LABELS_ALL
-    _log_footprints(rec, result, show_all)
+    _log_footprints(rec, result, show_all, outcomes)
     images = result.tile_images
     have_images = images is not None and len(images) > 0
     th, tw = images.shape[1:3] if have_images else (result.params.tiles.tile_size,) * 2
@@ -239,17 +360,17 @@ def log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
     jpegs.post(TILE_MOSAIC, mosaic)
     rec.log(TILE_GRID, rr.LineStrips2D(
         rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=2.0,
-        colors=style.tile_colors(result, tiles), show_labels=show_all,
+        colors=outcomes.tile_colors(result, tiles), show_labels=show_all,
         labels=[f"t{t.id} ({t.valid_fraction:.0%} seen)" for t in tiles] if show_all else None))
     boxes, classes, texts = _tile_detections(result, tiles, offsets, names, scale=mosaic_scale)
     log_outlines(rec, TILE_DETECTIONS, box_strips(boxes), style.DETECTION, texts, [show_all] * len(texts), 2.0,
                  classes)
 
 
-def _log_footprints(rec: rr.RecordingStream, result: FrameResult, show_all: bool) -> None:
+def _log_footprints(rec: rr.RecordingStream, result: FrameResult, show_all: bool, outcomes: Outcomes) -> None:
     tiles, skipped = result.tiles.tiles, result.tiles.skipped
     footprints = np.array([t.footprint for t in tiles], np.float32).reshape(-1, 4, 2)
-    rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(closed(footprints), radii=0.75, colors=style.tile_colors(result),
+    rec.log(TILE_FOOTPRINTS, rr.LineStrips2D(closed(footprints), radii=0.75, colors=outcomes.tile_colors(result),
                                              labels=[f"t{t.id}" for t in tiles] if show_all else None,
                                              show_labels=show_all))
     rec.log(TILE_SKIPPED, rr.LineStrips2D(
@@ -261,9 +382,13 @@ def _log_footprints(rec: rr.RecordingStream, result: FrameResult, show_all: bool
 # --- detections and numbers -----------------------------------------------------------------------
 def log_detections(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, names: Mapping[int, str],
                    labels: str) -> None:
-    """Both methods' outlines and misses, their per-frame precision/recall, and the frame's caption."""
-    _log_judged(rec, result, outcomes, outcomes.ours, names, labels, DETECTIONS, MISSED, True, outcomes.causes)
-    _log_judged(rec, result, outcomes, outcomes.baseline, names, labels, BASELINE, BASELINE_MISSED, False, None)
+    """Both methods' outlines and misses with their labels and count badges, their per-frame
+    precision/recall, and the frame's caption."""
+    region = pair_region(result)
+    _log_judged(rec, result, outcomes, outcomes.ours, names, labels, DETECTIONS, MISSED, True, outcomes.causes,
+                region, badge_text("ours", outcomes.ours, outcomes), style.OURS)
+    _log_judged(rec, result, outcomes, outcomes.baseline, names, labels, BASELINE, BASELINE_MISSED, False, None,
+                region, badge_text("baseline", outcomes.baseline, outcomes), style.BASELINE)
     for method, judged in (("ours", outcomes.ours), ("baseline", outcomes.baseline)):
         if not judged.ran or not outcomes.has_gt:
             continue
@@ -279,26 +404,50 @@ def log_detections(rec: rr.RecordingStream, result: FrameResult, outcomes: Outco
 
 def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, judged: Judged,
                 names: Mapping[int, str], labels: str, path: str, missed_path: str,
-                quads: bool, causes: Mapping[int, str] | None) -> None:
-    """One method's outlines (green hit / red FP, white without ground truth) and its misses (yellow)."""
+                quads: bool, causes: Mapping[int, str] | None, region: np.ndarray, badge: str,
+                method_color: style.RGB) -> None:
+    """One method on the original image, in draw order: hits (green, at ``path``), false positives
+    above them (red, a little outside a hit on the same sign), misses above both (yellow), then one
+    transparent overlay with the labels on dark chips and the count ``badge``; without ground truth
+    every detection is white at ``path``. The labels' top-left corners are logged as points (for
+    hover and selection) at :func:`~.paths.label_path` of ``path`` and ``missed_path``."""
     frame = result.frame
     d = judged.detections
+    outlines = detection_outlines(judged, quads)
+    classes = np.asarray(d.classes, np.uint16)
+    fp_path = false_positive_path(path)
     if outcomes.has_gt:
-        colors = np.where(judged.match.tp[:, None], style.HIT, style.FALSE_POSITIVE).astype(np.uint8).reshape(-1, 3)
-        errors = [not tp for tp in judged.match.tp]
+        tp = np.asarray(judged.match.tp, bool)
+        grown = false_positive_outlines(judged, outlines, 2.5 * OUTLINE_RADIUS)
+        rec.log(path, rr.LineStrips2D(closed(outlines[tp]), colors=style.HIT, radii=OUTLINE_RADIUS,
+                                      class_ids=classes[tp], show_labels=False, draw_order=DRAW_ORDER["hits"]))
+        rec.log(fp_path, rr.LineStrips2D(closed(grown[~tp]), colors=style.FALSE_POSITIVE, radii=OUTLINE_RADIUS,
+                                         class_ids=classes[~tp], show_labels=False,
+                                         draw_order=DRAW_ORDER["false_positives"]))
+        missed = np.flatnonzero(judged.missed)
     else:
-        colors, errors = style.DETECTION, [False] * len(d)
-    texts = [judged.label(i, names) for i in range(len(d))]
-    strips = closed(d.quads) if quads else box_strips(d.boxes)
-    log_outlines(rec, path, strips, colors, texts, [style.show_label(e, labels) for e in errors], 2.0,
-                 np.asarray(d.classes, np.uint16))
-    missed = np.flatnonzero(judged.missed) if outcomes.has_gt else np.zeros(0, np.int64)
-    # a miss is labelled where its cause is known: yellow alone already says "missed"
-    missed_texts = [style.missed_label(names, int(frame.gt_classes[k]), causes.get(int(k))) if causes is not None else ""
-                    for k in missed]
-    shown = [causes is not None and style.show_label(True, labels) for _ in missed]
-    log_outlines(rec, missed_path, box_strips(np.asarray(frame.gt_boxes).reshape(-1, 4)[missed]), style.MISSED,
-                 missed_texts, shown, 2.0, below=True)
+        rec.log(path, rr.LineStrips2D(closed(outlines), colors=style.DETECTION, radii=OUTLINE_RADIUS,
+                                      class_ids=classes, show_labels=False, draw_order=DRAW_ORDER["hits"]))
+        rec.log(fp_path, rr.LineStrips2D([], draw_order=DRAW_ORDER["false_positives"]))
+        missed = np.zeros(0, np.int64)
+    rec.log(missed_path, rr.LineStrips2D(box_strips(np.asarray(frame.gt_boxes).reshape(-1, 4)[missed]),
+                                         colors=style.MISSED, radii=OUTLINE_RADIUS, show_labels=False,
+                                         class_ids=np.asarray(frame.gt_classes, np.uint16)[missed],
+                                         draw_order=DRAW_ORDER["missed"]))
+    w, h = frame.size
+    overlay = np.zeros((h, w, 4), np.uint8)
+    badge_rect = draw_badge(overlay, badge, region, method_color)
+    drawn = draw_judged(overlay, judged, outcomes, result, names, np.eye(3), labels, quads=quads, causes=causes,
+                        px=label_px(region[3] - region[1], LABEL_FRACTION, 10), outlines=False,
+                        blocked=[badge_rect])
+    _log_overlay(rec, overlay_path(path), overlay)
+    for target, chosen in ((path, [x for x in drawn if x[0].outcome != MISSED_LABEL]),
+                           (missed_path, [x for x in drawn if x[0].outcome == MISSED_LABEL])):
+        rec.log(label_path(target), rr.Points2D(
+            np.array([r[:2] for _, r in chosen], np.float32).reshape(-1, 2), radii=0.5,
+            colors=[lab.color for lab, _ in chosen] if chosen else None,
+            labels=[lab.text for lab, _ in chosen] if chosen else None, show_labels=False,
+            draw_order=DRAW_ORDER["anchors"]))
 
 
 def log_numbers(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes) -> None:

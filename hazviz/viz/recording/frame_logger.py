@@ -13,7 +13,7 @@ writers of each entity family in :mod:`.frame_entities`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import rerun as rr
@@ -23,10 +23,13 @@ from hazviz.params_text import describe
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge
-from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_detections,
-                                                 log_numbers, log_tiles, log_views, park_view, view_canvases)
-from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder
-from hazviz.viz.recording.paths import FRAME_TIMELINE, PARAMS, plane_path, timing_path
+from hazviz.viz.plane_identity import PlaneTracker, board_plane
+from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_depth_legend,
+                                                 log_detections, log_numbers, log_scene_labels, log_tiles,
+                                                 log_views, park_view, view_canvases)
+from hazviz.viz.recording.talk import AngleTally, angle_plot, log_talk
+from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
+from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path
 
 _ON_STREAM = "_hazviz_frame_logger"  # the attribute of a RecordingStream that holds its FrameLogger
 
@@ -63,6 +66,8 @@ class FrameLogger:
         planes: the planes logged (``/world/planes/{k}``).
         view_slots: the view slots logged (``/world/virtual/{slot}``, ``/crops/{slot}``).
         inputs_of: the key of the frame whose camera inputs were logged last.
+        plane_ids: the planes shown so far, by identity: a plane keeps its colour from frame to frame.
+        angles: hits per board angle over the frames logged (the talk's last step without an eval plot).
     """
 
     def __init__(self, rec: rr.RecordingStream, *, jpeg_threads: int = JPEG_THREADS,
@@ -73,6 +78,9 @@ class FrameLogger:
         self.planes = Slots()
         self.view_slots = Slots()
         self.inputs_of: str | None = None
+        self.plane_ids = PlaneTracker()
+        self.angles = AngleTally()
+        self._depth_range_shown: tuple[float, float] | None = None
         # the views and slot order on screen: while only tile, detector or merge parameters move, the
         # pipeline's cache hands out the same views, whose poses and images are on screen already
         self._views_shown: tuple | None = None
@@ -119,16 +127,22 @@ class FrameLogger:
         rec, frame = self.rec, result.frame
         names = style.class_names(class_names)
         outcomes = outcomes or judge(result)
+        board = board_plane(result, outcomes)
+        outcomes = replace(outcomes, plane_ids=self.plane_ids.identify(result.planes.planes, board))
         rec.set_time(FRAME_TIMELINE, sequence=frame.index if frame_time is None else frame_time)
         self._clear_vanished(result)
         if log_inputs:
             log_camera(rec, result, names, self.jpegs)
             self.inputs_of = frame.key
+        self._log_depth_legend(result.params)
         log_views(rec, result, outcomes, names, labels, self.jpegs, images=self._views_changed(result, outcomes))
         log_tiles(rec, result, outcomes, names, labels, self.jpegs, self.mosaic_scale)
-        log_cloud_and_planes(rec, result, labels)
+        log_cloud_and_planes(rec, result, labels, outcomes)
+        log_scene_labels(rec, result, outcomes)
         log_detections(rec, result, outcomes, names, labels)
         log_numbers(rec, result, outcomes)
+        self.angles.add(result, outcomes)
+        log_talk(rec, result, outcomes, self.angles)
         self._log_params(result.params)
         self.jpegs.flush()
         ms = (time.perf_counter() - t0) * 1e3
@@ -140,12 +154,18 @@ class FrameLogger:
             self.rec.log(plane_path(k), rr.Clear(recursive=True))
         canvas, crop_canvas = view_canvases(result)
         for slot in self.view_slots.vanished(len(result.views)):
-            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs)
+            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, len(result.views))
 
     def _views_changed(self, result: FrameResult, outcomes: Outcomes) -> bool:
         """Whether ``result``'s views, in their slot order, differ from those on screen; they are on screen next."""
         shown, self._views_shown = self._views_shown, (result.views, outcomes.view_order)
         return shown is None or shown[0] is not result.views or shown[1] != outcomes.view_order
+
+    def _log_depth_legend(self, params: Params) -> None:
+        depth_range = (params.cloud.depth_min, params.cloud.depth_max)
+        if depth_range != self._depth_range_shown:
+            log_depth_legend(self.rec, depth_range)
+            self._depth_range_shown = depth_range
 
     def _log_params(self, params: Params) -> None:
         if params != self._params_shown:
@@ -156,6 +176,14 @@ class FrameLogger:
 def log_frame(rec: rr.RecordingStream, result: FrameResult, **options) -> float:
     """:meth:`FrameLogger.log` with the logger kept on ``rec``; the same options, the same ms returned."""
     return FrameLogger.of(rec).log(result, **options)
+
+
+def log_angle_plot(rec: rr.RecordingStream) -> None:
+    """The talk's last step without an eval plot: signs found per board angle over the frames
+    logged to ``rec``, baseline against ours (nothing when no frame told its angle)."""
+    angles = FrameLogger.of(rec).angles
+    if angles.angles:
+        rec.log(EVAL_PLOT, jpeg(angle_plot(angles), 90), static=True)
 
 
 def logged_view_slots(rec: rr.RecordingStream) -> int:

@@ -25,6 +25,9 @@ TILE_FOOTPRINTS = f"{IMAGE}/tile_footprints"
 TILE_SKIPPED = f"{IMAGE}/tile_skipped"        # footprints of the tiles the budget did not run, labelled why
 DEPTH_CAMERA = "/world/camera/depth"          # Pinhole at the depth's (reduced) resolution
 DEPTH = f"{DEPTH_CAMERA}/image"
+DEPTH_INVALID = f"{DEPTH_CAMERA}/no_depth"   # black where the depth is missing or out of range, over DEPTH
+DEPTH_LEGEND = "/depth_legend"                # the depth's colour bar: metres, near and far, black = no depth
+SCENE_LABELS = "/world/labels"                # names in 3D: the camera, each virtual camera, each plane
 CLOUD = "/world/cloud"                        # points of no plane; plane points live under PLANES
 PLANES = "/world/planes"
 VIRTUAL = "/world/virtual"
@@ -46,7 +49,7 @@ DESCRIPTION = "/description"
 TALK = "/talk"                                # the talk layout's step texts and the eval plot
 EVAL_PLOT = f"{TALK}/ap50_vs_angle"
 
-VIEW_OUTLINES = ("border", "tiles", "regions")  # the view image's children that are plain line strips
+VIEW_OUTLINES = ("border", "tiles", "regions", "tile_pair")  # the view image's children that are plain line strips
 VIEW_IMAGE_CHILDREN = ("rectified", *VIEW_OUTLINES, "detections")  # under view_path(k)/image
 
 
@@ -57,7 +60,7 @@ def plane_path(k: int) -> str:
 
 def view_path(slot: int) -> str:
     """``/world/virtual/{slot}``: Transform3D pose; ``image`` Pinhole with ``rectified``, ``border``,
-    ``tiles``, ``regions``, ``detections``. Slot 0 is the most meaningful view of the frame."""
+    ``tiles``, ``regions``, ``tile_pair`` (one tile and its overlapping neighbour), ``detections``. Slot 0 is the most meaningful view of the frame."""
     return f"{VIRTUAL}/{slot}"
 
 
@@ -73,6 +76,17 @@ def timing_path(stage: str) -> str:
 def metric_path(method: str, metric: str) -> str:
     """``/metrics/{ours|baseline}/{precision|recall}``: per-frame precision/recall of a method."""
     return f"{METRICS}/{method}/{metric}"
+
+
+def false_positive_path(path: str) -> str:
+    """``{path}/false_positives``: a method's false positives, drawn above its hits at ``path``."""
+    return f"{path}/false_positives"
+
+
+def overlay_path(path: str) -> str:
+    """``{path}/overlay``: a transparent PNG over the image with the labels of the outlines at
+    ``path`` on dark chips and the method's count badge, above every outline."""
+    return f"{path}/overlay"
 
 
 def label_path(path: str) -> str:

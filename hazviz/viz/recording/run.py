@@ -38,7 +38,7 @@ from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import has_display, open_recording
-from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
+from hazviz.viz.recording.frame_logger import log_angle_plot, log_frame, logged_view_slots
 from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
 
@@ -122,6 +122,8 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
         stats.tally.add(i, result.planes.reason)
         stats.frames += 1
         del result
+    if eval_plot is None:
+        log_angle_plot(rec)
     if layout is not None and stats.frames:
         rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     return stats

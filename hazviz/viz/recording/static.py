@@ -1,5 +1,5 @@
 """What holds for a whole recording, logged once: coordinates, class labels, series styles, the
-method description and the talk layout's texts."""
+method description, and the talk's eval plot when one is given."""
 
 from __future__ import annotations
 
@@ -35,10 +35,12 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
            for cid, name in sorted(names.items())]), static=True)
     rec.log(DESCRIPTION, rr.TextDocument(description_md or description(), media_type=rr.MediaType.MARKDOWN),
             static=True)
-    for i, (title, text) in enumerate(TALK_STEPS):
-        rec.log(talk_step_path(i), rr.TextDocument(f"**{title}**: {text}", media_type=rr.MediaType.MARKDOWN),
-                static=True)
     if eval_plot is not None:
+        # the step's text says what the given plot shows; without one, each frame's facts say it
+        title = TALK_STEPS[-1][0]
+        rec.log(talk_step_path(len(TALK_STEPS) - 1), rr.TextDocument(
+            f"**{title}**: AP50 per board angle over the benchmark (hazviz eval), the baseline against ours.",
+            media_type=rr.MediaType.MARKDOWN), static=True)
         rec.log(EVAL_PLOT, jpeg(eval_plot, 90), static=True)
     _log_series_styles(rec)
 
