@@ -40,7 +40,7 @@ from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import has_display, open_recording
-from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
+from hazviz.viz.recording.frame_logger import log_angle_plot, log_frame, logged_view_slots
 from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, DropLog, LoggingThread
 from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
@@ -166,6 +166,8 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
         counts = logger.close()  # every queued frame is logged before the layout that fits them
     stats.seconds = time.perf_counter() - t_start
     stats.thread_log_ms, stats.dropped = counts.job_ms, counts.dropped
+    if eval_plot is None:
+        log_angle_plot(rec)
     if layout is not None and stats.frames:
         rec.send_blueprint(run_blueprint(rec, bounds, layout, pipeline.params, step))
     return stats
