@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import struct
 from collections import Counter
 from pathlib import Path
 from typing import Any
