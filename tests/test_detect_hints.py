@@ -135,3 +135,19 @@ def test_model_warnings_print_once_with_the_prefix_in_every_command(constant_mod
                     f"hazviz: warning: model {model} takes a fixed 640x640 input: each 416 px tile is scaled 1.54x"):
         assert err.count(warning) == 1, err
     assert err.count("has no class names") == 1 and err.count("takes a fixed 640x640 input") == 1, err
+
+
+@pytest.mark.parametrize("output,meta,layout,floor", [
+    # YOLO26's default export from Ultralytics 8.4.142 on: the one-to-many raw head, [1, 4 + nc, N]
+    (np.zeros((1, 17, 8400)), {"end2end": "False"}, "yolov8", None),
+    # YOLO26 with nms=False (and YOLOv10 by default): the one-to-one head, top 300, every score kept
+    (np.zeros((1, 300, 6)), {"end2end": "True", "args": "{'nms': False}"}, "xyxy_score_class", None),
+    # nms=True: in-graph NMS at the export's conf
+    (np.zeros((1, 300, 6)), {"args": "{'nms': True}"}, "xyxy_score_class", 0.25),
+], ids=["yolo26-default", "yolo26-nms-false", "nms-true"])
+def test_the_readme_layout_table_rows_load(constant_model, tmp_path, output, meta, layout, floor):
+    names = {i: CLASS_NAMES[i + 1] for i in range(13)}
+    path = constant_model(tmp_path / "m.onnx", output.astype(np.float32), names=names,
+                          extra_meta={"task": "detect", "imgsz": "[640, 640]", **meta})
+    det = load_detector_for(DetectorParams(model=str(path)))
+    assert (det.layout, det.score_floor, len(det.class_names)) == (layout, floor, 13)
