@@ -217,7 +217,7 @@ class AnnotationPanel:
         labels = self.session.labels
         pending = len(self.session.pending())
         saved = (f" · saved to `{self.store.path}`" if self.store.saves else f" · file `{self.store.path}`")
-        judged = self.session.judged()
+        judged = self.session.judged() if not pending else None  # pending proposals are undecided, not errors
         against = ("" if judged is None else
                    f"  \nthe pipeline against these labels: {judged[0]} hits · {judged[1]} FP · {judged[2]} missed")
         self.progress.content = (f"**{self.session.progress()}**  \nthis frame "
