@@ -320,5 +320,24 @@ def test_the_panel_asks_before_writing_over_a_file_changed_on_disk(tmp_path):
         panel.act(lambda: panel.session.draw(View("camera image", None, (320, 240)), (10, 10, 60, 70)))
         mine = json.loads(store.path.read_text())
         assert mine["images"][0]["note"] == "edited by hand" and len(mine["annotations"]) == 1
+        panel.session.select_at(View("camera image", None, (320, 240)), (30, 30))
+        panel.act(panel.actions["delete"])  # what the button (and its key) runs acts on the reloaded session
+        assert json.loads(store.path.read_text())["annotations"] == []
     finally:
         running.close()
+
+
+def test_the_canvas_maps_the_pointer_back_to_view_pixels_zoomed_or_not():
+    from hazviz.viz.app.annotate.canvas import zoomed
+
+    region = np.array([0.0, 0.0, 758.0, 502.0])
+    for zoom, centre in ((1.0, None), (3.0, (700.0, 40.0))):
+        shown = zoomed(region, zoom, centre)
+        assert shown[0] >= 0 and shown[1] >= 0 and shown[2] <= 758 and shown[3] <= 502  # kept inside the view
+        np.testing.assert_allclose(shown[2:] - shown[:2], (region[2:] - region[:2]) / zoom)
+        layout = fit(shown, canvas_size(SCREEN))
+        for p in ((100.0, 200.0), tuple(shown[:2] + 10)):
+            c = apply_homography(layout.A, np.array([p]))[0]
+            screen = ((c[0] + 0.5) / layout.size[0], (c[1] + 0.5) / layout.size[1])
+            np.testing.assert_allclose(layout.to_view(screen), p, atol=1e-9)
+    assert canvas_size((3200, 1800)) == (1600, 900)  # the drawn image is capped, the aspect kept

@@ -77,6 +77,18 @@ def view_region(view: View, plane_box: np.ndarray | None) -> np.ndarray:
     return np.asarray(plane_box, np.float64)
 
 
+def zoomed(region: np.ndarray, zoom: float, centre: tuple[float, float] | None = None) -> np.ndarray:
+    """(4,) the part of ``region`` shown at ``zoom`` (1: all of it), centred on ``centre`` (view
+    pixels; default the region's centre) and kept inside the region where it fits."""
+    x0, y0, x1, y1 = (float(v) for v in region)
+    if zoom <= 1:
+        return np.array([x0, y0, x1, y1])
+    hw, hh = (x1 - x0) / (2 * zoom), (y1 - y0) / (2 * zoom)
+    cx, cy = centre if centre is not None else ((x0 + x1) / 2, (y0 + y1) / 2)
+    cx, cy = min(max(cx, x0 + hw), x1 - hw), min(max(cy, y0 + hh), y1 - hh)
+    return np.array([cx - hw, cy - hh, cx + hw, cy + hh])
+
+
 def draw_view(rgb: np.ndarray, view: View, layout: Layout) -> np.ndarray:
     """(h, w, 3) uint8: the camera image ``rgb`` seen through ``view``, placed by ``layout``."""
     M = layout.A if view.H is None else layout.A @ view.H
@@ -94,6 +106,9 @@ def draw_boxes(img: np.ndarray, session: Session, view: View, layout: Layout) ->
     shown.sort(key=lambda t: t[0] == session.selected)  # the selected box last, on top
     for sel, box in shown:
         corners = apply_homography(layout.A, box_outline(box))
+        lo, hi = corners.min(0), corners.max(0)
+        if hi[0] < 0 or hi[1] < 0 or lo[0] > layout.size[0] or lo[1] > layout.size[1]:
+            continue  # off the canvas (zoomed in): no label pinned to its edge
         if sel.kind == "label":
             lab = session.labels.labels[sel.index]
             color, text = LABEL, f"{sel.index + 1} {style.class_label(names, lab.category)}"

@@ -33,7 +33,7 @@ from hazviz.labelling.outline import outline_from_quad
 from hazviz.labelling.session import Proposal, Session, View
 from hazviz.labelling.store import FileChanged, LabelStore
 from hazviz.viz import style
-from hazviz.viz.app.annotate.canvas import Layout, canvas_size, draw_view, fit, render, view_region
+from hazviz.viz.app.annotate.canvas import Layout, canvas_size, draw_view, fit, render, view_region, zoomed
 from hazviz.viz.app.worker import AppWorker, Status
 from hazviz.viz.outcomes import judge
 
@@ -53,6 +53,8 @@ def class_key(cid: int) -> str:
     return str(cid % 10) if cid <= 10 else f"shift+{cid - 10}"
 
 
+ZOOM = 3.0  # how much "zoom in / out" enlarges: far signs are small even in a rectified view
+
 # (key combos, button text, what it does): the panel's shortcut list and the script's map
 ACTIONS: tuple[tuple[tuple[str, ...], str, str], ...] = (
     (("a",), "accept all", "accept every pending proposal; the frame is labelled"),
@@ -65,6 +67,7 @@ ACTIONS: tuple[tuple[tuple[str, ...], str, str], ...] = (
     (("k",), "previous box", "select the previous box"),
     (("v",), "next view", "the next plane's rectified view, then the camera image"),
     (("l",), "labelled / not", "mark the frame labelled (seen: an empty frame too) or not"),
+    (("z",), "zoom in / out", f"show the view {ZOOM:g}x around the selected box, or all of it again"),
 )
 NUDGES: tuple[tuple[str, str, tuple[float, float, float, float]], ...] = (
     ("arrowleft", "left", (-1, 0, -1, 0)), ("arrowright", "right", (1, 0, 1, 0)),
@@ -142,6 +145,7 @@ class AnnotationPanel:
         self._rgb: np.ndarray | None = None
         self._views: list[tuple[View, np.ndarray | None]] = []
         self._view_at = 0
+        self._zoom, self._zoom_centre = 1.0, None
         self._on_camera = False  # the user chose the camera image: keep it from frame to frame
         self._layouts: dict[int, Layout] = {}
         self._base: tuple[tuple[Any, ...], np.ndarray] | None = None  # the last view drawn, before its boxes
@@ -161,14 +165,17 @@ class AnnotationPanel:
             with gui.add_folder("Keyboard shortcuts", expand_by_default=True):
                 gui.add_markdown(shortcut_markdown())
             self.script = gui.add_html(shortcut_html(key_map()))
-        actions: dict[str, Callable[[], Any]] = {
-            "accept all": self.session.accept_all, "accept": self.session.accept, "delete": self.session.delete,
+        self.actions: dict[str, Callable[[], Any]] = {  # button text -> what it (and its key) does
+            # looked up when pressed: a reload replaces the session
+            "accept all": lambda: self.session.accept_all(), "accept": lambda: self.session.accept(),
+            "delete": lambda: self.session.delete(),
             "undo": self._undo, "next frame": lambda: self._step(1), "previous frame": lambda: self._step(-1),
             "next box": lambda: self.session.select_next(self.view, 1),
             "previous box": lambda: self.session.select_next(self.view, -1),
-            "next view": self._next_view, "labelled / not": self.session.toggle_labelled,
+            "next view": self._next_view, "labelled / not": lambda: self.session.toggle_labelled(),
+            "zoom in / out": self._toggle_zoom,
         }
-        for label, fn in actions.items():
+        for label, fn in self.actions.items():
             self.buttons[label].on_click(lambda _, fn=fn: self.act(lambda: fn()))
         for group in self.class_groups:
             group.on_click(lambda event: self.act(lambda: self.session.set_class(int(event.target.value.split()[0]))))
@@ -236,7 +243,19 @@ class AnnotationPanel:
             self.worker.set_frame(frame)
         return text
 
+    def _toggle_zoom(self) -> str:
+        # the centre is fixed when zooming in: deleting or drawing there must not move the view
+        self._zoom, self._zoom_centre = (1.0, None) if self._zoom > 1 else (ZOOM, self._centre())
+        return f"zoom {self._zoom:g}x"
+
+    def _centre(self) -> tuple[float, float] | None:
+        """The selected box's centre in the view shown (where a zoom looks), if any."""
+        shown = dict((sel, box) for sel, box in self.session.boxes(self.view))
+        box = shown.get(self.session.selected) if self.session.selected is not None else None
+        return None if box is None else ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
+
     def _next_view(self) -> str:
+        self._zoom = 1.0
         if self._views:
             self._view_at = (self._view_at + 1) % len(self._views)
             self._on_camera = self.view.H is None
@@ -244,6 +263,7 @@ class AnnotationPanel:
         return f"drawing in {self.view.name}"
 
     def _choose_view(self) -> str:
+        self._zoom = 1.0
         names = [v.name for v, _ in self._views]
         if self.view_choice.value in names:
             self._view_at = names.index(self.view_choice.value)
@@ -340,6 +360,8 @@ class AnnotationPanel:
                 views = [(View("camera image", None, (rgb.shape[1], rgb.shape[0])), None)]
                 proposals, text = (), f"no proposals: {status.error or 'no result'}; draw in the camera image"
             moved = frame != self.session.frame
+            if moved:
+                self._zoom = 1.0
             self._rgb, self._views = rgb, views
             if moved or self._view_at >= len(views):
                 self._view_at = len(views) - 1 if self._on_camera else 0
@@ -360,9 +382,10 @@ class AnnotationPanel:
                 return
             view, region = self._views[min(self._view_at, len(self._views) - 1)] if self._views else (self.view, None)
             for client in list(self.server.get_clients().values()):
-                layout = fit(view_region(view, region), canvas_size(self._screen(client)))
+                shown = zoomed(view_region(view, region), self._zoom, self._zoom_centre)
+                layout = fit(shown, canvas_size(self._screen(client)))
                 title = f"{self.store.slots[self.session.frame].stem} · {view.name} · {self.session.progress()}"
-                key = (id(self._rgb), view.name, layout.size)
+                key = (id(self._rgb), view.name, layout.size, tuple(np.round(layout.A.reshape(-1), 6)))
                 if self._base is None or self._base[0] != key:  # an action redraws the boxes, not the view
                     self._base = (key, draw_view(self._rgb, view, layout))
                 img = render(self._base[1], self.session, view, layout, title)
