@@ -99,7 +99,8 @@ def test_the_layouts_hold_the_depth_view_and_the_before_after_pair_and_start_pau
             pair = [c for p, c in bp.items() if p.startswith("/container/")
                     and c.get("ContainerBlueprint:contents") == [before[0], after[0]]]
             assert len(pair) == 1 and pair[0]["ContainerBlueprint:container_kind"] == [2]  # horizontal
-            assert any(v[2] == E.CAPTION for v in views.values())
+            # the default layout shows the caption above the pair; the talk's step text carries it
+            assert any(v[2] == E.CAPTION for v in views.values()) == (path == default)
             # precision/recall: y fixed to [0, 1] with room for points on the edges
             pr = [k for k, v in views.items() if f"+ {E.METRICS}/ours/**" in v[3]]
             if path == default:

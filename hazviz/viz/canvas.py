@@ -85,9 +85,21 @@ def result_boxes(result: FrameResult) -> np.ndarray:
 
 PAIR_ASPECT = 1.1   # w / h of the before/after pair's region in the recording's layouts
 PAIR_MARGIN = 0.12  # around the signs and detections, of the region's long side
+# a viewer fits the region's height to a panel narrower than it and crops its sides: what is
+# placed on the images (badges) keeps inside the middle of this aspect
+PAIR_SAFE_ASPECT = 0.8
 
 
-def pair_region(result: FrameResult) -> np.ndarray:
+def pair_region(result: FrameResult, aspect: float = PAIR_ASPECT) -> np.ndarray:
     """(4,) the region of the original image the before/after pair shows for this frame: every sign
-    and detection with a margin, at :data:`PAIR_ASPECT`; where a frame's badges and labels are sized."""
-    return focus_region(result_boxes(result), result.frame.size, PAIR_ASPECT, margin=PAIR_MARGIN)
+    and detection with a margin, at ``aspect``; where a frame's badges and labels are sized."""
+    return focus_region(result_boxes(result), result.frame.size, aspect, margin=PAIR_MARGIN)
+
+
+def pair_safe_region(result: FrameResult) -> np.ndarray:
+    """(4,) the part of :func:`pair_region` every panel shape shows: its full height, the middle
+    :data:`PAIR_SAFE_ASPECT` of its width."""
+    x0, y0, x1, y1 = pair_region(result)
+    half = min(x1 - x0, PAIR_SAFE_ASPECT * (y1 - y0)) / 2
+    cx = (x0 + x1) / 2
+    return np.array([cx - half, y0, cx + half, y1])

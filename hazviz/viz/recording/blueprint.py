@@ -27,8 +27,9 @@ import rerun.blueprint as rrb
 
 from hazviz.params import spec_for
 from hazviz.pipeline import FrameResult
+from hazviz.viz.canvas import PAIR_ASPECT, PAIR_MARGIN, focus_region, result_boxes, view_image_transform
 from hazviz.viz.outcomes import judge
-from hazviz.viz.canvas import PAIR_ASPECT, PAIR_MARGIN, focus_region, result_boxes
+from hazviz.viz.recording.frame_entities import MAX_MOSAIC_TILES, MOSAIC_SCALE, mosaic_layout, view_canvases
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.talk import TALK_STEPS
 
@@ -71,6 +72,8 @@ class RunBounds:
         self.image_size: tuple[int, int] | None = None
         self._boxes: list[np.ndarray] = []
         self._board: list[tuple[np.ndarray, np.ndarray]] = []  # (normal, centroid) of each frame's first view
+        self.view_size = np.zeros(2)  # the largest (w, h) the first view covers on its canvas
+        self.mosaic_size = np.zeros(2)  # the mosaic's part holding every tile with a detection
 
     def add(self, result: FrameResult) -> None:
         pts = [np.zeros((1, 3))]
@@ -79,8 +82,19 @@ class RunBounds:
             pts += [np.asarray(plane.polygon, np.float64).reshape(-1, 3), np.asarray(view.center, np.float64)[None]]
         if result.views:
             # the view whose plane holds the most signs comes first in the layout: the board
-            first = result.planes.planes[result.views[judge(result, diagnose=False).view_order[0]].plane]
+            j = judge(result, diagnose=False).view_order[0]
+            first = result.planes.planes[result.views[j].plane]
             self._board.append((np.asarray(first.normal, np.float64), np.asarray(first.centroid, np.float64)))
+            canvas, _ = view_canvases(result)
+            _, size = view_image_transform(result.views[j].box, canvas)
+            self.view_size = np.maximum(self.view_size, size)
+        found = sum(1 for d in result.tile_detections or () if len(d))
+        if found:
+            cells = max(1, min(result.params.tiles.max_tiles, MAX_MOSAIC_TILES))
+            cols, _ = mosaic_layout(cells, (1, 1))
+            cell = result.params.tiles.tile_size * MOSAIC_SCALE
+            used = np.array([min(found, cols), -(-found // cols)], np.float64) * cell
+            self.mosaic_size = np.maximum(self.mosaic_size, used)
         p = np.concatenate(pts)
         p = p[np.isfinite(p).all(1)]
         self.lo, self.hi = np.minimum(self.lo, p.min(0)), np.maximum(self.hi, p.max(0))
@@ -112,6 +126,18 @@ class RunBounds:
             return None
         x0, y0, x1, y1 = focus_region(np.concatenate(self._boxes), self.image_size, aspect, margin=PAIR_MARGIN)
         return rrb.VisualBounds2D(x_range=(x0, x1), y_range=(y0, y1))
+
+    def view_bounds(self) -> rrb.VisualBounds2D | None:
+        """The first view's rectified image (not its padded canvas, nor tiles past its edge)."""
+        if not self.view_size.any():
+            return None
+        return rrb.VisualBounds2D(x_range=(0.0, float(self.view_size[0])), y_range=(0.0, float(self.view_size[1])))
+
+    def mosaic_bounds(self) -> rrb.VisualBounds2D | None:
+        """The mosaic's cells that hold a detection (they come first), in every frame of the run."""
+        if not self.mosaic_size.any():
+            return None
+        return rrb.VisualBounds2D(x_range=(0.0, float(self.mosaic_size[0])), y_range=(0.0, float(self.mosaic_size[1])))
 
     def time_axis(self) -> rrb.TimeAxis | None:
         """The frames logged with one frame of room either side, so no end point is cut in half."""
@@ -164,21 +190,22 @@ def _depth(depth_range: tuple[float, float]) -> rrb.Container:
         row_shares=[4, 1])
 
 
-def _rectified(slot: int, name: str | None = None) -> rrb.Spatial2DView:
+def _rectified(slot: int, name: str | None = None, bounds: RunBounds | None = None) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=f"{E.view_path(slot)}/image", contents=["+ $origin/**", "- $origin/tile_pair"],
-                             name=name or f"View {slot + 1} rectified + tiles")
+                             name=name or f"View {slot + 1} rectified + tiles",
+                             visual_bounds=bounds.view_bounds() if bounds is not None and slot == 0 else None)
 
 
 def _crop(slot: int) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=E.crop_path(slot), name=f"View {slot + 1}: raw image of the plane")
 
 
-def _mosaic(name: str = "Tiles") -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(origin=E.TILES, name=name)
+def _mosaic(name: str = "Tiles (dim: no detection)", bounds: rrb.VisualBounds2D | None = None) -> rrb.Spatial2DView:
+    return rrb.Spatial2DView(origin=E.TILES, name=name, visual_bounds=bounds)
 
 
-def _view_grid(views: int) -> rrb.Container:
-    pairs = [rrb.Horizontal(_crop(k), _rectified(k), column_shares=[1, 1]) for k in range(max(1, views))]
+def _view_grid(views: int, bounds: RunBounds | None = None) -> rrb.Container:
+    pairs = [rrb.Horizontal(_crop(k), _rectified(k, bounds=bounds), column_shares=[1, 1]) for k in range(max(1, views))]
     return pairs[0] if len(pairs) == 1 else rrb.Grid(*pairs, grid_columns=1 if len(pairs) <= 2 else 2)
 
 
@@ -235,7 +262,7 @@ def blueprint(views: int = SHOWN_VIEWS, layout: str = "default", bounds: RunBoun
                          rrb.Horizontal(_depth(depth_range), rrb.Tabs(_mosaic(), _footprints("Tile footprints"),
                                                                       active_tab=0)),
                          numbers, row_shares=[3, 2, 2]),
-            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), _view_grid(views),
+            rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), _view_grid(views, bounds),
                          row_shares=[0.6, 3, 3]),
             rrb.Vertical(docs, rrb.TextLogView(origin=E.LOG, name="Log"), row_shares=[3, 1]),
             column_shares=[3, 5, 2.6],
@@ -268,10 +295,13 @@ def _talk(views: int, eye: rrb.EyeControls3D, depth_range: tuple[float, float], 
                        column_shares=[3, 2]),
         rrb.Horizontal(_crop(0), rrb.Spatial2DView(origin=view0, name="Rectified: one tile and its neighbour",
                                                    contents=["+ $origin/rectified", "+ $origin/border",
-                                                             "+ $origin/tiles", "+ $origin/tile_pair"])),
-        rrb.Horizontal(_rectified(0, "Rectified view with the tile detections"),
-                       _mosaic("Tiles with detections first, as the detector sees them")),
-        rrb.Vertical(_caption(), rrb.Horizontal(_before(bounds), _after(bounds)), row_shares=[1, 8]),
+                                                             "+ $origin/tiles", "+ $origin/tile_pair"],
+                                                   visual_bounds=bounds.view_bounds() if bounds else None)),
+        rrb.Horizontal(_rectified(0, "Rectified view with the tile detections", bounds),
+                       _mosaic("The tiles with a detection, as the detector sees them",
+                               bounds.mosaic_bounds() if bounds else None)),
+        # the step's text carries the caption, the images their badges
+        rrb.Horizontal(_before(bounds), _after(bounds)),
         rrb.Horizontal(rrb.Spatial2DView(origin=E.EVAL_PLOT, name="Signs found per board angle"),
                        rrb.TextDocumentView(origin=E.DESCRIPTION, name="Method"), column_shares=[3, 2]),
     ]

@@ -20,7 +20,7 @@ import rerun as rr
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
-from hazviz.viz.canvas import pair_region, plane_region, rectify, view_canvas, view_image_transform
+from hazviz.viz.canvas import pair_safe_region, plane_region, rectify, view_canvas, view_image_transform
 from hazviz.viz.canvas_draw import (draw_badge, draw_judged, draw_text, false_positive_outlines, label_px,
                                     text_size)
 from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge_text, caption, counts_line,
@@ -104,7 +104,7 @@ def _log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray) -> None:
             _png(np.ascontiguousarray(rgba[y0:y1, x0:x1]), DRAW_ORDER["overlay"]))
 
 
-LEGEND_SIZE = (640, 96)  # px of the depth colour bar image
+LEGEND_SIZE = (640, 80)  # px of the depth colour bar image
 
 
 def depth_legend(depth_range: tuple[float, float], size: tuple[int, int] = LEGEND_SIZE) -> np.ndarray:
@@ -113,29 +113,29 @@ def depth_legend(depth_range: tuple[float, float], size: tuple[int, int] = LEGEN
     w, h = size
     lo, hi = (float(v) for v in depth_range)
     img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
-    px = max(11, h // 6)
-    swatch = text_size("no depth", px)[0] + 16
-    x0, x1, y0, y1 = 10, w - swatch - 14, 6, h // 2
+    px = max(11, h // 5)
+    swatch = text_size("no depth", px)[0] + 4
+    x0, x1, y0, y1 = 10, w - swatch - 24, 6, h // 2
     ramp = cv2.applyColorMap(np.linspace(0, 255, x1 - x0).astype(np.uint8)[None], cv2.COLORMAP_TURBO)
     img[y0:y1, x0:x1] = cv2.cvtColor(ramp, cv2.COLOR_BGR2RGB)
-    img[y0:y1, x1 + 14:w - 8] = 0
-    cv2.rectangle(img, (x1 + 14, y0), (w - 9, y1 - 1), style.TEXT, 1)
+    sx0 = x1 + 20
+    img[y0:y1, sx0:w - 8] = 0
+    cv2.rectangle(img, (sx0, y0), (w - 9, y1 - 1), style.TEXT, 1)
     ticks = np.unique(np.round(np.linspace(lo, hi, 5), 1))
     for t in ticks:
         x = int(round(x0 + (t - lo) / max(hi - lo, 1e-9) * (x1 - x0 - 1)))
         cv2.line(img, (x, y1), (x, y1 + 4), style.TEXT, 1)
-        text = f"{t:g} m"
+        text = f"{t:g} m" + (" near" if t == ticks[0] else " far" if t == ticks[-1] else "")
         tw = text_size(text, px)[0]
         draw_text(img, text, (int(np.clip(x - tw / 2, 0, x1 - tw)), y1 + 5), style.TEXT, px)
-    draw_text(img, "near", (x0, y1 + 5 + px * 2), style.TEXT, px)
-    draw_text(img, "far", (x1 - text_size("far", px)[0], y1 + 5 + px * 2), style.TEXT, px)
-    draw_text(img, "no depth", (x1 + 10, y1 + 5), style.TEXT, px)
+    draw_text(img, "no depth", (sx0 - 2, y1 + 5), style.TEXT, px)
     return img
 
 
 def log_depth_legend(rec: rr.RecordingStream, depth_range: tuple[float, float]) -> None:
-    """The depth colour bar for ``depth_range`` (m), at :data:`~.paths.DEPTH_LEGEND`."""
-    rec.log(DEPTH_LEGEND, rr.Image(depth_legend(depth_range)))
+    """The depth colour bar for ``depth_range`` (m), at :data:`~.paths.DEPTH_LEGEND`: static, so
+    every frame shows it whatever order the frames were logged in (a new range replaces it)."""
+    rec.log(DEPTH_LEGEND, rr.Image(depth_legend(depth_range)), static=True)
 
 
 # --- cloud and planes -----------------------------------------------------------------------------
@@ -210,10 +210,12 @@ def log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
         rec.log(f"{path}/image/tiles", rr.LineStrips2D(strips, colors=color, radii=1.0,
                                                        labels=[f"t{t.id}" for t in tiles] if show_all else None,
                                                        show_labels=show_all))
+        # one tile (dark, thick) and its neighbour (the plane's colour, thick): what 50 % overlap means
+        pair = tile_pair(tiles, result.tile_detections)
         rec.log(f"{path}/image/tile_pair", rr.LineStrips2D(
-            rect_strips(*tile_pair(tiles), A), colors=[style.TEXT, style.CAMERA], radii=[4.0, 2.5],
-            labels=[f"one {result.params.tiles.tile_size} px tile", f"its neighbour: {result.params.tiles.overlap:.0%} overlap"],
-            show_labels=True))
+            rect_strips(*pair, A), colors=[style.LABEL_BACKGROUND, color][:len(pair[0])], radii=5.0,
+            labels=[f"{result.params.tiles.tile_size} px tile, its neighbour at {result.params.tiles.overlap:.0%} "
+                    "overlap", ""][:len(pair[0])], show_labels=True))
         # dense mode: the rectangles the detector really ran on (empty on tiles)
         regions = [r for r in result.regions.tiles if r.view == j] if result.regions is not None else []
         rec.log(f"{path}/image/regions", rr.LineStrips2D(
@@ -228,14 +230,15 @@ def log_views(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
             _log_crop(rec, result, j, slot, crop_canvas, jpegs, outcomes.view_color(result, j))
 
 
-def tile_pair(tiles) -> tuple[np.ndarray, np.ndarray]:
-    """(K, 2) origins and (K, 2) sizes of one tile and its right (else lower) neighbour, K = 2; of
-    the tile with the most detections' row where there is one (K = 0 with fewer than two tiles)."""
+def tile_pair(tiles, tile_detections=None) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) origins and (K, 2) sizes of one tile and its right (else lower) neighbour, K = 2
+    (K = 0 with fewer than two tiles): the tile with the most detections that has a neighbour."""
     empty = (np.zeros((0, 2)), np.zeros((0, 2)))
     if len(tiles) < 2:
         return empty
     origins = np.array([t.origin for t in tiles], np.float64)
-    for i in np.lexsort((origins[:, 0], origins[:, 1])):
+    counts = np.array([len(tile_detections[t.id]) if tile_detections is not None else 0 for t in tiles])
+    for i in np.lexsort((origins[:, 0], origins[:, 1], -counts)):
         o = origins[i]
         right = np.flatnonzero((np.abs(origins[:, 1] - o[1]) < 1e-6) & (origins[:, 0] > o[0]))
         below = np.flatnonzero((np.abs(origins[:, 0] - o[0]) < 1e-6) & (origins[:, 1] > o[1]))
@@ -353,10 +356,12 @@ def log_tiles(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes, 
     tiles = meaningful_tiles(result, outcomes, cells)
     offsets = offsets[:len(tiles)]
     mosaic = np.zeros((mosaic_size[1], mosaic_size[0], 3), np.uint8)
+    dets = result.tile_detections
     for t, (x, y) in zip(tiles, offsets):
         img = images[t.id]
-        mosaic[y:y + th, x:x + tw] = img if img.shape[:2] == (th, tw) else cv2.resize(img, (tw, th),
-                                                                                      interpolation=cv2.INTER_AREA)
+        cell = img if img.shape[:2] == (th, tw) else cv2.resize(img, (tw, th), interpolation=cv2.INTER_AREA)
+        # a tile the detector found nothing in is dimmed: the eye goes to the tiles that matter
+        mosaic[y:y + th, x:x + tw] = cell if dets is not None and len(dets[t.id]) else cell // 3
     jpegs.post(TILE_MOSAIC, mosaic)
     rec.log(TILE_GRID, rr.LineStrips2D(
         rect_strips(offsets, np.tile([tw, th], (len(tiles), 1)), np.eye(3)), radii=2.0,
@@ -384,7 +389,7 @@ def log_detections(rec: rr.RecordingStream, result: FrameResult, outcomes: Outco
                    labels: str) -> None:
     """Both methods' outlines and misses with their labels and count badges, their per-frame
     precision/recall, and the frame's caption."""
-    region = pair_region(result)
+    region = pair_safe_region(result)
     _log_judged(rec, result, outcomes, outcomes.ours, names, labels, DETECTIONS, MISSED, True, outcomes.causes,
                 region, badge_text("ours", outcomes.ours, outcomes), style.OURS)
     _log_judged(rec, result, outcomes, outcomes.baseline, names, labels, BASELINE, BASELINE_MISSED, False, None,
