@@ -104,6 +104,8 @@ def main(args: argparse.Namespace) -> int:
         dataset = source_from_args(args)
         try:
             refuse_input_overwrite([args.out, args.video], dataset.root)
+            if args.video:
+                refuse_special(args.video, "video")  # before the frames are computed
             pipeline = Pipeline(params, detector=run_detector(params, dataset.categories))
             out = Path(args.out)
             frames = []
