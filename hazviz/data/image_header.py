@@ -51,6 +51,7 @@ def png_problem(data: bytes) -> str | None:
     reaches libpng, whose default handler prints to stderr.
     """
     pos, n = len(PNG_SIGNATURE), len(data)
+    view = memoryview(data)  # slices of it are not copies
     while pos + 12 <= n:
         length = int.from_bytes(data[pos:pos + 4], "big")
         kind = data[pos + 4:pos + 8]
@@ -58,7 +59,7 @@ def png_problem(data: bytes) -> str | None:
         if end > n:
             return f"cut short inside its {kind.decode('latin-1')!r} chunk (the file is incomplete)"
         crc = int.from_bytes(data[end - 4:end], "big")
-        if zlib.crc32(data[pos + 4:end - 4]) != crc:
+        if zlib.crc32(view[pos + 4:end - 4]) != crc:
             return f"its {kind.decode('latin-1')!r} chunk fails its CRC (the file is corrupt)"
         if kind == b"IEND":
             return None
