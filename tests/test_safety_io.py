@@ -236,6 +236,38 @@ def test_an_export_the_app_stops_is_kept_as_partial(tmp_path):
     assert export_recording(worker2, out, [0]) == "1 frames" and out.exists()
 
 
+APP_EXPORTING = """
+import signal, sys, time
+from hazviz.viz.app.launch import _interrupt, start_app
+app = start_app(sys.argv[1], viewer="none", port=0, out_dir=sys.argv[2])
+with app:
+    signal.signal(signal.SIGTERM, _interrupt)  # as hazviz app does
+    app.panel.export("export.rrd", 0, 23)
+    print("exporting", flush=True)
+    try:
+        while True:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+"""
+
+
+def test_sigterm_to_the_app_during_an_export_keeps_it_as_partial(long_ds, tmp_path):
+    out_dir = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", APP_EXPORTING, str(long_ds), str(out_dir)], env=ENV,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_capped)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(p.stat().st_size > 0 for p in out_dir.glob(".export.rrd.*.partial")):
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err
+    assert not (out_dir / "export.rrd").exists(), "an export cut short has its final name"
+    assert (out_dir / "export.partial.rrd").stat().st_size > 0 and "kept as" in err, err
+
+
 # ---- 10. full disk during import leaves no .partial folder; stale ones are cleaned or named --------
 def test_a_full_disk_during_import_leaves_no_partial_folder(ds, small_disk):
     with open(small_disk / "filler", "wb") as f:  # the disk full before the import starts
