@@ -352,38 +352,51 @@ def test_read_bytes_limited_reads_no_more_than_its_limit(tmp_path):
     assert read_bytes_limited(tmp_path / "f", 2000) == b"x" * 2000
 
 
-def _grey_png(path: Path, width: int, height: int) -> None:
-    """A real, whole 8-bit grey PNG of any size, written row by row (no array of that size is made)."""
+def _grey_png(path: Path, width: int, height: int, bit_depth: int = 8) -> None:
+    """A real, whole grey PNG of any size, written row by row (no array of that size is made)."""
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
-    z = zlib.compressobj(1)
-    row = b"\0" * (width + 1)  # filter byte + pixels
-    idat = b"".join(z.compress(row) for _ in range(height)) + z.flush()
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    row = b"\0" + b"\x03\xe8" * width if bit_depth == 16 else b"\0" * (width + 1)  # filter byte + pixels
+    rows_per_block = 500
+    assert height % rows_per_block == 0
+    block = row * rows_per_block
+    # Raw deflate of one block, ending byte-aligned with no reference back: repeated, it inflates to
+    # the block repeated, so 1.2 GB of pixels cost one block's compression (and an Adler-32 pass).
+    z = zlib.compressobj(1, zlib.DEFLATED, -15)
+    deflated = z.compress(block) + z.flush(zlib.Z_FULL_FLUSH)
+    adler = 1
+    for _ in range(height // rows_per_block):
+        adler = zlib.adler32(block, adler)
+    final_empty_block = b"\x03\x00"
+    idat = (b"\x78\x01" + deflated * (height // rows_per_block) + final_empty_block + struct.pack(">I", adler))
+    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, 0, 0, 0, 0)
     path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
 
 
 @pytest.fixture(scope="module")
-def huge_png(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("huge") / "000000.png"
-    _grey_png(path, 20000, 20000)
-    return path
+def huge_pngs(tmp_path_factory) -> tuple[Path, Path]:
+    """(colour, depth) 20000 x 20000 PNGs: 8-bit grey, 16-bit grey."""
+    folder = tmp_path_factory.mktemp("huge")
+    _grey_png(folder / "color.png", 20000, 20000)
+    _grey_png(folder / "depth.png", 20000, 20000, bit_depth=16)
+    return folder / "color.png", folder / "depth.png"
 
 
-def test_a_20000_square_frame_is_refused_from_its_header(ds, huge_png, tmp_path):
+def test_a_20000_square_frame_is_refused_from_its_header(ds, huge_pngs, tmp_path):
+    huge_color, huge_depth = huge_pngs
     big = tmp_path / "big"
     (big / "color").mkdir(parents=True)
     (big / "depth").mkdir()
-    os.link(huge_png, big / "color" / "000000.png")
-    os.link(huge_png, big / "depth" / "000000.png")
+    os.link(huge_color, big / "color" / "000000.png")
+    os.link(huge_depth, big / "depth" / "000000.png")
     write_intrinsics(big / "camera_intrinsic.json", 20000, 20000, np.array([[9000.0, 0, 10000], [0, 9000, 10000], [0, 0, 1]]))
     t0 = time.monotonic()
     line = error_line(hazviz("info", str(big)))
     assert "20000x20000" in line and "16384" in line, line
     # the intrinsics say 320x240, the file says otherwise: refused from the header before decoding
     (ds / "color" / "000001.png").unlink()
-    os.link(huge_png, ds / "color" / "000001.png")
+    os.link(huge_color, ds / "color" / "000001.png")
     out = tmp_path / "r.rrd"
     proc = hazviz("run", str(ds), "--quiet", "--fail-fast", "--save", str(out))
     line = error_line(proc)
@@ -392,16 +405,18 @@ def test_a_20000_square_frame_is_refused_from_its_header(ds, huge_png, tmp_path)
     assert time.monotonic() - t0 < 40  # two process starts; no 1.2 GB decode
 
 
-def test_export_dpi_has_a_range(tmp_path):
+def test_dpi_has_a_range(ds, tmp_path):
+    annotate(ds)
     report = tmp_path / "report.json"
     report.write_text("{}")
-    for args in (["export", "--report", str(report), "--out", str(tmp_path / "out"), "--dpi", "100000"],
+    for args in (["eval", str(ds), "--quiet", "--workers", "1", "--plot", str(tmp_path / "p.png"), "--dpi", "100000"],
+                 ["export", "--report", str(report), "--out", str(tmp_path / "out"), "--dpi", "100000"],
                  ["eval", "--dpi", "0"]):
         proc = hazviz(*args)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
         last = proc.stderr.splitlines()[-1]
         assert "--dpi" in last and "10-1200" in last, last
-    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "out").exists() and not (tmp_path / "p.png").exists()
 
 
 # ---- 10. the readers' one lines ---------------------------------------------------------------------
