@@ -153,7 +153,7 @@ class TileParams:
     tile_size: int = param(320, "tile side in virtual px (the paper uses the detector input size)", min=64, max=1280, step=32, unit="px")
     overlap: float = param(0.5, "overlap of neighbouring tiles (paper: 0.5)", min=0.0, max=0.9, step=0.05)
     max_tiles: int = param(24, "cap on tiles per frame (the highest expected yield first); a grazing plane can otherwise ask for hundreds", min=1, max=1000, step=1)
-    max_pixels: int = param(600_000, "cap on the pixels the detector reads per frame (dense: the union of the tiles; tiles: their sum), the highest expected yield first, so a big wall cannot make a frame slow; 0 = off", min=0, max=20_000_000, step=50_000, unit="px")
+    max_pixels: int = param(1_200_000, "cap on the pixels the detector reads per frame (dense: the union of the tiles; tiles: their sum), the highest expected yield first, so a big wall cannot make a frame slow; 0 = off", min=0, max=20_000_000, step=50_000, unit="px")
     max_magnification: float = param(8.0, "skip tiles the warp stretched more than this along an axis everywhere (a sign there had under ~15 camera px); 0 = off", min=0.0, max=50.0, step=0.5, unit="x")
     min_structure: float = param(2.0, "skip tiles whose strongest image gradient (grey levels per px at 1/4 size) stays below this: bare wall; 0 = off", min=0.0, max=50.0, step=0.1)
     min_valid_fraction: float = param(0.05, "skip tiles with less of their area seen by the camera (above 0, also those that see none of their plane)", min=0.0, max=1.0, step=0.05)
