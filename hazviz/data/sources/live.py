@@ -24,8 +24,10 @@ DEFAULT_KEEP = 64
 Grab = Callable[[], tuple[np.ndarray, np.ndarray]]  # -> (rgb (H, W, 3) uint8, depth (H, W) float32 m)
 
 
-def open_realsense(width: int = 640, height: int = 480, fps: int = 30) -> tuple[Intrinsics, Grab, Callable[[], None]]:
-    """Start the first RealSense camera: (colour intrinsics, grab, stop)."""
+def open_realsense(width: int = 640, height: int = 480, fps: int = 30
+                   ) -> tuple[Intrinsics, Grab, Callable[[], None], Callable[[], int]]:
+    """Start the first RealSense camera: (colour intrinsics, grab, stop, dropped), where
+    ``dropped()`` counts the colour frames the camera numbered but no grab returned."""
     try:
         import pyrealsense2 as rs
     except ImportError:
@@ -44,13 +46,20 @@ def open_realsense(width: int = 640, height: int = 480, fps: int = 30) -> tuple[
     K = np.array([[ci.fx, 0, ci.ppx], [0, ci.fy, ci.ppy], [0, 0, 1]], np.float64)
     align = rs.align(rs.stream.color)
 
+    numbers = {"last": -1, "dropped": 0}
+
     def grab() -> tuple[np.ndarray, np.ndarray]:
         frames = align.process(pipe.wait_for_frames())
-        rgb = np.asanyarray(frames.get_color_frame().get_data()).copy()
+        colour = frames.get_color_frame()
+        number = colour.get_frame_number()
+        if numbers["last"] >= 0 and number > numbers["last"] + 1:
+            numbers["dropped"] += number - numbers["last"] - 1
+        numbers["last"] = number
+        rgb = np.asanyarray(colour.get_data()).copy()
         depth = raw_depth_metres(np.asanyarray(frames.get_depth_frame().get_data()), 1.0 / unit)
         return rgb, depth
 
-    return Intrinsics(ci.width, ci.height, K, 1.0 / unit), grab, pipe.stop
+    return Intrinsics(ci.width, ci.height, K, 1.0 / unit), grab, pipe.stop, lambda: numbers["dropped"]
 
 
 class LiveSource:
@@ -76,7 +85,8 @@ class LiveSource:
 
     @classmethod
     def realsense(cls, keep: int = DEFAULT_KEEP, **camera: Any) -> LiveSource:
-        return cls(*open_realsense(**camera), keep=keep)
+        intrinsics, grab, stop, dropped = open_realsense(**camera)
+        return cls(intrinsics, grab, stop, keep=keep, dropped=dropped)
 
     @property
     def name(self) -> str:
