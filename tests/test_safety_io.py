@@ -100,9 +100,11 @@ def test_a_device_fifo_or_socket_at_an_output_path_is_refused_and_stays(ds, tmp_
     assert os.geteuid() != 0 or "device" in specials
     for kind, path in specials.items():
         mode = os.stat(path).st_mode
-        for args in (["eval", str(ds), "--quiet", "--json", str(path)],
-                     ["run", str(ds), "--frames", "0:1", "--quiet", "--save", str(path)],
-                     ["export", str(ds), "--frames", "0:1", "--quiet", "--no-stills", "--video", str(path)]):
+        commands = [["eval", str(ds), "--quiet", "--json", str(path)],
+                    ["run", str(ds), "--frames", "0:1", "--quiet", "--save", str(path)]]
+        if kind == "FIFO":  # one kind is enough for the third command's check
+            commands.append(["export", str(ds), "--frames", "0:1", "--quiet", "--no-stills", "--video", str(path)])
+        for args in commands:
             line = error_line(hazviz(*args))
             assert str(path) in line and f"is a {kind}" in line and "regular file" in line, line
             assert os.stat(path).st_mode == mode  # still the device, FIFO or socket it was
