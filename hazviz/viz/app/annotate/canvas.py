@@ -19,7 +19,7 @@ from hazviz.data.frame import CLASS_NAMES
 from hazviz.geometry.homography import apply_homography, translation
 from hazviz.labelling.session import Session, View
 from hazviz.viz import style
-from hazviz.viz.slides.draw import Labels, box_outline, draw_text, polyline
+from hazviz.viz.canvas_draw import Labels, box_outline, draw_text, polyline
 
 LABEL = style.GROUND_TRUTH          # a label is ground truth: white, as everywhere
 PROPOSAL = (120, 170, 255)          # a pending proposal: light blue, no outcome hue
@@ -101,7 +101,7 @@ def draw_boxes(img: np.ndarray, session: Session, view: View, layout: Layout) ->
     labels white with their number and class, proposals light blue with class and score, the
     selected one magenta and thick."""
     names = style.class_names(CLASS_NAMES)
-    labels = Labels(img, 0.5)
+    labels = Labels(img, 14)
     shown = session.boxes(view)
     shown.sort(key=lambda t: t[0] == session.selected)  # the selected box last, on top
     for sel, box in shown:
@@ -124,5 +124,5 @@ def draw_boxes(img: np.ndarray, session: Session, view: View, layout: Layout) ->
 def render(base: np.ndarray, session: Session, view: View, layout: Layout, title: str) -> np.ndarray:
     """The whole canvas image: the view ``base`` (:func:`draw_view`, unchanged), its boxes and a title line."""
     img = draw_boxes(base.copy(), session, view, layout)
-    draw_text(img, title, (4, img.shape[0] - 28), style.TEXT, 0.55)  # the bottom: notifications pin at the top
+    draw_text(img, title, (4, img.shape[0] - 28), style.TEXT, 16)  # the bottom: notifications pin at the top
     return img
