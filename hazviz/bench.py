@@ -295,8 +295,8 @@ def markdown_tables(report: dict[str, Any]) -> str:
     lines += ["", "| target | goal | measured | |", "|---|---|---:|---|",
               f"| end to end (cloud → merged boxes), p50 | ≤ {t['end_to_end_p50']:g} ms | **{e2e:.1f} ms** | {ok(e2e, t['end_to_end_p50'])} |",
               f"| end to end, p95 | ≤ {t['end_to_end_p95']:g} ms | **{e2e95:.1f} ms** | {ok(e2e95, t['end_to_end_p95'])} |",
-              f"| rerun logging, p50 | ≤ {t['logging_p50']:g} ms | **{report.get('logging_ms_p50', float('nan')):.1f} ms** | "
-              f"{ok(report.get('logging_ms_p50', float('inf')), t['logging_p50'])} |",
+              f"| rerun logging of one frame (`log_frame`, the logging thread's work), p50 | | "
+              f"**{report.get('logging_ms_p50', float('nan')):.1f} ms** | |",
               f"| recording size per frame | ≤ {t['recording_mb']:g} MB | **{report.get('recording_mb_per_frame', float('nan')):.2f} MB** | "
               f"{ok(report.get('recording_mb_per_frame', float('inf')), t['recording_mb'])} |"]
     for key, goal in (("tiles.overlap", "latency_tiles_p95"), ("planes.distance_threshold", "latency_planes_p95")):

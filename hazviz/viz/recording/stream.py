@@ -68,7 +68,7 @@ def has_display() -> bool:
 # about 14x the chunks a file needs, which `rerun rrd stats` calls unoptimised. A viewer keeps the
 # defaults: it must see each frame as it comes.
 FILE_CHUNK_BYTES = 16 << 20
-FILE_CHUNK_SECONDS = 5.0
+FILE_CHUNK_SECONDS = 30.0  # a slow run (a loaded machine, a live replay) spans few ticks
 
 
 def file_batching() -> rr.ChunkBatcherConfig:
