@@ -29,8 +29,9 @@ def runs():
         pytest.skip(f"no bundled sample at {SAMPLE_DIR}")
     ds = Dataset(SAMPLE_DIR)
     det = load_detector_for(DetectorParams())
-    # both at the detection threshold these comparisons were set for (the display default is stricter)
-    base = Params().update({"detector.baseline": False, "detector.confidence": 0.3})
+    # both at the detection threshold these comparisons were set for (the display default is stricter),
+    # on the same tiles: the pixel budget counts a tile's pixels once per tile without dense regions
+    base = Params().update({"detector.baseline": False, "detector.confidence": 0.3, "tiles.max_pixels": 0})
     tiled = Pipeline(base.update({"tiles.dense": False}), detector=det)
     dense = Pipeline(base, detector=det)
     return [(ds[i], tiled.run(ds[i]), dense.run(ds[i])) for i in range(0, len(ds), 2)]
