@@ -28,7 +28,8 @@ from hazviz.data.sources.folder import Dataset
 from hazviz.detect.loading import load_detector_for
 from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
 from hazviz.params import DetectorParams, Params
-from hazviz.pipeline import RECTIFIED_STAGES, Pipeline, run_overlapped
+from hazviz.frame_runs import run_overlapped
+from hazviz.pipeline import RECTIFIED_STAGES, Pipeline
 
 
 def p50_p95(values: list[float]) -> str:

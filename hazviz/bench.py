@@ -25,7 +25,8 @@ from hazviz.eval.provenance import model_path, provenance
 from hazviz.flags import positive_int
 from hazviz.params import STAGES, Params, stage
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
-from hazviz.pipeline import RECTIFIED_STAGES, RECTIFY_STAGES, Pipeline, run_overlapped
+from hazviz.frame_runs import run_overlapped
+from hazviz.pipeline import RECTIFIED_STAGES, RECTIFY_STAGES, Pipeline
 from hazviz.safe_io import check_writable, refuse_input_overwrite, write_text
 from hazviz.viz.recording.stream import open_recording
 from hazviz.viz.recording.frame_logger import log_frame

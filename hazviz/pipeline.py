@@ -13,15 +13,13 @@ merge over the raw image at native resolution with no plane and no warp.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any, Callable, Collection, Iterable, Iterator
+from typing import Any, Callable, Collection
 
 import numpy as np
 
@@ -291,7 +289,7 @@ class Pipeline:
         detector = self.detector(params)
         params, tile_fit = fit_tiles(params, detector)
         self._tell(tile_fit)
-        outputs = _check_outputs(params, outputs)
+        outputs = check_outputs(params, outputs)
         run = _Run(self, frame, params)
         result = self._rectify(run, detector)
         result.tile_fit = tile_fit
@@ -385,7 +383,7 @@ class _Run:
         return value
 
 
-def _check_outputs(params: Params, outputs: Collection[str] | None) -> Collection[str]:
+def check_outputs(params: Params, outputs: Collection[str] | None) -> Collection[str]:
     """``outputs`` checked against :data:`OUTPUT_STAGES`; None: merge, and the baseline when on."""
     if outputs is None:
         return ("merge", "baseline") if params.detector.baseline else ("merge",)
@@ -393,61 +391,6 @@ def _check_outputs(params: Params, outputs: Collection[str] | None) -> Collectio
     if unknown:
         raise ValueError(f"unknown pipeline outputs {sorted(unknown)}; choose from {', '.join(OUTPUT_STAGES)}")
     return outputs
-
-
-@dataclass(frozen=True)
-class FrameRun:
-    """One frame of :func:`run_frames`: its index and its result, or the error that stopped it."""
-
-    index: int
-    result: FrameResult | None
-    error: BaseException | None = None
-
-
-def run_frames(pipeline: Pipeline, read: Callable[[int], Frame], indices: Iterable[int], params: Params | None = None,
-               outputs: Collection[str] | None = None, *, overlap: bool = True,
-               errors: tuple[type[BaseException], ...] = ()) -> Iterator[FrameRun]:
-    """:meth:`Pipeline.run` on ``read(i)`` for each index, in order. With ``overlap``, frame t+1 is
-    read and all but its detector and merge (geometry, baselines) run in a second thread beside
-    frame t's detector, merge and whatever the caller does with it (logging); onnxruntime, OpenCV
-    and numpy release the GIL. The results are the serial path's (the second call hits the cache)
-    and carry the real stage times. An error of an ``errors`` type is yielded as its frame's
-    :class:`FrameRun` and the run goes on; any other error is raised."""
-    ahead = tuple(o for o in _check_outputs(params or pipeline.params, outputs) if o != "merge")
-    indices = iter(indices)
-
-    def advance() -> tuple[int | None, Frame | None, FrameResult | BaseException | None]:
-        i = next(indices, None)
-        try:
-            frame = None if i is None else read(i)
-            return i, frame, None if frame is None else pipeline.run(frame, params, outputs=ahead)
-        except errors as exc:
-            return i, None, exc
-
-    def finish(i: int, frame: Frame, early: FrameResult) -> FrameRun:
-        try:
-            result = pipeline.run(frame, params, outputs)
-        except errors as exc:
-            return FrameRun(i, None, exc)
-        result.timings_ms.update(early.timings_ms)
-        result.cached = (result.cached - set(early.timings_ms)) | early.cached
-        return FrameRun(i, result)
-
-    with ThreadPoolExecutor(1, thread_name_prefix="hazviz-geometry") if overlap else contextlib.nullcontext() as pool:
-        pending = pool.submit(advance) if pool is not None else None
-        while True:
-            i, frame, early = pending.result() if pool is not None else advance()
-            if i is None:
-                return
-            pending = pool.submit(advance) if pool is not None else None
-            yield FrameRun(i, None, early) if isinstance(early, BaseException) else finish(i, frame, early)
-
-
-def run_overlapped(pipeline: Pipeline, frames: Iterable[Frame], params: Params | None = None,
-                   outputs: Collection[str] | None = None) -> Iterator[FrameResult]:
-    """:func:`run_frames` over ready ``frames``, overlapped; any error is raised."""
-    frames = list(frames)
-    return (run.result for run in run_frames(pipeline, frames.__getitem__, range(len(frames)), params, outputs))
 
 
 def _warp_dense(rgb: np.ndarray, tiles: TileSet, views: tuple[VirtualView, ...]) -> tuple[TileSet, list[np.ndarray]]:

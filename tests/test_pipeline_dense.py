@@ -10,7 +10,8 @@ from hazviz.detect.boxes import box_iou, match_to_ground_truth
 from hazviz.detect.loading import load_detector_for
 from hazviz.geometry.dense import pixels
 from hazviz.params import DetectorParams, Params
-from hazviz.pipeline import Pipeline, run_overlapped
+from hazviz.frame_runs import run_overlapped
+from hazviz.pipeline import Pipeline
 
 CONFIDENT = 0.7  # boxes both modes are sure of; below it the tiles add low-score duplicates at tile edges
 

@@ -15,7 +15,8 @@ from hazviz.data.sources.replay import ReplayCamera, replay_source
 from hazviz.detect.loading import load_detector_for
 from hazviz.errors import DatasetError, ParamError
 from hazviz.params import Params
-from hazviz.pipeline import Pipeline, run_frames
+from hazviz.frame_runs import run_frames
+from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.log_queue import LoggingThread
 from hazviz.viz.recording.run import record

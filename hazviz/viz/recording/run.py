@@ -34,7 +34,8 @@ from hazviz.errors import (INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, Datas
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
-from hazviz.pipeline import FrameResult, FrameTally, Pipeline, run_frames
+from hazviz.frame_runs import run_frames
+from hazviz.pipeline import FrameResult, FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
@@ -123,7 +124,7 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
     Frames are logged by a :class:`~hazviz.viz.recording.log_queue.LoggingThread` holding at most
     ``queue`` of them; with ``drop`` (a live viewer) it drops the oldest waiting frame when full,
     else the pipeline waits for it. With ``overlap``, frame t+1's reading, geometry and baseline run
-    beside frame t's detector (:func:`~hazviz.pipeline.run_frames`); the results are the serial ones.
+    beside frame t's detector (:func:`~hazviz.frame_runs.run_frames`); the results are the serial ones.
 
     With a ``layout``, the layout is sent again at the end fitted to what the run showed: as many
     view slots as any frame used (no empty view), the 3D eye on every plane and both cameras, the
