@@ -124,6 +124,7 @@ def join_slice_values(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; the exit codes are documented in :mod:`hazviz.errors`."""
+    argv_given = argv
     argv = join_slice_values(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
@@ -135,13 +136,18 @@ def main(argv: list[str] | None = None) -> int:
     from hazviz.errors import INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, user_message
 
     try:
-        return int(_load(command)[1](args) or 0)
+        code = int(_load(command)[1](args) or 0)
     except USER_ERRORS as exc:
         print(f"hazviz {command}: error: {user_message(exc)}", file=sys.stderr)
-        return USER_ERROR_EXIT
+        code = USER_ERROR_EXIT
     except KeyboardInterrupt:
         print(f"hazviz {command}: interrupted", file=sys.stderr)
-        return INTERRUPTED_EXIT
+        code = INTERRUPTED_EXIT
+    if argv_given is None:  # a process of its own: a client stuck on a dead connection must not hold its exit
+        from hazviz.net import exit_if_abandoned
+
+        exit_if_abandoned(code)
+    return code
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from hazviz.detect import Detector
 from hazviz.detect.loading import load_detector_for
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import (INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, DatasetError, ModelError, ParamError,
-                           user_message)
+                           RecordingError, user_message)
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
@@ -37,7 +37,7 @@ from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
-from hazviz.viz.recording.stream import has_display, open_recording
+from hazviz.viz.recording.stream import CONNECT_TIMEOUT_S, FLUSH_TIMEOUT_S, has_display, open_recording
 from hazviz.viz.recording.frame_logger import log_frame, logged_view_slots
 from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
@@ -214,6 +214,7 @@ def main_run(args: argparse.Namespace) -> int:
     if server is not None:
         print(f"rerun web viewer: {server.web_url}", flush=True)
     stats: RunStats | None = None
+    interrupted = False
     try:
         stats = record(recording.rec, dataset, frames, pipeline, progress=not args.quiet,
                        fail_fast=args.fail_fast, layout=args.layout, labels=args.labels, eval_plot=eval_plot,
@@ -225,14 +226,22 @@ def main_run(args: argparse.Namespace) -> int:
             while server.running:
                 time.sleep(0.5)
     except KeyboardInterrupt:
+        interrupted = True
         print("hazviz run: interrupted" + (f"; {save} holds the frames recorded so far" if save else ""),
               file=sys.stderr)
     finally:
-        recording.close()
-        dataset.close()
+        try:  # after Ctrl-C, a viewer that went down with it (the same process group) gets a short wait
+            recording.close(CONNECT_TIMEOUT_S if interrupted and recording.networked else FLUSH_TIMEOUT_S)
+        except RecordingError as exc:
+            if not interrupted:
+                raise
+            print(f"hazviz run: {exc}", file=sys.stderr)  # the exit code stays the interrupt's
+        finally:
+            dataset.close()
     if save is not None and save.exists():
         print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
-    return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
+    code = report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
+    return INTERRUPTED_EXIT if interrupted else code
 
 
 # --------------------------------------------------------------------------- hazviz demo

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import sys
 import uuid
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from urllib.parse import urlsplit
 import rerun as rr
 
 from hazviz.errors import RecordingError
+from hazviz.net import NoAnswer, abandon, bounded_call, probe_grpc
 from hazviz.safe_io import check_writable
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz.recording.blueprint import blueprint
@@ -32,15 +32,16 @@ VIEWERS = ("auto", "native", "web", "none")
 # end, about 0.3 MB per 720p frame: longer runs go without it so that memory stays flat (rerun's
 # viewer and ``RrdReader.stream()`` read such files all the same).
 FOOTER_MAX_FRAMES = 300
-# rerun's own waits default to 1e38 s: an unreachable viewer would hang a run forever
-CONNECT_TIMEOUT_S = 3.0
-FLUSH_TIMEOUT_S = 15.0
+# rerun's own waits default to 1e38 s, and a viewer that accepts but never answers holds its
+# calls (connect, flush, disconnect) in native code past any timeout and Ctrl-C: every one is bounded
+CONNECT_TIMEOUT_S = 3.0   # connect and the server's first byte, together
+FLUSH_TIMEOUT_S = 15.0    # everything logged reaching a viewer; also the bound on attaching and closing
 VIEWER_SCHEMES = {"rerun": 443, "rerun+http": 80, "rerun+https": 443}  # scheme -> port when none is given
 
 
 def check_viewer_url(url: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
-    """Raise :class:`RecordingError`, naming ``url``, unless it is a rerun gRPC URL where something
-    accepts a connection within ``timeout`` seconds."""
+    """Raise :class:`RecordingError`, naming ``url``, unless it is a rerun gRPC URL whose server
+    answers the gRPC handshake within ``timeout`` seconds (connect and first byte together)."""
     parts = urlsplit(url)
     try:
         port = parts.port or VIEWER_SCHEMES.get(parts.scheme)
@@ -49,11 +50,9 @@ def check_viewer_url(url: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     if parts.scheme not in VIEWER_SCHEMES or not parts.hostname or not port:
         raise RecordingError(f"{url!r}: not a viewer URL (expected e.g. rerun+http://127.0.0.1:9876/proxy)")
     try:
-        with socket.create_connection((parts.hostname, port), timeout=timeout):
-            pass
-    except OSError as exc:
-        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
-        raise RecordingError(f"{url}: no viewer reachable at {parts.hostname}:{port} ({reason})") from None
+        probe_grpc(parts.hostname, port, timeout, tls=parts.scheme != "rerun+http")
+    except NoAnswer as exc:
+        raise RecordingError(f"{url}: no viewer reachable at {parts.hostname}:{port} ({exc})") from None
 
 
 def has_display() -> bool:
@@ -83,30 +82,60 @@ class Recording:
     urls: dict[str, str] = field(default_factory=dict)
     stop_viewer: bool = True
     writing: Path | None = None  # the temp file behind ``path`` until close
+    stuck: bool = False  # a flush to a viewer failed: rerun cannot close that stream any more
+
+    @property
+    def networked(self) -> bool:
+        """Whether a gRPC sink (a viewer of ours, or ``connect``) receives the stream."""
+        return self.viewer is not None or "connect" in self.urls
+
+    def _where(self) -> str:
+        return self.urls.get("connect") or self.urls.get("rerun") or str(self.path or "the viewer")
 
     def flush(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
         """Wait at most ``timeout`` s for everything logged to reach the sinks; RecordingError if not."""
         try:
-            self.rec.flush(timeout_sec=timeout)
-        except RuntimeError as exc:
-            where = self.urls.get("connect") or self.urls.get("rerun") or str(self.path or "the viewer")
-            raise RecordingError(f"{where}: the recording did not get through within {timeout:.0f} s ({exc})") from None
+            if self.networked:  # rerun's own timeout does not hold against a server that stopped answering
+                bounded_call(lambda: self.rec.flush(timeout_sec=timeout), timeout + 1.0, f"flush to {self._where()}")
+            else:
+                self.rec.flush(timeout_sec=timeout)
+        except (RuntimeError, TimeoutError) as exc:
+            if self.networked:
+                self.stuck = True
+                abandon(f"the stream to {self._where()}")
+            raise RecordingError(f"{self._where()}: the recording did not get through within {timeout:.0f} s "
+                                 f"({exc})") from None
 
     def close(self, timeout: float = FLUSH_TIMEOUT_S) -> None:
         """Flush (at most ``timeout`` s), close every sink, put the file in place, stop the viewer;
-        all of it even when the flush fails (whose RecordingError is raised at the end)."""
+        all of it even when the flush fails (whose RecordingError is raised at the end). A stream
+        whose viewer stopped answering is left to :func:`hazviz.net.exit_if_abandoned`."""
+        flushed = False
         try:
-            self.flush(timeout)
+            if not self.stuck:  # its failed flush was reported already
+                self.flush(timeout)
+                flushed = True
         finally:
             try:
-                self.rec.disconnect()
+                closed = flushed or not self.networked  # a stuck gRPC sink would hold disconnect forever
+                if closed:
+                    self._disconnect(timeout)
                 FrameLogger.release(self.rec)
-                if self.writing is not None and self.writing.exists():
+                if closed and self.writing is not None and self.writing.exists():
                     os.replace(self.writing, self.path)
                     self.writing = None
             finally:
                 if self.viewer is not None and self.stop_viewer:
                     self.viewer.stop()
+
+    def _disconnect(self, timeout: float) -> None:
+        if not self.networked:
+            self.rec.disconnect()
+            return
+        try:
+            bounded_call(self.rec.disconnect, max(timeout, CONNECT_TIMEOUT_S), f"disconnect from {self._where()}")
+        except TimeoutError:
+            raise RecordingError(f"{self._where()}: the viewer did not close the stream within {timeout:.0f} s") from None
 
 
 def open_recording(name: str, *, viewer: str = "none", save: str | Path | None = None, connect: str | None = None,
@@ -149,9 +178,16 @@ def open_recording(name: str, *, viewer: str = "none", save: str | Path | None =
             out.writing = out.path.with_name(f".{out.path.name}.{uuid.uuid4().hex[:8]}.partial")
             out.urls["recording"] = str(out.path)
         try:
-            _attach_sinks(out, connect, frames, bp)
+            if out.networked:
+                bounded_call(lambda: _attach_sinks(out, connect, frames, bp), FLUSH_TIMEOUT_S,
+                             f"connect to {out._where()}")
+            else:
+                _attach_sinks(out, connect, frames, bp)
         except RuntimeError as exc:  # rerun's own refusal: a malformed URL, a file it cannot create
             raise RecordingError(f"{connect or out.path or 'recording'}: {exc}") from None
+        except TimeoutError:
+            raise RecordingError(f"{out._where()}: the viewer took the connection but did not take the "
+                                 f"recording within {FLUSH_TIMEOUT_S:.0f} s") from None
     except BaseException:
         if out.viewer is not None:
             out.viewer.stop()

@@ -1,0 +1,195 @@
+"""Every network wait is bounded and Ctrl-C ends it: a viewer or a Ray head that accepts the
+connection and then never answers, real SIGINT to a real ``hazviz`` process, ``run --serve``
+interrupted with its process group."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from app_scene import write_dataset
+from hazviz.errors import RecordingError
+from hazviz.viz.recording.stream import CONNECT_TIMEOUT_S, check_viewer_url
+
+REPO = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+# a server's SETTINGS frame: what an HTTP/2 (gRPC) server sends first
+HTTP2_SETTINGS_FRAME = b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+class SilentServer:
+    """A local TCP server that accepts every connection and then keeps it open without a word;
+    with ``greet``, it first sends an HTTP/2 SETTINGS frame, as a gRPC server does, and then stalls."""
+
+    def __init__(self, greet: bool = False):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(16)
+        self.port = self.sock.getsockname()[1]
+        self.greet = greet
+        self.accepted = 0
+        self._conns: list[socket.socket] = []
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return
+            self._conns.append(conn)
+            if self.greet:
+                conn.sendall(HTTP2_SETTINGS_FRAME)
+            self.accepted += 1
+
+    def wait_accepted(self, n: int, timeout: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout
+        while self.accepted < n:
+            assert time.monotonic() < deadline, f"only {self.accepted} connections within {timeout} s"
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        self.sock.close()
+        for conn in self._conns:
+            conn.close()
+
+
+@pytest.fixture
+def silent():
+    server = SilentServer()
+    yield server
+    server.close()
+
+
+@pytest.fixture
+def stalling():
+    server = SilentServer(greet=True)
+    yield server
+    server.close()
+
+
+@pytest.fixture
+def ds(tmp_path) -> Path:
+    return write_dataset(tmp_path / "ds")
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a shell's background job would hand it down ignored
+
+
+def start_hazviz(*args: str, new_group: bool = False) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "hazviz.cli", *args], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
+                            start_new_session=new_group)
+
+
+def hazviz_lines(stderr: str) -> list[str]:
+    """stderr without rerun's own log lines (its Rust logger's, which carry a module path)."""
+    return [ln for ln in stderr.splitlines() if ln.strip() and "re_grpc_client" not in ln and "re_sdk" not in ln]
+
+
+# ---- connect and first byte ------------------------------------------------------------------------
+def test_the_viewer_probe_gives_up_within_its_bound_on_a_silent_server(silent):
+    url = f"rerun+http://127.0.0.1:{silent.port}/proxy"
+    t0 = time.monotonic()
+    with pytest.raises(RecordingError, match="sent nothing within 3 s") as caught:
+        check_viewer_url(url)
+    assert time.monotonic() - t0 < CONNECT_TIMEOUT_S + 2.0
+    assert url in str(caught.value)
+
+
+def test_the_viewer_probe_passes_a_real_rerun_server():
+    from hazviz.viz.recording import viewer
+
+    server = viewer.start("127.0.0.1", _free_port(), _free_port())
+    try:
+        check_viewer_url(server.grpc_url)
+    finally:
+        server.stop()
+
+
+def test_run_connect_to_a_server_that_never_answers_fails_in_one_line(ds, silent):
+    url = f"rerun+http://127.0.0.1:{silent.port}/proxy"
+    proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--connect", url)
+    try:
+        _, err = proc.communicate(timeout=90)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    lines = hazviz_lines(err)
+    assert len(lines) == 1 and url in lines[0] and "sent nothing within 3 s" in lines[0], err
+
+
+def test_run_connect_to_a_server_that_greets_then_stalls_is_bounded(ds, stalling):
+    """Past the handshake every rerun call (connect, flush, close) is bounded too."""
+    url = f"rerun+http://127.0.0.1:{stalling.port}/proxy"
+    proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--connect", url)
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    lines = hazviz_lines(err)
+    assert len(lines) == 1 and lines[0].startswith("hazviz run: error: ") and url in lines[0], err
+
+
+# ---- Ctrl-C at every wait ----------------------------------------------------------------------------
+@pytest.mark.parametrize("server", ["silent", "stalling"])
+def test_ctrl_c_ends_run_connect_at_once_while_it_waits_on_the_server(ds, server, request):
+    """SIGINT while ``run --connect`` waits: in the probe (silent), in rerun's client (stalling)."""
+    srv: SilentServer = request.getfixturevalue(server)
+    url = f"rerun+http://127.0.0.1:{srv.port}/proxy"
+    proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--connect", url)
+    try:
+        # the probe is the first connection; rerun's own client the second
+        srv.wait_accepted(1 if server == "silent" else 2)
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        waited = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert "Traceback" not in err and "interrupted" in err, err
+    assert waited < 10, waited
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ctrl_c_on_the_process_group_of_run_serve_exits_130(ds):
+    """Ctrl-C in a terminal reaches the whole group: hazviz and the rerun server it started."""
+    proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--serve", "--port", str(_free_port()),
+                        "--web-port", str(_free_port()), new_group=True)
+    try:
+        for line in proc.stdout:
+            if line.startswith("serving "):
+                break
+        else:
+            pytest.fail(f"run --serve never served: {proc.stderr.read()}")
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        with_group_gone(proc)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert "Traceback" not in err and "interrupted" in err, err
+
+
+def with_group_gone(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait(10)
