@@ -71,18 +71,32 @@ class ParamSpec:
                     raise ValueError(value)
             else:
                 value = str(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an int too large for a float
             raise ParamError(
-                f"parameter {self.key}: {value!r} is not a valid {self.type.__name__}"
+                f"parameter {self.key}: {shown_value(value)} is not a valid {self.type.__name__}"
             ) from None
         if self.choices is not None and value not in self.choices:
-            raise ParamError(f"parameter {self.key}: {value!r} is not one of {', '.join(self.choices)}")
+            raise ParamError(f"parameter {self.key}: {shown_value(value)} is not one of {', '.join(self.choices)}")
         if self.type in (int, float):
             if self.min is not None and value < self.min:
-                raise ParamError(f"parameter {self.key}: {value} is below the minimum {self.min}")
+                raise ParamError(f"parameter {self.key}: {shown_value(value, repr_=False)} is below the minimum {self.min}")
             if self.max is not None and value > self.max:
-                raise ParamError(f"parameter {self.key}: {value} is above the maximum {self.max}")
+                raise ParamError(f"parameter {self.key}: {shown_value(value, repr_=False)} is above the maximum {self.max}")
         return value
+
+
+SHOWN_VALUE_CHARS = 60  # a value quoted in an error message: enough to recognise it, never a whole file
+
+
+def shown_value(value: Any, *, repr_: bool = True) -> str:
+    """``value`` as an error message quotes it: its repr (or str), cut to :data:`SHOWN_VALUE_CHARS`
+    with the full length said; an int too long for Python to print says how many digits it has."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 3 * SHOWN_VALUE_CHARS:
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    text = repr(value) if repr_ else str(value)
+    if len(text) <= SHOWN_VALUE_CHARS:
+        return text
+    return f"{text[:SHOWN_VALUE_CHARS - 1]}… ({len(text)} characters)"
 
 
 def param(
@@ -268,13 +282,27 @@ class Params:
             path = PRESET_DIR / f"{path.name}.toml"
         try:
             text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ParamError(f"params file {path}: not UTF-8 text (byte {exc.start})") from None
         except OSError as exc:
             raise ParamError(f"params file {path}: cannot read it ({exc.strerror or exc})") from None
+        return cls.from_text(text, json_=path.suffix.lower() == ".json", source=f"params file {path}",
+                             kind=path.suffix.lstrip(".") or "TOML")
+
+    @classmethod
+    def from_text(cls, text: str, *, json_: bool = False, source: str = "params", kind: str = "") -> Params:
+        """Parse TOML (or JSON) ``text``; every failure is one :class:`ParamError` naming ``source``
+        and ``kind`` (the file's format as its name says it)."""
+        kind = kind or ("JSON" if json_ else "TOML")
         try:
-            data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+            data = json.loads(text) if json_ else tomllib.loads(text)
         except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ParamError(f"params file {path}: not valid {path.suffix.lstrip('.') or 'TOML'}: {exc}") from None
-        return cls.from_dict(data, source=f"params file {path}")
+            raise ParamError(f"{source}: not valid {kind}: {exc}") from None
+        except RecursionError:
+            raise ParamError(f"{source}: not valid {kind}: values nested too deeply") from None
+        except ValueError as exc:  # e.g. an integer past Python's 4300-digit conversion limit
+            raise ParamError(f"{source}: not valid {kind}: {str(exc).split(';')[0]}") from None
+        return cls.from_dict(data, source=source)
 
     def save(self, path: str | Path) -> Path:
         """Write every value to ``path`` as TOML, or JSON when it ends in ``.json`` (atomically;

@@ -145,6 +145,22 @@ def staged_folder(target: str | Path, *, force: bool = False) -> Iterator[Path]:
         raise
 
 
+# one path component: file systems take 255 bytes, and the hidden temp file written beside it
+# (".NAME.xxxxxxxx.partial") needs room for its prefix and suffix
+NAME_MAX_BYTES = 200
+
+
+def _check_name_parts(text: str, rel: Path) -> None:
+    """Refuse control characters (a NUL, a newline) and components too long for a file system."""
+    bad = next((c for c in text if ord(c) < 0x20 or ord(c) == 0x7F), None)
+    if bad is not None:
+        raise OutputError(f"{text[:40]!r}: a file name may not hold control characters ({bad!r})")
+    long = next((part for part in rel.parts if len(part.encode("utf-8", "surrogateescape")) > NAME_MAX_BYTES), None)
+    if long is not None:
+        raise OutputError(f"{long[:40]}…: a file name of {len(long.encode('utf-8', 'surrogateescape'))} bytes; "
+                          f"the most is {NAME_MAX_BYTES} bytes")
+
+
 def confined(folder: str | Path, name: str | Path) -> Path:
     """``name`` resolved inside ``folder``: relative, no ``..``, no symlink leading out.
 
@@ -154,6 +170,7 @@ def confined(folder: str | Path, name: str | Path) -> Path:
     rel = Path(str(name).strip())
     if not str(rel) or str(rel) == ".":
         raise OutputError("no file name given")
+    _check_name_parts(str(name).strip(), rel)
     if rel.is_absolute() or rel.drive:
         raise OutputError(f"{name}: give a name inside {root}, not an absolute path")
     if ".." in rel.parts:

@@ -193,3 +193,56 @@ def with_group_gone(proc: subprocess.Popen) -> None:
     except ProcessLookupError:
         pass
     proc.wait(10)
+
+
+# ---- Ray's --address ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("listening", ["nothing", "a silent server"])
+def test_eval_on_ray_at_an_address_without_a_cluster_fails_in_one_line(listening, request):
+    pytest.importorskip("ray")
+    from hazviz.data.sources.folder import SAMPLE_DIR
+
+    server = request.getfixturevalue("silent") if listening != "nothing" else None
+    port = server.port if server is not None else _free_port()
+    proc = start_hazviz("eval", str(SAMPLE_DIR), "--frames", "0:1", "--quiet", "--engine", "ray",
+                        "--address", f"127.0.0.1:{port}")
+    try:
+        _, err = proc.communicate(timeout=90)
+    finally:
+        proc.kill()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and "Traceback" not in err, (proc.returncode, err)
+    assert len(lines) == 1 and f"--address 127.0.0.1:{port}" in lines[0] and "no Ray cluster answers" in lines[0], err
+
+
+# ---- the params loader: every parse failure is one line -------------------------------------------------
+BAD_PARAMS = {
+    "5000-digit integer.toml": "[tiles]\noverlap = " + "9" * 5000 + "\n",
+    "5000-digit integer.json": '{"tiles": {"overlap": ' + "9" * 5000 + "}}",
+    "4000-digit integer.toml": "[tiles]\noverlap = " + "9" * 4000 + "\n",
+    "200k nested arrays.toml": "[tiles]\noverlap = " + "[" * 200_000 + "\n",
+    "200k nested arrays.json": '{"tiles": {"overlap": ' + "[" * 200_000 + "}}",
+    "not utf-8.toml": b"\xff\xfe[tiles]\n",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PARAMS))
+def test_params_cli_reports_every_parse_failure_in_one_short_line(name, tmp_path, capsys):
+    from hazviz.cli import main
+
+    path = tmp_path / name
+    content = BAD_PARAMS[name]
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    assert main(["params", "--params", str(path)]) == 1
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"hazviz params: error: params file {path}: "), err
+    assert len(lines[0]) < 300, lines[0]  # the value is quoted short, never whole
+
+
+def test_set_with_a_5000_digit_value_is_one_short_line(ds, capsys):
+    from hazviz.cli import main
+
+    assert main(["run", str(ds), "--quiet", "--frames", "0", "--save", str(ds.parent / "x.rrd"),
+                 "--set", "tiles.tile_size=" + "9" * 5000]) == 1
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "tiles.tile_size" in lines[0] and "(5002 characters)" in lines[0] and len(lines[0]) < 300

@@ -36,6 +36,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
+from urllib.parse import urlsplit
 
 import ray
 from ray.exceptions import RayTaskError
@@ -47,6 +48,7 @@ from hazviz.detect.loading import load_detector_for
 from hazviz.errors import USER_ERRORS, DatasetError, ServerError
 from hazviz.eval.provenance import model_file
 from hazviz.eval.runner import FrameEvaluator, FrameOutcome
+from hazviz.net import NoAnswer, probe_grpc
 from hazviz.params import Params
 
 LOCAL = "local"            # --address default: start a private Ray instance on this machine
@@ -57,6 +59,7 @@ EVALUATORS_PER_WORKER = 16  # parameter sets a worker process keeps a FrameEvalu
 # The job-level environment of every worker: one OpenMP thread, as the local engine's workers
 # have, which keeps RANSAC reproducible.
 WORKER_ENV = {"OMP_NUM_THREADS": "1"}
+PROBE_TIMEOUT_S = 3.0  # a cluster's head (GCS or Ray client server) answering at --address: connect and first byte
 
 
 @contextmanager
@@ -76,6 +79,7 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
         yield _cluster_cpus()
         return
     address = address or LOCAL
+    check_ray_address(address)
     try:
         ray.init(address=address, num_cpus=num_cpus if address == LOCAL else None,
                  include_dashboard=False, logging_level=logging.WARNING,
@@ -87,6 +91,27 @@ def ray_session(address: str | None = LOCAL, num_cpus: int | None = None) -> Ite
         yield _cluster_cpus()
     finally:
         ray.shutdown()
+
+
+def check_ray_address(address: str, timeout: float = PROBE_TIMEOUT_S) -> None:
+    """Raise :class:`ServerError` (one line) unless ``HOST:PORT`` or ``ray://HOST:PORT`` answers
+    the gRPC handshake within ``timeout`` seconds; ``local`` and ``auto`` pass unprobed.
+
+    ``ray.init`` retries an address where nothing listens for minutes, and waits without end on
+    one that accepts and never answers."""
+    if address in (LOCAL, "auto"):
+        return
+    parts = urlsplit(address if "://" in address else f"//{address}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if not host or not port:
+        raise ServerError(f"--address {address}: expected local, auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        probe_grpc(host, port, timeout)
+    except NoAnswer as exc:
+        raise ServerError(f"--address {address}: no Ray cluster answers at {host}:{port} ({exc})") from None
 
 
 def _cluster_cpus() -> int:
