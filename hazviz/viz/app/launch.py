@@ -24,7 +24,6 @@ from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
 from hazviz.viz.app.panel import DEFAULT_OUT_DIR, Panel
 from hazviz.viz.recording.stream import VIEWERS, open_recording
-from hazviz.viz.app.export import export_recording
 from hazviz.viz.recording.sink import RerunSink
 from hazviz.viz.recording.viewer import DEFAULT_GRPC_PORT, DEFAULT_HOST, DEFAULT_WEB_PORT
 from hazviz.viz.app.viser_server import new_token, panel_url, start_viser
@@ -165,7 +164,7 @@ def start_app(dataset: FrameSource | SourceRef | str | Path | None = None, param
         if gui:
             app.token = new_token()
             app.server = start_viser(host, port, app.token)
-            app.panel = Panel(app.server, worker, params_file=params_file, out_dir=out_dir, export=export_recording)
+            app.panel = Panel(app.server, worker, params_file=params_file, out_dir=out_dir)
             # viser silently takes the next port when this one is busy: report the real one
             app.urls["viser"] = panel_url(LOCALHOST if host in ("0.0.0.0", LOCALHOST) else host, app.viser_port,
                                           app.token)

@@ -15,33 +15,46 @@ Callbacks never compute. Each one validates its value and hands it to the
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import numpy as np
 import viser
 
+from hazviz.detect.classify import AUTO as CLASSIFIER_AUTO, SHIPPED as CLASSIFIER_SHIPPED
 from hazviz.errors import OutputError, ParamError
-from hazviz.params import Params, ParamSpec, declarations
+from hazviz.params import Params, ParamSpec, declarations, shown_value
 from hazviz.pipeline import FrameResult
 from hazviz.safe_io import confined
 from hazviz.viz import style
 from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value
-from hazviz.viz.app.export import export_recording
+from hazviz.viz.app.export import ExportJob
 from hazviz.viz.app.scene import SceneView
 from hazviz.viz.app.tile_preview import TILE_THUMB, tile_preview
 from hazviz.viz.app.worker import AppWorker, Status
 from hazviz.viz.outcomes import Outcomes, counts_line, judge
 
-# (worker, path, frame indices) -> summary; runs on the worker thread
-Exporter = Callable[[AppWorker, Path, Iterable[int]], str]
-
 log = logging.getLogger(__name__)
 
 DEFAULT_OUT_DIR = Path("hazviz_out")
+# The parameters that name a file the pipeline reads, with the values that name none (or a shipped one)
+FILE_PARAMS: dict[str, tuple[str, ...]] = {
+    "detector.model": ("",),
+    "detector.names": ("",),
+    "detector.classifier": ("", CLASSIFIER_AUTO, CLASSIFIER_SHIPPED),
+}
+
+
+def _frame_number(value: Any) -> int:
+    """A frame index typed into a number box (a client may send any number)."""
+    try:
+        return int(round(float(value)))
+    except (TypeError, ValueError, OverflowError):
+        return -1
 
 
 def _split_status(markdown: str) -> tuple[str, str]:
@@ -68,17 +81,19 @@ class Panel:
         export_file: default name of "export recording".
         out_dir: the one folder the panel reads and writes: every name typed into it resolves inside
             (no absolute paths, no ``..``, no symlink out), and an existing file is overwritten only
-            after a confirm in the panel.
-        export: writes the recording of a frame range (default: :func:`~hazviz.viz.app.export.export_recording`).
+            after a confirm in the panel. The model, names and classifier boxes take a file inside it
+            or one the starting parameters named (``--model``, ``--names``, ``--params``), no other.
         scene: also draw the 3D scene.
     """
 
     def __init__(self, server: viser.ViserServer, worker: AppWorker, *, params_file: str | Path = "hazviz_params.toml",
-                 export_file: str | Path = "app_export.rrd", out_dir: str | Path = DEFAULT_OUT_DIR, scene: bool = True,
-                 export: Exporter = export_recording):
+                 export_file: str | Path = "app_export.rrd", out_dir: str | Path = DEFAULT_OUT_DIR, scene: bool = True):
         self.server, self.worker = server, worker
-        self._export = export
         self.out_dir = Path(out_dir)
+        # the files the command line named: the panel may read these, outside out_dir too
+        self._named_files = {str(worker.params.get(key)) for key in FILE_PARAMS} - {"", CLASSIFIER_AUTO,
+                                                                                    CLASSIFIER_SHIPPED}
+        self._export_job: ExportJob | None = None
         self._pending_overwrite: Callable[[], Any] | None = None
         self._overwrite_modal: Any = None
         self.controls: dict[str, Any] = {}
@@ -153,11 +168,15 @@ class Panel:
             self.export_last = gui.add_number("export to frame", n - 1, min=0, max=n - 1, step=1)
             self.export_button = gui.add_button("export recording", icon=viser.Icon.DOWNLOAD,
                                                 hint="run the current parameters over the frame range into one .rrd")
+            self.cancel_export_button = gui.add_button("cancel export", icon=viser.Icon.X, disabled=True,
+                                                       hint="stop the export after its current frame; the frames "
+                                                            "so far are kept as NAME.partial.rrd")
         self.save_button.on_click(lambda _: self.save(self.params_path.value))
         self.load_button.on_click(lambda _: self.load(self.params_path.value))
         self.reset_button.on_click(lambda _: self.apply(Params()))
-        self.export_button.on_click(lambda _: self.export(self.export_path.value, int(self.export_first.value),
-                                                          int(self.export_last.value)))
+        self.export_button.on_click(lambda _: self.export(self.export_path.value, _frame_number(self.export_first.value),
+                                                          _frame_number(self.export_last.value)))
+        self.cancel_export_button.on_click(lambda _: self.cancel_export())
 
     # ---- callbacks: validate, write the request, return ---------------------------------------
     def _quiet(self) -> bool:
@@ -169,7 +188,10 @@ class Panel:
                 return
             handle = self.controls[spec.key]
             try:
-                self.worker.update({spec.key: gui_value(spec, handle.value)})
+                value = gui_value(spec, handle.value)
+                if spec.key in FILE_PARAMS:
+                    value = self.readable_file(spec.key, value)
+                self.worker.update({spec.key: value})
             except ParamError as exc:
                 self.say(f"**not applied:** {exc}")
                 self._write(handle, choice_label(spec, self.worker.params.get(spec.key)))  # the value in force
@@ -216,6 +238,31 @@ class Panel:
         self.sync_controls(params)
         self.worker.set_params(params)
         self._show_revision()
+
+    def readable_file(self, key: str, value: str) -> str:
+        """``value`` for the file parameter ``key`` as the pipeline may read it: a file the command
+        line named, a name inside :attr:`out_dir` (returned resolved), or a value naming no file.
+
+        Raises ParamError for any other file, before anything reads it."""
+        value = str(value).strip()
+        if value in FILE_PARAMS[key] or value in self._named_files:
+            return value
+        refused = ParamError(f"{key} {shown_value(value)}: the panel reads only files inside {self.out_dir} "
+                             "and the ones the command line named")
+        try:
+            if Path(value).is_absolute():
+                real = Path(value).resolve()
+                if self.out_dir.resolve() not in real.parents:
+                    raise refused
+                return str(real)
+            return str(confined(self.out_dir, value))
+        except (OutputError, OSError, ValueError):
+            raise refused from None
+
+    def readable_params(self, params: Params) -> Params:
+        """``params`` with each file parameter checked by :meth:`readable_file` (ParamError if refused)."""
+        changes = {key: self.readable_file(key, params.get(key)) for key in FILE_PARAMS}
+        return params.update({k: v for k, v in changes.items() if v != params.get(k)})
 
     def target(self, name: str | Path) -> Path | None:
         """Where ``name`` lies inside :attr:`out_dir`; None (and the reason in the panel) when it
@@ -278,7 +325,7 @@ class Panel:
         if target is None:
             return None
         try:
-            params = Params.load(target)
+            params = self.readable_params(Params.load(target))
         except ParamError as exc:
             self.say(f"**load failed:** {exc}")
             return None
@@ -287,23 +334,51 @@ class Panel:
         return params
 
     def export(self, name: str | Path, first: int, last: int, *, overwrite: bool = False) -> Any:
-        """Record frames ``first``..``last`` to ``name`` inside :attr:`out_dir` on the worker thread;
-        returns its future (None when refused or waiting for the overwrite confirm)."""
+        """Record frames ``first``..``last`` (clipped to the source) to ``name`` inside :attr:`out_dir`,
+        one frame per worker turn between the live updates; returns the job's future (None when
+        refused or waiting for the overwrite confirm). The panel shows its progress."""
+        if self._export_job is not None and self._export_job.running:
+            self.say("an export is running: cancel it first, or wait for it")
+            return None
+        n = self.worker.n_frames
+        first, last = sorted((first, last))
+        if n < 1 or last < 0 or first > n - 1:
+            self.say(f"**refused:** frames {first}–{last}: the source has frames 0–{n - 1}")
+            return None
+        clipped = (max(first, 0), min(last, n - 1))
+        note = f" (clipped from {first}–{last} to the source's frames)" if clipped != (first, last) else ""
+        first, last = clipped
         target = self.target(name)
         if target is None:
             return None
         if target.exists() and not overwrite:
             self._confirm_overwrite(target, lambda: self.export(name, first, last, overwrite=True))
             return None
-        first, last = sorted((first, last))
-        self.say(f"exporting frames {first}–{last} to `{target}`…")
-        future = self.worker.submit(lambda: self._export(self.worker, target, range(first, last + 1)))
+        self.say(f"exporting frames {first}–{last} to `{target}`{note}…")
+
+        def progress(done: int, frames: int) -> None:
+            self.say(f"exporting frames {first}–{last} to `{target}`{note}: {done} of {frames}")
+
+        job = self._export_job = ExportJob(self.worker, target, range(first, last + 1), on_progress=progress)
+        self.cancel_export_button.disabled = False
 
         def done(f: Any) -> None:
-            exc = f.exception()
-            self.say(f"**export failed:** {exc}" if exc else f"exported {f.result()} to `{target}`")
-        future.add_done_callback(done)
-        return future
+            self.cancel_export_button.disabled = True
+            if f.exception() is not None:
+                self.say(f"**export failed:** {f.exception()}")
+            elif job.cancelled:
+                self.say(f"export {f.result()} (in `{target.parent}`)")
+            else:
+                self.say(f"exported {f.result()} to `{target}`")
+        job.future.add_done_callback(done)
+        job.start()
+        return job.future
+
+    def cancel_export(self) -> None:
+        """Stop a running export after its current frame."""
+        if self._export_job is not None and self._export_job.running:
+            self._export_job.cancel()
+            self.say("cancelling the export after its current frame…")
 
     def _on_play(self, event: Any) -> None:
         if self.play.value and (self._player is None or not self._player.is_alive()):
@@ -321,8 +396,14 @@ class Panel:
             period = 1.0 / max(float(self.fps.value), 0.1)
             self._play_stop.wait(max(0.0, period - (time.monotonic() - t0)))
 
-    def close(self) -> None:
+    def close(self, timeout: float = 30.0) -> None:
+        """Stop playing; cancel a running export and wait (at most ``timeout`` s) for its file to close."""
         self._play_stop.set()
+        job = self._export_job
+        if job is not None and job.running:
+            job.cancel()
+            with contextlib.suppress(Exception):
+                job.future.result(timeout)
 
     # ---- worker -> GUI -------------------------------------------------------------------------
     def _pin_status(self, client: Any) -> None:

@@ -20,6 +20,7 @@ import time
 import traceback
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol
 
 from hazviz.data.frame import Frame
@@ -75,7 +76,9 @@ class DetectorLoader:
         try:
             loaded = load_detector_for(detector, self.categories)
         except (ModelError, OSError, ValueError) as exc:
-            self.errors[detector.model] = str(exc)
+            # the full reason may quote the file (a names file's lines): it goes to the console only
+            log.warning("no model, geometry only: %s", exc)
+            self.errors[detector.model] = failure_line(detector)
             return None
         self.errors.pop(detector.model, None)
         return loaded
@@ -362,7 +365,7 @@ class AppWorker:
             error = f"frame {request.frame}: no plane: {result.planes.reason}"
             result = None
         model_error = self.loader.errors.get(request.params.detector.model)
-        notes = [f"no model, geometry only: {_first_clause(model_error)}" if model_error else None,
+        notes = [f"no model, geometry only: {model_error}" if model_error else None,
                  # the panel shows the requested tile size; say when the model's input overrode it
                  result.tile_fit.message() if result is not None and result.tile_fit is not None else None]
         note = "; ".join(n for n in notes if n) or None
@@ -390,7 +393,18 @@ class AppWorker:
                 st.result_ms = st.last_ms
 
 
-def _first_clause(text: str, limit: int = 100) -> str:
-    """The head of an error message, for a one-line status (the full text goes to the log)."""
-    head = text.split(" (", 1)[0]
-    return head if len(head) <= limit else head[: limit - 1] + "…"
+def failure_line(detector: DetectorParams, limit: int = 100) -> str:
+    """Why ``detector`` did not load, as the status line may show it: which file is missing, or only
+    that it did not load. Never the loader's message, which may quote a file's content."""
+    from hazviz.detect.classify import AUTO, SHIPPED
+
+    files = (("detector.model", detector.model), ("detector.names", detector.names),
+             ("detector.classifier", detector.classifier))
+    for key, value in files:
+        if value and value not in (AUTO, SHIPPED) and not Path(value).is_file():
+            return f"{key} {_cut(value, limit)}: no such file"
+    return f"{_cut(detector.model, limit) or 'the shipped model'} did not load (the reason is in the console)"
+
+
+def _cut(text: str, limit: int) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
