@@ -273,13 +273,18 @@ def main(argv: list[str] | None = None) -> int:
     if command_line and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate_as_interrupt(os.getpid()))
     try:
-        return int(_load(command)[1](args) or 0)
+        code = int(_load(command)[1](args) or 0)
     except USER_ERRORS as exc:
         print(f"hazviz {command}: error: {user_message(exc)}", file=sys.stderr)
-        return USER_ERROR_EXIT
+        code = USER_ERROR_EXIT
     except KeyboardInterrupt:
         print(f"hazviz {command}: interrupted", file=sys.stderr)
-        return INTERRUPTED_EXIT
+        code = INTERRUPTED_EXIT
+    if command_line:  # a process of its own: a client stuck on a dead connection must not hold its exit
+        from hazviz.net import exit_if_abandoned
+
+        exit_if_abandoned(code)
+    return code
 
 
 if __name__ == "__main__":

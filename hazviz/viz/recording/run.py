@@ -30,7 +30,7 @@ from hazviz.detect import Detector
 from hazviz.detect.loading import load_detector_for
 from hazviz.detect.onnx import DEFAULT_MODEL
 from hazviz.errors import (INTERRUPTED_EXIT, USER_ERROR_EXIT, USER_ERRORS, DatasetError, ModelError, ParamError,
-                           user_message)
+                           RecordingError, user_message)
 from hazviz.flags import memory_size, port_number
 from hazviz.params import Params
 from hazviz.params_cli import add_cli_arguments, add_model_arguments, from_cli
@@ -40,7 +40,7 @@ from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
-from hazviz.viz.recording.stream import has_display, open_recording
+from hazviz.viz.recording.stream import CONNECT_TIMEOUT_S, FLUSH_TIMEOUT_S, has_display, open_recording
 from hazviz.viz.recording.frame_logger import log_angle_plot, log_frame, logged_view_slots
 from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, DropLog, LoggingThread
 from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
@@ -292,16 +292,24 @@ def main_run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        # an interrupted or failed run keeps NAME.partial.rrd; the interrupted line below names it
-        recording.close(complete=stats is not None, warn=not interrupted)
-        dataset.close()
+        try:  # after Ctrl-C, a viewer that went down with it (the same process group) gets a short wait;
+            # an interrupted or failed run keeps NAME.partial.rrd, and the interrupted line below names it
+            recording.close(CONNECT_TIMEOUT_S if interrupted and recording.networked else FLUSH_TIMEOUT_S,
+                            complete=stats is not None, warn=not interrupted)
+        except RecordingError as exc:
+            if not interrupted:
+                raise
+            print(f"hazviz run: {exc}", file=sys.stderr)  # the exit code stays the interrupt's
+        finally:
+            dataset.close()
     if interrupted:
         kept = recording.kept if save is not None else None
         print("hazviz run: interrupted" + (f"; {kept} holds the frames recorded so far" if kept else ""),
               file=sys.stderr)
     if save is not None and recording.kept == save:
         print(f"hazviz run: wrote {save} ({save.stat().st_size / 1e6:.1f} MB)")
-    return report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
+    code = report_run("run", stats) if stats is not None else INTERRUPTED_EXIT
+    return INTERRUPTED_EXIT if interrupted else code
 
 
 # --------------------------------------------------------------------------- hazviz demo
