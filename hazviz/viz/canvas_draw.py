@@ -94,9 +94,12 @@ class Labels:
     left of it (then a little further out), left out when every place is taken or would cover
     another label."""
 
-    def __init__(self, img: np.ndarray, px: int, blocked: Sequence[Rect] = ()):
+    def __init__(self, img: np.ndarray, px: int, blocked: Sequence[Rect] = (), within: Sequence[float] | None = None):
         self.img, self.px = img, int(px)
         self.placed: list[Rect] = list(blocked)
+        H, W = img.shape[:2]
+        # the part of the image on screen: a label is kept inside it
+        self.within = (0, 0, W, H) if within is None else tuple(int(round(v)) for v in within)
 
     def _free(self, r: Rect) -> bool:
         return all(not rects_overlap(r, p) for p in self.placed)
@@ -105,12 +108,12 @@ class Labels:
         """Where ``text`` goes beside ``box`` (x0, y0, x1, y1 in ``img`` px), taken from now on; None when no room."""
         w, h = text_size(text, self.px)
         x0, y0, x1, y1 = (float(v) for v in box)
-        H, W = self.img.shape[:2]
+        lx, ly, ux, uy = self.within
         gap = 2
         for shift in (0, h, 2 * h):
             for x, y in ((x0, y0 - h - gap - shift), (x0, y1 + gap + shift), (x1 + gap, y0 + shift),
                          (x0 - w - gap, y0 + shift)):
-                x, y = int(np.clip(x, 0, max(0, W - w))), int(np.clip(y, 0, max(0, H - h)))
+                x, y = int(np.clip(x, lx, max(lx, ux - w))), int(np.clip(y, ly, max(ly, uy - h)))
                 r = (x, y, x + w, y + h)
                 if self._free(r):
                     self.placed.append(r)
@@ -177,7 +180,8 @@ def false_positive_outlines(judged: Judged, outlines: np.ndarray, by: float) -> 
 def draw_judged(img: np.ndarray, judged: Judged, outcomes: Outcomes, result: FrameResult,
                 names: Mapping[int, str], to_img: np.ndarray, labels: str = style.LABELS_ERRORS,
                 quads: bool = False, causes: Mapping[int, str] | None = None, px: int | None = None,
-                outlines: bool = True, blocked: Sequence[Rect] = ()) -> list[tuple[SignLabel, Rect]]:
+                outlines: bool = True, blocked: Sequence[Rect] = (),
+                within: Sequence[float] | None = None) -> list[tuple[SignLabel, Rect]]:
     """Draw one method's outcomes on ``img``: hits (green), then false positives (red) above them,
     then misses (yellow) above both, then their labels (:func:`~hazviz.viz.outcomes.sign_labels`),
     which no outline covers.
@@ -188,6 +192,7 @@ def draw_judged(img: np.ndarray, judged: Judged, outcomes: Outcomes, result: Fra
         px: label text size (default from ``img``'s height).
         outlines: False draws the labels only (an overlay over outlines drawn by the viewer).
         blocked: rectangles no label may cover (a badge).
+        within: (x0, y0, x1, y1) in ``img`` px that every label stays inside (default the image).
 
     Returns:
         each label drawn with its chip's rectangle in ``img`` px.
@@ -211,7 +216,7 @@ def draw_judged(img: np.ndarray, judged: Judged, outcomes: Outcomes, result: Fra
         if outcomes.has_gt:
             for k in np.flatnonzero(judged.missed):
                 polyline(img, mapped(box_outline(frame.gt_boxes[k])), style.MISSED, t)
-    placer = Labels(img, px or label_px(img.shape[0], 0.035), blocked)
+    placer = Labels(img, px or label_px(img.shape[0], 0.035), blocked, within)
     drawn = []
     for label in sign_labels(judged, outcomes, result, names, labels, causes, quads):
         box = np.concatenate([mapped(label.box[:2]), mapped(label.box[2:])])

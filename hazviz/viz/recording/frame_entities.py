@@ -11,6 +11,7 @@ one colour per plane for everything derived from it.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Mapping
 
 import cv2
@@ -20,12 +21,12 @@ import rerun as rr
 from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
-from hazviz.viz.canvas import pair_safe_region, plane_region, rectify, view_canvas, view_image_transform
+from hazviz.viz.canvas import pair_region, pair_safe_region, plane_region, rectify, view_canvas, view_image_transform
 from hazviz.viz.canvas_draw import (draw_badge, draw_judged, draw_text, false_positive_outlines, label_px,
                                     text_size)
 from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge_text, caption, counts_line,
                                  detection_outlines, meaningful_tiles)
-from hazviz.viz.recording.jpeg import JpegEncoder
+from hazviz.viz.recording.jpeg import JPEG_QUALITY, JpegEncoder, jpeg
 from hazviz.viz.recording.outlines import box_strips, closed, log_no_outlines, log_outlines, rect_strips
 from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA,
                                         DEPTH_INVALID, DEPTH_LEGEND, DETECTIONS, GT, IMAGE, LOG, MISSED, PLANE_COUNT,
@@ -291,12 +292,18 @@ def park_view(rec: rr.RecordingStream, slot: int, canvas: tuple[int, int], crop_
                                         image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
     why = f"{views} plane{'s' if views != 1 else ''} in this frame: no view {slot + 1}" if views else \
         "no plane in this frame"
-    jpegs.post(f"{path}/image/rectified", empty_slot_image(canvas, why))
+    rec.log(f"{path}/image/rectified", _empty_slot_jpeg(canvas, why))
     for child in VIEW_OUTLINES:
         rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
     log_no_outlines(rec, f"{path}/image/detections", style.DETECTION, 1.5)
-    jpegs.post(f"{crop_path(slot)}/image", empty_slot_image(crop_canvas, why))
+    rec.log(f"{crop_path(slot)}/image", _empty_slot_jpeg(crop_canvas, why))
     rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D([]))
+
+
+@lru_cache(maxsize=32)
+def _empty_slot_jpeg(canvas: tuple[int, int], why: str) -> rr.EncodedImage:
+    """:func:`empty_slot_image`, encoded once per canvas and text (it is logged every frame the slot is empty)."""
+    return jpeg(empty_slot_image(canvas, why), JPEG_QUALITY)
 
 
 def empty_slot_image(canvas: tuple[int, int], why: str) -> np.ndarray:
@@ -444,7 +451,7 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
     badge_rect = draw_badge(overlay, badge, region, method_color)
     drawn = draw_judged(overlay, judged, outcomes, result, names, np.eye(3), labels, quads=quads, causes=causes,
                         px=label_px(region[3] - region[1], LABEL_FRACTION, 10), outlines=False,
-                        blocked=[badge_rect])
+                        blocked=[badge_rect], within=pair_region(result))
     _log_overlay(rec, overlay_path(path), overlay)
     for target, chosen in ((path, [x for x in drawn if x[0].outcome != MISSED_LABEL]),
                            (missed_path, [x for x in drawn if x[0].outcome == MISSED_LABEL])):

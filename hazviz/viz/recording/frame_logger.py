@@ -24,10 +24,11 @@ from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge
 from hazviz.viz.plane_identity import PlaneTracker, board_plane
+from hazviz.viz.recording.blueprint import SHOWN_VIEWS
 from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_depth_legend,
                                                  log_detections, log_numbers, log_scene_labels, log_tiles,
                                                  log_views, park_view, view_canvases)
-from hazviz.viz.recording.talk import AngleTally, angle_plot, log_talk
+from hazviz.viz.recording.talk import TALK_STEPS, AngleTally, angle_plot, log_step_text, log_talk
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
 from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path
 
@@ -142,7 +143,7 @@ class FrameLogger:
         log_detections(rec, result, outcomes, names, labels)
         log_numbers(rec, result, outcomes)
         self.angles.add(result, outcomes)
-        log_talk(rec, result, outcomes, self.angles)
+        log_talk(rec, result, outcomes)
         self._log_params(result.params)
         self.jpegs.flush()
         ms = (time.perf_counter() - t0) * 1e3
@@ -153,8 +154,10 @@ class FrameLogger:
         for k in self.planes.vanished(len(result.planes.planes)):
             self.rec.log(plane_path(k), rr.Clear(recursive=True))
         canvas, crop_canvas = view_canvases(result)
-        for slot in self.view_slots.vanished(len(result.views)):
-            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, len(result.views))
+        views = len(result.views)
+        # the slots an earlier frame filled, and those every layout shows from the start
+        for slot in sorted(set(self.view_slots.vanished(views)) | set(range(views, SHOWN_VIEWS))):
+            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, views)
 
     def _views_changed(self, result: FrameResult, outcomes: Outcomes) -> bool:
         """Whether ``result``'s views, in their slot order, differ from those on screen; they are on screen next."""
@@ -184,6 +187,7 @@ def log_angle_plot(rec: rr.RecordingStream) -> None:
     angles = FrameLogger.of(rec).angles
     if angles.angles:
         rec.log(EVAL_PLOT, jpeg(angle_plot(angles), 90), static=True)
+        log_step_text(rec, len(TALK_STEPS) - 1, angles.summary())
 
 
 def logged_view_slots(rec: rr.RecordingStream) -> int:

@@ -12,8 +12,8 @@ from hazviz.params import STAGES
 from hazviz.viz import style
 from hazviz.viz.recording.jpeg import jpeg
 from hazviz.viz.recording.paths import (DESCRIPTION, EVAL_PLOT, PLANE_COUNT, TILE_COUNT, WORLD, metric_path,
-                                        talk_step_path, timing_path)
-from hazviz.viz.recording.talk import TALK_STEPS, description
+                                        timing_path)
+from hazviz.viz.recording.talk import TALK_STEPS, description, log_step_text
 
 
 def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str, str]], *,
@@ -35,12 +35,12 @@ def log_static(rec: rr.RecordingStream, categories: Mapping[int, str | tuple[str
            for cid, name in sorted(names.items())]), static=True)
     rec.log(DESCRIPTION, rr.TextDocument(description_md or description(), media_type=rr.MediaType.MARKDOWN),
             static=True)
+    # the last step's text says what its plot shows: the given eval plot, or (replaced at the end of
+    # a run) the signs found per angle over the run
+    last = len(TALK_STEPS) - 1
+    log_step_text(rec, last, "AP50 per board angle over the benchmark (hazviz eval), the baseline against ours."
+                  if eval_plot is not None else TALK_STEPS[last][1])
     if eval_plot is not None:
-        # the step's text says what the given plot shows; without one, each frame's facts say it
-        title = TALK_STEPS[-1][0]
-        rec.log(talk_step_path(len(TALK_STEPS) - 1), rr.TextDocument(
-            f"**{title}**: AP50 per board angle over the benchmark (hazviz eval), the baseline against ours.",
-            media_type=rr.MediaType.MARKDOWN), static=True)
         rec.log(EVAL_PLOT, jpeg(eval_plot, 90), static=True)
     _log_series_styles(rec)
 

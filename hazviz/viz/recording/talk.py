@@ -70,9 +70,10 @@ def _plural(n: int, word: str) -> str:
     return f"{n} {word}{'' if n == 1 else 's'}"
 
 
-def step_texts(result: Any, outcomes: Any, angles: AngleTally | None = None) -> list[str]:
-    """The talk's step texts for one frame, each built from the frame's own facts (its angle, its
-    planes, its tiles, its counts), so a text never says what its picture does not show."""
+def step_texts(result: Any, outcomes: Any) -> list[str]:
+    """The texts of the talk's steps but the last for one frame, each built from the frame's own
+    facts (its angle, its planes, its tiles, its counts), so a text never says what its picture
+    does not show. The last step's is its plot's (:meth:`AngleTally.summary`)."""
     frame, params = result.frame, result.params
     angle = frame.meta.get("angle_deg")
     at = f" of a board at {float(angle):g}°" if angle is not None else ""
@@ -100,15 +101,21 @@ def step_texts(result: Any, outcomes: Any, angles: AngleTally | None = None) -> 
         "hold a detection, shown here.",
         f"The tile boxes are warped back and merged: {caption(result, outcomes)}. "
         "Green: hit, red: false positive, yellow: missed. Left the detector on the raw image, right ours.",
-        angles.summary() if angles is not None and angles.angles else TALK_STEPS[6][1],
     ]
     return texts
 
 
-def log_talk(rec: rr.RecordingStream, result: Any, outcomes: Any, angles: AngleTally | None = None) -> None:
-    """The talk's step texts for this frame (:func:`step_texts`), at :func:`~.paths.talk_step_path`."""
-    for i, ((title, _), text) in enumerate(zip(TALK_STEPS, step_texts(result, outcomes, angles))):
+def log_talk(rec: rr.RecordingStream, result: Any, outcomes: Any) -> None:
+    """The talk's step texts for this frame (:func:`step_texts`), at :func:`~.paths.talk_step_path`;
+    the last step's text belongs to its plot, logged with it (:func:`log_step_text`)."""
+    for i, ((title, _), text) in enumerate(zip(TALK_STEPS[:-1], step_texts(result, outcomes))):
         rec.log(talk_step_path(i), rr.TextDocument(f"**{title}**: {text}", media_type=rr.MediaType.MARKDOWN))
+
+
+def log_step_text(rec: rr.RecordingStream, step: int, text: str) -> None:
+    """Step ``step``'s (0-based) text for the whole recording (static: it describes a plot of the run)."""
+    rec.log(talk_step_path(step), rr.TextDocument(f"**{TALK_STEPS[step][0]}**: {text}",
+                                                  media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def angle_plot(angles: AngleTally, size: tuple[int, int] = TALK_PLOT_SIZE) -> np.ndarray:
@@ -117,7 +124,7 @@ def angle_plot(angles: AngleTally, size: tuple[int, int] = TALK_PLOT_SIZE) -> np
     w, h = size
     img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
     px = max(12, h // 30)
-    left, right, top, bottom = 70, w - 20, 60, h - 60
+    left, right, top, bottom = 70, w - 30, 12 + 5 * px, h - 60
     draw_text(img, f"signs found per board angle: {_plural(angles.frames, 'frame')} of this recording",
               (left, 12), style.TEXT, px)
     xs = sorted(angles.angles)
@@ -141,7 +148,7 @@ def angle_plot(angles: AngleTally, size: tuple[int, int] = TALK_PLOT_SIZE) -> np
             cv2.polylines(img, [np.array(pts, np.int32)], False, color, 3, cv2.LINE_AA)
         for p in pts:
             cv2.circle(img, p, 7, color, -1, cv2.LINE_AA)
-    y = top - 4 - 2 * px
+    y = 12 + 2 * px
     x = right - 300
     for method, color in (("baseline", style.BASELINE), ("ours", style.OURS)):
         cv2.circle(img, (x, y + px), 7, color, -1, cv2.LINE_AA)
