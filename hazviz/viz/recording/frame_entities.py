@@ -76,10 +76,15 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
     depth_mm[invalid] = 0
     rec.log(DEPTH, rr.DepthImage(depth_mm, meter=1000.0, colormap="turbo", point_fill_ratio=0.5,
                                  depth_range=(lo, hi)))
-    # black over every pixel without a depth in range, so no hole reads as near or far
-    mask = np.zeros((*depth_mm.shape, 4), np.uint8)
-    mask[invalid, 3] = 255
-    rec.log(DEPTH_INVALID, _png(mask, DRAW_ORDER["overlay"]))
+    # black over every pixel without a depth in range, so no hole reads as near or far; at half the
+    # depth's resolution (a 2x2 block with a hole is black), shown at twice its size: a quarter of
+    # the encoding time
+    h2, w2 = (depth_mm.shape[0] + 1) // 2, (depth_mm.shape[1] + 1) // 2
+    holes = np.zeros((2 * h2, 2 * w2), bool)
+    holes[:invalid.shape[0], :invalid.shape[1]] = invalid
+    mask = np.zeros((h2, w2, 4), np.uint8)
+    mask[holes.reshape(h2, 2, w2, 2).any(axis=(1, 3)), 3] = 255
+    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), _png(mask, DRAW_ORDER["overlay"]))
     gt_names = [style.class_label(names, c) for c in frame.gt_classes]
     rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
                            array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),
@@ -94,14 +99,16 @@ def _png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
     return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG, draw_order=draw_order)
 
 
-def _log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray) -> None:
-    """The drawn part of a transparent (H, W, 4) overlay of the image, shifted to where it was drawn
-    (a whole-image PNG costs more to encode than the rest of a frame)."""
-    rows, cols = np.flatnonzero(rgba[..., 3].any(1)), np.flatnonzero(rgba[..., 3].any(0))
+def _log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray, origin: tuple[int, int] = (0, 0)) -> None:
+    """The drawn part of a transparent (H, W, 4) overlay whose top-left lies at ``origin`` of the
+    image, shifted to where it was drawn (a whole-image PNG costs more to encode than the rest of a
+    frame)."""
+    alpha = rgba[..., 3]
+    rows, cols = np.flatnonzero(alpha.any(1)), np.flatnonzero(alpha.any(0))
     if not len(rows):
         rows, cols = np.array([0]), np.array([0])
     y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    rec.log(path, rr.Transform3D(translation=(float(x0), float(y0), 0.0)),
+    rec.log(path, rr.Transform3D(translation=(float(x0 + origin[0]), float(y0 + origin[1]), 0.0)),
             _png(np.ascontiguousarray(rgba[y0:y1, x0:x1]), DRAW_ORDER["overlay"]))
 
 
@@ -446,13 +453,16 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
                                          colors=style.MISSED, radii=OUTLINE_RADIUS, show_labels=False,
                                          class_ids=np.asarray(frame.gt_classes, np.uint16)[missed],
                                          draw_order=DRAW_ORDER["missed"]))
-    w, h = frame.size
-    overlay = np.zeros((h, w, 4), np.uint8)
-    badge_rect = draw_badge(overlay, badge, region, method_color)
-    drawn = draw_judged(overlay, judged, outcomes, result, names, np.eye(3), labels, quads=quads, causes=causes,
+    # the overlay covers the pair's region only (every label and the badge stay inside it)
+    x0, y0, x1, y1 = (int(round(v)) for v in pair_region(result))
+    overlay = np.zeros((max(1, y1 - y0), max(1, x1 - x0), 4), np.uint8)
+    to_overlay = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1.0]])
+    badge_rect = draw_badge(overlay, badge, np.asarray(region, np.float64) - [x0, y0, x0, y0], method_color)
+    drawn = draw_judged(overlay, judged, outcomes, result, names, to_overlay, labels, quads=quads, causes=causes,
                         px=label_px(region[3] - region[1], LABEL_FRACTION, 10), outlines=False,
-                        blocked=[badge_rect], within=pair_region(result))
-    _log_overlay(rec, overlay_path(path), overlay)
+                        blocked=[badge_rect])
+    drawn = [(lab, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)) for lab, r in drawn]
+    _log_overlay(rec, overlay_path(path), overlay, (x0, y0))
     for target, chosen in ((path, [x for x in drawn if x[0].outcome != MISSED_LABEL]),
                            (missed_path, [x for x in drawn if x[0].outcome == MISSED_LABEL])):
         rec.log(label_path(target), rr.Points2D(

@@ -82,6 +82,7 @@ class FrameLogger:
         self.plane_ids = PlaneTracker()
         self.angles = AngleTally()
         self._depth_range_shown: tuple[float, float] | None = None
+        self._talk_shown: dict[int, str] = {}  # the talk's step texts on screen
         # the views and slot order on screen: while only tile, detector or merge parameters move, the
         # pipeline's cache hands out the same views, whose poses and images are on screen already
         self._views_shown: tuple | None = None
@@ -143,7 +144,7 @@ class FrameLogger:
         log_detections(rec, result, outcomes, names, labels)
         log_numbers(rec, result, outcomes)
         self.angles.add(result, outcomes)
-        log_talk(rec, result, outcomes)
+        log_talk(rec, result, outcomes, self._talk_shown)
         self._log_params(result.params)
         self.jpegs.flush()
         ms = (time.perf_counter() - t0) * 1e3

@@ -105,11 +105,15 @@ def step_texts(result: Any, outcomes: Any) -> list[str]:
     return texts
 
 
-def log_talk(rec: rr.RecordingStream, result: Any, outcomes: Any) -> None:
+def log_talk(rec: rr.RecordingStream, result: Any, outcomes: Any, shown: dict[int, str] | None = None) -> None:
     """The talk's step texts for this frame (:func:`step_texts`), at :func:`~.paths.talk_step_path`;
-    the last step's text belongs to its plot, logged with it (:func:`log_step_text`)."""
+    the last step's text belongs to its plot, logged with it (:func:`log_step_text`). ``shown``:
+    step -> the text on screen, updated; a text already there is not logged again."""
+    shown = {} if shown is None else shown
     for i, ((title, _), text) in enumerate(zip(TALK_STEPS[:-1], step_texts(result, outcomes))):
-        rec.log(talk_step_path(i), rr.TextDocument(f"**{title}**: {text}", media_type=rr.MediaType.MARKDOWN))
+        if shown.get(i) != text:
+            rec.log(talk_step_path(i), rr.TextDocument(f"**{title}**: {text}", media_type=rr.MediaType.MARKDOWN))
+            shown[i] = text
 
 
 def log_step_text(rec: rr.RecordingStream, step: int, text: str) -> None:
