@@ -250,7 +250,7 @@ def _anchors(rows, frame, paths):
 def test_no_two_labels_of_a_frame_lie_closer_than_their_text_height(sample, read_recording):
     from hazviz.viz.canvas import pair_region
     from hazviz.viz.canvas_draw import label_px, text_size
-    from hazviz.viz.recording.frame_entities import LABEL_FRACTION
+    from hazviz.viz.recording.image_marks import LABEL_FRACTION
 
     default, _, results = sample
     rows, _ = read_recording(default)
@@ -359,7 +359,7 @@ def test_depth_has_a_colour_bar_and_black_where_it_has_no_depth(sequence, read_r
 
 
 def test_the_depth_legend_runs_near_blue_to_far_red_with_a_black_no_depth_swatch():
-    from hazviz.viz.recording.frame_entities import depth_legend
+    from hazviz.viz.recording.image_marks import depth_legend
 
     img = depth_legend((0.2, 4.0))
     ramp = img[10]

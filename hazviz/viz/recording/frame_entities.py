@@ -11,7 +11,6 @@ one colour per plane for everything derived from it.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import Mapping
 
 import cv2
@@ -22,14 +21,15 @@ from hazviz.params import STAGES
 from hazviz.pipeline import FrameResult
 from hazviz.viz import style
 from hazviz.viz.canvas import pair_region, pair_safe_region, plane_region, rectify, view_canvas, view_image_transform
-from hazviz.viz.canvas_draw import (draw_badge, draw_judged, draw_text, false_positive_outlines, label_px,
-                                    text_size)
+from hazviz.viz.canvas_draw import draw_badge, draw_judged, false_positive_outlines, label_px
 from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge_text, caption, counts_line,
                                  detection_outlines, meaningful_tiles)
-from hazviz.viz.recording.jpeg import JPEG_QUALITY, JpegEncoder, jpeg
+from hazviz.viz.recording.image_marks import (DRAW_ORDER, LABEL_FRACTION, OUTLINE_RADIUS, empty_slot_jpeg,
+                                             log_depth_legend, log_overlay, png)
+from hazviz.viz.recording.jpeg import JpegEncoder
 from hazviz.viz.recording.outlines import box_strips, closed, log_no_outlines, log_outlines, rect_strips
 from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA,
-                                        DEPTH_INVALID, DEPTH_LEGEND, DETECTIONS, GT, IMAGE, LOG, MISSED, PLANE_COUNT,
+                                        DEPTH_INVALID, DETECTIONS, GT, IMAGE, LOG, MISSED, PLANE_COUNT,
                                         PLANE_TABLE, RGB, SCENE_LABELS, TILE_COUNT, TILE_DETECTIONS,
                                         TILE_FOOTPRINTS, TILE_GRID, TILE_MOSAIC, TILE_SKIPPED, VIEW_OUTLINES,
                                         crop_path, false_positive_path, label_path, metric_path, overlay_path,
@@ -44,10 +44,6 @@ MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
 MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
 VIEW_FRUSTUM_DEPTH = 0.3    # m; the rectified image itself is shown in 2D only (its canvas is padded)
 
-# --- what is drawn above what on the original image: nothing hides an error ------------------------
-DRAW_ORDER = {"hits": 20.0, "false_positives": 22.0, "missed": 24.0, "anchors": 26.0, "overlay": 30.0}
-OUTLINE_RADIUS = 2.0        # px of the outcome outlines
-LABEL_FRACTION = 0.035      # label text height, of the height of the region the before/after pair shows
 
 
 def view_canvases(result: FrameResult) -> tuple[tuple[int, int], tuple[int, int]]:
@@ -84,66 +80,11 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
     holes[:invalid.shape[0], :invalid.shape[1]] = invalid
     mask = np.zeros((h2, w2, 4), np.uint8)
     mask[holes.reshape(h2, 2, w2, 2).any(axis=(1, 3)), 3] = 255
-    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), _png(mask, DRAW_ORDER["overlay"]))
+    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), png(mask, DRAW_ORDER["overlay"]))
     gt_names = [style.class_label(names, c) for c in frame.gt_classes]
     rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
                            array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),
                            labels=gt_names, show_labels=False, colors=style.GROUND_TRUTH, radii=0.5))
-
-
-def _png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
-    """(H, W, 4) uint8 RGBA -> a PNG (transparent where alpha is 0) drawn at ``draw_order``."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA), [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG, draw_order=draw_order)
-
-
-def _log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray, origin: tuple[int, int] = (0, 0)) -> None:
-    """The drawn part of a transparent (H, W, 4) overlay whose top-left lies at ``origin`` of the
-    image, shifted to where it was drawn (a whole-image PNG costs more to encode than the rest of a
-    frame)."""
-    alpha = rgba[..., 3]
-    rows, cols = np.flatnonzero(alpha.any(1)), np.flatnonzero(alpha.any(0))
-    if not len(rows):
-        rows, cols = np.array([0]), np.array([0])
-    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    rec.log(path, rr.Transform3D(translation=(float(x0 + origin[0]), float(y0 + origin[1]), 0.0)),
-            _png(np.ascontiguousarray(rgba[y0:y1, x0:x1]), DRAW_ORDER["overlay"]))
-
-
-LEGEND_SIZE = (640, 80)  # px of the depth colour bar image
-
-
-def depth_legend(depth_range: tuple[float, float], size: tuple[int, int] = LEGEND_SIZE) -> np.ndarray:
-    """(h, w, 3) RGB the depth view's colour bar: turbo from near (left) to far (right) as rerun
-    maps it, ticks in metres, and a black swatch for pixels without depth."""
-    w, h = size
-    lo, hi = (float(v) for v in depth_range)
-    img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
-    px = max(11, h // 5)
-    swatch = text_size("no depth", px)[0] + 4
-    x0, x1, y0, y1 = 10, w - swatch - 24, 6, h // 2
-    ramp = cv2.applyColorMap(np.linspace(0, 255, x1 - x0).astype(np.uint8)[None], cv2.COLORMAP_TURBO)
-    img[y0:y1, x0:x1] = cv2.cvtColor(ramp, cv2.COLOR_BGR2RGB)
-    sx0 = x1 + 20
-    img[y0:y1, sx0:w - 8] = 0
-    cv2.rectangle(img, (sx0, y0), (w - 9, y1 - 1), style.TEXT, 1)
-    ticks = np.unique(np.round(np.linspace(lo, hi, 5), 1))
-    for t in ticks:
-        x = int(round(x0 + (t - lo) / max(hi - lo, 1e-9) * (x1 - x0 - 1)))
-        cv2.line(img, (x, y1), (x, y1 + 4), style.TEXT, 1)
-        text = f"{t:g} m" + (" near" if t == ticks[0] else " far" if t == ticks[-1] else "")
-        tw = text_size(text, px)[0]
-        draw_text(img, text, (int(np.clip(x - tw / 2, 0, x1 - tw)), y1 + 5), style.TEXT, px)
-    draw_text(img, "no depth", (sx0 - 2, y1 + 5), style.TEXT, px)
-    return img
-
-
-def log_depth_legend(rec: rr.RecordingStream, depth_range: tuple[float, float]) -> None:
-    """The depth colour bar for ``depth_range`` (m), at :data:`~.paths.DEPTH_LEGEND`: static, so
-    every frame shows it whatever order the frames were logged in (a new range replaces it)."""
-    rec.log(DEPTH_LEGEND, rr.Image(depth_legend(depth_range)), static=True)
 
 
 # --- cloud and planes -----------------------------------------------------------------------------
@@ -299,30 +240,12 @@ def park_view(rec: rr.RecordingStream, slot: int, canvas: tuple[int, int], crop_
                                         image_plane_distance=1e-4, color=(0, 0, 0, 0), line_width=0.0))
     why = f"{views} plane{'s' if views != 1 else ''} in this frame: no view {slot + 1}" if views else \
         "no plane in this frame"
-    rec.log(f"{path}/image/rectified", _empty_slot_jpeg(canvas, why))
+    rec.log(f"{path}/image/rectified", empty_slot_jpeg(canvas, why))
     for child in VIEW_OUTLINES:
         rec.log(f"{path}/image/{child}", rr.LineStrips2D([]))
     log_no_outlines(rec, f"{path}/image/detections", style.DETECTION, 1.5)
-    rec.log(f"{crop_path(slot)}/image", _empty_slot_jpeg(crop_canvas, why))
+    rec.log(f"{crop_path(slot)}/image", empty_slot_jpeg(crop_canvas, why))
     rec.log(f"{crop_path(slot)}/border", rr.LineStrips2D([]))
-
-
-@lru_cache(maxsize=32)
-def _empty_slot_jpeg(canvas: tuple[int, int], why: str) -> rr.EncodedImage:
-    """:func:`empty_slot_image`, encoded once per canvas and text (it is logged every frame the slot is empty)."""
-    return jpeg(empty_slot_image(canvas, why), JPEG_QUALITY)
-
-
-def empty_slot_image(canvas: tuple[int, int], why: str) -> np.ndarray:
-    """(h, w, 3) a dark canvas that says ``why`` it is empty, in the middle, large enough to read."""
-    w, h = canvas
-    img = np.full((h, w, 3), style.CAPTION_BACKGROUND, np.uint8)
-    px = label_px(h, 0.06, 12)
-    while px > 10 and text_size(why, px)[0] > w - 16:
-        px -= 1
-    tw, th = text_size(why, px)
-    draw_text(img, why, ((w - tw) / 2, (h - th) / 2), style.TEXT, px)
-    return img
 
 
 def _tile_detections(result: FrameResult, tiles, offsets, names: Mapping[int, str], scale: float = 1.0
@@ -462,7 +385,7 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
                         px=label_px(region[3] - region[1], LABEL_FRACTION, 10), outlines=False,
                         blocked=[badge_rect])
     drawn = [(lab, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)) for lab, r in drawn]
-    _log_overlay(rec, overlay_path(path), overlay, (x0, y0))
+    log_overlay(rec, overlay_path(path), overlay, (x0, y0))
     for target, chosen in ((path, [x for x in drawn if x[0].outcome != MISSED_LABEL]),
                            (missed_path, [x for x in drawn if x[0].outcome == MISSED_LABEL])):
         rec.log(label_path(target), rr.Points2D(
