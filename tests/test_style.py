@@ -77,3 +77,43 @@ def test_the_selection_markdown_lists_every_candidate_or_why_there_is_none():
     assert "not kept (blank)" in style.selection_markdown(planes).splitlines()[0]
     none = PlaneSet((), np.zeros(0, np.int32), NoPlane(NoPlaneCause.NO_DEPTH, "no valid depth in range"))
     assert style.selection_markdown(none) == "- no plane: no valid depth in range\n"
+
+
+def test_every_label_colour_reads_on_its_dark_chip_whatever_the_board():
+    # labels sit on LABEL_BACKGROUND chips: their contrast does not depend on a white or pink board
+    for color in (*style.OUTCOME_COLORS, style.DETECTION, style.TEXT):
+        assert style.contrast_ratio(color, style.LABEL_BACKGROUND) >= 4.5, color
+    assert style.contrast_ratio(style.MISSED, (255, 255, 255)) < 1.5  # why yellow needs the chip
+
+
+def test_methods_have_one_colour_each_in_every_plot_and_no_plane_comes_near_ours():
+    from hazviz.eval.modes import mode
+
+    assert mode("baseline").colour == style.hex_color(style.BASELINE)
+    assert mode("rectified").colour == style.hex_color(style.OURS)
+    ours = style.hue_of(style.OURS)
+    for k in range(16):
+        color = style.plane_color(k)
+        assert not style.is_outcome_hue(color)
+        assert min(abs(style.hue_of(color) - ours), 360 - abs(style.hue_of(color) - ours)) > 10, k
+
+
+def test_the_panel_says_changes_in_words_and_counts_since_the_last_revision():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from hazviz.params import spec_for
+    from hazviz.viz.app.controls import control_label, human_change
+    from hazviz.viz.outcomes import change_line
+
+    assert human_change(spec_for("tiles.overlap"), 0.0) == "overlap 0"
+    assert "sor" not in control_label(spec_for("planes.sor_neighbors"))
+
+    def outcomes(hits, fps):
+        match = SimpleNamespace(tp=np.array([True] * hits + [False] * fps))
+        ours = SimpleNamespace(ran=True, hits=hits, false_positives=fps, match=match)
+        return SimpleNamespace(has_gt=True, ours=ours)
+
+    assert change_line(outcomes(11, 2), outcomes(12, 1)) == "since last revision: +1 hit, −1 FP"
+    assert change_line(outcomes(12, 1), outcomes(12, 1)) == "since last revision: no change"

@@ -110,6 +110,15 @@ PLANES_SERIES: RGB = (150, 150, 150)
 
 
 
+def contrast_ratio(a: RGB, b: RGB) -> float:
+    """WCAG's contrast ratio of two colours, 1 (same) to 21 (black on white); text reads at 4.5 and up."""
+    def luminance(c: RGB) -> float:
+        lin = [(v / 255.0) / 12.92 if v / 255.0 <= 0.04045 else ((v / 255.0 + 0.055) / 1.055) ** 2.4 for v in c[:3]]
+        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    hi, lo = sorted((luminance(a), luminance(b)), reverse=True)
+    return (hi + 0.05) / (lo + 0.05)
+
+
 def hex_color(color: RGB) -> str:
     """``"#1e88e5"``: an RGB colour as matplotlib and HTML write it."""
     return "#" + "".join(f"{int(c):02x}" for c in color[:3])
