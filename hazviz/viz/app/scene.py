@@ -168,7 +168,10 @@ class SceneView:
         placed = []
         clients = self.server.get_clients().values() if self.server is not None else ()
         for client in clients:
-            away = np.asarray(client.camera.position, np.float64) - np.asarray(client.camera.look_at, np.float64)
+            eye, at = np.asarray(client.camera.position, np.float64), np.asarray(client.camera.look_at, np.float64)
+            if _all_in_view(p, eye, at):
+                continue  # nothing left the screen: a camera that moves under the user's hand is worse
+            away = eye - at
             away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-9 else np.array([0.3, -0.4, -0.87])
             position = target + away * radius / math.tan(math.radians(25))
             with client.atomic():
@@ -187,3 +190,12 @@ class SceneView:
         distance = float(np.dot(centroid - np.asarray(position, np.float64), np.asarray(view.R, np.float64)[:, 2]))
         self.on_distance(distance)
         return distance
+
+
+def _all_in_view(points: np.ndarray, eye: np.ndarray, look_at: np.ndarray, half_angle_deg: float = 25.0) -> bool:
+    """Whether every (N, 3) point lies within ``half_angle_deg`` of the line from ``eye`` to ``look_at``."""
+    axis = look_at - eye
+    rays = points - eye
+    norms = np.linalg.norm(rays, axis=1) * max(np.linalg.norm(axis), 1e-9)
+    cos = (rays @ axis) / np.maximum(norms, 1e-9)
+    return bool((cos >= np.cos(np.radians(half_angle_deg))).all())
