@@ -25,10 +25,11 @@ from hazviz.viz import style
 from hazviz.viz.outcomes import Outcomes, judge
 from hazviz.viz.plane_identity import PlaneTracker, board_plane
 from hazviz.viz.recording.current import current_recording
+from hazviz.viz.recording.blueprint import SHOWN_VIEWS
 from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_depth_legend,
                                                  log_detections, log_numbers, log_scene_labels, log_tiles,
                                                  log_views, park_view, view_canvases)
-from hazviz.viz.recording.talk import AngleTally, angle_plot, log_talk
+from hazviz.viz.recording.talk import TALK_STEPS, AngleTally, angle_plot, log_step_text, log_talk
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
 from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path
 
@@ -82,6 +83,7 @@ class FrameLogger:
         self.plane_ids = PlaneTracker()
         self.angles = AngleTally()
         self._depth_range_shown: tuple[float, float] | None = None
+        self._talk_shown: dict[int, str] = {}  # the talk's step texts on screen
         # the views and slot order on screen: while only tile, detector or merge parameters move, the
         # pipeline's cache hands out the same views, whose poses and images are on screen already
         self._views_shown: tuple | None = None
@@ -143,7 +145,7 @@ class FrameLogger:
         log_detections(rec, result, outcomes, names, labels)
         log_numbers(rec, result, outcomes)
         self.angles.add(result, outcomes)
-        log_talk(rec, result, outcomes, self.angles)
+        log_talk(rec, result, outcomes, self._talk_shown)
         self._log_params(result.params)
         self.jpegs.flush()
         ms = (time.perf_counter() - t0) * 1e3
@@ -154,8 +156,10 @@ class FrameLogger:
         for k in self.planes.vanished(len(result.planes.planes)):
             self.rec.log(plane_path(k), rr.Clear(recursive=True))
         canvas, crop_canvas = view_canvases(result)
-        for slot in self.view_slots.vanished(len(result.views)):
-            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, len(result.views))
+        views = len(result.views)
+        # the slots an earlier frame filled, and those every layout shows from the start
+        for slot in sorted(set(self.view_slots.vanished(views)) | set(range(views, SHOWN_VIEWS))):
+            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, views)
 
     def _views_changed(self, result: FrameResult, outcomes: Outcomes) -> bool:
         """Whether ``result``'s views, in their slot order, differ from those on screen; they are on screen next."""
@@ -198,6 +202,7 @@ def log_angle_plot(rec: rr.RecordingStream) -> None:
     angles = FrameLogger.of(rec).angles
     if angles.angles:
         rec.log(EVAL_PLOT, jpeg(angle_plot(angles), 90), static=True)
+        log_step_text(rec, len(TALK_STEPS) - 1, angles.summary())
 
 
 def logged_view_slots(rec: rr.RecordingStream) -> int:
