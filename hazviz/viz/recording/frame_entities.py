@@ -25,7 +25,7 @@ from hazviz.viz.canvas_draw import draw_badge, draw_judged, false_positive_outli
 from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge_text, caption, counts_line,
                                  detection_outlines, meaningful_tiles)
 from hazviz.viz.recording.image_marks import (DRAW_ORDER, LABEL_FRACTION, OUTLINE_RADIUS, empty_slot_jpeg,
-                                             log_depth_legend, log_overlay, png)
+                                             log_overlay, png)
 from hazviz.viz.recording.jpeg import JpegEncoder
 from hazviz.viz.recording.outlines import box_strips, closed, log_no_outlines, log_outlines, rect_strips
 from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA,
