@@ -26,9 +26,10 @@ from hazviz.viz.outcomes import Outcomes, judge
 from hazviz.viz.plane_identity import PlaneTracker, board_plane
 from hazviz.viz.recording.current import current_recording
 from hazviz.viz.recording.blueprint import SHOWN_VIEWS
-from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_depth_legend,
-                                                 log_detections, log_numbers, log_scene_labels, log_tiles,
-                                                 log_views, park_view, view_canvases)
+from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_cloud_and_planes, log_detections,
+                                                 log_numbers, log_scene_labels, log_tiles, log_views, park_view,
+                                                 view_canvases)
+from hazviz.viz.recording.image_marks import log_depth_legend
 from hazviz.viz.recording.talk import TALK_STEPS, AngleTally, angle_plot, log_step_text, log_talk
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
 from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path
