@@ -157,7 +157,7 @@ def test_demo_records_the_sample_with_the_shipped_model(tmp_path, capsys):
     out = tmp_path / "demo.rrd"
     assert cli_main(["demo", "--out", str(out), "--frames", "0:2", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert f"rerun {out}" in printed and "matching rerun versions" in printed
+    assert f"rerun {out}" in printed and f"rerun rrd migrate {out}" in printed
     reader = RrdReader(out)
     assert reader.blueprints()
     paths = {chunk.entity_path for chunk in reader.stream()}

@@ -255,6 +255,6 @@ def main_demo(args: argparse.Namespace) -> int:
     finally:
         recording.close()
     print(f"hazviz demo: {stats.frames} frames of {SAMPLE_DIR.name} -> {out} ({out.stat().st_size / 1e6:.1f} MB)")
-    print(f"open it with:  rerun {out}   (needs rerun {rr.__version__}: .rrd files open only in matching rerun versions)")
+    print(f"open it with:  rerun {out}   (written by rerun {rr.__version__}; a newer rerun updates it with: rerun rrd migrate {out})")
     return report_run("demo", stats)
 
