@@ -4,6 +4,7 @@ annotation file's path rules, and ``hazviz eval`` scoring only the labelled fram
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -62,8 +63,12 @@ def on_screen(box: np.ndarray, layout) -> np.ndarray:
 
 def test_a_box_drawn_in_the_rectified_view_lands_on_the_projected_sign_corners(capsys):
     ds = open_source(SAMPLE_DIR)
-    frame = ds[BOARD_60]
-    result = Pipeline(Params()).run(frame, outputs=())
+    # the sample's camera is level: its true gravity is the camera's +y. Given that, the board's
+    # view is upright, and what is measured is the box's mapping, not the up estimate's error
+    # (without it, up comes from the wall-board corner, about 1 degree off on this frame)
+    frame = dataclasses.replace(ds[BOARD_60], meta={**ds[BOARD_60].meta, "gravity": [0.0, 1.0, 0.0]})
+    result = Pipeline(Params().update({"planes.up": "imu"})).run(frame, outputs=())
+    assert result.planes.up_source == "imu"
     board = result.views[judge(result, diagnose=False).view_order[0]]  # the view the panel opens on: the board's
     view = View("board", board.H, board.size)
     layout = fit(view_region(view, board.box), canvas_size(SCREEN))
