@@ -25,6 +25,9 @@ flag, a malformed flag value), 3 ``eval --check`` found a target not met, 130 Ct
 
 from __future__ import annotations
 
+import difflib
+from typing import Any
+
 USER_ERROR_EXIT = 1
 USAGE_ERROR_EXIT = 2  # what argparse exits with
 TARGET_MISSED_EXIT = 3
@@ -69,3 +72,17 @@ def user_message(exc: BaseException) -> str:
         names = f"{exc.filename} -> {exc.filename2}" if exc.filename2 else str(exc.filename)
         return f"{names}: {exc.strerror or exc}{notes}"
     return (" ".join(str(exc).split()) or type(exc).__name__) + notes
+
+
+def did_you_mean(word: str, known: Any, limit: int = 3) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names, at most
+    ``limit`` of them), else ``""``.
+
+    A bare name (``overlap``) also matches the key it ends (``tiles.overlap``).
+    """
+    known = list(known)
+    tails = [k for k in known if k.rsplit(".", 1)[-1] == word]
+    close = tails or difflib.get_close_matches(word, known, n=limit, cutoff=0.6)
+    if not close:
+        return ""
+    return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"

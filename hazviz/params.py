@@ -12,7 +12,6 @@ Keys are ``stage.name``, e.g. ``planes.distance_threshold``.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import functools
 import json
 import math
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from hazviz.compat import tomllib
-from hazviz.errors import ParamError
+from hazviz.errors import ParamError, did_you_mean  # noqa: F401  (did_you_mean: part of this module's API)
 from hazviz.safe_io import read_text_limited, write_text
 
 PRESET_DIR = Path(__file__).parent / "presets"
@@ -444,17 +443,3 @@ def spec_for(key: str) -> ParamSpec:
         return spec
     raise ParamError(f"unknown parameter {key!r}{did_you_mean(key, _specs_by_key())}; "
                      f"`hazviz params` lists every parameter")
-
-
-def did_you_mean(word: str, known: Any, limit: int = 3) -> str:
-    """``" (did you mean 'x'?)"`` for the closest of ``known`` (any iterable of names, at most
-    ``limit`` of them), else ``""``.
-
-    A bare name (``overlap``) also matches the key it ends (``tiles.overlap``).
-    """
-    known = list(known)
-    tails = [k for k in known if k.rsplit(".", 1)[-1] == word]
-    close = tails or difflib.get_close_matches(word, known, n=limit, cutoff=0.6)
-    if not close:
-        return ""
-    return " (did you mean " + " or ".join(repr(c) for c in close) + "?)"

@@ -32,9 +32,14 @@ def rgb(color) -> tuple[int, int, int]:
 
 @lru_cache(maxsize=32)
 def _font(px: int):
-    import matplotlib
+    # DejaVu Sans Bold from matplotlib where the plots extra is installed; else Pillow's own
+    # scalable font (Pillow comes with rerun), so a core install draws the same labels
     from PIL import ImageFont
 
+    try:
+        import matplotlib
+    except ImportError:
+        return ImageFont.load_default(size=px)
     return ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans-Bold.ttf"), px)
 
 

@@ -35,9 +35,10 @@ from hazviz.viz import style
 from hazviz.viz.app.controls import STAGE_FOLDERS, add_control, choice_label, gui_value, human_change
 from hazviz.viz.app.export import ExportJob
 from hazviz.viz.app.scene import SceneView
+from hazviz.viz.app.status_line import split_status, status_text
 from hazviz.viz.app.tile_preview import TILE_THUMB, tile_preview
 from hazviz.viz.app.worker import AppWorker, Status
-from hazviz.viz.outcomes import Outcomes, change_line, counts_line, judge
+from hazviz.viz.outcomes import Outcomes, change_line, judge
 from hazviz.viz.plane_identity import PlaneTracker, board_plane
 
 log = logging.getLogger(__name__)
@@ -57,23 +58,6 @@ def _frame_number(value: Any) -> int:
         return int(round(float(value)))
     except (TypeError, ValueError, OverflowError):
         return -1
-
-
-def _split_status(markdown: str) -> tuple[str, str]:
-    """A notification's (title, body) from the status markdown: its first line, then the rest, as plain text."""
-    lines = [line.replace("**", "").replace("_", "").strip() for line in markdown.split("  \n")]
-    return lines[0], " · ".join(lines[1:])  # a notification's body is one paragraph
-
-
-def status_text(status: Status, outcomes: Outcomes | None, change: str = "") -> str:
-    """The status markdown: the outcome of the shown result first (and ``change``, how it moved
-    since the last revision), then the worker's status."""
-    head = ""
-    if outcomes is not None and outcomes.ours.ran:
-        head = f"**{counts_line(outcomes)}**" + (f" of {outcomes.signs} signs" if outcomes.has_gt else "") + "  \n"
-        if change:
-            head += f"{change}  \n"
-    return head + status.markdown()
 
 
 class Panel:
@@ -415,14 +399,14 @@ class Panel:
     # ---- worker -> GUI -------------------------------------------------------------------------
     def _pin_status(self, client: Any) -> None:
         """Pin the status on a new client's screen: a notification no scroll of the panel hides."""
-        title, body = _split_status(self._status_text)
+        title, body = split_status(self._status_text)
         handle = client.add_notification(title, body, with_close_button=False, auto_close_seconds=None)
         with self._pinned_lock:
             self._pinned[client.client_id] = handle
 
     def _update_pinned(self, text: str) -> None:
         self._status_text = text
-        title, body = _split_status(text)
+        title, body = split_status(text)
         with self._pinned_lock:
             handles = list(self._pinned.values())
         for handle in handles:

@@ -246,6 +246,17 @@ def report_run(command: str, stats: RunStats) -> int:
     return 0
 
 
+def _sink_choice(args: argparse.Namespace, name: str, save: Path | None) -> tuple[str, Path | None]:
+    """(viewer, save file): the sinks asked for; with none, the native viewer where there is a
+    display, else ``recordings/<name>.rrd``."""
+    if save or args.serve or args.connect:
+        return ("web" if args.serve else "none"), save
+    if has_display():
+        return "native", save
+    log.info("no display; saving to %s", RECORDINGS_DIR / f"{name}.rrd")
+    return "none", RECORDINGS_DIR / f"{name}.rrd"
+
+
 def main_run(args: argparse.Namespace) -> int:
     params = from_cli(args)
     if args.model and not Path(args.model).is_file():
@@ -261,13 +272,7 @@ def main_run(args: argparse.Namespace) -> int:
     name = dataset.name
     save: Path | None = Path(args.save) if args.save else None
     refuse_input_overwrite([save], dataset.root)
-    viewer = "web" if args.serve else "none"
-    if not (save or args.serve or args.connect):
-        if has_display():
-            viewer = "native"
-        else:
-            save = RECORDINGS_DIR / f"{name}.rrd"
-            log.info("no display; saving to %s", save)
+    viewer, save = _sink_choice(args, name, save)
     recording = open_recording(name, viewer=viewer, save=save, connect=args.connect, host=args.bind,
                                grpc_port=args.port, web_port=args.web_port, memory_limit=args.memory_limit,
                                frames=len(frames), detach=True, layout=args.layout, step=args.step)
