@@ -52,15 +52,25 @@ def busy_share(region: np.ndarray) -> float:
     return float((np.abs(region.astype(int) - median).sum(-1) > 24).mean())
 
 
-def blank_views(png: bytes, views, least: float = 0.08) -> list[tuple[str, float]]:
+def says_why_share(region: np.ndarray) -> float:
+    """The share of ``region``'s pixels that are near-white text: an empty view slot's own canvas
+    says why in white on black ("1 plane in this frame: no view 2"); rerun's "No data available."
+    is grey."""
+    if np.median(region) > 60:  # not the dark canvas: a white page is no text
+        return 0.0
+    return float((region.min(-1) > 200).mean())
+
+
+def blank_views(png: bytes, views, least: float = 0.08, why: float = 0.01) -> list[tuple[str, float]]:
     img = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     h, w = img.shape[:2]
     area = img[TOP:h - BOTTOM]
     ah = area.shape[0]
     out = []
     for name, x0, x1, y0, y1 in views:
-        share = busy_share(area[int(y0 * ah):int(y1 * ah), int(x0 * w):int(x1 * w)])
-        if share < least:
+        region = area[int(y0 * ah):int(y1 * ah), int(x0 * w):int(x1 * w)]
+        share = busy_share(region)
+        if share < least and says_why_share(region) < why:
             out.append((name, share))
     return out
 
@@ -107,6 +117,13 @@ def test_the_busy_share_tells_a_drawn_view_from_a_blank_one():
     assert busy_share(blank) < 0.08
     rng = np.random.default_rng(0)
     assert busy_share(rng.integers(0, 255, (100, 100, 3)).astype(np.uint8)) > 0.5
+    # an empty slot's own canvas says why in white on black; rerun's dark-theme notice is grey
+    notice = np.full((100, 300, 3), 20, np.uint8)
+    cv2.putText(notice, "No data available.", (40, 50), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (125, 138, 150), 1)
+    why = np.zeros((100, 300, 3), np.uint8)
+    cv2.putText(why, "1 plane in this frame: no view 2", (10, 50), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (245, 245, 245), 1)
+    assert says_why_share(notice) < 0.01 <= says_why_share(why)
+    assert says_why_share(np.full((100, 100, 3), 245, np.uint8)) == 0.0
 
 
 def test_the_default_layout_at_1600x1000_has_no_blank_view(tmp_path):
