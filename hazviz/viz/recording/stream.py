@@ -149,16 +149,20 @@ class Recording:
             try:
                 closed = flushed or not self.networked  # a stuck gRPC sink would hold disconnect forever
                 if closed:
-                    self._disconnect(timeout)
+                    self._disconnect(timeout, flushed)
                 FrameLogger.release(self.rec)
                 self._put_file_in_place(complete and flushed, in_flight, warn)
             finally:
                 if self.viewer is not None and self.stop_viewer:
                     self.viewer.stop()
 
-    def _disconnect(self, timeout: float) -> None:
-        if not self.networked:
+    def _disconnect(self, timeout: float, flushed: bool) -> None:
+        if not self.networked and flushed:
             self.rec.disconnect()
+            return
+        if not self.networked:  # a file sink whose write failed (a full disk) may never close
+            with contextlib.suppress(TimeoutError):  # left to exit_if_abandoned; the flush's error is the one to report
+                bounded_call(self.rec.disconnect, CONNECT_TIMEOUT_S, f"close {self.path}")
             return
         try:
             bounded_call(self.rec.disconnect, max(timeout, CONNECT_TIMEOUT_S), f"disconnect from {self._where()}")
