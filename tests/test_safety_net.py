@@ -116,29 +116,30 @@ def test_the_viewer_probe_passes_a_real_rerun_server():
         server.stop()
 
 
-def test_run_connect_to_a_server_that_never_answers_fails_in_one_line(ds, silent):
-    url = f"rerun+http://127.0.0.1:{silent.port}/proxy"
+def _run_connect_failure(ds, port: int, timeout: float) -> tuple[str, str, str]:
+    """``hazviz run --connect`` to the server on ``port``: (url, its one hazviz line, stderr), after
+    checking it failed with exit 1, one line and no traceback."""
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
     proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--connect", url)
     try:
-        _, err = proc.communicate(timeout=90)
+        _, err = proc.communicate(timeout=timeout)
     finally:
         proc.kill()
     assert proc.returncode == 1 and "Traceback" not in err, err
     lines = hazviz_lines(err)
-    assert len(lines) == 1 and url in lines[0] and "sent nothing within 3 s" in lines[0], err
+    assert len(lines) == 1, err
+    return url, lines[0], err
+
+
+def test_run_connect_to_a_server_that_never_answers_fails_in_one_line(ds, silent):
+    url, line, err = _run_connect_failure(ds, silent.port, 90)
+    assert url in line and "sent nothing within 3 s" in line, err
 
 
 def test_run_connect_to_a_server_that_greets_then_stalls_is_bounded(ds, stalling):
     """Past the handshake every rerun call (connect, flush, close) is bounded too."""
-    url = f"rerun+http://127.0.0.1:{stalling.port}/proxy"
-    proc = start_hazviz("run", str(ds), "--quiet", "--frames", "0:1", "--connect", url)
-    try:
-        _, err = proc.communicate(timeout=120)
-    finally:
-        proc.kill()
-    assert proc.returncode == 1 and "Traceback" not in err, err
-    lines = hazviz_lines(err)
-    assert len(lines) == 1 and lines[0].startswith("hazviz run: error: ") and url in lines[0], err
+    url, line, err = _run_connect_failure(ds, stalling.port, 120)
+    assert line.startswith("hazviz run: error: ") and url in line, err
 
 
 # ---- Ctrl-C at every wait ----------------------------------------------------------------------------
