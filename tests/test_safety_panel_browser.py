@@ -108,6 +108,15 @@ def page_shows(page, text, timeout: float = 60.0) -> None:
     wait_for(lambda: found(page_text(page)), timeout, what=f"the page to show {text!r}")
 
 
+
+def press_and_expect(page, app, button: str, verdict: str, said: str, what: str) -> None:
+    """Click ``button`` and wait until the panel's message holds ``verdict`` and ``said``, then
+    check the page shows both."""
+    click(page, button)
+    wait_for(lambda: verdict in app.panel.message.content and said in app.panel.message.content, what=what)
+    page_shows(page, said)
+    assert verdict in page_text(page)
+
 def test_the_panel_reads_only_its_folder_and_the_named_files_and_never_shows_their_content(tmp_path, capfd):
     from playwright.sync_api import sync_playwright
 
@@ -149,11 +158,7 @@ def test_the_panel_reads_only_its_folder_and_the_named_files_and_never_shows_the
                     app.panel.say("")
                     type_into(page, "params file", name)
                     wait_for(lambda: app.panel.params_path.value == name, what="the name to arrive")
-                    click(page, "load params")
-                    wait_for(lambda: "load failed" in app.panel.message.content and said in app.panel.message.content,
-                             what=f"the load of {name}")
-                    page_shows(page, said)
-                    assert "load failed" in page_text(page)
+                    press_and_expect(page, app, "load params", "load failed", said, f"the load of {name}")
                 assert worker.wait_idle(60) and worker.params.detector.names == str(named)
 
                 # bad save names: one line in the page, no file. A browser's text box drops a NUL or a
@@ -166,11 +171,7 @@ def test_the_panel_reads_only_its_folder_and_the_named_files_and_never_shows_the
                     else:
                         send_value(app, app.panel.params_path, name)
                     wait_for(lambda: app.panel.params_path.value == name, what="the name to arrive")
-                    click(page, "save params")
-                    wait_for(lambda: "refused" in app.panel.message.content and said in app.panel.message.content,
-                             what=f"the save as {name!r}")
-                    page_shows(page, said)
-                    assert "refused" in page_text(page)
+                    press_and_expect(page, app, "save params", "refused", said, f"the save as {name!r}")
                 assert sorted(f.name for f in out.iterdir()) == ["big.toml", "deep.json", "reads_secret.toml"]
                 assert SECRET not in page_text(page)
                 assert SECRET not in app.panel.status.content and SECRET not in app.panel.message.content
