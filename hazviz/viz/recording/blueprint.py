@@ -29,7 +29,7 @@ import rerun.blueprint as rrb
 from hazviz.params import spec_for
 from hazviz.pipeline import FrameResult
 from hazviz.viz.canvas import PAIR_ASPECT, PAIR_MARGIN, focus_region, result_boxes, view_image_transform
-from hazviz.viz.outcomes import judge
+from hazviz.viz.outcomes import Outcomes, judge
 from hazviz.viz.recording.frame_entities import MAX_MOSAIC_TILES, MOSAIC_SCALE, mosaic_layout, view_canvases
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.talk import TALK_STEPS
@@ -76,14 +76,16 @@ class RunBounds:
         self.view_size = np.zeros(2)  # the largest (w, h) the first view covers on its canvas
         self.mosaic_size = np.zeros(2)  # the mosaic's part holding every tile with a detection
 
-    def add(self, result: FrameResult) -> None:
+    def add(self, result: FrameResult, outcomes: Outcomes | None = None) -> None:
+        """Widen the bounds by ``result``; ``outcomes``: its judgement when the caller has it
+        (else it is judged here, without the miss diagnosis)."""
         pts = [np.zeros((1, 3))]
         for view in result.views:
             plane = result.planes.planes[view.plane]
             pts += [np.asarray(plane.polygon, np.float64).reshape(-1, 3), np.asarray(view.center, np.float64)[None]]
         if result.views:
             # the view whose plane holds the most signs comes first in the layout: the board
-            j = judge(result, diagnose=False).view_order[0]
+            j = (outcomes or judge(result, diagnose=False)).view_order[0]
             first = result.planes.planes[result.views[j].plane]
             self._board.append((np.asarray(first.normal, np.float64), np.asarray(first.centroid, np.float64)))
             canvas, _ = view_canvases(result)

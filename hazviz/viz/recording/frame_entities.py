@@ -38,7 +38,8 @@ from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOU
 # --- display budget: what one frame costs the viewer -----------------------------------------------
 DEPTH_STEP = 2              # log every n-th depth pixel (full-resolution 16-bit depth alone is ~1.4 MB)
 MAX_CLOUD_POINTS = 25_000   # cloud points shown (evenly strided, display only)
-MAX_VIEW_SIDE = 800         # long side of the fixed canvas of every rectified view; larger views are downscaled
+MAX_VIEW_SIDE = 640         # long side of the fixed canvas of every rectified view: the widest panel showing one
+                            # (the talk layout at 1280 px); larger views are downscaled
 MAX_CROP_SIDE = 400         # long side of the fixed canvas of every raw plane crop
 MAX_MOSAIC_TILES = 64       # tiles in the mosaic (the footprints show all)
 MOSAIC_SCALE = 0.5          # mosaic cells at half the tile size: its JPEG was most of a frame's logging time
@@ -75,16 +76,24 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
     # black over every pixel without a depth in range, so no hole reads as near or far; at half the
     # depth's resolution (a 2x2 block with a hole is black), shown at twice its size: a quarter of
     # the encoding time
-    h2, w2 = (depth_mm.shape[0] + 1) // 2, (depth_mm.shape[1] + 1) // 2
-    holes = np.zeros((2 * h2, 2 * w2), bool)
-    holes[:invalid.shape[0], :invalid.shape[1]] = invalid
-    mask = np.zeros((h2, w2, 4), np.uint8)
-    mask[holes.reshape(h2, 2, w2, 2).any(axis=(1, 3)), 3] = 255
-    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), png(mask, DRAW_ORDER["overlay"]))
+    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), png(no_depth_mask(invalid), DRAW_ORDER["overlay"]))
     gt_names = [style.class_label(names, c) for c in frame.gt_classes]
     rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
                            array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),
                            labels=gt_names, show_labels=False, colors=style.GROUND_TRUTH, radii=0.5))
+
+
+def no_depth_mask(invalid: np.ndarray) -> np.ndarray:
+    """(H, W) bool -> (ceil(H/2), ceil(W/2), 4) uint8 RGBA, opaque black over every 2x2 block
+    holding an invalid pixel, transparent elsewhere."""
+    h, w = invalid.shape
+    holes = np.zeros((h + h % 2, w + w % 2), bool)
+    holes[:h, :w] = invalid
+    # four strided views, not a reshape's any(): a tenth of the time
+    blocks = holes[0::2, 0::2] | holes[1::2, 0::2] | holes[0::2, 1::2] | holes[1::2, 1::2]
+    mask = np.zeros((*blocks.shape, 4), np.uint8)
+    mask[..., 3] = blocks.view(np.uint8) * np.uint8(255)
+    return mask
 
 
 # --- cloud and planes -----------------------------------------------------------------------------

@@ -24,9 +24,13 @@ OUTLINE_RADIUS = 2.0        # px of the outcome outlines
 LABEL_FRACTION = 0.035      # label text height, of the height of the region the before/after pair shows
 
 
+# Flat colour on transparency compresses as well without PNG's row filters, at half the encoding time.
+PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+
+
 def png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
     """(H, W, 4) uint8 RGBA -> a PNG (transparent where alpha is 0) drawn at ``draw_order``."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA), PNG_OPTIONS)
     if not ok:
         raise ValueError("PNG encoding failed")
     return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG, draw_order=draw_order)

@@ -39,6 +39,7 @@ from hazviz.pipeline import FrameResult, FrameTally, Pipeline
 from hazviz.safe_io import refuse_input_overwrite
 from hazviz.viz.recording import viewer as rerun_server
 from hazviz.viz import style
+from hazviz.viz.outcomes import judge
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import CONNECT_TIMEOUT_S, FLUSH_TIMEOUT_S, has_display, open_recording
 from hazviz.viz.recording.frame_logger import log_angle_plot, log_frame, logged_view_slots
@@ -155,10 +156,9 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
             if drops is not None:
                 stats.camera_dropped = dataset.dropped  # read at its frame: the camera goes on meanwhile
             logger.submit(partial(_log_frame, rec, result, dataset.categories, labels, drops,
-                                  stats.camera_dropped + logger.counts.dropped))
+                                  stats.camera_dropped + logger.counts.dropped, bounds))
             t_prev = time.perf_counter()
             stats.log_ms.append((t_prev - t_got) * 1e3)
-            bounds.add(result)
             stats.tally.add(run.index, result.planes.reason)
             stats.frames += 1
             del result, run
@@ -175,12 +175,17 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
 
 
 def _log_frame(rec: rr.RecordingStream, result: FrameResult, categories: Mapping[int, str], labels: str,
-               drops: DropLog | None, dropped: int) -> float:
-    """Log one frame and, from a live source, the frames dropped so far (``dropped``)."""
-    ms = log_frame(rec, result, class_names=categories, labels=labels)
+               drops: DropLog | None, dropped: int, bounds: RunBounds) -> float:
+    """Log one frame, widen the layout's ``bounds`` by it and, from a live source, log the frames
+    dropped so far (``dropped``). The frame is judged once, here, for both (a frame the queue drops
+    is not in the bounds: the layout frames what the recording shows). Returns the ms it took."""
+    t0 = time.perf_counter()
+    outcomes = judge(result)
+    log_frame(rec, result, class_names=categories, labels=labels, outcomes=outcomes)
+    bounds.add(result, outcomes)
     if drops is not None:
         drops.log(result.frame.index, dropped)
-    return ms
+    return (time.perf_counter() - t0) * 1e3
 
 
 def _log_failure(rec: rr.RecordingStream, index: int, why: str) -> None:
