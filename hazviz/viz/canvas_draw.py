@@ -61,33 +61,46 @@ def draw_text(img: np.ndarray, text: str, xy: tuple[float, float], color, px: in
     ``img`` is (H, W, 3) RGB or (H, W, 4) RGBA (a transparent overlay: the chip is nearly opaque).
     ``bar`` adds a stripe of that colour on the chip's left (a method's colour on its badge).
     Returns the chip's rectangle, clipped to the image."""
-    from PIL import Image, ImageDraw
-
-    w, h = text_size(text, px)
-    stripe = max(3, px // 3) if bar is not None else 0
-    w += stripe
+    chip = _chip(text, rgb(color), int(px), None if bar is None else rgb(bar), img.shape[2])
+    h, w = chip.shape[:2]
     H, W = img.shape[:2]
     x, y = int(xy[0]), int(xy[1])
     x0, y0, x1, y1 = max(0, x), max(0, y), min(W, x + w), min(H, y + h)
     if x1 <= x0 or y1 <= y0:
         return (x0, y0, x0, y0)
-    crop = img[y0:y1, x0:x1]
-    crop[..., :3] = style.LABEL_BACKGROUND
-    if img.shape[2] == 4:
-        crop[..., 3] = CHIP_ALPHA
+    img[y0:y1, x0:x1] = chip[y0 - y:y1 - y, x0 - x:x1 - x]
+    return (x0, y0, x1, y1)
+
+
+@lru_cache(maxsize=512)
+def _chip(text: str, color: tuple[int, int, int], px: int, bar: tuple[int, int, int] | None,
+          channels: int) -> np.ndarray:
+    """(h, w, channels) uint8, read-only: the chip :func:`draw_text` draws, which covers whatever
+    lies under it, so it is drawn once per text, colour and size (labels and badges repeat from
+    frame to frame)."""
+    from PIL import Image, ImageDraw
+
+    w, h = text_size(text, px)
+    stripe = max(3, px // 3) if bar is not None else 0
+    w += stripe
+    chip = np.zeros((h, w, channels), np.uint8)
+    chip[..., :3] = style.LABEL_BACKGROUND
+    if channels == 4:
+        chip[..., 3] = CHIP_ALPHA
     if bar is not None:
-        crop[:, :stripe, :3] = bar
-    pil = Image.fromarray(np.ascontiguousarray(crop))
+        chip[:, :stripe, :3] = bar
+    pil = Image.fromarray(chip)
     font = _font(px)
     left, top, _, _ = font.getbbox(text)
     pad = _pad(px)
-    fill = (*rgb(color), 255) if img.shape[2] == 4 else rgb(color)
+    fill = (*color, 255) if channels == 4 else color
     # centre the text's ink between the chip's top and bottom
     _, ink_top, _, ink_bottom = font.getbbox("Hg")
     dy = (h - (ink_bottom - ink_top)) / 2 - ink_top
-    ImageDraw.Draw(pil).text((x - x0 + stripe + pad - left, y - y0 + dy), text, font=font, fill=fill)
-    crop[...] = np.asarray(pil)
-    return (x0, y0, x1, y1)
+    ImageDraw.Draw(pil).text((stripe + pad - left, dy), text, font=font, fill=fill)
+    out = np.asarray(pil).copy()
+    out.flags.writeable = False
+    return out
 
 
 def rects_overlap(a: Rect, b: Rect) -> bool:

@@ -393,8 +393,8 @@ def _log_judged(rec: rr.RecordingStream, result: FrameResult, outcomes: Outcomes
     drawn = draw_judged(overlay, judged, outcomes, result, names, to_overlay, labels, quads=quads, causes=causes,
                         px=label_px(region[3] - region[1], LABEL_FRACTION, 10), outlines=False,
                         blocked=[badge_rect])
+    log_overlay(rec, overlay_path(path), overlay, (x0, y0), drawn=[badge_rect, *(r for _, r in drawn)])
     drawn = [(lab, (r[0] + x0, r[1] + y0, r[2] + x0, r[3] + y0)) for lab, r in drawn]
-    log_overlay(rec, overlay_path(path), overlay, (x0, y0))
     for target, chosen in ((path, [x for x in drawn if x[0].outcome != MISSED_LABEL]),
                            (missed_path, [x for x in drawn if x[0].outcome == MISSED_LABEL])):
         rec.log(label_path(target), rr.Points2D(

@@ -8,13 +8,14 @@ space by a Transform3D, drawn above the outlines (:data:`DRAW_ORDER`).
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Sequence
 
 import cv2
 import numpy as np
 import rerun as rr
 
 from hazviz.viz import style
-from hazviz.viz.canvas_draw import draw_text, label_px, text_size
+from hazviz.viz.canvas_draw import Rect, draw_text, label_px, text_size
 from hazviz.viz.recording.jpeg import JPEG_QUALITY, jpeg
 from hazviz.viz.recording.paths import DEPTH_LEGEND
 
@@ -36,15 +37,31 @@ def png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
     return rr.EncodedImage(contents=buf.tobytes(), media_type=rr.MediaType.PNG, draw_order=draw_order)
 
 
-def log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray, origin: tuple[int, int] = (0, 0)) -> None:
-    """The drawn part of a transparent (H, W, 4) overlay whose top-left lies at ``origin`` of the
-    image, shifted to where it was drawn (a whole-image PNG costs more to encode than the rest of a
-    frame)."""
-    alpha = rgba[..., 3]
-    rows, cols = np.flatnonzero(alpha.any(1)), np.flatnonzero(alpha.any(0))
-    if not len(rows):
-        rows, cols = np.array([0]), np.array([0])
-    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+def drawn_region(rgba: np.ndarray, rects: Sequence[Rect] | None = None) -> Rect:
+    """(x0, y0, x1, y1) the part of a transparent (H, W, 4) overlay that holds what was drawn: the
+    union of the ``rects`` drawn (clipped to the overlay), else of its pixels that are not
+    transparent; one pixel at the top-left when nothing was."""
+    h, w = rgba.shape[:2]
+    boxes = np.asarray(rects if rects is not None else [], np.int64).reshape(-1, 4)
+    if rects is not None:
+        boxes = np.clip(boxes, 0, [w, h, w, h])
+        boxes = boxes[(boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])]
+    else:
+        alpha = rgba[..., 3]
+        rows, cols = np.flatnonzero(alpha.any(1)), np.flatnonzero(alpha.any(0))
+        if len(rows):
+            boxes = np.array([[cols[0], rows[0], cols[-1] + 1, rows[-1] + 1]])
+    if not len(boxes):
+        return (0, 0, 1, 1)
+    return (int(boxes[:, 0].min()), int(boxes[:, 1].min()), int(boxes[:, 2].max()), int(boxes[:, 3].max()))
+
+
+def log_overlay(rec: rr.RecordingStream, path: str, rgba: np.ndarray, origin: tuple[int, int] = (0, 0),
+                drawn: Sequence[Rect] | None = None) -> None:
+    """The drawn part (:func:`drawn_region` of the ``drawn`` rectangles) of a transparent (H, W, 4)
+    overlay whose top-left lies at ``origin`` of the image, shifted to where it was drawn (a
+    whole-image PNG costs more to encode than the rest of a frame)."""
+    x0, y0, x1, y1 = drawn_region(rgba, drawn)
     rec.log(path, rr.Transform3D(translation=(float(x0 + origin[0]), float(y0 + origin[1]), 0.0)),
             png(np.ascontiguousarray(rgba[y0:y1, x0:x1]), DRAW_ORDER["overlay"]))
 
