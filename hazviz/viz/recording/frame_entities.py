@@ -27,6 +27,7 @@ from hazviz.viz.outcomes import (MISSED as MISSED_LABEL, Judged, Outcomes, badge
 from hazviz.viz.recording.image_marks import (DRAW_ORDER, LABEL_FRACTION, OUTLINE_RADIUS, empty_slot_jpeg,
                                              log_overlay, png)
 from hazviz.viz.recording.jpeg import JpegEncoder
+from hazviz.viz.recording.repeats import Repeats
 from hazviz.viz.recording.outlines import box_strips, closed, log_no_outlines, log_outlines, rect_strips
 from hazviz.viz.recording.paths import (BASELINE, BASELINE_MISSED, CAPTION, CLOUD, DEPTH, DEPTH_CAMERA,
                                         DEPTH_INVALID, DETECTIONS, GT, IMAGE, LOG, MISSED, PLANE_COUNT,
@@ -53,19 +54,25 @@ def view_canvases(result: FrameResult) -> tuple[tuple[int, int], tuple[int, int]
 
 
 # --- the camera's inputs --------------------------------------------------------------------------
-def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str], jpegs: JpegEncoder) -> None:
-    """The colour image, the depth image at :data:`DEPTH_STEP`, both pinholes, and the ground truth."""
+def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int, str], jpegs: JpegEncoder,
+               repeats: Repeats | None = None) -> None:
+    """The colour image, the depth image at :data:`DEPTH_STEP`, both pinholes, and the ground truth;
+    the pinholes and the no-depth mask only where they differ from what ``repeats`` holds."""
     frame = result.frame
+    repeats = repeats or Repeats()
     w, h = frame.size
-    rec.log(IMAGE, rr.Pinhole(image_from_camera=frame.K, width=w, height=h, image_plane_distance=0.4,
-                              color=style.CAMERA))
+    K = np.asarray(frame.K, np.float64)
+    if repeats.changed(IMAGE, (K, w, h)):
+        rec.log(IMAGE, rr.Pinhole(image_from_camera=K, width=w, height=h, image_plane_distance=0.4,
+                                  color=style.CAMERA))
     jpegs.post(RGB, frame.rgb)
     # Depth gets its own pinhole at the reduced resolution, so that it still back-projects exactly.
     s = DEPTH_STEP
     depth_mm = np.clip(np.rint(frame.depth[::s, ::s] * 1000.0), 0, 65535).astype(np.uint16)
-    K_depth = np.diag([1.0 / s, 1.0 / s, 1.0]) @ frame.K
-    rec.log(DEPTH_CAMERA, rr.Pinhole(image_from_camera=K_depth, width=depth_mm.shape[1], height=depth_mm.shape[0],
-                                     image_plane_distance=0.4, color=style.CAMERA))
+    K_depth = np.diag([1.0 / s, 1.0 / s, 1.0]) @ K
+    if repeats.changed(DEPTH_CAMERA, (K_depth, depth_mm.shape)):
+        rec.log(DEPTH_CAMERA, rr.Pinhole(image_from_camera=K_depth, width=depth_mm.shape[1],
+                                         height=depth_mm.shape[0], image_plane_distance=0.4, color=style.CAMERA))
     # a fixed metric colour range (the cloud's depth limits): the same colour is the same distance in every frame
     cloud = result.params.cloud
     lo, hi = cloud.depth_min * 1000.0, cloud.depth_max * 1000.0
@@ -76,7 +83,9 @@ def log_camera(rec: rr.RecordingStream, result: FrameResult, names: Mapping[int,
     # black over every pixel without a depth in range, so no hole reads as near or far; at half the
     # depth's resolution (a 2x2 block with a hole is black), shown at twice its size: a quarter of
     # the encoding time
-    rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), png(no_depth_mask(invalid), DRAW_ORDER["overlay"]))
+    mask = no_depth_mask(invalid)
+    if repeats.changed(DEPTH_INVALID, mask):
+        rec.log(DEPTH_INVALID, rr.Transform3D(scale=2.0), png(mask, DRAW_ORDER["overlay"]))
     gt_names = [style.class_label(names, c) for c in frame.gt_classes]
     rec.log(GT, rr.Boxes2D(array=np.asarray(frame.gt_boxes, np.float32).reshape(-1, 4),
                            array_format=rr.Box2DFormat.XYXY, class_ids=np.asarray(frame.gt_classes, np.uint16),

@@ -32,7 +32,8 @@ from hazviz.viz.recording.frame_entities import (MOSAIC_SCALE, log_camera, log_c
 from hazviz.viz.recording.image_marks import log_depth_legend
 from hazviz.viz.recording.talk import TALK_STEPS, AngleTally, angle_plot, log_step_text, log_talk
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
-from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path
+from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path, view_path
+from hazviz.viz.recording.repeats import Repeats
 
 _ON_STREAM = "_hazviz_frame_logger"  # the attribute of a RecordingStream that holds its FrameLogger
 
@@ -89,6 +90,7 @@ class FrameLogger:
         # pipeline's cache hands out the same views, whose poses and images are on screen already
         self._views_shown: tuple | None = None
         self._params_shown: Params | None = None  # a document that has not changed is not logged again
+        self.repeats = Repeats()  # what need not be logged again (only for frames logged in order)
 
     @classmethod
     def of(cls, rec: rr.RecordingStream) -> FrameLogger:
@@ -133,10 +135,12 @@ class FrameLogger:
         outcomes = outcomes or judge(result)
         board = board_plane(result, outcomes)
         outcomes = replace(outcomes, plane_ids=self.plane_ids.identify(result.planes.planes, board))
-        rec.set_time(FRAME_TIMELINE, sequence=frame.index if frame_time is None else frame_time)
+        time_logged = frame.index if frame_time is None else frame_time
+        rec.set_time(FRAME_TIMELINE, sequence=time_logged)
+        self.repeats.start_frame(time_logged)
         self._clear_vanished(result)
         if log_inputs:
-            log_camera(rec, result, names, self.jpegs)
+            log_camera(rec, result, names, self.jpegs, self.repeats)
             self.inputs_of = frame.key
         self._log_depth_legend(result.params)
         log_views(rec, result, outcomes, names, labels, self.jpegs, images=self._views_changed(result, outcomes))
@@ -158,9 +162,12 @@ class FrameLogger:
             self.rec.log(plane_path(k), rr.Clear(recursive=True))
         canvas, crop_canvas = view_canvases(result)
         views = len(result.views)
+        for slot in range(views):
+            self.repeats.forget(view_path(slot))
         # the slots an earlier frame filled, and those every layout shows from the start
         for slot in sorted(set(self.view_slots.vanished(views)) | set(range(views, SHOWN_VIEWS))):
-            park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, views)
+            if self.repeats.changed(view_path(slot), ("empty", views, canvas, crop_canvas)):
+                park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, views)
 
     def _views_changed(self, result: FrameResult, outcomes: Outcomes) -> bool:
         """Whether ``result``'s views, in their slot order, differ from those on screen; they are on screen next."""

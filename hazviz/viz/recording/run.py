@@ -42,7 +42,7 @@ from hazviz.viz import style
 from hazviz.viz.outcomes import judge
 from hazviz.viz.recording.blueprint import LAYOUTS, TALK_STEPS, RunBounds, blueprint
 from hazviz.viz.recording.stream import CONNECT_TIMEOUT_S, FLUSH_TIMEOUT_S, has_display, open_recording
-from hazviz.viz.recording.frame_logger import log_angle_plot, log_frame, logged_view_slots
+from hazviz.viz.recording.frame_logger import FrameLogger, log_angle_plot, log_frame, logged_view_slots
 from hazviz.viz.recording.log_queue import DEFAULT_CAPACITY, DropLog, LoggingThread
 from hazviz.viz.recording.paths import FRAME_TIMELINE, RUN_LOG
 from hazviz.viz.recording.static import log_static
@@ -135,6 +135,7 @@ def record(rec: rr.RecordingStream, dataset: FrameSource, frames: Iterable[int],
 
     log_static(rec, dataset.categories, eval_plot=eval_plot)
     frames = list(frames)
+    FrameLogger.of(rec).repeats.in_order = all(a < b for a, b in zip(frames, frames[1:]))  # see Repeats
     bounds = RunBounds()
     stats = RunStats(0, [], [], requested=len(frames))
     bar = tqdm(total=len(frames), desc="hazviz run", unit="frame", disable=not progress)
