@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import rerun as rr
 
 from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.detect.loading import load_detector_for
@@ -13,7 +12,7 @@ from hazviz.params import Params
 from hazviz.pipeline import Pipeline
 from hazviz.viz.recording import paths as E
 from hazviz.viz.recording.frame_logger import FrameLogger
-from hazviz.viz.recording.repeats import Repeats, UnchangedLeftOut, same_value
+from hazviz.viz.recording.repeats import Repeats, same_value
 from hazviz.viz.recording.run import record
 from hazviz.viz.recording.static import log_static
 from hazviz.viz.recording.stream import open_recording
@@ -36,27 +35,6 @@ def test_repeats_leave_out_a_value_only_for_frames_in_order():
     on.start_frame(1)  # not after the last frame: from now on everything is logged
     assert not on.in_order and on.changed("/a", np.eye(3) * 2)
     assert not same_value(np.zeros(3), np.zeros(4)) and not same_value(np.zeros(3), (0, 0, 0))
-
-
-def test_only_a_changed_value_a_series_point_or_a_clear_gets_through(tmp_path, read_recording):
-    recording = open_recording("test-left-out", save=tmp_path / "out.rrd")
-    repeats = Repeats(in_order=True)
-    out = UnchangedLeftOut(recording.rec, repeats)
-    square = np.array([[[0, 0], [1, 0], [1, 1], [0, 0]]], np.float32)
-    for frame, strips in enumerate((square, square, square * 2, square * 2, None, square * 2)):
-        repeats.start_frame(frame)
-        recording.rec.set_time("frame", sequence=frame)
-        out.log("/series", rr.Scalars(1.0))
-        out.log("/text", rr.TextLog("same line"))
-        if strips is None:
-            out.log("/shape", rr.Clear(recursive=True))
-        else:
-            out.log("/shape/outline", rr.LineStrips2D(strips, colors=(1, 2, 3)))
-    recording.close()
-    rows, _ = read_recording(tmp_path / "out.rrd")
-    assert [t for t, _ in rows["/series"]] == [t for t, _ in rows["/text"]] == list(range(6))
-    assert [t for t, _ in rows["/shape/outline"]] == [0, 2, 5]  # after the clear it is logged again
-    assert [t for t, _ in rows["/shape"]] == [4]
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ from hazviz.viz.recording.image_marks import log_depth_legend
 from hazviz.viz.recording.talk import TALK_STEPS, AngleTally, angle_plot, log_step_text, log_talk
 from hazviz.viz.recording.jpeg import JPEG_THREADS, JpegEncoder, jpeg
 from hazviz.viz.recording.paths import EVAL_PLOT, FRAME_TIMELINE, PARAMS, plane_path, timing_path, view_path
-from hazviz.viz.recording.repeats import Repeats, UnchangedLeftOut
+from hazviz.viz.recording.repeats import Repeats
 
 _ON_STREAM = "_hazviz_frame_logger"  # the attribute of a RecordingStream that holds its FrameLogger
 
@@ -60,9 +60,6 @@ class FrameLogger:
     :func:`~hazviz.viz.recording.frame_entities.park_view`). Everything else is re-logged every
     frame, as an empty batch when absent: clearing an entity and re-logging it at the same time
     makes rerun's transform tree drop a Pinhole ("does not form the root of a 2D subspace").
-    When the frames come in order (``repeats.in_order``, set by ``hazviz run``), a value equal to
-    the frame before's is left out (:mod:`~hazviz.viz.recording.repeats`): the viewer shows it all
-    the same. The entity writers log through :attr:`out`, which does that.
 
     Args:
         rec: the recording.
@@ -81,6 +78,7 @@ class FrameLogger:
                  mosaic_scale: float = MOSAIC_SCALE):
         self.rec = rec
         self.mosaic_scale = mosaic_scale
+        self.jpegs = JpegEncoder(rec, jpeg_threads)
         self.planes = Slots()
         self.view_slots = Slots()
         self.inputs_of: str | None = None
@@ -93,8 +91,6 @@ class FrameLogger:
         self._views_shown: tuple | None = None
         self._params_shown: Params | None = None  # a document that has not changed is not logged again
         self.repeats = Repeats()  # what need not be logged again (only for frames logged in order)
-        self.out = UnchangedLeftOut(rec, self.repeats)  # what the entity writers (and the encoder) log through
-        self.jpegs = JpegEncoder(self.out, jpeg_threads)
 
     @classmethod
     def of(cls, rec: rr.RecordingStream) -> FrameLogger:
@@ -134,13 +130,13 @@ class FrameLogger:
         """
         t0 = time.perf_counter()
         style.show_label(True, labels)  # a bad mode fails before anything is logged
-        rec, frame = self.out, result.frame
+        rec, frame = self.rec, result.frame
         names = style.class_names(class_names)
         outcomes = outcomes or judge(result)
         board = board_plane(result, outcomes)
         outcomes = replace(outcomes, plane_ids=self.plane_ids.identify(result.planes.planes, board))
         time_logged = frame.index if frame_time is None else frame_time
-        self.rec.set_time(FRAME_TIMELINE, sequence=time_logged)
+        rec.set_time(FRAME_TIMELINE, sequence=time_logged)
         self.repeats.start_frame(time_logged)
         self._clear_vanished(result)
         if log_inputs:
@@ -163,7 +159,7 @@ class FrameLogger:
 
     def _clear_vanished(self, result: FrameResult) -> None:
         for k in self.planes.vanished(len(result.planes.planes)):
-            self.out.log(plane_path(k), rr.Clear(recursive=True))
+            self.rec.log(plane_path(k), rr.Clear(recursive=True))
         canvas, crop_canvas = view_canvases(result)
         views = len(result.views)
         for slot in range(views):
@@ -171,7 +167,7 @@ class FrameLogger:
         # the slots an earlier frame filled, and those every layout shows from the start
         for slot in sorted(set(self.view_slots.vanished(views)) | set(range(views, SHOWN_VIEWS))):
             if self.repeats.changed(view_path(slot), ("empty", views, canvas, crop_canvas)):
-                park_view(self.out, slot, canvas, crop_canvas, self.jpegs, views)
+                park_view(self.rec, slot, canvas, crop_canvas, self.jpegs, views)
 
     def _views_changed(self, result: FrameResult, outcomes: Outcomes) -> bool:
         """Whether ``result``'s views, in their slot order, differ from those on screen; they are on screen next."""
