@@ -3,11 +3,13 @@ before/after: CPU time, measured in one process, A and B interleaved.
 
     python examples/bench_logging.py [--repeat 3]            # profile and levers
     python examples/bench_logging.py --whole [--repeat 3]     # FrameLogger.log alone, CPU ms per frame
+    python examples/bench_logging.py --run                    # hazviz run's own loop into a file, as hazviz bench
 
 Every frame of the bundled sample is run once through the pipeline (shipped defaults); the
-results are then logged again and again to a file recording. ``--whole`` uses only what every
-version of hazviz has, so the same command run against two checkouts (``PYTHONPATH``) compares
-them. On a shared machine read the ratios, not the absolute figures.
+results are then logged again and again to a file recording. ``--whole`` and ``--run`` use only
+what every version of hazviz with a logging thread has, so the same command run against two
+checkouts (``PYTHONPATH``), in turn, compares them. On a shared machine read the ratios, not the
+absolute figures.
 """
 
 from __future__ import annotations
@@ -227,11 +229,32 @@ def _pair(before, after, items, repeat: int) -> tuple[float, float]:
     return tuple(1e3 * s / repeat / max(len(items), 1) for s in spent)
 
 
+def run_figures() -> None:
+    """``hazviz bench``'s "hazviz run to a file" line alone: the sample's 18 frames, overlapped."""
+    from hazviz.viz.recording.run_bench import measure_run
+
+    dataset = Dataset(SAMPLE_DIR)
+    params = Params()
+    pipeline = Pipeline(params, detector=load_detector_for(params.detector, dataset.categories))
+    c0 = time.process_time()
+    run = measure_run(dataset, range(len(dataset)), pipeline)
+    cpu = time.process_time() - c0
+    log_ms, chunks = run["logging_thread_ms"], run.get("chunks") or {}
+    print(f"{Path(frame_logger.__file__).parents[3]}: {run['fps']:.2f} frames/s, logging thread p50 "
+          f"{log_ms['p50']:.1f} p95 {log_ms['p95']:.1f} ms, {run['mb_per_frame']:.3f} MB per frame, "
+          f"{chunks.get('chunks')} chunks (lower bound {chunks.get('lower_bound')}), "
+          f"{1e3 * cpu / run['frames']:.0f} ms CPU per frame, load average {os.getloadavg()[0]:.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--whole", action="store_true", help="FrameLogger.log alone: CPU ms and MB per frame")
+    parser.add_argument("--run", action="store_true", help="hazviz run's loop into a file: frames/s, logging thread")
     args = parser.parse_args()
+    if args.run:
+        run_figures()
+        return
     results, categories = sample_results()
     if args.whole:
         log_all(results[:2], categories)
