@@ -60,6 +60,9 @@ class FrameLogger:
     :func:`~hazviz.viz.recording.frame_entities.park_view`). Everything else is re-logged every
     frame, as an empty batch when absent: clearing an entity and re-logging it at the same time
     makes rerun's transform tree drop a Pinhole ("does not form the root of a 2D subspace").
+    When the frames come in order (``repeats.in_order``, which ``hazviz run`` sets), the camera's
+    pinholes, the no-depth mask and an empty view slot are left out where they equal the frame
+    before's (:mod:`~hazviz.viz.recording.repeats`): the viewer shows them all the same.
 
     Args:
         rec: the recording.
@@ -72,6 +75,7 @@ class FrameLogger:
         inputs_of: the key of the frame whose camera inputs were logged last.
         plane_ids: the planes shown so far, by identity: a plane keeps its colour from frame to frame.
         angles: hits per board angle over the frames logged (the talk's last step without an eval plot).
+        repeats: what the recording holds already, for frames logged in order.
     """
 
     def __init__(self, rec: rr.RecordingStream, *, jpeg_threads: int = JPEG_THREADS,
