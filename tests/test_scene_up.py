@@ -113,18 +113,40 @@ def test_a_floor_the_camera_axis_misses_is_still_horizontal():
     assert len(Pipeline(Params().replace(planes__up="camera", planes__horizontal_prior=0.0)).run(frame).planes.accepted) == 2
 
 
-@pytest.mark.parametrize("pitch, roll", [(30.0, 0.0), (20.0, 12.0)])
-def test_a_corner_of_two_walls_gives_up_without_a_floor(pitch, roll):
-    # walls stand upright: the line two of them meet along is up, where neither floor nor IMU says
+def corner_frame(pitch: float, roll: float, lean: float = 0.0):
+    """Two walls meeting 2.4 m ahead of a camera pitched and rolled by these degrees, the left wall
+    leaning ``lean`` degrees back from vertical; and the true up in the camera frame."""
     R_cl = rotation(0, -pitch, roll).T  # camera <- level
     texture = scenes.checker(0.25, ((200, 198, 190), (170, 168, 160)))
-    walls = [scenes.PlaneSpec(np.array([-0.9, 0.0, 2.4]), scenes.yawed_axes(-50.0), texture=texture),
+    walls = [scenes.PlaneSpec(np.array([-0.9, 0.0, 2.4]), scenes.yawed_axes(-50.0) @ rotation(0, lean, 0).T, texture=texture),
              scenes.PlaneSpec(np.array([0.9, 0.0, 2.4]), scenes.yawed_axes(50.0), texture=texture)]
     rgb, depth, _ = scenes.render([scenes.PlaneSpec(R_cl @ p.center, R_cl @ p.axes, p.half, p.texture) for p in walls],
                                   K, SIZE, noise=0.002, seed=1)
-    true_up = R_cl @ np.array([0.0, -1.0, 0.0])
+    return scenes.frame(rgb, depth, K, stem="corner"), R_cl @ np.array([0.0, -1.0, 0.0])
+
+
+@pytest.mark.parametrize("pitch, roll", [(30.0, 0.0), (20.0, 12.0), (0.0, 4.0)])
+def test_a_corner_of_two_walls_gives_up_without_a_floor(pitch, roll):
+    # walls stand upright: the line two of them meet along is up, where neither floor nor IMU says
+    frame, true_up = corner_frame(pitch, roll)
+    rgb, depth = frame.rgb, frame.depth
     result = Pipeline(Params()).run(scenes.frame(rgb, depth, K, stem="corner"), outputs=())
     assert result.planes.up_source == "walls", result.planes.selection()
     assert np.degrees(np.arccos(np.clip(result.planes.up @ true_up, -1, 1))) < 2.0
     camera = Pipeline(Params().replace(planes__up="camera")).run(scenes.frame(rgb, depth, K, stem="corner"), outputs=())
     assert camera.planes.up_source == "camera"
+
+
+def test_a_corner_that_agrees_with_a_level_camera_keeps_the_camera_axis():
+    # a level camera and a corner whose line is a degree and a half off vertical (one wall leans back,
+    # as a board propped against a wall does): the two agree within the corner's own error, so the
+    # camera's -y stays up and the view of the upright wall is not turned by the leaning one
+    frame, true_up = corner_frame(0.0, 0.0, lean=1.5)
+    result = Pipeline(Params()).run(frame, outputs=())
+    assert result.planes.up_source == "camera", result.planes.selection()
+    np.testing.assert_allclose(result.planes.up, true_up, atol=1e-12)
+    # the same corner seen by a camera rolled 6 degrees is a tilted camera: the corner gives up
+    rolled, rolled_up = corner_frame(0.0, 6.0, lean=1.5)
+    result = Pipeline(Params()).run(rolled, outputs=())
+    assert result.planes.up_source == "walls"
+    assert np.degrees(np.arccos(np.clip(result.planes.up @ rolled_up, -1, 1))) < 3.0

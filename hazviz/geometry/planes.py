@@ -18,7 +18,9 @@ the frame's own depth levels (:attr:`PlaneSet.depth_step` says which it used).
 source provides one, else the floor, the first large peeled plane whose normal lies within
 :data:`FLOOR_MAX_TILT_DEG` of the camera's -y and that lies below the camera; else a corner, two
 large standing planes (walls, a cabinet's sides) whose normals are at least
-:data:`CORNER_MIN_ANGLE_DEG` apart: walls stand upright, so up is the line they meet along. Without
+:data:`CORNER_MIN_ANGLE_DEG` apart: walls stand upright, so up is the line they meet along, unless
+that line lies within :data:`CORNER_AGREES_DEG` of the camera's -y (upright and agreeing: the
+camera is level to within the corner's own noise, and its -y is the better of the two). Without
 any, up is the camera's -y. :attr:`PlaneSet.up_source` says which rule gave it.
 
 Noise puts a share of a surface's points just beyond the tolerance; they are peeled with it
@@ -44,6 +46,10 @@ UP = np.array([0.0, -1.0, 0.0])  # the camera's -y axis (OpenCV frame: y points 
 FLOOR_MAX_TILT_DEG = 50.0
 # Two standing planes closer than this to parallel meet along a line their noise turns a lot.
 CORNER_MIN_ANGLE_DEG = 30.0
+# A corner line this close to the camera's -y agrees with it: a wall and a board that is itself a
+# degree or two off vertical turn their line by as much, so within this the camera is taken as
+# level and its -y kept; a corner farther off is a tilted camera, and its line is used.
+CORNER_AGREES_DEG = 2.0
 FLOOR_MIN_INLIERS = 4  # x min_inliers: a floor is a large plane
 FLOOR_MIN_BELOW_M = 0.25  # the floor's centroid lies at least this far below the camera
 EXTRA_PEELS = 8  # peels beyond max_candidates (those that give no candidate), so the loop always ends
@@ -203,7 +209,7 @@ def find_planes(cloud: Cloud, params: PlaneParams, gravity: np.ndarray | None = 
     if peeled.up_source == "camera" and params.up != "camera":
         corner = up_from_corner([c.normal for c in peeled.candidates], [len(c.inliers) for c in peeled.candidates],
                                 FLOOR_MIN_INLIERS * params.min_inliers)
-        if corner is not None:
+        if corner is not None and corner @ UP < np.cos(np.radians(CORNER_AGREES_DEG)):
             peeled.up, peeled.up_source = corner, "walls"
     planes = _judge(cloud, grid, peeled, params, rgb, K)
     for i, p in enumerate(planes):
