@@ -13,7 +13,8 @@ Placement (:func:`~hazviz.synth.composite.placement.place_sign`):
   ``vertical`` (normal at least :data:`~hazviz.synth.composite.surfaces.VERTICAL_MIN_TILT_DEG` from
   up) or ``horizontal`` (within :data:`~hazviz.synth.composite.surfaces.HORIZONTAL_MAX_TILT_DEG` of
   up, below the camera); planes in between are not used. Up is the frame's gravity when its record
-  has one, else the floor the plane finder saw, else the line two walls of a corner meet along,
+  has one, else the floor the plane finder saw, else the line two walls of a corner meet along
+  (unless it lies within 2 degrees of the camera's -y, which is kept then),
   else the camera's -y;
 * a sign is a diamond :data:`~hazviz.synth.composite.placement.PLACARD_SIZE_M` tip to tip, centred
   on a random pixel of a surface. Its own plane is fitted by least squares to the depth under it
