@@ -243,3 +243,19 @@ def test_signs_lying_on_a_tiled_floor_keep_it_and_its_bare_grout_does_not(with_s
         assert any(p.rejected is None and p.expected_yield.structured_px2 > 0 for p in floor), found.selection()
     else:
         assert all(p.rejected is PlaneRejection.BLANK for p in floor), found.selection()
+
+
+def test_two_placards_one_behind_the_other_on_a_floor_keep_it():
+    # two placards 3 cm apart, one behind the other, 2 m ahead of a camera 1 m above the floor:
+    # their structure blurs into one blob, longer than a single sign's may be, but it covers two
+    # placards' area: a row of signs, not a plank's edge. One of them alone was kept already.
+    R_lc = rotation(-20.0, 0.0)
+    for signs in ([(0.0, -2.0)], [(0.0, -2.0), (0.08, -2.3)], [(-0.05, -1.8), (0.05, -2.09)]):
+        floor = scenes.PlaneSpec(np.array([0.0, 1.0, 0.0]), scenes.floor_axes(),
+                                 texture=tiled_floor(signs, tile=50.0, grout=0.0))
+        wall = scenes.PlaneSpec(np.array([0.0, 0.0, 5.0]), scenes.yawed_axes(0.0), texture=scenes.solid((200, 200, 195)))
+        planes = [scenes.PlaneSpec(R_lc.T @ p.center, R_lc.T @ p.axes, p.half, p.texture) for p in (floor, wall)]
+        rgb, depth, _ = real_like(planes, seed=5)
+        found = find_planes(backproject(depth, K, rgb, Params().cloud), Params().planes, None, rgb, K)
+        on_floor = [p for p in found.planes if p.horizontal and abs(p.normal @ planes[0].normal) > 0.99]
+        assert on_floor and any(p.rejected is None for p in on_floor), (signs, found.selection())

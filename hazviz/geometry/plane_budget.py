@@ -44,6 +44,8 @@ SIGN_CORE_FRACTION = 0.4  # structure this share of a sign's size wide is a sign
 MAX_CORE_RADIUS = 4  # structure-map cells: a near sign's print is busy, but not solid over more than this
 MIN_SOLIDITY = 0.7  # a placard's blob of structure fills this share of its convex hull at least
 MAX_ELONGATION = 2.0  # and, its foreshortening undone, is no longer than this many times its width
+# times the placards' areas it covers: placards lying in a row (a crate's, a pallet's) blur into one blob as
+# long as they are many; a plank's or a mat's edge covers less than a placard's area
 MAX_SIGNS_ACROSS = 2.5  # nor wider than this many signs (a sign's blob grows by the structure map's blur)
 MIN_SIGN_SHARE = 0.6  # and covers at least this share squared of a placard's area: signs down to 0.6 of its side (a 0.27 m sign tip to tip is 0.71)
 PRINT_CONTRAST = 2.5  # and its structure averages this many times min_structure: a placard's print is black on colour
@@ -246,7 +248,8 @@ def _sign_like(structured: np.ndarray, interior: np.ndarray, sign_px: np.ndarray
     the eye meets first) the holes the structure encloses, up to MAX_HOLE_SIGN_SHARE of a sign's
     area, are filled first (a big placard's plain colour fields; not the tiles that grout lines
     enclose, which would weld a sign to the grout net) and each piece must be shaped like a
-    placard: solid (its convex hull at most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION (beyond the foreshortening),
+    placard: solid (its convex hull at most 1 / MIN_SOLIDITY of it), not elongated beyond MAX_ELONGATION (beyond the foreshortening)
+    times the placards' areas it covers (signs in a row),
     covering at least MIN_SIGN_SHARE^2 of a sign and no wider than MAX_SIGNS_ACROSS signs, and its
     ``excess`` structure (h, w) must average at least ``min_mean``; a grout net, a line, a speck of
     grain or a patch of a floor's own texture is none of these.
@@ -291,7 +294,8 @@ def _placard_shaped(labels: np.ndarray, k: int, stat: np.ndarray, sign_px: np.nd
     cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / max(m["m00"], 1.0)
     unsquash = np.array([[tilt[0], tilt[1]], [-tilt[1], tilt[0]]]) * np.array([[long / max(short, 1e-3)], [1.0]])
     lo, hi = np.linalg.eigvalsh(unsquash @ cov @ unsquash.T)
-    return (area >= MIN_SOLIDITY * hull and hi <= MAX_ELONGATION ** 2 * max(lo, 1e-9)
+    placards = max(1.0, area / (short * long))
+    return (area >= MIN_SOLIDITY * hull and hi <= (MAX_ELONGATION * placards) ** 2 * max(lo, 1e-9)
             and area >= MIN_SIGN_SHARE ** 2 * short * long and max(w, h) <= MAX_SIGNS_ACROSS * long)
 
 
