@@ -78,6 +78,22 @@ def test_a_background_crop_is_rejected(classifier):
     assert max(float(d.scores[0]) for d in rescored) < 0.45  # below the display threshold
 
 
+def test_sure_detections_go_unread_unless_a_skull_placard(classifier):
+    rng = np.random.default_rng(6)
+    image, box = canonical_render(POISON, 110, "plain", rng)
+    boxes = np.stack([box, box + 160, box - 160]).astype(np.float32)  # three places, no shared crop
+    flammable = 2
+    for score, cid, read in ((0.9, flammable, False), (0.9, POISON, True), (0.9, INHALATION, True),
+                             (0.5, flammable, True), (0.1, POISON, False)):
+        dets = plain_detections(boxes[:1], np.array([score], np.float32), np.array([cid]))
+        probs = classifier.detection_probabilities([image], [dets])[0]
+        assert bool(~np.isnan(probs[0, 0])) == read, (score, cid)
+    mixed = plain_detections(boxes, np.array([0.9, 0.9, 0.3], np.float32), np.array([flammable, POISON, flammable]))
+    out = classifier.reclassify([image], [mixed])[0]
+    unread = np.flatnonzero((out.boxes == boxes[0]).all(axis=1))
+    assert out.classes[unread].tolist() == [flammable] and out.scores[unread].tolist() == [np.float32(0.9)]
+
+
 def test_rescore_takes_the_best_placard_and_scales_the_score():
     class_ids = np.arange(14)
     boxes = np.array([[0, 0, 10, 10], [20, 0, 30, 10], [40, 0, 50, 10]], np.float32)

@@ -15,8 +15,10 @@ background crop (probability near 0) sinks below every threshold and a confident
 detector's score. The geometric mean rather than the product: on signs pasted into real frames the
 classifier is less sure than on renders, and the product sank true signs the detector was sure of
 (docs/classifier.md gives the measurement). Only detections
-scoring at least :data:`CLASSIFY_FROM` are read; boxes of one image that overlap by more than
-:data:`SHARED_CROP_IOU` share one crop (the detector often puts both skull classes on one sign).
+scoring at least :data:`CLASSIFY_FROM` are read, and of those scoring :data:`SURE_FROM` or more only
+the skull placards (:data:`ALWAYS_READ`): a detection the classifier does not read keeps the
+detector's class and score. Boxes of one image that overlap by more than :data:`SHARED_CROP_IOU`
+share one crop (the detector often puts both skull classes on one sign).
 
 ``detector.classifier`` is ``auto`` by default: this classifier behind the shipped detectors, none
 behind a model of one's own (name a file, or ``shipped``, to read its boxes too); empty is off.
@@ -54,6 +56,12 @@ BACKGROUND = "background"
 # about 20 (12 crops once overlapping boxes share one). Reading from 0.1 costs twice the time for
 # the same paper-protocol AP50 and +0.004 on the wild protocol.
 CLASSIFY_FROM = 0.15
+# The detector splits a skull placard's score between its two classes, so it is never this sure of
+# one; above it, on 1044 read crops of 60 paper-protocol frames and 938 of the 60 wild frames, the
+# classifier changed no class and called nothing background (its probability: median 0.97, lowest
+# 0.73), yet these were 40 % of the crops. The skull classes are read at any score all the same.
+SURE_FROM = 0.7
+ALWAYS_READ = ("inhalation-hazard", "poison")
 SHARED_CROP_IOU = 0.7
 BATCH = 64
 
@@ -189,9 +197,10 @@ class CropClassifier:
         return np.concatenate(parts).astype(np.float32)
 
     def detection_probabilities(self, images: Sequence[np.ndarray], detections: Sequence[Detections],
-                                classify_from: float = CLASSIFY_FROM) -> list[np.ndarray]:
+                                classify_from: float = CLASSIFY_FROM, sure_from: float = SURE_FROM) -> list[np.ndarray]:
         """(D, K) class probabilities per image's detections, the crops of every image in one batch;
-        rows of detections scoring below ``classify_from`` are NaN (not read).
+        rows of detections not read are NaN: those scoring below ``classify_from``, and those scoring
+        ``sure_from`` or more unless of a class in :data:`ALWAYS_READ`.
 
         Args:
             images: (H, W, 3) uint8 RGB images the detections are in (tiles or dense regions).
@@ -200,8 +209,10 @@ class CropClassifier:
         if len(images) != len(detections):
             raise ValueError(f"{len(detections)} detection sets for {len(images)} images")
         crops, owners = [], []
+        always = np.array([cid for cid, name in CLASS_NAMES.items() if name in ALWAYS_READ], np.int64)
         for img, det in zip(images, detections):
-            read = np.flatnonzero(det.scores >= classify_from)
+            read = np.flatnonzero((det.scores >= classify_from)
+                                  & ((det.scores < sure_from) | np.isin(det.classes, always)))
             if not len(read):
                 owners.append((read, read, read))
                 continue
@@ -220,9 +231,9 @@ class CropClassifier:
         return out
 
     def reclassify(self, images: Sequence[np.ndarray], detections: Sequence[Detections],
-                   classify_from: float = CLASSIFY_FROM) -> list[Detections]:
+                   classify_from: float = CLASSIFY_FROM, sure_from: float = SURE_FROM) -> list[Detections]:
         """:func:`rescore` for each image's detections (see :meth:`detection_probabilities`)."""
-        probs = self.detection_probabilities(images, detections, classify_from)
+        probs = self.detection_probabilities(images, detections, classify_from, sure_from)
         return [rescore(det, p, self.class_ids) for det, p in zip(detections, probs)]
 
 
