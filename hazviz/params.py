@@ -179,7 +179,7 @@ class TileParams:
 class DetectorParams:
     """The CNN detector."""
 
-    model: str = param("", "ONNX model file; empty = the shipped model (int8)")
+    model: str = param("", "ONNX model file; empty = the shipped model (float)")
     names: str = param("", "class names file for a model without names metadata: Ultralytics data.yaml or one name per line")
     names_override: bool = param(False, "use detector.names even where the model's own names differ from them")
     provider: str = param("cpu", "onnxruntime execution provider; cuda needs the gpu extra (onnxruntime-gpu) and a CUDA device", choices=("cpu", "cuda"), choice_labels=("CPU", "CUDA GPU"))

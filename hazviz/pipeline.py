@@ -246,7 +246,7 @@ class Pipeline:
         self._tile_fits_told: set[TileFit] = set()
 
     def __repr__(self) -> str:
-        """``Pipeline(detector=OnnxDetector('hazmat_centernet_int8.onnx', ...), params: 2 changed)``."""
+        """``Pipeline(detector=OnnxDetector('hazmat_centernet.onnx', ...), params: 2 changed)``."""
         src, changed = self._detector_source, len(self.params.diff())
         shown = repr(src) if src is None or not callable(src) or hasattr(src, "detect") else getattr(src, "__name__", "loader")
         return f"Pipeline(detector={shown[:140]}, params: {f'{changed} changed' if changed else 'defaults'})"

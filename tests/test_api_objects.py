@@ -50,7 +50,7 @@ def test_every_public_object_prints_in_one_short_line(sample, detector, result):
         assert len(text) < 200 and "\n" not in text and "array(" not in text and " at 0x" not in text, text
     assert repr(sample) == "Dataset('hazmat_sample', 18 frames, 1280×720)"
     assert repr(sample[7]) == f"Frame(7, '000007', 1280×720, {len(sample[7].gt_classes)} signs, from 'hazmat_sample')"
-    assert repr(detector) == "OnnxDetector('hazmat_centernet_int8.onnx', xyxy_score_class, dynamic input, 13 classes, cpu)"
+    assert repr(detector) == "OnnxDetector('hazmat_centernet.onnx', xyxy_score_class, dynamic input, 13 classes, cpu)"
     assert repr(hazviz.Pipeline(detector=detector)) == f"Pipeline(detector={detector!r}, params: defaults)"
     assert repr(hazviz.Pipeline(detector=hazviz.load_detector_for)) == \
         "Pipeline(detector=load_detector_for, params: defaults)"

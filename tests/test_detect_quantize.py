@@ -7,7 +7,7 @@ import onnx
 import pytest
 
 from hazviz.detect.loading import load_detector_for
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
+from hazviz.detect.onnx import FLOAT_MODEL, INT8_MODEL
 from hazviz.params import DetectorParams
 from hazviz.detect.quantize import (CHECK_SEED, SOURCE_KEY, agreement, canonical_crops, exact_arithmetic_detector,
                                     file_sha256, quantize)
@@ -34,15 +34,15 @@ def _metadata(path) -> dict[str, str]:
 
 
 def test_the_int8_model_was_made_from_the_shipped_float_model():
-    source = _metadata(DEFAULT_MODEL).get(SOURCE_KEY)
+    source = _metadata(INT8_MODEL).get(SOURCE_KEY)
     assert source == file_sha256(FLOAT_MODEL), (
-        f"{DEFAULT_MODEL.name} is not the quantisation of the current {FLOAT_MODEL.name}; re-run "
-        f"python -m hazviz.detect.quantize {FLOAT_MODEL} {DEFAULT_MODEL}")
+        f"{INT8_MODEL.name} is not the quantisation of the current {FLOAT_MODEL.name}; re-run "
+        f"python -m hazviz.detect.quantize {FLOAT_MODEL} {INT8_MODEL}")
 
 
 def test_int8_detections_agree_with_float_on_canonical_crops(crops):
     a = agreement(load_detector_for(DetectorParams(model=str(FLOAT_MODEL))),
-                  load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))), crops)
+                  load_detector_for(DetectorParams(model=str(INT8_MODEL))), crops)
     assert a["boxes"] >= 30  # the crops hold signs: the comparison is not vacuous
     assert a["recall"] >= MIN_AGREEMENT and a["precision"] >= MIN_AGREEMENT, a
     assert a["score_diff_median"] <= MAX_MEDIAN_SCORE_DIFF and a["score_diff_max"] <= MAX_SCORE_DIFF, a
@@ -50,7 +50,7 @@ def test_int8_detections_agree_with_float_on_canonical_crops(crops):
 
 def test_this_cpus_int8_kernels_compute_the_exact_integer_arithmetic(crops):
     """The same detections on every CPU: the fused kernels match the unfused QDQ graph."""
-    a = agreement(exact_arithmetic_detector(DEFAULT_MODEL), load_detector_for(DetectorParams(model=str(DEFAULT_MODEL))),
+    a = agreement(exact_arithmetic_detector(INT8_MODEL), load_detector_for(DetectorParams(model=str(INT8_MODEL))),
                   crops)
     assert a["boxes"] >= 30 and a["recall"] == 1.0 and a["precision"] == 1.0, a
     assert a["score_diff_max"] <= MAX_KERNEL_SCORE_DIFF, a

@@ -1,4 +1,4 @@
-"""The shipped models (the int8 default and the float model it was quantised from) through the
+"""The shipped models (the float default and its int8 quantisation) through the
 full pipeline on the bundled sample's fronto-parallel frames, tiled and dense."""
 
 from __future__ import annotations
@@ -9,16 +9,16 @@ from hazviz.data.frame import CATEGORIES
 from hazviz.data.sources.folder import SAMPLE_DIR, Dataset
 from hazviz.detect.boxes import match_to_ground_truth
 from hazviz.detect.loading import load_detector_for
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL
+from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, INT8_MODEL
 from hazviz.params import DetectorParams, Params
 from hazviz.pipeline import Pipeline
 
 
-SHIPPED = pytest.mark.parametrize("model", [DEFAULT_MODEL, FLOAT_MODEL], ids=["int8", "float"])
+SHIPPED = pytest.mark.parametrize("model", [INT8_MODEL, FLOAT_MODEL], ids=["int8", "float"])
 
 
-def test_the_default_is_the_int8_model():
-    assert load_detector_for(DetectorParams()).path == DEFAULT_MODEL
+def test_the_default_is_the_float_model():
+    assert DEFAULT_MODEL == FLOAT_MODEL and load_detector_for(DetectorParams()).path == FLOAT_MODEL
 
 
 @SHIPPED

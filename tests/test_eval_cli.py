@@ -218,7 +218,7 @@ def test_hazviz_eval_on_the_bundled_sample(tmp_path, capsys):
     assert rc == 0
     report = json.loads(out.read_text())
     check_schema(report, list(MODES))
-    assert report["frames"] == 4 and report["model"].endswith("hazmat_centernet_int8.onnx")
+    assert report["frames"] == 4 and report["model"].endswith("hazmat_centernet.onnx")
     for key in ("baseline", "baseline_tiled", "rectified"):
         res = json.loads(results_path(out, key).read_text())
         assert isinstance(res, list) and all(set(r) == {"image_id", "category_id", "bbox", "score"} for r in res)

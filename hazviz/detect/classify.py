@@ -41,7 +41,7 @@ import numpy as np
 from hazviz.data.frame import CLASS_NAMES
 from hazviz.detect import Detections, yolo
 from hazviz.detect.boxes import box_iou
-from hazviz.detect.onnx import DEFAULT_MODEL, FLOAT_MODEL, MODEL_DIR, THREADS, to_input
+from hazviz.detect.onnx import FLOAT_MODEL, INT8_MODEL, MODEL_DIR, THREADS, to_input
 from hazviz.errors import ModelError
 
 DEFAULT_CLASSIFIER = MODEL_DIR / "hazmat_classifier.onnx"
@@ -50,7 +50,7 @@ SHIPPED = "shipped"  # the ``detector.classifier`` value that names DEFAULT_CLAS
 # any other model. It learnt the shipped detector's boxes and false positives; another model's
 # boxes (their margins, their mistakes) would be read by a classifier that never saw them.
 AUTO = "auto"
-SHIPPED_DETECTORS = (DEFAULT_MODEL, FLOAT_MODEL)
+SHIPPED_DETECTORS = (FLOAT_MODEL, INT8_MODEL)
 BACKGROUND = "background"
 # Detections scoring less pass unread: at a 0.05 floor a 13-sign frame has about 90 boxes, at 0.15
 # about 20 (12 crops once overlapping boxes share one). Reading from 0.1 costs twice the time for

@@ -32,8 +32,13 @@ from hazviz.errors import ModelError
 
 MODEL_DIR = Path(__file__).resolve().parent / "models"
 FLOAT_MODEL = MODEL_DIR / "hazmat_centernet.onnx"  # the trained model, as exported
-# The shipped default: FLOAT_MODEL quantised to int8 by ``python -m hazviz.detect.quantize``
-DEFAULT_MODEL = MODEL_DIR / "hazmat_centernet_int8.onnx"
+# FLOAT_MODEL quantised to 8 bits (uint8 weights) by ``python -m hazviz.detect.quantize``: a quarter
+# of the file, the same detections.
+INT8_MODEL = MODEL_DIR / "hazmat_centernet_int8.onnx"
+# The shipped default. uint8 weights are exact on every x86 CPU because onnxruntime widens them to
+# 16 bits before multiplying, and that is slower than its float kernels: on an AVX2 EPYC the int8
+# file took 205 ns of CPU per pixel of the sample's dense regions, the float one 169 (interleaved).
+DEFAULT_MODEL = FLOAT_MODEL
 MAX_MODEL_BYTES = 2 << 30  # protobuf's limit: an ONNX file (without external data) is never larger
 THREADS = 2  # default intra-op threads: the target machine has two cores
 # detector.provider -> onnxruntime execution providers, in order of preference
