@@ -7,6 +7,7 @@ import pytest
 
 import scenes
 from hazviz.data.frame import CATEGORIES
+from hazviz.detect import boxes as box_maths
 from hazviz.detect.boxes import nms
 from hazviz.detect.loading import load_detector_for
 from hazviz.params import DetectorParams
@@ -134,6 +135,48 @@ def test_nms_is_class_aware_and_greedy():
     keep = nms(boxes, scores, classes, 0.5)
     # box 4 (best) suppresses 0 and 1 of its class; box 2 has another class; box 3 overlaps nothing
     assert keep.tolist() == [4, 2, 3]
+
+
+def _reference_nms(boxes, scores, classes, iou_threshold, order=None, containment=None):
+    """Greedy NMS one pair at a time, in plain Python."""
+    order = list(np.argsort(-scores, kind="stable")) if order is None else list(order)
+    kept = []
+    for i in order:
+        x0, y0, x1, y1 = boxes[i]
+        area = max(x1 - x0, 0) * max(y1 - y0, 0)
+        for k in kept:
+            if classes[k] != classes[i]:
+                continue
+            a0, b0, a1, b1 = boxes[k]
+            inter = max(min(x1, a1) - max(x0, a0), 0) * max(min(y1, b1) - max(y0, b0), 0)
+            other = max(a1 - a0, 0) * max(b1 - b0, 0)
+            overlap = inter / max(area + other - inter, 1e-9)
+            if containment is not None and containment[i]:
+                overlap = max(overlap, inter / max(area, 1e-9))
+            if overlap > iou_threshold:
+                break
+        else:
+            kept.append(i)
+    return kept
+
+
+@pytest.mark.parametrize("one_matrix", [512, 0], ids=["one-matrix", "class-by-class"])
+def test_nms_matches_greedy_one_pair_at_a_time(one_matrix, monkeypatch):
+    monkeypatch.setattr(box_maths, "ONE_MATRIX_NMS", one_matrix)
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n = int(rng.integers(1, 90))
+        xy = rng.integers(0, 120, (n, 2))
+        boxes = np.concatenate([xy, xy + rng.integers(8, 50, (n, 2))], 1).astype(np.float32)
+        scores = rng.uniform(0, 1, n).astype(np.float32)
+        classes = rng.integers(0, 3, n)
+        order = rng.permutation(n) if trial % 2 else None
+        containment = rng.uniform(size=n) < 0.3 if trial % 3 else None
+        got = nms(boxes, scores, classes, 0.4, order=order, containment=containment)
+        assert got.tolist() == _reference_nms(boxes, scores, classes, 0.4, order, containment), trial
+    # a chain: 0 suppresses 1, so 1 (dead) does not suppress 2
+    chain = np.array([[0, 0, 10, 10], [4, 0, 14, 10], [8, 0, 18, 10]], np.float32)
+    assert nms(chain, np.array([0.9, 0.8, 0.7]), [1, 1, 1], 0.4).tolist() == [0, 2]
 
 
 def test_nms_containment_suppresses_a_part_inside_a_kept_box():

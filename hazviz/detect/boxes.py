@@ -18,6 +18,7 @@ import numpy as np
 from hazviz.detect import Detections
 
 PAD_VALUE = 114  # Ultralytics' letterbox grey
+ONE_MATRIX_NMS = 512  # most boxes NMS compares in one matrix; more are taken class by class
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -63,24 +64,31 @@ def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou_threshol
     order = np.asarray(order, np.int64)
     cls = np.asarray(classes)[order]
     contained = None if containment is None else np.asarray(containment, bool)[order]
+    if n <= ONE_MATRIX_NMS:  # a detector's image: one (D, D) matrix costs less than a pass per class
+        return order[_greedy(boxes[order], cls, contained, iou_threshold)]
     keep = np.zeros(n, bool)
-    # class-aware: classes never interact, so each class is its own (smaller) problem
-    for c in np.unique(cls):
+    for c in np.unique(cls):  # classes never interact: each is its own, smaller problem
         members = np.flatnonzero(cls == c)  # positions in processing order
-        b = boxes[order[members]]
-        inter = _intersection(b, b)
-        area = _area(b)
-        overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
-        if contained is not None:
-            own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
-            overlap = np.where(contained[members][:, None], np.maximum(overlap, own), overlap)
-        suppressed = overlap > iou_threshold  # [i, j]: j would suppress i
-        alive = np.ones(len(members), bool)
-        for j in range(len(members)):  # one vector operation per kept box
-            if alive[j]:
-                alive[j + 1:] &= ~suppressed[j + 1:, j]
-        keep[members[alive]] = True
+        keep[members] = _greedy(boxes[order[members]], cls[members],
+                                None if contained is None else contained[members], iou_threshold)
     return order[keep]
+
+
+def _greedy(b: np.ndarray, cls: np.ndarray, contained: np.ndarray | None, iou_threshold: float) -> np.ndarray:
+    """(D,) bool kept of (D, 4) boxes ``b`` in processing order (see :func:`nms`)."""
+    inter = _intersection(b, b)
+    area = _area(b)
+    overlap = inter / np.maximum(area[:, None] + area[None, :] - inter, 1e-9)
+    if contained is not None:
+        own = inter / np.maximum(area[:, None], 1e-9)  # row = the box that may be suppressed
+        overlap = np.where(contained[:, None], np.maximum(overlap, own), overlap)
+    # [i, j]: j, earlier, would suppress i
+    suppressed = np.tril((overlap > iou_threshold) & (cls[:, None] == cls[None, :]), -1)
+    alive = np.ones(len(b), bool)
+    for j in np.flatnonzero(suppressed.any(axis=0)):  # one vector operation per box that overlaps a later one
+        if alive[j]:
+            alive[j + 1:] &= ~suppressed[j + 1:, j]
+    return alive
 
 
 @dataclass(frozen=True)
