@@ -17,7 +17,7 @@ from hazviz.synth.protocols import PAPER_ANGLES, FrameSpec, build_scene, frame_s
 from hazviz.synth.render import render
 from hazviz.synth.scene import Camera, sign_tips_image
 from hazviz.synth.writer import coco_categories, write_dataset
-from hazviz.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, write_crop
+from hazviz.synth.yolo import CROP, crop_jobs, crop_scene, data_yaml, photo_backdrop, write_crop
 
 FORMAT_TABLE = {  # docs/dataset-format.md, copied by hand so a change to either side fails here
     1: ("explosive", "division11.svg"), 2: ("flammable", "class3.svg"), 3: ("non-flammable-gas", "division22.svg"),
@@ -255,6 +255,51 @@ def test_yolo_crops_are_canonical_balanced_and_labelled(tmp_path):
 
     img = cv2.imread(str(tmp_path / f"images/train/{job.index:06d}.jpg"))
     assert img.shape == (CROP, CROP, 3)
+
+
+def test_photo_share_puts_a_real_photograph_behind_that_share_of_crops(tmp_path, capsys):
+    pytest.importorskip("skimage")
+    import cv2
+
+    plain = crop_jobs(tmp_path / "plain", "train", 200, seed=5)
+    mixed = crop_jobs(tmp_path / "photo", "train", 200, seed=5, photo_share=0.4)
+    assert not any(j.photo for j in plain)
+    assert 55 <= sum(bool(j.photo) for j in mixed) <= 105
+    # the photo draw has a stream of its own: the same scenes, classes and seeds either way
+    assert [dataclasses.replace(j, photo="", root=p.root) for j, p in zip(mixed, plain)] == plain
+    grey = lambda img: cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float64)  # noqa: E731
+    seen_modes = set()
+    for job, twin in zip(mixed, plain):
+        if not job.photo or len(seen_modes) == 2:
+            continue
+        backdrop, onto_photo = photo_backdrop(job)
+        rng = np.random.default_rng(job.seed)
+        r = render(crop_scene(job, rng), rng, with_labels=True)
+        replaced = (r.labels == 0) if onto_photo else (r.board_alpha == 0)
+        if onto_photo in seen_modes or replaced.mean() < 0.2:
+            continue
+        seen_modes.add(onto_photo)
+        for j in (job, twin):
+            for sub in ("images/train", "labels/train"):
+                (Path(j.root) / sub).mkdir(parents=True, exist_ok=True)
+            write_crop(j)
+        stem = f"images/train/{job.index:06d}.jpg"
+        with_photo = cv2.cvtColor(cv2.imread(str(Path(job.root) / stem)), cv2.COLOR_BGR2RGB)
+        without = cv2.cvtColor(cv2.imread(str(Path(twin.root) / stem)), cv2.COLOR_BGR2RGB)
+        photo = grey(np.clip(backdrop * 255, 0, 255).astype(np.uint8))[replaced]
+        assert np.corrcoef(grey(with_photo)[replaced], photo)[0, 1] > 0.8
+        assert abs(np.corrcoef(grey(without)[replaced], photo)[0, 1]) < 0.5
+        label = f"labels/train/{job.index:06d}.txt"
+        assert (Path(job.root) / label).read_text() == (Path(twin.root) / label).read_text()
+    assert seen_modes == {True, False}  # signs printed onto the photograph, and a board seen in front of it
+    with pytest.raises(ValueError, match="photo_share"):
+        crop_jobs(tmp_path, "train", 3, seed=5, photo_share=1.5)
+    from hazviz.cli import main
+
+    assert main(["synth", str(tmp_path / "x"), "--protocol", "canonical", "--photo-share", "2"]) == 1
+    assert "--photo-share must be in [0, 1]" in capsys.readouterr().err
+    assert main(["synth", str(tmp_path / "x"), "--protocol", "paper", "--photo-share", "0.5"]) == 1
+    assert "--photo-share applies to --protocol canonical only" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------ sample and CLI

@@ -48,6 +48,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yolo-train", type=int, default=3000,
                         help="canonical only: 320x320 YOLO training crops written to OUT/yolo (0 = none)")
     parser.add_argument("--yolo-val", type=int, default=300, help="canonical only: YOLO validation crops")
+    parser.add_argument("--photo-share", type=float, default=0.0, metavar="FRACTION",
+                        help="canonical only: share of the YOLO crops with a real photograph behind the signs "
+                             "(scikit-image's bundled photographs, needs the train extra; default 0)")
     parser.add_argument("--workers", type=int, default=default_workers(limit=8), help="processes (default: all cores)")
     parser.add_argument("--force", action="store_true",
                         help="replace a non-empty OUT (only once the new dataset is complete)")
@@ -61,6 +64,10 @@ def main(args: argparse.Namespace) -> int:
     frames = DEFAULT_FRAMES[args.protocol] if args.count is None else args.count
     if args.floor_wall_share is not None and not 0 <= args.floor_wall_share <= 1:
         raise ParamError(f"--floor-wall-share must be in [0, 1], got {args.floor_wall_share}")
+    if not 0 <= args.photo_share <= 1:
+        raise ParamError(f"--photo-share must be in [0, 1], got {args.photo_share}")
+    if args.photo_share and args.protocol != "canonical":
+        raise ParamError(f"--photo-share applies to --protocol canonical only, not {args.protocol}")
     try:
         specs = frame_specs(args.protocol, frames, args.seed, tuple(args.backgrounds) if args.backgrounds else None)
     except ValueError as exc:
@@ -75,7 +82,7 @@ def main(args: argparse.Namespace) -> int:
 
             t0 = time.perf_counter()
             stats = write_yolo(stage / "yolo", args.yolo_train, args.yolo_val, args.seed, args.workers,
-                               final_root=out / "yolo")
+                               final_root=out / "yolo", photo_share=args.photo_share)
             dt = time.perf_counter() - t0
             n = args.yolo_train + args.yolo_val
             print(f"{out / 'yolo'}: {args.yolo_train} train + {args.yolo_val} val crops in {dt:.1f} s ({n / dt:.1f} crops/s)")
@@ -101,6 +108,8 @@ def main_composite(args: argparse.Namespace) -> int:
         raise ParamError("--onto realsense: composite needs a recorded source (record the camera, or hazviz import it)")
     given = [flag for flag, value in (("--backgrounds", args.backgrounds), ("--floor-wall-share", args.floor_wall_share))
              if value is not None]
+    if args.photo_share:
+        given.append("--photo-share")
     if given:
         raise ParamError(f"{given[0]} does not apply to --protocol composite (its backgrounds are the recording's)")
     refuse_input_overwrite([args.out], args.onto)

@@ -9,6 +9,12 @@ Augmentation is photometric and resolution-only: exposure, white balance, gamma,
 resampling (what a rectifying warp does to an oblique sign's pixels), sensor noise, JPEG. The main
 classes cycle through a shuffled order, so the classes are balanced.
 
+A share of the crops (``photo_share``, 0 by default) gets a real photograph
+(:mod:`hazviz.synth.photos`) behind the signs: half of them keep the rendered board and see the
+photograph around it, half have the signs printed straight onto the photograph. The choice comes
+from a random stream of its own, so the rest of every crop (scene, render, augmentation) is the
+same with or without it, and so are its labels.
+
 Layout::
 
     yolo/images/{train,val}/000000.jpg
@@ -28,6 +34,7 @@ import numpy as np
 from hazviz.data.frame import CATEGORIES
 from hazviz.synth.protocols import CATEGORY_IDS, ground_truth, frame_seed
 from hazviz.synth.render import render
+from hazviz.synth.photos import TRAIN_PHOTOS, cached_photo, photo_patch
 from hazviz.synth.scene import (POSITIONS, SIGN_SIZE_M, Camera, Scene, board_plane, floor_plane, layout_signs,
                                 rotation, wall_plane)
 from hazviz.synth.textures import BACKGROUNDS
@@ -37,6 +44,7 @@ CROP = 320
 BOX_RANGE = (60.0, 200.0)
 NEGATIVE_SHARE = 0.04
 SPLIT_SALT = {"train": 1, "val": 2}
+PHOTO_SALT = 1  # the stream that picks the photo-background crops, apart from the scene's
 
 
 @dataclass(frozen=True)
@@ -46,20 +54,29 @@ class CropJob:
     index: int
     seed: int
     category_id: int  # 0 = a negative crop (board or room, no sign placed in view)
+    photo: str = ""  # a TRAIN_PHOTOS name: the crop's background is this photograph ("" = rendered only)
 
 
-def crop_jobs(root: Path, split: str, count: int, seed: int) -> list[CropJob]:
-    """Class-balanced jobs: every 13 consecutive positive crops hold each class once as main sign."""
+def crop_jobs(root: Path, split: str, count: int, seed: int, photo_share: float = 0.0) -> list[CropJob]:
+    """Class-balanced jobs: every 13 consecutive positive crops hold each class once as main sign.
+
+    ``photo_share``: the probability that a crop gets a real-photo background (:func:`photo_backdrop`).
+    """
+    if not 0 <= photo_share <= 1:
+        raise ValueError(f"photo_share must be in [0, 1], got {photo_share}")
     order_rng = np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_SALT[split], 0]))
+    photo_rng = np.random.default_rng(np.random.SeedSequence([int(seed), SPLIT_SALT[split], PHOTO_SALT]))
     jobs, cycle = [], []
     for i in range(count):
         s = frame_seed(seed * 1000 + SPLIT_SALT[split], i)
+        with_photo, which = photo_rng.random() < photo_share, int(photo_rng.integers(len(TRAIN_PHOTOS)))
+        photo = TRAIN_PHOTOS[which] if with_photo else ""
         if np.random.default_rng(s).random() < NEGATIVE_SHARE:
-            jobs.append(CropJob(str(root), split, i, s, 0))
+            jobs.append(CropJob(str(root), split, i, s, 0, photo))
             continue
         if not cycle:
             cycle = list(order_rng.permutation(CATEGORY_IDS))
-        jobs.append(CropJob(str(root), split, i, s, int(cycle.pop())))
+        jobs.append(CropJob(str(root), split, i, s, int(cycle.pop()), photo))
     return jobs
 
 
@@ -116,11 +133,43 @@ def augment(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x * 255 + 0.5, 0, 255).astype(np.uint8)
 
 
+def photo_backdrop(job: CropJob) -> tuple[np.ndarray, bool]:
+    """The photograph behind a photo-background crop: a (CROP, CROP, 3) float32 sRGB patch of
+    ``job.photo``, and whether the signs are printed straight onto it (True) or the rendered board
+    stays, with the photograph around it (False). Its own random stream: the crop's other draws
+    do not change."""
+    rng = np.random.default_rng(np.random.SeedSequence([job.seed, PHOTO_SALT]))
+    onto_photo = bool(rng.random() < 0.5)
+    return photo_patch(cached_photo(job.photo), rng, CROP), onto_photo
+
+
+def with_photo_background(rendered, backdrop: np.ndarray, onto_photo: bool) -> np.ndarray:
+    """The rendered crop's colour with ``backdrop`` ((H, W, 3) float32 in [0, 1]) in place of
+    everything but its signs (``onto_photo``) or of everything off the board.
+
+    Args:
+        rendered: a :class:`hazviz.synth.render.Rendered` made ``with_labels``.
+    Returns:
+        (H, W, 3) uint8.
+    """
+    if onto_photo:  # the label mask is aliased: soften its edge as the print's own anti-aliasing would be
+        keep = cv2.GaussianBlur((rendered.labels > 0).astype(np.float32), (0, 0), 0.6)
+    else:
+        keep = rendered.board_alpha
+    keep = keep[..., None]
+    out = keep * (rendered.rgb.astype(np.float32) / 255) + (1 - keep) * backdrop
+    return np.clip(out * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
 def write_crop(job: CropJob) -> list[tuple[int, float]]:
     """Render, augment and write one crop with its label file; returns (category_id, box width) pairs."""
     rng = np.random.default_rng(job.seed)
     scene = crop_scene(job, rng)
-    rgb = augment(render(scene, rng).rgb, rng)
+    rendered = render(scene, rng, with_labels=bool(job.photo))
+    rgb = rendered.rgb
+    if job.photo:
+        rgb = with_photo_background(rendered, *photo_backdrop(job))
+    rgb = augment(rgb, rng)
     anns = ground_truth(scene)
     root = Path(job.root)
     stem = f"{job.index:06d}"
@@ -139,21 +188,25 @@ def data_yaml(root: Path) -> str:
             f"path: {root.resolve()}\ntrain: images/train\nval: images/val\nnc: {len(CATEGORIES)}\nnames:\n{names}")
 
 
-def write_yolo(root: Path, train: int, val: int, seed: int, workers: int, final_root: Path | None = None) -> dict:
+def write_yolo(root: Path, train: int, val: int, seed: int, workers: int, final_root: Path | None = None,
+               photo_share: float = 0.0) -> dict:
     """Write the YOLO export under ``root``; returns statistics (per-class counts, box widths).
 
     ``final_root``: where ``root`` will live once its dataset is complete (``data.yaml`` names it).
+    ``photo_share``: the share of crops, in both splits, with a real-photo background.
     """
     root = Path(root)
-    stats: dict = {"crop": CROP}
+    stats: dict = {"crop": CROP, "photo_share": photo_share}
     for split, count in (("train", train), ("val", val)):
         (root / "images" / split).mkdir(parents=True, exist_ok=True)
         (root / "labels" / split).mkdir(parents=True, exist_ok=True)
-        results = parallel_map(write_crop, crop_jobs(root, split, count, seed), workers, count, f"yolo {split}")
+        jobs = crop_jobs(root, split, count, seed, photo_share)
+        results = parallel_map(write_crop, jobs, workers, count, f"yolo {split}")
         boxes = [b for r in results for b in r]
         widths = np.array([w for _, w in boxes]) if boxes else np.zeros(0)
         stats[split] = {"crops": count, "boxes": len(boxes),
                         "negatives": sum(1 for r in results if not r),
+                        "photo_backgrounds": sum(1 for j in jobs if j.photo),
                         "per_class": {CATEGORIES[c][0]: sum(1 for k, _ in boxes if k == c) for c in CATEGORIES},
                         "box_width_px": {q: round(float(np.quantile(widths, p)), 1) for q, p in
                                          (("p5", 0.05), ("median", 0.5), ("p95", 0.95))} if len(widths) else {}}

@@ -22,7 +22,7 @@ no flips, no perspective. Training is budgeted in CPU time
 (one torch thread), the model is exported to ONNX with the class names, crop size and margin in
 its metadata, checked against torch in onnxruntime, and validated through
 :class:`hazviz.detect.classify.CropClassifier` on held-out crops: the canonical validation split
-and photographs that are never trained on (:data:`.sources.HELD_OUT_PHOTOS`).
+and photographs that are never trained on (:data:`hazviz.synth.photos.HELD_OUT_PHOTOS`).
 
 The package by concern: :mod:`.labels` (what it tells apart and how it crops), :mod:`.sources`
 (photographs, textures, composites), :mod:`.samples` (the crop samples), :mod:`.batches`

@@ -46,7 +46,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     f.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)
     f.add_argument("--threshold", type=float, default=0.45, help="the display threshold (detector.confidence)")
     f.add_argument("--photo", type=Path, nargs="*", default=[], help="more sign-free photographs")
-    f.add_argument("--source", nargs="*", default=[], help="sign-free RGB-D sources")
+    f.add_argument("--source", nargs="*", default=[],
+                   help="RGB-D sources; of an annotated one only the frames without signs are run")
+    f.add_argument("--detector", type=Path, default=None,
+                   help="the detector's ONNX file (default: the shipped int8 model)")
     c = sub.add_parser("cost", allow_abbrev=False, help="ms per frame the classifier adds (pipeline at the defaults, off vs on)")
     c.add_argument("source", nargs="?", default=None, help="a source (default: the bundled sample)")
     c.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)

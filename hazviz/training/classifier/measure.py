@@ -15,7 +15,7 @@ import numpy as np
 from hazviz.data.frame import CATEGORIES, CLASS_NAMES
 from hazviz.detect.classify import CropClassifier
 from hazviz.training.classifier.labels import SKULLS
-from hazviz.training.classifier.sources import HELD_OUT_PHOTOS, load_photos
+from hazviz.synth.photos import HELD_OUT_PHOTOS, load_photos
 
 
 def per_class_ap50(gt: dict[str, Any], results: list[dict[str, Any]], categories: Sequence[int]) -> dict[str, float | None]:
@@ -112,8 +112,8 @@ def measure(args: argparse.Namespace) -> int:
 
 def sign_free(args: argparse.Namespace) -> int:
     """Detections at the display threshold per sign-free frame, without and with the classifier:
-    held-out photographs laid flat 1.5 m in front of a camera (depth a plane), and any RGB-D
-    sources given (frames without signs)."""
+    held-out photographs laid flat 1.5 m in front of a camera (depth a plane), and the frames
+    without ground-truth signs of any RGB-D sources given."""
     from hazviz.data.frame import Frame
     from hazviz.data.sources import as_source
     from hazviz.detect.loading import load_detector_for
@@ -121,7 +121,7 @@ def sign_free(args: argparse.Namespace) -> int:
     from hazviz.params import Params
     from hazviz.pipeline import Pipeline
 
-    detector = load_detector_for(DetectorParams())
+    detector = load_detector_for(DetectorParams(model=str(args.detector or "")))
     frames: list[tuple[str, Frame]] = []
     photos = load_photos(HELD_OUT_PHOTOS) + [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in args.photo]
     for k, photo in enumerate(photos):
@@ -134,7 +134,7 @@ def sign_free(args: argparse.Namespace) -> int:
                                             depth=np.full((h, w), 1.5, np.float32), K=K, source="sign-free")))
     for spec in args.source:
         src = as_source(spec)
-        frames += [(Path(spec).name, src[i]) for i in range(len(src))]
+        frames += [(Path(spec).name, frame) for frame in (src[i] for i in range(len(src))) if not len(frame.gt_boxes)]
     report: dict[str, Any] = {}
     for mode, model in (("off", ""), ("on", str(args.model))):
         pipe = Pipeline(Params().update({"detector.classifier": model, "detector.confidence": args.threshold}), detector)
@@ -143,6 +143,7 @@ def sign_free(args: argparse.Namespace) -> int:
             counts.setdefault(group, []).append(len(pipe.run(frame, outputs=("merge",)).detections))
         report[mode] = {g: {"frames": len(c), "fp_per_frame": round(float(np.mean(c)), 3)} for g, c in counts.items()}
     report["threshold"] = args.threshold
+    report["detector"] = str(args.detector or "shipped")
     print(json.dumps(report, indent=1))
     return 0
 

@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 
 from hazviz.detect.boxes import box_iou
+from hazviz.synth.photos import HELD_OUT_PHOTOS, TRAIN_PHOTOS, load_photos
 from hazviz.training.classifier.labels import NAMES, TWIN
-from hazviz.training.classifier.sources import (HELD_OUT_PHOTOS, TRAIN_PHOTOS, canonical_images, load_photos,
-                                                paste_placards, texture_images)
+from hazviz.training.classifier.sources import canonical_images, paste_placards, texture_images
 
 DETECTOR_FLOOR = 0.1  # the detector boxes mined for training: a little below what the pipeline reads (CLASSIFY_FROM)
 POSITIVE_IOU, BACKGROUND_IOU = 0.5, 0.2

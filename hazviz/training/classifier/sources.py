@@ -1,4 +1,5 @@
-"""The images the classifier's samples are cut from: ``skimage.data`` photographs, the generator's
+"""The images the classifier's samples are cut from: ``skimage.data`` photographs
+(:mod:`hazviz.synth.photos`), the generator's
 textures and out-of-focus rooms, placards pasted onto them (:func:`paste_placards`), and the
 generator's canonical crops."""
 
@@ -6,41 +7,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 import numpy as np
 
 from hazviz.data.frame import CATEGORIES
 from hazviz.training.classifier.labels import SKULLS, TWIN
-
-# skimage.data photographs (and one microscopy image) for the background class; HELD_OUT_PHOTOS are only measured on.
-TRAIN_PHOTOS = ("astronaut", "brick", "camera", "cell", "clock", "coins", "colorwheel", "grass", "gravel", "horse",
-                "hubble_deep_field", "immunohistochemistry", "logo", "moon", "page", "retina", "text",
-                "stereo_motorcycle")
-HELD_OUT_PHOTOS = ("chelsea", "coffee", "rocket")
-
-
-def load_photos(names: Sequence[str], max_side: int = 640) -> list[np.ndarray]:
-    """The named ``skimage.data`` images as (H, W, 3) uint8 RGB (grey and masks repeated, alpha
-    dropped), shrunk to ``max_side``."""
-    try:
-        import skimage.data
-    except ImportError:
-        raise SystemExit("the classifier's training needs scikit-image: pip install 'hazviz[train]'") from None
-    out = []
-    for name in names:
-        img = getattr(skimage.data, name)()
-        img = img[0] if isinstance(img, tuple) else img
-        img = np.asarray(img)
-        if img.dtype == bool:
-            img = img.astype(np.uint8) * 255
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        img = np.ascontiguousarray(img[..., :3]).astype(np.uint8)
-        scale = max_side / max(img.shape[:2])
-        out.append(cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else img)
-    return out
 
 
 def texture_images(rng: np.random.Generator, count: int, size: tuple[int, int] = (640, 480)) -> list[np.ndarray]:
