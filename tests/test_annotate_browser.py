@@ -118,6 +118,14 @@ class Screen:
         self.page.mouse.up()
 
 
+def close_notifications(page) -> None:
+    """Close the toasts at the canvas's top left (the pinned status, the browser's WebGL notice), as a
+    user does before drawing a box under them."""
+    for button in page.locator(".mantine-Notification-closeButton").all():
+        button.click()
+    page.locator(".mantine-Notification-root").first.wait_for(state="detached", timeout=10_000)
+
+
 def matches(labels, outline, category) -> bool:
     return any(c == category and box_iou(outline_box(o)[None], outline_box(outline)[None])[0, 0] >= 0.5
                for c, o in labels)
@@ -155,6 +163,7 @@ def test_label_two_boards_kill_the_app_restart_it_and_eval_the_labels(tmp_path, 
                 page.get_by_text(f"{len(proposals[0])} proposals pending").first.wait_for(timeout=120_000)
                 page.get_by_text("frames labelled 0 / 2").first.wait_for(timeout=10_000)
                 time.sleep(1.0)  # the canvas of the client's own size
+                close_notifications(page)
                 screen = Screen(page, results[0])
 
                 def act(what: str, fn, done, why: str) -> None:

@@ -398,9 +398,10 @@ class Panel:
 
     # ---- worker -> GUI -------------------------------------------------------------------------
     def _pin_status(self, client: Any) -> None:
-        """Pin the status on a new client's screen: a notification no scroll of the panel hides."""
+        """Pin the status on a new client's screen: a notification no scroll of the panel hides, and one the
+        user can close where it covers the image."""
         title, body = split_status(self._status_text)
-        handle = client.add_notification(title, body, with_close_button=False, auto_close_seconds=None)
+        handle = client.add_notification(title, body, with_close_button=True, auto_close_seconds=None)
         with self._pinned_lock:
             self._pinned[client.client_id] = handle
 
