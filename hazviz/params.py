@@ -137,7 +137,7 @@ class PlaneParams:
     preserve_ratio: float = param(0.995, "keep peeling planes while more than (1 - ratio) of the points remain (paper: 0.9)", min=0.0, max=1.0, step=0.005)
     depth_step: float = param(0.0, "the depth sensor's step at 1 m (disparity quantisation, growing with z^2: q / (f b)); 0 = read from the frame's depth levels", min=0.0, max=0.05, step=0.0005, unit="m")
     step_tolerance: float = param(1.0, "RANSAC inlier distance in depth steps at each point's distance, where that exceeds distance_threshold; 0 = distance_threshold everywhere", min=0.0, max=5.0, step=0.25)
-    max_planes: int = param(4, "most planes rectified per frame: the candidates of the highest expected yield (structure on the plane, sign size, valid depth, distance)", min=1, max=12, step=1)
+    max_planes: int = param(6, "most planes rectified per frame: the candidates of the highest expected yield (structure on the plane, sign size, valid depth, distance)", min=1, max=12, step=1)
     max_candidates: int = param(8, "most candidate planes peeled off the cloud before the budget chooses max_planes of them (bounds the frame's RANSAC cost)", min=1, max=24, step=1)
     min_inliers: int = param(90, "fewest points a plane region must have (90 at stride 6 is about 57 x 57 px)", min=3, max=100000, step=50, unit="pts")
     outlier_removal: bool = param(False, "statistical outlier removal on each plane's inliers (the original ran k=100, 3 sigma)")

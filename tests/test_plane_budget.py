@@ -66,7 +66,7 @@ def cabinet_of(planeset, spec):
 def test_a_small_cabinet_face_with_signs_wins_over_a_bare_wall_piece():
     specs = corridor()
     rgb, depth, _ = real_like(specs)
-    params = Params()
+    params = Params().replace(planes__max_planes=4)  # fewer than the corridor's five standing candidates
     cloud = backproject(depth, K, rgb, params.cloud)
     planes = find_planes(cloud, params.planes, None, rgb, K)
     cabinet = cabinet_of(planes, specs[0])
@@ -87,6 +87,33 @@ def test_a_small_cabinet_face_with_signs_wins_over_a_bare_wall_piece():
     # By size and count (peel the largest, stop at four) the cabinet never becomes a plane.
     by_size = find_planes(cloud, params.replace(planes__max_candidates=4, planes__horizontal_prior=0.0).planes, None, rgb, K)
     assert not [i for i in cabinet_of(by_size, specs[0]) if by_size.planes[i].rejected is None]
+
+
+def printed_all_over(a, b):
+    """Texture: a placard's busy print (dark text lines on orange) from edge to edge of its face."""
+    rgb = np.broadcast_to(np.array((235, 120, 25), np.uint8), (len(a), 3)).copy()
+    rgb[((b * 40) % 1.0 < 0.45) & ((a * 25) % 1.0 < 0.7)] = (20, 20, 20)
+    return rgb
+
+
+def test_a_face_that_its_print_covers_is_rectified_beside_four_bare_wall_pieces():
+    # Structure is measured beyond the plane's own texture, its median; where the print covers the
+    # whole face that median is the print, so the face yields 0, as the bare wall pieces do, and
+    # the larger pieces win the ties. The default budget keeps more planes than a corridor's four
+    # bare standing pieces, so the face is rectified all the same.
+    specs = corridor(with_cabinet=False)
+    specs.insert(0, scenes.PlaneSpec(np.array([0.25, 0.2, 2.5]), scenes.yawed_axes(10.0), (0.2, 0.25), printed_all_over))
+    rgb, depth, _ = real_like(specs)
+    params = Params()
+    planes = find_planes(backproject(depth, K, rgb, params.cloud), params.planes, None, rgb, K)
+    face = cabinet_of(planes, specs[0])
+    assert len(face) == 1, planes.selection()
+    bare_standing = [p for i, p in enumerate(planes.planes) if not p.horizontal and i != face[0]]
+    assert len(bare_standing) >= 4 and all(len(p.inliers) > len(planes.planes[face[0]].inliers) for p in bare_standing)
+    assert planes.planes[face[0]].rejected is None, planes.selection()
+    narrow = params.replace(planes__max_planes=4).planes
+    assert find_planes(backproject(depth, K, rgb, params.cloud), narrow, None, rgb, K).planes[face[0]].rejected \
+        is PlaneRejection.BUDGET
 
 
 def test_the_cabinets_signs_get_tiles():
