@@ -1,6 +1,6 @@
 """Cold per-stage times of two or more hazviz checkouts on the same frames, run in turn (a benchmark, not a test).
 
-    python examples/bench_checkouts.py /work/data/paper --frames 0:360:15 --rounds 2 \
+    python examples/bench_checkouts.py data/paper --frames 0:360:15 --rounds 2 \
         old=/tmp/old-checkout new=.
 
 Each round runs every checkout once, in a process of its own with ``PYTHONPATH`` set to it, so
