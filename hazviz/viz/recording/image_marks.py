@@ -26,7 +26,9 @@ LABEL_FRACTION = 0.035      # label text height, of the height of the region the
 
 
 # Flat colour on transparency compresses as well without PNG's row filters, at half the encoding time.
-PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+# OpenCV 4.10 has no option to turn them off, and writes them.
+PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1] + (
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE] if hasattr(cv2, "IMWRITE_PNG_FILTER") else [])
 
 
 def png(rgba: np.ndarray, draw_order: float) -> rr.EncodedImage:
