@@ -43,9 +43,10 @@ MIN_STRUCTURED_PX2 = (READABLE_SIGN_PX / 2) ** 2  # the least area of a sign-lik
 SIGN_CORE_FRACTION = 0.4  # structure this share of a sign's size wide is a sign's, not a texture's edges
 MAX_CORE_RADIUS = 4  # structure-map cells: a near sign's print is busy, but not solid over more than this
 MIN_SOLIDITY = 0.7  # a placard's blob of structure fills this share of its convex hull at least
-MAX_ELONGATION = 2.0  # and, its foreshortening undone, is no longer than this many times its width
-# times the placards' areas it covers: placards lying in a row (a crate's, a pallet's) blur into one blob as
-# long as they are many; a plank's or a mat's edge covers less than a placard's area
+# and, its foreshortening undone, is no longer than this many times its width, times the placards'
+# areas it covers: placards lying in a row (a crate's, a pallet's) blur into one blob as long as they
+# are many; a plank's or a mat's edge covers less than a placard's area
+MAX_ELONGATION = 2.0
 MAX_SIGNS_ACROSS = 2.5  # nor wider than this many signs (a sign's blob grows by the structure map's blur)
 MIN_SIGN_SHARE = 0.6  # and covers at least this share squared of a placard's area: signs down to 0.6 of its side (a 0.27 m sign tip to tip is 0.71)
 PRINT_CONTRAST = 2.5  # and its structure averages this many times min_structure: a placard's print is black on colour

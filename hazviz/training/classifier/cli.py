@@ -49,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     f.add_argument("--source", nargs="*", default=[],
                    help="RGB-D sources; of an annotated one only the frames without signs are run")
     f.add_argument("--detector", type=Path, default=None,
-                   help="the detector's ONNX file (default: the shipped int8 model)")
+                   help="the detector's ONNX file (default: the shipped detector)")
     c = sub.add_parser("cost", allow_abbrev=False, help="ms per frame the classifier adds (pipeline at the defaults, off vs on)")
     c.add_argument("source", nargs="?", default=None, help="a source (default: the bundled sample)")
     c.add_argument("--model", type=Path, default=DEFAULT_CLASSIFIER)

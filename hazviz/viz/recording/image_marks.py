@@ -43,16 +43,15 @@ def drawn_region(rgba: np.ndarray, rects: Sequence[Rect] | None = None) -> Rect:
     """(x0, y0, x1, y1) the part of a transparent (H, W, 4) overlay that holds what was drawn: the
     union of the ``rects`` drawn (clipped to the overlay), else of its pixels that are not
     transparent; one pixel at the top-left when nothing was."""
-    h, w = rgba.shape[:2]
-    boxes = np.asarray(rects if rects is not None else [], np.int64).reshape(-1, 4)
-    if rects is not None:
-        boxes = np.clip(boxes, 0, [w, h, w, h])
-        boxes = boxes[(boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])]
-    else:
+    if rects is None:
         alpha = rgba[..., 3]
         rows, cols = np.flatnonzero(alpha.any(1)), np.flatnonzero(alpha.any(0))
-        if len(rows):
-            boxes = np.array([[cols[0], rows[0], cols[-1] + 1, rows[-1] + 1]])
+        if not len(rows):
+            return (0, 0, 1, 1)
+        return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+    h, w = rgba.shape[:2]
+    boxes = np.clip(np.asarray(rects, np.int64).reshape(-1, 4), 0, [w, h, w, h])
+    boxes = boxes[(boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])]
     if not len(boxes):
         return (0, 0, 1, 1)
     return (int(boxes[:, 0].min()), int(boxes[:, 1].min()), int(boxes[:, 2].max()), int(boxes[:, 3].max()))
